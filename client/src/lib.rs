@@ -1,0 +1,1 @@
+//! Client crate for the riskplan planning service.

@@ -1,0 +1,1 @@
+//! cycle (work in progress).

@@ -1,0 +1,28 @@
+//! The paper's risk map (Sec. II): a tensor-product B-spline fitted to labelled points.
+//!
+//! This module knows nothing of IPC. The planner only sees a risk map through
+//! [`RiskField`], so the OCP can be tested on analytic fields too.
+
+use glam::{DMat2, DVec2};
+
+/// The risk and its first and second derivatives at a point.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct RiskEval {
+    /// risk(x, y) (dimensionless, the units of the risk table).
+    pub value: f64,
+    /// Gradient (1/m).
+    pub grad: DVec2,
+    /// Hessian (1/m^2); column-major as glam stores it.
+    pub hess: DMat2,
+}
+
+/// Anything the planner can ask for a risk value with derivatives.
+///
+/// Outside its domain a field must stay finite; the B-spline risk map clamps the
+/// point to its area (constant continuation), so its gradient is zero outside.
+pub trait RiskField {
+    /// Risk only (fast path).
+    fn risk(&self, p: DVec2) -> f64;
+    /// Risk, gradient and Hessian.
+    fn eval(&self, p: DVec2) -> RiskEval;
+}

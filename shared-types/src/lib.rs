@@ -1,0 +1,11 @@
+//! riskplan's shared types: the file formats of `../shared/scenarios/FORMAT.md`
+//! (scenario, labelled point cloud, risk map, trajectory) and the `#[repr(C)]`
+//! wire types of the iceoryx2 service.
+
+pub mod cloud;
+pub mod error;
+pub mod formats;
+pub mod geometry;
+pub mod scenario;
+pub mod services;
+pub mod wire;
