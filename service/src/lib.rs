@@ -3,8 +3,11 @@
 //! `daemon` module touches iceoryx2.
 
 pub mod cycle;
+pub mod error;
 pub mod daemon;
 pub mod model;
 pub mod ocp;
 pub mod risk_map;
 pub mod sqp;
+
+pub use error::{Error, Result};

@@ -1,0 +1,17 @@
+//! The one error type of the planner library. A failed *solve* is not an error
+//! (it is a `SolveStatus`); errors are bad settings, bad input and I/O.
+
+/// Errors of `riskplan-service`, with messages a user can act on.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// A setting is out of its range; names the setting.
+    #[error("invalid setting `{name}`: {reason}")]
+    InvalidSetting { name: &'static str, reason: String },
+    /// An input (points, map, scenario, state) cannot be used.
+    #[error("invalid input: {0}")]
+    InvalidInput(String),
+    // Helpers add variants below this line, one per line group, with a doc comment.
+}
+
+/// Result alias of the planner library.
+pub type Result<T> = std::result::Result<T, Error>;
