@@ -1,1 +1,519 @@
-//! Client crate for the riskplan planning service.
+//! Client of the riskplan planning service, for co-located processes (localisation,
+//! perception, control) on the same host: publish vehicle states and labelled point
+//! clouds, read planned trajectories, all over iceoryx2 shared memory.
+//!
+//! The services are opened with the same QoS the planner uses
+//! ([`riskplan_types::services::open_or_create_services`]), so a client may start
+//! before or after the planner.
+//!
+//! # Example
+//!
+//! ```no_run
+//! use std::time::Duration;
+//! use riskplan_client::{ClientError, CloudInfo, PlannerClient};
+//! use riskplan_types::wire::{LabeledPoint, VehicleState};
+//!
+//! fn main() -> Result<(), ClientError> {
+//!     let mut client = PlannerClient::connect("car1")?;
+//!
+//!     // Perception: a cloud, written straight into shared memory (zero copy).
+//!     let area = CloudInfo { timestamp_ns: 0, x_min: -25.0, x_max: 35.0, y_min: -5.0, y_max: 39.0 };
+//!     let mut cloud = client.loan_points(2)?;
+//!     cloud.points_mut()[0] = LabeledPoint { x: 5.0, y: 17.0, class: 0 };
+//!     cloud.points_mut()[1] = LabeledPoint { x: 5.0, y: 25.0, class: 2 };
+//!     let cloud_sequence = cloud.send(area)?;
+//!
+//!     // Localisation: the ego's state; each state triggers one planning cycle.
+//!     let state = VehicleState::new(1, 0, [27.0, 17.0, std::f64::consts::PI, 20.0, 0.0]);
+//!     client.publish_state(&state)?;
+//!
+//!     // Control: block (on an event, not by polling) until the answer arrives.
+//!     match client.wait_trajectory(0, Duration::from_secs(2)) {
+//!         Ok(trajectory) => {
+//!             assert_eq!(trajectory.state_sequence, 1);
+//!             println!(
+//!                 "status {:?}, cloud {cloud_sequence}, first controls {:?}",
+//!                 trajectory.plan_status(),
+//!                 trajectory.node_controls().first()
+//!             );
+//!         }
+//!         Err(ClientError::ServiceNotRunning { .. }) => eprintln!("start riskplan-service first"),
+//!         Err(ClientError::ServiceRestarted { .. }) => {
+//!             // The planner restarted: trajectory sequence numbers start again at 1.
+//!             let _newest = client.latest_trajectory();
+//!         }
+//!         Err(e) => return Err(e),
+//!     }
+//!     Ok(())
+//! }
+//! ```
+
+use std::time::{Duration, Instant};
+
+use iceoryx2::config::Config;
+use iceoryx2::node::Node;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::PortFactory;
+use iceoryx2::sample_mut::SampleMut;
+use riskplan_types::error::TypesError;
+use riskplan_types::services::{self, Ipc, PlannerServices};
+use riskplan_types::wire::{
+    CloudHeader, LabeledPoint, PlannerStatus, Trajectory, VehicleState, WIRE_VERSION,
+};
+
+/// Errors of the client.
+#[derive(Debug, thiserror::Error)]
+pub enum ClientError {
+    /// No trajectory arrived in time, although a planner is running.
+    #[error("no trajectory within {waited:?}")]
+    Timeout {
+        /// How long the call waited.
+        waited: Duration,
+    },
+    /// No planner publishes on this instance.
+    #[error("no planner is running for instance `{instance}`")]
+    ServiceNotRunning {
+        /// The instance name.
+        instance: String,
+    },
+    /// A trajectory arrived from a planner process other than the one seen before:
+    /// the planner restarted. The new trajectory is available from
+    /// [`PlannerClient::latest_trajectory`]; its sequence numbers start again at 1.
+    #[error("the planner restarted (boot id {old_boot_id:#x} -> {new_boot_id:#x})")]
+    ServiceRestarted {
+        /// Boot id of the planner seen before.
+        old_boot_id: u64,
+        /// Boot id of the planner now.
+        new_boot_id: u64,
+    },
+    /// An argument cannot be used (e.g. a bad instance name).
+    #[error("invalid argument: {0}")]
+    InvalidArgument(String),
+    /// An iceoryx2 call failed.
+    #[error("iceoryx2: {context}: {message}")]
+    Ipc {
+        /// What was being done.
+        context: String,
+        /// iceoryx2's error.
+        message: String,
+    },
+}
+
+impl From<TypesError> for ClientError {
+    fn from(e: TypesError) -> Self {
+        match e {
+            TypesError::Ipc { context, message } => ClientError::Ipc { context, message },
+            other => ClientError::InvalidArgument(other.to_string()),
+        }
+    }
+}
+
+fn ipc(context: &str, e: impl std::fmt::Debug) -> ClientError {
+    ClientError::Ipc {
+        context: context.to_string(),
+        message: format!("{e:?}"),
+    }
+}
+
+/// Timestamp and area of a cloud (the header fields the caller chooses).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct CloudInfo {
+    /// Acquisition time (ns, vehicle clock).
+    pub timestamp_ns: u64,
+    /// The area the points cover (m).
+    pub x_min: f64,
+    pub x_max: f64,
+    pub y_min: f64,
+    pub y_max: f64,
+}
+
+/// A connection to one planner instance. Ports of iceoryx2's `ipc` service are not
+/// `Send`: create one client per thread.
+pub struct PlannerClient {
+    instance: String,
+    node: Node<Ipc>,
+    services: PlannerServices,
+    state_publisher: Publisher<Ipc, VehicleState, ()>,
+    state_notifier: Notifier<Ipc>,
+    cloud_publisher: Publisher<Ipc, [LabeledPoint], CloudHeader>,
+    cloud_notifier: Notifier<Ipc>,
+    trajectory_subscriber: Subscriber<Ipc, Trajectory, ()>,
+    trajectory_listener: Listener<Ipc>,
+    status_subscriber: Subscriber<Ipc, PlannerStatus, ()>,
+    status_listener: Listener<Ipc>,
+    latest: Option<Box<Trajectory>>,
+    /// A match that arrived together with a restart report, returned by the next wait.
+    pending: Option<Box<Trajectory>>,
+    latest_status: Option<PlannerStatus>,
+    boot_id: Option<u64>,
+    cloud_sequence: u64,
+}
+
+impl std::fmt::Debug for PlannerClient {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PlannerClient")
+            .field("instance", &self.instance)
+            .field("boot_id", &self.boot_id)
+            .field("cloud_sequence", &self.cloud_sequence)
+            .finish_non_exhaustive()
+    }
+}
+
+/// A loaned cloud in shared memory: fill [`points_mut`](Self::points_mut), then
+/// [`send`](Self::send). Dropping it without sending returns the memory.
+pub struct PointsLoan<'c> {
+    sample: SampleMut<Ipc, [LabeledPoint], CloudHeader>,
+    client: &'c mut PlannerClient,
+}
+
+impl PointsLoan<'_> {
+    /// The points, in shared memory (initialised to zero).
+    pub fn points_mut(&mut self) -> &mut [LabeledPoint] {
+        self.sample.payload_mut()
+    }
+
+    /// Sends the cloud with `info`; returns its sequence number.
+    pub fn send(self, info: CloudInfo) -> Result<u64, ClientError> {
+        let PointsLoan { mut sample, client } = self;
+        client.cloud_sequence += 1;
+        let n = sample.payload().len() as u64;
+        *sample.user_header_mut() = header(client.cloud_sequence, n, &info);
+        sample.send().map_err(|e| ipc("sending cloud", e))?;
+        client.notify_cloud()?;
+        Ok(client.cloud_sequence)
+    }
+}
+
+fn header(sequence: u64, num_points: u64, info: &CloudInfo) -> CloudHeader {
+    CloudHeader {
+        version: WIRE_VERSION,
+        reserved: 0,
+        sequence,
+        timestamp_ns: info.timestamp_ns,
+        x_min: info.x_min,
+        x_max: info.x_max,
+        y_min: info.y_min,
+        y_max: info.y_max,
+        num_points,
+    }
+}
+
+impl PlannerClient {
+    /// Connects to planner `instance` with iceoryx2's global configuration.
+    pub fn connect(instance: &str) -> Result<Self, ClientError> {
+        Self::connect_impl(instance, None)
+    }
+
+    /// Connects with a custom iceoryx2 [`Config`] (e.g. a private `global.prefix`, see
+    /// [`riskplan_types::services::config_with_prefix`]); the planner must use the same.
+    pub fn connect_with_config(instance: &str, config: &Config) -> Result<Self, ClientError> {
+        Self::connect_impl(instance, Some(config))
+    }
+
+    fn connect_impl(instance: &str, config: Option<&Config>) -> Result<Self, ClientError> {
+        services::validate_instance(instance)?;
+        let node = services::create_node(&format!("riskplan-client-{instance}"), config)?;
+        let services = services::open_or_create_services(&node, instance)?;
+        let state_publisher = services
+            .state
+            .data
+            .publisher_builder()
+            .create()
+            .map_err(|e| ipc("creating state publisher", e))?;
+        let state_notifier = services
+            .state
+            .event
+            .notifier_builder()
+            .create()
+            .map_err(|e| ipc("creating state notifier", e))?;
+        let cloud_publisher = services::cloud_publisher(&services.points)?;
+        let cloud_notifier = services
+            .points
+            .event
+            .notifier_builder()
+            .create()
+            .map_err(|e| ipc("creating cloud notifier", e))?;
+        let trajectory_subscriber = services
+            .trajectory
+            .data
+            .subscriber_builder()
+            .create()
+            .map_err(|e| ipc("creating trajectory subscriber", e))?;
+        let trajectory_listener = services
+            .trajectory
+            .event
+            .listener_builder()
+            .create()
+            .map_err(|e| ipc("creating trajectory listener", e))?;
+        let status_subscriber = services
+            .status
+            .data
+            .subscriber_builder()
+            .create()
+            .map_err(|e| ipc("creating status subscriber", e))?;
+        let status_listener = services
+            .status
+            .event
+            .listener_builder()
+            .create()
+            .map_err(|e| ipc("creating status listener", e))?;
+        Ok(Self {
+            instance: instance.to_string(),
+            node,
+            services,
+            state_publisher,
+            state_notifier,
+            cloud_publisher,
+            cloud_notifier,
+            trajectory_subscriber,
+            trajectory_listener,
+            status_subscriber,
+            status_listener,
+            latest: None,
+            pending: None,
+            latest_status: None,
+            boot_id: None,
+            cloud_sequence: 0,
+        })
+    }
+
+    /// The instance name.
+    pub fn instance(&self) -> &str {
+        &self.instance
+    }
+
+    /// Publishes a vehicle state (sent as given; set `version` to [`WIRE_VERSION`],
+    /// e.g. with [`VehicleState::new`]). Each state triggers one planning cycle.
+    pub fn publish_state(&mut self, state: &VehicleState) -> Result<(), ClientError> {
+        // A planner that (re)started since the last cloud gets that cloud from the
+        // history now, before the state that triggers its cycle.
+        self.cloud_publisher
+            .update_connections()
+            .map_err(|e| ipc("updating cloud connections", e))?;
+        self.state_publisher
+            .send_copy(*state)
+            .map_err(|e| ipc("sending state", e))?;
+        self.state_notifier
+            .notify()
+            .map_err(|e| ipc("notifying state", e))?;
+        Ok(())
+    }
+
+    /// Loans room for `n` points in shared memory (zero copy). The slice grows in
+    /// powers of two as needed.
+    pub fn loan_points(&mut self, n: usize) -> Result<PointsLoan<'_>, ClientError> {
+        let sample = self
+            .cloud_publisher
+            .loan_slice_uninit(n)
+            .map_err(|e| ipc("loaning cloud", e))?;
+        let sample = sample.write_from_fn(|_| LabeledPoint::default());
+        Ok(PointsLoan {
+            sample,
+            client: self,
+        })
+    }
+
+    /// Copies `points` into shared memory and sends them with `info`; returns the
+    /// cloud's sequence number.
+    pub fn publish_points(
+        &mut self,
+        points: &[LabeledPoint],
+        info: CloudInfo,
+    ) -> Result<u64, ClientError> {
+        self.cloud_sequence += 1;
+        let head = header(self.cloud_sequence, points.len() as u64, &info);
+        self.publish_points_with_header(&head, points)?;
+        Ok(self.cloud_sequence)
+    }
+
+    /// Sends `points` with a header exactly as given (for replay tools and tests that
+    /// need to send inconsistent headers).
+    pub fn publish_points_with_header(
+        &mut self,
+        head: &CloudHeader,
+        points: &[LabeledPoint],
+    ) -> Result<(), ClientError> {
+        let mut sample = self
+            .cloud_publisher
+            .loan_slice_uninit(points.len())
+            .map_err(|e| ipc("loaning cloud", e))?;
+        *sample.user_header_mut() = *head;
+        let sample = sample.write_from_slice(points);
+        sample.send().map_err(|e| ipc("sending cloud", e))?;
+        self.notify_cloud()
+    }
+
+    fn notify_cloud(&self) -> Result<(), ClientError> {
+        self.cloud_notifier
+            .notify()
+            .map(|_| ())
+            .map_err(|e| ipc("notifying cloud", e))
+    }
+
+    /// Takes every trajectory that arrived; returns the newest one matching `accept`,
+    /// or the restart it saw.
+    fn drain(
+        &mut self,
+        mut accept: impl FnMut(&Trajectory) -> bool,
+    ) -> Result<Option<Box<Trajectory>>, ClientError> {
+        let mut found = None;
+        let mut restarted = None;
+        loop {
+            let sample = match self.trajectory_subscriber.receive() {
+                Ok(Some(s)) => s,
+                Ok(None) => break,
+                Err(e) => return Err(ipc("receiving trajectory", e)),
+            };
+            let t: &Trajectory = sample.payload();
+            if t.version != WIRE_VERSION {
+                continue;
+            }
+            if let Some(old) = self.boot_id
+                && old != t.boot_id
+            {
+                restarted = Some((old, t.boot_id));
+                found = None;
+            }
+            self.boot_id = Some(t.boot_id);
+            let boxed = Box::new(*t);
+            if accept(&boxed) {
+                found = Some(boxed.clone());
+            }
+            self.latest = Some(boxed);
+        }
+        if let Some((old_boot_id, new_boot_id)) = restarted {
+            self.pending = found;
+            return Err(ClientError::ServiceRestarted {
+                old_boot_id,
+                new_boot_id,
+            });
+        }
+        Ok(found)
+    }
+
+    /// The newest trajectory received so far (takes what arrived, never blocks).
+    pub fn latest_trajectory(&mut self) -> Option<&Trajectory> {
+        // A restart seen here is reported by the next `wait_*` call's boot-id check
+        // only if it happens later; here the newest trajectory is simply returned.
+        let _ = self.drain(|_| false);
+        self.latest.as_deref()
+    }
+
+    /// Blocks until a trajectory with `sequence > after_seq` arrives (the planner's own
+    /// counter, starting at 1), or `timeout` passes. Waits on the trajectory event, not
+    /// by polling.
+    ///
+    /// Errors: [`ClientError::ServiceRestarted`] when the answer comes from a new
+    /// planner process (call again with `after_seq = 0`), [`ClientError::ServiceNotRunning`]
+    /// or [`ClientError::Timeout`] when nothing came in time.
+    pub fn wait_trajectory(
+        &mut self,
+        after_seq: u64,
+        timeout: Duration,
+    ) -> Result<Trajectory, ClientError> {
+        self.wait_for(timeout, |t| t.sequence > after_seq)
+    }
+
+    /// Blocks until the trajectory answering the state with `state_sequence` arrives.
+    pub fn wait_answer(
+        &mut self,
+        state_sequence: u64,
+        timeout: Duration,
+    ) -> Result<Trajectory, ClientError> {
+        self.wait_for(timeout, |t| t.state_sequence == state_sequence)
+    }
+
+    fn wait_for(
+        &mut self,
+        timeout: Duration,
+        mut accept: impl FnMut(&Trajectory) -> bool,
+    ) -> Result<Trajectory, ClientError> {
+        let start = Instant::now();
+        if let Some(t) = self.pending.take()
+            && accept(&t)
+        {
+            return Ok(*t);
+        }
+        loop {
+            if let Some(t) = self.drain(&mut accept)? {
+                return Ok(*t);
+            }
+            let waited = start.elapsed();
+            if waited >= timeout {
+                return Err(self.nothing_came(waited));
+            }
+            self.trajectory_listener
+                .timed_wait(|_| {}, timeout - waited)
+                .map_err(|e| ipc("waiting on trajectory event", e))?;
+        }
+    }
+
+    fn nothing_came(&self, waited: Duration) -> ClientError {
+        if self.is_service_running() {
+            ClientError::Timeout { waited }
+        } else {
+            ClientError::ServiceNotRunning {
+                instance: self.instance.clone(),
+            }
+        }
+    }
+
+    /// True when a planner publishes trajectories on this instance (dead processes are
+    /// cleaned up first, so a killed planner does not count).
+    pub fn is_service_running(&self) -> bool {
+        self.node.try_cleanup_dead_nodes();
+        self.services
+            .trajectory
+            .data
+            .dynamic_config()
+            .number_of_publishers()
+            > 0
+    }
+
+    /// The newest planner status received so far.
+    pub fn status(&mut self) -> Result<Option<PlannerStatus>, ClientError> {
+        while let Some(s) = self
+            .status_subscriber
+            .receive()
+            .map_err(|e| ipc("receiving status", e))?
+        {
+            if s.payload().version == WIRE_VERSION {
+                self.latest_status = Some(*s.payload());
+            }
+        }
+        Ok(self.latest_status)
+    }
+
+    /// Blocks (on the status event) until a status accepted by `accept` arrives, or
+    /// `timeout` passes; e.g. `|s| s.pid == pid` to wait for a planner process to be up.
+    pub fn wait_status(
+        &mut self,
+        timeout: Duration,
+        mut accept: impl FnMut(&PlannerStatus) -> bool,
+    ) -> Result<PlannerStatus, ClientError> {
+        let start = Instant::now();
+        loop {
+            if let Some(s) = self.status()?
+                && accept(&s)
+            {
+                return Ok(s);
+            }
+            let waited = start.elapsed();
+            if waited >= timeout {
+                return Err(self.nothing_came(waited));
+            }
+            self.status_listener
+                .timed_wait(|_| {}, timeout - waited)
+                .map_err(|e| ipc("waiting on status event", e))?;
+        }
+    }
+
+    /// Boot id of the planner seen last (`None` before the first trajectory).
+    pub fn planner_boot_id(&self) -> Option<u64> {
+        self.boot_id
+    }
+}

@@ -11,6 +11,9 @@ pub enum Error {
     #[error("invalid input: {0}")]
     InvalidInput(String),
     // Helpers add variants below this line, one per line group, with a doc comment.
+    /// An iceoryx2 call of the daemon failed (node, service, port, wait).
+    #[error("iceoryx2: {context}: {message}")]
+    Ipc { context: String, message: String },
 }
 
 /// Result alias of the planner library.

@@ -8,4 +8,5 @@ pub mod formats;
 pub mod geometry;
 pub mod scenario;
 pub mod services;
+pub mod stream;
 pub mod wire;

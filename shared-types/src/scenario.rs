@@ -3,9 +3,13 @@
 //! Units: metres, seconds, radians; angles counter-clockwise from +x.
 
 use std::collections::BTreeMap;
+use std::path::Path;
+
+use glam::DVec2;
 
 use serde::{Deserialize, Serialize};
 
+use crate::error::TypesError;
 use crate::geometry::Shape;
 
 /// The format tag every scenario file carries.
@@ -104,4 +108,492 @@ pub struct Object {
     /// Velocity (m/s) for objects that move in a stream.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub velocity: Option<[f64; 2]>,
+}
+
+/// The three paper cases (Wang & Gerdts, Sec. IV), embedded in the binary.
+const PAPER_CASES: [&str; 3] = [
+    include_str!("../../scenarios/paper-case-1.json"),
+    include_str!("../../scenarios/paper-case-2.json"),
+    include_str!("../../scenarios/paper-case-3.json"),
+];
+
+/// Paper case `n` (1, 2 or 3), from the copies embedded at build time; `None`
+/// for any other `n`.
+pub fn paper_case(n: u8) -> Option<Scenario> {
+    let text = PAPER_CASES.get(usize::from(n).checked_sub(1)?)?;
+    Scenario::from_json_str(text).ok()
+}
+
+/// `what` of the scenario's [`TypesError::Field`] errors.
+const WHAT: &str = "scenario";
+
+fn field_err(path: impl Into<String>, message: impl Into<String>) -> TypesError {
+    TypesError::field(WHAT, path, message)
+}
+
+fn check_finite(path: &str, x: f64) -> Result<(), TypesError> {
+    if x.is_finite() {
+        Ok(())
+    } else {
+        Err(field_err(path, format!("must be finite, got {x}")))
+    }
+}
+
+fn check_positive(path: &str, x: f64) -> Result<(), TypesError> {
+    if x > 0.0 && x.is_finite() {
+        Ok(())
+    } else {
+        Err(field_err(path, format!("must be > 0 and finite, got {x}")))
+    }
+}
+
+impl Area {
+    /// Width `x_max - x_min` (m).
+    pub fn width(&self) -> f64 {
+        self.x_max - self.x_min
+    }
+
+    /// Height `y_max - y_min` (m).
+    pub fn height(&self) -> f64 {
+        self.y_max - self.y_min
+    }
+
+    /// Whether `p` lies in the closed area.
+    pub fn contains(&self, p: DVec2) -> bool {
+        p.x >= self.x_min && p.x <= self.x_max && p.y >= self.y_min && p.y <= self.y_max
+    }
+
+    /// The nearest point of the area to `p` (coordinates clamped). A NaN
+    /// coordinate maps to the area's lower bound.
+    pub fn clamp(&self, p: DVec2) -> DVec2 {
+        let c = |v: f64, lo: f64, hi: f64| if v.is_nan() { lo } else { v.clamp(lo, hi) };
+        DVec2::new(
+            c(p.x, self.x_min, self.x_max),
+            c(p.y, self.y_min, self.y_max),
+        )
+    }
+
+    /// Checks that all bounds are finite and the area is non-empty
+    /// (`x_min < x_max`, `y_min < y_max`). `path` names it in messages.
+    pub fn validate(&self, what: &'static str, path: &str) -> Result<(), TypesError> {
+        for (name, v) in [
+            ("x_min", self.x_min),
+            ("x_max", self.x_max),
+            ("y_min", self.y_min),
+            ("y_max", self.y_max),
+        ] {
+            if !v.is_finite() {
+                return Err(TypesError::field(
+                    what,
+                    format!("{path}.{name}"),
+                    format!("must be finite, got {v}"),
+                ));
+            }
+        }
+        if self.x_min >= self.x_max {
+            return Err(TypesError::field(
+                what,
+                format!("{path}.x_max"),
+                format!(
+                    "area is empty: x_max ({}) must be > x_min ({})",
+                    self.x_max, self.x_min
+                ),
+            ));
+        }
+        if self.y_min >= self.y_max {
+            return Err(TypesError::field(
+                what,
+                format!("{path}.y_max"),
+                format!(
+                    "area is empty: y_max ({}) must be > y_min ({})",
+                    self.y_max, self.y_min
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
+impl Scenario {
+    /// Parses a scenario from JSON and [validates](Scenario::validate) it.
+    /// An unknown shape `type` or key gives serde's message, which names it.
+    pub fn from_json_str(text: &str) -> Result<Scenario, TypesError> {
+        let s: Scenario =
+            serde_json::from_str(text).map_err(|source| TypesError::Json { what: WHAT, source })?;
+        s.validate()?;
+        Ok(s)
+    }
+
+    /// Reads, parses and validates a scenario file; errors carry the file name.
+    pub fn from_path(path: impl AsRef<Path>) -> Result<Scenario, TypesError> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| TypesError::io("reading scenario", e).in_file(path))?;
+        Scenario::from_json_str(&text).map_err(|e| e.in_file(path))
+    }
+
+    /// Pretty-printed JSON of the scenario.
+    pub fn to_json_string_pretty(&self) -> Result<String, TypesError> {
+        serde_json::to_string_pretty(self).map_err(|source| TypesError::Json { what: WHAT, source })
+    }
+
+    /// The scenario at time `t` (s): every object with a `velocity` moved by
+    /// `velocity * t` (constant-velocity motion, the paper's future work on
+    /// dynamic obstacles). Everything else is unchanged.
+    pub fn at_time(&self, t: f64) -> Scenario {
+        let mut s = self.clone();
+        for o in &mut s.objects {
+            if let Some(v) = o.velocity {
+                o.shape = o.shape.translated(t * DVec2::new(v[0], v[1]));
+            }
+        }
+        s
+    }
+
+    /// The risk value of `class`, if the scenario's table has it.
+    pub fn risk_of(&self, class: &str) -> Option<f64> {
+        self.risk_values.get(class).copied()
+    }
+
+    /// Checks everything a planner relies on; the error names the field path
+    /// (e.g. `objects[2].shape.radius`).
+    pub fn validate(&self) -> Result<(), TypesError> {
+        if self.format != SCENARIO_FORMAT {
+            return Err(field_err(
+                "format",
+                format!("expected \"{SCENARIO_FORMAT}\", got \"{}\"", self.format),
+            ));
+        }
+        if self.name.trim().is_empty() {
+            return Err(field_err("name", "must not be empty"));
+        }
+        self.validate_risk_values()?;
+        self.area.validate(WHAT, "area")?;
+        for (i, r) in self.roads.iter().enumerate() {
+            r.validate(WHAT, &format!("roads[{i}]"))?;
+        }
+        for (i, o) in self.objects.iter().enumerate() {
+            if !self.risk_values.contains_key(&o.class) {
+                return Err(field_err(
+                    format!("objects[{i}].class"),
+                    format!(
+                        "class \"{}\" is not in risk_values (known: {})",
+                        o.class,
+                        self.class_list()
+                    ),
+                ));
+            }
+            o.shape.validate(WHAT, &format!("objects[{i}].shape"))?;
+            if let Some(v) = o.velocity
+                && !(v[0].is_finite() && v[1].is_finite())
+            {
+                return Err(field_err(
+                    format!("objects[{i}].velocity"),
+                    format!("must be finite, got [{}, {}]", v[0], v[1]),
+                ));
+            }
+        }
+        self.validate_horizon()?;
+        self.validate_vehicle()?;
+        self.validate_ego()
+    }
+
+    fn class_list(&self) -> String {
+        self.risk_values
+            .keys()
+            .map(String::as_str)
+            .collect::<Vec<_>>()
+            .join(", ")
+    }
+
+    fn validate_risk_values(&self) -> Result<(), TypesError> {
+        for (k, v) in &self.risk_values {
+            if !(v.is_finite() && *v >= 0.0) {
+                return Err(field_err(
+                    format!("risk_values.{k}"),
+                    format!("must be finite and >= 0, got {v}"),
+                ));
+            }
+        }
+        for required in ["free", "road_shoulder"] {
+            if !self.risk_values.contains_key(required) {
+                return Err(field_err(
+                    format!("risk_values.{required}"),
+                    format!(
+                        "missing: every scenario needs the classes `free` and `road_shoulder` (has: {})",
+                        self.class_list()
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    fn validate_horizon(&self) -> Result<(), TypesError> {
+        check_positive("horizon.t_final", self.horizon.t_final)?;
+        if self.horizon.intervals == 0 {
+            return Err(field_err(
+                "horizon.intervals",
+                "must be >= 1 (the number of shooting intervals N), got 0",
+            ));
+        }
+        Ok(())
+    }
+
+    fn validate_vehicle(&self) -> Result<(), TypesError> {
+        let v = &self.vehicle;
+        check_positive("vehicle.wheelbase", v.wheelbase)?;
+        check_positive("vehicle.steer_latency", v.steer_latency)?;
+        check_positive("vehicle.length", v.length)?;
+        check_positive("vehicle.width", v.width)?;
+        let ro = v.rear_overhang();
+        if !(ro.is_finite() && ro >= 0.0 && ro <= v.length) {
+            let how = if v.rear_overhang.is_some() {
+                ""
+            } else {
+                " (default (length - wheelbase) / 2)"
+            };
+            return Err(field_err(
+                "vehicle.rear_overhang",
+                format!("must be in [0, length = {}], got {ro}{how}", v.length),
+            ));
+        }
+        for (name, x) in [
+            ("vehicle.accel_min", v.accel_min),
+            ("vehicle.accel_max", v.accel_max),
+            ("vehicle.steer_min", v.steer_min),
+            ("vehicle.steer_max", v.steer_max),
+        ] {
+            check_finite(name, x)?;
+        }
+        if v.accel_min >= v.accel_max {
+            return Err(field_err(
+                "vehicle.accel_max",
+                format!("must be > accel_min ({}), got {}", v.accel_min, v.accel_max),
+            ));
+        }
+        if v.steer_min >= v.steer_max {
+            return Err(field_err(
+                "vehicle.steer_max",
+                format!("must be > steer_min ({}), got {}", v.steer_min, v.steer_max),
+            ));
+        }
+        Ok(())
+    }
+
+    fn validate_ego(&self) -> Result<(), TypesError> {
+        let e = &self.ego;
+        for (name, x) in [
+            ("ego.x", e.x),
+            ("ego.y", e.y),
+            ("ego.phi", e.phi),
+            ("ego.v", e.v),
+            ("ego.delta", e.delta),
+        ] {
+            check_finite(name, x)?;
+        }
+        if e.v < 0.0 {
+            return Err(field_err("ego.v", format!("must be >= 0, got {}", e.v)));
+        }
+        let a = &self.area;
+        if !a.contains(DVec2::new(e.x, e.y)) {
+            return Err(field_err(
+                "ego",
+                format!(
+                    "position ({}, {}) is outside the area [{}, {}] x [{}, {}]",
+                    e.x, e.y, a.x_min, a.x_max, a.y_min, a.y_max
+                ),
+            ));
+        }
+        let v = &self.vehicle;
+        if e.delta < v.steer_min || e.delta > v.steer_max {
+            return Err(field_err(
+                "ego.delta",
+                format!(
+                    "must be within the steering bounds [{}, {}], got {}",
+                    v.steer_min, v.steer_max, e.delta
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn case1() -> Scenario {
+        paper_case(1).expect("paper case 1 parses and validates")
+    }
+
+    fn err_of(s: &Scenario) -> String {
+        s.validate().expect_err("must be invalid").to_string()
+    }
+
+    #[test]
+    fn paper_cases_round_trip() {
+        for n in 1..=3 {
+            let s = paper_case(n).unwrap_or_else(|| panic!("paper case {n}"));
+            assert_eq!(s.name, format!("paper-case-{n}"));
+            s.validate().unwrap();
+            let text = s.to_json_string_pretty().unwrap();
+            let back = Scenario::from_json_str(&text).unwrap();
+            assert_eq!(s, back);
+        }
+        assert!(paper_case(0).is_none());
+        assert!(paper_case(4).is_none());
+    }
+
+    #[test]
+    fn from_path_names_the_file() {
+        let dir = std::env::temp_dir().join(format!("riskplan-types-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("bad.json");
+        let mut s = case1();
+        s.horizon.intervals = 0;
+        std::fs::write(&p, serde_json::to_string(&s).unwrap()).unwrap();
+        let e = Scenario::from_path(&p).unwrap_err().to_string();
+        assert!(
+            e.contains("bad.json") && e.contains("`horizon.intervals`"),
+            "{e}"
+        );
+        let e = Scenario::from_path(dir.join("missing.json"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("missing.json"), "{e}");
+        std::fs::write(&p, serde_json::to_string(&case1()).unwrap()).unwrap();
+        assert_eq!(Scenario::from_path(&p).unwrap(), case1());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn unknown_shape_type_is_named() {
+        let text =
+            case1()
+                .to_json_string_pretty()
+                .unwrap()
+                .replacen("\"circle\"", "\"ellipse\"", 1);
+        let e = Scenario::from_json_str(&text).unwrap_err().to_string();
+        assert!(
+            e.contains("ellipse") && e.starts_with("scenario: invalid JSON"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn each_validation_error_names_the_field() {
+        type Edit = fn(&mut Scenario);
+        let cases: Vec<(Edit, &str)> = vec![
+            (|s| s.format = "risk-scenario/2".into(), "`format`"),
+            (|s| s.name = " ".into(), "`name`"),
+            (|s| s.area.x_max = s.area.x_min, "`area.x_max`"),
+            (|s| s.area.y_min = f64::NAN, "`area.y_min`"),
+            (|s| s.area.y_max = -100.0, "`area.y_max`"),
+            (
+                |s| {
+                    s.objects[2].shape = Shape::Circle {
+                        center: [0.0, 0.0],
+                        radius: -1.0,
+                    }
+                },
+                "`objects[2].shape.radius`",
+            ),
+            (
+                |s| {
+                    s.roads[1] = Shape::Rect {
+                        center: [0.0, 0.0],
+                        size: [0.0, 1.0],
+                        heading: 0.0,
+                    }
+                },
+                "`roads[1].size[0]`",
+            ),
+            (
+                |s| {
+                    s.objects[0].shape = Shape::Polygon {
+                        points: vec![[0.0, 0.0], [1.0, 0.0]],
+                    }
+                },
+                "`objects[0].shape.points`",
+            ),
+            (
+                |s| s.objects[4].class = "unicorn".into(),
+                "`objects[4].class`",
+            ),
+            (
+                |s| s.objects[1].velocity = Some([f64::INFINITY, 0.0]),
+                "`objects[1].velocity`",
+            ),
+            (
+                |s| {
+                    s.risk_values.insert("car".into(), -5.0);
+                },
+                "`risk_values.car`",
+            ),
+            (
+                |s| {
+                    s.risk_values.remove("free");
+                },
+                "`risk_values.free`",
+            ),
+            (
+                |s| {
+                    s.risk_values.remove("road_shoulder");
+                },
+                "`risk_values.road_shoulder`",
+            ),
+            (|s| s.horizon.t_final = 0.0, "`horizon.t_final`"),
+            (|s| s.horizon.intervals = 0, "`horizon.intervals`"),
+            (|s| s.vehicle.wheelbase = -2.7, "`vehicle.wheelbase`"),
+            (|s| s.vehicle.steer_latency = 0.0, "`vehicle.steer_latency`"),
+            (|s| s.vehicle.length = f64::NAN, "`vehicle.length`"),
+            (|s| s.vehicle.width = 0.0, "`vehicle.width`"),
+            (
+                |s| s.vehicle.rear_overhang = Some(-0.1),
+                "`vehicle.rear_overhang`",
+            ),
+            (|s| s.vehicle.accel_min = 3.0, "`vehicle.accel_max`"),
+            (|s| s.vehicle.steer_max = -0.5, "`vehicle.steer_max`"),
+            (|s| s.vehicle.steer_min = f64::NAN, "`vehicle.steer_min`"),
+            (|s| s.ego.phi = f64::NAN, "`ego.phi`"),
+            (|s| s.ego.v = -1.0, "`ego.v`"),
+            (|s| s.ego.x = 1000.0, "`ego`"),
+            (|s| s.ego.delta = 0.5, "`ego.delta`"),
+        ];
+        for (i, (edit, needle)) in cases.into_iter().enumerate() {
+            let mut s = case1();
+            edit(&mut s);
+            let e = err_of(&s);
+            assert!(
+                e.starts_with("scenario field ") && e.contains(needle),
+                "case {i}: expected {needle} in: {e}"
+            );
+        }
+    }
+
+    #[test]
+    fn objects_move_with_their_velocity() {
+        let mut s = case1();
+        s.objects[0].velocity = Some([1.0, -2.0]);
+        let later = s.at_time(0.5);
+        assert_eq!(
+            later.objects[0].shape,
+            Shape::Circle {
+                center: [14.5, 10.0],
+                radius: 0.5
+            }
+        );
+        assert_eq!(later.objects[1], s.objects[1]);
+    }
+
+    #[test]
+    fn area_helpers() {
+        let a = case1().area;
+        assert_eq!(a.width(), 60.0);
+        assert_eq!(a.height(), 44.0);
+        assert!(a.contains(DVec2::new(-25.0, 39.0)));
+        assert!(!a.contains(DVec2::new(-25.1, 0.0)));
+        assert_eq!(a.clamp(DVec2::new(100.0, f64::NAN)), DVec2::new(35.0, -5.0));
+    }
 }

@@ -1,1 +1,459 @@
-//! wire (work in progress).
+//! The `#[repr(C)]` wire types of the riskplan iceoryx2 service.
+//!
+//! Every type here is `ZeroCopySend` with an explicit `type_name`, so the planner and
+//! its clients agree on the layout whatever module path they are compiled from. Every
+//! message starts with a `version` field that must equal [`WIRE_VERSION`].
+//!
+//! Units: metres, seconds, radians, metres per second; timestamps are nanoseconds
+//! of the publisher's clock (the vehicle's clock: the planner only compares
+//! timestamps with each other, never with its own clock).
+
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Version of the wire format; bump on any layout change.
+pub const WIRE_VERSION: u32 = 1;
+
+/// Capacity of a [`Trajectory`]: the largest number of shooting intervals N.
+pub const MAX_INTERVALS: usize = 256;
+
+/// Number of nodes a [`Trajectory`] can hold (`MAX_INTERVALS + 1`).
+pub const MAX_NODES: usize = MAX_INTERVALS + 1;
+
+/// The default class-id table: `(id, name)`. The risk *values* are the planner's
+/// configuration, never the perception's; perception only labels points with ids.
+pub const DEFAULT_CLASSES: [(u32, &str); 6] = [
+    (0, "free"),
+    (1, "road_shoulder"),
+    (2, "pedestrian"),
+    (3, "truck"),
+    (4, "car"),
+    (5, "tree"),
+];
+
+/// Id of a class name in [`DEFAULT_CLASSES`].
+pub fn default_class_id(name: &str) -> Option<u32> {
+    DEFAULT_CLASSES
+        .iter()
+        .find(|(_, n)| *n == name)
+        .map(|(id, _)| *id)
+}
+
+/// One labelled perception point: position (m) and class id.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("riskplan::LabeledPoint/1")]
+pub struct LabeledPoint {
+    /// x (m).
+    pub x: f32,
+    /// y (m).
+    pub y: f32,
+    /// Class id, mapped to a risk value by the planner's risk table.
+    pub class: u32,
+}
+
+/// The user header of a point-cloud sample (the payload is a `[LabeledPoint]` slice).
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("riskplan::CloudHeader/1")]
+pub struct CloudHeader {
+    /// Must be [`WIRE_VERSION`].
+    pub version: u32,
+    /// Reserved, zero.
+    pub reserved: u32,
+    /// Increases by one per cloud of this publisher.
+    pub sequence: u64,
+    /// Acquisition time (ns, vehicle clock).
+    pub timestamp_ns: u64,
+    /// The risk map's domain (m).
+    pub x_min: f64,
+    pub x_max: f64,
+    pub y_min: f64,
+    pub y_max: f64,
+    /// Number of points the sender meant to send (must equal the slice length).
+    pub num_points: u64,
+}
+
+/// The ego's state at `timestamp_ns`: rear-axle midpoint, yaw, speed, steering angle.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("riskplan::VehicleState/1")]
+pub struct VehicleState {
+    /// Must be [`WIRE_VERSION`].
+    pub version: u32,
+    /// Reserved, zero.
+    pub reserved: u32,
+    /// Increases per state; a state whose sequence or timestamp is not newer than the
+    /// last one is answered with [`PlanStatus::StateOutOfOrder`].
+    pub sequence: u64,
+    /// Measurement time (ns, vehicle clock).
+    pub timestamp_ns: u64,
+    /// Rear-axle midpoint (m).
+    pub x: f64,
+    pub y: f64,
+    /// Yaw (rad, counter-clockwise from +x).
+    pub phi: f64,
+    /// Speed (m/s).
+    pub v: f64,
+    /// Steering angle (rad).
+    pub delta: f64,
+}
+
+impl VehicleState {
+    /// A state with [`WIRE_VERSION`] set.
+    pub fn new(sequence: u64, timestamp_ns: u64, x: [f64; 5]) -> Self {
+        Self {
+            version: WIRE_VERSION,
+            reserved: 0,
+            sequence,
+            timestamp_ns,
+            x: x[0],
+            y: x[1],
+            phi: x[2],
+            v: x[3],
+            delta: x[4],
+        }
+    }
+
+    /// `[x, y, phi, v, delta]`.
+    pub fn as_array(&self) -> [f64; 5] {
+        [self.x, self.y, self.phi, self.v, self.delta]
+    }
+}
+
+/// How a planning cycle ended. Carried on the wire as `u32` ([`Trajectory::status`]);
+/// decode with [`PlanStatus::from_u32`], which maps unknown values to `None`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u32)]
+pub enum PlanStatus {
+    /// OCP1 and OCP2 converged; the trajectory is the two-level solution.
+    Ok = 0,
+    /// The cycle budget ran out or the SQP hit its iteration limit; the trajectory is
+    /// the best feasible iterate found.
+    BudgetExhausted = 1,
+    /// The solver found no feasible iterate; the trajectory is the fallback (brake at
+    /// `accel_min`, hold the steering angle).
+    Fallback = 2,
+    /// The state or the cloud header held NaN or infinite values (fallback).
+    NonFinite = 3,
+    /// A point lies outside the cloud's area, or a point coordinate is not finite (fallback).
+    PointsOutsideArea = 4,
+    /// The cloud has no points (fallback).
+    EmptyCloud = 5,
+    /// The cloud has more points than `max_points`, or its header disagrees with its
+    /// length (fallback).
+    CloudOverCapacity = 6,
+    /// A point has a class id missing from the risk table (fallback).
+    UnknownClass = 7,
+    /// The state is not newer than the last one (sequence or timestamp); fallback
+    /// from that state; the warm start is kept.
+    StateOutOfOrder = 8,
+    /// The newest cloud is older than `max_cloud_age` relative to the state (fallback).
+    StaleCloud = 9,
+    /// No cloud has arrived yet (fallback).
+    NoCloud = 10,
+    /// The solver failed (numerical failure in a QP); fallback.
+    SolverFailed = 11,
+    /// The cloud's area is degenerate or gives too many coefficients (fallback).
+    InvalidArea = 12,
+    /// The message's `version` is not [`WIRE_VERSION`] (fallback).
+    VersionMismatch = 13,
+    /// The risk map fit failed (fallback).
+    FitFailed = 14,
+    /// The state is outside the planner's bounds: position outside the map area shrunk
+    /// by the body length, negative speed, or steering angle outside its bounds (fallback).
+    InvalidState = 15,
+}
+
+impl PlanStatus {
+    /// All statuses, in code order.
+    pub const ALL: [PlanStatus; 16] = [
+        PlanStatus::Ok,
+        PlanStatus::BudgetExhausted,
+        PlanStatus::Fallback,
+        PlanStatus::NonFinite,
+        PlanStatus::PointsOutsideArea,
+        PlanStatus::EmptyCloud,
+        PlanStatus::CloudOverCapacity,
+        PlanStatus::UnknownClass,
+        PlanStatus::StateOutOfOrder,
+        PlanStatus::StaleCloud,
+        PlanStatus::NoCloud,
+        PlanStatus::SolverFailed,
+        PlanStatus::InvalidArea,
+        PlanStatus::VersionMismatch,
+        PlanStatus::FitFailed,
+        PlanStatus::InvalidState,
+    ];
+
+    /// Decodes a wire value; `None` for a code this build does not know.
+    pub fn from_u32(code: u32) -> Option<Self> {
+        Self::ALL.get(code as usize).copied()
+    }
+
+    /// The wire value.
+    pub fn code(self) -> u32 {
+        self as u32
+    }
+
+    /// True when the trajectory is an optimiser result (converged or best feasible).
+    pub fn is_planned(self) -> bool {
+        matches!(self, PlanStatus::Ok | PlanStatus::BudgetExhausted)
+    }
+}
+
+/// Which stage produced the trajectory ([`Trajectory::stage`]).
+pub mod stage {
+    /// The fallback (no optimiser result).
+    pub const FALLBACK: u32 = 0;
+    /// OCP1 (risk) only.
+    pub const RISK: u32 = 1;
+    /// OCP2 (steering, with J1 <= J1* + eps).
+    pub const STEERING: u32 = 2;
+}
+
+/// Time spent in one cycle (ns, the planner's monotonic clock).
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("riskplan::CycleTiming/1")]
+pub struct CycleTiming {
+    /// Receiving and validating the inputs (cloud read in place).
+    pub receive_ns: u64,
+    /// Risk-map fit (0 when the cloud did not change).
+    pub fit_ns: u64,
+    /// OCP1.
+    pub ocp1_ns: u64,
+    /// OCP2.
+    pub ocp2_ns: u64,
+    /// The whole cycle, from the wake-up to the publish.
+    pub cycle_ns: u64,
+}
+
+/// A planned trajectory: `num_nodes` node times and states, `num_nodes - 1` controls
+/// (constant on each shooting interval). Entries past the valid count are zero.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("riskplan::Trajectory/1")]
+pub struct Trajectory {
+    /// Must be [`WIRE_VERSION`].
+    pub version: u32,
+    /// A [`PlanStatus`] code.
+    pub status: u32,
+    /// A [`stage`] constant.
+    pub stage: u32,
+    /// Number of valid nodes (N + 1; 0 only if no state was ever valid).
+    pub num_nodes: u32,
+    /// Increases by one per trajectory of this planner process.
+    pub sequence: u64,
+    /// Random per planner process start; a change means the planner restarted.
+    pub boot_id: u64,
+    /// Sequence of the vehicle state this trajectory answers.
+    pub state_sequence: u64,
+    /// Timestamp of that state (ns); node time 0 is this instant.
+    pub state_timestamp_ns: u64,
+    /// Sequence of the cloud whose map was used (0: none).
+    pub cloud_sequence: u64,
+    /// SQP iterations of OCP1 and OCP2.
+    pub sqp_iterations_ocp1: u32,
+    pub sqp_iterations_ocp2: u32,
+    /// 1 when the SQP started from the previous solution shifted by the elapsed time
+    /// (warm start), 0 for a cold (seeded) solve or no solve.
+    pub warm_start: u32,
+    /// Seeds OCP1 was solved from (0 on a warm start that needed none).
+    pub seeds_solved: u32,
+    /// J1 (eq. 17), J2 (eq. 20), J1* (OCP1's optimum), epsilon (eq. 21).
+    pub j1: f64,
+    pub j2: f64,
+    pub j1_star: f64,
+    pub epsilon: f64,
+    /// Time breakdown of this cycle.
+    pub timing: CycleTiming,
+    /// Inputs not answered individually, cumulative since the start: states and clouds
+    /// superseded by a newer one before a cycle took them, and sequence gaps (samples
+    /// lost before they reached the planner).
+    pub superseded_states: u64,
+    pub superseded_clouds: u64,
+    pub dropped_states: u64,
+    pub dropped_clouds: u64,
+    /// Node times (s) from the state's timestamp.
+    pub t: [f64; MAX_NODES],
+    /// States `[x, y, phi, v, delta]` at the nodes.
+    pub states: [[f64; 5]; MAX_NODES],
+    /// Controls `[a, delta_s]` on the intervals (m/s^2, rad).
+    pub controls: [[f64; 2]; MAX_INTERVALS],
+}
+
+impl Default for Trajectory {
+    fn default() -> Self {
+        Self {
+            version: WIRE_VERSION,
+            status: PlanStatus::NoCloud as u32,
+            stage: stage::FALLBACK,
+            num_nodes: 0,
+            sequence: 0,
+            boot_id: 0,
+            state_sequence: 0,
+            state_timestamp_ns: 0,
+            cloud_sequence: 0,
+            sqp_iterations_ocp1: 0,
+            sqp_iterations_ocp2: 0,
+            warm_start: 0,
+            seeds_solved: 0,
+            j1: 0.0,
+            j2: 0.0,
+            j1_star: 0.0,
+            epsilon: 0.0,
+            timing: CycleTiming::default(),
+            superseded_states: 0,
+            superseded_clouds: 0,
+            dropped_states: 0,
+            dropped_clouds: 0,
+            t: [0.0; MAX_NODES],
+            states: [[0.0; 5]; MAX_NODES],
+            controls: [[0.0; 2]; MAX_INTERVALS],
+        }
+    }
+}
+
+impl Trajectory {
+    /// The decoded status; `None` for an unknown code.
+    pub fn plan_status(&self) -> Option<PlanStatus> {
+        PlanStatus::from_u32(self.status)
+    }
+
+    /// The valid node times.
+    pub fn times(&self) -> &[f64] {
+        &self.t[..self.nodes()]
+    }
+
+    /// The valid states.
+    pub fn node_states(&self) -> &[[f64; 5]] {
+        &self.states[..self.nodes()]
+    }
+
+    /// The valid controls (one fewer than the nodes).
+    pub fn node_controls(&self) -> &[[f64; 2]] {
+        &self.controls[..self.nodes().saturating_sub(1)]
+    }
+
+    /// Number of valid nodes, clamped to the capacity (a corrupt count is not UB).
+    pub fn nodes(&self) -> usize {
+        (self.num_nodes as usize).min(MAX_NODES)
+    }
+
+    /// True when every valid number is finite.
+    pub fn is_finite(&self) -> bool {
+        let scalars = [self.j1, self.j2, self.j1_star, self.epsilon];
+        scalars.iter().all(|v| v.is_finite())
+            && self.times().iter().all(|v| v.is_finite())
+            && self.node_states().iter().flatten().all(|v| v.is_finite())
+            && self.node_controls().iter().flatten().all(|v| v.is_finite())
+    }
+}
+
+/// A fixed-size summary of the configuration in force (see the service's config).
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("riskplan::ConfigSummary/1")]
+pub struct ConfigSummary {
+    /// Horizon t_final (s) and shooting intervals N.
+    pub t_final: f64,
+    pub intervals: u32,
+    /// B-spline orders k1, k2.
+    pub order_x: u32,
+    pub order_y: u32,
+    /// Number of risk classes in the table (the first 16 are listed below).
+    pub num_classes: u32,
+    /// Knot spacing (m) and regularisation lambda of the fit.
+    pub spacing: f64,
+    pub lambda: f64,
+    /// OCP2's epsilon.
+    pub epsilon: f64,
+    /// Per-cycle budget (ns).
+    pub cycle_budget_ns: u64,
+    /// Largest cloud accepted.
+    pub max_points: u64,
+    /// Oldest cloud accepted, relative to the state (ns).
+    pub max_cloud_age_ns: u64,
+    /// Fixed-rate timer period (ns, 0: off).
+    pub timer_period_ns: u64,
+    /// SQP iteration limit per stage.
+    pub sqp_max_iterations: u32,
+    /// Vehicle wheelbase (m).
+    pub wheelbase: f32,
+    /// Class ids and risk values of the table (first 16; unused entries zero).
+    pub class_ids: [u32; 16],
+    pub class_risks: [f32; 16],
+}
+
+/// The planner's health, published after every cycle and at start.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("riskplan::PlannerStatus/1")]
+pub struct PlannerStatus {
+    /// Must be [`WIRE_VERSION`].
+    pub version: u32,
+    /// [`PlanStatus`] code of the last cycle.
+    pub last_status: u32,
+    /// Random per process start (as in [`Trajectory::boot_id`]).
+    pub boot_id: u64,
+    /// The planner's process id.
+    pub pid: u64,
+    /// Increases per status message.
+    pub sequence: u64,
+    /// Cycles answered (trajectories published).
+    pub cycles_served: u64,
+    /// Cycles whose wall time exceeded the cycle budget.
+    pub deadline_misses: u64,
+    /// Cumulative counters as in [`Trajectory`].
+    pub superseded_states: u64,
+    pub superseded_clouds: u64,
+    pub dropped_states: u64,
+    pub dropped_clouds: u64,
+    /// Clouds received, and fits run.
+    pub clouds_received: u64,
+    pub fits: u64,
+    /// Cycles per [`PlanStatus`] code (index = code, first 16 codes).
+    pub status_counts: [u64; 16],
+    /// Heap allocations and bytes made while receiving and validating the last cloud
+    /// (the zero-copy check: independent of the number of points).
+    pub last_receive_allocations: u64,
+    pub last_receive_bytes: u64,
+    /// Number of points of the last cloud received.
+    pub last_cloud_points: u64,
+    /// Timing of the last cycle.
+    pub last_timing: CycleTiming,
+    /// The configuration in force.
+    pub config: ConfigSummary,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn status_round_trips_and_unknown_codes_are_none() {
+        for s in PlanStatus::ALL {
+            assert_eq!(PlanStatus::from_u32(s.code()), Some(s));
+        }
+        assert_eq!(PlanStatus::from_u32(PlanStatus::ALL.len() as u32), None);
+        assert_eq!(PlanStatus::from_u32(u32::MAX), None);
+    }
+
+    #[test]
+    fn trajectory_capacity_and_corrupt_count() {
+        let mut t = Trajectory::default();
+        const { assert!(MAX_INTERVALS >= 200) };
+        t.num_nodes = u32::MAX;
+        assert_eq!(t.nodes(), MAX_NODES);
+        assert_eq!(t.node_controls().len(), MAX_INTERVALS);
+        assert!(t.is_finite());
+        t.states[3][1] = f64::NAN;
+        assert!(!t.is_finite());
+    }
+
+    #[test]
+    fn class_table() {
+        assert_eq!(default_class_id("pedestrian"), Some(2));
+        assert_eq!(default_class_id("unicorn"), None);
+    }
+}

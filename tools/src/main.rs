@@ -1,1 +1,65 @@
-fn main() {}
+//! `riskplan`: the command line of the riskplan planner. Every subcommand runs the
+//! same library code as the service; see `riskplan --help`.
+
+mod commands;
+mod plot;
+mod scenario_arg;
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+
+/// Risk-based path planning for autonomous vehicles (Wang & Gerdts): make labelled
+/// point clouds, fit B-spline risk maps, plan two-level optimal trajectories, plot.
+#[derive(Debug, Parser)]
+#[command(name = "riskplan", version, about, long_about = None)]
+struct Cli {
+    /// Log filter (tracing env-filter syntax), e.g. `info` or `riskplan_service=debug`.
+    #[arg(long, global = true, default_value = "warn")]
+    log: String,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Generate the labelled point cloud of a scenario (CSV `x,y,risk,class`).
+    Points(commands::points::Args),
+    /// Fit a B-spline risk map (`risk-map/1`) to a labelled point cloud.
+    Fit(commands::fit::Args),
+    /// Render a risk map as a heat map with the scenario's object outlines.
+    Map(commands::map::Args),
+    /// Plan: points (or a map) -> fit -> OCP1 (risk) -> OCP2 (steering); write trajectories.
+    Plan(commands::plan::Args),
+    /// Run the offline pipeline on an embedded paper case and write its figures.
+    Demo(commands::demo::Args),
+    /// Make a stream file (.rps) of frames (time, ego state, labelled cloud) from a scenario.
+    Stream(commands::stream::Args),
+    /// Show what a stream (.rps) or recording (.rpr) file holds.
+    Inspect(commands::inspect::Args),
+    /// Replay a stream to the planning service; report latency, statuses, clearance.
+    Replay(commands::replay::Args),
+}
+
+fn main() -> Result<()> {
+    let cli = Cli::parse();
+    init_logging(&cli.log);
+    match cli.command {
+        Command::Points(a) => commands::points::run(a),
+        Command::Fit(a) => commands::fit::run(a),
+        Command::Map(a) => commands::map::run(a),
+        Command::Plan(a) => commands::plan::run(a),
+        Command::Demo(a) => commands::demo::run(a),
+        Command::Stream(a) => commands::stream::run(a),
+        Command::Inspect(a) => commands::inspect::run(a),
+        Command::Replay(a) => commands::replay::run(a),
+    }
+}
+
+fn init_logging(filter: &str) {
+    let filter = tracing_subscriber::EnvFilter::try_new(filter)
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .init();
+}

@@ -1,1 +1,440 @@
-//! daemon (work in progress).
+//! The planning daemon: the only part of riskplan that touches iceoryx2.
+//!
+//! It sleeps in a `WaitSet` on the state and point events (and an optional interval
+//! timer); on each wake-up it takes the newest cloud (refitting the map through the
+//! [`Planner`]), then the newest state, runs one planning cycle under the cycle budget
+//! and publishes a trajectory that echoes the state's and the cloud's sequence numbers,
+//! then a [`PlannerStatus`]. States and clouds that a newer one replaced before a cycle
+//! took them are counted as superseded; sequence gaps (samples lost in a full buffer)
+//! as dropped. SIGINT/SIGTERM make the wait return and the daemon exit cleanly.
+
+pub mod alloc;
+
+use std::hash::{BuildHasher, Hasher};
+use std::time::{Duration, Instant};
+
+use iceoryx2::config::Config;
+use iceoryx2::node::Node;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::{CallbackProgression, WaitSetBuilder};
+use iceoryx2::waitset::WaitSetRunResult;
+use riskplan_types::services::{self, Ipc, PlannerServices};
+use riskplan_types::wire::{
+    CloudHeader, CycleTiming, LabeledPoint, PlanStatus, PlannerStatus, Trajectory, VehicleState,
+    WIRE_VERSION,
+};
+use tracing::{debug, info, warn};
+
+use crate::cycle::{Planner, PlannerConfig};
+use crate::{Error, Result};
+
+fn ipc(context: &str, e: impl std::fmt::Debug) -> Error {
+    Error::Ipc {
+        context: context.to_string(),
+        message: format!("{e:?}"),
+    }
+}
+
+impl From<riskplan_types::error::TypesError> for Error {
+    fn from(e: riskplan_types::error::TypesError) -> Self {
+        match e {
+            riskplan_types::error::TypesError::Ipc { context, message } => {
+                Error::Ipc { context, message }
+            }
+            other => Error::InvalidInput(other.to_string()),
+        }
+    }
+}
+
+/// What a daemon run did, returned when it ends.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct RunSummary {
+    /// Trajectories published.
+    pub cycles_served: u64,
+    /// Cycles longer than the budget.
+    pub deadline_misses: u64,
+}
+
+/// The iceoryx2 config a planner configuration asks for (its `[service]` prefix and
+/// root), or `None` for iceoryx2's global config.
+pub fn iceoryx_config(config: &PlannerConfig) -> Result<Option<Config>> {
+    let s = &config.service;
+    if s.iceoryx_prefix.is_empty() && s.iceoryx_root.is_empty() {
+        return Ok(None);
+    }
+    let prefix = if s.iceoryx_prefix.is_empty() {
+        "iox2_"
+    } else {
+        &s.iceoryx_prefix
+    };
+    let root = (!s.iceoryx_root.is_empty()).then_some(s.iceoryx_root.as_str());
+    Ok(Some(services::config_with_prefix(prefix, root)?))
+}
+
+/// The publish side and the counters of the daemon (everything but the listeners and
+/// the WaitSet, which borrow each other).
+struct Daemon {
+    planner: Planner,
+    node: Node<Ipc>,
+    services: PlannerServices,
+    state_sub: Subscriber<Ipc, VehicleState, ()>,
+    cloud_sub: Subscriber<Ipc, [LabeledPoint], CloudHeader>,
+    traj_pub: Publisher<Ipc, Trajectory, ()>,
+    traj_notifier: Notifier<Ipc>,
+    status_pub: Publisher<Ipc, PlannerStatus, ()>,
+    status_notifier: Notifier<Ipc>,
+    out: Box<Trajectory>,
+    status: PlannerStatus,
+    budget: Duration,
+    last_state_seen: Option<u64>,
+    last_cloud_seen: Option<u64>,
+    pending_fit_ns: u64,
+}
+
+fn boot_id() -> u64 {
+    let mut h = std::collections::hash_map::RandomState::new().build_hasher();
+    h.write_u32(std::process::id());
+    if let Ok(t) = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH) {
+        h.write_u128(t.as_nanos());
+    }
+    h.finish() | 1
+}
+
+impl Daemon {
+    fn new(config: PlannerConfig, iox: Option<&Config>) -> Result<Self> {
+        let instance = config.service.instance.clone();
+        let node = services::create_node(&format!("riskplan-service-{instance}"), iox)?;
+        let cleanup = node.try_cleanup_dead_nodes();
+        info!(?cleanup, "cleaned up what dead nodes left");
+        let services = services::open_or_create_services(&node, &instance)?;
+        let state_sub = services
+            .state
+            .data
+            .subscriber_builder()
+            .create()
+            .map_err(|e| ipc("creating state subscriber", e))?;
+        let cloud_sub = services
+            .points
+            .data
+            .subscriber_builder()
+            .create()
+            .map_err(|e| ipc("creating cloud subscriber", e))?;
+        let traj_pub = services
+            .trajectory
+            .data
+            .publisher_builder()
+            .create()
+            .map_err(|e| ipc("creating trajectory publisher", e))?;
+        let traj_notifier = services
+            .trajectory
+            .event
+            .notifier_builder()
+            .create()
+            .map_err(|e| ipc("creating trajectory notifier", e))?;
+        let status_pub = services
+            .status
+            .data
+            .publisher_builder()
+            .create()
+            .map_err(|e| ipc("creating status publisher", e))?;
+        let status_notifier = services
+            .status
+            .event
+            .notifier_builder()
+            .create()
+            .map_err(|e| ipc("creating status notifier", e))?;
+        let status = PlannerStatus {
+            version: WIRE_VERSION,
+            last_status: PlanStatus::NoCloud.code(),
+            boot_id: boot_id(),
+            pid: std::process::id() as u64,
+            config: config.summary(),
+            ..PlannerStatus::default()
+        };
+        let budget = Duration::from_nanos(config.budget_ns());
+        let mut out = Box::<Trajectory>::default();
+        out.boot_id = status.boot_id;
+        let planner = Planner::new(config)?;
+        Ok(Self {
+            planner,
+            node,
+            services,
+            state_sub,
+            cloud_sub,
+            traj_pub,
+            traj_notifier,
+            status_pub,
+            status_notifier,
+            out,
+            status,
+            budget,
+            last_state_seen: None,
+            last_cloud_seen: None,
+            pending_fit_ns: 0,
+        })
+    }
+
+    /// Counts a sequence number: gaps are dropped samples.
+    fn gap(last: &mut Option<u64>, seq: u64) -> u64 {
+        let lost = match *last {
+            Some(l) if seq > l + 1 => seq - l - 1,
+            _ => 0,
+        };
+        *last = Some(seq);
+        lost
+    }
+
+    /// Takes every cloud that arrived; validates and fits the newest in place.
+    fn take_clouds(&mut self) -> Result<Option<u64>> {
+        let (a0, b0) = alloc::counters();
+        let start = Instant::now();
+        let mut newest = None;
+        let mut received = 0u64;
+        while let Some(sample) = self
+            .cloud_sub
+            .receive()
+            .map_err(|e| ipc("receiving cloud", e))?
+        {
+            received += 1;
+            let seq = sample.user_header().sequence;
+            self.status.dropped_clouds += Self::gap(&mut self.last_cloud_seen, seq);
+            newest = Some(sample);
+        }
+        let Some(sample) = newest else {
+            return Ok(None);
+        };
+        self.status.clouds_received += received;
+        self.status.superseded_clouds += received - 1;
+        let header = *sample.user_header();
+        let points: &[LabeledPoint] = sample.payload();
+        let valid = self.planner.validate_cloud(&header, points);
+        let (a1, b1) = alloc::counters();
+        let receive_ns = start.elapsed().as_nanos() as u64;
+        self.status.last_receive_allocations = a1 - a0;
+        self.status.last_receive_bytes = b1 - b0;
+        self.status.last_cloud_points = points.len() as u64;
+        let report = self.planner.on_cloud(&header, points);
+        self.pending_fit_ns += report.fit_ns;
+        if report.fit.is_some() {
+            self.status.fits += 1;
+        }
+        match (valid, report.rejected) {
+            (_, Some(status)) => warn!(
+                sequence = header.sequence,
+                points = points.len(),
+                ?status,
+                "cloud rejected"
+            ),
+            _ => debug!(
+                sequence = header.sequence,
+                points = points.len(),
+                fit_ms = report.fit_ns as f64 * 1e-6,
+                "cloud fitted"
+            ),
+        }
+        Ok(Some(receive_ns))
+    }
+
+    /// Takes every state that arrived; returns the newest.
+    fn take_states(&mut self) -> Result<Option<VehicleState>> {
+        let mut newest = None;
+        let mut received = 0u64;
+        while let Some(sample) = self
+            .state_sub
+            .receive()
+            .map_err(|e| ipc("receiving state", e))?
+        {
+            received += 1;
+            let s = *sample.payload();
+            self.status.dropped_states += Self::gap(&mut self.last_state_seen, s.sequence);
+            newest = Some(s);
+        }
+        if received > 1 {
+            self.status.superseded_states += received - 1;
+        }
+        Ok(newest)
+    }
+
+    /// One wake-up: clouds, then the newest state (or, on the timer, the last state
+    /// again), plan and publish.
+    fn serve(&mut self, woke: Instant, timer: bool) -> Result<()> {
+        let receive_ns = self.take_clouds()?.unwrap_or(0);
+        let state = self.take_states()?;
+        let remaining = self.budget.saturating_sub(woke.elapsed()).mul_f64(0.85);
+        let report = match state {
+            Some(s) => self.planner.plan(&s, remaining, &mut self.out),
+            None if timer => match self.planner.replan(remaining, &mut self.out) {
+                Some(r) => r,
+                None => return Ok(()),
+            },
+            None => return Ok(()),
+        };
+        self.publish(woke, receive_ns, &report)
+    }
+
+    fn publish(
+        &mut self,
+        woke: Instant,
+        receive_ns: u64,
+        report: &crate::cycle::SolveReport,
+    ) -> Result<()> {
+        let s = &mut self.status;
+        let out = &mut self.out;
+        out.sequence = s.cycles_served + 1;
+        out.boot_id = s.boot_id;
+        out.timing = CycleTiming {
+            receive_ns,
+            fit_ns: std::mem::take(&mut self.pending_fit_ns),
+            ocp1_ns: report.ocp1_ns,
+            ocp2_ns: report.ocp2_ns,
+            cycle_ns: 0,
+        };
+        out.superseded_states = s.superseded_states;
+        out.superseded_clouds = s.superseded_clouds;
+        out.dropped_states = s.dropped_states;
+        out.dropped_clouds = s.dropped_clouds;
+        out.timing.cycle_ns = woke.elapsed().as_nanos() as u64;
+        let sample = self
+            .traj_pub
+            .loan_uninit()
+            .map_err(|e| ipc("loaning trajectory", e))?;
+        let sample = sample.write_payload(**out);
+        sample.send().map_err(|e| ipc("sending trajectory", e))?;
+        self.traj_notifier
+            .notify()
+            .map_err(|e| ipc("notifying trajectory", e))?;
+        s.cycles_served += 1;
+        if out.timing.cycle_ns > self.budget.as_nanos() as u64 {
+            s.deadline_misses += 1;
+            warn!(
+                cycle_ms = out.timing.cycle_ns as f64 * 1e-6,
+                budget_ms = self.budget.as_secs_f64() * 1e3,
+                "deadline missed"
+            );
+        }
+        s.last_status = out.status;
+        if let Some(c) = s.status_counts.get_mut(out.status as usize) {
+            *c += 1;
+        }
+        s.last_timing = out.timing;
+        debug!(
+            state = out.state_sequence,
+            cloud = out.cloud_sequence,
+            status = ?out.plan_status(),
+            iterations = ?report.iterations,
+            warm = report.warm,
+            cycle_ms = out.timing.cycle_ns as f64 * 1e-6,
+            "cycle"
+        );
+        self.publish_status()
+    }
+
+    fn publish_status(&mut self) -> Result<()> {
+        self.status.sequence += 1;
+        self.status.fits = self.planner.fits();
+        self.status_pub
+            .send_copy(self.status)
+            .map_err(|e| ipc("sending status", e))?;
+        self.status_notifier
+            .notify()
+            .map_err(|e| ipc("notifying status", e))?;
+        Ok(())
+    }
+}
+
+fn drain(listener: &Listener<Ipc>) {
+    if let Err(e) = listener.try_wait(|_| {}) {
+        warn!(error = ?e, "listener");
+    }
+}
+
+/// Runs the daemon until SIGINT or SIGTERM.
+pub fn run(config: PlannerConfig, iox: Option<&Config>) -> Result<RunSummary> {
+    let timer_period = config.cycle.timer_period_ms;
+    let instance = config.service.instance.clone();
+    let mut daemon = Daemon::new(config, iox)?;
+    let state_listener = daemon
+        .services
+        .state
+        .event
+        .listener_builder()
+        .create()
+        .map_err(|e| ipc("creating state listener", e))?;
+    let cloud_listener = daemon
+        .services
+        .points
+        .event
+        .listener_builder()
+        .create()
+        .map_err(|e| ipc("creating cloud listener", e))?;
+    let waitset = WaitSetBuilder::new()
+        .create::<Ipc>()
+        .map_err(|e| ipc("creating waitset", e))?;
+    let state_guard = waitset
+        .attach_notification(&state_listener)
+        .map_err(|e| ipc("attaching state listener", e))?;
+    let cloud_guard = waitset
+        .attach_notification(&cloud_listener)
+        .map_err(|e| ipc("attaching cloud listener", e))?;
+    let timer_guard = if timer_period > 0.0 {
+        Some(
+            waitset
+                .attach_interval(Duration::from_secs_f64(timer_period * 1e-3))
+                .map_err(|e| ipc("attaching timer", e))?,
+        )
+    } else {
+        None
+    };
+    daemon.publish_status()?;
+    info!(
+        instance,
+        boot_id = format!("{:#x}", daemon.status.boot_id),
+        "riskplan-service ready"
+    );
+    // What a late start finds in the history (the last cloud and state) is served now.
+    daemon.serve(Instant::now(), false)?;
+    loop {
+        let mut woke = None;
+        let mut timer = false;
+        let mut failure = None;
+        let result = waitset.wait_and_process_once(|id| {
+            woke.get_or_insert_with(Instant::now);
+            if id.has_event_from(&state_guard) {
+                drain(&state_listener);
+            } else if id.has_event_from(&cloud_guard) {
+                drain(&cloud_listener);
+            } else if timer_guard.as_ref().is_some_and(|g| id.has_event_from(g)) {
+                timer = true;
+            }
+            CallbackProgression::Continue
+        });
+        match result {
+            Ok(WaitSetRunResult::Interrupt) | Ok(WaitSetRunResult::TerminationRequest) => {
+                info!("termination requested");
+                break;
+            }
+            Ok(_) => {}
+            Err(e) => {
+                failure = Some(ipc("waiting", e));
+            }
+        }
+        if let Some(e) = failure {
+            return Err(e);
+        }
+        if let Some(woke) = woke
+            && let Err(e) = daemon.serve(woke, timer)
+        {
+            warn!(error = %e, "cycle failed");
+        }
+    }
+    let _ = &daemon.node;
+    let summary = RunSummary {
+        cycles_served: daemon.status.cycles_served,
+        deadline_misses: daemon.status.deadline_misses,
+    };
+    info!(?summary, "riskplan-service stopped");
+    Ok(summary)
+}

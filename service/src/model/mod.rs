@@ -1,1 +1,290 @@
-//! model (work in progress).
+//! The paper's vehicle model (Sec. III-A): a kinematic single-track car.
+//!
+//! States `x = (x, y, phi, v, delta)` (rear-axle midpoint in m, yaw in rad, speed in
+//! m/s, steering angle in rad), controls `u = (a, delta_s)` (acceleration in m/s^2,
+//! steering-angle command in rad), eqs. (12)-(16):
+//!
+//! ```text
+//! x' = v cos(phi),  y' = v sin(phi),  phi' = v tan(delta) / L,
+//! v' = a,           delta' = (delta_s - delta) / dT
+//! ```
+//!
+//! The integrator is the classical RK4 with `substeps` equal steps per shooting
+//! interval; its forward sensitivities are exact (the analytic Jacobians of `f`
+//! propagated through the four stages, i.e. the derivative of the discrete map).
+
+/// Number of states.
+pub const NX: usize = 5;
+/// Number of controls.
+pub const NU: usize = 2;
+/// States plus controls of one shooting interval.
+pub const NXU: usize = NX + NU;
+
+/// A state `(x, y, phi, v, delta)`.
+pub type State = [f64; NX];
+/// A control `(a, delta_s)`.
+pub type Control = [f64; NU];
+/// Sensitivity of a state with respect to `(x_k, u_k)`: 5 rows, 7 columns
+/// (columns 0..5 the interval's start state, 5..7 its control).
+pub type Sens = [[f64; NXU]; NX];
+
+/// Indices of the state components.
+pub mod idx {
+    /// x position (m).
+    pub const X: usize = 0;
+    /// y position (m).
+    pub const Y: usize = 1;
+    /// Yaw angle phi (rad).
+    pub const PHI: usize = 2;
+    /// Speed v (m/s).
+    pub const V: usize = 3;
+    /// Steering angle delta (rad).
+    pub const DELTA: usize = 4;
+    /// Acceleration a (m/s^2), index into a control.
+    pub const A: usize = 0;
+    /// Steering command delta_s (rad), index into a control.
+    pub const DELTA_S: usize = 1;
+}
+
+/// The kinematic single-track car with wheelbase `L` and steering latency `dT`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CarModel {
+    /// Wheelbase L (m).
+    pub wheelbase: f64,
+    /// Steering latency dT (s).
+    pub steer_latency: f64,
+}
+
+/// Identity sensitivity `[I | 0]`.
+pub fn sens_identity() -> Sens {
+    let mut s = [[0.0; NXU]; NX];
+    for (i, row) in s.iter_mut().enumerate() {
+        row[i] = 1.0;
+    }
+    s
+}
+
+impl CarModel {
+    /// Right-hand side f(x, u).
+    pub fn f(&self, x: &State, u: &Control) -> State {
+        let (s, c) = x[2].sin_cos();
+        [
+            x[3] * c,
+            x[3] * s,
+            x[3] * x[4].tan() / self.wheelbase,
+            u[0],
+            (u[1] - x[4]) / self.steer_latency,
+        ]
+    }
+
+    /// Jacobians `df/dx` (5x5) and `df/du` (5x2), stored as one 5x7 matrix `[A | B]`.
+    pub fn jac(&self, x: &State, _u: &Control) -> Sens {
+        let (s, c) = x[2].sin_cos();
+        let t = x[4].tan();
+        let l = self.wheelbase;
+        let it = 1.0 / self.steer_latency;
+        let mut j = [[0.0; NXU]; NX];
+        j[0][2] = -x[3] * s;
+        j[0][3] = c;
+        j[1][2] = x[3] * c;
+        j[1][3] = s;
+        j[2][3] = t / l;
+        j[2][4] = x[3] * (1.0 + t * t) / l;
+        j[3][5] = 1.0;
+        j[4][4] = -it;
+        j[4][6] = it;
+        j
+    }
+
+    /// One RK4 step of length `h` without sensitivities.
+    pub fn rk4_step(&self, x: &State, u: &Control, h: f64) -> State {
+        let k1 = self.f(x, u);
+        let k2 = self.f(&axpy(x, 0.5 * h, &k1), u);
+        let k3 = self.f(&axpy(x, 0.5 * h, &k2), u);
+        let k4 = self.f(&axpy(x, h, &k3), u);
+        let mut out = *x;
+        for i in 0..NX {
+            out[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+        }
+        out
+    }
+
+    /// One RK4 step of length `h` that also propagates the sensitivity `s`
+    /// (d state / d (x_k, u_k)) exactly through the four stages.
+    pub fn rk4_step_sens(&self, x: &State, s: &Sens, u: &Control, h: f64) -> (State, Sens) {
+        let stage = |xs: &State, ss: &Sens| -> (State, Sens) {
+            let k = self.f(xs, u);
+            let j = self.jac(xs, u);
+            // dk/dp = A * ss + B * [0 | I]
+            let mut dk = [[0.0; NXU]; NX];
+            for i in 0..NX {
+                for c in 0..NXU {
+                    let mut acc = 0.0;
+                    for m in 0..NX {
+                        acc += j[i][m] * ss[m][c];
+                    }
+                    dk[i][c] = acc;
+                }
+                dk[i][5] += j[i][5];
+                dk[i][6] += j[i][6];
+            }
+            (k, dk)
+        };
+        let (k1, d1) = stage(x, s);
+        let (k2, d2) = stage(&axpy(x, 0.5 * h, &k1), &saxpy(s, 0.5 * h, &d1));
+        let (k3, d3) = stage(&axpy(x, 0.5 * h, &k2), &saxpy(s, 0.5 * h, &d2));
+        let (k4, d4) = stage(&axpy(x, h, &k3), &saxpy(s, h, &d3));
+        let mut xo = *x;
+        let mut so = *s;
+        let w = h / 6.0;
+        for i in 0..NX {
+            xo[i] += w * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+            for c in 0..NXU {
+                so[i][c] += w * (d1[i][c] + 2.0 * d2[i][c] + 2.0 * d3[i][c] + d4[i][c]);
+            }
+        }
+        (xo, so)
+    }
+
+    /// Integrates `substeps` RK4 steps over a shooting interval of length `dt`
+    /// from `x` with constant control `u`; returns the end state.
+    pub fn integrate(&self, x: &State, u: &Control, dt: f64, substeps: usize) -> State {
+        let n = substeps.max(1);
+        let h = dt / n as f64;
+        let mut s = *x;
+        for _ in 0..n {
+            s = self.rk4_step(&s, u, h);
+        }
+        s
+    }
+}
+
+fn axpy(x: &State, a: f64, y: &State) -> State {
+    let mut o = *x;
+    for i in 0..NX {
+        o[i] += a * y[i];
+    }
+    o
+}
+
+fn saxpy(x: &Sens, a: f64, y: &Sens) -> Sens {
+    let mut o = *x;
+    for i in 0..NX {
+        for c in 0..NXU {
+            o[i][c] += a * y[i][c];
+        }
+    }
+    o
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn car() -> CarModel {
+        CarModel {
+            wheelbase: 2.7,
+            steer_latency: 0.1,
+        }
+    }
+
+    fn integrate_sens(m: &CarModel, x: &State, u: &Control, dt: f64, n: usize) -> (State, Sens) {
+        let h = dt / n as f64;
+        let mut xs = *x;
+        let mut s = sens_identity();
+        for _ in 0..n {
+            (xs, s) = m.rk4_step_sens(&xs, &s, u, h);
+        }
+        (xs, s)
+    }
+
+    #[test]
+    fn jacobian_matches_finite_differences() {
+        let m = car();
+        let x = [1.0, 2.0, 0.7, 12.0, 0.2];
+        let u = [-3.0, -0.3];
+        let j = m.jac(&x, &u);
+        let e = 1e-6;
+        for c in 0..NXU {
+            let (mut xp, mut xm, mut up, mut um) = (x, x, u, u);
+            if c < NX {
+                xp[c] += e;
+                xm[c] -= e;
+            } else {
+                up[c - NX] += e;
+                um[c - NX] -= e;
+            }
+            let fp = m.f(&xp, &up);
+            let fm = m.f(&xm, &um);
+            for i in 0..NX {
+                let fd = (fp[i] - fm[i]) / (2.0 * e);
+                assert!(
+                    (fd - j[i][c]).abs() < 1e-6,
+                    "df{i}/d{c}: {fd} vs {}",
+                    j[i][c]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn rk4_sensitivities_match_finite_differences() {
+        let m = car();
+        let x = [27.0, 17.0, 3.0, 20.0, 0.1];
+        let u = [-6.0, 0.35];
+        let (_, s) = integrate_sens(&m, &x, &u, 0.05, 3);
+        let e = 1e-6;
+        for c in 0..NXU {
+            let (mut xp, mut xm, mut up, mut um) = (x, x, u, u);
+            if c < NX {
+                xp[c] += e;
+                xm[c] -= e;
+            } else {
+                up[c - NX] += e;
+                um[c - NX] -= e;
+            }
+            let fp = m.integrate(&xp, &up, 0.05, 3);
+            let fm = m.integrate(&xm, &um, 0.05, 3);
+            for i in 0..NX {
+                let fd = (fp[i] - fm[i]) / (2.0 * e);
+                let tol = 1e-6 * (1.0 + s[i][c].abs());
+                assert!(
+                    (fd - s[i][c]).abs() < tol,
+                    "dF{i}/d{c}: {fd} vs {}",
+                    s[i][c]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn rk4_is_fourth_order() {
+        let m = car();
+        // delta starts at delta_s + 0.05 so the latency mode is excited but not stiff
+        let x = [0.0, 0.0, 0.3, 15.0, 0.25];
+        let u = [-4.0, 0.2];
+        let t = 2.0;
+        let reference = m.integrate(&x, &u, t, 8192);
+        let err = |n: usize| {
+            let y = m.integrate(&x, &u, t, n);
+            (0..NX)
+                .map(|i| (y[i] - reference[i]).abs())
+                .fold(0.0, f64::max)
+        };
+        let (e1, e2, e3) = (err(80), err(160), err(320));
+        eprintln!("errors {e1:e} {e2:e} {e3:e}");
+        let p1 = (e1 / e2).log2();
+        let p2 = (e2 / e3).log2();
+        assert!(p1 > 3.7 && p1 < 4.3, "observed order {p1}");
+        assert!(p2 > 3.7 && p2 < 4.3, "observed order {p2}");
+    }
+
+    #[test]
+    fn straight_line_is_exact() {
+        let m = car();
+        let x = [1.0, -2.0, 0.5, 10.0, 0.0];
+        let y = m.integrate(&x, &[0.0, 0.0], 2.0, 3);
+        assert!((y[0] - (1.0 + 20.0 * 0.5f64.cos())).abs() < 1e-12);
+        assert!((y[1] - (-2.0 + 20.0 * 0.5f64.sin())).abs() < 1e-12);
+    }
+}

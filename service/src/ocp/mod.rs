@@ -1,1 +1,634 @@
-//! ocp (work in progress).
+//! The two-level optimal control problem of the paper (Sec. III-B), discretised by
+//! direct multiple shooting.
+//!
+//! # Discretisation
+//! `[0, t_final]` is split into `N` shooting intervals of length `h = t_final / N`;
+//! the controls `u_k = (a_k, delta_s_k)` are constant on interval `k`. The decision
+//! vector is `w = (x_0, u_0, x_1, u_1, ..., x_{N-1}, u_{N-1}, x_N)` (length `7N + 5`);
+//! node `k`'s state starts at index `7k`, its control at `7k + 5`. The end state of
+//! interval `k` is `F(x_k, u_k)`, `S` RK4 substeps of length `h_s = h / S`
+//! ([`crate::model`]); the defects `F(x_k, u_k) - x_{k+1}` must vanish.
+//!
+//! # Quadrature of J1 (eq. 17)
+//! `J1 = int (v risk)^2 dt` is sampled at every RK substep point `t_k + j h_s`
+//! (`j = 0..S-1` on interval `k`, plus the final node) and summed with the weights of
+//! the composite trapezoidal rule on that uniform grid (`h_s / 2` at `t = 0` and at
+//! `t_final`, `h_s` elsewhere). The number of substeps is chosen so that the samples
+//! are never further apart than `max_sample_spacing` (default 0.25 m, half the 0.5 m
+//! knot spacing of the default risk map, [`crate::risk_map::DEFAULT_KNOT_SPACING`]) at the design top speed
+//! `v_top = v_0 + max(a_max, 0) t_final`:
+//! `S = max(2, ceil(v_top h / max_sample_spacing))`.
+//!
+//! # The ego's body
+//! The running cost is the mean of `(v risk(p_b))^2` over `body_points` points
+//! `p_b = (x, y) + s_b (cos phi, sin phi)` evenly spaced on the body's centre line
+//! from the rear axle (`s = 0`) to the front bumper (`s = length - rear_overhang`).
+//! With the objects of the map inflated by half the ego's width this keeps the whole
+//! footprint out of objects (the footprint test of the SQP module judges). Each
+//! (sample, body point) pair is one residual `r = sqrt(w_j / n_b) v risk(p_b)`, so
+//! `J1 = r^T r`.
+//!
+//! # Outside the area
+//! The risk map clamps its argument to its area (constant continuation). In addition
+//! the nodes' positions are bounded to the area shrunk by `position_margin` (default
+//! the body length), so planned paths stay inside the map.
+//!
+//! J2 = `sum_k h delta_s_k^2` is exact for piecewise-constant controls (eq. 20).
+
+use glam::DVec2;
+use riskplan_types::scenario::{Area, Scenario, Vehicle};
+
+use crate::model::{CarModel, Control, NU, NX, NXU, Sens, State, sens_identity};
+use crate::risk_map::RiskField;
+use crate::{Error, Result};
+
+mod trajectory;
+pub use trajectory::{Stage, Trajectory};
+
+/// Box bounds of the OCP (eq. 18, `v >= 0`, and the shrunk area for positions).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Bounds {
+    /// Acceleration `[min, max]` (m/s^2).
+    pub accel: [f64; 2],
+    /// Steering command `[min, max]` (rad).
+    pub steer: [f64; 2],
+    /// Node x position `[min, max]` (m).
+    pub x: [f64; 2],
+    /// Node y position `[min, max]` (m).
+    pub y: [f64; 2],
+    /// Lower speed bound (m/s), 0.
+    pub v_min: f64,
+}
+
+/// The discretised two-level OCP of one scenario: model, bounds, horizon, quadrature.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OcpProblem {
+    /// Scenario name (for output files).
+    pub name: String,
+    /// The car.
+    pub model: CarModel,
+    /// Vehicle data (body size, overhang, control bounds).
+    pub vehicle: Vehicle,
+    /// The risk map's area.
+    pub area: Area,
+    /// The scenario's initial state.
+    pub x0: State,
+    t_final: f64,
+    intervals: usize,
+    epsilon: Option<f64>,
+    body_points: usize,
+    max_sample_spacing: f64,
+    position_margin: f64,
+}
+
+/// One sample of the J1 quadrature: which interval, which substep, its weight (s).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sample {
+    /// Interval index `k` (`N` for the final node).
+    pub interval: usize,
+    /// Substep index `j` within the interval (0 = the node itself).
+    pub substep: usize,
+    /// Quadrature weight (s).
+    pub weight: f64,
+}
+
+/// Everything the SQP needs from one point `w`: defects with their sensitivities and
+/// the J1 residuals with their Jacobian rows.
+#[derive(Debug, Clone, Default)]
+pub struct Linearization {
+    /// `F(x_k, u_k) - x_{k+1}`, 5 per interval.
+    pub defects: Vec<f64>,
+    /// `d F(x_k, u_k) / d (x_k, u_k)` per interval.
+    pub sens: Vec<Sens>,
+    /// J1 residuals (`J1 = r^T r`).
+    pub r: Vec<f64>,
+    /// Jacobian row of each residual w.r.t. its interval's `(x_k, u_k)` (for the final
+    /// node: w.r.t. `x_N`, last two entries 0).
+    pub jr: Vec<[f64; NXU]>,
+    /// J1 at `w`.
+    pub j1: f64,
+    /// J2 at `w`.
+    pub j2: f64,
+    /// Seconds spent integrating with sensitivities.
+    pub sens_time: f64,
+    /// Seconds spent evaluating the risk map.
+    pub risk_time: f64,
+}
+
+/// J1, J2 and the defects' norms at a point (no derivatives).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Evaluation {
+    /// J1 (eq. 17, by the quadrature above).
+    pub j1: f64,
+    /// J2 (eq. 20).
+    pub j2: f64,
+    /// Sum of absolute defects (m, rad, m/s).
+    pub defect_l1: f64,
+    /// Largest absolute defect.
+    pub defect_inf: f64,
+}
+
+fn finite_pos(name: &'static str, v: f64) -> Result<()> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(Error::InvalidSetting {
+            name,
+            reason: format!("must be finite and > 0, got {v}"),
+        })
+    }
+}
+
+impl OcpProblem {
+    /// The OCP of a scenario: its vehicle, area, ego state and horizon. Fails with a
+    /// clear error for N = 0, t_final <= 0, inverted bounds, an initial state outside
+    /// the bounds, or an area too small for the car.
+    pub fn from_scenario(s: &Scenario) -> Result<Self> {
+        let e = &s.ego;
+        let p = OcpProblem {
+            name: s.name.clone(),
+            model: CarModel {
+                wheelbase: s.vehicle.wheelbase,
+                steer_latency: s.vehicle.steer_latency,
+            },
+            vehicle: s.vehicle,
+            area: s.area,
+            x0: [e.x, e.y, e.phi, e.v, e.delta],
+            t_final: s.horizon.t_final,
+            intervals: s.horizon.intervals,
+            epsilon: None,
+            body_points: 4,
+            max_sample_spacing: 0.5 * crate::risk_map::DEFAULT_KNOT_SPACING,
+            position_margin: s.vehicle.length,
+        };
+        p.validate()?;
+        Ok(p)
+    }
+
+    /// Checks every parameter; see [`OcpProblem::from_scenario`].
+    pub fn validate(&self) -> Result<()> {
+        if self.intervals == 0 {
+            return Err(Error::InvalidSetting {
+                name: "intervals",
+                reason: "the number of shooting intervals N must be >= 1".into(),
+            });
+        }
+        if self.intervals > 100_000 {
+            return Err(Error::InvalidSetting {
+                name: "intervals",
+                reason: format!("N = {} is unreasonably large", self.intervals),
+            });
+        }
+        finite_pos("t_final", self.t_final)?;
+        finite_pos("vehicle.wheelbase", self.model.wheelbase)?;
+        finite_pos("vehicle.steer_latency", self.model.steer_latency)?;
+        finite_pos("vehicle.length", self.vehicle.length)?;
+        finite_pos("vehicle.width", self.vehicle.width)?;
+        finite_pos("max_sample_spacing", self.max_sample_spacing)?;
+        if !(self.position_margin.is_finite() && self.position_margin >= 0.0) {
+            return Err(Error::InvalidSetting {
+                name: "position_margin",
+                reason: format!("must be finite and >= 0, got {}", self.position_margin),
+            });
+        }
+        if self.body_points == 0 || self.body_points > 64 {
+            return Err(Error::InvalidSetting {
+                name: "body_points",
+                reason: format!("must be in 1..=64, got {}", self.body_points),
+            });
+        }
+        if let Some(eps) = self.epsilon
+            && !(eps.is_finite() && eps >= 0.0)
+        {
+            return Err(Error::InvalidSetting {
+                name: "epsilon",
+                reason: format!("must be finite and >= 0, got {eps}"),
+            });
+        }
+        let ro = self.vehicle.rear_overhang();
+        if !(ro.is_finite() && ro >= 0.0 && ro < self.vehicle.length) {
+            return Err(Error::InvalidInput(format!(
+                "vehicle.rear_overhang {ro} must be in [0, length)"
+            )));
+        }
+        let b = self.bounds();
+        for (name, [lo, hi]) in [
+            ("accel_min/accel_max", b.accel),
+            ("steer_min/steer_max", b.steer),
+            ("area x (shrunk by the position margin)", b.x),
+            ("area y (shrunk by the position margin)", b.y),
+        ] {
+            if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+                return Err(Error::InvalidInput(format!(
+                    "bounds {name} are inverted or not finite: [{lo}, {hi}]"
+                )));
+            }
+        }
+        if !(b.accel[0] <= 0.0 && b.accel[1] >= 0.0) {
+            return Err(Error::InvalidInput(format!(
+                "acceleration bounds [{}, {}] must contain 0",
+                b.accel[0], b.accel[1]
+            )));
+        }
+        self.check_initial_state(&self.x0)
+    }
+
+    /// Checks that an initial state is finite and inside the bounds (v >= 0, delta within
+    /// the steering bounds, position inside the shrunk area).
+    pub fn check_initial_state(&self, x0: &State) -> Result<()> {
+        if x0.iter().any(|v| !v.is_finite()) {
+            return Err(Error::InvalidInput(format!(
+                "initial state {x0:?} is not finite"
+            )));
+        }
+        let b = self.bounds();
+        let inside = |v: f64, [lo, hi]: [f64; 2]| v >= lo && v <= hi;
+        if !inside(x0[0], b.x) || !inside(x0[1], b.y) {
+            return Err(Error::InvalidInput(format!(
+                "initial position ({}, {}) is outside the area shrunk by {} m: x in {:?}, y in {:?}",
+                x0[0], x0[1], self.position_margin, b.x, b.y
+            )));
+        }
+        if x0[3] < b.v_min {
+            return Err(Error::InvalidInput(format!(
+                "initial speed {} is below {}",
+                x0[3], b.v_min
+            )));
+        }
+        if !inside(x0[4], b.steer) {
+            return Err(Error::InvalidInput(format!(
+                "initial steering angle {} is outside the steering bounds {:?}",
+                x0[4], b.steer
+            )));
+        }
+        Ok(())
+    }
+
+    /// Sets the number of shooting intervals N (>= 1).
+    pub fn set_intervals(&mut self, n: usize) -> Result<()> {
+        let old = self.intervals;
+        self.intervals = n;
+        self.validate().inspect_err(|_| self.intervals = old)
+    }
+
+    /// Sets the horizon t_final (s, > 0).
+    pub fn set_t_final(&mut self, t_final: f64) -> Result<()> {
+        let old = self.t_final;
+        self.t_final = t_final;
+        self.validate().inspect_err(|_| self.t_final = old)
+    }
+
+    /// Sets eps of the risk constraint (21); `None` = `1e-3 max(J1*, 1)`.
+    pub fn set_epsilon(&mut self, epsilon: Option<f64>) -> Result<()> {
+        let old = self.epsilon;
+        self.epsilon = epsilon;
+        self.validate().inspect_err(|_| self.epsilon = old)
+    }
+
+    /// Sets the number of body points of the running cost (1..=64).
+    pub fn set_body_points(&mut self, n: usize) -> Result<()> {
+        let old = self.body_points;
+        self.body_points = n;
+        self.validate().inspect_err(|_| self.body_points = old)
+    }
+
+    /// Sets the largest distance between J1 samples at the design top speed (m).
+    pub fn set_max_sample_spacing(&mut self, d: f64) -> Result<()> {
+        let old = self.max_sample_spacing;
+        self.max_sample_spacing = d;
+        self.validate()
+            .inspect_err(|_| self.max_sample_spacing = old)
+    }
+
+    /// Sets the scenario's initial state (validated).
+    pub fn set_initial_state(&mut self, x0: State) -> Result<()> {
+        self.check_initial_state(&x0)?;
+        self.x0 = x0;
+        Ok(())
+    }
+
+    /// Number of shooting intervals N.
+    pub fn intervals(&self) -> usize {
+        self.intervals
+    }
+    /// Horizon t_final (s).
+    pub fn t_final(&self) -> f64 {
+        self.t_final
+    }
+    /// Shooting interval length h (s).
+    pub fn h(&self) -> f64 {
+        self.t_final / self.intervals as f64
+    }
+    /// The fixed eps, if set.
+    pub fn epsilon_setting(&self) -> Option<f64> {
+        self.epsilon
+    }
+    /// eps for a given J1*: the setting, or `1e-3 max(J1*, 1)`.
+    pub fn epsilon_for(&self, j1_star: f64) -> f64 {
+        self.epsilon.unwrap_or(1e-3 * j1_star.max(1.0))
+    }
+    /// Number of body points.
+    pub fn body_points(&self) -> usize {
+        self.body_points
+    }
+    /// Distances of the body points ahead of the rear axle (m).
+    pub fn body_offsets(&self) -> Vec<f64> {
+        let front = self.vehicle.length - self.vehicle.rear_overhang();
+        let n = self.body_points;
+        if n == 1 {
+            return vec![0.0];
+        }
+        (0..n).map(|i| front * i as f64 / (n - 1) as f64).collect()
+    }
+    /// Design top speed used by the sampling rule (m/s).
+    pub fn design_speed(&self) -> f64 {
+        self.x0[3].max(1.0) + self.vehicle.accel_max.max(0.0) * self.t_final
+    }
+    /// RK4 substeps per interval (= J1 samples per interval), see the module docs.
+    pub fn substeps(&self) -> usize {
+        let s = (self.design_speed() * self.h() / self.max_sample_spacing).ceil();
+        (s as usize).clamp(2, 1000)
+    }
+    /// The OCP's box bounds.
+    pub fn bounds(&self) -> Bounds {
+        let m = self.position_margin;
+        Bounds {
+            accel: [self.vehicle.accel_min, self.vehicle.accel_max],
+            steer: [self.vehicle.steer_min, self.vehicle.steer_max],
+            x: [self.area.x_min + m, self.area.x_max - m],
+            y: [self.area.y_min + m, self.area.y_max - m],
+            v_min: 0.0,
+        }
+    }
+    /// Length of the decision vector, `7N + 5`.
+    pub fn nw(&self) -> usize {
+        NXU * self.intervals + NX
+    }
+    /// Index of node k's state in `w`.
+    pub fn xi(k: usize) -> usize {
+        NXU * k
+    }
+    /// Index of interval k's control in `w`.
+    pub fn ui(k: usize) -> usize {
+        NXU * k + NX
+    }
+    /// The J1 quadrature samples in order (see the module docs).
+    pub fn samples(&self) -> Vec<Sample> {
+        let s = self.substeps();
+        let hs = self.h() / s as f64;
+        let mut out = Vec::with_capacity(self.intervals * s + 1);
+        for k in 0..self.intervals {
+            for j in 0..s {
+                let weight = if k == 0 && j == 0 { 0.5 * hs } else { hs };
+                out.push(Sample {
+                    interval: k,
+                    substep: j,
+                    weight,
+                });
+            }
+        }
+        out.push(Sample {
+            interval: self.intervals,
+            substep: 0,
+            weight: 0.5 * hs,
+        });
+        out
+    }
+    /// Number of J1 residuals (samples x body points).
+    pub fn n_residuals(&self) -> usize {
+        (self.intervals * self.substeps() + 1) * self.body_points
+    }
+    /// Node times `t_k = k h` (s).
+    pub fn node_times(&self) -> Vec<f64> {
+        let h = self.h();
+        (0..=self.intervals).map(|k| k as f64 * h).collect()
+    }
+
+    /// Node state k of `w`.
+    pub fn state(w: &[f64], k: usize) -> State {
+        let i = Self::xi(k);
+        [w[i], w[i + 1], w[i + 2], w[i + 3], w[i + 4]]
+    }
+    /// Control k of `w`.
+    pub fn control(w: &[f64], k: usize) -> Control {
+        let i = Self::ui(k);
+        [w[i], w[i + 1]]
+    }
+
+    /// J2 = sum_k h delta_s_k^2.
+    pub fn j2(&self, w: &[f64]) -> f64 {
+        let h = self.h();
+        (0..self.intervals)
+            .map(|k| h * w[Self::ui(k) + 1].powi(2))
+            .sum()
+    }
+
+    /// Sum over body points of `(v risk(p_b))^2 / n_b` at one state (the running cost).
+    pub fn running_cost(&self, map: &impl RiskField, x: &State, offsets: &[f64]) -> f64 {
+        let (s, c) = x[2].sin_cos();
+        let mut acc = 0.0;
+        for &d in offsets {
+            let r = map.risk(DVec2::new(x[0] + d * c, x[1] + d * s));
+            let r = if r.is_finite() { r } else { 0.0 };
+            acc += (x[3] * r).powi(2);
+        }
+        acc / offsets.len() as f64
+    }
+
+    /// J1, J2 and defects at `w` (no derivatives), for the line search and seeding.
+    pub fn evaluate(&self, w: &[f64], map: &impl RiskField) -> Evaluation {
+        let s = self.substeps();
+        let hs = self.h() / s as f64;
+        let offsets = self.body_offsets();
+        let mut ev = Evaluation {
+            j2: self.j2(w),
+            ..Default::default()
+        };
+        for k in 0..self.intervals {
+            let u = Self::control(w, k);
+            let mut x = Self::state(w, k);
+            for j in 0..s {
+                let wt = if k == 0 && j == 0 { 0.5 * hs } else { hs };
+                ev.j1 += wt * self.running_cost(map, &x, &offsets);
+                x = self.model.rk4_step(&x, &u, hs);
+            }
+            let xn = Self::state(w, k + 1);
+            for i in 0..NX {
+                let d = (x[i] - xn[i]).abs();
+                ev.defect_l1 += d;
+                ev.defect_inf = ev.defect_inf.max(d);
+            }
+        }
+        let xn = Self::state(w, self.intervals);
+        ev.j1 += 0.5 * hs * self.running_cost(map, &xn, &offsets);
+        ev
+    }
+
+    /// Defects, sensitivities, residuals and their Jacobian at `w` into `lin`
+    /// (its vectors are resized on first use and reused afterwards).
+    pub fn linearize(&self, w: &[f64], map: &impl RiskField, lin: &mut Linearization) {
+        let n = self.intervals;
+        let s = self.substeps();
+        let hs = self.h() / s as f64;
+        let offsets = self.body_offsets();
+        let nb = offsets.len();
+        let nr = self.n_residuals();
+        lin.defects.resize(NX * n, 0.0);
+        lin.sens.resize(n, [[0.0; NXU]; NX]);
+        lin.r.resize(nr, 0.0);
+        lin.jr.resize(nr, [0.0; NXU]);
+        lin.sens_time = 0.0;
+        lin.risk_time = 0.0;
+        let mut ri = 0;
+        let mut j1 = 0.0;
+        for k in 0..n {
+            let u = Self::control(w, k);
+            let mut x = Self::state(w, k);
+            let mut sx = sens_identity();
+            for j in 0..s {
+                let wt = if k == 0 && j == 0 { 0.5 * hs } else { hs };
+                let t0 = std::time::Instant::now();
+                j1 += self.residuals_at(
+                    map,
+                    &x,
+                    &sx,
+                    wt,
+                    &offsets,
+                    &mut lin.r[ri..ri + nb],
+                    &mut lin.jr[ri..ri + nb],
+                );
+                let t1 = std::time::Instant::now();
+                lin.risk_time += (t1 - t0).as_secs_f64();
+                ri += nb;
+                (x, sx) = self.model.rk4_step_sens(&x, &sx, &u, hs);
+                lin.sens_time += t1.elapsed().as_secs_f64();
+            }
+            let xn = Self::state(w, k + 1);
+            for i in 0..NX {
+                lin.defects[NX * k + i] = x[i] - xn[i];
+            }
+            lin.sens[k] = sx;
+        }
+        let xn = Self::state(w, n);
+        let t0 = std::time::Instant::now();
+        j1 += self.residuals_at(
+            map,
+            &xn,
+            &sens_identity(),
+            0.5 * hs,
+            &offsets,
+            &mut lin.r[ri..ri + nb],
+            &mut lin.jr[ri..ri + nb],
+        );
+        lin.risk_time += t0.elapsed().as_secs_f64();
+        lin.j1 = j1;
+        lin.j2 = self.j2(w);
+    }
+
+    /// Residuals `sqrt(wt / nb) v risk(p_b)` at state `x` (with sensitivity `sx`) and
+    /// their Jacobian rows; returns their sum of squares.
+    #[allow(clippy::too_many_arguments)]
+    fn residuals_at(
+        &self,
+        map: &impl RiskField,
+        x: &State,
+        sx: &Sens,
+        wt: f64,
+        offsets: &[f64],
+        r: &mut [f64],
+        jr: &mut [[f64; NXU]],
+    ) -> f64 {
+        let c = (wt / offsets.len() as f64).sqrt();
+        let (sn, cs) = x[2].sin_cos();
+        let v = x[3];
+        let mut acc = 0.0;
+        for (b, &d) in offsets.iter().enumerate() {
+            let e = map.eval(DVec2::new(x[0] + d * cs, x[1] + d * sn));
+            let (risk, g) = sanitize(e.value, e.grad);
+            r[b] = c * v * risk;
+            acc += r[b] * r[b];
+            // d r / d state
+            let ds = [
+                c * v * g.x,
+                c * v * g.y,
+                c * v * d * (-sn * g.x + cs * g.y),
+                c * risk,
+                0.0,
+            ];
+            for col in 0..NXU {
+                let mut a = 0.0;
+                for (m, dsm) in ds.iter().enumerate() {
+                    a += dsm * sx[m][col];
+                }
+                jr[b][col] = a;
+            }
+        }
+        acc
+    }
+
+    /// Overwrites the node states of `w` by a forward simulation of its controls from
+    /// `x0` (the same RK4 substeps as the shooting intervals), so all defects vanish.
+    pub fn simulate(&self, x0: &State, w: &mut [f64]) {
+        let s = self.substeps();
+        let h = self.h();
+        let mut x = *x0;
+        for k in 0..self.intervals {
+            w[Self::xi(k)..Self::xi(k) + NX].copy_from_slice(&x);
+            let u = Self::control(w, k);
+            x = self.model.integrate(&x, &u, h, s);
+        }
+        let n = self.intervals;
+        w[Self::xi(n)..Self::xi(n) + NX].copy_from_slice(&x);
+    }
+
+    /// Largest excess of the node positions over their bounds (m), 0 inside.
+    pub fn position_excess(&self, w: &[f64]) -> f64 {
+        let b = self.bounds();
+        let mut e: f64 = 0.0;
+        for k in 1..=self.intervals {
+            let x = Self::state(w, k);
+            e = e
+                .max(b.x[0] - x[0])
+                .max(x[0] - b.x[1])
+                .max(b.y[0] - x[1])
+                .max(x[1] - b.y[1])
+                .max(b.v_min - x[3]);
+        }
+        e.max(0.0)
+    }
+
+    /// The initial-state rollout with constant control `u` (acceleration limited so that
+    /// v stays >= 0 at the nodes), as a decision vector `w`.
+    pub fn rollout(&self, x0: &State, u: Control) -> Vec<f64> {
+        let n = self.intervals;
+        let s = self.substeps();
+        let h = self.h();
+        let mut w = vec![0.0; self.nw()];
+        let mut x = *x0;
+        for k in 0..n {
+            w[Self::xi(k)..Self::xi(k) + NX].copy_from_slice(&x);
+            let mut uk = u;
+            if x[3] + h * uk[0] < 0.0 {
+                uk[0] = (-x[3] / h).max(self.vehicle.accel_min).min(0.0);
+            }
+            w[Self::ui(k)..Self::ui(k) + NU].copy_from_slice(&uk);
+            x = self.model.integrate(&x, &uk, h, s);
+            x[3] = x[3].max(0.0);
+        }
+        w[Self::xi(n)..Self::xi(n) + NX].copy_from_slice(&x);
+        w
+    }
+}
+
+/// Replaces a non-finite risk or gradient by 0 (no NaN may enter the solver).
+fn sanitize(v: f64, g: DVec2) -> (f64, DVec2) {
+    let v = if v.is_finite() { v } else { 0.0 };
+    let g = if g.is_finite() { g } else { DVec2::ZERO };
+    (v, g)
+}
+
+#[cfg(test)]
+pub(crate) mod test_field;
+
+#[cfg(test)]
+mod tests;

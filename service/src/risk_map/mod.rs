@@ -26,3 +26,18 @@ pub trait RiskField {
     /// Risk, gradient and Hessian.
     fn eval(&self, p: DVec2) -> RiskEval;
 }
+
+pub mod basis;
+
+pub use basis::{KnotVector, MAX_ORDER};
+pub mod fit;
+pub mod map;
+
+pub use fit::{
+    DEFAULT_KNOT_SPACING, DEFAULT_LAMBDA, FitMethod, FitResult, FitSettings, FitSettingsBuilder,
+    FitStatus, RECOMMENDED_INFLATE_PER_EGO_WIDTH, RiskMapFitter, fit_risk_map,
+};
+pub use map::RiskMap;
+
+#[cfg(test)]
+mod tests;

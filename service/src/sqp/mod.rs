@@ -1,1 +1,65 @@
-//! sqp (work in progress).
+//! Gauss-Newton SQP for the paper's two-level OCP, with clarabel subproblems.
+//!
+//! The entry point is [`TwoLevelSolver`]: a caller-owned solver (OpEn style) that holds
+//! the iterate, multipliers, penalties and the clarabel objects of both levels, built
+//! once per problem shape and updated in place across iterations and cycles.
+//!
+//! - [`TwoLevelSolver::solve`] (cold): scores rollouts of constant steering x braking
+//!   profiles on the map, solves OCP1 from the best `seeds_to_solve` of them, keeps the
+//!   best (lowest J1, ties broken by J2), then solves OCP2 from it.
+//! - [`TwoLevelSolver::shift`] moves both stored solutions forward by `dt`;
+//!   [`TwoLevelSolver::solve_warm`] starts OCP1 and OCP2 from them (no seeding unless
+//!   the warm OCP1 fails).
+//!
+//! See [`level`] for the subproblems, the regularisation, the merit function and the
+//! termination test.
+
+mod level;
+mod qp;
+mod settings;
+mod two_level;
+
+pub use level::{LevelReport, SqpState};
+pub use settings::{SqpSettings, SqpSettingsBuilder};
+pub use two_level::{SeedInfo, SolverSnapshot, SqpResult, TwoLevelResult, TwoLevelSolver};
+
+/// How the solve of one level ended. A failed solve is a status, not an error.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SolveStatus {
+    /// KKT stationarity and constraint violation below their tolerances.
+    Converged,
+    /// The iteration budget ran out; the best iterate is returned.
+    MaxIterations,
+    /// `max_duration` ran out; the best (feasible if any) iterate is returned.
+    TimeLimit,
+    /// clarabel reported the subproblem infeasible.
+    InfeasibleSubproblem,
+    /// clarabel failed, or the line search found no acceptable step.
+    NumericalFailure,
+    /// The initial state was not usable (not finite); a fallback trajectory is returned.
+    InvalidInput,
+    /// The level was not run (e.g. OCP2 after a time-out in OCP1).
+    NotRun,
+}
+
+impl SolveStatus {
+    /// Converged.
+    pub fn is_converged(self) -> bool {
+        self == SolveStatus::Converged
+    }
+    /// Whether the returned iterate came from a run that ended regularly (converged or
+    /// out of budget), i.e. it is a usable plan.
+    pub fn is_usable(self) -> bool {
+        matches!(
+            self,
+            SolveStatus::Converged | SolveStatus::MaxIterations | SolveStatus::TimeLimit
+        )
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests;
+
+#[cfg(test)]
+mod paper_tests;

@@ -1,0 +1,437 @@
+//! The planner's configuration: one TOML file, every key with a default that serves
+//! the paper's cases (`riskplan-service --print-config` prints them).
+
+use riskplan_types::scenario::{Area, Vehicle};
+use riskplan_types::wire::{ConfigSummary, DEFAULT_CLASSES};
+use serde::{Deserialize, Serialize};
+
+use crate::risk_map::FitSettings;
+use crate::sqp::SqpSettings;
+use crate::{Error, Result};
+
+/// The whole configuration of one planner instance.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct PlannerConfig {
+    /// Instance name and iceoryx2 namespace.
+    pub service: ServiceConfig,
+    /// The risk table: class id -> name, risk value (paper Table I).
+    pub risk: RiskConfig,
+    /// Settings of the risk-map fit (order, knot spacing, lambda, method, limits).
+    pub fit: FitSettings,
+    /// Map area and cloud limits.
+    pub map: MapConfig,
+    /// Planning horizon.
+    pub horizon: HorizonConfig,
+    /// The car (paper Sec. III-A, eq. 18).
+    pub vehicle: VehicleConfig,
+    /// SQP settings (iterations, tolerances, seeds); `max_duration` is set per cycle
+    /// from the cycle budget.
+    pub sqp: SqpSettings,
+    /// Cycle budget, staleness, timer.
+    pub cycle: CycleConfig,
+}
+
+/// `[service]`: the instance name and iceoryx2 namespace.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ServiceConfig {
+    /// Services are `riskplan/<instance>/...`.
+    pub instance: String,
+    /// iceoryx2 file prefix (`global.prefix`); empty: iceoryx2's default.
+    pub iceoryx_prefix: String,
+    /// iceoryx2 root directory (`global.root-path`); empty: iceoryx2's default.
+    pub iceoryx_root: String,
+}
+
+impl Default for ServiceConfig {
+    fn default() -> Self {
+        Self {
+            instance: "default".into(),
+            iceoryx_prefix: String::new(),
+            iceoryx_root: String::new(),
+        }
+    }
+}
+
+/// One row of the risk table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RiskClass {
+    /// Class id on the wire ([`riskplan_types::wire::LabeledPoint::class`]).
+    pub id: u32,
+    /// Name (as in the scenario files' `risk_values`).
+    pub name: String,
+    /// Risk value (>= 0).
+    pub risk: f64,
+}
+
+/// `[risk]`: the risk table. The values are a setting, never code.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RiskConfig {
+    /// The classes.
+    pub classes: Vec<RiskClass>,
+}
+
+impl Default for RiskConfig {
+    fn default() -> Self {
+        let risk = |name: &str| match name {
+            "pedestrian" => 40.0,
+            "truck" => 30.0,
+            "car" => 20.0,
+            "tree" | "road_shoulder" => 10.0,
+            _ => 0.0,
+        };
+        Self {
+            classes: DEFAULT_CLASSES
+                .iter()
+                .map(|(id, name)| RiskClass {
+                    id: *id,
+                    name: name.to_string(),
+                    risk: risk(name),
+                })
+                .collect(),
+        }
+    }
+}
+
+impl RiskConfig {
+    /// Risk value of class `id`, if the table has it.
+    pub fn risk_of(&self, id: u32) -> Option<f64> {
+        self.classes.iter().find(|c| c.id == id).map(|c| c.risk)
+    }
+
+    /// Id of class `name`.
+    pub fn id_of(&self, name: &str) -> Option<u32> {
+        self.classes.iter().find(|c| c.name == name).map(|c| c.id)
+    }
+}
+
+/// `[map]`: the area and the limits on clouds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MapConfig {
+    /// If set, every cloud must carry exactly this area `[x_min, x_max, y_min, y_max]`
+    /// (m); if not, the area comes from each cloud's header.
+    pub area: Option<[f64; 4]>,
+    /// Largest cloud accepted (points).
+    pub max_points: usize,
+    /// Largest number of B-spline coefficients a cloud's area may need.
+    pub max_coefficients: usize,
+}
+
+impl Default for MapConfig {
+    fn default() -> Self {
+        Self {
+            area: None,
+            max_points: 200_000,
+            max_coefficients: 40_000,
+        }
+    }
+}
+
+/// `[horizon]`: `[0, t_final]` in N shooting intervals, and eps of eq. (21).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct HorizonConfig {
+    /// t_final (s).
+    pub t_final: f64,
+    /// N.
+    pub intervals: usize,
+    /// eps of the risk constraint J1 <= J1* + eps; unset: `1e-3 max(J1*, 1)`.
+    pub epsilon: Option<f64>,
+    /// Design top speed (m/s) that fixes the J1 sampling density (the OCP's shape is
+    /// built once, so it cannot follow each state's speed).
+    pub design_speed: f64,
+}
+
+impl Default for HorizonConfig {
+    fn default() -> Self {
+        Self {
+            t_final: 2.5,
+            intervals: 50,
+            epsilon: None,
+            design_speed: 20.0,
+        }
+    }
+}
+
+/// `[vehicle]`: the paper's car.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct VehicleConfig {
+    /// Wheelbase L (m).
+    pub wheelbase: f64,
+    /// Steering latency dT (s).
+    pub steer_latency: f64,
+    /// Body length and width (m).
+    pub length: f64,
+    pub width: f64,
+    /// Rear bumper to rear axle (m).
+    pub rear_overhang: f64,
+    /// Acceleration bounds (m/s^2).
+    pub accel_min: f64,
+    pub accel_max: f64,
+    /// Steering command bounds (rad).
+    pub steer_min: f64,
+    pub steer_max: f64,
+}
+
+impl Default for VehicleConfig {
+    fn default() -> Self {
+        Self {
+            wheelbase: 2.7,
+            steer_latency: 0.1,
+            length: 4.5,
+            width: 1.8,
+            rear_overhang: 0.9,
+            accel_min: -10.0,
+            accel_max: 2.0,
+            steer_min: -0.4,
+            steer_max: 0.4,
+        }
+    }
+}
+
+impl VehicleConfig {
+    /// As the scenario format's vehicle.
+    pub fn to_vehicle(&self) -> Vehicle {
+        Vehicle {
+            wheelbase: self.wheelbase,
+            steer_latency: self.steer_latency,
+            length: self.length,
+            width: self.width,
+            rear_overhang: Some(self.rear_overhang),
+            accel_min: self.accel_min,
+            accel_max: self.accel_max,
+            steer_min: self.steer_min,
+            steer_max: self.steer_max,
+        }
+    }
+}
+
+/// `[cycle]`: the time budget and the staleness limits.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CycleConfig {
+    /// Wall-time budget of one cycle (ms): the SQP stops at it with its best feasible
+    /// iterate, and a cycle longer than it counts as a deadline miss.
+    pub budget_ms: f64,
+    /// Oldest cloud (relative to the state's timestamp) still planned on (ms).
+    pub max_cloud_age_ms: f64,
+    /// Fixed-rate timer (ms): re-plan on the newest state at this period even without a
+    /// new state; 0 = off (a cycle per state only).
+    pub timer_period_ms: f64,
+}
+
+impl Default for CycleConfig {
+    fn default() -> Self {
+        Self {
+            budget_ms: 400.0,
+            max_cloud_age_ms: 2000.0,
+            timer_period_ms: 0.0,
+        }
+    }
+}
+
+fn setting(name: &'static str, reason: impl Into<String>) -> Error {
+    Error::InvalidSetting {
+        name,
+        reason: reason.into(),
+    }
+}
+
+impl PlannerConfig {
+    /// Parses a TOML document (missing keys take their defaults) and validates it.
+    pub fn from_toml(text: &str) -> Result<Self> {
+        let config: PlannerConfig =
+            toml::from_str(text).map_err(|e| Error::InvalidInput(format!("config: {e}")))?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// The configuration as TOML.
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).unwrap_or_else(|e| format!("# cannot print config: {e}\n"))
+    }
+
+    /// Checks every setting.
+    pub fn validate(&self) -> Result<()> {
+        riskplan_types::services::validate_instance(&self.service.instance)
+            .map_err(|e| setting("service.instance", e.to_string()))?;
+        self.validate_risk()?;
+        self.fit.validate()?;
+        let h = &self.horizon;
+        if !(h.t_final.is_finite() && h.t_final > 0.0) {
+            return Err(setting(
+                "horizon.t_final",
+                format!("must be > 0, got {}", h.t_final),
+            ));
+        }
+        if h.intervals == 0 || h.intervals > riskplan_types::wire::MAX_INTERVALS {
+            return Err(setting(
+                "horizon.intervals",
+                format!(
+                    "must be 1..={}, got {}",
+                    riskplan_types::wire::MAX_INTERVALS,
+                    h.intervals
+                ),
+            ));
+        }
+        if !(h.design_speed.is_finite() && h.design_speed > 0.0) {
+            return Err(setting("horizon.design_speed", "must be > 0"));
+        }
+        if let Some(e) = h.epsilon
+            && !(e.is_finite() && e >= 0.0)
+        {
+            return Err(setting("horizon.epsilon", format!("must be >= 0, got {e}")));
+        }
+        if let Some(a) = self.map.area
+            && !(a.iter().all(|v| v.is_finite()) && a[0] < a[1] && a[2] < a[3])
+        {
+            return Err(setting(
+                "map.area",
+                format!("must be finite and non-empty, got {a:?}"),
+            ));
+        }
+        if self.map.max_points == 0 {
+            return Err(setting("map.max_points", "must be >= 1"));
+        }
+        let c = &self.cycle;
+        for (name, v) in [
+            ("cycle.budget_ms", c.budget_ms),
+            ("cycle.max_cloud_age_ms", c.max_cloud_age_ms),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(setting(name, format!("must be > 0, got {v}")));
+            }
+        }
+        if !(c.timer_period_ms.is_finite() && c.timer_period_ms >= 0.0) {
+            return Err(setting("cycle.timer_period_ms", "must be >= 0"));
+        }
+        self.sqp.validate()?;
+        let v = &self.vehicle;
+        let all = [
+            v.wheelbase,
+            v.steer_latency,
+            v.length,
+            v.width,
+            v.rear_overhang,
+            v.accel_min,
+            v.accel_max,
+            v.steer_min,
+            v.steer_max,
+        ];
+        if !all.iter().all(|x| x.is_finite())
+            || v.wheelbase <= 0.0
+            || v.steer_latency <= 0.0
+            || v.accel_min >= 0.0
+            || v.accel_max < 0.0
+            || v.steer_min >= v.steer_max
+        {
+            return Err(setting("vehicle", format!("inconsistent vehicle {v:?}")));
+        }
+        Ok(())
+    }
+
+    fn validate_risk(&self) -> Result<()> {
+        let classes = &self.risk.classes;
+        if classes.is_empty() {
+            return Err(setting("risk.classes", "the table is empty"));
+        }
+        for (i, c) in classes.iter().enumerate() {
+            if !(c.risk.is_finite() && c.risk >= 0.0) {
+                return Err(setting(
+                    "risk.classes",
+                    format!(
+                        "class {} ({}) has risk {}, must be finite and >= 0",
+                        c.id, c.name, c.risk
+                    ),
+                ));
+            }
+            if classes[..i]
+                .iter()
+                .any(|d| d.id == c.id || d.name == c.name)
+            {
+                return Err(setting(
+                    "risk.classes",
+                    format!("class {} ({}) appears twice", c.id, c.name),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// The configured area as the scenario type.
+    pub fn fixed_area(&self) -> Option<Area> {
+        self.map.area.map(|a| Area {
+            x_min: a[0],
+            x_max: a[1],
+            y_min: a[2],
+            y_max: a[3],
+        })
+    }
+
+    /// Budget in ns.
+    pub fn budget_ns(&self) -> u64 {
+        (self.cycle.budget_ms * 1e6) as u64
+    }
+
+    /// Oldest cloud accepted (ns).
+    pub fn max_cloud_age_ns(&self) -> u64 {
+        (self.cycle.max_cloud_age_ms * 1e6) as u64
+    }
+
+    /// The fixed-size summary published in the status topic.
+    pub fn summary(&self) -> ConfigSummary {
+        let mut s = ConfigSummary {
+            t_final: self.horizon.t_final,
+            intervals: self.horizon.intervals as u32,
+            order_x: self.fit.order[0] as u32,
+            order_y: self.fit.order[1] as u32,
+            num_classes: self.risk.classes.len() as u32,
+            spacing: self.fit.knot_spacing,
+            lambda: self.fit.lambda,
+            epsilon: self.horizon.epsilon.unwrap_or(-1.0),
+            cycle_budget_ns: self.budget_ns(),
+            max_points: self.map.max_points as u64,
+            max_cloud_age_ns: self.max_cloud_age_ns(),
+            timer_period_ns: (self.cycle.timer_period_ms * 1e6) as u64,
+            sqp_max_iterations: self.sqp.max_iterations as u32,
+            wheelbase: self.vehicle.wheelbase as f32,
+            ..Default::default()
+        };
+        for (i, c) in self.risk.classes.iter().take(16).enumerate() {
+            s.class_ids[i] = c.id;
+            s.class_risks[i] = c.risk as f32;
+        }
+        s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_validate_and_round_trip() {
+        let c = PlannerConfig::default();
+        c.validate().expect("defaults are valid");
+        let back = PlannerConfig::from_toml(&c.to_toml()).expect("round trip");
+        assert_eq!(back, c);
+        assert_eq!(c.risk.risk_of(2), Some(40.0));
+    }
+
+    #[test]
+    fn partial_files_and_bad_values() {
+        let c = PlannerConfig::from_toml("[horizon]\nintervals = 80\n").expect("partial");
+        assert_eq!(c.horizon.intervals, 80);
+        assert_eq!(c.horizon.t_final, 2.5);
+        assert!(PlannerConfig::from_toml("[horizon]\nintervals = 0\n").is_err());
+        assert!(PlannerConfig::from_toml("[horizon]\nintervalz = 3\n").is_err());
+        assert!(PlannerConfig::from_toml("[cycle]\nbudget_ms = -1\n").is_err());
+        let dup = "[[risk.classes]]\nid=1\nname=\"a\"\nrisk=1.0\n[[risk.classes]]\nid=1\nname=\"b\"\nrisk=2.0\n";
+        assert!(PlannerConfig::from_toml(dup).is_err());
+    }
+}

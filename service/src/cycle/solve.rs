@@ -1,0 +1,209 @@
+//! The two-level solve of one cycle: the OCP of the configured car over the map's
+//! area, warm-started from the previous solution shifted by the elapsed time.
+
+use std::collections::BTreeMap;
+use std::time::Duration;
+
+use riskplan_types::scenario::{Area, EgoState, Horizon, SCENARIO_FORMAT, Scenario};
+use riskplan_types::wire::{MAX_NODES, PlanStatus, Trajectory, stage};
+
+use super::config::PlannerConfig;
+use crate::Result;
+use crate::ocp::{OcpProblem, Trajectory as OcpTrajectory};
+use crate::risk_map::RiskMap;
+use crate::sqp::TwoLevelSolver;
+
+/// How the solve of one cycle went.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SolveReport {
+    /// Ok / BudgetExhausted (a planned trajectory) or why there is none.
+    pub status: PlanStatus,
+    /// SQP iterations of OCP1 and OCP2.
+    pub iterations: [u32; 2],
+    /// Time of OCP1 and OCP2 (ns).
+    pub ocp1_ns: u64,
+    pub ocp2_ns: u64,
+    /// True when the solve started from the shifted previous solution.
+    pub warm: bool,
+}
+
+impl Default for SolveReport {
+    fn default() -> Self {
+        Self {
+            status: PlanStatus::Fallback,
+            iterations: [0, 0],
+            ocp1_ns: 0,
+            ocp2_ns: 0,
+            warm: false,
+        }
+    }
+}
+
+/// The OCP and the two-level solver for the current area; the solver holds the
+/// warm start (the previous solution, shifted each cycle).
+pub(super) struct Solver {
+    config: PlannerConfig,
+    solver: Option<TwoLevelSolver>,
+    /// Largest constraint violation accepted as "feasible" (m, rad, m/s).
+    feasibility: f64,
+}
+
+/// The OCP of the configured car over `area` (the scenario's ego is a design state in
+/// the middle of the area; each solve gets the real initial state).
+pub(super) fn problem_for(config: &PlannerConfig, area: Area) -> Result<OcpProblem> {
+    let risk_values: BTreeMap<String, f64> = config
+        .risk
+        .classes
+        .iter()
+        .map(|c| (c.name.clone(), c.risk))
+        .collect();
+    let scenario = Scenario {
+        format: SCENARIO_FORMAT.into(),
+        name: config.service.instance.clone(),
+        description: String::new(),
+        risk_values,
+        area,
+        roads: Vec::new(),
+        ego: EgoState {
+            x: 0.5 * (area.x_min + area.x_max),
+            y: 0.5 * (area.y_min + area.y_max),
+            phi: 0.0,
+            v: config.horizon.design_speed,
+            delta: 0.0,
+        },
+        vehicle: config.vehicle.to_vehicle(),
+        horizon: Horizon {
+            t_final: config.horizon.t_final,
+            intervals: config.horizon.intervals,
+        },
+        objects: Vec::new(),
+    };
+    let mut problem = OcpProblem::from_scenario(&scenario)?;
+    problem.set_epsilon(config.horizon.epsilon)?;
+    Ok(problem)
+}
+
+impl Solver {
+    pub(super) fn new(config: &PlannerConfig) -> Result<Self> {
+        Ok(Self {
+            config: config.clone(),
+            solver: None,
+            feasibility: 1e-3,
+        })
+    }
+
+    /// Rebuilds the OCP and the solver for a new map area (the warm start is lost).
+    pub(super) fn set_area(&mut self, area: Area) -> Result<()> {
+        let problem = problem_for(&self.config, area)?;
+        self.solver = Some(TwoLevelSolver::new(&problem, self.config.sqp.clone())?);
+        Ok(())
+    }
+
+    /// Drops the warm start (the next solve is cold).
+    pub(super) fn forget(&mut self) {
+        if let Some(s) = self.solver.as_mut() {
+            s.reset();
+        }
+    }
+
+    /// True when `x0` is inside the OCP's bounds.
+    pub(super) fn accepts(&self, x0: &[f64; 5]) -> bool {
+        self.solver
+            .as_ref()
+            .is_some_and(|s| s.check_initial_state(x0).is_ok())
+    }
+
+    /// Solves OCP1 then OCP2 from `x0`, warm from the previous solution shifted by `dt`
+    /// (s) when there is one and `dt` is inside the horizon, within `budget`; writes
+    /// the two-level trajectory (or OCP1's if OCP2 gave nothing usable) into `out`.
+    pub(super) fn solve(
+        &mut self,
+        map: &RiskMap,
+        x0: [f64; 5],
+        dt: f64,
+        budget: Duration,
+        out: &mut Trajectory,
+    ) -> SolveReport {
+        let t_final = self.config.horizon.t_final;
+        let feasibility = self.feasibility;
+        let Some(solver) = self.solver.as_mut() else {
+            return SolveReport::default();
+        };
+        let mut settings = solver.settings().clone();
+        settings.max_duration = Some(budget.as_secs_f64().max(1e-4));
+        if solver.set_settings(settings).is_err() {
+            return SolveReport {
+                status: PlanStatus::SolverFailed,
+                ..SolveReport::default()
+            };
+        }
+        let warm = solver.has_solution() && dt >= 0.0 && dt < t_final;
+        let r = if warm {
+            solver.shift(dt);
+            solver.solve_warm(map, x0)
+        } else {
+            solver.solve(map, x0)
+        };
+        let res = &r.result;
+        let [s1, s2] = res.status;
+        let ok1 = s1.is_usable() && res.violation[0] <= feasibility;
+        let ok2 = s2.is_usable() && res.violation[1] <= feasibility;
+        let total_ns = (res.total_time * 1e9) as u64;
+        let its = [res.iterations[0] as u32, res.iterations[1] as u32];
+        // The solver reports one time for both levels: split it by iterations.
+        let share = its[0] as f64 / (its[0] + its[1]).max(1) as f64;
+        let ocp1_ns = (total_ns as f64 * share) as u64;
+        let mut report = SolveReport {
+            status: PlanStatus::SolverFailed,
+            iterations: its,
+            ocp1_ns,
+            ocp2_ns: total_ns - ocp1_ns.min(total_ns),
+            warm: res.warm,
+        };
+        let (traj, stage_code, converged) = if ok2 {
+            (
+                &r.steering,
+                stage::STEERING,
+                s1.is_converged() && s2.is_converged(),
+            )
+        } else if ok1 {
+            (&r.risk, stage::RISK, false)
+        } else {
+            return report;
+        };
+        if !write_trajectory(traj, out) {
+            return report;
+        }
+        out.stage = stage_code;
+        out.j1 = traj.j1;
+        out.j2 = traj.j2;
+        out.j1_star = res.j1_star;
+        out.epsilon = res.epsilon;
+        out.sqp_iterations_ocp1 = its[0];
+        out.sqp_iterations_ocp2 = its[1];
+        out.warm_start = u32::from(res.warm);
+        out.seeds_solved = res.seeds_solved as u32;
+        report.status = if converged {
+            PlanStatus::Ok
+        } else {
+            PlanStatus::BudgetExhausted
+        };
+        out.status = report.status.code();
+        report
+    }
+}
+
+/// Copies an OCP trajectory into the wire type; false if it does not fit or holds a
+/// non-finite number.
+fn write_trajectory(t: &OcpTrajectory, out: &mut Trajectory) -> bool {
+    let n = t.states.len();
+    if n == 0 || n > MAX_NODES || t.t.len() != n || t.controls.len() + 1 != n {
+        return false;
+    }
+    out.t[..n].copy_from_slice(&t.t);
+    out.states[..n].copy_from_slice(&t.states);
+    out.controls[..n - 1].copy_from_slice(&t.controls);
+    out.num_nodes = n as u32;
+    let scalars = [t.j1, t.j2];
+    scalars.iter().all(|v| v.is_finite()) && out.is_finite()
+}

@@ -1,0 +1,1068 @@
+//! The non-negative least-squares fit of the risk map, paper eq. (9):
+//!
+//! minimise J(c) = 1/2 ||A c - z||^2 + lambda/2 ||c||^2 subject to c >= 0,
+//!
+//! where row `s` of `A` holds the `k1 * k2` non-zero basis products at point `s` and
+//! `z_s` its risk value. The normal matrix `H = A^T A + lambda I` is assembled straight
+//! into a fixed banded stencil: coefficient `(i, j)` couples only to `(i + di, j + dj)`
+//! with `|di| < k1`, `|dj| < k2`, so each row of `H` is a `(2 k1 - 1) x (2 k2 - 1)`
+//! block of numbers. No dense matrix, no triplets.
+//!
+//! Methods: projected Newton (Bertsekas 1982: Newton step on the free variables by
+//! Jacobi-preconditioned CG, scaled gradient on the estimated active set, Armijo
+//! search along the projection arc), accelerated projected gradient (FISTA with
+//! gradient restart) and the paper's projected fixed-point iteration, eq. (11), with
+//! step `gamma = step_factor / L`, `L` the Gershgorin bound of `H`.
+//!
+//! **KKT residual** (the stopping test): the projected gradient `pg_i = g_i` if
+//! `c_i > 0`, `min(g_i, 0)` if `c_i = 0` (`g = H c - A^T z`), in the max norm, divided
+//! by `max(||A^T z||_inf, lambda)`: the gradient of the data term at `c = 0`, so the
+//! residual is relative and independent of the number of points and the risk scale.
+
+// Index loops mirror the paper's formulas; `!(a > b)` deliberately treats NaN as invalid.
+#![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
+
+use std::time::{Duration, Instant};
+
+use glam::DVec2;
+use riskplan_types::scenario::Area;
+use serde::{Deserialize, Serialize};
+
+use super::basis::{KnotVector, MAX_ORDER};
+use super::map::RiskMap;
+use crate::error::{Error, Result};
+
+/// Default orders `[k1, k2]`: cubic, so the map is C2.
+pub const DEFAULT_ORDER: [usize; 2] = [4, 4];
+/// Default knot spacing (m). Measured on the paper cases (0.25 m points, objects
+/// inflated by [`RECOMMENDED_INFLATE_PER_EGO_WIDTH`] x ego width = 0.9 m): with 0.5 m
+/// knots and `lambda = 0.1` every object's peak is within 3 % (pedestrians, trucks,
+/// cars) to 10 % (trees beside the shoulder) of its class value, Table I's order
+/// holds, and free road more than 1 m from objects stays below 0.7. 1 m knots cannot
+/// pass: the free-road ringing is 2-4 and, without inflation, the truck (41) peaks
+/// above the pedestrians (24-37).
+pub const DEFAULT_KNOT_SPACING: f64 = 0.5;
+/// Default regularisation lambda (eq. 9). At 0.5 m knots (about 4 points per
+/// coefficient at 0.25 m point spacing) lambda = 0.1 damps the overshoot at steps
+/// (lambda = 1e-3: pedestrians 43-45, trees 11.8; lambda = 0.5: everything 10 % low).
+pub const DEFAULT_LAMBDA: f64 = 0.1;
+/// Objects should be inflated by this fraction of the ego's width (i.e. half the
+/// width, 0.9 m for the paper's car) before labelling the points (the point
+/// generator's `inflate`), so that the map accounts for the ego's shape.
+pub const RECOMMENDED_INFLATE_PER_EGO_WIDTH: f64 = 0.5;
+/// Default KKT tolerance (relative, see the module doc).
+pub const DEFAULT_KKT_TOLERANCE: f64 = 1e-6;
+/// Default iteration limit (outer iterations; the fixed point needs many).
+pub const DEFAULT_MAX_ITERATIONS: usize = 100_000;
+/// Default time limit of one solve (s).
+pub const DEFAULT_MAX_TIME: f64 = 10.0;
+
+/// Most coefficients a fitter accepts (its stencil then takes about 1.6 GB for cubic).
+pub const MAX_COEFFICIENTS: usize = 4_000_000;
+
+/// How the fit (9) is solved.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FitMethod {
+    /// Projected Newton with Jacobi-PCG on the free set (the default).
+    #[default]
+    ProjectedNewton,
+    /// Accelerated projected gradient (FISTA) with gradient-based restart, step 1/L.
+    AcceleratedGradient,
+    /// The paper's projected fixed-point iteration, eq. (11), step `step_factor / L`.
+    FixedPoint,
+}
+
+impl std::fmt::Display for FitMethod {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::ProjectedNewton => "projected_newton",
+            Self::AcceleratedGradient => "accelerated_gradient",
+            Self::FixedPoint => "fixed_point",
+        })
+    }
+}
+
+impl std::str::FromStr for FitMethod {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "projected_newton" | "newton" => Ok(Self::ProjectedNewton),
+            "accelerated_gradient" | "fista" => Ok(Self::AcceleratedGradient),
+            "fixed_point" | "paper" => Ok(Self::FixedPoint),
+            _ => Err(Error::InvalidSetting {
+                name: "method",
+                reason: format!(
+                    "unknown method `{s}` (projected_newton, accelerated_gradient, fixed_point)"
+                ),
+            }),
+        }
+    }
+}
+
+/// Settings of the fit. Build with [`FitSettings::builder`] or deserialize (every field
+/// has a default); check with [`FitSettings::validate`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FitSettings {
+    /// B-spline orders `[k1, k2]` (degree + 1), 1..=8.
+    pub order: [usize; 2],
+    /// Knot spacing (m); the area is split into `ceil(extent / spacing)` equal spans.
+    pub knot_spacing: f64,
+    /// Regularisation lambda >= 0 of eq. (9) (> 0 makes the problem strictly convex).
+    pub lambda: f64,
+    /// Solution method.
+    pub method: FitMethod,
+    /// Stop when the relative KKT residual is at most this.
+    pub kkt_tolerance: f64,
+    /// Limit on outer iterations.
+    pub max_iterations: usize,
+    /// Limit on the solve time (s).
+    pub max_time: f64,
+    /// Fixed-point step `gamma = step_factor / L` in (0, 2) (paper: gamma in (0, 1)).
+    pub step_factor: f64,
+}
+
+impl Default for FitSettings {
+    fn default() -> Self {
+        Self {
+            order: DEFAULT_ORDER,
+            knot_spacing: DEFAULT_KNOT_SPACING,
+            lambda: DEFAULT_LAMBDA,
+            method: FitMethod::default(),
+            kkt_tolerance: DEFAULT_KKT_TOLERANCE,
+            max_iterations: DEFAULT_MAX_ITERATIONS,
+            max_time: DEFAULT_MAX_TIME,
+            step_factor: 1.0,
+        }
+    }
+}
+
+impl FitSettings {
+    /// A builder starting from the defaults.
+    pub fn builder() -> FitSettingsBuilder {
+        FitSettingsBuilder(Self::default())
+    }
+
+    /// Check every field; the error names the field.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |name: &'static str, reason: String| Err(Error::InvalidSetting { name, reason });
+        if self.order.iter().any(|k| !(1..=MAX_ORDER).contains(k)) {
+            return bad(
+                "order",
+                format!(
+                    "each order must be in 1..={MAX_ORDER}, got {:?}",
+                    self.order
+                ),
+            );
+        }
+        if !(self.knot_spacing.is_finite() && self.knot_spacing > 0.0) {
+            return bad(
+                "knot_spacing",
+                format!("must be > 0 m, got {}", self.knot_spacing),
+            );
+        }
+        if !(self.lambda.is_finite() && self.lambda >= 0.0) {
+            return bad("lambda", format!("must be >= 0, got {}", self.lambda));
+        }
+        if !(self.kkt_tolerance.is_finite() && self.kkt_tolerance > 0.0) {
+            return bad(
+                "kkt_tolerance",
+                format!("must be > 0, got {}", self.kkt_tolerance),
+            );
+        }
+        if self.max_iterations == 0 {
+            return bad("max_iterations", "must be >= 1".into());
+        }
+        if !(self.max_time > 0.0) || self.max_time.is_nan() {
+            return bad("max_time", format!("must be > 0 s, got {}", self.max_time));
+        }
+        if !(self.step_factor > 0.0 && self.step_factor < 2.0) {
+            return bad(
+                "step_factor",
+                format!("must be in (0, 2), got {}", self.step_factor),
+            );
+        }
+        Ok(())
+    }
+}
+
+/// Builder of [`FitSettings`] (Clarabel style); [`FitSettingsBuilder::build`] validates.
+#[derive(Debug, Clone)]
+pub struct FitSettingsBuilder(FitSettings);
+
+impl FitSettingsBuilder {
+    /// Orders `[k1, k2]`.
+    pub fn order(mut self, order: [usize; 2]) -> Self {
+        self.0.order = order;
+        self
+    }
+    /// Knot spacing (m).
+    pub fn knot_spacing(mut self, spacing: f64) -> Self {
+        self.0.knot_spacing = spacing;
+        self
+    }
+    /// Regularisation lambda.
+    pub fn lambda(mut self, lambda: f64) -> Self {
+        self.0.lambda = lambda;
+        self
+    }
+    /// Method.
+    pub fn method(mut self, method: FitMethod) -> Self {
+        self.0.method = method;
+        self
+    }
+    /// Relative KKT tolerance.
+    pub fn kkt_tolerance(mut self, tol: f64) -> Self {
+        self.0.kkt_tolerance = tol;
+        self
+    }
+    /// Iteration limit.
+    pub fn max_iterations(mut self, n: usize) -> Self {
+        self.0.max_iterations = n;
+        self
+    }
+    /// Time limit (s).
+    pub fn max_time(mut self, seconds: f64) -> Self {
+        self.0.max_time = seconds;
+        self
+    }
+    /// Fixed-point step factor.
+    pub fn step_factor(mut self, f: f64) -> Self {
+        self.0.step_factor = f;
+        self
+    }
+    /// Validate and return the settings.
+    pub fn build(self) -> Result<FitSettings> {
+        self.0.validate()?;
+        Ok(self.0)
+    }
+}
+
+/// How a solve ended. Only `Converged` guarantees the KKT tolerance; the others still
+/// return the best feasible (c >= 0) coefficients found.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FitStatus {
+    /// KKT residual <= tolerance.
+    Converged,
+    /// Iteration limit reached.
+    MaxIterations,
+    /// Time limit reached.
+    TimeLimit,
+    /// No points inside the area: the solution is c = 0.
+    NoData,
+    /// A non-finite number appeared; the coefficients are the last finite iterate.
+    NumericalError,
+    /// The coefficient slice has the wrong length; nothing was done.
+    InvalidInput,
+}
+
+/// What a fit did.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FitResult {
+    pub status: FitStatus,
+    pub method: FitMethod,
+    /// Outer iterations (Newton steps, or gradient steps).
+    pub iterations: usize,
+    /// Inner CG iterations (projected Newton only).
+    pub cg_iterations: usize,
+    /// J(c) of eq. (9) at the returned coefficients.
+    pub objective: f64,
+    /// Relative KKT residual at the returned coefficients (see the module doc).
+    pub kkt_residual: f64,
+    /// Time to assemble A^T A + lambda I and A^T z (s).
+    pub assembly_time: f64,
+    /// Time of the solve (s).
+    pub solve_time: f64,
+    /// Points inside the area that were used.
+    pub points_used: usize,
+    /// Points skipped (non-finite, or outside the area).
+    pub points_skipped: usize,
+}
+
+/// A caller-owned fitter for one knot layout: owns the banded normal matrix, the
+/// right-hand side and all solver work vectors, allocated once, reused for every refit
+/// (no allocation in [`RiskMapFitter::fit`]).
+#[derive(Debug, Clone)]
+pub struct RiskMapFitter {
+    knots_x: KnotVector,
+    knots_y: KnotVector,
+    settings: FitSettings,
+    n1: usize,
+    n2: usize,
+    /// Stencil width in y (2 k2 - 1) and size ((2 k1 - 1)(2 k2 - 1)).
+    sw: usize,
+    ss: usize,
+    /// H = A^T A + lambda I, row (i, j) has `ss` entries.
+    normal: Vec<f64>,
+    /// A^T z.
+    rhs: Vec<f64>,
+    /// z^T z.
+    zz: f64,
+    points_used: usize,
+    points_skipped: usize,
+    assembly_time: f64,
+    work: Work,
+}
+
+#[derive(Debug, Clone, Default)]
+struct Work {
+    /// Padded vector for the stencil product, (n1 + 2(k1-1)) x (n2 + 2(k2-1)).
+    padded: Vec<f64>,
+    hc: Vec<f64>,
+    grad: Vec<f64>,
+    dir: Vec<f64>,
+    trial: Vec<f64>,
+    htrial: Vec<f64>,
+    r: Vec<f64>,
+    z: Vec<f64>,
+    p: Vec<f64>,
+    q: Vec<f64>,
+    free: Vec<bool>,
+    inv_diag: Vec<f64>,
+}
+
+impl RiskMapFitter {
+    /// A fitter for uniform knots over `area` with the settings' order and spacing.
+    pub fn for_area(area: Area, settings: FitSettings) -> Result<Self> {
+        settings.validate()?;
+        check_area(&area)?;
+        let kx = KnotVector::uniform(
+            area.x_min,
+            area.x_max,
+            settings.knot_spacing,
+            settings.order[0],
+        )?;
+        let ky = KnotVector::uniform(
+            area.y_min,
+            area.y_max,
+            settings.knot_spacing,
+            settings.order[1],
+        )?;
+        Self::new(kx, ky, settings)
+    }
+
+    /// A fitter for given knots (the settings' order and spacing are ignored).
+    pub fn new(knots_x: KnotVector, knots_y: KnotVector, settings: FitSettings) -> Result<Self> {
+        settings.validate()?;
+        let (k1, k2) = (knots_x.order(), knots_y.order());
+        let (n1, n2) = (knots_x.num_basis(), knots_y.num_basis());
+        let n = n1 * n2;
+        if n > MAX_COEFFICIENTS {
+            return Err(Error::InvalidInput(format!(
+                "{n1} x {n2} coefficients is too many"
+            )));
+        }
+        let sw = 2 * k2 - 1;
+        let ss = (2 * k1 - 1) * sw;
+        let padded_len = (n1 + 2 * (k1 - 1)) * (n2 + 2 * (k2 - 1));
+        let v = || vec![0.0; n];
+        Ok(Self {
+            knots_x,
+            knots_y,
+            settings,
+            n1,
+            n2,
+            sw,
+            ss,
+            normal: vec![0.0; n * ss],
+            rhs: v(),
+            zz: 0.0,
+            points_used: 0,
+            points_skipped: 0,
+            assembly_time: 0.0,
+            work: Work {
+                padded: vec![0.0; padded_len],
+                hc: v(),
+                grad: v(),
+                dir: v(),
+                trial: v(),
+                htrial: v(),
+                r: v(),
+                z: v(),
+                p: v(),
+                q: v(),
+                free: vec![false; n],
+                inv_diag: v(),
+            },
+        })
+    }
+
+    /// Number of coefficients `n1 * n2`.
+    pub fn num_coefficients(&self) -> usize {
+        self.n1 * self.n2
+    }
+
+    /// The settings.
+    pub fn settings(&self) -> &FitSettings {
+        &self.settings
+    }
+
+    /// Change method, tolerance, limits or lambda (order and spacing are fixed by the
+    /// knots). Takes effect at the next `assemble`/`fit`.
+    pub fn set_settings(&mut self, settings: FitSettings) -> Result<()> {
+        settings.validate()?;
+        self.settings = settings;
+        Ok(())
+    }
+
+    /// Knots in x and y.
+    pub fn knots(&self) -> (&KnotVector, &KnotVector) {
+        (&self.knots_x, &self.knots_y)
+    }
+
+    /// A risk map from this fitter's knots and `coeffs`.
+    pub fn to_map(&self, coeffs: &[f64]) -> Result<RiskMap> {
+        RiskMap::new(self.knots_x.clone(), self.knots_y.clone(), coeffs.to_vec())
+    }
+
+    /// Assemble `A^T A + lambda I`, `A^T z` and `z^T z` from `(position (m), risk)`
+    /// pairs. Points that are not finite or lie outside the area are skipped (counted).
+    /// Returns the number of points used.
+    pub fn assemble(&mut self, points: impl IntoIterator<Item = (DVec2, f64)>) -> usize {
+        let start = Instant::now();
+        self.normal.fill(0.0);
+        self.rhs.fill(0.0);
+        self.zz = 0.0;
+        let (k1, k2) = (self.knots_x.order(), self.knots_y.order());
+        let (used, skipped) = match (k1, k2) {
+            (4, 4) => self.accumulate::<4, 4>(points),
+            (3, 3) => self.accumulate::<3, 3>(points),
+            (2, 2) => self.accumulate::<2, 2>(points),
+            _ => self.accumulate_any(points),
+        };
+        self.mirror_upper_to_lower();
+        let lambda = self.settings.lambda;
+        let centre = (k1 - 1) * self.sw + (k2 - 1);
+        for row in 0..self.num_coefficients() {
+            self.normal[row * self.ss + centre] += lambda;
+        }
+        self.points_used = used;
+        self.points_skipped = skipped;
+        self.assembly_time = start.elapsed().as_secs_f64();
+        used
+    }
+
+    /// Copy each accumulated upper entry (column after row) to its symmetric partner.
+    fn mirror_upper_to_lower(&mut self) {
+        let (k1, k2) = (self.knots_x.order() as isize, self.knots_y.order() as isize);
+        let (n1, n2) = (self.n1 as isize, self.n2 as isize);
+        let (sw, ss) = (self.sw as isize, self.ss as isize);
+        for i in 0..n1 {
+            for j in 0..n2 {
+                let row = i * n2 + j;
+                for di in 0..k1 {
+                    let i2 = i + di;
+                    if i2 >= n1 {
+                        break;
+                    }
+                    for dj in -(k2 - 1)..k2 {
+                        let j2 = j + dj;
+                        if (di == 0 && dj <= 0) || j2 < 0 || j2 >= n2 {
+                            continue;
+                        }
+                        let col = i2 * n2 + j2;
+                        let up = row * ss + (di + k1 - 1) * sw + (dj + k2 - 1);
+                        let lo = col * ss + (k1 - 1 - di) * sw + (k2 - 1 - dj);
+                        self.normal[lo as usize] = self.normal[up as usize];
+                    }
+                }
+            }
+        }
+    }
+
+    /// Whether `p` lies in the area (closed) and `z` is finite.
+    fn usable(&self, p: DVec2, z: f64) -> bool {
+        let (xa, xb) = self.knots_x.domain();
+        let (ya, yb) = self.knots_y.domain();
+        p.x >= xa && p.x <= xb && p.y >= ya && p.y <= yb && z.is_finite()
+    }
+
+    /// The accumulation loop for fixed orders (unrolled by the compiler). Row (ai, aj)
+    /// of the point's k1 x k2 block gets `w_a * bx[bi] * by[..]` in the contiguous
+    /// stencil chunk of column block bi. Returns (used, skipped).
+    fn accumulate<const K1: usize, const K2: usize>(
+        &mut self,
+        points: impl IntoIterator<Item = (DVec2, f64)>,
+    ) -> (usize, usize) {
+        let (sw, ss, n2) = (2 * K2 - 1, (2 * K1 - 1) * (2 * K2 - 1), self.n2);
+        let (mut used, mut skipped) = (0, 0);
+        let mut bxm = [0.0; MAX_ORDER];
+        let mut bym = [0.0; MAX_ORDER];
+        for (p, z) in points {
+            if !self.usable(p, z) {
+                skipped += 1;
+                continue;
+            }
+            used += 1;
+            let sx = self.knots_x.find_span(p.x);
+            let sy = self.knots_y.find_span(p.y);
+            self.knots_x.basis(p.x, sx, &mut bxm);
+            self.knots_y.basis(p.y, sy, &mut bym);
+            let mut bx = [0.0; K1];
+            let mut by = [0.0; K2];
+            bx.copy_from_slice(&bxm[..K1]);
+            by.copy_from_slice(&bym[..K2]);
+            let row0 = (sx + 1 - K1) * n2 + (sy + 1 - K2);
+            for ai in 0..K1 {
+                for aj in 0..K2 {
+                    let wa = bx[ai] * by[aj];
+                    let row = row0 + ai * n2 + aj;
+                    self.rhs[row] += wa * z;
+                    let st = &mut self.normal[row * ss..row * ss + ss];
+                    // Upper half only (column after row in x-major order); the
+                    // lower half is mirrored once at the end.
+                    let s = wa * bx[ai];
+                    let off = (K1 - 1) * sw + (K2 - 1 - aj);
+                    for bj in aj..K2 {
+                        st[off + bj] += s * by[bj];
+                    }
+                    for bi in ai + 1..K1 {
+                        let s = wa * bx[bi];
+                        let off = (bi + K1 - 1 - ai) * sw + (K2 - 1 - aj);
+                        let chunk = &mut st[off..off + K2];
+                        for bj in 0..K2 {
+                            chunk[bj] += s * by[bj];
+                        }
+                    }
+                }
+            }
+            self.zz += z * z;
+        }
+        (used, skipped)
+    }
+
+    /// [`Self::accumulate`] for any orders.
+    fn accumulate_any(&mut self, points: impl IntoIterator<Item = (DVec2, f64)>) -> (usize, usize) {
+        let (k1, k2) = (self.knots_x.order(), self.knots_y.order());
+        let (sw, ss, n2) = (self.sw, self.ss, self.n2);
+        let (mut used, mut skipped) = (0, 0);
+        let mut bx = [0.0; MAX_ORDER];
+        let mut by = [0.0; MAX_ORDER];
+        for (p, z) in points {
+            if !self.usable(p, z) {
+                skipped += 1;
+                continue;
+            }
+            used += 1;
+            let sx = self.knots_x.find_span(p.x);
+            let sy = self.knots_y.find_span(p.y);
+            self.knots_x.basis(p.x, sx, &mut bx);
+            self.knots_y.basis(p.y, sy, &mut by);
+            let by = &by[..k2];
+            let row0 = (sx + 1 - k1) * n2 + (sy + 1 - k2);
+            for (ai, &wx) in bx.iter().enumerate().take(k1) {
+                for (aj, &wy) in by.iter().enumerate() {
+                    let wa = wx * wy;
+                    let row = row0 + ai * n2 + aj;
+                    self.rhs[row] += wa * z;
+                    let st = &mut self.normal[row * ss..row * ss + ss];
+                    for (bi, &vx) in bx.iter().enumerate().take(k1).skip(ai) {
+                        let s = wa * vx;
+                        let off = (bi + k1 - 1 - ai) * sw + (k2 - 1 - aj);
+                        let first = if bi == ai { aj } else { 0 };
+                        for (e, &vy) in st[off + first..off + k2].iter_mut().zip(&by[first..]) {
+                            *e += s * vy;
+                        }
+                    }
+                }
+            }
+            self.zz += z * z;
+        }
+        (used, skipped)
+    }
+
+    /// Assemble from `points` and solve; `coeffs` (length `n1 * n2`, x index major) is
+    /// the warm start in and the solution out.
+    pub fn fit(
+        &mut self,
+        points: impl IntoIterator<Item = (DVec2, f64)>,
+        coeffs: &mut [f64],
+    ) -> FitResult {
+        self.assemble(points);
+        self.solve(coeffs)
+    }
+
+    /// Solve with the last assembled data; `coeffs` is the warm start in and the
+    /// solution out (projected onto c >= 0 first; non-finite entries become 0).
+    pub fn solve(&mut self, coeffs: &mut [f64]) -> FitResult {
+        let start = Instant::now();
+        let mut result = FitResult {
+            status: FitStatus::InvalidInput,
+            method: self.settings.method,
+            iterations: 0,
+            cg_iterations: 0,
+            objective: f64::NAN,
+            kkt_residual: f64::NAN,
+            assembly_time: self.assembly_time,
+            solve_time: 0.0,
+            points_used: self.points_used,
+            points_skipped: self.points_skipped,
+        };
+        if coeffs.len() != self.num_coefficients() {
+            result.objective = 0.0;
+            result.kkt_residual = 0.0;
+            return result;
+        }
+        for c in coeffs.iter_mut() {
+            *c = if c.is_finite() { c.max(0.0) } else { 0.0 };
+        }
+        if self.points_used == 0 && self.settings.lambda == 0.0 {
+            coeffs.fill(0.0);
+            result.status = FitStatus::NoData;
+            result.objective = 0.0;
+            result.kkt_residual = 0.0;
+            return result;
+        }
+        let limit = Limits {
+            start,
+            max_time: Duration::from_secs_f64(self.settings.max_time.min(1e6)),
+            max_iterations: self.settings.max_iterations,
+            tol: self.settings.kkt_tolerance,
+        };
+        let (status, iters, cg) = match self.settings.method {
+            FitMethod::ProjectedNewton => self.projected_newton(coeffs, &limit),
+            FitMethod::AcceleratedGradient => self.accelerated_gradient(coeffs, &limit),
+            FitMethod::FixedPoint => self.fixed_point(coeffs, &limit),
+        };
+        let (f, kkt) = self.objective_and_kkt(coeffs);
+        result.status = if self.points_used == 0 && status == FitStatus::Converged {
+            FitStatus::NoData
+        } else {
+            status
+        };
+        result.iterations = iters;
+        result.cg_iterations = cg;
+        result.objective = f;
+        result.kkt_residual = kkt;
+        result.solve_time = start.elapsed().as_secs_f64();
+        result
+    }
+
+    /// `y = H x` through the padded stencil product.
+    fn apply(&self, padded: &mut [f64], x: &[f64], mask: Option<&[bool]>, y: &mut [f64]) {
+        let (k1, k2) = (self.knots_x.order(), self.knots_y.order());
+        let (n1, n2) = (self.n1, self.n2);
+        let p2 = n2 + 2 * (k2 - 1);
+        for i in 0..n1 {
+            let dst = &mut padded[(i + k1 - 1) * p2 + k2 - 1..(i + k1 - 1) * p2 + k2 - 1 + n2];
+            let src = &x[i * n2..(i + 1) * n2];
+            match mask {
+                None => dst.copy_from_slice(src),
+                Some(m) => {
+                    for ((d, &s), &f) in dst.iter_mut().zip(src).zip(&m[i * n2..(i + 1) * n2]) {
+                        *d = if f { s } else { 0.0 };
+                    }
+                }
+            }
+        }
+        match (k1, k2) {
+            (4, 4) => self.product::<4, 4>(padded, y),
+            (3, 3) => self.product::<3, 3>(padded, y),
+            _ => self.product_any(padded, y),
+        }
+    }
+
+    /// `y = H x` from the padded `x`, fixed orders (K2 <= 4: the partial sums of a
+    /// stencil row fit one 8-lane accumulator, which the compiler vectorises).
+    fn product<const K1: usize, const K2: usize>(&self, padded: &[f64], y: &mut [f64]) {
+        const LANES: usize = 8;
+        let (sw, rows) = (2 * K2 - 1, 2 * K1 - 1);
+        let ss = rows * sw;
+        let (n1, n2) = (self.n1, self.n2);
+        let p2 = n2 + 2 * (K2 - 1);
+        debug_assert!(sw <= LANES);
+        for i in 0..n1 {
+            for j in 0..n2 {
+                let row = i * n2 + j;
+                let st = &self.normal[row * ss..row * ss + ss];
+                let mut acc = [0.0; LANES];
+                for a in 0..rows {
+                    let xs = &padded[(i + a) * p2 + j..(i + a) * p2 + j + sw];
+                    let hs = &st[a * sw..a * sw + sw];
+                    for b in 0..sw {
+                        acc[b] += hs[b] * xs[b];
+                    }
+                }
+                y[row] = acc.iter().sum();
+            }
+        }
+    }
+
+    /// `y = H x` from the padded `x`, any orders.
+    fn product_any(&self, padded: &[f64], y: &mut [f64]) {
+        let (k1, k2) = (self.knots_x.order(), self.knots_y.order());
+        let (n1, n2) = (self.n1, self.n2);
+        let p2 = n2 + 2 * (k2 - 1);
+        let (sw, ss) = (self.sw, self.ss);
+        let rows = 2 * k1 - 1;
+        for i in 0..n1 {
+            for j in 0..n2 {
+                let row = i * n2 + j;
+                let st = &self.normal[row * ss..row * ss + ss];
+                let mut acc = 0.0;
+                for a in 0..rows {
+                    let xs = &padded[(i + a) * p2 + j..(i + a) * p2 + j + sw];
+                    let hs = &st[a * sw..a * sw + sw];
+                    acc += hs.iter().zip(xs).map(|(h, v)| h * v).sum::<f64>();
+                }
+                y[row] = acc;
+            }
+        }
+    }
+
+    /// Diagonal of H.
+    fn diag(&self, row: usize) -> f64 {
+        let centre = (self.knots_x.order() - 1) * self.sw + (self.knots_y.order() - 1);
+        self.normal[row * self.ss + centre]
+    }
+
+    /// Gershgorin bound of the largest eigenvalue of H (largest absolute row sum).
+    fn gershgorin(&self) -> f64 {
+        self.normal
+            .chunks_exact(self.ss)
+            .map(|r| r.iter().map(|v| v.abs()).sum::<f64>())
+            .fold(0.0, f64::max)
+    }
+
+    /// Scale of the KKT residual.
+    fn kkt_scale(&self) -> f64 {
+        let b = self.rhs.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+        b.max(self.settings.lambda).max(f64::MIN_POSITIVE)
+    }
+
+    /// J(c) and the relative KKT residual.
+    fn objective_and_kkt(&mut self, c: &[f64]) -> (f64, f64) {
+        let mut padded = std::mem::take(&mut self.work.padded);
+        let mut hc = std::mem::take(&mut self.work.hc);
+        self.apply(&mut padded, c, None, &mut hc);
+        let f = objective(c, &hc, &self.rhs, self.zz);
+        let kkt = projected_gradient_norm(c, &hc, &self.rhs) / self.kkt_scale();
+        self.work.padded = padded;
+        self.work.hc = hc;
+        (f, kkt)
+    }
+
+    /// The paper's eq. (11): c <- P(c - gamma (H c - A^T z)), gamma = step_factor / L.
+    fn fixed_point(&mut self, c: &mut [f64], lim: &Limits) -> (FitStatus, usize, usize) {
+        let gamma = self.settings.step_factor / self.gershgorin();
+        let scale = self.kkt_scale();
+        let mut w = std::mem::take(&mut self.work);
+        let status;
+        let mut it: usize = 0;
+        loop {
+            self.apply(&mut w.padded, c, None, &mut w.hc);
+            let kkt = projected_gradient_norm(c, &w.hc, &self.rhs) / scale;
+            if !kkt.is_finite() {
+                status = FitStatus::NumericalError;
+                break;
+            }
+            if kkt <= lim.tol {
+                status = FitStatus::Converged;
+                break;
+            }
+            if let Some(s) = lim.stop(it) {
+                status = s;
+                break;
+            }
+            for ((ci, &h), &b) in c.iter_mut().zip(&w.hc).zip(&self.rhs) {
+                *ci = (*ci - gamma * (h - b)).max(0.0);
+            }
+            it += 1;
+        }
+        self.work = w;
+        (status, it, 0)
+    }
+
+    /// FISTA with gradient restart (O'Donoghue & Candes), step 1/L.
+    fn accelerated_gradient(&mut self, c: &mut [f64], lim: &Limits) -> (FitStatus, usize, usize) {
+        let step = 1.0 / self.gershgorin();
+        let scale = self.kkt_scale();
+        let mut w = std::mem::take(&mut self.work);
+        // y = extrapolated point (w.trial), c_prev in w.dir.
+        w.trial.copy_from_slice(c);
+        w.dir.copy_from_slice(c);
+        let mut t = 1.0_f64;
+        let status;
+        let mut it: usize = 0;
+        loop {
+            // Check KKT at c every few iterations (costs one product).
+            if it.is_multiple_of(10) {
+                self.apply(&mut w.padded, c, None, &mut w.hc);
+                let kkt = projected_gradient_norm(c, &w.hc, &self.rhs) / scale;
+                if !kkt.is_finite() {
+                    status = FitStatus::NumericalError;
+                    break;
+                }
+                if kkt <= lim.tol {
+                    status = FitStatus::Converged;
+                    break;
+                }
+            }
+            if let Some(s) = lim.stop(it) {
+                status = s;
+                break;
+            }
+            self.apply(&mut w.padded, &w.trial, None, &mut w.htrial);
+            // c_new = P(y - step * g(y)); restart if (y - c_new)^T (c_new - c) > 0.
+            w.dir.copy_from_slice(c);
+            let mut restart = 0.0;
+            for i in 0..c.len() {
+                let g = w.htrial[i] - self.rhs[i];
+                let cn = (w.trial[i] - step * g).max(0.0);
+                restart += (w.trial[i] - cn) * (cn - w.dir[i]);
+                c[i] = cn;
+            }
+            if restart > 0.0 {
+                t = 1.0;
+                w.trial.copy_from_slice(c);
+            } else {
+                let t_next = 0.5 * (1.0 + (1.0 + 4.0 * t * t).sqrt());
+                let beta = (t - 1.0) / t_next;
+                for i in 0..c.len() {
+                    w.trial[i] = c[i] + beta * (c[i] - w.dir[i]);
+                }
+                t = t_next;
+            }
+            it += 1;
+        }
+        self.work = w;
+        (status, it, 0)
+    }
+
+    /// Projected Newton (Bertsekas): Newton step on the free set by Jacobi-PCG, scaled
+    /// gradient step on the epsilon-active set, Armijo search along the projection arc.
+    fn projected_newton(&mut self, c: &mut [f64], lim: &Limits) -> (FitStatus, usize, usize) {
+        let n = c.len();
+        let scale = self.kkt_scale();
+        let mut w = std::mem::take(&mut self.work);
+        for row in 0..n {
+            let d = self.diag(row);
+            w.inv_diag[row] = if d > 0.0 { 1.0 / d } else { 0.0 };
+        }
+        let l_bound = self.gershgorin();
+        let status;
+        let (mut it, mut cg_total) = (0, 0);
+        self.apply(&mut w.padded, c, None, &mut w.hc);
+        let mut f = objective(c, &w.hc, &self.rhs, self.zz);
+        loop {
+            for i in 0..n {
+                w.grad[i] = w.hc[i] - self.rhs[i];
+            }
+            let kkt = projected_gradient_norm(c, &w.hc, &self.rhs) / scale;
+            if !kkt.is_finite() || !f.is_finite() {
+                status = FitStatus::NumericalError;
+                break;
+            }
+            if kkt <= lim.tol {
+                status = FitStatus::Converged;
+                break;
+            }
+            if let Some(s) = lim.stop(it) {
+                status = s;
+                break;
+            }
+            // epsilon-active set: c_i <= eps and g_i > 0.
+            let mut eps = 0.0_f64;
+            for i in 0..n {
+                eps = eps.max((c[i] - (c[i] - w.grad[i]).max(0.0)).abs());
+            }
+            let eps = eps.min(1e-3 * (1.0 + c.iter().fold(0.0_f64, |m, v| m.max(*v))));
+            let mut any_free = false;
+            for i in 0..n {
+                w.free[i] = !(c[i] <= eps && w.grad[i] > 0.0) && w.inv_diag[i] > 0.0;
+                any_free |= w.free[i];
+            }
+            // Newton direction on the free set: H_FF d_F = -g_F (inexact, forcing eta).
+            let eta = forcing(kkt);
+            // No need to solve beyond the KKT tolerance: the free gradient after a
+            // full step is the CG residual, so stop once it is a fraction of it.
+            let floor = PCG_TOLERANCE_FRACTION * lim.tol * scale;
+            let cg = if any_free {
+                self.pcg(&mut w, eta, floor)
+            } else {
+                0
+            };
+            cg_total += cg;
+            for i in 0..n {
+                if !w.free[i] {
+                    w.dir[i] = -w.grad[i] * w.inv_diag[i];
+                }
+            }
+            // Armijo search along the projection arc.
+            let mut alpha = 1.0;
+            let mut accepted = false;
+            for _ in 0..40 {
+                let mut decrease = 0.0;
+                for i in 0..n {
+                    let t = (c[i] + alpha * w.dir[i]).max(0.0);
+                    w.trial[i] = t;
+                    decrease += w.grad[i] * (t - c[i]);
+                }
+                self.apply(&mut w.padded, &w.trial, None, &mut w.htrial);
+                let f_trial = objective(&w.trial, &w.htrial, &self.rhs, self.zz);
+                if f_trial <= f + 1e-4 * decrease && decrease <= 0.0 {
+                    accepted = true;
+                    f = f_trial;
+                    break;
+                }
+                alpha *= 0.5;
+            }
+            if !accepted {
+                // Fall back to a projected gradient step 1/L (always a descent).
+                let gamma = 1.0 / l_bound;
+                for i in 0..n {
+                    w.trial[i] = (c[i] - gamma * w.grad[i]).max(0.0);
+                }
+                self.apply(&mut w.padded, &w.trial, None, &mut w.htrial);
+                f = objective(&w.trial, &w.htrial, &self.rhs, self.zz);
+            }
+            c.copy_from_slice(&w.trial);
+            std::mem::swap(&mut w.hc, &mut w.htrial);
+            it += 1;
+        }
+        self.work = w;
+        (status, it, cg_total)
+    }
+
+    /// Jacobi-preconditioned CG for H_FF d_F = -g_F, from d = 0, to a relative residual
+    /// of `eta`. Writes d into `w.dir` (free entries). Returns the iteration count.
+    fn pcg(&self, w: &mut Work, eta: f64, floor: f64) -> usize {
+        let n = w.dir.len();
+        let mut rz = 0.0;
+        let mut r0 = 0.0;
+        for i in 0..n {
+            w.dir[i] = 0.0;
+            if w.free[i] {
+                w.r[i] = -w.grad[i];
+                w.z[i] = w.r[i] * w.inv_diag[i];
+                rz += w.r[i] * w.z[i];
+                r0 += w.r[i] * w.r[i];
+            } else {
+                w.r[i] = 0.0;
+                w.z[i] = 0.0;
+            }
+            w.p[i] = w.z[i];
+        }
+        let target = (eta * eta * r0).max(floor * floor);
+        let max_cg = 500.min(n);
+        let mut k = 0;
+        while k < max_cg {
+            self.apply(&mut w.padded, &w.p, Some(&w.free), &mut w.q);
+            let mut pq = 0.0;
+            for i in 0..n {
+                if w.free[i] {
+                    pq += w.p[i] * w.q[i];
+                }
+            }
+            if !(pq > 0.0) {
+                break;
+            }
+            let alpha = rz / pq;
+            let (mut rr, mut rz_new) = (0.0, 0.0);
+            for i in 0..n {
+                if w.free[i] {
+                    w.dir[i] += alpha * w.p[i];
+                    w.r[i] -= alpha * w.q[i];
+                    w.z[i] = w.r[i] * w.inv_diag[i];
+                    rr += w.r[i] * w.r[i];
+                    rz_new += w.r[i] * w.z[i];
+                }
+            }
+            k += 1;
+            if rr <= target {
+                break;
+            }
+            let beta = rz_new / rz;
+            rz = rz_new;
+            for i in 0..n {
+                if w.free[i] {
+                    w.p[i] = w.z[i] + beta * w.p[i];
+                }
+            }
+        }
+        k
+    }
+}
+
+struct Limits {
+    start: Instant,
+    max_time: Duration,
+    max_iterations: usize,
+    tol: f64,
+}
+
+impl Limits {
+    fn stop(&self, it: usize) -> Option<FitStatus> {
+        if it >= self.max_iterations {
+            Some(FitStatus::MaxIterations)
+        } else if self.start.elapsed() > self.max_time {
+            Some(FitStatus::TimeLimit)
+        } else {
+            None
+        }
+    }
+}
+
+/// CG stops when its residual (2-norm) is below this fraction of the KKT tolerance
+/// (in gradient units), or below the forcing term [`forcing`] times the start.
+const PCG_TOLERANCE_FRACTION: f64 = 0.3;
+
+/// Inexact-Newton forcing term eta(kkt) = sqrt(kkt) in [1e-6, 0.1] (relative CG
+/// residual; superlinear convergence). Measured on paper case 1: eta = 0.1 and
+/// eta = kkt need the same total CG work (53-68 iterations).
+fn forcing(kkt: f64) -> f64 {
+    kkt.sqrt().clamp(1e-6, 0.1)
+}
+
+/// J(c) = 1/2 c^T H c - b^T c + 1/2 z^T z.
+fn objective(c: &[f64], hc: &[f64], b: &[f64], zz: f64) -> f64 {
+    let mut s = 0.0;
+    for i in 0..c.len() {
+        s += c[i] * (0.5 * hc[i] - b[i]);
+    }
+    s + 0.5 * zz
+}
+
+/// Max norm of the projected gradient of (9) at c >= 0.
+fn projected_gradient_norm(c: &[f64], hc: &[f64], b: &[f64]) -> f64 {
+    let mut m = 0.0_f64;
+    for i in 0..c.len() {
+        let g = hc[i] - b[i];
+        let pg = if c[i] > 0.0 { g } else { g.min(0.0) };
+        m = m.max(pg.abs());
+    }
+    m
+}
+
+fn check_area(area: &Area) -> Result<()> {
+    let ok = [area.x_min, area.x_max, area.y_min, area.y_max]
+        .iter()
+        .all(|v| v.is_finite())
+        && area.x_min < area.x_max
+        && area.y_min < area.y_max;
+    if ok {
+        Ok(())
+    } else {
+        Err(Error::InvalidInput(format!(
+            "area [{}, {}] x [{}, {}] must be finite and non-empty",
+            area.x_min, area.x_max, area.y_min, area.y_max
+        )))
+    }
+}
+
+/// Fit a risk map over `area` from `(position (m), risk)` points with uniform knots
+/// (`settings.order`, `settings.knot_spacing`), cold start. For repeated fits keep a
+/// [`RiskMapFitter`] and warm-start it instead.
+pub fn fit_risk_map(
+    area: Area,
+    points: impl IntoIterator<Item = (DVec2, f64)>,
+    settings: &FitSettings,
+) -> Result<(RiskMap, FitResult)> {
+    let mut fitter = RiskMapFitter::for_area(area, settings.clone())?;
+    let mut coeffs = vec![0.0; fitter.num_coefficients()];
+    let result = fitter.fit(points, &mut coeffs);
+    let map = fitter.to_map(&coeffs)?;
+    Ok((map, result))
+}

@@ -1,0 +1,394 @@
+//! The fitted risk map: a tensor-product B-spline, paper eq. (2).
+
+// Index loops mirror the paper's formulas; `!(a > b)` deliberately treats NaN as invalid.
+#![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
+
+use glam::{DMat2, DVec2};
+use riskplan_types::formats::RiskMapFile;
+use riskplan_types::scenario::Area;
+
+use super::basis::{BasisDerivatives, BasisValues, KnotVector, MAX_ORDER};
+use super::fit::FitResult;
+use super::{RiskEval, RiskField};
+use crate::error::{Error, Result};
+
+/// `risk(x, y) = sum_i sum_j c_ij B_i^k1(x) B_j^k2(y)` on the area spanned by the knots.
+///
+/// Coefficients are stored x-index major: `c_ij = coefficients[i * n2 + j]`.
+///
+/// **Outside the area** the point is clamped to the area (constant continuation): the
+/// value is the value at the nearest point of the area and the derivative across a
+/// clamped coordinate is zero (so the gradient is zero outside in that direction, and
+/// entirely zero beyond a corner). This keeps a planner from exploiting an unknown
+/// region outside the map.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RiskMap {
+    knots_x: KnotVector,
+    knots_y: KnotVector,
+    coefficients: Vec<f64>,
+}
+
+impl RiskMap {
+    /// A map from knots and `n1 * n2` finite coefficients (x index major).
+    pub fn new(knots_x: KnotVector, knots_y: KnotVector, coefficients: Vec<f64>) -> Result<Self> {
+        let (n1, n2) = (knots_x.num_basis(), knots_y.num_basis());
+        if coefficients.len() != n1 * n2 {
+            return Err(Error::InvalidInput(format!(
+                "risk map needs {n1} x {n2} = {} coefficients, got {}",
+                n1 * n2,
+                coefficients.len()
+            )));
+        }
+        if let Some(i) = coefficients.iter().position(|c| !c.is_finite()) {
+            return Err(Error::InvalidInput(format!(
+                "risk map coefficient ({}, {}) is not finite",
+                i / n2,
+                i % n2
+            )));
+        }
+        Ok(Self {
+            knots_x,
+            knots_y,
+            coefficients,
+        })
+    }
+
+    /// The area covered by the knots (m).
+    pub fn area(&self) -> Area {
+        let (x_min, x_max) = self.knots_x.domain();
+        let (y_min, y_max) = self.knots_y.domain();
+        Area {
+            x_min,
+            x_max,
+            y_min,
+            y_max,
+        }
+    }
+
+    /// The smallest knot spacing in either direction (m): features narrower than this
+    /// are smoothed out, so a quadrature along a path should sample finer than this.
+    pub fn knot_spacing(&self) -> f64 {
+        self.knots_x.min_spacing().min(self.knots_y.min_spacing())
+    }
+
+    /// Orders `[k1, k2]`.
+    pub fn order(&self) -> [usize; 2] {
+        [self.knots_x.order(), self.knots_y.order()]
+    }
+
+    /// Number of coefficients `[n1, n2]`.
+    pub fn shape(&self) -> [usize; 2] {
+        [self.knots_x.num_basis(), self.knots_y.num_basis()]
+    }
+
+    /// Knots in x.
+    pub fn knots_x(&self) -> &KnotVector {
+        &self.knots_x
+    }
+
+    /// Knots in y.
+    pub fn knots_y(&self) -> &KnotVector {
+        &self.knots_y
+    }
+
+    /// Coefficients, x index major.
+    pub fn coefficients(&self) -> &[f64] {
+        &self.coefficients
+    }
+
+    /// Coefficient `c_ij`.
+    pub fn coefficient(&self, i: usize, j: usize) -> f64 {
+        self.coefficients[i * self.knots_y.num_basis() + j]
+    }
+
+    /// Replace the coefficients (same layout), e.g. after a refit.
+    pub fn set_coefficients(&mut self, coefficients: &[f64]) -> Result<()> {
+        if coefficients.len() != self.coefficients.len() {
+            return Err(Error::InvalidInput(format!(
+                "expected {} coefficients, got {}",
+                self.coefficients.len(),
+                coefficients.len()
+            )));
+        }
+        if coefficients.iter().any(|c| !c.is_finite()) {
+            return Err(Error::InvalidInput("non-finite coefficient".into()));
+        }
+        self.coefficients.copy_from_slice(coefficients);
+        Ok(())
+    }
+
+    /// The `risk-map/1` file of this map: `lambda` of the fit and, if given, the fit's
+    /// result in `fit`; `area` is the knot domain.
+    pub fn to_file(&self, lambda: f64, fit: Option<&FitResult>) -> RiskMapFile {
+        let fit = fit
+            .and_then(|r| serde_json::to_value(r).ok())
+            .unwrap_or(serde_json::Value::Null);
+        RiskMapFile::from_flat(
+            self.order(),
+            self.knots_x.knots().to_vec(),
+            self.knots_y.knots().to_vec(),
+            &self.coefficients,
+            lambda,
+            fit,
+            Some(self.area()),
+        )
+    }
+
+    /// A map from a `risk-map/1` file, validated (orders, clamped knots, an n1 x n2
+    /// table of finite coefficients). The map's area is the knot domain; a recorded
+    /// `area` must agree with it (to 1e-9 m).
+    pub fn from_file(file: &RiskMapFile) -> Result<Self> {
+        let [k1, k2] = file.order;
+        let kx = KnotVector::new(file.knots_x.clone(), k1)
+            .map_err(|e| Error::InvalidInput(format!("risk map knots_x: {e}")))?;
+        let ky = KnotVector::new(file.knots_y.clone(), k2)
+            .map_err(|e| Error::InvalidInput(format!("risk map knots_y: {e}")))?;
+        let (n1, n2) = (kx.num_basis(), ky.num_basis());
+        if file.coefficients.len() != n1 || file.coefficients.iter().any(|r| r.len() != n2) {
+            return Err(Error::InvalidInput(format!(
+                "risk map coefficients must be {n1} rows (x) by {n2} columns (y) for these knots"
+            )));
+        }
+        let map = Self::new(kx, ky, file.coefficients.concat())?;
+        if let Some(a) = file.area {
+            let b = map.area();
+            let off = [
+                a.x_min - b.x_min,
+                a.x_max - b.x_max,
+                a.y_min - b.y_min,
+                a.y_max - b.y_max,
+            ];
+            if off.iter().any(|d| !(d.abs() <= 1e-9)) {
+                return Err(Error::InvalidInput(format!(
+                    "risk map area {a:?} differs from the knots' domain {b:?}"
+                )));
+            }
+        }
+        Ok(map)
+    }
+
+    /// Clamp `v` to the knot domain; `true` if it was outside.
+    fn clamp(kv: &KnotVector, v: f64) -> (f64, bool) {
+        let (a, b) = kv.domain();
+        if v.is_nan() || v < a {
+            (a, true)
+        } else if v > b {
+            (b, true)
+        } else {
+            (v, false)
+        }
+    }
+
+    /// Index of the first coefficient of the active block for spans `(sx, sy)`.
+    fn block_start(&self, sx: usize, sy: usize) -> (usize, usize) {
+        (sx + 1 - self.knots_x.order(), sy + 1 - self.knots_y.order())
+    }
+}
+
+impl RiskField for RiskMap {
+    fn risk(&self, p: DVec2) -> f64 {
+        let (x, _) = Self::clamp(&self.knots_x, p.x);
+        let (y, _) = Self::clamp(&self.knots_y, p.y);
+        let (sx, sy) = (self.knots_x.find_span(x), self.knots_y.find_span(y));
+        let mut bx: BasisValues = [0.0; MAX_ORDER];
+        let mut by: BasisValues = [0.0; MAX_ORDER];
+        self.knots_x.basis(x, sx, &mut bx);
+        self.knots_y.basis(y, sy, &mut by);
+        let (i0, j0) = self.block_start(sx, sy);
+        let (k1, k2, n2) = (
+            self.knots_x.order(),
+            self.knots_y.order(),
+            self.knots_y.num_basis(),
+        );
+        let mut value = 0.0;
+        for (a, &wx) in bx.iter().enumerate().take(k1) {
+            let row = &self.coefficients[(i0 + a) * n2 + j0..(i0 + a) * n2 + j0 + k2];
+            let s: f64 = row.iter().zip(&by[..k2]).map(|(c, w)| c * w).sum();
+            value += wx * s;
+        }
+        value
+    }
+
+    fn eval(&self, p: DVec2) -> RiskEval {
+        let (x, out_x) = Self::clamp(&self.knots_x, p.x);
+        let (y, out_y) = Self::clamp(&self.knots_y, p.y);
+        let (sx, sy) = (self.knots_x.find_span(x), self.knots_y.find_span(y));
+        let mut dx: BasisDerivatives = [[0.0; MAX_ORDER]; 3];
+        let mut dy: BasisDerivatives = [[0.0; MAX_ORDER]; 3];
+        self.knots_x.basis_derivatives(x, sx, &mut dx);
+        self.knots_y.basis_derivatives(y, sy, &mut dy);
+        if out_x {
+            dx[1] = [0.0; MAX_ORDER];
+            dx[2] = [0.0; MAX_ORDER];
+        }
+        if out_y {
+            dy[1] = [0.0; MAX_ORDER];
+            dy[2] = [0.0; MAX_ORDER];
+        }
+        let (i0, j0) = self.block_start(sx, sy);
+        let (k1, k2, n2) = (
+            self.knots_x.order(),
+            self.knots_y.order(),
+            self.knots_y.num_basis(),
+        );
+        // s[d] = sum_j c_ij d^d B_j(y) for each row i, then combine with the x basis.
+        let (mut v, mut gx, mut gy, mut hxx, mut hxy, mut hyy) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+        for a in 0..k1 {
+            let row = &self.coefficients[(i0 + a) * n2 + j0..(i0 + a) * n2 + j0 + k2];
+            let (mut s0, mut s1, mut s2) = (0.0, 0.0, 0.0);
+            for (b, &c) in row.iter().enumerate() {
+                s0 += c * dy[0][b];
+                s1 += c * dy[1][b];
+                s2 += c * dy[2][b];
+            }
+            v += dx[0][a] * s0;
+            gx += dx[1][a] * s0;
+            gy += dx[0][a] * s1;
+            hxx += dx[2][a] * s0;
+            hxy += dx[1][a] * s1;
+            hyy += dx[0][a] * s2;
+        }
+        RiskEval {
+            value: v,
+            grad: DVec2::new(gx, gy),
+            hess: DMat2::from_cols(DVec2::new(hxx, hxy), DVec2::new(hxy, hyy)),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pseudo_random(seed: &mut u64) -> f64 {
+        *seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((*seed >> 11) as f64) / ((1u64 << 53) as f64)
+    }
+
+    fn test_map(k1: usize, k2: usize) -> RiskMap {
+        let kx = KnotVector::uniform(-3.0, 4.0, 0.9, k1).unwrap();
+        let ky = KnotVector::new(
+            [vec![-1.0; k2], vec![-0.2, 0.5, 0.6, 1.7], vec![2.5; k2]].concat(),
+            k2,
+        )
+        .unwrap();
+        let mut seed = 7;
+        let n = kx.num_basis() * ky.num_basis();
+        let c = (0..n).map(|_| 10.0 * pseudo_random(&mut seed)).collect();
+        RiskMap::new(kx, ky, c).unwrap()
+    }
+
+    /// Direct evaluation of eq. (2) with all basis functions.
+    fn direct(map: &RiskMap, p: DVec2) -> f64 {
+        let [n1, n2] = map.shape();
+        let mut v = 0.0;
+        let (sx, sy) = (map.knots_x.find_span(p.x), map.knots_y.find_span(p.y));
+        let mut bx = [0.0; MAX_ORDER];
+        let mut by = [0.0; MAX_ORDER];
+        map.knots_x.basis(p.x, sx, &mut bx);
+        map.knots_y.basis(p.y, sy, &mut by);
+        for i in 0..n1 {
+            for j in 0..n2 {
+                let a = i as isize - (sx + 1 - map.order()[0]) as isize;
+                let b = j as isize - (sy + 1 - map.order()[1]) as isize;
+                if (0..map.order()[0] as isize).contains(&a)
+                    && (0..map.order()[1] as isize).contains(&b)
+                {
+                    v += map.coefficient(i, j) * bx[a as usize] * by[b as usize];
+                }
+            }
+        }
+        v
+    }
+
+    #[test]
+    fn value_gradient_hessian_match_finite_differences() {
+        for (k1, k2) in [(4, 4), (3, 5), (2, 4), (6, 3)] {
+            let map = test_map(k1, k2);
+            let mut seed = 3;
+            for _ in 0..300 {
+                let p = DVec2::new(
+                    -3.0 + 7.0 * pseudo_random(&mut seed),
+                    -1.0 + 3.5 * pseudo_random(&mut seed),
+                );
+                let e = map.eval(p);
+                assert!((e.value - map.risk(p)).abs() < 1e-12);
+                assert!((e.value - direct(&map, p)).abs() < 1e-12);
+                let h = 1e-5;
+                let (ex, ey) = (DVec2::X * h, DVec2::Y * h);
+                let fd_gx = (map.risk(p + ex) - map.risk(p - ex)) / (2.0 * h);
+                let fd_gy = (map.risk(p + ey) - map.risk(p - ey)) / (2.0 * h);
+                let tol = 1e-5 * (1.0 + e.grad.length());
+                assert!(
+                    (e.grad - DVec2::new(fd_gx, fd_gy)).length() < tol,
+                    "{k1},{k2} at {p}"
+                );
+                let gxp = map.eval(p + ex).grad;
+                let gxm = map.eval(p - ex).grad;
+                let gyp = map.eval(p + ey).grad;
+                let gym = map.eval(p - ey).grad;
+                let hx = (gxp - gxm) / (2.0 * h);
+                let hy = (gyp - gym) / (2.0 * h);
+                let tol = 1e-4 * (1.0 + e.hess.col(0).length() + e.hess.col(1).length());
+                // Only the order >= 3 directions are C1 in the gradient.
+                if k1 >= 3 && k2 >= 3 {
+                    assert!(
+                        (e.hess.col(0) - hx).length() < tol,
+                        "{k1},{k2} at {p}: {:?} vs {hx}",
+                        e.hess
+                    );
+                    assert!((e.hess.col(1) - hy).length() < tol);
+                }
+                assert_eq!(e.hess.col(0).y, e.hess.col(1).x);
+            }
+        }
+    }
+
+    #[test]
+    fn outside_the_area_is_clamped_with_zero_normal_derivative() {
+        let map = test_map(4, 4);
+        let inside = DVec2::new(4.0, 1.0);
+        let outside = DVec2::new(9.0, 1.0);
+        let (ei, eo) = (map.eval(inside), map.eval(outside));
+        assert!((ei.value - eo.value).abs() < 1e-12);
+        assert_eq!(eo.grad.x, 0.0);
+        assert!((eo.grad.y - ei.grad.y).abs() < 1e-12);
+        assert_eq!(eo.hess.col(0), DVec2::ZERO);
+        let corner = map.eval(DVec2::new(-10.0, -10.0));
+        assert_eq!(corner.grad, DVec2::ZERO);
+        assert!((corner.value - map.risk(DVec2::new(-3.0, -1.0))).abs() < 1e-12);
+        assert!(map.eval(DVec2::new(f64::NAN, 0.0)).value.is_finite());
+    }
+
+    #[test]
+    fn file_round_trip() {
+        let map = test_map(4, 3);
+        let file = map.to_file(0.1, None);
+        file.validate().unwrap();
+        let text = file.to_json_string_pretty().unwrap();
+        let back = RiskMap::from_file(&RiskMapFile::from_json_str(&text).unwrap()).unwrap();
+        assert_eq!(back, map);
+        let mut bad = file.clone();
+        bad.coefficients[0].pop();
+        assert!(RiskMap::from_file(&bad).is_err());
+        let mut bad = file.clone();
+        bad.knots_x[1] = 7.0;
+        assert!(RiskMap::from_file(&bad).is_err());
+        let mut bad = file;
+        if let Some(a) = bad.area.as_mut() {
+            a.x_max += 1.0;
+        }
+        assert!(RiskMap::from_file(&bad).is_err());
+    }
+
+    #[test]
+    fn map_accessors() {
+        let map = test_map(4, 3);
+        let a = map.area();
+        assert_eq!((a.x_min, a.x_max, a.y_min, a.y_max), (-3.0, 4.0, -1.0, 2.5));
+        assert!((map.knot_spacing() - 0.1).abs() < 1e-12);
+        assert!(RiskMap::new(map.knots_x().clone(), map.knots_y().clone(), vec![0.0; 3]).is_err());
+    }
+}

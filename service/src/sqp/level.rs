@@ -1,0 +1,776 @@
+//! One level of the two-level OCP solved by Gauss-Newton SQP.
+//!
+//! # Subproblems
+//! At the iterate `w` the step `dw` solves (clarabel, variables `dw`):
+//! - OCP1: `min ||r + J dw||^2 + mu ||dw||^2` (P = 2(J'J + mu I), block diagonal
+//!   7x7 per interval), s.t. the linearised continuity `x_{k+1} + dx_{k+1} =
+//!   F + S_k (dx_k, du_k)`, the fixed initial state `x_0 + dx_0 = x0` (zero cone), and
+//!   the box bounds as `NonnegativeConeT` rows `hi - w - dw >= 0`, `w + dw - lo >= 0`.
+//! - OCP2: `min J2(w + dw) + mu ||dw||^2` (exact, J2 is quadratic) s.t. the same and the
+//!   Gauss-Newton model of (21), `(sqrt(J1* + eps), r + J dw) in SOC`.
+//!
+//! # Regularisation (Levenberg-Marquardt)
+//! mu starts at `regularization`; after a full step it is divided by 10 (down to
+//! `regularization_min`), after a shortened step multiplied by 2, after a failed line
+//! search multiplied by 10 and the step is retried (up to `regularization_max`).
+//!
+//! # Iterates are simulations
+//! Every iterate's node states are a forward simulation of its controls from `x0`
+//! (the start point is projected that way, and each line-search trial `u + alpha du`
+//! is re-simulated): the defects are zero at every iterate, the subproblem is still
+//! the sparse multiple-shooting QP (which equals the condensed one at zero defects).
+//! Without this, OCP2 (whose objective has no curvature in the states) crept along
+//! with tiny steps limited by the defects' nonlinearity.
+//!
+//! # Elastic risk budget
+//! If an OCP2 iterate exceeds the budget (a shifted warm start can) and the cone model
+//! cannot reach it, the subproblem is re-solved with the budget relaxed halfway to the
+//! iterate's J1, then to J1 itself (where `dw = 0` is feasible); the merit function keeps
+//! penalising the excess over the true budget.
+//!
+//! # Globalisation
+//! l1 merit `phi(w) = f(w) + rho (||defects||_1 + ||x_0 - x0||_1) + rho_r max(0, J1(w) -
+//! J1* - eps)` (the last term in OCP2 only), Armijo backtracking on
+//! `D = grad f' dw - rho ||c||_1 - rho_r max(0, J1 - B)`. Penalty update before the
+//! line search: `rho = max(rho, 1.1 ||z_eq||_inf + 1e-4)` with `z_eq` the subproblem's
+//! equality multipliers, and `rho_r = max(rho_r, 1.1 z_0 / (2 sqrt(B)) + 1e-4)` with
+//! `z_0` the cone's first dual (the multiplier of the squared budget constraint).
+//!
+//! # Termination
+//! Converged when the constraint violation (largest defect, initial-state mismatch,
+//! budget excess) is `<= tol_feas`, the risk budget holds exactly (the cone is tightened
+//! by `tol_feas` for that), and the Lagrangian's gradient
+//! `||grad f + A' z||_inf = ||P dw||_inf <= tol_kkt max(1, ||grad f||_inf)`, or the step is
+//! below `tol_step`.
+
+use std::time::Instant;
+
+use clarabel::solver::SupportedConeT;
+
+use super::qp::{Pattern, Qp, QpStatus, QpTolerances};
+use super::{SolveStatus, SqpSettings};
+use crate::model::{NX, NXU, State};
+use crate::ocp::{Linearization, OcpProblem, Stage};
+use crate::risk_map::RiskField;
+
+/// The subproblem's fixed structure for one level and problem shape.
+#[derive(Debug)]
+pub(crate) struct LevelQp {
+    stage: Stage,
+    qp: Qp,
+    p_rows: Vec<usize>,
+    p_cols: Vec<usize>,
+    /// (variable, +1 upper / -1 lower, bound)
+    boxes: Vec<(usize, f64, f64)>,
+    neq: usize,
+    soc_row: usize,
+    nw: usize,
+    n: usize,
+    s: usize,
+    nb: usize,
+    pdw: Vec<f64>,
+    jbuf: Vec<[f64; NXU]>,
+    rbuf: Vec<f64>,
+}
+
+fn box_rows(p: &OcpProblem) -> Vec<(usize, f64, f64)> {
+    let b = p.bounds();
+    let n = p.intervals();
+    let mut out = Vec::with_capacity(9 * n);
+    for k in 0..n {
+        let u = OcpProblem::ui(k);
+        out.push((u, 1.0, b.accel[1]));
+        out.push((u, -1.0, b.accel[0]));
+        out.push((u + 1, 1.0, b.steer[1]));
+        out.push((u + 1, -1.0, b.steer[0]));
+    }
+    for k in 1..=n {
+        let x = OcpProblem::xi(k);
+        out.push((x, 1.0, b.x[1]));
+        out.push((x, -1.0, b.x[0]));
+        out.push((x + 1, 1.0, b.y[1]));
+        out.push((x + 1, -1.0, b.y[0]));
+        out.push((x + 3, -1.0, b.v_min));
+    }
+    out
+}
+
+impl LevelQp {
+    /// Builds the pattern and the (not yet factored) clarabel problem.
+    pub fn new(p: &OcpProblem, stage: Stage, settings: &SqpSettings) -> Self {
+        let n = p.intervals();
+        let nw = p.nw();
+        let s = p.substeps();
+        let nb = p.body_points();
+        let neq = NX * (n + 1);
+        let boxes = box_rows(p);
+        let (mut ar, mut ac) = (Vec::new(), Vec::new());
+        for i in 0..NX {
+            ar.push(i);
+            ac.push(i);
+        }
+        for k in 0..n {
+            for r in 0..NX {
+                let row = NX + NX * k + r;
+                for c in 0..NXU {
+                    ar.push(row);
+                    ac.push(OcpProblem::xi(k) + c);
+                }
+                ar.push(row);
+                ac.push(OcpProblem::xi(k + 1) + r);
+            }
+        }
+        for (i, &(var, _, _)) in boxes.iter().enumerate() {
+            ar.push(neq + i);
+            ac.push(var);
+        }
+        let soc_row = neq + boxes.len();
+        let mut cones = vec![
+            SupportedConeT::ZeroConeT(neq),
+            SupportedConeT::NonnegativeConeT(boxes.len()),
+        ];
+        let mut m = soc_row;
+        let (mut pr, mut pc) = (Vec::new(), Vec::new());
+        match stage {
+            Stage::Risk => {
+                for k in 0..=n {
+                    let width = if k < n { NXU } else { NX };
+                    let base = OcpProblem::xi(k);
+                    for a in 0..width {
+                        for b in a..width {
+                            pr.push(base + a);
+                            pc.push(base + b);
+                        }
+                    }
+                }
+            }
+            Stage::Steering => {
+                for i in 0..nw {
+                    pr.push(i);
+                    pc.push(i);
+                }
+                // the cone holds R_k dw_k + Q_k' r_k per block (see `compress`)
+                let mut row = soc_row + 1;
+                for k in 0..=n {
+                    let width = if k < n { NXU } else { NX };
+                    let base = OcpProblem::xi(k);
+                    for i in 0..width {
+                        for c in i..width {
+                            ar.push(row + i);
+                            ac.push(base + c);
+                        }
+                    }
+                    row += width;
+                }
+                cones.push(SupportedConeT::SecondOrderConeT(row - soc_row));
+                m = row;
+            }
+        }
+        let qp = Qp::new(
+            Pattern::new(nw, nw, &pr, &pc),
+            Pattern::new(m, nw, &ar, &ac),
+            cones,
+            QpTolerances {
+                tol: settings.qp_tol,
+                max_iter: settings.qp_max_iter,
+            },
+        );
+        let mut lq = LevelQp {
+            stage,
+            qp,
+            p_rows: pr,
+            p_cols: pc,
+            boxes,
+            neq,
+            soc_row,
+            nw,
+            n,
+            s,
+            nb,
+            pdw: vec![0.0; nw],
+            jbuf: Vec::new(),
+            rbuf: Vec::new(),
+        };
+        lq.fill_constant_a();
+        lq
+    }
+
+    fn fill_constant_a(&mut self) {
+        let a = &mut self.qp.a;
+        for v in a.iter_mut().take(NX) {
+            *v = 1.0;
+        }
+        let box0 = NX + self.n * NX * (NXU + 1);
+        for (i, &(_, sign, _)) in self.boxes.iter().enumerate() {
+            a[box0 + i] = sign;
+        }
+    }
+
+    /// Writes the subproblem at `w` (linearisation `lin`) with regularisation `mu` and,
+    /// for OCP2, budget `budget = J1* + eps`.
+    #[allow(clippy::too_many_arguments)]
+    fn fill(
+        &mut self,
+        p: &OcpProblem,
+        w: &[f64],
+        x0: &State,
+        lin: &Linearization,
+        mu: f64,
+        budget: f64,
+        tol_feas: f64,
+    ) {
+        let n = self.n;
+        let qp = &mut self.qp;
+        // A: continuity blocks
+        let mut t = NX;
+        for k in 0..n {
+            let sk = &lin.sens[k];
+            for row in sk.iter() {
+                for &v in row.iter() {
+                    qp.a[t] = -v;
+                    t += 1;
+                }
+                qp.a[t] = 1.0;
+                t += 1;
+            }
+        }
+        // b: initial state, defects, boxes
+        for i in 0..NX {
+            qp.b[i] = x0[i] - w[i];
+        }
+        qp.b[NX..NX * (n + 1)].copy_from_slice(&lin.defects);
+        for (i, &(var, sign, bound)) in self.boxes.iter().enumerate() {
+            qp.b[self.neq + i] = if sign > 0.0 {
+                bound - w[var]
+            } else {
+                w[var] - bound
+            };
+        }
+        qp.q.iter_mut().for_each(|v| *v = 0.0);
+        match self.stage {
+            Stage::Risk => {
+                let mut pt = 0;
+                for k in 0..=n {
+                    let width = if k < n { NXU } else { NX };
+                    let base = OcpProblem::xi(k);
+                    let lo = k * self.s * self.nb;
+                    let hi = if k < n {
+                        lo + self.s * self.nb
+                    } else {
+                        lo + self.nb
+                    };
+                    for a in 0..width {
+                        for b in a..width {
+                            let mut acc = 0.0;
+                            for ri in lo..hi {
+                                acc += lin.jr[ri][a] * lin.jr[ri][b];
+                            }
+                            qp.p[pt] = 2.0 * acc + if a == b { 2.0 * mu } else { 0.0 };
+                            pt += 1;
+                        }
+                    }
+                    for ri in lo..hi {
+                        for c in 0..width {
+                            qp.q[base + c] += 2.0 * lin.jr[ri][c] * lin.r[ri];
+                        }
+                    }
+                }
+            }
+            Stage::Steering => {
+                let h = p.h();
+                for i in 0..self.nw {
+                    qp.p[i] = 2.0 * mu;
+                }
+                for k in 0..n {
+                    let i = OcpProblem::ui(k) + 1;
+                    qp.p[i] += 2.0 * h;
+                    qp.q[i] = 2.0 * h * w[i];
+                }
+                let mut at = NX + n * NX * (NXU + 1) + self.boxes.len();
+                let mut row = self.soc_row + 1;
+                let mut perp2 = 0.0;
+                for k in 0..=n {
+                    let width = if k < n { NXU } else { NX };
+                    let lo = k * self.s * self.nb;
+                    let hi = if k < n {
+                        lo + self.s * self.nb
+                    } else {
+                        lo + self.nb
+                    };
+                    self.jbuf.clear();
+                    self.jbuf.extend_from_slice(&lin.jr[lo..hi]);
+                    self.rbuf.clear();
+                    self.rbuf.extend_from_slice(&lin.r[lo..hi]);
+                    let (rk, qtr, pp) = compress(&mut self.jbuf, &mut self.rbuf, width);
+                    perp2 += pp;
+                    for i in 0..width {
+                        qp.b[row + i] = qtr[i];
+                        for &v in &rk[i][i..width] {
+                            qp.a[at] = -v;
+                            at += 1;
+                        }
+                    }
+                    row += width;
+                }
+                // tightened by tol_feas so that the converged J1 is <= J1* + eps itself
+                let tight = (budget - tol_feas).max(0.5 * budget);
+                qp.b[self.soc_row] = (tight - perp2).max(0.0).sqrt();
+            }
+        }
+    }
+
+    #[cfg(test)]
+    pub(crate) fn fill_for_test(
+        &mut self,
+        p: &OcpProblem,
+        w: &[f64],
+        x0: &State,
+        lin: &Linearization,
+        mu: f64,
+        budget: f64,
+    ) {
+        self.fill(p, w, x0, lin, mu, budget, 1e-6);
+    }
+    #[cfg(test)]
+    pub(crate) fn solve_for_test(&mut self) -> QpStatus {
+        self.qp.solve()
+    }
+    #[cfg(test)]
+    pub(crate) fn last_iterations(&self) -> u32 {
+        self.qp.last_iterations
+    }
+    #[cfg(test)]
+    pub(crate) fn describe(&self) -> String {
+        format!(
+            "n {} m {} nnz(P) {} nnz(A) {} {}",
+            self.qp.q.len(),
+            self.qp.b.len(),
+            self.qp.p.len(),
+            self.qp.a.len(),
+            self.qp.linsolver()
+        )
+    }
+    /// Rebuild count of the clarabel object.
+    pub fn rebuilds(&self) -> usize {
+        self.qp.rebuilds
+    }
+}
+
+/// Householder QR of one block's residual Jacobian `J_k` (rows `j`, first `width`
+/// columns): returns `R_k` (upper triangular, rows beyond the row count are 0), `Q_k' r_k`
+/// (first `width` entries) and `||(I - Q_k Q_k') r_k||^2`, so that
+/// `||r_k + J_k d||^2 = ||Q_k' r_k + R_k d||^2 + perp`. This shrinks OCP2's cone from one
+/// row per residual to `7N + 5` rows; J is overwritten.
+fn compress(
+    j: &mut [[f64; NXU]],
+    r: &mut [f64],
+    width: usize,
+) -> ([[f64; NXU]; NXU], [f64; NXU], f64) {
+    let m = j.len();
+    let steps = width.min(m);
+    for c in 0..steps {
+        let norm = (c..m).map(|i| j[i][c] * j[i][c]).sum::<f64>().sqrt();
+        if norm == 0.0 {
+            continue;
+        }
+        let alpha = if j[c][c] > 0.0 { -norm } else { norm };
+        // v = x - alpha e1, stored in a scratch column
+        let mut v: Vec<f64> = (c..m).map(|i| j[i][c]).collect();
+        v[0] -= alpha;
+        let vv: f64 = v.iter().map(|x| x * x).sum();
+        if vv == 0.0 {
+            continue;
+        }
+        #[allow(clippy::needless_range_loop)]
+        for cc in c..width {
+            let d: f64 = (c..m).map(|i| v[i - c] * j[i][cc]).sum::<f64>() * 2.0 / vv;
+            for i in c..m {
+                j[i][cc] -= d * v[i - c];
+            }
+        }
+        let d: f64 = (c..m).map(|i| v[i - c] * r[i]).sum::<f64>() * 2.0 / vv;
+        for i in c..m {
+            r[i] -= d * v[i - c];
+        }
+    }
+    let mut rk = [[0.0; NXU]; NXU];
+    let mut qtr = [0.0; NXU];
+    for i in 0..steps {
+        for c in i..width {
+            rk[i][c] = j[i][c];
+        }
+        qtr[i] = r[i];
+    }
+    let perp = r[steps..].iter().map(|x| x * x).sum();
+    (rk, qtr, perp)
+}
+
+/// Caller-owned state of one level: iterate, multipliers, penalties, regularisation and
+/// the clarabel object (OpEn-style cache).
+#[derive(Debug)]
+pub struct SqpState {
+    /// The iterate `w` (see [`crate::ocp`] for its layout).
+    pub w: Vec<f64>,
+    /// Multipliers of the last subproblem (equality rows, boxes, cone).
+    pub z: Vec<f64>,
+    /// l1 penalty on defects.
+    pub penalty: f64,
+    /// Penalty on the risk-budget excess (OCP2).
+    pub risk_penalty: f64,
+    /// Current Levenberg-Marquardt mu.
+    pub regularization: f64,
+    pub(crate) qp: LevelQp,
+    lin: Linearization,
+}
+
+/// What one level's solve did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LevelReport {
+    /// How it ended.
+    pub status: SolveStatus,
+    /// SQP iterations (subproblems solved).
+    pub iterations: usize,
+    /// Last stationarity residual `||grad L||_inf`.
+    pub kkt: f64,
+    /// Constraint violation of the returned iterate.
+    pub violation: f64,
+    /// J1 of the returned iterate.
+    pub j1: f64,
+    /// J2 of the returned iterate.
+    pub j2: f64,
+    /// Seconds in clarabel.
+    pub qp_time: f64,
+    /// clarabel (interior-point) iterations summed over the subproblems.
+    pub qp_iterations: usize,
+    /// Seconds integrating with sensitivities.
+    pub sens_time: f64,
+    /// Seconds evaluating the risk map (linearisation).
+    pub risk_time: f64,
+}
+
+impl SqpState {
+    /// A state for `stage` of problem `p`, iterate zero.
+    pub(crate) fn new(p: &OcpProblem, stage: Stage, settings: &SqpSettings) -> Self {
+        SqpState {
+            w: vec![0.0; p.nw()],
+            z: Vec::new(),
+            penalty: settings.penalty_init,
+            risk_penalty: settings.risk_penalty_init,
+            regularization: settings.regularization,
+            qp: LevelQp::new(p, stage, settings),
+            lin: Linearization::default(),
+        }
+    }
+
+    /// Resets penalties and regularisation (new start point).
+    pub(crate) fn reset(&mut self, settings: &SqpSettings) {
+        self.penalty = settings.penalty_init;
+        self.risk_penalty = settings.risk_penalty_init;
+        self.regularization = settings.regularization;
+        self.z.clear();
+    }
+}
+
+fn init_mismatch(w: &[f64], x0: &State) -> (f64, f64) {
+    let mut l1 = 0.0;
+    let mut inf: f64 = 0.0;
+    for i in 0..NX {
+        let d = (w[i] - x0[i]).abs();
+        l1 += d;
+        inf = inf.max(d);
+    }
+    (l1, inf)
+}
+
+struct Point {
+    f: f64,
+    /// J1 - budget if positive (OCP2).
+    excess: f64,
+    j1: f64,
+    j2: f64,
+    viol: f64,
+    merit: f64,
+}
+
+/// Solves one level from `st.w`. `budget` = J1* + eps (ignored by OCP1).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn solve_level(
+    p: &OcpProblem,
+    map: &impl RiskField,
+    st: &mut SqpState,
+    x0: &State,
+    budget: f64,
+    max_iter: usize,
+    deadline: Option<Instant>,
+    set: &SqpSettings,
+) -> LevelReport {
+    let stage = st.qp.stage;
+    let mut rep = LevelReport {
+        status: SolveStatus::MaxIterations,
+        iterations: 0,
+        kkt: f64::INFINITY,
+        violation: f64::INFINITY,
+        j1: f64::NAN,
+        j2: f64::NAN,
+        qp_time: 0.0,
+        qp_iterations: 0,
+        sens_time: 0.0,
+        risk_time: 0.0,
+    };
+    let point = |j1: f64, j2: f64, d_l1: f64, d_inf: f64, w: &[f64], rho: f64, rho_r: f64| {
+        let (m_l1, m_inf) = init_mismatch(w, x0);
+        let pe = p.position_excess(w);
+        let (m_l1, m_inf) = (m_l1 + pe, m_inf.max(pe));
+        let excess = if stage == Stage::Steering {
+            (j1 - budget).max(0.0)
+        } else {
+            0.0
+        };
+        let f = if stage == Stage::Risk { j1 } else { j2 };
+        Point {
+            f,
+            j1,
+            j2,
+            excess,
+            viol: d_inf.max(m_inf).max(excess),
+            merit: f + rho * (d_l1 + m_l1) + rho_r * excess,
+        }
+    };
+    // best iterate so far: (feasible?, f or merit, w, J1, J2, violation)
+    type Best = Option<(bool, f64, Vec<f64>, f64, f64, f64)>;
+    let mut best: Best = None;
+    let consider = |best: &mut Best, w: &[f64], pt: &Point| {
+        let feas = pt.viol <= set.tol_feas;
+        let key = if feas { pt.f } else { pt.merit };
+        let better = match best {
+            None => true,
+            Some((bf, bk, ..)) => (feas && !*bf) || (feas == *bf && key < *bk),
+        };
+        if better {
+            *best = Some((feas, key, w.to_vec(), pt.j1, pt.j2, pt.viol));
+        }
+    };
+    let mut trial = vec![0.0; st.w.len()];
+    // every iterate is a forward simulation of its controls from x0 (no defects)
+    p.simulate(x0, &mut st.w);
+    let mut finished = false;
+    let mut it = 0;
+    while it < max_iter {
+        if deadline.is_some_and(|d| Instant::now() >= d) {
+            rep.status = SolveStatus::TimeLimit;
+            break;
+        }
+        p.linearize(&st.w, map, &mut st.lin);
+        rep.sens_time += st.lin.sens_time;
+        rep.risk_time += st.lin.risk_time;
+        let d_l1: f64 = st.lin.defects.iter().map(|v| v.abs()).sum();
+        let d_inf = st.lin.defects.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        let cur = point(
+            st.lin.j1,
+            st.lin.j2,
+            d_l1,
+            d_inf,
+            &st.w,
+            st.penalty,
+            st.risk_penalty,
+        );
+        consider(&mut best, &st.w, &cur);
+        rep.j1 = cur.j1;
+        rep.j2 = cur.j2;
+        rep.violation = cur.viol;
+        // elastic budget: if the iterate exceeds the risk budget and the cone model
+        // cannot reach it, aim halfway, then at the current J1 (dw = 0 is feasible)
+        let mut qs = QpStatus::Infeasible;
+        let mut tq = 0.0;
+        for relax in [0.0, 0.5, 1.0] {
+            if relax > 0.0 && !(stage == Stage::Steering && cur.excess > 0.0) {
+                break;
+            }
+            let b = budget + relax * cur.excess + if relax >= 1.0 { set.tol_feas } else { 0.0 };
+            st.qp
+                .fill(p, &st.w, x0, &st.lin, st.regularization, b, set.tol_feas);
+            let t0 = Instant::now();
+            qs = st.qp.qp.solve();
+            tq += t0.elapsed().as_secs_f64();
+            rep.qp_iterations += st.qp.qp.last_iterations as usize;
+            if qs != QpStatus::Infeasible {
+                break;
+            }
+        }
+        rep.qp_time += tq;
+        it += 1;
+        rep.iterations = it;
+        match qs {
+            QpStatus::Solved => {}
+            QpStatus::Infeasible => {
+                rep.status = SolveStatus::InfeasibleSubproblem;
+                break;
+            }
+            QpStatus::Failed => {
+                rep.status = SolveStatus::NumericalFailure;
+                break;
+            }
+        }
+        let lq = &mut st.qp;
+        let dw = &lq.qp.x;
+        lq.qp.p_times(&lq.p_rows, &lq.p_cols, dw, &mut lq.pdw);
+        let stat = lq.pdw.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        let gscale = lq.qp.q.iter().fold(1.0f64, |a, v| a.max(v.abs()));
+        let step = dw.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        rep.kkt = stat;
+        st.z.clone_from(&lq.qp.z);
+        if cur.viol <= set.tol_feas
+            && cur.excess <= 0.0
+            && (stat <= set.tol_kkt * gscale || step <= set.tol_step)
+        {
+            rep.status = SolveStatus::Converged;
+            finished = true;
+            break;
+        }
+        // penalty update
+        let zeq = lq.qp.z[..lq.neq].iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        st.penalty = st.penalty.max(1.1 * zeq + 1e-4);
+        if stage == Stage::Steering {
+            let t = budget.max(1e-12).sqrt();
+            let lam = lq.qp.z[lq.soc_row].abs() / (2.0 * t);
+            st.risk_penalty = st.risk_penalty.max(1.1 * lam + 1e-4);
+        }
+        let cur = point(
+            st.lin.j1,
+            st.lin.j2,
+            d_l1,
+            d_inf,
+            &st.w,
+            st.penalty,
+            st.risk_penalty,
+        );
+        let gdw: f64 = lq.qp.q.iter().zip(dw).map(|(a, b)| a * b).sum();
+        let (m_l1, _) = init_mismatch(&st.w, x0);
+        let excess = if stage == Stage::Steering {
+            (cur.j1 - budget).max(0.0)
+        } else {
+            0.0
+        };
+        let dir = (gdw - st.penalty * (d_l1 + m_l1) - st.risk_penalty * excess).min(0.0);
+        // line search
+        let mut alpha = 1.0;
+        let mut accepted = None;
+        while alpha >= set.min_step {
+            for i in 0..trial.len() {
+                trial[i] = st.w[i] + alpha * dw[i];
+            }
+            p.simulate(x0, &mut trial);
+            let ev = p.evaluate(&trial, map);
+            let tp = point(
+                ev.j1,
+                ev.j2,
+                ev.defect_l1,
+                ev.defect_inf,
+                &trial,
+                st.penalty,
+                st.risk_penalty,
+            );
+            if tp.merit.is_finite()
+                && tp.merit <= cur.merit + set.armijo * alpha * dir + 1e-14 * cur.merit.abs()
+            {
+                accepted = Some(tp);
+                break;
+            }
+            alpha *= set.backtrack;
+        }
+        if std::env::var_os("RISKPLAN_SQP_TRACE").is_some() {
+            eprintln!(
+                "{stage:?} it {it} qp {} its {:.2} ms f {:.6e} j1 {:.3e} viol {:.2e} stat {:.2e}/{:.2e} step {:.2e} alpha {alpha:.3e} mu {:.1e} rho {:.1e} rho_r {:.1e} dir {:.2e}",
+                st.qp.qp.last_iterations,
+                tq * 1e3,
+                cur.f,
+                cur.j1,
+                cur.viol,
+                stat,
+                gscale,
+                step,
+                st.regularization,
+                st.penalty,
+                st.risk_penalty,
+                dir
+            );
+        }
+        match accepted {
+            Some(tp) => {
+                std::mem::swap(&mut st.w, &mut trial);
+                consider(&mut best, &st.w, &tp);
+                rep.j1 = tp.j1;
+                rep.j2 = tp.j2;
+                rep.violation = tp.viol;
+                st.regularization = if alpha == 1.0 {
+                    (st.regularization / 10.0).max(set.regularization_min)
+                } else {
+                    (st.regularization * 2.0).min(set.regularization_max)
+                };
+            }
+            None => {
+                st.regularization *= 10.0;
+                if st.regularization > set.regularization_max {
+                    rep.status = SolveStatus::NumericalFailure;
+                    break;
+                }
+            }
+        }
+    }
+    if !finished && let Some((feas, _, w, j1, j2, viol)) = best {
+        // return the best iterate (feasible first) instead of the last one
+        let last_feasible = rep.violation <= set.tol_feas;
+        let last_f = if stage == Stage::Risk { rep.j1 } else { rep.j2 };
+        let best_f = if stage == Stage::Risk { j1 } else { j2 };
+        if (feas && !last_feasible)
+            || (feas == last_feasible && best_f < last_f)
+            || !rep.j1.is_finite()
+        {
+            st.w = w;
+            rep.j1 = j1;
+            rep.j2 = j2;
+            rep.violation = viol;
+        }
+    }
+    rep
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn compress_preserves_the_gauss_newton_model() {
+        let mut j = vec![[0.0; NXU]; 20];
+        let mut r = vec![0.0; 20];
+        for (i, row) in j.iter_mut().enumerate() {
+            for (c, v) in row.iter_mut().enumerate() {
+                *v = ((i * 7 + c) as f64 * 0.37).sin() * if c == 3 { 0.0 } else { 1.0 };
+            }
+            r[i] = (i as f64 * 0.91).cos();
+        }
+        let (j0, r0) = (j.clone(), r.clone());
+        let (rk, qtr, perp) = compress(&mut j, &mut r, NXU);
+        let d = [0.3, -1.0, 0.5, 2.0, 0.1, -0.7, 0.2];
+        let full: f64 = (0..20)
+            .map(|i| (r0[i] + (0..NXU).map(|c| j0[i][c] * d[c]).sum::<f64>()).powi(2))
+            .sum();
+        let comp: f64 = (0..NXU)
+            .map(|i| (qtr[i] + (0..NXU).map(|c| rk[i][c] * d[c]).sum::<f64>()).powi(2))
+            .sum::<f64>()
+            + perp;
+        assert!((full - comp).abs() < 1e-10 * full, "{full} vs {comp}");
+        // fewer rows than columns (the final node block)
+        let mut j = j0[..4].to_vec();
+        let mut r = r0[..4].to_vec();
+        let (rk, qtr, perp) = compress(&mut j, &mut r, NX);
+        let full: f64 = (0..4)
+            .map(|i| (r0[i] + (0..NX).map(|c| j0[i][c] * d[c]).sum::<f64>()).powi(2))
+            .sum();
+        let comp: f64 = (0..NX)
+            .map(|i| (qtr[i] + (0..NX).map(|c| rk[i][c] * d[c]).sum::<f64>()).powi(2))
+            .sum::<f64>()
+            + perp;
+        assert!((full - comp).abs() < 1e-10 * full, "{full} vs {comp}");
+    }
+}

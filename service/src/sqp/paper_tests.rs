@@ -1,0 +1,281 @@
+//! The three paper cases on the real fitted risk map (points from B's generator with
+//! objects inflated by half the ego's width, fitted by A's default fit), judged with
+//! exact geometry (B's `ego_footprint` and `Shape::intersects_convex`), not the map.
+
+use std::sync::OnceLock;
+
+use riskplan_types::cloud::{PointSettings, generate_points};
+use riskplan_types::geometry::ego_footprint;
+use riskplan_types::scenario::{Scenario, paper_case};
+
+use super::tests::check_trajectory;
+use super::*;
+use crate::model::{CarModel, NX};
+use crate::ocp::{OcpProblem, Trajectory};
+use crate::risk_map::{FitSettings, RECOMMENDED_INFLATE_PER_EGO_WIDTH, RiskMap, fit_risk_map};
+
+/// The fitted map of a (possibly modified) scenario.
+pub(crate) fn fit_map(s: &Scenario) -> RiskMap {
+    let inflate = RECOMMENDED_INFLATE_PER_EGO_WIDTH * s.vehicle.width;
+    let set = PointSettings::default().inflate(inflate);
+    let cloud = generate_points(s, &set).expect("points");
+    let (map, _) = fit_risk_map(
+        s.area,
+        cloud.points.iter().map(|p| (p.pos, p.risk)),
+        &FitSettings::default(),
+    )
+    .expect("fit");
+    map
+}
+
+fn cached(n: usize) -> &'static (Scenario, RiskMap, TwoLevelResult) {
+    static CASES: [OnceLock<(Scenario, RiskMap, TwoLevelResult)>; 3] =
+        [OnceLock::new(), OnceLock::new(), OnceLock::new()];
+    CASES[n - 1].get_or_init(|| {
+        let s = paper_case(n as u8).expect("paper case");
+        let map = fit_map(&s);
+        let p = OcpProblem::from_scenario(&s).expect("problem");
+        let mut solver = TwoLevelSolver::new(&p, SqpSettings::default()).expect("solver");
+        let r = solver.solve(&map, p.x0);
+        (s, map, r)
+    })
+}
+
+/// States every `step` seconds by fine RK4 re-simulation of the controls.
+fn dense_states(model: &CarModel, tr: &Trajectory, step: f64) -> Vec<[f64; NX]> {
+    let mut out = Vec::new();
+    for (k, u) in tr.controls.iter().enumerate() {
+        let dt = tr.t[k + 1] - tr.t[k];
+        let m = (dt / step).round().max(1.0) as usize;
+        let mut x = tr.states[k];
+        out.push(x);
+        for _ in 0..m {
+            x = model.integrate(&x, u, dt / m as f64, 10);
+            out.push(x);
+        }
+    }
+    out
+}
+
+/// Smallest clearance (m) between the footprint and any object along the path,
+/// negative if they intersect.
+fn clearance(s: &Scenario, model: &CarModel, tr: &Trajectory) -> f64 {
+    let mut min = f64::INFINITY;
+    for x in dense_states(model, tr, 0.01) {
+        let fp = ego_footprint(x[0], x[1], x[2], &s.vehicle);
+        for o in &s.objects {
+            let d = if o.shape.intersects_convex(&fp) {
+                -1.0
+            } else {
+                o.shape.distance_to_convex(&fp)
+            };
+            min = min.min(d);
+        }
+    }
+    min
+}
+
+fn check_case(n: usize) {
+    let (s, _map, r) = cached(n);
+    let p = OcpProblem::from_scenario(s).unwrap();
+    let res = &r.result;
+    eprintln!(
+        "case {n}: status {:?} it {:?} total {} J1* {:.4e} J1 {:.4e} eps {:.1e} J2 risk {:.4e} J2 steering {:.4e} seed {:?} time {:.1} ms (qp {:.1} sens {:.1} risk {:.1})",
+        res.status,
+        res.iterations,
+        res.total_iterations,
+        res.j1_star,
+        res.j1,
+        res.epsilon,
+        res.j2_risk,
+        res.j2,
+        res.seed.map(|s| (s.index, s.steering, s.accel)),
+        res.total_time * 1e3,
+        res.qp_time * 1e3,
+        res.sens_time * 1e3,
+        res.risk_time * 1e3
+    );
+    assert_eq!(res.status, [SolveStatus::Converged; 2], "case {n}");
+    check_trajectory(&p, &r.risk, &p.x0);
+    check_trajectory(&p, &r.steering, &p.x0);
+    assert!(
+        res.j1 <= res.j1_star + res.epsilon * (1.0 + 1e-6),
+        "case {n}: J1 {} > J1* {} + eps {}",
+        res.j1,
+        res.j1_star,
+        res.epsilon
+    );
+    assert!(
+        res.j2 <= res.j2_risk + 1e-9,
+        "case {n}: J2 steering {} > J2 risk {}",
+        res.j2,
+        res.j2_risk
+    );
+    for tr in [&r.risk, &r.steering] {
+        let c = clearance(s, &p.model, tr);
+        eprintln!("case {n} {:?}: clearance {c:.3} m", tr.stage);
+        assert!(
+            c > 0.0,
+            "case {n} {:?}: the footprint hits an object",
+            tr.stage
+        );
+    }
+    for f in r.files(&s.name) {
+        f.validate().expect("trajectory file validates");
+    }
+}
+
+#[test]
+fn paper_case_1() {
+    check_case(1);
+}
+
+#[test]
+fn paper_case_2() {
+    check_case(2);
+}
+
+#[test]
+fn paper_case_3() {
+    check_case(3);
+}
+
+#[test]
+fn paper_case_warm_start() {
+    let (s, map, _) = cached(1);
+    let p = OcpProblem::from_scenario(s).unwrap();
+    let mut solver = TwoLevelSolver::new(&p, SqpSettings::default()).unwrap();
+    let cold = solver.solve(map, p.x0);
+    assert_eq!(cold.result.status, [SolveStatus::Converged; 2]);
+    let again = solver.solve_warm(map, p.x0);
+    eprintln!(
+        "re-solve: {:?} {:?}",
+        again.result.iterations, again.result.status
+    );
+    assert!(again.result.warm);
+    assert!(
+        again.result.iterations.iter().all(|&i| i <= 2),
+        "{:?}",
+        again.result.iterations
+    );
+
+    // shift by one interval, move the first object (a pedestrian) by 0.2 m, refit
+    solver.shift(p.h());
+    let x1 = again.steering.states[1];
+    let mut moved = s.clone();
+    moved.objects[0].shape = moved.objects[0]
+        .shape
+        .translated(glam::DVec2::new(0.0, 0.2));
+    let map2 = fit_map(&moved);
+    let warm = solver.solve_warm(&map2, x1);
+    let mut fresh = TwoLevelSolver::new(&p, SqpSettings::default()).unwrap();
+    let cold2 = fresh.solve(&map2, x1);
+    eprintln!(
+        "after shift: warm {:?} {:?} ({}), cold {:?} {:?} ({})",
+        warm.result.iterations,
+        warm.result.status,
+        warm.result.total_iterations,
+        cold2.result.iterations,
+        cold2.result.status,
+        cold2.result.total_iterations
+    );
+    assert!(warm.result.warm);
+    assert!(warm.result.total_iterations < cold2.result.total_iterations);
+    check_trajectory(&p, &warm.steering, &x1);
+}
+
+#[test]
+#[ignore = "diagnostic: prints clarabel timing of one subproblem"]
+fn qp_timing_diagnostic() {
+    use super::level::LevelQp;
+    let s = paper_case(1).unwrap();
+    let map = fit_map(&s);
+    let p = OcpProblem::from_scenario(&s).unwrap();
+    for stage in [crate::ocp::Stage::Risk, crate::ocp::Stage::Steering] {
+        let set = SqpSettings::default();
+        let mut lq = LevelQp::new(&p, stage, &set);
+        let w = p.rollout(&p.x0, [-5.0, 0.1]);
+        let mut lin = crate::ocp::Linearization::default();
+        p.linearize(&w, &map, &mut lin);
+        lq.fill_for_test(&p, &w, &p.x0, &lin, 1e-4, lin.j1 * 2.0 + 1.0);
+        let cpu = || {
+            let st = std::fs::read_to_string("/proc/thread-self/stat").unwrap_or_default();
+            let f: Vec<String> = st
+                .rsplit(')')
+                .next()
+                .unwrap_or("")
+                .split_whitespace()
+                .map(String::from)
+                .collect();
+            let tick = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
+            (tick(11) + tick(12)) / 100.0
+        };
+        let t = std::time::Instant::now();
+        let c0 = cpu();
+        let n = 200;
+        for _ in 0..n {
+            lq.solve_for_test();
+        }
+        eprintln!(
+            "{stage:?}: cpu {:.3} ms per QP",
+            (cpu() - c0) * 1e3 / n as f64
+        );
+        eprintln!(
+            "{stage:?}: {:.3} ms per QP, {} clarabel iterations, {}",
+            t.elapsed().as_secs_f64() * 1e3 / n as f64,
+            lq.last_iterations(),
+            lq.describe()
+        );
+    }
+}
+
+#[test]
+#[ignore = "diagnostic: iteration counts of seeding settings"]
+fn seeding_diagnostic() {
+    for n in 1..=3 {
+        let (s, map, _) = cached(n);
+        let p = OcpProblem::from_scenario(s).unwrap();
+        for (k, it) in [(3, 3), (3, 4), (5, 3), (15, 2)] {
+            let set = SqpSettings::builder()
+                .seeds_to_solve(k)
+                .seed_max_iterations(it)
+                .build()
+                .unwrap();
+            let mut solver = TwoLevelSolver::new(&p, set).unwrap();
+            let r = solver.solve(map, p.x0).result;
+            eprintln!(
+                "case {n} seeds {k} x {it}: {:?} it {:?} total {} J1* {:.4e} J2 {:.4e} seed {:?} {:.0} ms",
+                r.status,
+                r.iterations,
+                r.total_iterations,
+                r.j1_star,
+                r.j2,
+                r.seed.map(|s| s.index),
+                r.total_time * 1e3
+            );
+        }
+    }
+}
+
+#[test]
+#[ignore = "diagnostic: one warm cycle (shift 0.1 s) with trace"]
+fn warm_cycle_diagnostic() {
+    let (s, map, _) = cached(1);
+    let p = OcpProblem::from_scenario(s).unwrap();
+    let set = SqpSettings::builder()
+        .warm_max_iterations(1)
+        .build()
+        .unwrap();
+    let mut solver = TwoLevelSolver::new(&p, set).unwrap();
+    let cold = solver.solve(map, p.x0);
+    let x1 = cold.steering.states[2];
+    solver.shift(0.1);
+    let r = solver.solve_warm(map, x1).result;
+    eprintln!(
+        "warm: {:?} {:?} qp {:.1} ms total {:.1} ms",
+        r.status,
+        r.iterations,
+        r.qp_time * 1e3,
+        r.total_time * 1e3
+    );
+}

@@ -1,0 +1,233 @@
+//! [`SqpSettings`]: every knob of the SQP, with a builder and validation.
+
+use serde::{Deserialize, Serialize};
+
+use crate::{Error, Result};
+
+/// Settings of the two-level SQP. Every field has a default (`#[serde(default)]`), so a
+/// TOML table may give only the fields it changes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SqpSettings {
+    /// SQP iterations per level and seed in a cold solve.
+    pub max_iterations: usize,
+    /// SQP iterations per level in a warm solve (real-time-iteration style budget).
+    pub warm_max_iterations: usize,
+    /// Wall-clock budget of one `solve`/`solve_warm` call (s); `None` = unlimited.
+    /// When it runs out the best feasible iterate so far is returned.
+    pub max_duration: Option<f64>,
+    /// Stationarity tolerance: `||grad L||_inf <= tol_kkt * max(1, ||grad f||_inf)`.
+    pub tol_kkt: f64,
+    /// Constraint-violation tolerance (defects in m, rad, m/s; risk budget in J1 units).
+    pub tol_feas: f64,
+    /// A step with `||dw||_inf <= tol_step` at a feasible point also counts as converged.
+    pub tol_step: f64,
+    /// Initial Levenberg-Marquardt regularisation mu (the subproblem adds `mu ||dw||^2`).
+    pub regularization: f64,
+    /// Lower limit of mu.
+    pub regularization_min: f64,
+    /// Upper limit of mu; beyond it the solve ends with `NumericalFailure`.
+    pub regularization_max: f64,
+    /// Armijo constant of the merit line search.
+    pub armijo: f64,
+    /// Backtracking factor of the line search.
+    pub backtrack: f64,
+    /// Smallest step length tried before mu is increased.
+    pub min_step: f64,
+    /// Initial l1 penalty on the defects and the initial-state mismatch.
+    pub penalty_init: f64,
+    /// Initial penalty on the risk-budget violation `max(0, J1 - J1* - eps)` (OCP2).
+    pub risk_penalty_init: f64,
+    /// clarabel tolerance (gap and feasibility).
+    pub qp_tol: f64,
+    /// clarabel iteration limit.
+    pub qp_max_iter: u32,
+    /// Seed steering commands, as fractions of the steering bounds (-1 = steer_min, 1 = steer_max).
+    pub seed_steering: Vec<f64>,
+    /// Seed braking levels, as fractions of `accel_min` (0 = coast, 1 = full braking).
+    pub seed_braking: Vec<f64>,
+    /// How many of the best-scored seeds OCP1 is solved from.
+    pub seeds_to_solve: usize,
+    /// SQP iterations per seed before the best seed is chosen and continued.
+    pub seed_max_iterations: usize,
+}
+
+impl Default for SqpSettings {
+    fn default() -> Self {
+        SqpSettings {
+            max_iterations: 60,
+            warm_max_iterations: 10,
+            max_duration: None,
+            tol_kkt: 1e-3,
+            tol_feas: 1e-6,
+            tol_step: 1e-8,
+            regularization: 1e-4,
+            regularization_min: 1e-8,
+            regularization_max: 1e6,
+            armijo: 1e-4,
+            backtrack: 0.5,
+            min_step: 1e-3,
+            penalty_init: 10.0,
+            risk_penalty_init: 100.0,
+            qp_tol: 1e-6,
+            qp_max_iter: 100,
+            seed_steering: vec![-1.0, -0.5, 0.0, 0.5, 1.0],
+            seed_braking: vec![0.0, 0.5, 1.0],
+            seeds_to_solve: 3,
+            seed_max_iterations: 4,
+        }
+    }
+}
+
+fn pos(name: &'static str, v: f64) -> Result<()> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(Error::InvalidSetting {
+            name,
+            reason: format!("must be finite and > 0, got {v}"),
+        })
+    }
+}
+
+fn frac(name: &'static str, v: f64) -> Result<()> {
+    if v.is_finite() && v > 0.0 && v < 1.0 {
+        Ok(())
+    } else {
+        Err(Error::InvalidSetting {
+            name,
+            reason: format!("must be in (0, 1), got {v}"),
+        })
+    }
+}
+
+impl SqpSettings {
+    /// A builder starting from the defaults.
+    pub fn builder() -> SqpSettingsBuilder {
+        SqpSettingsBuilder(SqpSettings::default())
+    }
+
+    /// Checks every field; the error names the offending one.
+    pub fn validate(&self) -> Result<()> {
+        if self.max_iterations == 0 {
+            return Err(Error::InvalidSetting {
+                name: "max_iterations",
+                reason: "must be >= 1".into(),
+            });
+        }
+        if self.warm_max_iterations == 0 {
+            return Err(Error::InvalidSetting {
+                name: "warm_max_iterations",
+                reason: "must be >= 1".into(),
+            });
+        }
+        if let Some(d) = self.max_duration {
+            pos("max_duration", d)?;
+        }
+        pos("tol_kkt", self.tol_kkt)?;
+        pos("tol_feas", self.tol_feas)?;
+        pos("tol_step", self.tol_step)?;
+        pos("regularization", self.regularization)?;
+        pos("regularization_min", self.regularization_min)?;
+        pos("regularization_max", self.regularization_max)?;
+        if !(self.regularization_min <= self.regularization
+            && self.regularization <= self.regularization_max)
+        {
+            return Err(Error::InvalidSetting {
+                name: "regularization",
+                reason: "need regularization_min <= regularization <= regularization_max".into(),
+            });
+        }
+        frac("armijo", self.armijo)?;
+        frac("backtrack", self.backtrack)?;
+        frac("min_step", self.min_step)?;
+        pos("penalty_init", self.penalty_init)?;
+        pos("risk_penalty_init", self.risk_penalty_init)?;
+        pos("qp_tol", self.qp_tol)?;
+        if self.qp_max_iter == 0 {
+            return Err(Error::InvalidSetting {
+                name: "qp_max_iter",
+                reason: "must be >= 1".into(),
+            });
+        }
+        if self.seed_steering.is_empty() || self.seed_braking.is_empty() {
+            return Err(Error::InvalidSetting {
+                name: "seed_steering/seed_braking",
+                reason: "need at least one value each".into(),
+            });
+        }
+        if let Some(v) = self
+            .seed_steering
+            .iter()
+            .chain(&self.seed_braking)
+            .find(|v| !(v.is_finite() && v.abs() <= 1.0))
+        {
+            return Err(Error::InvalidSetting {
+                name: "seed_steering/seed_braking",
+                reason: format!("fractions must be in [-1, 1], got {v}"),
+            });
+        }
+        if self.seed_max_iterations == 0 {
+            return Err(Error::InvalidSetting {
+                name: "seed_max_iterations",
+                reason: "must be >= 1".into(),
+            });
+        }
+        if self.seeds_to_solve == 0 {
+            return Err(Error::InvalidSetting {
+                name: "seeds_to_solve",
+                reason: "must be >= 1".into(),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// Builder of [`SqpSettings`]; `build()` validates.
+#[derive(Debug, Clone)]
+pub struct SqpSettingsBuilder(SqpSettings);
+
+macro_rules! setters {
+    ($($name:ident : $ty:ty),* $(,)?) => {
+        impl SqpSettingsBuilder {
+            $(
+                #[doc = concat!("Sets `", stringify!($name), "`.")]
+                pub fn $name(mut self, v: $ty) -> Self {
+                    self.0.$name = v;
+                    self
+                }
+            )*
+        }
+    };
+}
+
+setters!(
+    max_iterations: usize,
+    warm_max_iterations: usize,
+    max_duration: Option<f64>,
+    tol_kkt: f64,
+    tol_feas: f64,
+    tol_step: f64,
+    regularization: f64,
+    regularization_min: f64,
+    regularization_max: f64,
+    armijo: f64,
+    backtrack: f64,
+    min_step: f64,
+    penalty_init: f64,
+    risk_penalty_init: f64,
+    qp_tol: f64,
+    qp_max_iter: u32,
+    seed_steering: Vec<f64>,
+    seed_braking: Vec<f64>,
+    seeds_to_solve: usize,
+    seed_max_iterations: usize,
+);
+
+impl SqpSettingsBuilder {
+    /// Validated settings.
+    pub fn build(self) -> Result<SqpSettings> {
+        self.0.validate()?;
+        Ok(self.0)
+    }
+}

@@ -1,0 +1,222 @@
+use glam::DVec2;
+
+use super::*;
+use crate::model::{CarModel, State};
+use crate::ocp::test_field::{Bump, BumpField};
+use crate::ocp::{OcpProblem, Trajectory};
+
+pub(crate) fn case(n: usize) -> riskplan_types::scenario::Scenario {
+    let text = match n {
+        1 => include_str!("../../../scenarios/paper-case-1.json"),
+        2 => include_str!("../../../scenarios/paper-case-2.json"),
+        _ => include_str!("../../../scenarios/paper-case-3.json"),
+    };
+    serde_json::from_str(text).expect("embedded scenario parses")
+}
+
+fn bump_field(y: f64) -> BumpField {
+    BumpField {
+        min: DVec2::new(-25.0, -5.0),
+        max: DVec2::new(35.0, 39.0),
+        bumps: vec![
+            Bump {
+                center: DVec2::new(8.0, y),
+                radius: 3.0,
+                height: 30.0,
+            },
+            Bump {
+                center: DVec2::new(0.0, 21.0),
+                radius: 2.5,
+                height: 20.0,
+            },
+        ],
+    }
+}
+
+/// Independent fine RK4 re-simulation of a trajectory's controls from its x0.
+pub(crate) fn resimulate(model: &CarModel, tr: &Trajectory, substeps: usize) -> Vec<State> {
+    let mut x = tr.states[0];
+    let mut out = vec![x];
+    for (k, u) in tr.controls.iter().enumerate() {
+        let dt = tr.t[k + 1] - tr.t[k];
+        let h = dt / substeps as f64;
+        for _ in 0..substeps {
+            x = model.rk4_step(&x, u, h);
+        }
+        out.push(x);
+    }
+    out
+}
+
+pub(crate) fn check_trajectory(p: &OcpProblem, tr: &Trajectory, x0: &State) {
+    assert_eq!(tr.states.len(), p.intervals() + 1);
+    for (a, b) in tr.states[0].iter().zip(x0) {
+        assert!((a - b).abs() < 1e-6, "initial state");
+    }
+    let sim = resimulate(&p.model, tr, 200);
+    for (k, (a, b)) in sim.iter().zip(&tr.states).enumerate() {
+        let d = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
+        assert!(d < 0.01, "node {k}: re-simulation differs by {d} m");
+    }
+    let b = p.bounds();
+    let tol = 1e-6;
+    for u in &tr.controls {
+        assert!(
+            u[0] >= b.accel[0] - tol && u[0] <= b.accel[1] + tol,
+            "accel {u:?}"
+        );
+        assert!(
+            u[1] >= b.steer[0] - tol && u[1] <= b.steer[1] + tol,
+            "steer {u:?}"
+        );
+    }
+    for x in &tr.states[1..] {
+        assert!(x[3] >= -tol, "v >= 0: {x:?}");
+        assert!(
+            x[0] >= b.x[0] - tol
+                && x[0] <= b.x[1] + tol
+                && x[1] >= b.y[0] - tol
+                && x[1] <= b.y[1] + tol
+        );
+    }
+    assert!(tr.states.iter().flatten().all(|v| v.is_finite()));
+}
+
+fn solver() -> (OcpProblem, TwoLevelSolver) {
+    let p = OcpProblem::from_scenario(&case(1)).unwrap();
+    let s = TwoLevelSolver::new(&p, SqpSettings::default()).unwrap();
+    (p, s)
+}
+
+#[test]
+fn settings_builder_validation_and_toml() {
+    assert!(SqpSettings::default().validate().is_ok());
+    let e = SqpSettings::builder()
+        .max_iterations(0)
+        .build()
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("max_iterations"), "{e}");
+    let e = SqpSettings::builder()
+        .tol_kkt(-1.0)
+        .build()
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("tol_kkt"), "{e}");
+    assert!(
+        SqpSettings::builder()
+            .max_duration(Some(0.0))
+            .build()
+            .is_err()
+    );
+    assert!(SqpSettings::builder().seed_braking(vec![]).build().is_err());
+    assert!(SqpSettings::builder().backtrack(1.5).build().is_err());
+    let s: SqpSettings = toml::from_str("max_iterations = 7\nmax_duration = 0.05\n").unwrap();
+    assert_eq!(s.max_iterations, 7);
+    assert_eq!(s.max_duration, Some(0.05));
+    assert_eq!(s.tol_kkt, SqpSettings::default().tol_kkt);
+    let back: SqpSettings = toml::from_str(&toml::to_string(&s).unwrap()).unwrap();
+    assert_eq!(back, s);
+    assert!(toml::from_str::<SqpSettings>("no_such_field = 1").is_err());
+    let p = OcpProblem::from_scenario(&case(1)).unwrap();
+    let bad = SqpSettings {
+        seeds_to_solve: 0,
+        ..Default::default()
+    };
+    assert!(TwoLevelSolver::new(&p, bad).is_err());
+}
+
+#[test]
+fn two_levels_converge_on_an_analytic_field() {
+    let (p, mut s) = solver();
+    let map = bump_field(17.0);
+    let r = s.solve(&map, p.x0);
+    let res = &r.result;
+    eprintln!("{res:#?}");
+    assert_eq!(res.status, [SolveStatus::Converged; 2]);
+    check_trajectory(&p, &r.risk, &p.x0);
+    check_trajectory(&p, &r.steering, &p.x0);
+    assert!(
+        res.j1 <= res.j1_star + res.epsilon * (1.0 + 1e-6),
+        "{} > {} + {}",
+        res.j1,
+        res.j1_star,
+        res.epsilon
+    );
+    assert!(
+        res.j2 <= res.j2_risk + 1e-9,
+        "J2 steering {} > J2 risk {}",
+        res.j2,
+        res.j2_risk
+    );
+    assert!(res.seed.is_some());
+    assert_eq!(res.qp_rebuilds, 0);
+}
+
+#[test]
+fn warm_start_from_own_solution_and_after_a_shift() {
+    let (p, mut s) = solver();
+    let map = bump_field(17.0);
+    let cold = s.solve(&map, p.x0);
+    assert_eq!(cold.result.status, [SolveStatus::Converged; 2]);
+    let again = s.solve_warm(&map, p.x0);
+    eprintln!(
+        "re-solve {:?} {:?}",
+        again.result.iterations, again.result.status
+    );
+    assert!(again.result.warm);
+    assert!(
+        again.result.iterations[0] <= 2 && again.result.iterations[1] <= 2,
+        "{:?}",
+        again.result.iterations
+    );
+    assert_eq!(again.result.status, [SolveStatus::Converged; 2]);
+
+    // shift by one interval, start from where the plan says the car is, move the obstacle
+    s.shift(p.h());
+    let x1 = again.steering.states[1];
+    let moved = bump_field(17.3);
+    let warm = s.solve_warm(&moved, x1);
+    let mut cold_solver = TwoLevelSolver::new(&p, SqpSettings::default()).unwrap();
+    let cold = cold_solver.solve(&moved, x1);
+    eprintln!(
+        "warm {:?} {:?} cold {:?} {:?}",
+        warm.result.iterations,
+        warm.result.status,
+        cold.result.iterations,
+        cold.result.total_iterations
+    );
+    assert!(warm.result.status.iter().all(|s| s.is_usable()));
+    assert!(warm.result.total_iterations < cold.result.total_iterations);
+    check_trajectory(&p, &warm.steering, &x1);
+}
+
+#[test]
+fn bad_input_state_gives_status_not_nan() {
+    let (p, mut s) = solver();
+    let map = bump_field(17.0);
+    let mut x0 = p.x0;
+    x0[0] = f64::NAN;
+    let r = s.solve(&map, x0);
+    assert_eq!(r.result.status[0], SolveStatus::InvalidInput);
+    assert!(r.steering.states.iter().flatten().all(|v| v.is_finite()));
+    assert!(s.check_initial_state(&x0).is_err());
+}
+
+#[test]
+fn time_budget_returns_a_plan() {
+    let p = OcpProblem::from_scenario(&case(1)).unwrap();
+    let set = SqpSettings::builder()
+        .max_duration(Some(1e-4))
+        .build()
+        .unwrap();
+    let mut s = TwoLevelSolver::new(&p, set).unwrap();
+    let r = s.solve(&bump_field(17.0), p.x0);
+    assert!(
+        r.result.status.contains(&SolveStatus::TimeLimit)
+            || r.result.status[1] == SolveStatus::NotRun,
+        "{:?}",
+        r.result.status
+    );
+    assert!(r.steering.states.iter().flatten().all(|v| v.is_finite()));
+}

@@ -1,0 +1,690 @@
+//! The two-level solver: seeding, OCP1, OCP2, shift and warm start.
+
+use std::time::Instant;
+
+use super::level::{LevelReport, SqpState, solve_level};
+use super::{SolveStatus, SqpSettings};
+use crate::Result;
+use crate::model::{NU, NX, State};
+use crate::ocp::{OcpProblem, Stage, Trajectory};
+use crate::risk_map::RiskField;
+
+/// Which start point won OCP1.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SeedInfo {
+    /// Index in the seed grid (steering-major), or `usize::MAX` for a warm start.
+    pub index: usize,
+    /// Constant steering command of the rollout (rad).
+    pub steering: f64,
+    /// Constant acceleration of the rollout (m/s^2).
+    pub accel: f64,
+    /// J1 of the rollout on the map.
+    pub rollout_j1: f64,
+    /// True if the start point was the shifted previous solution.
+    pub warm: bool,
+}
+
+/// What a two-level solve did: costs, iterations, residuals, statuses and times.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SqpResult {
+    /// J1 of the steering (OCP2) trajectory.
+    pub j1: f64,
+    /// J2 of the steering (OCP2) trajectory.
+    pub j2: f64,
+    /// J1* = J1 of the risk (OCP1) trajectory.
+    pub j1_star: f64,
+    /// J2 of the risk (OCP1) trajectory.
+    pub j2_risk: f64,
+    /// eps of the risk constraint (21).
+    pub epsilon: f64,
+    /// SQP iterations of the winning OCP1 run and of OCP2.
+    pub iterations: [usize; 2],
+    /// All SQP iterations of the call (every seed's OCP1 run plus OCP2).
+    pub total_iterations: usize,
+    /// Seeds OCP1 was solved from.
+    pub seeds_solved: usize,
+    /// Last stationarity residual `||grad L||_inf` per level.
+    pub kkt: [f64; 2],
+    /// Constraint violation of the returned iterate per level.
+    pub violation: [f64; 2],
+    /// Status per level (OCP1, OCP2).
+    pub status: [SolveStatus; 2],
+    /// The start point that won OCP1.
+    pub seed: Option<SeedInfo>,
+    /// Whether this was a warm solve that did not need to fall back to seeding.
+    pub warm: bool,
+    /// Seconds in clarabel (update + solve).
+    pub qp_time: f64,
+    /// clarabel iterations summed over all subproblems of the call.
+    pub qp_iterations: usize,
+    /// Seconds integrating with sensitivities.
+    pub sens_time: f64,
+    /// Seconds evaluating the risk map inside linearisations.
+    pub risk_time: f64,
+    /// Seconds of the whole call.
+    pub total_time: f64,
+    /// Times a clarabel object had to be rebuilt because an update was refused.
+    pub qp_rebuilds: usize,
+}
+
+/// The two trajectories and the report of a solve.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TwoLevelResult {
+    /// OCP1's risk-minimal trajectory (stage `risk`).
+    pub risk: Trajectory,
+    /// OCP2's minimal-steering trajectory (stage `steering`).
+    pub steering: Trajectory,
+    /// Costs, statuses, iterations, times.
+    pub result: SqpResult,
+}
+
+impl TwoLevelResult {
+    /// Both trajectories as `risk-trajectory/1` files (`solver` = `null`).
+    pub fn files(&self, scenario: &str) -> [riskplan_types::formats::TrajectoryFile; 2] {
+        let r = &self.result;
+        [
+            self.risk.to_file(scenario, r.j1_star, r.epsilon),
+            self.steering.to_file(scenario, r.j1_star, r.epsilon),
+        ]
+    }
+}
+
+/// The caller-owned two-level solver (see the module docs of [`crate::sqp`]).
+#[derive(Debug)]
+pub struct TwoLevelSolver {
+    problem: OcpProblem,
+    settings: SqpSettings,
+    risk: SqpState,
+    steering: SqpState,
+    have_solution: bool,
+}
+
+const _: () = {
+    const fn assert_send<T: Send>() {}
+    assert_send::<TwoLevelSolver>();
+};
+
+#[derive(Default)]
+struct Times {
+    qp: f64,
+    qp_iterations: usize,
+    sens: f64,
+    risk: f64,
+    iterations: usize,
+}
+
+impl Times {
+    fn add(&mut self, r: &LevelReport) {
+        self.qp += r.qp_time;
+        self.qp_iterations += r.qp_iterations;
+        self.sens += r.sens_time;
+        self.risk += r.risk_time;
+        self.iterations += r.iterations;
+    }
+}
+
+impl TwoLevelSolver {
+    /// A solver for `problem`; builds both levels' subproblem patterns.
+    pub fn new(problem: &OcpProblem, settings: SqpSettings) -> Result<Self> {
+        problem.validate()?;
+        settings.validate()?;
+        Ok(TwoLevelSolver {
+            risk: SqpState::new(problem, Stage::Risk, &settings),
+            steering: SqpState::new(problem, Stage::Steering, &settings),
+            problem: problem.clone(),
+            settings,
+            have_solution: false,
+        })
+    }
+
+    /// The problem.
+    pub fn problem(&self) -> &OcpProblem {
+        &self.problem
+    }
+    /// The settings.
+    pub fn settings(&self) -> &SqpSettings {
+        &self.settings
+    }
+    /// Replaces the settings (validated); the subproblems are rebuilt if their
+    /// tolerances changed.
+    pub fn set_settings(&mut self, settings: SqpSettings) -> Result<()> {
+        settings.validate()?;
+        let rebuild = settings.qp_tol != self.settings.qp_tol
+            || settings.qp_max_iter != self.settings.qp_max_iter;
+        self.settings = settings;
+        if rebuild {
+            let (w1, w2) = (self.risk.w.clone(), self.steering.w.clone());
+            self.risk = SqpState::new(&self.problem, Stage::Risk, &self.settings);
+            self.steering = SqpState::new(&self.problem, Stage::Steering, &self.settings);
+            self.risk.w = w1;
+            self.steering.w = w2;
+        }
+        Ok(())
+    }
+    /// The caller-owned state of a level.
+    pub fn state(&self, stage: Stage) -> &SqpState {
+        match stage {
+            Stage::Risk => &self.risk,
+            Stage::Steering => &self.steering,
+        }
+    }
+    /// Whether a previous solution is stored (a warm solve is possible).
+    pub fn has_solution(&self) -> bool {
+        self.have_solution
+    }
+    /// A copy of both levels' iterates, multipliers and penalties (not the clarabel
+    /// objects), to return to with [`TwoLevelSolver::restore`].
+    pub fn snapshot(&self) -> SolverSnapshot {
+        SolverSnapshot {
+            risk: Saved::of(&self.risk),
+            steering: Saved::of(&self.steering),
+            have_solution: self.have_solution,
+        }
+    }
+    /// Returns to a snapshot taken from this solver (same problem shape; a snapshot of
+    /// another shape is ignored).
+    pub fn restore(&mut self, s: &SolverSnapshot) {
+        if s.risk.w.len() != self.risk.w.len() {
+            return;
+        }
+        s.risk.clone().restore(&mut self.risk);
+        s.steering.clone().restore(&mut self.steering);
+        self.have_solution = s.have_solution;
+    }
+    /// Forgets the stored solution (the next warm solve is cold).
+    pub fn reset(&mut self) {
+        self.have_solution = false;
+    }
+
+    fn deadline(&self, start: Instant) -> Option<Instant> {
+        self.settings
+            .max_duration
+            .map(|d| start + std::time::Duration::from_secs_f64(d))
+    }
+
+    /// The seed grid: (index, steering command, acceleration).
+    fn seed_grid(&self) -> Vec<(usize, f64, f64)> {
+        let v = &self.problem.vehicle;
+        let mut out = Vec::new();
+        for fs in &self.settings.seed_steering {
+            let ds = if *fs >= 0.0 {
+                fs * v.steer_max
+            } else {
+                -fs * v.steer_min
+            };
+            for fb in &self.settings.seed_braking {
+                let a = (fb * v.accel_min).clamp(v.accel_min, v.accel_max);
+                out.push((out.len(), ds.clamp(v.steer_min, v.steer_max), a));
+            }
+        }
+        out
+    }
+
+    /// Whether all node positions of `w` (k >= 1) are inside the bounds.
+    fn inside(&self, w: &[f64]) -> bool {
+        let b = self.problem.bounds();
+        (1..=self.problem.intervals()).all(|k| {
+            let x = OcpProblem::state(w, k);
+            x[0] >= b.x[0] && x[0] <= b.x[1] && x[1] >= b.y[0] && x[1] <= b.y[1]
+        })
+    }
+
+    /// Cold two-level solve from `x0`: seeding, OCP1 from the best seeds, OCP2.
+    pub fn solve(&mut self, map: &impl RiskField, x0: [f64; 5]) -> TwoLevelResult {
+        let start = Instant::now();
+        if let Some(r) = self.reject_input(map, &x0, start) {
+            return r;
+        }
+        let x0 = sanitize_state(x0);
+        let deadline = self.deadline(start);
+        let mut times = Times::default();
+        let p = &self.problem;
+        // score the rollouts
+        let mut scored: Vec<(f64, usize, f64, f64, Vec<f64>)> = self
+            .seed_grid()
+            .into_iter()
+            .map(|(i, ds, a)| {
+                let w = p.rollout(&x0, [a, ds]);
+                let j1 = p.evaluate(&w, map).j1;
+                let score = if self.inside(&w) { j1 } else { f64::INFINITY };
+                (score, i, ds, a, w)
+            })
+            .collect();
+        scored.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        let keep = self.settings.seeds_to_solve.min(scored.len());
+        // phase 1: a few iterations from each promising seed
+        let mut best: Option<(LevelReport, Saved, SeedInfo)> = None;
+        let mut seeds_solved = 0;
+        let phase1 = self
+            .settings
+            .seed_max_iterations
+            .min(self.settings.max_iterations);
+        for (score, i, ds, a, w) in scored.into_iter().take(keep) {
+            if seeds_solved > 0 && deadline.is_some_and(|d| Instant::now() >= d) {
+                break;
+            }
+            self.risk.reset(&self.settings);
+            self.risk.w = w;
+            let rep = solve_level(
+                &self.problem,
+                map,
+                &mut self.risk,
+                &x0,
+                0.0,
+                phase1,
+                deadline,
+                &self.settings,
+            );
+            seeds_solved += 1;
+            times.add(&rep);
+            let ev = self.problem.evaluate(&self.risk.w, map);
+            let rep = LevelReport {
+                j1: ev.j1,
+                j2: ev.j2,
+                ..rep
+            };
+            let seed = SeedInfo {
+                index: i,
+                steering: ds,
+                accel: a,
+                rollout_j1: score,
+                warm: false,
+            };
+            if best.as_ref().is_none_or(|b| better(&rep, &b.0)) {
+                best = Some((rep, Saved::of(&self.risk), seed));
+            }
+            if let Some(b) = &best
+                && b.0.status.is_converged()
+                && b.0.j1 <= 1e-12
+            {
+                break; // a zero-risk path cannot be beaten in J1
+            }
+        }
+        let Some((mut rep1, saved, seed)) = best else {
+            return self.fallback(map, &x0, start, SolveStatus::NumericalFailure);
+        };
+        saved.restore(&mut self.risk);
+        // phase 2: continue the winner to convergence
+        if rep1.status == SolveStatus::MaxIterations
+            && rep1.iterations < self.settings.max_iterations
+        {
+            let rep = solve_level(
+                &self.problem,
+                map,
+                &mut self.risk,
+                &x0,
+                0.0,
+                self.settings.max_iterations - rep1.iterations,
+                deadline,
+                &self.settings,
+            );
+            times.add(&rep);
+            let ev = self.problem.evaluate(&self.risk.w, map);
+            rep1 = LevelReport {
+                j1: ev.j1,
+                j2: ev.j2,
+                iterations: rep1.iterations + rep.iterations,
+                qp_time: rep1.qp_time + rep.qp_time,
+                qp_iterations: rep1.qp_iterations + rep.qp_iterations,
+                sens_time: rep1.sens_time + rep.sens_time,
+                risk_time: rep1.risk_time + rep.risk_time,
+                ..rep
+            };
+        }
+        self.steering.w.clone_from(&self.risk.w);
+        self.steering.reset(&self.settings);
+        self.finish(
+            map,
+            &x0,
+            rep1,
+            Some(seed),
+            seeds_solved,
+            times,
+            deadline,
+            start,
+            false,
+            self.settings.max_iterations,
+        )
+    }
+
+    /// Warm two-level solve from the stored (shifted) solution; falls back to a cold
+    /// solve if there is none or the warm OCP1 subproblem fails.
+    pub fn solve_warm(&mut self, map: &impl RiskField, x0: [f64; 5]) -> TwoLevelResult {
+        if !self.have_solution {
+            return self.solve(map, x0);
+        }
+        let start = Instant::now();
+        if let Some(r) = self.reject_input(map, &x0, start) {
+            return r;
+        }
+        let x0 = sanitize_state(x0);
+        let deadline = self.deadline(start);
+        let mut times = Times::default();
+        let iters = self.settings.warm_max_iterations;
+        self.risk.w[..NX].copy_from_slice(&x0);
+        self.risk.regularization = self.settings.regularization;
+        let rep1 = solve_level(
+            &self.problem,
+            map,
+            &mut self.risk,
+            &x0,
+            0.0,
+            iters,
+            deadline,
+            &self.settings,
+        );
+        times.add(&rep1);
+        if !rep1.status.is_usable() {
+            let mut r = self.solve(map, x0);
+            r.result.total_time = start.elapsed().as_secs_f64();
+            r.result.total_iterations += times.iterations;
+            return r;
+        }
+        let ev = self.problem.evaluate(&self.risk.w, map);
+        let rep1 = LevelReport {
+            j1: ev.j1,
+            j2: ev.j2,
+            ..rep1
+        };
+        self.steering.w[..NX].copy_from_slice(&x0);
+        self.steering.regularization = self.settings.regularization;
+        let seed = SeedInfo {
+            index: usize::MAX,
+            steering: f64::NAN,
+            accel: f64::NAN,
+            rollout_j1: f64::NAN,
+            warm: true,
+        };
+        self.finish(
+            map,
+            &x0,
+            rep1,
+            Some(seed),
+            0,
+            times,
+            deadline,
+            start,
+            true,
+            iters,
+        )
+    }
+
+    /// OCP2 after OCP1 and the assembly of the result.
+    #[allow(clippy::too_many_arguments)]
+    fn finish(
+        &mut self,
+        map: &impl RiskField,
+        x0: &State,
+        rep1: LevelReport,
+        seed: Option<SeedInfo>,
+        seeds_solved: usize,
+        mut times: Times,
+        deadline: Option<Instant>,
+        start: Instant,
+        warm: bool,
+        iters: usize,
+    ) -> TwoLevelResult {
+        let j1_star = rep1.j1;
+        let epsilon = self.problem.epsilon_for(j1_star);
+        let budget = j1_star + epsilon;
+        let rep2 = if deadline.is_some_and(|d| Instant::now() >= d) {
+            None
+        } else {
+            Some(solve_level(
+                &self.problem,
+                map,
+                &mut self.steering,
+                x0,
+                budget,
+                iters,
+                deadline,
+                &self.settings,
+            ))
+        };
+        // a warm OCP2 that failed restarts from the OCP1 solution (feasible for the budget)
+        let rep2 = match rep2 {
+            Some(r)
+                if warm && !r.status.is_usable() && deadline.is_none_or(|d| Instant::now() < d) =>
+            {
+                times.add(&r);
+                self.steering.w.clone_from(&self.risk.w);
+                self.steering.reset(&self.settings);
+                Some(solve_level(
+                    &self.problem,
+                    map,
+                    &mut self.steering,
+                    x0,
+                    budget,
+                    iters,
+                    deadline,
+                    &self.settings,
+                ))
+            }
+            r => r,
+        };
+        let (status2, it2, kkt2, viol2) = match &rep2 {
+            Some(r) => {
+                times.add(r);
+                (r.status, r.iterations, r.kkt, r.violation)
+            }
+            None => {
+                self.steering.w.clone_from(&self.risk.w);
+                (SolveStatus::NotRun, 0, f64::NAN, rep1.violation)
+            }
+        };
+        let ev2 = self.problem.evaluate(&self.steering.w, map);
+        self.have_solution = true;
+        let t = self.problem.node_times();
+        let result = SqpResult {
+            j1: ev2.j1,
+            j2: ev2.j2,
+            j1_star,
+            j2_risk: rep1.j2,
+            epsilon,
+            iterations: [rep1.iterations, it2],
+            total_iterations: times.iterations,
+            seeds_solved,
+            kkt: [finite_or(rep1.kkt, -1.0), finite_or(kkt2, -1.0)],
+            violation: [finite_or(rep1.violation, -1.0), finite_or(viol2, -1.0)],
+            status: [rep1.status, status2],
+            seed,
+            warm,
+            qp_time: times.qp,
+            qp_iterations: times.qp_iterations,
+            sens_time: times.sens,
+            risk_time: times.risk,
+            total_time: start.elapsed().as_secs_f64(),
+            qp_rebuilds: self.risk.qp.rebuilds() + self.steering.qp.rebuilds(),
+        };
+        TwoLevelResult {
+            risk: Trajectory::from_w(Stage::Risk, t.clone(), &self.risk.w, rep1.j1, rep1.j2),
+            steering: Trajectory::from_w(Stage::Steering, t, &self.steering.w, ev2.j1, ev2.j2),
+            result,
+        }
+    }
+
+    /// A non-finite initial state gets the fallback plan and status `InvalidInput`.
+    fn reject_input(
+        &mut self,
+        map: &impl RiskField,
+        x0: &State,
+        start: Instant,
+    ) -> Option<TwoLevelResult> {
+        if x0.iter().all(|v| v.is_finite()) {
+            None
+        } else {
+            Some(self.fallback(map, &sanitize_state(*x0), start, SolveStatus::InvalidInput))
+        }
+    }
+
+    /// Fallback plan: brake at the limit and hold the steering angle.
+    fn fallback(
+        &mut self,
+        map: &impl RiskField,
+        x0: &State,
+        start: Instant,
+        status: SolveStatus,
+    ) -> TwoLevelResult {
+        let p = &self.problem;
+        let b = p.bounds();
+        let w = p.rollout(
+            x0,
+            [p.vehicle.accel_min, x0[4].clamp(b.steer[0], b.steer[1])],
+        );
+        let t = p.node_times();
+        let ev = p.evaluate(&w, map);
+        let (j1, j2) = (ev.j1, ev.j2);
+        let result = SqpResult {
+            j1,
+            j2,
+            j1_star: j1,
+            j2_risk: j2,
+            epsilon: p.epsilon_for(j1),
+            iterations: [0, 0],
+            total_iterations: 0,
+            seeds_solved: 0,
+            kkt: [-1.0, -1.0],
+            violation: [-1.0, -1.0],
+            status: [status, SolveStatus::NotRun],
+            seed: None,
+            warm: false,
+            qp_time: 0.0,
+            qp_iterations: 0,
+            sens_time: 0.0,
+            risk_time: 0.0,
+            total_time: start.elapsed().as_secs_f64(),
+            qp_rebuilds: 0,
+        };
+        self.have_solution = false;
+        TwoLevelResult {
+            risk: Trajectory::from_w(Stage::Risk, t.clone(), &w, j1, j2),
+            steering: Trajectory::from_w(Stage::Steering, t, &w, j1, j2),
+            result,
+        }
+    }
+
+    /// Moves both stored solutions forward by `dt` seconds (interpolating by
+    /// re-simulation on the old controls, extending the tail by holding the last
+    /// control, with the acceleration limited so that v stays >= 0). A non-finite or
+    /// negative `dt` is ignored.
+    pub fn shift(&mut self, dt: f64) {
+        if !dt.is_finite() || dt <= 0.0 || !self.have_solution {
+            return;
+        }
+        self.risk.w = shift_w(&self.problem, &self.risk.w, dt);
+        self.steering.w = shift_w(&self.problem, &self.steering.w, dt);
+    }
+
+    /// Checks that an initial state is inside the bounds, with a clear error.
+    pub fn check_initial_state(&self, x0: &State) -> Result<()> {
+        self.problem.check_initial_state(x0)
+    }
+}
+
+/// Both levels' iterates, multipliers and penalties (see [`TwoLevelSolver::snapshot`]).
+#[derive(Debug, Clone)]
+pub struct SolverSnapshot {
+    risk: Saved,
+    steering: Saved,
+    have_solution: bool,
+}
+
+/// A level's iterate, multipliers, penalties and regularisation (not the QP object).
+#[derive(Debug, Clone)]
+struct Saved {
+    w: Vec<f64>,
+    z: Vec<f64>,
+    penalty: f64,
+    risk_penalty: f64,
+    regularization: f64,
+}
+
+impl Saved {
+    fn of(s: &SqpState) -> Self {
+        Saved {
+            w: s.w.clone(),
+            z: s.z.clone(),
+            penalty: s.penalty,
+            risk_penalty: s.risk_penalty,
+            regularization: s.regularization,
+        }
+    }
+    fn restore(self, s: &mut SqpState) {
+        s.w = self.w;
+        s.z = self.z;
+        s.penalty = self.penalty;
+        s.risk_penalty = self.risk_penalty;
+        s.regularization = self.regularization;
+    }
+}
+
+fn finite_or(v: f64, d: f64) -> f64 {
+    if v.is_finite() { v } else { d }
+}
+
+fn sanitize_state(mut x: State) -> State {
+    for v in x.iter_mut() {
+        if !v.is_finite() {
+            *v = 0.0;
+        }
+    }
+    x[3] = x[3].max(0.0);
+    x
+}
+
+/// OCP1 run `a` beats `b`: converged first, then lower J1, ties (1e-9 + 1e-6 J1) by J2.
+fn better(a: &LevelReport, b: &LevelReport) -> bool {
+    let (ca, cb) = (a.status.is_converged(), b.status.is_converged());
+    if ca != cb {
+        return ca;
+    }
+    let tol = 1e-9 + 1e-6 * a.j1.abs().max(b.j1.abs());
+    if (a.j1 - b.j1).abs() <= tol {
+        a.j2 < b.j2
+    } else {
+        a.j1 < b.j1
+    }
+}
+
+/// The shifted decision vector (see [`TwoLevelSolver::shift`]).
+fn shift_w(p: &OcpProblem, w: &[f64], dt: f64) -> Vec<f64> {
+    let n = p.intervals();
+    let h = p.h();
+    let s = p.substeps();
+    let mut out = vec![0.0; w.len()];
+    let clip = |x: &State, mut u: [f64; NU], len: f64| {
+        if len > 0.0 && x[3] + len * u[0] < 0.0 {
+            u[0] = (-x[3] / len).clamp(p.vehicle.accel_min, 0.0);
+        }
+        u
+    };
+    let state_at = |tau: f64| -> State {
+        let i = ((tau / h).floor() as usize).min(n);
+        let (xi, ui) = if i < n {
+            (OcpProblem::state(w, i), OcpProblem::control(w, i))
+        } else {
+            (OcpProblem::state(w, n), OcpProblem::control(w, n - 1))
+        };
+        let rem = tau - i as f64 * h;
+        if rem <= 0.0 {
+            return xi;
+        }
+        let u = clip(&xi, ui, rem);
+        let steps = ((rem / h * s as f64).ceil() as usize).max(1);
+        let mut x = p.model.integrate(&xi, &u, rem, steps);
+        x[3] = x[3].max(0.0);
+        x
+    };
+    for k in 0..=n {
+        let x = state_at(k as f64 * h + dt);
+        out[OcpProblem::xi(k)..OcpProblem::xi(k) + NX].copy_from_slice(&x);
+    }
+    for k in 0..n {
+        let tau = k as f64 * h + dt + 1e-9 * h;
+        let i = ((tau / h).floor() as usize).min(n - 1);
+        let x = OcpProblem::state(&out, k);
+        let u = clip(&x, OcpProblem::control(w, i), h);
+        out[OcpProblem::ui(k)..OcpProblem::ui(k) + NU].copy_from_slice(&u);
+    }
+    out
+}

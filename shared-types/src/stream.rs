@@ -1,0 +1,1398 @@
+//! Binary scenario streams (`.rps`) and recordings of the planner's answers
+//! (`.rpr`): the one module that knows bincode (2.0.1, serde, standard config).
+//!
+//! # Layout
+//! ```text
+//! file   = magic[8] version:u16-LE record(header) record(item)* end
+//! record = len:u32-LE payload[len]        1 <= len <= the record's maximum
+//! end    = 0:u32-LE count:u64-LE          count = number of items; then EOF
+//! ```
+//! `magic` is `b"RPSTREAM"` (items are [`Frame`]s) or `b"RPRECORD"` (items
+//! are [`Answer`]s); `version` is [`STREAM_VERSION`]. A payload is the bincode
+//! encoding (standard configuration: little endian, variable-length integers)
+//! of [`StreamHeader`]/[`Frame`] or [`RecordingHeader`]/[`Answer`], and must
+//! be consumed exactly. The end marker makes a file cut at a record boundary
+//! detectable.
+//!
+//! Decoding is strict: a wrong magic, an unknown version, a truncated or
+//! oversized record, an undecodable payload, bytes left in a payload, invalid
+//! values (non-finite numbers, unknown class ids, inconsistent lengths), a
+//! wrong item count or bytes after the end marker are a
+//! [`TypesError::Binary`] with the byte offset. Allocation is bounded: a
+//! record is read as its bytes arrive (a length prefix alone allocates
+//! nothing), records are at most [`MAX_HEADER_BYTES`] / [`MAX_FRAME_BYTES`],
+//! and bincode decodes under a memory limit of 8x the record's length.
+//!
+//! Units: seconds, metres, radians; timings in nanoseconds.
+
+use std::io::{Read, Write};
+
+use glam::DVec2;
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+
+use crate::cloud::{CloudPoint, PointCloud};
+use crate::error::TypesError;
+use crate::scenario::{EgoState, Scenario};
+use crate::wire::{self, LabeledPoint, PlanStatus, Trajectory, VehicleState};
+
+/// Magic bytes of a stream file.
+pub const STREAM_MAGIC: [u8; 8] = *b"RPSTREAM";
+/// Magic bytes of a recording file.
+pub const RECORD_MAGIC: [u8; 8] = *b"RPRECORD";
+/// Format version written into every file header.
+pub const STREAM_VERSION: u16 = 1;
+/// Largest encoded header (bytes): room for a scenario with many polygons.
+pub const MAX_HEADER_BYTES: usize = 16 << 20;
+/// Largest encoded frame or answer (bytes): several million points.
+pub const MAX_FRAME_BYTES: usize = 64 << 20;
+
+/// Bytes before the header record: magic and version.
+const PREAMBLE: usize = 10;
+
+/// The bincode configuration of every payload (the limit is not part of the
+/// encoding).
+fn config() -> bincode::config::Configuration {
+    bincode::config::standard()
+}
+
+/// Decodes with a bincode limit of `L` bytes of claimed memory.
+fn decode_with_limit<V: DeserializeOwned, const L: usize>(
+    bytes: &[u8],
+) -> Result<(V, usize), bincode::error::DecodeError> {
+    bincode::serde::decode_from_slice(bytes, config().with_limit::<L>())
+}
+
+/// Decodes a payload with a memory limit of about 8x its length (at least
+/// 4 KiB): a record can never make the decoder allocate much more than the
+/// bytes that are really there (a tiny record claiming a 1 GB string fails).
+fn decode_bounded<V: DeserializeOwned>(
+    bytes: &[u8],
+) -> Result<(V, usize), bincode::error::DecodeError> {
+    let need = bytes.len().saturating_mul(8);
+    if need <= 1 << 12 {
+        decode_with_limit::<V, { 1 << 12 }>(bytes)
+    } else if need <= 1 << 16 {
+        decode_with_limit::<V, { 1 << 16 }>(bytes)
+    } else if need <= 1 << 20 {
+        decode_with_limit::<V, { 1 << 20 }>(bytes)
+    } else if need <= 1 << 24 {
+        decode_with_limit::<V, { 1 << 24 }>(bytes)
+    } else {
+        decode_with_limit::<V, { 8 * MAX_FRAME_BYTES }>(bytes)
+    }
+}
+
+/// One class of the risk table: the id used in frames, its name and risk value.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RiskClass {
+    /// Class id carried by the points ([`LabeledPoint::class`]).
+    pub id: u32,
+    pub name: String,
+    /// Risk value (Table I).
+    pub risk: f64,
+}
+
+/// The header of a stream file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StreamHeader {
+    /// Name of the scenario.
+    pub scenario_name: String,
+    /// The scenario itself as `risk-scenario/1` JSON (validated on read).
+    pub scenario_json: String,
+    /// Frames per second (Hz), > 0.
+    pub frame_rate: f64,
+    /// Class ids, names and risk values; every point's class is one of the ids.
+    pub risk_table: Vec<RiskClass>,
+    /// A closed-loop stream carries the ego state only in its first frame; the
+    /// replay advances the ego with the planner's answers.
+    pub closed_loop: bool,
+    /// How the stream was made (command line, settings, seed).
+    pub note: String,
+}
+
+/// A labelled point of a frame: position (m, f32 as on the wire) and class id.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct StreamPoint {
+    pub x: f32,
+    pub y: f32,
+    pub class: u32,
+}
+
+/// One frame of a stream: time, ego state, labelled cloud.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Frame {
+    /// Time since the stream's start (s).
+    pub time: f64,
+    /// The ego's state at `time` (always in open-loop streams; only in the first
+    /// frame of a closed-loop stream).
+    pub ego: Option<EgoState>,
+    pub points: Vec<StreamPoint>,
+}
+
+/// The header of a recording file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RecordingHeader {
+    /// Name of the scenario of the replayed stream.
+    pub scenario_name: String,
+    /// The replayed stream's note.
+    pub stream_note: String,
+    /// How the recording was made (planner configuration, mode).
+    pub note: String,
+}
+
+/// The cycle's time breakdown (ns, the planner's clock); see [`wire::CycleTiming`].
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct TimingSummary {
+    pub receive_ns: u64,
+    pub fit_ns: u64,
+    pub ocp1_ns: u64,
+    pub ocp2_ns: u64,
+    pub cycle_ns: u64,
+}
+
+/// What the planner answered to one frame, in a recording.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct TrajectorySummary {
+    /// A [`PlanStatus`] code.
+    pub status: u32,
+    /// A [`wire::stage`] constant.
+    pub stage: u32,
+    /// The trajectory's and its inputs' sequence numbers.
+    pub sequence: u64,
+    pub state_sequence: u64,
+    pub cloud_sequence: u64,
+    /// J1, J2, J1*, epsilon.
+    pub j1: f64,
+    pub j2: f64,
+    pub j1_star: f64,
+    pub epsilon: f64,
+    /// SQP iterations of OCP1 and OCP2.
+    pub iterations_ocp1: u32,
+    pub iterations_ocp2: u32,
+    pub timing: TimingSummary,
+    /// From publishing the state to receiving the trajectory (ns, the client's clock).
+    pub latency_ns: u64,
+    /// Node times (s), N+1 (or 0) values.
+    pub t: Vec<f64>,
+    /// States `[x, y, phi, v, delta]` at the nodes, flattened: 5 (N+1) values.
+    pub states: Vec<f64>,
+    /// Controls `[a, delta_s]` on the intervals, flattened: 2 N values.
+    pub controls: Vec<f64>,
+}
+
+/// One record of a recording: the frame index answered and the answer.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct Answer {
+    pub frame: u64,
+    pub summary: TrajectorySummary,
+}
+
+/// Types that are the items of a framed file.
+trait Framed: Serialize + DeserializeOwned {
+    const MAGIC: [u8; 8];
+    const WHAT: &'static str;
+    type Header: Serialize + DeserializeOwned;
+    fn check_header(h: &Self::Header) -> Result<(), String>;
+    fn check(&self, h: &Self::Header) -> Result<(), String>;
+}
+
+impl Framed for Frame {
+    const MAGIC: [u8; 8] = STREAM_MAGIC;
+    const WHAT: &'static str = "stream";
+    type Header = StreamHeader;
+    fn check_header(h: &StreamHeader) -> Result<(), String> {
+        h.validate().map_err(|e| e.to_string())
+    }
+    fn check(&self, h: &StreamHeader) -> Result<(), String> {
+        self.check_against(h)
+    }
+}
+
+impl Framed for Answer {
+    const MAGIC: [u8; 8] = RECORD_MAGIC;
+    const WHAT: &'static str = "recording";
+    type Header = RecordingHeader;
+    fn check_header(_: &RecordingHeader) -> Result<(), String> {
+        Ok(())
+    }
+    fn check(&self, _: &RecordingHeader) -> Result<(), String> {
+        self.summary.check()
+    }
+}
+
+fn all_finite(name: &str, xs: &[f64]) -> Result<(), String> {
+    match xs.iter().position(|x| !x.is_finite()) {
+        None => Ok(()),
+        Some(i) => Err(format!("{name}[{i}] is not finite: {}", xs[i])),
+    }
+}
+
+impl StreamHeader {
+    /// A header for `scenario` with the risk table built from its `risk_values`:
+    /// names of [`wire::DEFAULT_CLASSES`] keep their ids, other classes get the
+    /// next ids in name order.
+    pub fn from_scenario(
+        scenario: &Scenario,
+        frame_rate: f64,
+        closed_loop: bool,
+        note: impl Into<String>,
+    ) -> Result<StreamHeader, TypesError> {
+        let mut next = wire::DEFAULT_CLASSES
+            .iter()
+            .map(|(id, _)| id + 1)
+            .max()
+            .unwrap_or(0);
+        let risk_table = scenario
+            .risk_values
+            .iter()
+            .map(|(name, &risk)| {
+                let id = wire::default_class_id(name).unwrap_or_else(|| {
+                    next += 1;
+                    next - 1
+                });
+                RiskClass {
+                    id,
+                    name: name.clone(),
+                    risk,
+                }
+            })
+            .collect();
+        let h = StreamHeader {
+            scenario_name: scenario.name.clone(),
+            scenario_json: scenario.to_json_string_pretty()?,
+            frame_rate,
+            risk_table,
+            closed_loop,
+            note: note.into(),
+        };
+        h.validate()?;
+        Ok(h)
+    }
+
+    /// The scenario of the stream (parsed and validated).
+    pub fn scenario(&self) -> Result<Scenario, TypesError> {
+        Scenario::from_json_str(&self.scenario_json)
+    }
+
+    /// The class of `id`, if the table has it.
+    pub fn class(&self, id: u32) -> Option<&RiskClass> {
+        self.risk_table.iter().find(|c| c.id == id)
+    }
+
+    /// The id of the class `name`, if the table has it.
+    pub fn class_id(&self, name: &str) -> Option<u32> {
+        self.risk_table
+            .iter()
+            .find(|c| c.name == name)
+            .map(|c| c.id)
+    }
+
+    /// Checks the frame rate (> 0), the risk table (values finite and >= 0,
+    /// unique ids and names) and the embedded scenario (parses, validates,
+    /// carries `scenario_name`).
+    pub fn validate(&self) -> Result<(), TypesError> {
+        let err = |path: String, m: String| Err(TypesError::field("stream header", path, m));
+        if !(self.frame_rate > 0.0 && self.frame_rate.is_finite()) {
+            return err(
+                "frame_rate".into(),
+                format!("must be > 0 and finite, got {}", self.frame_rate),
+            );
+        }
+        for (i, c) in self.risk_table.iter().enumerate() {
+            if !(c.risk.is_finite() && c.risk >= 0.0) {
+                return err(
+                    format!("risk_table[{i}].risk"),
+                    format!(
+                        "class {:?}: must be finite and >= 0, got {}",
+                        c.name, c.risk
+                    ),
+                );
+            }
+            if self.risk_table[..i]
+                .iter()
+                .any(|d| d.id == c.id || d.name == c.name)
+            {
+                return err(
+                    format!("risk_table[{i}]"),
+                    format!(
+                        "class {:?} (id {}) repeats an earlier id or name",
+                        c.name, c.id
+                    ),
+                );
+            }
+        }
+        let s = self.scenario().map_err(|e| {
+            TypesError::field("stream header", "scenario_json", format!("embedded {e}"))
+        })?;
+        if s.name != self.scenario_name {
+            return err(
+                "scenario_name".into(),
+                format!(
+                    "{:?} differs from the embedded scenario's name {:?}",
+                    self.scenario_name, s.name
+                ),
+            );
+        }
+        Ok(())
+    }
+}
+
+impl Frame {
+    /// A frame from a cloud of [`crate::cloud::generate_points`]: class names
+    /// mapped to the header's ids. Errors on a class the table lacks.
+    pub fn from_cloud(
+        time: f64,
+        ego: Option<EgoState>,
+        cloud: &PointCloud,
+        header: &StreamHeader,
+    ) -> Result<Frame, TypesError> {
+        let mut ids = Vec::with_capacity(cloud.classes.len());
+        for (i, name) in cloud.classes.iter().enumerate() {
+            let id = header.class_id(name).ok_or_else(|| {
+                TypesError::field(
+                    "point cloud",
+                    format!("classes[{i}]"),
+                    format!("class {name:?} is not in the stream's risk table"),
+                )
+            })?;
+            ids.push(id);
+        }
+        let mut points = Vec::with_capacity(cloud.len());
+        for (k, p) in cloud.points.iter().enumerate() {
+            let class = *ids.get(p.class as usize).ok_or_else(|| {
+                TypesError::field(
+                    "point cloud",
+                    format!("points[{k}].class"),
+                    "has no class; a stream needs labelled points",
+                )
+            })?;
+            points.push(StreamPoint {
+                x: p.pos.x as f32,
+                y: p.pos.y as f32,
+                class,
+            });
+        }
+        Ok(Frame { time, ego, points })
+    }
+
+    /// The frame's cloud with risk values from the header's table; `classes`
+    /// are the table's names in table order. (Decoded frames always have known ids.)
+    pub fn to_cloud(&self, header: &StreamHeader) -> PointCloud {
+        let classes = header.risk_table.iter().map(|c| c.name.clone()).collect();
+        let points = self
+            .points
+            .iter()
+            .map(|p| {
+                let k = header.risk_table.iter().position(|c| c.id == p.class);
+                CloudPoint {
+                    pos: DVec2::new(f64::from(p.x), f64::from(p.y)),
+                    risk: k.map_or(0.0, |k| header.risk_table[k].risk),
+                    class: k.map_or(CloudPoint::NO_CLASS, |k| k as u32),
+                }
+            })
+            .collect();
+        PointCloud { classes, points }
+    }
+
+    /// The points as wire [`LabeledPoint`]s.
+    pub fn wire_points(&self) -> Vec<LabeledPoint> {
+        self.points
+            .iter()
+            .map(|p| LabeledPoint {
+                x: p.x,
+                y: p.y,
+                class: p.class,
+            })
+            .collect()
+    }
+
+    /// The ego state as a wire [`VehicleState`] stamped with `sequence` and
+    /// `timestamp_ns`, if the frame has one.
+    pub fn vehicle_state(&self, sequence: u64, timestamp_ns: u64) -> Option<VehicleState> {
+        self.ego
+            .map(|e| VehicleState::new(sequence, timestamp_ns, [e.x, e.y, e.phi, e.v, e.delta]))
+    }
+
+    fn check_against(&self, h: &StreamHeader) -> Result<(), String> {
+        if !(self.time.is_finite() && self.time >= 0.0) {
+            return Err(format!("time must be finite and >= 0, got {}", self.time));
+        }
+        if let Some(e) = &self.ego {
+            all_finite("ego", &[e.x, e.y, e.phi, e.v, e.delta])?;
+        }
+        for (k, p) in self.points.iter().enumerate() {
+            if !(p.x.is_finite() && p.y.is_finite()) {
+                return Err(format!("points[{k}] is not finite: ({}, {})", p.x, p.y));
+            }
+            if h.class(p.class).is_none() {
+                return Err(format!(
+                    "points[{k}] has class id {} not in the risk table",
+                    p.class
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+impl TrajectorySummary {
+    /// The summary of a wire trajectory, with the latency the client measured.
+    pub fn from_wire(t: &Trajectory, latency_ns: u64) -> TrajectorySummary {
+        TrajectorySummary {
+            status: t.status,
+            stage: t.stage,
+            sequence: t.sequence,
+            state_sequence: t.state_sequence,
+            cloud_sequence: t.cloud_sequence,
+            j1: t.j1,
+            j2: t.j2,
+            j1_star: t.j1_star,
+            epsilon: t.epsilon,
+            iterations_ocp1: t.sqp_iterations_ocp1,
+            iterations_ocp2: t.sqp_iterations_ocp2,
+            timing: TimingSummary {
+                receive_ns: t.timing.receive_ns,
+                fit_ns: t.timing.fit_ns,
+                ocp1_ns: t.timing.ocp1_ns,
+                ocp2_ns: t.timing.ocp2_ns,
+                cycle_ns: t.timing.cycle_ns,
+            },
+            latency_ns,
+            t: t.times().to_vec(),
+            states: t.node_states().iter().flatten().copied().collect(),
+            controls: t.node_controls().iter().flatten().copied().collect(),
+        }
+    }
+
+    /// The decoded status; `None` for an unknown code.
+    pub fn plan_status(&self) -> Option<PlanStatus> {
+        PlanStatus::from_u32(self.status)
+    }
+
+    /// Number of nodes N+1 (0 for an empty trajectory).
+    pub fn nodes(&self) -> usize {
+        self.t.len()
+    }
+
+    /// State `[x, y, phi, v, delta]` at node `k`.
+    pub fn state(&self, k: usize) -> Option<[f64; 5]> {
+        let s = self.states.get(5 * k..5 * k + 5)?;
+        Some([s[0], s[1], s[2], s[3], s[4]])
+    }
+
+    /// Control `[a, delta_s]` on interval `k`.
+    pub fn control(&self, k: usize) -> Option<[f64; 2]> {
+        let c = self.controls.get(2 * k..2 * k + 2)?;
+        Some([c[0], c[1]])
+    }
+
+    fn check(&self) -> Result<(), String> {
+        let n = self.t.len();
+        if self.states.len() != 5 * n {
+            return Err(format!(
+                "states has {} values, expected 5 x {n} nodes",
+                self.states.len()
+            ));
+        }
+        let nc = 2 * n.saturating_sub(1);
+        if self.controls.len() != nc {
+            return Err(format!(
+                "controls has {} values, expected {nc}",
+                self.controls.len()
+            ));
+        }
+        all_finite("t", &self.t)?;
+        all_finite("states", &self.states)?;
+        all_finite("controls", &self.controls)?;
+        all_finite("costs", &[self.j1, self.j2, self.j1_star, self.epsilon])
+    }
+}
+
+/// Writes a framed file: preamble and header on creation, items, then the end
+/// marker on [`Writer::finish`] (a file without it reads as truncated).
+#[derive(Debug)]
+struct Writer<W: Write, T: Framed> {
+    w: W,
+    offset: u64,
+    count: u64,
+    _item: std::marker::PhantomData<T>,
+}
+
+fn encode<T: Serialize>(
+    what: &'static str,
+    offset: u64,
+    v: &T,
+    max: usize,
+) -> Result<Vec<u8>, TypesError> {
+    let bytes = bincode::serde::encode_to_vec(v, config()).map_err(|e| TypesError::Binary {
+        what,
+        offset,
+        message: format!("cannot encode: {e}"),
+    })?;
+    if bytes.is_empty() || bytes.len() > max {
+        return Err(TypesError::Binary {
+            what,
+            offset,
+            message: format!("record of {} bytes, allowed 1..={max}", bytes.len()),
+        });
+    }
+    Ok(bytes)
+}
+
+impl<W: Write, T: Framed> Writer<W, T> {
+    fn new(mut w: W, header: &T::Header) -> Result<Self, TypesError> {
+        T::check_header(header).map_err(|message| TypesError::Binary {
+            what: T::WHAT,
+            offset: PREAMBLE as u64,
+            message: format!("invalid header: {message}"),
+        })?;
+        let bytes = encode(T::WHAT, PREAMBLE as u64, header, MAX_HEADER_BYTES)?;
+        let io = |e| TypesError::io(format!("writing {} header", T::WHAT), e);
+        w.write_all(&T::MAGIC).map_err(io)?;
+        w.write_all(&STREAM_VERSION.to_le_bytes()).map_err(io)?;
+        let mut me = Writer {
+            w,
+            offset: PREAMBLE as u64,
+            count: 0,
+            _item: std::marker::PhantomData,
+        };
+        me.put(&bytes)?;
+        Ok(me)
+    }
+
+    fn put(&mut self, bytes: &[u8]) -> Result<(), TypesError> {
+        let io = |e| TypesError::io(format!("writing {}", T::WHAT), e);
+        // `encode` bounds the length by MAX_FRAME_BYTES < u32::MAX.
+        self.w
+            .write_all(&(bytes.len() as u32).to_le_bytes())
+            .map_err(io)?;
+        self.w.write_all(bytes).map_err(io)?;
+        self.offset += 4 + bytes.len() as u64;
+        Ok(())
+    }
+
+    fn write(&mut self, item: &T, header: &T::Header) -> Result<(), TypesError> {
+        item.check(header).map_err(|message| TypesError::Binary {
+            what: T::WHAT,
+            offset: self.offset,
+            message: format!("invalid item {}: {message}", self.count),
+        })?;
+        let bytes = encode(T::WHAT, self.offset, item, MAX_FRAME_BYTES)?;
+        self.put(&bytes)?;
+        self.count += 1;
+        Ok(())
+    }
+
+    fn finish(mut self) -> Result<W, TypesError> {
+        let io = |e| TypesError::io(format!("finishing {}", T::WHAT), e);
+        self.w.write_all(&0u32.to_le_bytes()).map_err(io)?;
+        self.w.write_all(&self.count.to_le_bytes()).map_err(io)?;
+        self.w.flush().map_err(io)?;
+        Ok(self.w)
+    }
+}
+
+/// Reads a framed file strictly, tracking the byte offset.
+#[derive(Debug)]
+struct Reader<R: Read, T: Framed> {
+    r: R,
+    offset: u64,
+    count: u64,
+    done: bool,
+    header: T::Header,
+}
+
+fn bin_err(what: &'static str, offset: u64, message: impl Into<String>) -> TypesError {
+    TypesError::Binary {
+        what,
+        offset,
+        message: message.into(),
+    }
+}
+
+/// Reads up to `n` bytes (fewer only at EOF), growing the buffer with the
+/// data actually present.
+fn read_up_to<R: Read>(
+    r: &mut R,
+    n: usize,
+    what: &'static str,
+    offset: u64,
+) -> Result<Vec<u8>, TypesError> {
+    let mut buf = Vec::new();
+    r.by_ref()
+        .take(n as u64)
+        .read_to_end(&mut buf)
+        .map_err(|e| TypesError::io(format!("reading {what} at byte offset {offset}"), e))?;
+    Ok(buf)
+}
+
+/// Reads exactly `N` bytes or reports the truncation.
+fn read_array<R: Read, const N: usize>(
+    r: &mut R,
+    what: &'static str,
+    offset: u64,
+    name: &str,
+) -> Result<[u8; N], TypesError> {
+    let got = read_up_to(r, N, what, offset)?;
+    got.as_slice().try_into().map_err(|_| {
+        bin_err(
+            what,
+            offset,
+            format!("truncated {name}: {} of {N} bytes present", got.len()),
+        )
+    })
+}
+
+impl<R: Read, T: Framed> Reader<R, T> {
+    fn open(mut r: R) -> Result<Self, TypesError> {
+        let w = T::WHAT;
+        let magic: [u8; 8] = read_array(&mut r, w, 0, "magic")?;
+        if magic != T::MAGIC {
+            return Err(bin_err(
+                w,
+                0,
+                format!(
+                    "wrong magic {:?}, expected {:?}",
+                    String::from_utf8_lossy(&magic),
+                    String::from_utf8_lossy(&T::MAGIC)
+                ),
+            ));
+        }
+        let version = u16::from_le_bytes(read_array(&mut r, w, 8, "version")?);
+        if version != STREAM_VERSION {
+            return Err(bin_err(
+                w,
+                8,
+                format!(
+                    "unknown format version {version}, this build reads version {STREAM_VERSION}"
+                ),
+            ));
+        }
+        let mut offset = PREAMBLE as u64;
+        let bytes = match Self::record(&mut r, &mut offset, MAX_HEADER_BYTES, "header")? {
+            Some(b) => b,
+            None => {
+                return Err(bin_err(
+                    w,
+                    PREAMBLE as u64,
+                    "end marker where the header belongs",
+                ));
+            }
+        };
+        let header: T::Header = Self::decode(&bytes, PREAMBLE as u64, "header")?;
+        T::check_header(&header)
+            .map_err(|m| bin_err(w, PREAMBLE as u64, format!("invalid header: {m}")))?;
+        Ok(Reader {
+            r,
+            offset,
+            count: 0,
+            done: false,
+            header,
+        })
+    }
+
+    /// The next record's payload, or `None` at the end marker (offset advanced).
+    fn record(
+        r: &mut R,
+        offset: &mut u64,
+        max: usize,
+        name: &str,
+    ) -> Result<Option<Vec<u8>>, TypesError> {
+        let w = T::WHAT;
+        let start = *offset;
+        let len = read_up_to(r, 4, w, start)?;
+        let len: [u8; 4] = match len.len() {
+            4 => [len[0], len[1], len[2], len[3]],
+            0 => {
+                return Err(bin_err(
+                    w,
+                    start,
+                    format!("truncated: file ends where a {name} or the end marker should start"),
+                ));
+            }
+            k => {
+                return Err(bin_err(
+                    w,
+                    start,
+                    format!("truncated {name} length: {k} of 4 bytes present"),
+                ));
+            }
+        };
+        let len = u32::from_le_bytes(len) as usize;
+        *offset += 4;
+        if len == 0 {
+            return Ok(None);
+        }
+        if len > max {
+            return Err(bin_err(
+                w,
+                start,
+                format!("oversized {name}: {len} bytes, at most {max} allowed"),
+            ));
+        }
+        let bytes = read_up_to(r, len, w, *offset)?;
+        if bytes.len() < len {
+            return Err(bin_err(
+                w,
+                start,
+                format!("truncated {name}: {} of {len} bytes present", bytes.len()),
+            ));
+        }
+        *offset += len as u64;
+        Ok(Some(bytes))
+    }
+
+    fn decode<V: DeserializeOwned>(bytes: &[u8], start: u64, name: &str) -> Result<V, TypesError> {
+        let w = T::WHAT;
+        let (v, used) = decode_bounded::<V>(bytes)
+            .map_err(|e| bin_err(w, start, format!("cannot decode {name}: {e}")))?;
+        if used != bytes.len() {
+            return Err(bin_err(
+                w,
+                start + 4 + used as u64,
+                format!(
+                    "{} trailing bytes inside the {name} record",
+                    bytes.len() - used
+                ),
+            ));
+        }
+        Ok(v)
+    }
+
+    fn next(&mut self) -> Result<Option<T>, TypesError> {
+        if self.done {
+            return Ok(None);
+        }
+        let w = T::WHAT;
+        let start = self.offset;
+        let name = if T::MAGIC == STREAM_MAGIC {
+            "frame"
+        } else {
+            "answer"
+        };
+        let Some(bytes) = Self::record(&mut self.r, &mut self.offset, MAX_FRAME_BYTES, name)?
+        else {
+            return self.end(start).map(|()| None);
+        };
+        let item: T = Self::decode(&bytes, start, name)?;
+        item.check(&self.header)
+            .map_err(|m| bin_err(w, start, format!("invalid {name} {}: {m}", self.count)))?;
+        self.count += 1;
+        Ok(Some(item))
+    }
+
+    fn end(&mut self, marker: u64) -> Result<(), TypesError> {
+        let w = T::WHAT;
+        let count = u64::from_le_bytes(read_array(&mut self.r, w, self.offset, "end marker")?);
+        if count != self.count {
+            return Err(bin_err(
+                w,
+                marker,
+                format!(
+                    "end marker counts {count} records, the file has {}",
+                    self.count
+                ),
+            ));
+        }
+        self.offset += 8;
+        let rest = read_up_to(&mut self.r, 1, w, self.offset)?;
+        if !rest.is_empty() {
+            return Err(bin_err(
+                w,
+                self.offset,
+                "trailing bytes after the end marker",
+            ));
+        }
+        self.done = true;
+        Ok(())
+    }
+}
+
+/// Writes a stream file: `new` writes the header, `write_frame` each frame,
+/// `finish` the end marker (required).
+#[derive(Debug)]
+pub struct StreamWriter<W: Write> {
+    inner: Writer<W, Frame>,
+    header: StreamHeader,
+}
+
+impl<W: Write> StreamWriter<W> {
+    /// Starts a stream with `header` (checked: frame rate, risk table, scenario).
+    pub fn new(w: W, header: StreamHeader) -> Result<Self, TypesError> {
+        Ok(StreamWriter {
+            inner: Writer::new(w, &header)?,
+            header,
+        })
+    }
+
+    /// Appends a frame (checked: finite values, class ids in the table).
+    pub fn write_frame(&mut self, frame: &Frame) -> Result<(), TypesError> {
+        self.inner.write(frame, &self.header)
+    }
+
+    /// Bytes written so far.
+    pub fn bytes_written(&self) -> u64 {
+        self.inner.offset
+    }
+
+    /// Writes the end marker, flushes and returns the writer.
+    pub fn finish(self) -> Result<W, TypesError> {
+        self.inner.finish()
+    }
+}
+
+/// Reads a stream file frame by frame.
+#[derive(Debug)]
+pub struct StreamReader<R: Read> {
+    inner: Reader<R, Frame>,
+}
+
+impl<R: Read> StreamReader<R> {
+    /// Reads and checks the preamble and the header.
+    pub fn new(r: R) -> Result<Self, TypesError> {
+        Ok(StreamReader {
+            inner: Reader::open(r)?,
+        })
+    }
+
+    /// The stream's header.
+    pub fn header(&self) -> &StreamHeader {
+        &self.inner.header
+    }
+
+    /// The next frame; `Ok(None)` after the end marker (checked, with the frame
+    /// count and that nothing follows).
+    pub fn next_frame(&mut self) -> Result<Option<Frame>, TypesError> {
+        self.inner.next()
+    }
+
+    /// Byte offset of the next record.
+    pub fn offset(&self) -> u64 {
+        self.inner.offset
+    }
+
+    /// Frames read so far.
+    pub fn frames_read(&self) -> u64 {
+        self.inner.count
+    }
+}
+
+/// Writes a recording file: header, answers, end marker on `finish`.
+#[derive(Debug)]
+pub struct RecordingWriter<W: Write> {
+    inner: Writer<W, Answer>,
+    header: RecordingHeader,
+}
+
+impl<W: Write> RecordingWriter<W> {
+    /// Starts a recording with `header`.
+    pub fn new(w: W, header: RecordingHeader) -> Result<Self, TypesError> {
+        Ok(RecordingWriter {
+            inner: Writer::new(w, &header)?,
+            header,
+        })
+    }
+
+    /// Appends an answer (checked: consistent lengths, finite values).
+    pub fn write_answer(&mut self, answer: &Answer) -> Result<(), TypesError> {
+        self.inner.write(answer, &self.header)
+    }
+
+    /// Writes the end marker, flushes and returns the writer.
+    pub fn finish(self) -> Result<W, TypesError> {
+        self.inner.finish()
+    }
+}
+
+/// Reads a recording file answer by answer.
+#[derive(Debug)]
+pub struct RecordingReader<R: Read> {
+    inner: Reader<R, Answer>,
+}
+
+impl<R: Read> RecordingReader<R> {
+    /// Reads and checks the preamble and the header.
+    pub fn new(r: R) -> Result<Self, TypesError> {
+        Ok(RecordingReader {
+            inner: Reader::open(r)?,
+        })
+    }
+
+    /// The recording's header.
+    pub fn header(&self) -> &RecordingHeader {
+        &self.inner.header
+    }
+
+    /// The next answer; `Ok(None)` after the end marker.
+    pub fn next_answer(&mut self) -> Result<Option<Answer>, TypesError> {
+        self.inner.next()
+    }
+
+    /// Byte offset of the next record.
+    pub fn offset(&self) -> u64 {
+        self.inner.offset
+    }
+}
+
+/// Encodes a whole stream into bytes.
+pub fn encode_stream(header: &StreamHeader, frames: &[Frame]) -> Result<Vec<u8>, TypesError> {
+    let mut w = StreamWriter::new(Vec::new(), header.clone())?;
+    for f in frames {
+        w.write_frame(f)?;
+    }
+    w.finish()
+}
+
+/// Decodes a whole stream (e.g. a file read into memory).
+pub fn decode_stream<R: Read>(r: R) -> Result<(StreamHeader, Vec<Frame>), TypesError> {
+    let mut rd = StreamReader::new(r)?;
+    let mut frames = Vec::new();
+    while let Some(f) = rd.next_frame()? {
+        frames.push(f);
+    }
+    Ok((rd.inner.header, frames))
+}
+
+/// Encodes a whole recording into bytes.
+pub fn encode_recording(
+    header: &RecordingHeader,
+    answers: &[Answer],
+) -> Result<Vec<u8>, TypesError> {
+    let mut w = RecordingWriter::new(Vec::new(), header.clone())?;
+    for a in answers {
+        w.write_answer(a)?;
+    }
+    w.finish()
+}
+
+/// Decodes a whole recording.
+pub fn decode_recording<R: Read>(r: R) -> Result<(RecordingHeader, Vec<Answer>), TypesError> {
+    let mut rd = RecordingReader::new(r)?;
+    let mut answers = Vec::new();
+    while let Some(a) = rd.next_answer()? {
+        answers.push(a);
+    }
+    Ok((rd.inner.header, answers))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cloud::{PointSettings, generate_points};
+    use crate::scenario::paper_case;
+    use proptest::prelude::*;
+
+    fn header() -> StreamHeader {
+        let s = paper_case(1).expect("paper case 1");
+        StreamHeader::from_scenario(&s, 10.0, false, "test stream, spacing 4 m").unwrap()
+    }
+
+    fn frames(h: &StreamHeader, n: usize) -> Vec<Frame> {
+        let s = h.scenario().unwrap();
+        (0..n)
+            .map(|k| {
+                let t = k as f64 / h.frame_rate;
+                let cloud = generate_points(
+                    &s.at_time(t),
+                    &PointSettings::default().spacing(4.0).seed(k as u64),
+                )
+                .unwrap();
+                let mut ego = s.ego;
+                ego.x -= ego.v * t;
+                let ego = (k != 1).then_some(ego);
+                Frame::from_cloud(t, ego, &cloud, h).unwrap()
+            })
+            .collect()
+    }
+
+    fn small_stream() -> (StreamHeader, Vec<Frame>, Vec<u8>) {
+        let h = header();
+        let f = frames(&h, 3);
+        let bytes = encode_stream(&h, &f).unwrap();
+        (h, f, bytes)
+    }
+
+    fn answer(frame: u64) -> Answer {
+        let mut t = Trajectory {
+            status: PlanStatus::Ok.code(),
+            stage: wire::stage::STEERING,
+            num_nodes: 4,
+            j1: 1.25,
+            j2: 0.5,
+            sqp_iterations_ocp1: 7,
+            ..Trajectory::default()
+        };
+        for k in 0..4 {
+            t.t[k] = 0.1 * k as f64;
+            t.states[k] = [k as f64, 1.0, 2.0, 3.0, 0.01];
+        }
+        for k in 0..3 {
+            t.controls[k] = [-1.0, 0.1 * k as f64];
+        }
+        t.timing.cycle_ns = 1_234_567;
+        Answer {
+            frame,
+            summary: TrajectorySummary::from_wire(&t, 99_000 + frame),
+        }
+    }
+
+    fn rec_header() -> RecordingHeader {
+        RecordingHeader {
+            scenario_name: "paper-case-1".into(),
+            stream_note: "test stream".into(),
+            note: "as fast as possible".into(),
+        }
+    }
+
+    /// A reader that hands out one byte per `read` call.
+    struct Trickle<'a>(&'a [u8]);
+    impl Read for Trickle<'_> {
+        fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+            match (self.0.split_first(), buf.first_mut()) {
+                (Some((b, rest)), Some(slot)) => {
+                    *slot = *b;
+                    self.0 = rest;
+                    Ok(1)
+                }
+                _ => Ok(0),
+            }
+        }
+    }
+
+    fn stream_err(bytes: &[u8]) -> String {
+        decode_stream(bytes).expect_err("must fail").to_string()
+    }
+
+    /// Length of the header record's payload and the offset of the first frame.
+    fn first_frame_offset(bytes: &[u8]) -> usize {
+        let len = u32::from_le_bytes(bytes[10..14].try_into().unwrap()) as usize;
+        14 + len
+    }
+
+    #[test]
+    fn stream_round_trip() {
+        let (h, f, bytes) = small_stream();
+        assert_eq!(&bytes[..8], b"RPSTREAM");
+        let (h2, f2) = decode_stream(bytes.as_slice()).unwrap();
+        assert_eq!(h, h2);
+        assert_eq!(f, f2);
+        assert!(f2[1].ego.is_none() && f2[0].ego.is_some());
+        // Frame by frame, from a reader with short reads.
+        let mut r = StreamReader::new(Trickle(&bytes)).unwrap();
+        assert_eq!(r.header().scenario().unwrap(), paper_case(1).unwrap());
+        let mut n = 0;
+        while let Some(frame) = r.next_frame().unwrap() {
+            assert_eq!(frame, f[n]);
+            n += 1;
+        }
+        assert_eq!(n, 3);
+        assert_eq!(r.offset(), bytes.len() as u64);
+        assert!(r.next_frame().unwrap().is_none());
+        // Clouds survive with their labels (positions as f32).
+        let cloud = f2[0].to_cloud(&h2);
+        let orig = generate_points(
+            &paper_case(1).unwrap(),
+            &PointSettings::default().spacing(4.0).seed(0),
+        )
+        .unwrap();
+        assert_eq!(cloud.len(), orig.len());
+        for (a, b) in cloud.points.iter().zip(&orig.points) {
+            assert_eq!(a.risk, b.risk);
+            assert_eq!(cloud.class_name(a), orig.class_name(b));
+            assert!(a.pos.distance(b.pos) < 1e-5);
+        }
+        let wire = f2[0].wire_points();
+        assert_eq!(wire.len(), f2[0].points.len());
+        let vs = f2[0].vehicle_state(1, 0).unwrap();
+        assert_eq!(vs.as_array()[0], 27.0);
+        // Class ids follow the wire table.
+        assert_eq!(
+            h.class_id("pedestrian"),
+            wire::default_class_id("pedestrian")
+        );
+    }
+
+    #[test]
+    fn full_size_frame_round_trip() {
+        let h = header();
+        let s = h.scenario().unwrap();
+        let cloud = generate_points(&s, &PointSettings::default()).unwrap();
+        let f = Frame::from_cloud(0.0, Some(s.ego), &cloud, &h).unwrap();
+        assert_eq!(f.points.len(), 42_240);
+        let bytes = encode_stream(&h, std::slice::from_ref(&f)).unwrap();
+        let (_, back) = decode_stream(bytes.as_slice()).unwrap();
+        assert_eq!(back, vec![f]);
+    }
+
+    #[test]
+    fn recording_round_trip() {
+        let answers: Vec<Answer> = (0..4).map(answer).collect();
+        let bytes = encode_recording(&rec_header(), &answers).unwrap();
+        assert_eq!(&bytes[..8], b"RPRECORD");
+        let (h, a) = decode_recording(Trickle(&bytes)).unwrap();
+        assert_eq!(h, rec_header());
+        assert_eq!(a, answers);
+        let s = &a[2].summary;
+        assert_eq!(s.plan_status(), Some(PlanStatus::Ok));
+        assert_eq!(s.nodes(), 4);
+        assert_eq!(s.state(3), Some([3.0, 1.0, 2.0, 3.0, 0.01]));
+        assert_eq!(s.control(2), Some([-1.0, 0.2]));
+        assert_eq!(s.control(3), None);
+        assert_eq!(s.latency_ns, 99_002);
+        // A recording is not a stream, and vice versa.
+        let e = stream_err(&bytes);
+        assert!(e.contains("byte offset 0: wrong magic"), "{e}");
+        let (_, _, sb) = small_stream();
+        let e = decode_recording(sb.as_slice()).unwrap_err().to_string();
+        assert!(e.starts_with("recording byte offset 0: wrong magic"), "{e}");
+    }
+
+    #[test]
+    fn writers_refuse_invalid_items() {
+        let h = header();
+        let mut w = StreamWriter::new(Vec::new(), h.clone()).unwrap();
+        let mut f = frames(&h, 1).remove(0);
+        f.points[0].class = 999;
+        let e = w.write_frame(&f).unwrap_err().to_string();
+        assert!(e.contains("class id 999"), "{e}");
+        f.points[0].class = 0;
+        f.time = f64::NAN;
+        assert!(w.write_frame(&f).is_err());
+        let mut bad = h.clone();
+        bad.frame_rate = 0.0;
+        let e = StreamWriter::new(Vec::new(), bad).unwrap_err().to_string();
+        assert!(e.contains("`frame_rate`"), "{e}");
+        let mut bad = h.clone();
+        bad.scenario_json = "{}".into();
+        assert!(StreamWriter::new(Vec::new(), bad).is_err());
+        let mut bad = h;
+        bad.scenario_name = "other".into();
+        assert!(StreamWriter::new(Vec::new(), bad).is_err());
+        let mut a = answer(0);
+        a.summary.states.pop();
+        let mut w = RecordingWriter::new(Vec::new(), rec_header()).unwrap();
+        let e = w.write_answer(&a).unwrap_err().to_string();
+        assert!(e.contains("states has 19 values"), "{e}");
+        let mut a = answer(0);
+        a.summary.j1 = f64::INFINITY;
+        assert!(w.write_answer(&a).is_err());
+        // A cloud class the table lacks.
+        let h = header();
+        let cloud = PointCloud {
+            classes: vec!["dragon".into()],
+            points: vec![],
+        };
+        assert!(Frame::from_cloud(0.0, None, &cloud, &h).is_err());
+    }
+
+    #[test]
+    fn malformed_streams_give_offsets() {
+        let (h, f, bytes) = small_stream();
+        // Wrong magic, unknown version.
+        let mut b = bytes.clone();
+        b[0] = b'X';
+        assert!(stream_err(&b).starts_with("stream byte offset 0: wrong magic"));
+        let mut b = bytes.clone();
+        b[8] = 9;
+        let e = stream_err(&b);
+        assert!(
+            e.starts_with("stream byte offset 8: unknown format version 9"),
+            "{e}"
+        );
+        // Oversized frame.
+        let ff = first_frame_offset(&bytes);
+        let mut b = bytes.clone();
+        b[ff..ff + 4].copy_from_slice(&(MAX_FRAME_BYTES as u32 + 1).to_le_bytes());
+        let e = stream_err(&b);
+        assert!(
+            e.starts_with(&format!("stream byte offset {ff}: oversized frame")),
+            "{e}"
+        );
+        // Oversized header.
+        let mut b = bytes.clone();
+        b[10..14].copy_from_slice(&u32::MAX.to_le_bytes());
+        assert!(stream_err(&b).starts_with("stream byte offset 10: oversized header"));
+        // Trailing bytes after the end marker.
+        let mut b = bytes.clone();
+        b.push(0);
+        let e = stream_err(&b);
+        assert!(
+            e.starts_with(&format!(
+                "stream byte offset {}: trailing bytes after the end marker",
+                bytes.len()
+            )),
+            "{e}"
+        );
+        // Wrong count in the end marker.
+        let mut b = bytes.clone();
+        let n = b.len();
+        b[n - 8..].copy_from_slice(&7u64.to_le_bytes());
+        let e = stream_err(&b);
+        assert!(
+            e.contains("end marker counts 7 records, the file has 3"),
+            "{e}"
+        );
+        // Trailing bytes inside a frame record: length + 1 and one extra byte.
+        let len = u32::from_le_bytes(bytes[ff..ff + 4].try_into().unwrap()) as usize;
+        let mut b = bytes[..ff].to_vec();
+        b.extend_from_slice(&(len as u32 + 1).to_le_bytes());
+        b.extend_from_slice(&bytes[ff + 4..ff + 4 + len]);
+        b.push(0);
+        b.extend_from_slice(&bytes[ff + 4 + len..]);
+        let e = stream_err(&b);
+        assert!(
+            e.starts_with(&format!(
+                "stream byte offset {}: 1 trailing bytes inside the frame",
+                ff + 4 + len
+            )),
+            "{e}"
+        );
+        // Undecodable frame (an Option tag of 7).
+        let payload = [0u8; 8]
+            .iter()
+            .copied()
+            .chain([7u8, 0])
+            .collect::<Vec<u8>>();
+        let mut b = bytes[..ff].to_vec();
+        b.extend_from_slice(&(payload.len() as u32).to_le_bytes());
+        b.extend_from_slice(&payload);
+        b.extend_from_slice(&0u32.to_le_bytes());
+        b.extend_from_slice(&1u64.to_le_bytes());
+        let e = stream_err(&b);
+        assert!(
+            e.starts_with(&format!("stream byte offset {ff}: cannot decode frame")),
+            "{e}"
+        );
+        // A decodable but invalid frame: NaN time, unknown class id.
+        for bad in [
+            Frame {
+                time: f64::NAN,
+                ..f[0].clone()
+            },
+            Frame {
+                points: vec![StreamPoint {
+                    x: 0.0,
+                    y: 0.0,
+                    class: 77,
+                }],
+                ..f[0].clone()
+            },
+        ] {
+            let payload = bincode::serde::encode_to_vec(&bad, config()).unwrap();
+            let mut b = bytes[..ff].to_vec();
+            b.extend_from_slice(&(payload.len() as u32).to_le_bytes());
+            b.extend_from_slice(&payload);
+            b.extend_from_slice(&0u32.to_le_bytes());
+            b.extend_from_slice(&1u64.to_le_bytes());
+            let e = stream_err(&b);
+            assert!(
+                e.starts_with(&format!("stream byte offset {ff}: invalid frame 0")),
+                "{e}"
+            );
+        }
+        // A tiny header record claiming a 50 MiB string: refused by the limit.
+        let mut b = bytes[..10].to_vec();
+        b.extend_from_slice(&5u32.to_le_bytes());
+        b.push(0xFC);
+        b.extend_from_slice(&(50u32 << 20).to_le_bytes());
+        let e = stream_err(&b);
+        assert!(
+            e.starts_with("stream byte offset 10: cannot decode header"),
+            "{e}"
+        );
+        // A header whose embedded scenario is invalid.
+        let mut bad = h.clone();
+        bad.scenario_json = bad
+            .scenario_json
+            .replace("\"radius\": 0.5", "\"radius\": -0.5");
+        let payload = bincode::serde::encode_to_vec(&bad, config()).unwrap();
+        let mut b = bytes[..10].to_vec();
+        b.extend_from_slice(&(payload.len() as u32).to_le_bytes());
+        b.extend_from_slice(&payload);
+        b.extend_from_slice(&0u32.to_le_bytes());
+        b.extend_from_slice(&0u64.to_le_bytes());
+        let e = stream_err(&b);
+        assert!(
+            e.starts_with("stream byte offset 10: invalid header")
+                && e.contains("objects[0].shape.radius"),
+            "{e}"
+        );
+        // Empty stream (no frames) is valid.
+        let b = encode_stream(&h, &[]).unwrap();
+        assert_eq!(decode_stream(b.as_slice()).unwrap().1.len(), 0);
+    }
+
+    #[test]
+    fn every_truncation_is_an_error() {
+        let h = header();
+        let f: Vec<Frame> = frames(&h, 2)
+            .into_iter()
+            .map(|mut f| {
+                f.points.truncate(5);
+                f
+            })
+            .collect();
+        let bytes = encode_stream(&h, &f).unwrap();
+        for cut in 0..bytes.len() {
+            let e = decode_stream(&bytes[..cut]).expect_err("truncated must fail");
+            let msg = e.to_string();
+            assert!(
+                msg.starts_with("stream byte offset") && msg.contains("truncated"),
+                "cut {cut}: {msg}"
+            );
+        }
+        let bytes = encode_recording(&rec_header(), &[answer(0), answer(1)]).unwrap();
+        for cut in 0..bytes.len() {
+            assert!(decode_recording(&bytes[..cut]).is_err(), "cut {cut}");
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(256))]
+
+        #[test]
+        fn random_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..512)) {
+            let _ = decode_stream(bytes.as_slice());
+            let _ = decode_recording(bytes.as_slice());
+            let mut b = STREAM_MAGIC.to_vec();
+            b.extend_from_slice(&STREAM_VERSION.to_le_bytes());
+            b.extend_from_slice(&bytes);
+            let _ = decode_stream(b.as_slice());
+            let mut b = RECORD_MAGIC.to_vec();
+            b.extend_from_slice(&STREAM_VERSION.to_le_bytes());
+            b.extend_from_slice(&bytes);
+            let _ = decode_recording(b.as_slice());
+        }
+
+        #[test]
+        fn mutated_files_never_panic(
+            edits in proptest::collection::vec((any::<prop::sample::Index>(), any::<u8>()), 1..8),
+            cut in any::<prop::sample::Index>(),
+        ) {
+            let rec = encode_recording(&rec_header(), &[answer(0), answer(1)]).unwrap();
+            let mut b = rec.clone();
+            for (i, v) in &edits {
+                let i = i.index(b.len());
+                b[i] = *v;
+            }
+            let _ = decode_recording(b.as_slice());
+            let _ = decode_recording(&b[..cut.index(b.len())]);
+            // After the header of a stream (the header's scenario check is slow).
+            let (_, _, s) = small_stream_cached();
+            let ff = first_frame_offset(s);
+            let mut b = s.to_vec();
+            for (i, v) in &edits {
+                let i = ff + i.index(b.len() - ff);
+                b[i] = *v;
+            }
+            let _ = decode_stream(b.as_slice());
+        }
+    }
+
+    fn small_stream_cached() -> &'static (StreamHeader, Vec<Frame>, Vec<u8>) {
+        static S: std::sync::OnceLock<(StreamHeader, Vec<Frame>, Vec<u8>)> =
+            std::sync::OnceLock::new();
+        S.get_or_init(small_stream)
+    }
+}

@@ -1,0 +1,10 @@
+//! One module per subcommand.
+
+pub mod demo;
+pub mod fit;
+pub mod map;
+pub mod plan;
+pub mod points;
+pub mod inspect;
+pub mod replay;
+pub mod stream;

@@ -1,0 +1,487 @@
+//! `riskplan replay`: publishes a stream's frames through the client to a planning
+//! service (a running one, or a private one started with `--spawn`), waits for each
+//! answer and reports status, J1/J2, SQP iterations and latency per frame, then a
+//! table of latency percentiles, deadline misses, statuses and the minimum
+//! clearance to the objects; optionally a recording (`.rpr`) and figures.
+//!
+//! Per frame: the cloud is published, then the ego state (sequence numbers and
+//! timestamps from the stream's clock: `timestamp = base + t`); the latency is
+//! measured from publishing the state to receiving the trajectory that answers it.
+//! In closed loop the ego between two frames follows the received plan (see
+//! [`sim`]); the replay is then a simulation of the planner driving.
+//!
+//! [`replay`] is the library entry point (used by `demo`).
+
+pub mod figures;
+pub mod report;
+pub mod sim;
+pub mod spawn;
+
+use std::fs::File;
+use std::io::{BufReader, BufWriter, IsTerminal};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use indicatif::{ProgressBar, ProgressStyle};
+use riskplan_client::{ClientError, CloudInfo, PlannerClient};
+use riskplan_service::cycle::PlannerConfig;
+use riskplan_types::scenario::Scenario;
+use riskplan_types::services::config_with_prefix;
+use riskplan_types::stream::{
+    Answer, Frame, RecordingHeader, RecordingWriter, StreamHeader, StreamReader, TrajectorySummary,
+};
+use riskplan_types::wire::{PlannerStatus, VehicleState};
+
+pub use report::{FrameResult, ReplayReport};
+use sim::{DrivenSample, Driver, clearance, ego_array, objects_at, plan_clearance};
+use spawn::{SpawnedService, service_binary, service_config};
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The stream file (`.rps`, from `riskplan stream`).
+    #[arg(value_name = "S.rps")]
+    pub stream: PathBuf,
+    #[command(flatten)]
+    pub options: ReplayOptions,
+}
+
+/// How to replay (shared with `demo`).
+#[derive(Debug, Clone, clap::Args)]
+pub struct ReplayOptions {
+    /// Planner instance (`riskplan/<instance>/...`); with --spawn default a unique name,
+    /// else `default`.
+    #[arg(long)]
+    pub instance: Option<String>,
+    /// iceoryx2 file prefix of a running service (its --iceoryx-prefix).
+    #[arg(long)]
+    pub iceoryx_prefix: Option<String>,
+    /// iceoryx2 root directory of a running service (its --iceoryx-root).
+    #[arg(long)]
+    pub iceoryx_root: Option<String>,
+    /// Start a private riskplan-service (next to this executable) with its own instance
+    /// and iceoryx2 prefix, configured from the stream, and stop it at the end.
+    #[arg(long)]
+    pub spawn: bool,
+    /// The riskplan-service binary for --spawn (default: next to this executable).
+    #[arg(long, value_name = "PATH")]
+    pub service_bin: Option<PathBuf>,
+    /// Cycle budget (ms) of the spawned service (default: the service's default).
+    #[arg(long, value_name = "MS")]
+    pub budget_ms: Option<f64>,
+    /// Publish the frames at the stream's rate (wall clock).
+    #[arg(long, conflicts_with = "as_fast_as_possible")]
+    pub realtime: bool,
+    /// Publish each frame as soon as the previous one is answered (the default).
+    #[arg(long)]
+    pub as_fast_as_possible: bool,
+    /// Drive the ego with the planner's answers also for an open-loop stream (a
+    /// closed-loop stream is always replayed in closed loop).
+    #[arg(long)]
+    pub closed_loop: bool,
+    /// Write the planner's answers to this recording file (`.rpr`).
+    #[arg(long, value_name = "R.rpr")]
+    pub record: Option<PathBuf>,
+    /// Write the figures (driven path over the map, states over time, latency) here.
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// How long to wait for each answer (s).
+    #[arg(long, default_value_t = 30.0)]
+    pub timeout: f64,
+    /// No line per frame (the summary table only).
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+impl Default for ReplayOptions {
+    fn default() -> Self {
+        Self {
+            instance: None,
+            iceoryx_prefix: None,
+            iceoryx_root: None,
+            spawn: false,
+            service_bin: None,
+            budget_ms: None,
+            realtime: false,
+            as_fast_as_possible: false,
+            closed_loop: false,
+            record: None,
+            out: None,
+            timeout: 30.0,
+            quiet: false,
+        }
+    }
+}
+
+impl ReplayOptions {
+    fn validate(&self) -> Result<()> {
+        if !(self.timeout.is_finite() && self.timeout > 0.0) {
+            bail!("--timeout must be > 0 s, got {}", self.timeout);
+        }
+        if let Some(b) = self.budget_ms
+            && !(b.is_finite() && b > 0.0)
+        {
+            bail!("--budget-ms must be > 0, got {b}");
+        }
+        if self.budget_ms.is_some() && !self.spawn {
+            bail!("--budget-ms sets the spawned service's budget: use it with --spawn");
+        }
+        Ok(())
+    }
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let report = replay(&args.stream, &args.options)?;
+    print!("{}", report::summary_table(&report));
+    if let Some(dir) = &args.options.out {
+        let f = figures::write_figures(&report, dir)?;
+        println!("figures: {}, {}, {}", f.map.display(), f.time.display(), f.latency.display());
+    }
+    if let Some(r) = &args.options.record {
+        println!("recording: {}", r.display());
+    }
+    Ok(())
+}
+
+/// Where the replay talks to: the client, and the spawned service if any.
+struct Connection {
+    // Field order = drop order: the client goes before its service.
+    client: PlannerClient,
+    spawned: Option<SpawnedService>,
+    instance: String,
+    status: Option<PlannerStatus>,
+    fit: riskplan_service::risk_map::FitSettings,
+}
+
+fn connect(header: &StreamHeader, scenario: &Scenario, opts: &ReplayOptions) -> Result<Connection> {
+    if opts.spawn {
+        let bin = service_binary(opts.service_bin.as_deref())?;
+        let config = service_config(header, scenario, opts.budget_ms)?;
+        let mut spawned = SpawnedService::start(&bin, config, opts.instance.as_deref())?;
+        let iox = config_with_prefix(&spawned.prefix, Some(&spawned.root_str()))?;
+        let mut client = PlannerClient::connect_with_config(&spawned.instance, &iox)
+            .context("connecting to the spawned service")?;
+        let status = spawned.wait_ready(&mut client)?;
+        return Ok(Connection {
+            client,
+            instance: spawned.instance.clone(),
+            fit: spawned.config.fit.clone(),
+            spawned: Some(spawned),
+            status: Some(status),
+        });
+    }
+    let instance = opts.instance.clone().unwrap_or_else(|| "default".into());
+    let mut client = match (&opts.iceoryx_prefix, &opts.iceoryx_root) {
+        (None, None) => PlannerClient::connect(&instance),
+        (p, r) => {
+            let prefix = p.as_deref().unwrap_or("iox2_");
+            PlannerClient::connect_with_config(&instance, &config_with_prefix(prefix, r.as_deref())?)
+        }
+    }
+    .with_context(|| format!("connecting to instance `{instance}`"))?;
+    if !client.is_service_running() {
+        bail!(
+            "no riskplan-service is running for instance `{instance}`: start one \
+             (`riskplan-service --instance {instance}`) or replay with --spawn"
+        );
+    }
+    let status = client.wait_status(Duration::from_secs(5), |_| true).ok();
+    if let Some(s) = &status {
+        warn_incompatible(header, scenario, s);
+    }
+    Ok(Connection {
+        client,
+        spawned: None,
+        instance,
+        status,
+        fit: PlannerConfig::default().fit,
+    })
+}
+
+/// Warns when a running service's configuration does not fit the stream.
+fn warn_incompatible(header: &StreamHeader, scenario: &Scenario, s: &PlannerStatus) {
+    let c = &s.config;
+    let n = (c.num_classes as usize).min(16);
+    if c.num_classes <= 16 {
+        for class in &header.risk_table {
+            if !c.class_ids[..n].contains(&class.id) {
+                eprintln!(
+                    "warning: the service's risk table lacks class {} ({}) of the stream",
+                    class.id, class.name
+                );
+            }
+        }
+    }
+    if (f64::from(c.wheelbase) - scenario.vehicle.wheelbase).abs() > 1e-3 {
+        eprintln!(
+            "warning: the service plans for wheelbase {} m, the stream's vehicle has {} m",
+            c.wheelbase, scenario.vehicle.wheelbase
+        );
+    }
+}
+
+fn progress_bar(len: u64, hidden: bool) -> ProgressBar {
+    if hidden || len < 20 || !std::io::stderr().is_terminal() {
+        return ProgressBar::hidden();
+    }
+    let pb = ProgressBar::new(len);
+    if let Ok(style) = ProgressStyle::with_template("{elapsed_precise} [{wide_bar}] frame {pos}/{len} {per_sec}") {
+        pb.set_style(style.progress_chars("=> "));
+    }
+    pb
+}
+
+/// Decodes the whole stream once (strictly, so a damaged file is refused before
+/// anything is published or started); returns the number of frames.
+fn count_frames(stream: &Path) -> Result<u64> {
+    let file = File::open(stream).with_context(|| format!("opening {}", stream.display()))?;
+    let mut reader = StreamReader::new(BufReader::new(file)).map_err(|e| e.in_file(stream))?;
+    reader.header().scenario().map_err(|e| e.in_file(stream))?;
+    let mut n = 0;
+    while reader.next_frame().map_err(|e| e.in_file(stream))?.is_some() {
+        n += 1;
+    }
+    if n == 0 {
+        bail!("{}: the stream has no frames", stream.display());
+    }
+    Ok(n)
+}
+
+/// Stream clock -> the wire's nanosecond timestamps.
+struct Clock {
+    base_ns: u64,
+    base_seq: u64,
+}
+
+impl Clock {
+    fn ns(&self, t: f64) -> u64 {
+        self.base_ns.saturating_add((t.max(0.0) * 1e9).round() as u64)
+    }
+}
+
+/// Replays `stream` as `opts` says and returns what it measured. Prints one line
+/// per frame unless `opts.quiet`. The spawned service (if any) is stopped before
+/// returning.
+pub fn replay(stream: &Path, opts: &ReplayOptions) -> Result<ReplayReport> {
+    opts.validate()?;
+    let count = count_frames(stream)?;
+    let file = File::open(stream).with_context(|| format!("opening {}", stream.display()))?;
+    let mut reader = StreamReader::new(BufReader::new(file)).map_err(|e| e.in_file(stream))?;
+    let header = reader.header().clone();
+    let scenario = header.scenario().map_err(|e| e.in_file(stream))?;
+    let closed_loop = header.closed_loop || opts.closed_loop;
+    let mut conn = connect(&header, &scenario, opts)?;
+    let mut recorder = match &opts.record {
+        Some(path) => {
+            let f = File::create(path).with_context(|| format!("creating {}", path.display()))?;
+            let h = RecordingHeader {
+                scenario_name: header.scenario_name.clone(),
+                stream_note: header.note.clone(),
+                note: format!(
+                    "riskplan replay {}: instance {}, {}, {}",
+                    env!("CARGO_PKG_VERSION"),
+                    conn.instance,
+                    if closed_loop { "closed loop" } else { "open loop" },
+                    if opts.realtime { "real time" } else { "as fast as possible" }
+                ),
+            };
+            Some(RecordingWriter::new(BufWriter::new(f), h)?)
+        }
+        None => None,
+    };
+    let clock = match conn.client.latest_trajectory() {
+        Some(t) => Clock {
+            base_seq: t.state_sequence,
+            base_ns: t.state_timestamp_ns.saturating_add(1_000_000_000),
+        },
+        None => Clock {
+            base_seq: 0,
+            base_ns: 1_000_000_000,
+        },
+    };
+    let start_status = conn.status;
+    let pb = progress_bar(count, opts.quiet);
+    if !opts.quiet {
+        pb.suspend(|| println!("{}", report::frame_header()));
+    }
+    let wall = Instant::now();
+    let mut driver: Option<Driver> = None;
+    let mut frames = Vec::new();
+    let mut driven_open: Vec<DrivenSample> = Vec::new();
+    let mut last_frame: Option<Frame> = None;
+    let mut t_first = None;
+    let mut k = 0usize;
+    while let Some(frame) = reader.next_frame().map_err(|e| e.in_file(stream))? {
+        let t0 = *t_first.get_or_insert(frame.time);
+        if opts.realtime {
+            let due = Duration::from_secs_f64((frame.time - t0).max(0.0));
+            if let Some(wait) = due.checked_sub(wall.elapsed()) {
+                std::thread::sleep(wait);
+            }
+        }
+        let state = frame_state(&frame, k, closed_loop, &scenario, &mut driver)?;
+        let fr = replay_frame(&mut conn, &clock, &scenario, &frame, k, state, opts)?;
+        if let Some(a) = &fr.answer {
+            if let Some(d) = driver.as_mut() {
+                d.follow(frame.time, a);
+            }
+            if let Some(rec) = recorder.as_mut() {
+                rec.write_answer(&Answer {
+                    frame: k as u64,
+                    summary: a.clone(),
+                })?;
+            }
+        }
+        if !closed_loop {
+            let control = fr.answer.as_ref().and_then(|a| a.control(0)).unwrap_or([f64::NAN; 2]);
+            driven_open.push(DrivenSample {
+                t: frame.time,
+                state,
+                control,
+            });
+        }
+        if !opts.quiet {
+            pb.suspend(|| println!("{}", report::frame_line(&fr)));
+        }
+        frames.push(fr);
+        pb.inc(1);
+        last_frame = Some(frame);
+        k += 1;
+    }
+    pb.finish_and_clear();
+    if let Some(rec) = recorder {
+        let mut w = rec.finish()?;
+        std::io::Write::flush(&mut w).context("writing the recording")?;
+    }
+    let wall_time = wall.elapsed().as_secs_f64();
+    let answered = frames.iter().filter(|f: &&FrameResult| f.answer.is_some()).count() as u64;
+    let end_status = start_status.and_then(|s0| {
+        let want = s0.cycles_served + answered;
+        conn.client
+            .wait_status(Duration::from_secs(2), |s| s.boot_id == s0.boot_id && s.cycles_served >= want)
+            .ok()
+    });
+    let driven = match &driver {
+        Some(d) => d.samples(),
+        None => driven_open,
+    };
+    let (min_clearance, min_clearance_time) = driven_clearance(&scenario, &driven);
+    let budget_ms = start_status.map(|s| s.config.cycle_budget_ns as f64 * 1e-6);
+    let service_deadline_misses = start_status
+        .zip(end_status)
+        .map(|(a, b)| b.deadline_misses.saturating_sub(a.deadline_misses));
+    let report = ReplayReport {
+        scenario,
+        header,
+        closed_loop,
+        realtime: opts.realtime,
+        instance: conn.instance.clone(),
+        frames,
+        driven,
+        min_clearance,
+        min_clearance_time,
+        last_frame,
+        fit_settings: conn.fit.clone(),
+        budget_ms,
+        service_deadline_misses,
+        wall_time,
+    };
+    drop(conn);
+    Ok(report)
+}
+
+/// The ego state of frame `k`: the stream's (open loop), or the simulated one
+/// (closed loop, started from frame 0's state).
+fn frame_state(
+    frame: &Frame,
+    k: usize,
+    closed_loop: bool,
+    scenario: &Scenario,
+    driver: &mut Option<Driver>,
+) -> Result<[f64; 5]> {
+    if !closed_loop {
+        return match &frame.ego {
+            Some(e) => Ok(ego_array(e)),
+            None => bail!(
+                "frame {k} of the open-loop stream has no ego state (replay it with --closed-loop)"
+            ),
+        };
+    }
+    match driver {
+        Some(d) => {
+            d.advance_to(frame.time);
+            Ok(d.state())
+        }
+        None => {
+            let x0 = frame.ego.as_ref().map_or_else(|| ego_array(&scenario.ego), ego_array);
+            *driver = Some(Driver::new(&scenario.vehicle, frame.time, x0));
+            Ok(x0)
+        }
+    }
+}
+
+/// Publishes one frame (cloud, then state) and waits for its answer.
+fn replay_frame(
+    conn: &mut Connection,
+    clock: &Clock,
+    scenario: &Scenario,
+    frame: &Frame,
+    k: usize,
+    state: [f64; 5],
+    opts: &ReplayOptions,
+) -> Result<FrameResult> {
+    let a = &scenario.area;
+    let ts = clock.ns(frame.time);
+    let info = CloudInfo {
+        timestamp_ns: ts,
+        x_min: a.x_min,
+        x_max: a.x_max,
+        y_min: a.y_min,
+        y_max: a.y_max,
+    };
+    let seq = clock.base_seq + k as u64 + 1;
+    let cloud_sent = Instant::now();
+    conn.client
+        .publish_points(&frame.wire_points(), info)
+        .with_context(|| format!("publishing the cloud of frame {k}"))?;
+    let state_msg = VehicleState::new(seq, ts, state);
+    let sent = Instant::now();
+    conn.client
+        .publish_state(&state_msg)
+        .with_context(|| format!("publishing the state of frame {k}"))?;
+    let answer = match conn.client.wait_answer(seq, Duration::from_secs_f64(opts.timeout)) {
+        Ok(t) => {
+            let latency = sent.elapsed().as_nanos() as u64;
+            Some((TrajectorySummary::from_wire(&t, latency), cloud_sent.elapsed()))
+        }
+        Err(ClientError::Timeout { .. } | ClientError::ServiceRestarted { .. }) => None,
+        Err(e) => {
+            let log = conn.spawned.as_ref().map(|s| s.log_tail()).unwrap_or_default();
+            return Err(anyhow::Error::new(e).context(format!("waiting for the answer to frame {k}\n{log}")));
+        }
+    };
+    if let Some(s) = conn.spawned.as_mut() {
+        s.check_alive()?;
+    }
+    let objects = objects_at(scenario, frame.time);
+    let plan_clear = answer
+        .as_ref()
+        .map_or(f64::INFINITY, |(a, _)| plan_clearance(scenario, frame.time, a));
+    Ok(FrameResult {
+        frame: k,
+        time: frame.time,
+        state,
+        frame_latency_ms: answer.as_ref().map(|(_, d)| d.as_secs_f64() * 1e3),
+        answer: answer.map(|(a, _)| a),
+        clearance: clearance(&objects, &scenario.vehicle, &state),
+        plan_clearance: plan_clear,
+    })
+}
+
+/// Smallest clearance along the driven samples (objects at each sample's time).
+fn driven_clearance(scenario: &Scenario, driven: &[DrivenSample]) -> (f64, f64) {
+    driven
+        .iter()
+        .map(|s| (clearance(&objects_at(scenario, s.t), &scenario.vehicle, &s.state), s.t))
+        .fold((f64::INFINITY, 0.0), |best, x| if x.0 < best.0 { x } else { best })
+}

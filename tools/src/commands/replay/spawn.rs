@@ -1,0 +1,237 @@
+//! A private `riskplan-service` child process for `replay --spawn` (and the demo):
+//! its own instance name, iceoryx2 file prefix and root directory, a configuration
+//! file made from the stream (risk table, vehicle, horizon), and clean-up of its
+//! shared-memory files when it is dropped.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use riskplan_client::{ClientError, PlannerClient};
+use riskplan_service::cycle::PlannerConfig;
+use riskplan_service::cycle::config::{RiskClass, VehicleConfig};
+use riskplan_types::scenario::Scenario;
+use riskplan_types::stream::StreamHeader;
+use riskplan_types::wire::{MAX_INTERVALS, PlannerStatus};
+
+/// Environment variable that names the service binary (overrides the default).
+pub const SERVICE_BIN_ENV: &str = "RISKPLAN_SERVICE_BIN";
+
+/// How long a spawned service may take to publish its first status.
+const START_TIMEOUT: Duration = Duration::from_secs(60);
+
+/// The `riskplan-service` binary: `explicit`, else `$RISKPLAN_SERVICE_BIN`, else the
+/// file next to the running executable.
+pub fn service_binary(explicit: Option<&Path>) -> Result<PathBuf> {
+    if let Some(p) = explicit {
+        if !p.is_file() {
+            bail!("service binary {} does not exist", p.display());
+        }
+        return Ok(p.to_path_buf());
+    }
+    if let Some(p) = std::env::var_os(SERVICE_BIN_ENV) {
+        let p = PathBuf::from(p);
+        if !p.is_file() {
+            bail!("{SERVICE_BIN_ENV}={} does not exist", p.display());
+        }
+        return Ok(p);
+    }
+    let exe = std::env::current_exe().context("locating the riskplan executable")?;
+    let p = exe.with_file_name(format!("riskplan-service{}", std::env::consts::EXE_SUFFIX));
+    if !p.is_file() {
+        bail!(
+            "the planning service binary {} was not found; build it with \
+             `cargo build --release -p riskplan-service` (it must sit next to {}), \
+             or name it with --service-bin PATH or {SERVICE_BIN_ENV}",
+            p.display(),
+            exe.display()
+        );
+    }
+    Ok(p)
+}
+
+/// A unique suffix for names: process id, a counter and the clock.
+fn unique() -> String {
+    static N: AtomicU32 = AtomicU32::new(0);
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.subsec_nanos())
+        .unwrap_or(0);
+    format!(
+        "{}x{}x{:x}",
+        std::process::id(),
+        N.fetch_add(1, Ordering::Relaxed),
+        nanos & 0xffff_ff
+    )
+}
+
+/// The planner configuration for a stream: defaults, with the stream's risk table
+/// (so the class ids of its points are known), the scenario's vehicle and horizon,
+/// and the given cycle budget.
+pub fn service_config(
+    header: &StreamHeader,
+    scenario: &Scenario,
+    budget_ms: Option<f64>,
+) -> Result<PlannerConfig> {
+    let mut c = PlannerConfig::default();
+    c.risk.classes = header
+        .risk_table
+        .iter()
+        .map(|r| RiskClass {
+            id: r.id,
+            name: r.name.clone(),
+            risk: r.risk,
+        })
+        .collect();
+    let v = &scenario.vehicle;
+    c.vehicle = VehicleConfig {
+        wheelbase: v.wheelbase,
+        steer_latency: v.steer_latency,
+        length: v.length,
+        width: v.width,
+        rear_overhang: v.rear_overhang(),
+        accel_min: v.accel_min,
+        accel_max: v.accel_max,
+        steer_min: v.steer_min,
+        steer_max: v.steer_max,
+    };
+    c.horizon.t_final = scenario.horizon.t_final;
+    c.horizon.intervals = scenario.horizon.intervals.min(MAX_INTERVALS);
+    c.horizon.design_speed = c.horizon.design_speed.max(scenario.ego.v);
+    if let Some(b) = budget_ms {
+        c.cycle.budget_ms = b;
+    }
+    c.validate().context("planner configuration for the stream")?;
+    Ok(c)
+}
+
+/// A running private service; killed and cleaned up on drop.
+#[derive(Debug)]
+pub struct SpawnedService {
+    child: Option<Child>,
+    /// Its instance name.
+    pub instance: String,
+    /// Its iceoryx2 file prefix.
+    pub prefix: String,
+    /// Its iceoryx2 root directory (also holds its config file and log).
+    pub root: PathBuf,
+    /// The configuration it runs with.
+    pub config: PlannerConfig,
+    log: PathBuf,
+}
+
+impl SpawnedService {
+    /// Starts `bin` with `config` under a unique instance name (or `instance`), prefix
+    /// and root. Call [`SpawnedService::wait_ready`] before use.
+    pub fn start(bin: &Path, mut config: PlannerConfig, instance: Option<&str>) -> Result<Self> {
+        let id = unique();
+        let instance = instance.map_or_else(|| format!("replay-{id}"), str::to_string);
+        let prefix = format!("rprp{id}_");
+        let root = std::env::temp_dir().join(format!("riskplan-replay-{id}"));
+        std::fs::create_dir_all(&root).with_context(|| format!("creating {}", root.display()))?;
+        let root_str = format!("{}/", root.display());
+        config.service.instance = instance.clone();
+        config.service.iceoryx_prefix = prefix.clone();
+        config.service.iceoryx_root = root_str.clone();
+        config.validate().context("planner configuration")?;
+        let config_path = root.join("config.toml");
+        std::fs::write(&config_path, config.to_toml())
+            .with_context(|| format!("writing {}", config_path.display()))?;
+        let log = root.join("service.log");
+        let log_file = std::fs::File::create(&log).with_context(|| format!("creating {}", log.display()))?;
+        let mut me = Self {
+            child: None,
+            instance,
+            prefix,
+            root,
+            config,
+            log,
+        };
+        let child = Command::new(bin)
+            .arg("--config")
+            .arg(&config_path)
+            .args(["--instance", &me.instance])
+            .args(["--iceoryx-prefix", &me.prefix])
+            .args(["--iceoryx-root", &root_str])
+            .args(["--log", "warn"])
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(log_file)
+            .spawn()
+            .with_context(|| format!("starting {}", bin.display()))?;
+        me.child = Some(child);
+        Ok(me)
+    }
+
+    /// Its iceoryx2 root directory as the service's flag takes it (ends with `/`).
+    pub fn root_str(&self) -> String {
+        format!("{}/", self.root.display())
+    }
+
+    /// The child's process id.
+    pub fn pid(&self) -> Option<u32> {
+        self.child.as_ref().map(Child::id)
+    }
+
+    /// The last lines of its log.
+    pub fn log_tail(&self) -> String {
+        let text = std::fs::read_to_string(&self.log).unwrap_or_default();
+        let lines: Vec<&str> = text.lines().collect();
+        lines[lines.len().saturating_sub(15)..].join("\n")
+    }
+
+    /// An error unless the process still runs.
+    pub fn check_alive(&mut self) -> Result<()> {
+        let Some(child) = self.child.as_mut() else {
+            bail!("the service was stopped");
+        };
+        if let Ok(Some(status)) = child.try_wait() {
+            bail!("riskplan-service exited ({status}); its log:\n{}", self.log_tail());
+        }
+        Ok(())
+    }
+
+    /// Waits until the service publishes a status from its own process.
+    pub fn wait_ready(&mut self, client: &mut PlannerClient) -> Result<PlannerStatus> {
+        let pid = u64::from(self.pid().unwrap_or(0));
+        let start = Instant::now();
+        loop {
+            self.check_alive()?;
+            match client.wait_status(Duration::from_millis(200), |s| s.pid == pid) {
+                Ok(s) => return Ok(s),
+                Err(ClientError::Timeout { .. } | ClientError::ServiceNotRunning { .. }) => {}
+                Err(e) => return Err(e).context("waiting for the service"),
+            }
+            if start.elapsed() > START_TIMEOUT {
+                bail!(
+                    "riskplan-service did not come up within {START_TIMEOUT:?}; its log:\n{}",
+                    self.log_tail()
+                );
+            }
+        }
+    }
+
+    /// Kills the process and removes its files (also done on drop).
+    pub fn stop(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+        if let Ok(dir) = std::fs::read_dir("/dev/shm") {
+            for e in dir.flatten() {
+                if e.file_name().to_string_lossy().starts_with(&self.prefix) {
+                    let _ = std::fs::remove_file(e.path());
+                }
+            }
+        }
+        let _ = std::fs::remove_dir_all(&self.root);
+    }
+}
+
+impl Drop for SpawnedService {
+    fn drop(&mut self) {
+        self.stop();
+    }
+}
