@@ -105,12 +105,20 @@ pub struct PathSeries {
     pub color: RGBColor,
 }
 
-/// Colours for paths by stage or run; distinct from the viridis map.
-pub const STAGE_COLORS: [RGBColor; 4] = [
+/// Colours of paths drawn over the (dark-to-yellow viridis) heat map, by stage or run.
+pub const MAP_PATH_COLORS: [RGBColor; 4] = [
     RGBColor(230, 25, 75),
     RGBColor(255, 255, 255),
     RGBColor(245, 130, 48),
     RGBColor(70, 240, 240),
+];
+
+/// Colours of curves on the white background of time plots, by stage or run.
+pub const STAGE_COLORS: [RGBColor; 4] = [
+    RGBColor(215, 25, 28),
+    RGBColor(43, 131, 186),
+    RGBColor(253, 174, 97),
+    RGBColor(26, 150, 65),
 ];
 
 /// Everything a risk-map figure shows.
@@ -193,7 +201,10 @@ fn draw_heat<DB: DrawingBackend>(
             pts.push(first);
         }
         chart
-            .draw_series(std::iter::once(PathElement::new(pts, BLACK.stroke_width(2))))
+            .draw_series(std::iter::once(PathElement::new(
+                pts,
+                BLACK.stroke_width(2),
+            )))
             .map_err(|e| anyhow!("{e}"))?;
     }
     for p in fig.paths {
@@ -205,7 +216,9 @@ fn draw_heat<DB: DrawingBackend>(
             ))
             .map_err(|e| anyhow!("{e}"))?
             .label(p.label.clone())
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(3)));
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(3))
+            });
     }
     if !fig.paths.is_empty() {
         chart
@@ -308,7 +321,11 @@ fn panel_ranges(panel: &TimePanel) -> (f64, f64, f64, f64) {
     let finite = |v: &&f64| v.is_finite();
     let ts = panel.series.iter().flat_map(|s| s.t.iter()).filter(finite);
     let (t0, t1) = ts.fold((f64::MAX, f64::MIN), |(a, b), &t| (a.min(t), b.max(t)));
-    let vs = panel.series.iter().flat_map(|s| s.values.iter()).filter(finite);
+    let vs = panel
+        .series
+        .iter()
+        .flat_map(|s| s.values.iter())
+        .filter(finite);
     let (v0, v1) = vs.fold((f64::MAX, f64::MIN), |(a, b), &v| (a.min(v), b.max(v)));
     let (t0, t1) = if t0 < t1 { (t0, t1) } else { (0.0, 1.0) };
     let (v0, v1) = if v0 > v1 { (0.0, 1.0) } else { (v0, v1) };
@@ -338,7 +355,9 @@ fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, panel: &TimePan
             .draw_series(LineSeries::new(pts, color.stroke_width(2)))
             .map_err(|e| anyhow!("{e}"))?
             .label(s.label.clone())
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+            });
     }
     chart
         .configure_series_labels()
@@ -387,9 +406,13 @@ mod tests {
         let path = PathSeries {
             label: "path".into(),
             points: vec![DVec2::new(-9.0, 1.0), DVec2::new(9.0, 7.0)],
-            color: STAGE_COLORS[0],
+            color: MAP_PATH_COLORS[0],
         };
-        let outline = vec![DVec2::new(-1.0, 3.0), DVec2::new(1.0, 3.0), DVec2::new(0.0, 5.0)];
+        let outline = vec![
+            DVec2::new(-1.0, 3.0),
+            DVec2::new(1.0, 3.0),
+            DVec2::new(0.0, 5.0),
+        ];
         let fig = MapFigure {
             title: "test",
             grid: &grid,

@@ -54,7 +54,13 @@ fn service_bin() -> &'static PathBuf {
             .expect("workspace")
             .to_path_buf();
         let mut cmd = Command::new(cargo);
-        cmd.args(["build", "-p", "riskplan-service", "--bin", "riskplan-service"]);
+        cmd.args([
+            "build",
+            "-p",
+            "riskplan-service",
+            "--bin",
+            "riskplan-service",
+        ]);
         if release {
             cmd.arg("--release");
         }
@@ -63,10 +69,7 @@ fn service_bin() -> &'static PathBuf {
             .status()
             .expect("running cargo build");
         assert!(status.success(), "building riskplan-service failed");
-        let bin = dir.join(format!(
-            "riskplan-service{}",
-            std::env::consts::EXE_SUFFIX
-        ));
+        let bin = dir.join(format!("riskplan-service{}", std::env::consts::EXE_SUFFIX));
         assert!(bin.is_file(), "{} missing after the build", bin.display());
         bin
     })
@@ -143,10 +146,20 @@ fn stream_inspect_round_trip_with_a_moving_object() {
         .arg(&scenario)
         .arg("--out")
         .arg(&rps)
-        .args(["--rate", "10", "--duration", "0.5", "--point-spacing", "0.5"]));
+        .args([
+            "--rate",
+            "10",
+            "--duration",
+            "0.5",
+            "--point-spacing",
+            "0.5",
+        ]));
     let o = run(riskplan().arg("inspect").arg(&rps));
     let text = stdout(&o);
-    assert!(text.contains("scenario: walker (1 objects, 1 moving)"), "{text}");
+    assert!(
+        text.contains("scenario: walker (1 objects, 1 moving)"),
+        "{text}"
+    );
     assert!(text.contains("frames: 6"), "{text}");
     assert!(text.contains("time span: 0.000 .. 0.500 s"), "{text}");
     assert!(text.contains("open loop"), "{text}");
@@ -185,7 +198,16 @@ fn stream_inspect_round_trip_with_a_moving_object() {
     run(riskplan()
         .args(["stream", "--case", "2", "--closed-loop", "--out"])
         .arg(&closed)
-        .args(["--duration", "0.3", "--point-spacing", "1", "--noise", "0.05", "--drop", "0.2"]));
+        .args([
+            "--duration",
+            "0.3",
+            "--point-spacing",
+            "1",
+            "--noise",
+            "0.05",
+            "--drop",
+            "0.2",
+        ]));
     let (h, frames) = read_stream(&closed);
     assert!(h.closed_loop);
     assert_eq!(frames.len(), 4);
@@ -221,7 +243,11 @@ fn each_malformed_stream_gives_its_error_with_the_offset() {
     let mut trailing = good.clone();
     trailing.extend_from_slice(b"junk");
     let cases: [(&str, Vec<u8>, String); 7] = [
-        ("wrong-magic", wrong_magic, "byte offset 0: wrong magic".into()),
+        (
+            "wrong-magic",
+            wrong_magic,
+            "byte offset 0: wrong magic".into(),
+        ),
         (
             "version",
             version,
@@ -256,7 +282,10 @@ fn each_malformed_stream_gives_its_error_with_the_offset() {
         let err = String::from_utf8_lossy(&o.stderr);
         assert!(!o.status.success(), "{name}: inspect must fail");
         assert!(err.contains("byte offset"), "{name}: {err}");
-        assert!(err.contains(&expect), "{name}: expected {expect:?} in {err}");
+        assert!(
+            err.contains(&expect),
+            "{name}: expected {expect:?} in {err}"
+        );
         assert!(!err.contains("panicked"), "{name}: {err}");
         // The replay refuses it the same way, before starting anything.
         let o = riskplan()
@@ -354,7 +383,12 @@ fn assert_collision_free(rps: &Path, rpr: &Path) -> Vec<Answer> {
 
 fn png_size(path: &Path) -> (u32, u32) {
     let bytes = std::fs::read(path).expect("png");
-    assert!(bytes.len() > 1000, "{}: {} bytes", path.display(), bytes.len());
+    assert!(
+        bytes.len() > 1000,
+        "{}: {} bytes",
+        path.display(),
+        bytes.len()
+    );
     assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{}", path.display());
     assert_eq!(&bytes[12..16], b"IHDR");
     let w = u32::from_be_bytes(bytes[16..20].try_into().expect("4 bytes"));
@@ -394,7 +428,10 @@ fn closed_loop_replay_of_case_3_is_collision_free_and_writes_its_figures() {
     // Map: 1000 px wide, height from the area's aspect (60 m x 44 m) as plot.rs makes it.
     let map_h = (820.0_f64 * 44.0 / 60.0) as u32 + 110;
     assert_eq!(png_size(&figures.join("driven-map.png")), (1000, map_h));
-    assert_eq!(png_size(&figures.join("driven-time.png")), (900, 60 + 220 * 4));
+    assert_eq!(
+        png_size(&figures.join("driven-time.png")),
+        (900, 60 + 220 * 4)
+    );
     assert_eq!(png_size(&figures.join("latency.png")), (900, 60 + 220 * 2));
 }
 

@@ -100,6 +100,28 @@ impl std::str::FromStr for FitMethod {
     }
 }
 
+/// Preconditioner of the conjugate-gradient Newton step (projected Newton only).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FitPreconditioner {
+    /// Diagonal of `H` (helper A's first version).
+    Jacobi,
+    /// Block Jacobi over x-lines (the default): for each x index `i` the `n2 x n2`
+    /// banded block `H_ii` restricted to the free set, factored by a banded Cholesky
+    /// (bandwidth `k2 - 1`, `O(n1 n2 k2^2)` per Newton step). It is exact along y.
+    #[default]
+    LineBlock,
+}
+
+impl std::fmt::Display for FitPreconditioner {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::Jacobi => "jacobi",
+            Self::LineBlock => "line_block",
+        })
+    }
+}
+
 /// Settings of the fit. Build with [`FitSettings::builder`] or deserialize (every field
 /// has a default); check with [`FitSettings::validate`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -121,6 +143,12 @@ pub struct FitSettings {
     pub max_time: f64,
     /// Fixed-point step `gamma = step_factor / L` in (0, 2) (paper: gamma in (0, 1)).
     pub step_factor: f64,
+    /// Preconditioner of the projected Newton CG (default: x-line block Jacobi).
+    pub preconditioner: FitPreconditioner,
+    /// Projected Newton only: a cold start (all coefficients 0) begins at the lumped
+    /// quasi-interpolant `c = max(0, A^T z / rowsum(H))` when that lowers J (default
+    /// true). The other methods always start at the given coefficients.
+    pub lumped_start: bool,
 }
 
 impl Default for FitSettings {
@@ -134,6 +162,8 @@ impl Default for FitSettings {
             max_iterations: DEFAULT_MAX_ITERATIONS,
             max_time: DEFAULT_MAX_TIME,
             step_factor: 1.0,
+            preconditioner: FitPreconditioner::default(),
+            lumped_start: true,
         }
     }
 }
@@ -230,6 +260,16 @@ impl FitSettingsBuilder {
     /// Fixed-point step factor.
     pub fn step_factor(mut self, f: f64) -> Self {
         self.0.step_factor = f;
+        self
+    }
+    /// Preconditioner of the projected Newton CG.
+    pub fn preconditioner(mut self, p: FitPreconditioner) -> Self {
+        self.0.preconditioner = p;
+        self
+    }
+    /// Lumped cold start of projected Newton.
+    pub fn lumped_start(mut self, on: bool) -> Self {
+        self.0.lumped_start = on;
         self
     }
     /// Validate and return the settings.

@@ -678,8 +678,8 @@ pub(crate) fn solve_level(
             }
             alpha *= set.backtrack;
         }
-        if std::env::var_os("RISKPLAN_SQP_TRACE").is_some() {
-            eprintln!(
+        {
+            tracing::trace!(
                 "{stage:?} it {it} qp {} its {:.2} ms f {:.6e} j1 {:.3e} viol {:.2e} stat {:.2e}/{:.2e} step {:.2e} alpha {alpha:.3e} mu {:.1e} rho {:.1e} rho_r {:.1e} dir {:.2e}",
                 st.qp.qp.last_iterations,
                 tq * 1e3,

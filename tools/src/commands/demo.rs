@@ -22,8 +22,12 @@ pub struct Args {
 
 pub fn run(args: Args) -> Result<()> {
     let scenario = paper_case(args.case).context("embedded paper case missing")?;
-    println!("riskplan demo: {} — {}", scenario.name, scenario.description);
-    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    println!(
+        "riskplan demo: {} — {}",
+        scenario.name, scenario.description
+    );
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
     let out = plan(scenario, &args.options, None, None)?;
     print_summary(&out);
     write_outputs(&out, &args.out, true)

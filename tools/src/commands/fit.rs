@@ -83,7 +83,9 @@ fn parse_area(s: &str) -> std::result::Result<Area, String> {
         y_max: v[3],
     };
     if !(area.x_min < area.x_max && area.y_min < area.y_max) {
-        return Err(format!("area `{s}` is empty: need x_min < x_max and y_min < y_max"));
+        return Err(format!(
+            "area `{s}` is empty: need x_min < x_max and y_min < y_max"
+        ));
     }
     Ok(area)
 }
@@ -93,7 +95,11 @@ fn parse_order(s: &str) -> std::result::Result<[usize; 2], String> {
     let [a, b] = parts.as_slice() else {
         return Err(format!("order `{s}`: expected two integers `k1,k2`"));
     };
-    let p = |t: &str| t.trim().parse::<usize>().map_err(|e| format!("order `{s}`: {e}"));
+    let p = |t: &str| {
+        t.trim()
+            .parse::<usize>()
+            .map_err(|e| format!("order `{s}`: {e}"))
+    };
     Ok([p(a)?, p(b)?])
 }
 
@@ -103,7 +109,9 @@ fn parse_floats(s: &str, n: usize) -> std::result::Result<Vec<f64>, String> {
         .map(|t| t.trim().parse::<f64>().map_err(|e| format!("`{t}`: {e}")))
         .collect::<std::result::Result<_, _>>()?;
     if v.len() != n || v.iter().any(|x| !x.is_finite()) {
-        return Err(format!("`{s}`: expected {n} finite comma-separated numbers"));
+        return Err(format!(
+            "`{s}`: expected {n} finite comma-separated numbers"
+        ));
     }
     Ok(v)
 }
@@ -127,7 +135,11 @@ pub fn read_points(path: &Path, area: &Area) -> Result<CsvCloud> {
 }
 
 /// Fits `csv`'s points over `area`; prints one summary line.
-pub fn fit_cloud(csv: &CsvCloud, area: Area, settings: &FitSettings) -> Result<(RiskMap, FitResult)> {
+pub fn fit_cloud(
+    csv: &CsvCloud,
+    area: Area,
+    settings: &FitSettings,
+) -> Result<(RiskMap, FitResult)> {
     let points = csv.cloud.points.iter().map(|p| (p.pos, p.risk));
     let (map, result) = fit_risk_map(area, points, settings)?;
     print_fit(&map, &result);
@@ -160,7 +172,9 @@ pub fn run(args: Args) -> Result<()> {
     let area = match (args.area, scenario_arg.load_opt()?) {
         (Some(a), _) => a,
         (None, Some(s)) => s.area,
-        (None, None) => bail!("give the map's area: --area x0,x1,y0,y1, --scenario S.json or --case N"),
+        (None, None) => {
+            bail!("give the map's area: --area x0,x1,y0,y1, --scenario S.json or --case N")
+        }
     };
     let settings = args.fit.settings()?;
     let csv = read_points(&args.points, &area)?;
@@ -171,7 +185,12 @@ pub fn run(args: Args) -> Result<()> {
 }
 
 /// Writes `map` as `risk-map/1` JSON with the fit's settings and result.
-pub fn write_map(path: &Path, map: &RiskMap, settings: &FitSettings, result: &FitResult) -> Result<()> {
+pub fn write_map(
+    path: &Path,
+    map: &RiskMap,
+    settings: &FitSettings,
+    result: &FitResult,
+) -> Result<()> {
     let file = map.to_file(settings.lambda, Some(result));
     let text = serde_json::to_string_pretty(&file)?;
     std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))

@@ -52,7 +52,9 @@ pub fn run(args: Args) -> Result<()> {
 }
 
 fn open(path: &Path) -> Result<BufReader<File>> {
-    Ok(BufReader::new(File::open(path).with_context(|| format!("opening {}", path.display()))?))
+    Ok(BufReader::new(
+        File::open(path).with_context(|| format!("opening {}", path.display()))?,
+    ))
 }
 
 fn inspect_stream(path: &Path, size: u64, each: bool) -> Result<()> {
@@ -60,15 +62,38 @@ fn inspect_stream(path: &Path, size: u64, each: bool) -> Result<()> {
     let h = r.header().clone();
     let header_end = r.offset();
     let scenario = h.scenario().map_err(|e| e.in_file(path))?;
-    println!("{}: riskplan stream (RPSTREAM), {size} bytes", path.display());
-    println!("scenario: {} ({} objects, {} moving)", h.scenario_name, scenario.objects.len(),
-        scenario.objects.iter().filter(|o| o.velocity.is_some()).count());
+    println!(
+        "{}: riskplan stream (RPSTREAM), {size} bytes",
+        path.display()
+    );
+    println!(
+        "scenario: {} ({} objects, {} moving)",
+        h.scenario_name,
+        scenario.objects.len(),
+        scenario
+            .objects
+            .iter()
+            .filter(|o| o.velocity.is_some())
+            .count()
+    );
     println!(
         "area: x {} .. {} m, y {} .. {} m",
         scenario.area.x_min, scenario.area.x_max, scenario.area.y_min, scenario.area.y_max
     );
-    println!("frame rate: {} Hz; {}", h.frame_rate, if h.closed_loop { "closed loop (ego state in frame 0 only)" } else { "open loop (ego state in every frame)" });
-    let table: Vec<String> = h.risk_table.iter().map(|c| format!("{}={} ({})", c.id, c.name, c.risk)).collect();
+    println!(
+        "frame rate: {} Hz; {}",
+        h.frame_rate,
+        if h.closed_loop {
+            "closed loop (ego state in frame 0 only)"
+        } else {
+            "open loop (ego state in every frame)"
+        }
+    );
+    let table: Vec<String> = h
+        .risk_table
+        .iter()
+        .map(|c| format!("{}={} ({})", c.id, c.name, c.risk))
+        .collect();
     println!("risk table: {}", table.join(", "));
     println!("note: {}", h.note);
     println!("header: {header_end} bytes");
@@ -92,15 +117,27 @@ fn inspect_stream(path: &Path, size: u64, each: bool) -> Result<()> {
         fmax = fmax.max(bytes);
         with_ego += usize::from(f.ego.is_some());
         if each {
-            let ego = f.ego.map_or("-".to_string(), |e| format!("({:.3}, {:.3}, {:.4}, {:.3}, {:.4})", e.x, e.y, e.phi, e.v, e.delta));
-            println!("  frame {count:>5}  t {:>8.3} s  {:>7} points  {bytes:>9} bytes  ego {ego}", f.time, f.points.len());
+            let ego = f.ego.map_or("-".to_string(), |e| {
+                format!(
+                    "({:.3}, {:.3}, {:.4}, {:.3}, {:.4})",
+                    e.x, e.y, e.phi, e.v, e.delta
+                )
+            });
+            println!(
+                "  frame {count:>5}  t {:>8.3} s  {:>7} points  {bytes:>9} bytes  ego {ego}",
+                f.time,
+                f.points.len()
+            );
         }
         count += 1;
     }
     println!("frames: {count}");
     if count > 0 {
         println!("time span: {t0:.3} .. {t1:.3} s ({:.3} s)", t1 - t0);
-        println!("points per frame: {pmin} .. {pmax} (mean {:.0})", ptotal as f64 / count as f64);
+        println!(
+            "points per frame: {pmin} .. {pmax} (mean {:.0})",
+            ptotal as f64 / count as f64
+        );
         println!("frame size: {fmin} .. {fmax} bytes");
         println!("frames with an ego state: {with_ego}");
     }
@@ -110,7 +147,10 @@ fn inspect_stream(path: &Path, size: u64, each: bool) -> Result<()> {
 fn inspect_recording(path: &Path, size: u64, each: bool) -> Result<()> {
     let mut r = RecordingReader::new(open(path)?).map_err(|e| e.in_file(path))?;
     let h = r.header().clone();
-    println!("{}: riskplan recording (RPRECORD), {size} bytes", path.display());
+    println!(
+        "{}: riskplan recording (RPRECORD), {size} bytes",
+        path.display()
+    );
     println!("scenario: {}", h.scenario_name);
     println!("note: {}", h.note);
     println!("stream note: {}", h.stream_note);
@@ -131,8 +171,14 @@ fn inspect_recording(path: &Path, size: u64, each: bool) -> Result<()> {
         if each {
             println!(
                 "  frame {:>5}  {:<17} J1 {:>10.3e}  J2 {:>10.3e}  SQP {:>3}+{:<3}  latency {:>8.2} ms  cycle {:>8.2} ms",
-                a.frame, status_name(s.status), s.j1, s.j2, s.iterations_ocp1, s.iterations_ocp2,
-                s.latency_ns as f64 * 1e-6, s.timing.cycle_ns as f64 * 1e-6
+                a.frame,
+                status_name(s.status),
+                s.j1,
+                s.j2,
+                s.iterations_ocp1,
+                s.iterations_ocp2,
+                s.latency_ns as f64 * 1e-6,
+                s.timing.cycle_ns as f64 * 1e-6
             );
         }
         count += 1;
@@ -145,7 +191,10 @@ fn inspect_recording(path: &Path, size: u64, each: bool) -> Result<()> {
     println!("nodes per trajectory: {} .. {}", nodes.0, nodes.1);
     let st: Vec<String> = statuses.iter().map(|(k, v)| format!("{k} {v}")).collect();
     println!("statuses: {}", st.join(", "));
-    println!("{:<30} {:>8} {:>8} {:>8} {:>8} {:>8}", "", "p50", "p90", "p99", "max", "mean");
+    println!(
+        "{:<30} {:>8} {:>8} {:>8} {:>8} {:>8}",
+        "", "p50", "p90", "p99", "max", "mean"
+    );
     for (name, v) in [
         ("latency state -> answer (ms)", &lat),
         ("planner cycle (ms)", &cyc),
@@ -153,7 +202,10 @@ fn inspect_recording(path: &Path, size: u64, each: bool) -> Result<()> {
         ("SQP iterations OCP2", &it2),
     ] {
         if let Some(p) = Percentiles::of(v.iter().copied()) {
-            println!("{name:<30} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>8.2}", p.p50, p.p90, p.p99, p.max, p.mean);
+            println!(
+                "{name:<30} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>8.2}",
+                p.p50, p.p90, p.p99, p.max, p.mean
+            );
         }
     }
     Ok(())

@@ -45,7 +45,8 @@ pub fn run(args: Args) -> Result<()> {
 
 /// Reads and validates a `risk-map/1` file.
 pub fn read_map(path: &Path) -> Result<RiskMap> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let file = RiskMapFile::from_json_str(&text).map_err(|e| e.in_file(path))?;
     RiskMap::from_file(&file).with_context(|| format!("{}: not a usable risk map", path.display()))
 }

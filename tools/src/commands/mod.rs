@@ -2,9 +2,9 @@
 
 pub mod demo;
 pub mod fit;
+pub mod inspect;
 pub mod map;
 pub mod plan;
 pub mod points;
-pub mod inspect;
 pub mod replay;
 pub mod stream;

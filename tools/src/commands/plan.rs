@@ -14,7 +14,9 @@ use riskplan_types::scenario::Scenario;
 use super::fit::{FitArgs, read_points};
 use super::map::write_map_image;
 use super::points::CloudArgs;
-use crate::plot::{PathSeries, STAGE_COLORS, TimePanel, TimeSeries, write_time_figure};
+use crate::plot::{
+    MAP_PATH_COLORS, PathSeries, STAGE_COLORS, TimePanel, TimeSeries, write_time_figure,
+};
 use crate::scenario_arg::ScenarioArg;
 
 #[derive(Debug, clap::Args)]
@@ -63,7 +65,12 @@ pub struct PlanOutput {
 }
 
 /// Fits (or reads) the map and solves both levels.
-pub fn plan(scenario: Scenario, opts: &PlanOptions, points: Option<&Path>, map: Option<&Path>) -> Result<PlanOutput> {
+pub fn plan(
+    scenario: Scenario,
+    opts: &PlanOptions,
+    points: Option<&Path>,
+    map: Option<&Path>,
+) -> Result<PlanOutput> {
     let fit_settings = opts.fit.settings()?;
     let (map, fit_result) = match map {
         Some(path) => (super::map::read_map(path)?, None),
@@ -90,7 +97,12 @@ pub fn plan(scenario: Scenario, opts: &PlanOptions, points: Option<&Path>, map: 
     })
 }
 
-fn fit_for(scenario: &Scenario, settings: &FitSettings, cloud: &CloudArgs, points: Option<&Path>) -> Result<(RiskMap, FitResult)> {
+fn fit_for(
+    scenario: &Scenario,
+    settings: &FitSettings,
+    cloud: &CloudArgs,
+    points: Option<&Path>,
+) -> Result<(RiskMap, FitResult)> {
     let csv;
     let generated;
     let pts: Vec<(DVec2, f64)> = match points {
@@ -110,8 +122,14 @@ fn fit_for(scenario: &Scenario, settings: &FitSettings, cloud: &CloudArgs, point
 
 pub fn run(args: Args) -> Result<()> {
     let scenario = args.scenario.load()?;
-    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
-    let out = plan(scenario, &args.options, args.points.as_deref(), args.map.as_deref())?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let out = plan(
+        scenario,
+        &args.options,
+        args.points.as_deref(),
+        args.map.as_deref(),
+    )?;
     print_summary(&out);
     write_outputs(&out, &args.out, args.png)
 }
@@ -120,14 +138,17 @@ pub fn run(args: Args) -> Result<()> {
 pub fn write_outputs(out: &PlanOutput, dir: &Path, png: bool) -> Result<()> {
     let name = &out.scenario.name;
     let file = |suffix: &str| dir.join(format!("{name}.{suffix}"));
-    let map_file = out.map.to_file(out.fit_settings.lambda, out.fit_result.as_ref());
+    let map_file = out
+        .map
+        .to_file(out.fit_settings.lambda, out.fit_result.as_ref());
     std::fs::write(file("map.json"), serde_json::to_string_pretty(&map_file)?)?;
     let r = &out.result.result;
     for traj in [&out.result.risk, &out.result.steering] {
         let mut tf = traj.to_file(name, r.j1_star, r.epsilon);
         tf.solver = solver_info(r);
         let path = file(&format!("{}.json", stage_name(traj.stage)));
-        std::fs::write(&path, serde_json::to_string_pretty(&tf)?).with_context(|| format!("writing {}", path.display()))?;
+        std::fs::write(&path, serde_json::to_string_pretty(&tf)?)
+            .with_context(|| format!("writing {}", path.display()))?;
     }
     if png {
         write_figures(out, &file("map.png"), &file("time.png"))?;
@@ -141,7 +162,7 @@ pub fn write_figures(out: &PlanOutput, map_png: &Path, time_png: &Path) -> Resul
     let stages = [&out.result.risk, &out.result.steering];
     let paths: Vec<PathSeries> = stages
         .iter()
-        .zip(STAGE_COLORS)
+        .zip(MAP_PATH_COLORS)
         .map(|(t, color)| PathSeries {
             label: stage_label(t.stage).to_string(),
             points: t.states.iter().map(|s| DVec2::new(s[0], s[1])).collect(),
@@ -151,7 +172,11 @@ pub fn write_figures(out: &PlanOutput, map_png: &Path, time_png: &Path) -> Resul
     let title = format!("{}: risk map and paths", out.scenario.name);
     write_map_image(map_png, &title, &out.map, Some(&out.scenario), &paths)?;
     let panels = time_panels(&stages, &out.map);
-    write_time_figure(time_png, &format!("{}: controls and states", out.scenario.name), &panels)
+    write_time_figure(
+        time_png,
+        &format!("{}: controls and states", out.scenario.name),
+        &panels,
+    )
 }
 
 fn stage_label(stage: Stage) -> &'static str {
@@ -191,7 +216,15 @@ pub fn time_panels(stages: &[&Trajectory], map: &RiskMap) -> Vec<TimePanel> {
         },
         TimePanel {
             y_label: "risk at rear axle".into(),
-            series: series(&|t| t.states.iter().map(|s| map.risk(DVec2::new(s[0], s[1]))).collect(), false),
+            series: series(
+                &|t| {
+                    t.states
+                        .iter()
+                        .map(|s| map.risk(DVec2::new(s[0], s[1])))
+                        .collect()
+                },
+                false,
+            ),
         },
     ]
 }
@@ -202,7 +235,10 @@ pub fn min_clearance(scenario: &Scenario, traj: &Trajectory) -> f64 {
         .iter()
         .flat_map(|s| {
             let fp = ego_footprint(s[0], s[1], s[2], &scenario.vehicle);
-            scenario.objects.iter().map(move |o| o.shape.distance_to_convex(&fp))
+            scenario
+                .objects
+                .iter()
+                .map(move |o| o.shape.distance_to_convex(&fp))
         })
         .fold(f64::INFINITY, f64::min)
 }
@@ -214,7 +250,10 @@ pub fn print_summary(out: &PlanOutput) {
         "{:<9} {:>11} {:>11} {:>11} {:>10} {:>6} {:>13}",
         "stage", "J1", "J2", "J1*", "epsilon", "iters", "clearance (m)"
     );
-    for (t, iters) in [(&out.result.risk, r.iterations[0]), (&out.result.steering, r.iterations[1])] {
+    for (t, iters) in [
+        (&out.result.risk, r.iterations[0]),
+        (&out.result.steering, r.iterations[1]),
+    ] {
         println!(
             "{:<9} {:>11.4e} {:>11.4e} {:>11.4e} {:>10.2e} {:>6} {:>13.2}",
             stage_name(t.stage),
@@ -227,15 +266,31 @@ pub fn print_summary(out: &PlanOutput) {
         );
     }
     let seed = r.seed.as_ref().map_or("none".to_string(), |s| {
-        if s.warm { "warm start".to_string() } else { format!("#{} (steer {:+.2} rad, accel {:+.1} m/s^2)", s.index, s.steering, s.accel) }
+        if s.warm {
+            "warm start".to_string()
+        } else {
+            format!(
+                "#{} (steer {:+.2} rad, accel {:+.1} m/s^2)",
+                s.index, s.steering, s.accel
+            )
+        }
     });
     println!(
         "status: OCP1 {:?}, OCP2 {:?}; KKT {:.1e} / {:.1e}; violation {:.1e} / {:.1e}; seeds solved {}, winner {seed}",
-        r.status[0], r.status[1], r.kkt[0], r.kkt[1], r.violation[0], r.violation[1], r.seeds_solved
+        r.status[0],
+        r.status[1],
+        r.kkt[0],
+        r.kkt[1],
+        r.violation[0],
+        r.violation[1],
+        r.seeds_solved
     );
     println!(
         "time: {:.1} ms total ({:.1} ms QP, {:.1} ms sensitivities, {:.1} ms risk evaluation)",
-        r.total_time * 1e3, r.qp_time * 1e3, r.sens_time * 1e3, r.risk_time * 1e3
+        r.total_time * 1e3,
+        r.qp_time * 1e3,
+        r.sens_time * 1e3,
+        r.risk_time * 1e3
     );
 }
 
@@ -260,4 +315,65 @@ fn solver_info(r: &SqpResult) -> serde_json::Value {
     })
 }
 
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+    use riskplan_types::formats::TrajectoryFile;
+    use riskplan_types::scenario::paper_case;
 
+    #[derive(Parser)]
+    struct Opts {
+        #[command(flatten)]
+        options: PlanOptions,
+    }
+
+    fn defaults() -> PlanOptions {
+        Opts::parse_from(["test"]).options
+    }
+
+    fn png_size(path: &Path) -> (u32, u32) {
+        let bytes = std::fs::read(path).unwrap();
+        assert_eq!(&bytes[1..4], b"PNG", "{} is not a PNG", path.display());
+        let be = |r: std::ops::Range<usize>| u32::from_be_bytes(bytes[r].try_into().unwrap());
+        (be(16..20), be(20..24))
+    }
+
+    /// The offline pipeline of `riskplan plan --case N --png` on every paper case: files
+    /// that parse and validate in their formats, a map that round-trips, paths that keep
+    /// clear of every object, and figures of the expected size.
+    #[test]
+    fn plan_writes_valid_files_and_figures_for_each_paper_case() {
+        let dir = std::env::temp_dir().join(format!("riskplan-plan-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        for case in 1..=3 {
+            let scenario = paper_case(case).unwrap();
+            let name = scenario.name.clone();
+            let out = plan(scenario, &defaults(), None, None).unwrap();
+            write_outputs(&out, &dir, true).unwrap();
+            for stage in ["risk", "steering"] {
+                let f =
+                    TrajectoryFile::from_path(dir.join(format!("{name}.{stage}.json"))).unwrap();
+                f.validate().unwrap();
+                assert_eq!(f.intervals(), out.problem.intervals());
+                assert_eq!(f.scenario, name);
+            }
+            let map = super::super::map::read_map(&dir.join(format!("{name}.map.json"))).unwrap();
+            assert_eq!(map, out.map, "map file must round-trip");
+            for t in [&out.result.risk, &out.result.steering] {
+                let c = min_clearance(&out.scenario, t);
+                assert!(
+                    c > 0.0,
+                    "{name} {:?}: footprint touches an object (clearance {c})",
+                    t.stage
+                );
+            }
+            assert_eq!(png_size(&dir.join(format!("{name}.map.png"))).0, 1000);
+            assert_eq!(
+                png_size(&dir.join(format!("{name}.time.png"))),
+                (900, 60 + 4 * 220)
+            );
+        }
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}

@@ -135,7 +135,12 @@ pub fn run(args: Args) -> Result<()> {
     print!("{}", report::summary_table(&report));
     if let Some(dir) = &args.options.out {
         let f = figures::write_figures(&report, dir)?;
-        println!("figures: {}, {}, {}", f.map.display(), f.time.display(), f.latency.display());
+        println!(
+            "figures: {}, {}, {}",
+            f.map.display(),
+            f.time.display(),
+            f.latency.display()
+        );
     }
     if let Some(r) = &args.options.record {
         println!("recording: {}", r.display());
@@ -157,10 +162,11 @@ fn connect(header: &StreamHeader, scenario: &Scenario, opts: &ReplayOptions) -> 
     if opts.spawn {
         let bin = service_binary(opts.service_bin.as_deref())?;
         let config = service_config(header, scenario, opts.budget_ms)?;
-        let mut spawned = SpawnedService::start(&bin, config, opts.instance.as_deref())?;
+        let mut spawned = SpawnedService::prepare(config, opts.instance.as_deref())?;
         let iox = config_with_prefix(&spawned.prefix, Some(&spawned.root_str()))?;
         let mut client = PlannerClient::connect_with_config(&spawned.instance, &iox)
-            .context("connecting to the spawned service")?;
+            .context("connecting to the spawned service's namespace")?;
+        spawned.start(&bin)?;
         let status = spawned.wait_ready(&mut client)?;
         return Ok(Connection {
             client,
@@ -175,7 +181,10 @@ fn connect(header: &StreamHeader, scenario: &Scenario, opts: &ReplayOptions) -> 
         (None, None) => PlannerClient::connect(&instance),
         (p, r) => {
             let prefix = p.as_deref().unwrap_or("iox2_");
-            PlannerClient::connect_with_config(&instance, &config_with_prefix(prefix, r.as_deref())?)
+            PlannerClient::connect_with_config(
+                &instance,
+                &config_with_prefix(prefix, r.as_deref())?,
+            )
         }
     }
     .with_context(|| format!("connecting to instance `{instance}`"))?;
@@ -225,7 +234,9 @@ fn progress_bar(len: u64, hidden: bool) -> ProgressBar {
         return ProgressBar::hidden();
     }
     let pb = ProgressBar::new(len);
-    if let Ok(style) = ProgressStyle::with_template("{elapsed_precise} [{wide_bar}] frame {pos}/{len} {per_sec}") {
+    if let Ok(style) =
+        ProgressStyle::with_template("{elapsed_precise} [{wide_bar}] frame {pos}/{len} {per_sec}")
+    {
         pb.set_style(style.progress_chars("=> "));
     }
     pb
@@ -238,7 +249,11 @@ fn count_frames(stream: &Path) -> Result<u64> {
     let mut reader = StreamReader::new(BufReader::new(file)).map_err(|e| e.in_file(stream))?;
     reader.header().scenario().map_err(|e| e.in_file(stream))?;
     let mut n = 0;
-    while reader.next_frame().map_err(|e| e.in_file(stream))?.is_some() {
+    while reader
+        .next_frame()
+        .map_err(|e| e.in_file(stream))?
+        .is_some()
+    {
         n += 1;
     }
     if n == 0 {
@@ -255,7 +270,8 @@ struct Clock {
 
 impl Clock {
     fn ns(&self, t: f64) -> u64 {
-        self.base_ns.saturating_add((t.max(0.0) * 1e9).round() as u64)
+        self.base_ns
+            .saturating_add((t.max(0.0) * 1e9).round() as u64)
     }
 }
 
@@ -281,8 +297,16 @@ pub fn replay(stream: &Path, opts: &ReplayOptions) -> Result<ReplayReport> {
                     "riskplan replay {}: instance {}, {}, {}",
                     env!("CARGO_PKG_VERSION"),
                     conn.instance,
-                    if closed_loop { "closed loop" } else { "open loop" },
-                    if opts.realtime { "real time" } else { "as fast as possible" }
+                    if closed_loop {
+                        "closed loop"
+                    } else {
+                        "open loop"
+                    },
+                    if opts.realtime {
+                        "real time"
+                    } else {
+                        "as fast as possible"
+                    }
                 ),
             };
             Some(RecordingWriter::new(BufWriter::new(f), h)?)
@@ -333,7 +357,11 @@ pub fn replay(stream: &Path, opts: &ReplayOptions) -> Result<ReplayReport> {
             }
         }
         if !closed_loop {
-            let control = fr.answer.as_ref().and_then(|a| a.control(0)).unwrap_or([f64::NAN; 2]);
+            let control = fr
+                .answer
+                .as_ref()
+                .and_then(|a| a.control(0))
+                .unwrap_or([f64::NAN; 2]);
             driven_open.push(DrivenSample {
                 t: frame.time,
                 state,
@@ -354,11 +382,16 @@ pub fn replay(stream: &Path, opts: &ReplayOptions) -> Result<ReplayReport> {
         std::io::Write::flush(&mut w).context("writing the recording")?;
     }
     let wall_time = wall.elapsed().as_secs_f64();
-    let answered = frames.iter().filter(|f: &&FrameResult| f.answer.is_some()).count() as u64;
+    let answered = frames
+        .iter()
+        .filter(|f: &&FrameResult| f.answer.is_some())
+        .count() as u64;
     let end_status = start_status.and_then(|s0| {
         let want = s0.cycles_served + answered;
         conn.client
-            .wait_status(Duration::from_secs(2), |s| s.boot_id == s0.boot_id && s.cycles_served >= want)
+            .wait_status(Duration::from_secs(2), |s| {
+                s.boot_id == s0.boot_id && s.cycles_served >= want
+            })
             .ok()
     });
     let driven = match &driver {
@@ -413,7 +446,10 @@ fn frame_state(
             Ok(d.state())
         }
         None => {
-            let x0 = frame.ego.as_ref().map_or_else(|| ego_array(&scenario.ego), ego_array);
+            let x0 = frame
+                .ego
+                .as_ref()
+                .map_or_else(|| ego_array(&scenario.ego), ego_array);
             *driver = Some(Driver::new(&scenario.vehicle, frame.time, x0));
             Ok(x0)
         }
@@ -449,24 +485,35 @@ fn replay_frame(
     conn.client
         .publish_state(&state_msg)
         .with_context(|| format!("publishing the state of frame {k}"))?;
-    let answer = match conn.client.wait_answer(seq, Duration::from_secs_f64(opts.timeout)) {
+    let answer = match conn
+        .client
+        .wait_answer(seq, Duration::from_secs_f64(opts.timeout))
+    {
         Ok(t) => {
             let latency = sent.elapsed().as_nanos() as u64;
-            Some((TrajectorySummary::from_wire(&t, latency), cloud_sent.elapsed()))
+            Some((
+                TrajectorySummary::from_wire(&t, latency),
+                cloud_sent.elapsed(),
+            ))
         }
         Err(ClientError::Timeout { .. } | ClientError::ServiceRestarted { .. }) => None,
         Err(e) => {
-            let log = conn.spawned.as_ref().map(|s| s.log_tail()).unwrap_or_default();
-            return Err(anyhow::Error::new(e).context(format!("waiting for the answer to frame {k}\n{log}")));
+            let log = conn
+                .spawned
+                .as_ref()
+                .map(|s| s.log_tail())
+                .unwrap_or_default();
+            return Err(anyhow::Error::new(e)
+                .context(format!("waiting for the answer to frame {k}\n{log}")));
         }
     };
     if let Some(s) = conn.spawned.as_mut() {
         s.check_alive()?;
     }
     let objects = objects_at(scenario, frame.time);
-    let plan_clear = answer
-        .as_ref()
-        .map_or(f64::INFINITY, |(a, _)| plan_clearance(scenario, frame.time, a));
+    let plan_clear = answer.as_ref().map_or(f64::INFINITY, |(a, _)| {
+        plan_clearance(scenario, frame.time, a)
+    });
     Ok(FrameResult {
         frame: k,
         time: frame.time,
@@ -482,6 +529,14 @@ fn replay_frame(
 fn driven_clearance(scenario: &Scenario, driven: &[DrivenSample]) -> (f64, f64) {
     driven
         .iter()
-        .map(|s| (clearance(&objects_at(scenario, s.t), &scenario.vehicle, &s.state), s.t))
-        .fold((f64::INFINITY, 0.0), |best, x| if x.0 < best.0 { x } else { best })
+        .map(|s| {
+            (
+                clearance(&objects_at(scenario, s.t), &scenario.vehicle, &s.state),
+                s.t,
+            )
+        })
+        .fold(
+            (f64::INFINITY, 0.0),
+            |best, x| if x.0 < best.0 { x } else { best },
+        )
 }

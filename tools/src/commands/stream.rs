@@ -58,13 +58,14 @@ pub struct StreamOptions {
     pub cloud: CloudArgs,
 }
 
-impl StreamOptions {
-    /// The options of `riskplan stream` with its defaults.
-    pub fn new(rate: f64, duration: f64, closed_loop: bool) -> Self {
+/// The defaults of `riskplan stream` (10 Hz, 3 s, open loop, the points of
+/// `riskplan points`).
+impl Default for StreamOptions {
+    fn default() -> Self {
         Self {
-            rate,
-            duration,
-            closed_loop,
+            rate: 10.0,
+            duration: 3.0,
+            closed_loop: false,
             drop: 0.0,
             cloud: CloudArgs {
                 spacing: 0.25,
@@ -75,7 +76,9 @@ impl StreamOptions {
             },
         }
     }
+}
 
+impl StreamOptions {
     /// Number of frames: `floor(duration * rate) + 1`.
     pub fn frames(&self) -> Result<usize> {
         if !(self.rate.is_finite() && self.rate > 0.0) {
@@ -105,7 +108,11 @@ pub struct StreamSummary {
 }
 
 /// Makes the stream of `scenario` and writes it to `out`.
-pub fn write_stream(scenario: &Scenario, opts: &StreamOptions, out: &Path) -> Result<StreamSummary> {
+pub fn write_stream(
+    scenario: &Scenario,
+    opts: &StreamOptions,
+    out: &Path,
+) -> Result<StreamSummary> {
     let frames = opts.frames()?;
     let mut settings = opts.cloud.settings(scenario.vehicle.width);
     settings.drop = opts.drop;
@@ -142,17 +149,20 @@ pub fn write_stream(scenario: &Scenario, opts: &StreamOptions, out: &Path) -> Re
     for k in 0..frames {
         let t = k as f64 / opts.rate;
         let scene = scenario.at_time(t);
-        let mut s = settings.clone();
+        let mut s = settings;
         s.seed = settings.seed.wrapping_add(k as u64);
         let cloud = generate_points(&scene, &s).with_context(|| format!("points of frame {k}"))?;
-        let ego = (k == 0 || !opts.closed_loop).then(|| open_loop_ego(&scenario.vehicle, &scenario.ego, t));
+        let ego = (k == 0 || !opts.closed_loop)
+            .then(|| open_loop_ego(&scenario.vehicle, &scenario.ego, t));
         let frame = Frame::from_cloud(t, ego, &cloud, &header)?;
         if k == 0 {
             summary.points_first = frame.points.len();
         }
         summary.points_last = frame.points.len();
         summary.last_time = t;
-        writer.write_frame(&frame).with_context(|| format!("writing frame {k}"))?;
+        writer
+            .write_frame(&frame)
+            .with_context(|| format!("writing frame {k}"))?;
     }
     let mut w = writer.finish()?;
     std::io::Write::flush(&mut w).with_context(|| format!("writing {}", out.display()))?;
@@ -170,7 +180,11 @@ pub fn run(args: Args) -> Result<()> {
         "{}: {} frames ({} loop) at {} Hz, t = 0 .. {:.3} s, {}..{} points per frame, {} bytes -> {}",
         scenario.name,
         s.frames,
-        if args.options.closed_loop { "closed" } else { "open" },
+        if args.options.closed_loop {
+            "closed"
+        } else {
+            "open"
+        },
         args.options.rate,
         s.last_time,
         s.points_first,

@@ -47,7 +47,8 @@ pub fn offline_map(r: &ReplayReport) -> Result<Option<RiskMap>> {
         return Ok(None);
     }
     let pts = cloud.points.iter().map(|p| (p.pos, p.risk));
-    let (map, _) = fit_risk_map(r.scenario.area, pts, &r.fit_settings).context("fitting the map of the last frame")?;
+    let (map, _) = fit_risk_map(r.scenario.area, pts, &r.fit_settings)
+        .context("fitting the map of the last frame")?;
     Ok(Some(map))
 }
 
@@ -72,20 +73,38 @@ fn write_map(r: &ReplayReport, map: Option<&RiskMap>, path: &Path) -> Result<()>
         None => RiskGrid::sample(r.scenario.area, 1.0, |_| 0.0),
     };
     let t_last = r.last_frame.as_ref().map_or(0.0, |f| f.time);
-    let outlines: Vec<Vec<DVec2>> = objects_at(&r.scenario, t_last).iter().map(|s| s.outline()).collect();
+    let outlines: Vec<Vec<DVec2>> = objects_at(&r.scenario, t_last)
+        .iter()
+        .map(|s| s.outline())
+        .collect();
     let mut paths = vec![PathSeries {
-        label: if r.closed_loop { "driven path (closed loop)" } else { "ego path (stream)" }.into(),
-        points: r.driven.iter().map(|s| DVec2::new(s.state[0], s.state[1])).collect(),
+        label: if r.closed_loop {
+            "driven path (closed loop)"
+        } else {
+            "ego path (stream)"
+        }
+        .into(),
+        points: r
+            .driven
+            .iter()
+            .map(|s| DVec2::new(s.state[0], s.state[1]))
+            .collect(),
         color: STAGE_COLORS[0],
     }];
     if let Some(a) = r.frames.iter().rev().find_map(|f| f.answer.as_ref()) {
         paths.push(PathSeries {
             label: "last plan".into(),
-            points: (0..a.nodes()).filter_map(|k| a.state(k)).map(|s| DVec2::new(s[0], s[1])).collect(),
+            points: (0..a.nodes())
+                .filter_map(|k| a.state(k))
+                .map(|s| DVec2::new(s[0], s[1]))
+                .collect(),
             color: STAGE_COLORS[1],
         });
     }
-    let title = format!("{}: replay, risk map of the last frame (t = {t_last:.2} s)", r.scenario.name);
+    let title = format!(
+        "{}: replay, risk map of the last frame (t = {t_last:.2} s)",
+        r.scenario.name
+    );
     write_map_figure(
         path,
         &MapFigure {
@@ -109,8 +128,13 @@ fn series(label: &str, t: Vec<f64>, values: Vec<f64>, color: RGBColor) -> TimeSe
 
 fn write_time(r: &ReplayReport, map: Option<&RiskMap>, path: &Path) -> Result<()> {
     let t: Vec<f64> = r.driven.iter().map(|s| s.t).collect();
-    let col = |f: &dyn Fn(&super::sim::DrivenSample) -> f64| r.driven.iter().map(f).collect::<Vec<f64>>();
-    let label = if r.closed_loop { "driven" } else { "stream ego" };
+    let col =
+        |f: &dyn Fn(&super::sim::DrivenSample) -> f64| r.driven.iter().map(f).collect::<Vec<f64>>();
+    let label = if r.closed_loop {
+        "driven"
+    } else {
+        "stream ego"
+    };
     let mut panels = vec![
         TimePanel {
             y_label: "steering angle delta (rad)".into(),
@@ -119,7 +143,11 @@ fn write_time(r: &ReplayReport, map: Option<&RiskMap>, path: &Path) -> Result<()
         TimePanel {
             y_label: "acceleration a (m/s^2)".into(),
             series: vec![series(
-                if r.closed_loop { "applied" } else { "planned (first control)" },
+                if r.closed_loop {
+                    "applied"
+                } else {
+                    "planned (first control)"
+                },
                 t.clone(),
                 col(&|s| s.control[0]),
                 COLORS[0],
@@ -133,7 +161,12 @@ fn write_time(r: &ReplayReport, map: Option<&RiskMap>, path: &Path) -> Result<()
     if let Some(m) = map {
         panels.push(TimePanel {
             y_label: "risk at rear axle".into(),
-            series: vec![series(label, t, col(&|s| m.risk(DVec2::new(s.state[0], s.state[1]))), COLORS[0])],
+            series: vec![series(
+                label,
+                t,
+                col(&|s| m.risk(DVec2::new(s.state[0], s.state[1]))),
+                COLORS[0],
+            )],
         });
     }
     let title = format!("{}: replay, {} states and controls", r.scenario.name, label);
@@ -141,36 +174,57 @@ fn write_time(r: &ReplayReport, map: Option<&RiskMap>, path: &Path) -> Result<()
 }
 
 fn write_latency(r: &ReplayReport, path: &Path) -> Result<()> {
-    let answered: Vec<_> = r.frames.iter().filter_map(|f| f.answer.as_ref().map(|a| (f.time, a))).collect();
+    let answered: Vec<_> = r
+        .frames
+        .iter()
+        .filter_map(|f| f.answer.as_ref().map(|a| (f.time, a)))
+        .collect();
     let t: Vec<f64> = answered.iter().map(|(t, _)| *t).collect();
     let mut lat = vec![
         series(
             "state -> trajectory",
             t.clone(),
-            answered.iter().map(|(_, a)| a.latency_ns as f64 * 1e-6).collect(),
+            answered
+                .iter()
+                .map(|(_, a)| a.latency_ns as f64 * 1e-6)
+                .collect(),
             COLORS[0],
         ),
         series(
             "planner cycle",
             t.clone(),
-            answered.iter().map(|(_, a)| a.timing.cycle_ns as f64 * 1e-6).collect(),
+            answered
+                .iter()
+                .map(|(_, a)| a.timing.cycle_ns as f64 * 1e-6)
+                .collect(),
             COLORS[1],
         ),
     ];
     if let (Some(b), Some(t0), Some(t1)) = (r.budget_ms, t.first(), t.last()) {
-        lat.push(series("cycle budget", vec![*t0, *t1], vec![b, b], COLORS[2]));
+        lat.push(series(
+            "cycle budget",
+            vec![*t0, *t1],
+            vec![b, b],
+            COLORS[2],
+        ));
     }
     let iters = vec![
         series(
             "OCP1",
             t.clone(),
-            answered.iter().map(|(_, a)| f64::from(a.iterations_ocp1)).collect(),
+            answered
+                .iter()
+                .map(|(_, a)| f64::from(a.iterations_ocp1))
+                .collect(),
             COLORS[0],
         ),
         series(
             "OCP2",
             t,
-            answered.iter().map(|(_, a)| f64::from(a.iterations_ocp2)).collect(),
+            answered
+                .iter()
+                .map(|(_, a)| f64::from(a.iterations_ocp2))
+                .collect(),
             COLORS[1],
         ),
     ];

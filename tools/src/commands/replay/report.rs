@@ -116,10 +116,7 @@ impl ReplayReport {
 
     /// The planner's own cycle time (ms).
     pub fn cycle_ms(&self) -> Option<Percentiles> {
-        Percentiles::of(
-            self.answers()
-                .map(|a| a.timing.cycle_ns as f64 * 1e-6),
-        )
+        Percentiles::of(self.answers().map(|a| a.timing.cycle_ns as f64 * 1e-6))
     }
 
     fn answers(&self) -> impl Iterator<Item = &TrajectorySummary> {
@@ -130,7 +127,10 @@ impl ReplayReport {
     pub fn statuses(&self) -> BTreeMap<String, usize> {
         let mut m = BTreeMap::new();
         for f in &self.frames {
-            let k = f.answer.as_ref().map_or_else(|| "no answer".to_string(), |a| status_name(a.status));
+            let k = f
+                .answer
+                .as_ref()
+                .map_or_else(|| "no answer".to_string(), |a| status_name(a.status));
             *m.entry(k).or_insert(0) += 1;
         }
         m
@@ -174,8 +174,17 @@ impl ReplayReport {
 /// The column titles of [`frame_line`].
 pub fn frame_header() -> String {
     format!(
-        "{:>5} {:>7} {:<17} {:>10} {:>10} {:>7} {:>9} {:>9} {:>9}",
-        "frame", "t (s)", "status", "J1", "J2", "SQP it", "lat (ms)", "cyc (ms)", "clear (m)"
+        "{:>5} {:>7} {:>7} {:<17} {:>10} {:>10} {:>7} {:>9} {:>9} {:>9}",
+        "frame",
+        "t (s)",
+        "v (m/s)",
+        "status",
+        "J1",
+        "J2",
+        "SQP it",
+        "lat (ms)",
+        "cyc (ms)",
+        "clear (m)"
     )
 }
 
@@ -184,9 +193,10 @@ pub fn frame_header() -> String {
 pub fn frame_line(f: &FrameResult) -> String {
     match &f.answer {
         Some(a) => format!(
-            "{:>5} {:>7.3} {:<17} {:>10.3e} {:>10.3e} {:>3}+{:<3} {:>9.2} {:>9.2} {:>9.2}",
+            "{:>5} {:>7.3} {:>7.2} {:<17} {:>10.3e} {:>10.3e} {:>3}+{:<3} {:>9.2} {:>9.2} {:>9.2}",
             f.frame,
             f.time,
+            f.state[3],
             status_name(a.status),
             a.j1,
             a.j2,
@@ -197,8 +207,8 @@ pub fn frame_line(f: &FrameResult) -> String {
             f.clearance
         ),
         None => format!(
-            "{:>5} {:>7.3} {:<17} {:>10} {:>10} {:>7} {:>9} {:>9} {:>9.2}",
-            f.frame, f.time, "no answer", "-", "-", "-", "-", "-", f.clearance
+            "{:>5} {:>7.3} {:>7.2} {:<17} {:>10} {:>10} {:>7} {:>9} {:>9} {:>9.2}",
+            f.frame, f.time, f.state[3], "no answer", "-", "-", "-", "-", "-", f.clearance
         ),
     }
 }
@@ -216,8 +226,16 @@ fn percentile_row(name: &str, p: Option<Percentiles>) -> String {
 /// The end-of-replay table.
 pub fn summary_table(r: &ReplayReport) -> String {
     let mut out = String::new();
-    let mode = if r.realtime { "real time" } else { "as fast as possible" };
-    let lp = if r.closed_loop { "closed loop" } else { "open loop" };
+    let mode = if r.realtime {
+        "real time"
+    } else {
+        "as fast as possible"
+    };
+    let lp = if r.closed_loop {
+        "closed loop"
+    } else {
+        "open loop"
+    };
     out.push_str(&format!(
         "replay of {} to instance `{}`: {} frames at {} Hz, {lp}, {mode}, {:.2} s wall time\n",
         r.scenario.name,
@@ -230,7 +248,10 @@ pub fn summary_table(r: &ReplayReport) -> String {
         "{:<34} {:>8} {:>8} {:>8} {:>8} {:>8} {:>6}\n",
         "(ms)", "p50", "p90", "p99", "max", "mean", "n"
     ));
-    out.push_str(&percentile_row("latency state -> trajectory", r.latency_ms()));
+    out.push_str(&percentile_row(
+        "latency state -> trajectory",
+        r.latency_ms(),
+    ));
     out.push('\n');
     out.push_str(&percentile_row(
         "latency cloud -> trajectory",
@@ -246,7 +267,11 @@ pub fn summary_table(r: &ReplayReport) -> String {
         1e3 / r.header.frame_rate,
         r.late_frames()
     ));
-    let statuses: Vec<String> = r.statuses().iter().map(|(k, v)| format!("{k} {v}")).collect();
+    let statuses: Vec<String> = r
+        .statuses()
+        .iter()
+        .map(|(k, v)| format!("{k} {v}"))
+        .collect();
     out.push_str(&format!(
         "answers: {} of {}; statuses: {}\n",
         r.answered(),

@@ -47,7 +47,10 @@ impl ActivePlan {
     fn control_at(&self, t: f64) -> ([f64; 2], f64) {
         let rel = t - self.start;
         let n = self.controls.len();
-        let k = self.t.partition_point(|&tk| tk <= rel + 1e-9).saturating_sub(1);
+        let k = self
+            .t
+            .partition_point(|&tk| tk <= rel + 1e-9)
+            .saturating_sub(1);
         if k + 1 >= n {
             return (self.controls[n - 1], f64::INFINITY);
         }
@@ -95,11 +98,6 @@ impl Driver {
     /// The current state.
     pub fn state(&self) -> [f64; 5] {
         self.state
-    }
-
-    /// The current stream time (s).
-    pub fn time(&self) -> f64 {
-        self.t
     }
 
     /// Follows `answer` from now on; its node times count from stream time `start`.
@@ -272,6 +270,10 @@ mod tests {
         assert!((d.state()[3] - (v1 + 0.35)).abs() < 1e-9);
         let samples = d.samples();
         assert!(samples.windows(2).all(|w| w[1].t > w[0].t));
-        assert!(samples.windows(2).all(|w| w[1].t - w[0].t <= MAX_STEP + 1e-12));
+        assert!(
+            samples
+                .windows(2)
+                .all(|w| w[1].t - w[0].t <= MAX_STEP + 1e-12)
+        );
     }
 }

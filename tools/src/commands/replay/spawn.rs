@@ -63,7 +63,7 @@ fn unique() -> String {
         "{}x{}x{:x}",
         std::process::id(),
         N.fetch_add(1, Ordering::Relaxed),
-        nanos & 0xffff_ff
+        nanos & 0x00ff_ffff
     )
 }
 
@@ -103,7 +103,8 @@ pub fn service_config(
     if let Some(b) = budget_ms {
         c.cycle.budget_ms = b;
     }
-    c.validate().context("planner configuration for the stream")?;
+    c.validate()
+        .context("planner configuration for the stream")?;
     Ok(c)
 }
 
@@ -123,46 +124,52 @@ pub struct SpawnedService {
 }
 
 impl SpawnedService {
-    /// Starts `bin` with `config` under a unique instance name (or `instance`), prefix
-    /// and root. Call [`SpawnedService::wait_ready`] before use.
-    pub fn start(bin: &Path, mut config: PlannerConfig, instance: Option<&str>) -> Result<Self> {
+    /// A private namespace for `config` under a unique instance name (or `instance`),
+    /// iceoryx2 prefix and root, with its configuration file written; the process is
+    /// started by [`SpawnedService::start`] (after the client created the services, so
+    /// that the two processes never race to create them).
+    pub fn prepare(mut config: PlannerConfig, instance: Option<&str>) -> Result<Self> {
         let id = unique();
         let instance = instance.map_or_else(|| format!("replay-{id}"), str::to_string);
         let prefix = format!("rprp{id}_");
         let root = std::env::temp_dir().join(format!("riskplan-replay-{id}"));
         std::fs::create_dir_all(&root).with_context(|| format!("creating {}", root.display()))?;
-        let root_str = format!("{}/", root.display());
         config.service.instance = instance.clone();
         config.service.iceoryx_prefix = prefix.clone();
-        config.service.iceoryx_root = root_str.clone();
-        config.validate().context("planner configuration")?;
-        let config_path = root.join("config.toml");
-        std::fs::write(&config_path, config.to_toml())
-            .with_context(|| format!("writing {}", config_path.display()))?;
-        let log = root.join("service.log");
-        let log_file = std::fs::File::create(&log).with_context(|| format!("creating {}", log.display()))?;
-        let mut me = Self {
+        config.service.iceoryx_root = format!("{}/", root.display());
+        let me = Self {
             child: None,
             instance,
             prefix,
+            log: root.join("service.log"),
             root,
             config,
-            log,
         };
+        me.config.validate().context("planner configuration")?;
+        let config_path = me.root.join("config.toml");
+        std::fs::write(&config_path, me.config.to_toml())
+            .with_context(|| format!("writing {}", config_path.display()))?;
+        Ok(me)
+    }
+
+    /// Starts `bin` in the prepared namespace; call [`SpawnedService::wait_ready`] next.
+    pub fn start(&mut self, bin: &Path) -> Result<()> {
+        let log_file = std::fs::File::create(&self.log)
+            .with_context(|| format!("creating {}", self.log.display()))?;
         let child = Command::new(bin)
             .arg("--config")
-            .arg(&config_path)
-            .args(["--instance", &me.instance])
-            .args(["--iceoryx-prefix", &me.prefix])
-            .args(["--iceoryx-root", &root_str])
+            .arg(self.root.join("config.toml"))
+            .args(["--instance", &self.instance])
+            .args(["--iceoryx-prefix", &self.prefix])
+            .args(["--iceoryx-root", &self.root_str()])
             .args(["--log", "warn"])
             .stdin(Stdio::null())
             .stdout(Stdio::null())
             .stderr(log_file)
             .spawn()
             .with_context(|| format!("starting {}", bin.display()))?;
-        me.child = Some(child);
-        Ok(me)
+        self.child = Some(child);
+        Ok(())
     }
 
     /// Its iceoryx2 root directory as the service's flag takes it (ends with `/`).
@@ -188,7 +195,10 @@ impl SpawnedService {
             bail!("the service was stopped");
         };
         if let Ok(Some(status)) = child.try_wait() {
-            bail!("riskplan-service exited ({status}); its log:\n{}", self.log_tail());
+            bail!(
+                "riskplan-service exited ({status}); its log:\n{}",
+                self.log_tail()
+            );
         }
         Ok(())
     }
