@@ -15,7 +15,9 @@ use std::time::{Duration, Instant};
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use glam::DVec2;
-use riskplan_service::risk_map::{FitMethod, FitResult, FitSettings, RiskMapFitter};
+use riskplan_service::risk_map::{
+    FitMethod, FitPreconditioner, FitResult, FitSettings, RiskMapFitter,
+};
 use riskplan_types::cloud::{PointSettings, generate_points};
 use riskplan_types::geometry::Shape;
 use riskplan_types::scenario::{Scenario, paper_case};
@@ -74,10 +76,50 @@ fn cases() -> Vec<Case> {
     out
 }
 
-fn settings(knots: f64, method: FitMethod) -> FitSettings {
+/// A method with its options, as compared in the summary.
+#[derive(Clone, Copy)]
+struct Variant {
+    name: &'static str,
+    method: FitMethod,
+    preconditioner: FitPreconditioner,
+    lumped_start: bool,
+}
+
+/// The default, helper A's first projected Newton (Jacobi, cold start at 0), FISTA.
+const VARIANTS: [Variant; 3] = [
+    Variant {
+        name: "projected_newton",
+        method: FitMethod::ProjectedNewton,
+        preconditioner: FitPreconditioner::LineBlock,
+        lumped_start: true,
+    },
+    Variant {
+        name: "newton_jacobi_zero",
+        method: FitMethod::ProjectedNewton,
+        preconditioner: FitPreconditioner::Jacobi,
+        lumped_start: false,
+    },
+    Variant {
+        name: "accelerated_gradient",
+        method: FitMethod::AcceleratedGradient,
+        preconditioner: FitPreconditioner::LineBlock,
+        lumped_start: true,
+    },
+];
+
+const FIXED_POINT: Variant = Variant {
+    name: "fixed_point",
+    method: FitMethod::FixedPoint,
+    preconditioner: FitPreconditioner::LineBlock,
+    lumped_start: true,
+};
+
+fn settings(knots: f64, v: Variant) -> FitSettings {
     FitSettings::builder()
         .knot_spacing(knots)
-        .method(method)
+        .method(v.method)
+        .preconditioner(v.preconditioner)
+        .lumped_start(v.lumped_start)
         .kkt_tolerance(tol())
         .max_iterations(10_000_000)
         .max_time(120.0)
@@ -85,14 +127,14 @@ fn settings(knots: f64, method: FitMethod) -> FitSettings {
         .expect("valid settings")
 }
 
-fn fitter(case: &Case, method: FitMethod) -> RiskMapFitter {
+fn fitter(case: &Case, v: Variant) -> RiskMapFitter {
     let s = paper_case(1).expect("paper case 1");
-    RiskMapFitter::for_area(s.area, settings(case.knots, method)).expect("fitter")
+    RiskMapFitter::for_area(s.area, settings(case.knots, v)).expect("fitter")
 }
 
 /// The solution of the unmoved scene (warm start of the refit).
 fn base_solution(case: &Case) -> Vec<f64> {
-    let mut f = fitter(case, FitMethod::ProjectedNewton);
+    let mut f = fitter(case, VARIANTS[0]);
     let mut c = vec![0.0; f.num_coefficients()];
     f.fit(case.points.iter().copied(), &mut c);
     c
@@ -107,11 +149,11 @@ fn bench(c: &mut Criterion) {
         fixed_point_and_summary(&cases);
         return;
     }
-    let methods = [FitMethod::ProjectedNewton, FitMethod::AcceleratedGradient];
+    let methods = VARIANTS;
     {
         let mut g = c.benchmark_group("fit/assembly");
         for case in &cases {
-            let mut f = fitter(case, FitMethod::ProjectedNewton);
+            let mut f = fitter(case, VARIANTS[0]);
             g.bench_function(BenchmarkId::from_parameter(&case.label), |b| {
                 b.iter(|| f.assemble(case.points.iter().copied()))
             });
@@ -133,7 +175,7 @@ fn bench(c: &mut Criterion) {
                         c.fill(0.0)
                     }
                 };
-                g.bench_function(BenchmarkId::new(method.to_string(), &case.label), |b| {
+                g.bench_function(BenchmarkId::new(method.name, &case.label), |b| {
                     b.iter(|| {
                         reset(&mut coeffs);
                         f.fit(data.iter().copied(), &mut coeffs)
@@ -148,92 +190,136 @@ fn bench(c: &mut Criterion) {
     }
 }
 
-/// Median wall time of `runs` fits, median solve time (s) and the last result.
-fn time_runs(
-    f: &mut RiskMapFitter,
-    data: &[(DVec2, f64)],
-    start: &[f64],
-    runs: usize,
-) -> (Duration, f64, FitResult) {
-    let mut times = Vec::new();
-    let mut solves = Vec::new();
+/// Timings of repeated fits (ms): median, min and max of the wall time (assembly +
+/// solve), of the solve and of the assembly.
+struct Timing {
+    fit: [f64; 3],
+    solve: [f64; 3],
+    assembly: [f64; 3],
+    last: FitResult,
+}
+
+fn stats(mut v: Vec<f64>) -> [f64; 3] {
+    v.sort_by(f64::total_cmp);
+    [v[v.len() / 2], v[0], v[v.len() - 1]]
+}
+
+fn time_runs(f: &mut RiskMapFitter, data: &[(DVec2, f64)], start: &[f64], runs: usize) -> Timing {
+    let (mut fits, mut solves, mut asm) = (Vec::new(), Vec::new(), Vec::new());
     let mut last = None;
     let mut c = start.to_vec();
     for _ in 0..runs {
         c.copy_from_slice(start);
         let t = Instant::now();
         let r = f.fit(data.iter().copied(), &mut c);
-        times.push(t.elapsed());
-        solves.push(r.solve_time);
+        fits.push(t.elapsed().as_secs_f64() * 1e3);
+        solves.push(r.solve_time * 1e3);
+        asm.push(r.assembly_time * 1e3);
         last = Some(r);
     }
-    times.sort();
-    solves.sort_by(f64::total_cmp);
-    (
-        times[times.len() / 2],
-        solves[solves.len() / 2],
-        last.expect("at least one run"),
-    )
+    Timing {
+        fit: stats(fits),
+        solve: stats(solves),
+        assembly: stats(asm),
+        last: last.expect("at least one run"),
+    }
 }
 
+fn ms(t: [f64; 3]) -> String {
+    format!("{:.2} [{:.2}-{:.2}]", t[0], t[1], t[2])
+}
+
+/// Manual timing of every variant and of the paper's fixed point, interleaved in
+/// rounds (`FIT_BENCH_ROUNDS`, default 3) so that all see the same machine load; the
+/// ratios are per round (fixed point / variant, medians of the round medians).
 fn fixed_point_and_summary(cases: &[Case]) {
+    let rounds: usize = std::env::var("FIT_BENCH_ROUNDS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(3);
     println!(
-        "\nfit summary (KKT tolerance {:e}; times are medians of manual runs):",
+        "\nfit summary (KKT tolerance {:e}; ms as median [min-max] over all runs; FP/x = \
+         fixed-point time / variant time, median [min-max] over {rounds} rounds):",
         tol()
     );
     println!(
-        "{:5} {:17} {:21} {:>9} {:>9} {:>7} {:>7} {:>13} {:>9} {:>8} {:>8}",
+        "{:5} {:15} {:21} {:>22} {:>22} {:>19} {:>6} {:>6} {:>6} {:>9} {:>8} {:>19} {:>19}",
         "kind",
         "case",
         "method",
         "fit ms",
         "solve ms",
+        "assembly ns/pt",
         "iters",
         "cg",
-        "objective",
+        "Hx",
         "kkt",
+        "status",
         "FP/fit",
         "FP/solve"
     );
     for case in cases {
-        let zero = vec![0.0; fitter(case, FitMethod::FixedPoint).num_coefficients()];
+        let zero = vec![0.0; fitter(case, FIXED_POINT).num_coefficients()];
         let base = base_solution(case);
         for (kind, start, data) in [("cold", &zero, &case.points), ("warm", &base, &case.moved)] {
-            let mut fp = fitter(case, FitMethod::FixedPoint);
-            let runs = if case.knots < 1.0 { 1 } else { 3 };
-            let (t_fp, s_fp, r_fp) = time_runs(&mut fp, data, start, runs);
-            for method in [FitMethod::ProjectedNewton, FitMethod::AcceleratedGradient] {
-                let mut f = fitter(case, method);
-                let (t, st, r) = time_runs(&mut f, data, start, 11);
+            let mut all: Vec<Variant> = VARIANTS.to_vec();
+            all.push(FIXED_POINT);
+            let mut fitters: Vec<RiskMapFitter> = all.iter().map(|v| fitter(case, *v)).collect();
+            let mut per_round: Vec<Vec<Timing>> = Vec::new();
+            for _ in 0..rounds {
+                let mut row = Vec::new();
+                for (v, f) in all.iter().zip(fitters.iter_mut()) {
+                    let runs = if v.method == FitMethod::FixedPoint {
+                        3
+                    } else {
+                        7
+                    };
+                    row.push(time_runs(f, data, start, runs));
+                }
+                per_round.push(row);
+            }
+            let fp = all.len() - 1;
+            for (k, v) in all.iter().enumerate() {
+                let fit = stats(per_round.iter().flat_map(|r| r[k].fit).collect());
+                let solve = stats(per_round.iter().flat_map(|r| r[k].solve).collect());
+                let asm = stats(per_round.iter().flat_map(|r| r[k].assembly).collect());
+                let used = per_round[0][k].last.points_used.max(1) as f64;
+                let asm_ns = asm.map(|t| t * 1e6 / used);
+                let ratio_fit = stats(
+                    per_round
+                        .iter()
+                        .map(|r| r[fp].fit[0] / r[k].fit[0])
+                        .collect(),
+                );
+                let ratio_solve = stats(
+                    per_round
+                        .iter()
+                        .map(|r| r[fp].solve[0] / r[k].solve[0])
+                        .collect(),
+                );
+                let last = &per_round[rounds - 1][k].last;
                 println!(
-                    "{kind:5} {:17} {:21} {:9.3} {:9.3} {:7} {:7} {:13.4} {:9.2e} {:8.1} {:8.1}",
+                    "{kind:5} {:15} {:21} {:>22} {:>22} {:>19} {:6} {:6} {:6} {:9.2e} {:>8} {:>19} {:>19}",
                     case.label,
-                    method.to_string(),
-                    t.as_secs_f64() * 1e3,
-                    st * 1e3,
-                    r.iterations,
-                    r.cg_iterations,
-                    r.objective,
-                    r.kkt_residual,
-                    t_fp.as_secs_f64() / t.as_secs_f64(),
-                    s_fp / st
+                    v.name,
+                    ms(fit),
+                    ms(solve),
+                    format!("{:.0} [{:.0}-{:.0}]", asm_ns[0], asm_ns[1], asm_ns[2]),
+                    last.iterations,
+                    last.cg_iterations,
+                    last.products,
+                    last.kkt_residual,
+                    format!("{:?}", last.status),
+                    format!(
+                        "{:.1} [{:.1}-{:.1}]",
+                        ratio_fit[0], ratio_fit[1], ratio_fit[2]
+                    ),
+                    format!(
+                        "{:.1} [{:.1}-{:.1}]",
+                        ratio_solve[0], ratio_solve[1], ratio_solve[2]
+                    ),
                 );
             }
-            println!(
-                "{kind:5} {:17} {:21} {:9.3} {:9.3} {:7} {:7} {:13.4} {:9.2e} {:>8} {:>8} ({:?}, {} run(s))",
-                case.label,
-                "fixed_point",
-                t_fp.as_secs_f64() * 1e3,
-                s_fp * 1e3,
-                r_fp.iterations,
-                0,
-                r_fp.objective,
-                r_fp.kkt_residual,
-                "1.0",
-                "1.0",
-                r_fp.status,
-                runs
-            );
         }
     }
 }

@@ -43,6 +43,31 @@ fn report(name: &str, r: &riskplan_service::sqp::SqpResult) {
     );
 }
 
+/// CPU time of this thread in seconds (`/proc/thread-self/schedstat`, ns), 0 if unknown.
+fn thread_cpu() -> f64 {
+    std::fs::read_to_string("/proc/thread-self/schedstat")
+        .ok()
+        .and_then(|s| s.split_whitespace().next()?.parse::<f64>().ok())
+        .map_or(0.0, |ns| ns * 1e-9)
+}
+
+/// Median wall and CPU milliseconds of `reps` runs of `f` (CPU time excludes waiting
+/// for a core, so it is the load-independent figure on a busy machine).
+fn wall_cpu(reps: usize, mut f: impl FnMut()) -> (f64, f64) {
+    let (mut wall, mut cpu) = (Vec::new(), Vec::new());
+    for _ in 0..reps {
+        let (t, c) = (std::time::Instant::now(), thread_cpu());
+        f();
+        cpu.push((thread_cpu() - c) * 1e3);
+        wall.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    let med = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    (med(&mut wall), med(&mut cpu))
+}
+
 fn bench(c: &mut Criterion) {
     let mut g = c.benchmark_group("ocp");
     g.sample_size(10)
@@ -58,9 +83,34 @@ fn bench(c: &mut Criterion) {
                 &format!("case {n} N={intervals} cold"),
                 &solver.solve(&map, p.x0).result,
             );
+            let (w, cpu) = wall_cpu(5, || {
+                black_box(solver.solve(&map, p.x0));
+            });
+            eprintln!("case {n} N={intervals} cold: median of 5: wall {w:.1} ms, cpu {cpu:.1} ms");
             g.bench_function(format!("cold/case{n}/N{intervals}"), |b| {
                 b.iter(|| black_box(solver.solve(&map, p.x0)))
             });
+            if intervals == 50 {
+                // the same solve with exact subproblems throughout (before the inexact SQP)
+                let exact = SqpSettings::builder()
+                    .qp_tol_loose(SqpSettings::default().qp_tol)
+                    .build()
+                    .expect("settings");
+                let mut solver = TwoLevelSolver::new(&p, exact).expect("solver");
+                report(
+                    &format!("case {n} N={intervals} cold exact-QP"),
+                    &solver.solve(&map, p.x0).result,
+                );
+                let (w, cpu) = wall_cpu(5, || {
+                    black_box(solver.solve(&map, p.x0));
+                });
+                eprintln!(
+                    "case {n} N={intervals} cold exact-QP: median of 5: wall {w:.1} ms, cpu {cpu:.1} ms"
+                );
+                g.bench_function(format!("cold_exact_qp/case{n}/N{intervals}"), |b| {
+                    b.iter(|| black_box(solver.solve(&map, p.x0)))
+                });
+            }
             if intervals != 50 {
                 continue;
             }
@@ -80,6 +130,12 @@ fn bench(c: &mut Criterion) {
                 &format!("case {n} warm cycle"),
                 &solver.solve_warm(&map, x1).result,
             );
+            let (w, cpu) = wall_cpu(21, || {
+                solver.restore(&snap);
+                solver.shift(0.1);
+                black_box(solver.solve_warm(&map, x1));
+            });
+            eprintln!("case {n} warm cycle: median of 21: wall {w:.2} ms, cpu {cpu:.2} ms");
             g.bench_function(format!("warm_cycle/case{n}/N{intervals}"), |b| {
                 b.iter(|| {
                     solver.restore(&snap);

@@ -32,11 +32,24 @@ const MS: u64 = 1_000_000;
 /// budget is never judged while other daemons load the two cores.
 static CPU: RwLock<()> = RwLock::new(());
 
+/// The daemon binary: `RISKPLAN_SERVICE_BIN`, else the one `cargo test --workspace
+/// --release` built next to this test (the service's own integration test makes cargo
+/// build it with the workspace's features), else built here once.
 fn service_bin() -> &'static PathBuf {
     static BIN: OnceLock<PathBuf> = OnceLock::new();
     BIN.get_or_init(|| {
         if let Ok(p) = std::env::var("RISKPLAN_SERVICE_BIN") {
             return PathBuf::from(p);
+        }
+        // target/<profile>/deps/<this test> -> target/<profile>/riskplan-service
+        let exe = std::env::current_exe().expect("test executable path");
+        if let Some(bin) = exe
+            .parent()
+            .and_then(|deps| deps.parent())
+            .map(|dir| dir.join("riskplan-service"))
+            .filter(|bin| bin.is_file())
+        {
+            return bin;
         }
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let manifest_dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
@@ -792,4 +805,39 @@ fn print_config_gives_a_config_that_reads_back() {
         .output()
         .expect("run");
     assert!(!bad.status.success());
+}
+
+#[test]
+fn every_state_is_answered_or_counted_as_superseded() {
+    let _cpu = CPU.read();
+    let s = paper_case(1).expect("case");
+    let mut h = Harness::new(&[]);
+    let mut c = h.client();
+    h.start(&mut c);
+    c.publish_points(&case_cloud_small(&s), info(&s, 0))
+        .expect("cloud");
+    // A burst: the planner is busy with the first while the others queue up.
+    let n = 6u64;
+    for seq in 1..=n {
+        c.publish_state(&VehicleState::new(seq, seq * MS, ego(&s)))
+            .expect("state");
+    }
+    let mut answered = std::collections::BTreeSet::new();
+    let mut after = 0;
+    while !answered.contains(&n) {
+        let t = c.wait_trajectory(after, WAIT).expect("a trajectory");
+        assert!(t.is_finite());
+        answered.insert(t.state_sequence);
+        after = t.sequence;
+    }
+    let st = c
+        .wait_status(WAIT, |st| st.cycles_served >= answered.len() as u64)
+        .expect("status");
+    assert_eq!(st.dropped_states, 0);
+    assert_eq!(
+        answered.len() as u64 + st.superseded_states,
+        n,
+        "answered {answered:?}, superseded {}",
+        st.superseded_states
+    );
 }

@@ -38,6 +38,8 @@ enum Command {
     Inspect(commands::inspect::Args),
     /// Replay a stream to the planning service; report latency, statuses, clearance.
     Replay(commands::replay::Args),
+    /// Latency benchmark: full cycle over IPC vs raw IPC and in-process planning; sweeps.
+    Bench(commands::bench::Args),
 }
 
 fn main() -> Result<()> {
@@ -52,6 +54,7 @@ fn main() -> Result<()> {
         Command::Stream(a) => commands::stream::run(a),
         Command::Inspect(a) => commands::inspect::run(a),
         Command::Replay(a) => commands::replay::run(a),
+        Command::Bench(a) => commands::bench::run(a),
     }
 }
 

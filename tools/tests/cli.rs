@@ -465,3 +465,44 @@ fn replaying_a_stream_twice_as_fast_as_possible_gives_identical_trajectories() {
         );
     }
 }
+
+#[test]
+fn open_loop_realtime_replay_with_an_in_process_planner_answers_every_frame() {
+    let dir = Scratch::new("inprocess");
+    let rps = dir.path("open.rps");
+    run(riskplan()
+        .args(["stream", "--case", "1", "--out"])
+        .arg(&rps)
+        .args(["--duration", "0.3", "--point-spacing", "0.5"]));
+    let rpr = dir.path("open.rpr");
+    let _one = serial();
+    let text = stdout(&run(riskplan()
+        .arg("replay")
+        .arg(&rps)
+        .args(["--in-process", "--realtime", "--budget-ms", "5000"])
+        .args(["--instance", &format!("cli-{}", unique()), "--record"])
+        .arg(&rpr)));
+    assert!(text.contains("open loop, real time"), "{text}");
+    assert!(text.contains("answers: 4 of 4"), "{text}");
+    assert!(text.contains("the stream's ego path"), "{text}");
+    // One line per frame (index, time, speed, status, ...), with the stream's speed.
+    let lines: Vec<Vec<&str>> = text
+        .lines()
+        .map(|l| l.split_whitespace().collect::<Vec<_>>())
+        .filter(|w| w.len() >= 10 && w[0].parse::<usize>().is_ok())
+        .collect();
+    assert_eq!(lines.len(), 4, "{text}");
+    assert!(lines.iter().all(|w| w[2] == "20.00"), "{text}");
+    let (_, frames) = read_stream(&rps);
+    let answers = read_recording(&rpr);
+    assert_eq!(answers.len(), 4);
+    for (a, f) in answers.iter().zip(&frames) {
+        let e = f.ego.expect("open-loop ego");
+        let s0 = a.summary.state(0).expect("node 0");
+        assert!(
+            (s0[0] - e.x).abs() < 1e-9 && (s0[1] - e.y).abs() < 1e-9,
+            "frame {}: the plan starts at the stream's state",
+            a.frame
+        );
+    }
+}

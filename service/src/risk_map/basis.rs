@@ -183,6 +183,7 @@ impl KnotVector {
     /// The span index `mu` with `t_mu <= x < t_{mu+1}`, `k - 1 <= mu <= n - 1`, found by
     /// binary search. `x` is clamped to the domain; the right end belongs to the last
     /// span. NaN maps to the first span.
+    #[inline]
     pub fn find_span(&self, x: f64) -> usize {
         let k = self.order;
         let n = self.num_basis();
@@ -220,6 +221,7 @@ impl KnotVector {
 
     /// The `k` non-zero basis values at `x` on `span` (from [`Self::find_span`]), in
     /// `out[..k]`: `out[r] = B_{span-k+1+r}(x)` (Piegl-Tiller A2.2).
+    #[inline]
     pub fn basis(&self, x: f64, span: usize, out: &mut BasisValues) {
         let k = self.order;
         let p = k - 1;

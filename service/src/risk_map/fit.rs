@@ -6,11 +6,13 @@
 //! `z_s` its risk value. The normal matrix `H = A^T A + lambda I` is assembled straight
 //! into a fixed banded stencil: coefficient `(i, j)` couples only to `(i + di, j + dj)`
 //! with `|di| < k1`, `|dj| < k2`, so each row of `H` is a `(2 k1 - 1) x (2 k2 - 1)`
-//! block of numbers. No dense matrix, no triplets.
+//! block of numbers. No dense matrix, no triplets. The points are bucketed by knot
+//! cell and summed per cell before they touch the stencil; the products `H x` run on
+//! a diagonal-layout (DIA) copy, vectorised along y (AVX2 + FMA when available).
 //!
 //! Methods: projected Newton (Bertsekas 1982: Newton step on the free variables by
-//! Jacobi-preconditioned CG, scaled gradient on the estimated active set, Armijo
-//! search along the projection arc), accelerated projected gradient (FISTA with
+//! preconditioned CG (x-line block Jacobi by default), scaled gradient on the
+//! estimated active set, Armijo search along the projection arc), accelerated projected gradient (FISTA with
 //! gradient restart) and the paper's projected fixed-point iteration, eq. (11), with
 //! step `gamma = step_factor / L`, `L` the Gershgorin bound of `H`.
 //!
@@ -57,14 +59,15 @@ pub const DEFAULT_MAX_ITERATIONS: usize = 100_000;
 /// Default time limit of one solve (s).
 pub const DEFAULT_MAX_TIME: f64 = 10.0;
 
-/// Most coefficients a fitter accepts (its stencil then takes about 1.6 GB for cubic).
+/// Most coefficients a fitter accepts (its two stencil copies, row-major for the
+/// assembly and DIA for the products, then take about 3.2 GB for cubic).
 pub const MAX_COEFFICIENTS: usize = 4_000_000;
 
 /// How the fit (9) is solved.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum FitMethod {
-    /// Projected Newton with Jacobi-PCG on the free set (the default).
+    /// Projected Newton with preconditioned CG on the free set (the default).
     #[default]
     ProjectedNewton,
     /// Accelerated projected gradient (FISTA) with gradient-based restart, step 1/L.
@@ -307,6 +310,11 @@ pub struct FitResult {
     pub iterations: usize,
     /// Inner CG iterations (projected Newton only).
     pub cg_iterations: usize,
+    /// Products `H x` with the normal matrix in the solve (the unit of work shared by
+    /// all methods; the fixed point needs one per iteration), including the final
+    /// KKT evaluation.
+    #[serde(default)]
+    pub products: usize,
     /// J(c) of eq. (9) at the returned coefficients.
     pub objective: f64,
     /// Relative KKT residual at the returned coefficients (see the module doc).
@@ -323,7 +331,8 @@ pub struct FitResult {
 
 /// A caller-owned fitter for one knot layout: owns the banded normal matrix, the
 /// right-hand side and all solver work vectors, allocated once, reused for every refit
-/// (no allocation in [`RiskMapFitter::fit`]).
+/// (no allocation in [`RiskMapFitter::fit`] once the point buffers have grown to the
+/// largest cloud seen).
 #[derive(Debug, Clone)]
 pub struct RiskMapFitter {
     knots_x: KnotVector,
@@ -336,6 +345,8 @@ pub struct RiskMapFitter {
     ss: usize,
     /// H = A^T A + lambda I, row (i, j) has `ss` entries.
     normal: Vec<f64>,
+    /// The same H in diagonal layout: entry `e` of row `r` at `dia[e * n + r]`.
+    dia: Vec<f64>,
     /// A^T z.
     rhs: Vec<f64>,
     /// z^T z.
@@ -343,6 +354,8 @@ pub struct RiskMapFitter {
     points_used: usize,
     points_skipped: usize,
     assembly_time: f64,
+    /// AVX2 + FMA kernels available (checked once at construction).
+    simd: bool,
     work: Work,
 }
 
@@ -361,6 +374,18 @@ struct Work {
     q: Vec<f64>,
     free: Vec<bool>,
     inv_diag: Vec<f64>,
+    /// Banded Cholesky factors of the x-line blocks, `k2` numbers per row:
+    /// `[1 / L_rr, L_{r,r-1}, .., L_{r,r-k2+1}]`.
+    band: Vec<f64>,
+    /// Assembly buffers (grown on demand, kept): usable points `[x, y, z]`, their knot
+    /// cell, the cell offsets of the counting sort, its cursors, the sorted points.
+    raw: Vec<[f64; 3]>,
+    cell: Vec<u32>,
+    start: Vec<u32>,
+    cursor: Vec<u32>,
+    sorted: Vec<[f64; 3]>,
+    /// Products `H x` of the current solve.
+    products: usize,
 }
 
 impl RiskMapFitter {
@@ -407,11 +432,13 @@ impl RiskMapFitter {
             sw,
             ss,
             normal: vec![0.0; n * ss],
+            dia: vec![0.0; n * ss],
             rhs: v(),
             zz: 0.0,
             points_used: 0,
             points_skipped: 0,
             assembly_time: 0.0,
+            simd: simd_available(),
             work: Work {
                 padded: vec![0.0; padded_len],
                 hc: v(),
@@ -425,6 +452,8 @@ impl RiskMapFitter {
                 q: v(),
                 free: vec![false; n],
                 inv_diag: v(),
+                band: vec![0.0; n * k2],
+                ..Work::default()
             },
         })
     }
@@ -467,9 +496,9 @@ impl RiskMapFitter {
         self.zz = 0.0;
         let (k1, k2) = (self.knots_x.order(), self.knots_y.order());
         let (used, skipped) = match (k1, k2) {
-            (4, 4) => self.accumulate::<4, 4>(points),
-            (3, 3) => self.accumulate::<3, 3>(points),
-            (2, 2) => self.accumulate::<2, 2>(points),
+            (4, 4) => self.accumulate_fixed::<4, 4>(points),
+            (3, 3) => self.accumulate_fixed::<3, 3>(points),
+            (2, 2) => self.accumulate_fixed::<2, 2>(points),
             _ => self.accumulate_any(points),
         };
         self.mirror_upper_to_lower();
@@ -478,6 +507,7 @@ impl RiskMapFitter {
         for row in 0..self.num_coefficients() {
             self.normal[row * self.ss + centre] += lambda;
         }
+        self.copy_to_dia();
         self.points_used = used;
         self.points_skipped = skipped;
         self.assembly_time = start.elapsed().as_secs_f64();
@@ -519,57 +549,136 @@ impl RiskMapFitter {
         p.x >= xa && p.x <= xb && p.y >= ya && p.y <= yb && z.is_finite()
     }
 
-    /// The accumulation loop for fixed orders (unrolled by the compiler). Row (ai, aj)
-    /// of the point's k1 x k2 block gets `w_a * bx[bi] * by[..]` in the contiguous
-    /// stencil chunk of column block bi. Returns (used, skipped).
-    fn accumulate<const K1: usize, const K2: usize>(
+    /// [`Self::accumulate`] with AVX2 + FMA when the CPU has them.
+    fn accumulate_fixed<const K1: usize, const K2: usize>(
+        &mut self,
+        points: impl IntoIterator<Item = (DVec2, f64)>,
+    ) -> (usize, usize) {
+        #[cfg(target_arch = "x86_64")]
+        if self.simd {
+            // SAFETY: `simd` is true only if the CPU reported avx2 and fma.
+            return unsafe { self.accumulate_avx2::<K1, K2, _>(points) };
+        }
+        self.accumulate::<K1, K2, false>(points)
+    }
+
+    /// [`Self::accumulate`] compiled for AVX2 + FMA.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn accumulate_avx2<const K1: usize, const K2: usize, I>(
+        &mut self,
+        points: I,
+    ) -> (usize, usize)
+    where
+        I: IntoIterator<Item = (DVec2, f64)>,
+    {
+        self.accumulate::<K1, K2, true>(points)
+    }
+
+    /// The accumulation for fixed orders (unrolled by the compiler). The points are
+    /// first bucketed by knot cell (counting sort, O(points)); each cell's points are
+    /// summed into a local `K1 K2 x K1 K2` block (in L1) that is added to the stencil
+    /// once per cell. A point's outer product is `(bx bx^T) (x) (by by^T)`: row
+    /// (ai, aj), column block bi gets `(bx[ai] bx[bi]) * (by[aj] by[..])`, one K2-wide
+    /// multiply-add. Only column blocks `bi >= ai` are summed (the diagonal block in
+    /// full; its part left of the diagonal, like the lower half, is overwritten by the
+    /// mirror). Returns (used, skipped).
+    #[inline(always)]
+    fn accumulate<const K1: usize, const K2: usize, const FMA: bool>(
         &mut self,
         points: impl IntoIterator<Item = (DVec2, f64)>,
     ) -> (usize, usize) {
         let (sw, ss, n2) = (2 * K2 - 1, (2 * K1 - 1) * (2 * K2 - 1), self.n2);
-        let (mut used, mut skipped) = (0, 0);
-        let mut bxm = [0.0; MAX_ORDER];
-        let mut bym = [0.0; MAX_ORDER];
+        let (ncx, ncy) = (self.n1 + 1 - K1, self.n2 + 1 - K2);
+        let cells = ncx * ncy;
+        let mut w = std::mem::take(&mut self.work);
+        w.raw.clear();
+        w.cell.clear();
+        let mut skipped = 0;
         for (p, z) in points {
             if !self.usable(p, z) {
                 skipped += 1;
                 continue;
             }
-            used += 1;
             let sx = self.knots_x.find_span(p.x);
             let sy = self.knots_y.find_span(p.y);
-            self.knots_x.basis(p.x, sx, &mut bxm);
-            self.knots_y.basis(p.y, sy, &mut bym);
-            let mut bx = [0.0; K1];
-            let mut by = [0.0; K2];
-            bx.copy_from_slice(&bxm[..K1]);
-            by.copy_from_slice(&bym[..K2]);
-            let row0 = (sx + 1 - K1) * n2 + (sy + 1 - K2);
+            w.raw.push([p.x, p.y, z]);
+            w.cell.push(((sx + 1 - K1) * ncy + (sy + 1 - K2)) as u32);
+        }
+        let used = w.raw.len();
+        w.start.clear();
+        w.start.resize(cells + 1, 0);
+        for &c in &w.cell {
+            w.start[c as usize + 1] += 1;
+        }
+        for k in 1..=cells {
+            w.start[k] += w.start[k - 1];
+        }
+        w.cursor.clear();
+        w.cursor.extend_from_slice(&w.start[..cells]);
+        w.sorted.clear();
+        w.sorted.resize(used, [0.0; 3]);
+        for (k, &c) in w.cell.iter().enumerate() {
+            let d = &mut w.cursor[c as usize];
+            w.sorted[*d as usize] = w.raw[k];
+            *d += 1;
+        }
+        let mut bxm = [0.0; MAX_ORDER];
+        let mut bym = [0.0; MAX_ORDER];
+        let mut zz = 0.0;
+        for cell in 0..cells {
+            let (a, b) = (w.start[cell] as usize, w.start[cell + 1] as usize);
+            if a == b {
+                continue;
+            }
+            let (cx, cy) = (cell / ncy, cell % ncy);
+            let (sx, sy) = (cx + K1 - 1, cy + K2 - 1);
+            let mut acc = [[[[0.0; K2]; K1]; K2]; K1];
+            let mut racc = [[0.0; K2]; K1];
+            for &[x, y, z] in &w.sorted[a..b] {
+                self.knots_x.basis(x, sx, &mut bxm);
+                self.knots_y.basis(y, sy, &mut bym);
+                let mut bx = [0.0; K1];
+                let mut by = [0.0; K2];
+                bx.copy_from_slice(&bxm[..K1]);
+                by.copy_from_slice(&bym[..K2]);
+                let mut py = [[0.0; K2]; K2];
+                for aj in 0..K2 {
+                    for bj in 0..K2 {
+                        py[aj][bj] = by[aj] * by[bj];
+                    }
+                }
+                for ai in 0..K1 {
+                    for aj in 0..K2 {
+                        racc[ai][aj] = madd::<FMA>(bx[ai] * by[aj], z, racc[ai][aj]);
+                        for bi in ai..K1 {
+                            let s = bx[ai] * bx[bi];
+                            let chunk = &mut acc[ai][aj][bi];
+                            for bj in 0..K2 {
+                                chunk[bj] = madd::<FMA>(s, py[aj][bj], chunk[bj]);
+                            }
+                        }
+                    }
+                }
+                zz += z * z;
+            }
+            let row0 = cx * n2 + cy;
             for ai in 0..K1 {
                 for aj in 0..K2 {
-                    let wa = bx[ai] * by[aj];
                     let row = row0 + ai * n2 + aj;
-                    self.rhs[row] += wa * z;
+                    self.rhs[row] += racc[ai][aj];
                     let st = &mut self.normal[row * ss..row * ss + ss];
-                    // Upper half only (column after row in x-major order); the
-                    // lower half is mirrored once at the end.
-                    let s = wa * bx[ai];
-                    let off = (K1 - 1) * sw + (K2 - 1 - aj);
-                    for bj in aj..K2 {
-                        st[off + bj] += s * by[bj];
-                    }
-                    for bi in ai + 1..K1 {
-                        let s = wa * bx[bi];
+                    for bi in ai..K1 {
                         let off = (bi + K1 - 1 - ai) * sw + (K2 - 1 - aj);
-                        let chunk = &mut st[off..off + K2];
-                        for bj in 0..K2 {
-                            chunk[bj] += s * by[bj];
+                        for (e, &v) in st[off..off + K2].iter_mut().zip(&acc[ai][aj][bi]) {
+                            *e += v;
                         }
                     }
                 }
             }
-            self.zz += z * z;
         }
+        self.zz += zz;
+        self.work = w;
         (used, skipped)
     }
 
@@ -633,6 +742,7 @@ impl RiskMapFitter {
             method: self.settings.method,
             iterations: 0,
             cg_iterations: 0,
+            products: 0,
             objective: f64::NAN,
             kkt_residual: f64::NAN,
             assembly_time: self.assembly_time,
@@ -661,12 +771,27 @@ impl RiskMapFitter {
             max_iterations: self.settings.max_iterations,
             tol: self.settings.kkt_tolerance,
         };
+        self.work.products = 0;
         let (status, iters, cg) = match self.settings.method {
             FitMethod::ProjectedNewton => self.projected_newton(coeffs, &limit),
             FitMethod::AcceleratedGradient => self.accelerated_gradient(coeffs, &limit),
             FitMethod::FixedPoint => self.fixed_point(coeffs, &limit),
         };
-        let (f, kkt) = self.objective_and_kkt(coeffs);
+        // The fixed point and projected Newton end with `work.hc = H c` for the
+        // returned c (FISTA only when it stopped at a KKT check): reuse it.
+        let hc_valid = match self.settings.method {
+            FitMethod::FixedPoint | FitMethod::ProjectedNewton => true,
+            FitMethod::AcceleratedGradient => status == FitStatus::Converged,
+        };
+        let (f, kkt) = if hc_valid {
+            let hc = &self.work.hc;
+            (
+                objective(coeffs, hc, &self.rhs, self.zz),
+                projected_gradient_norm(coeffs, hc, &self.rhs) / self.kkt_scale(),
+            )
+        } else {
+            self.objective_and_kkt(coeffs)
+        };
         result.status = if self.points_used == 0 && status == FitStatus::Converged {
             FitStatus::NoData
         } else {
@@ -674,6 +799,7 @@ impl RiskMapFitter {
         };
         result.iterations = iters;
         result.cg_iterations = cg;
+        result.products = self.work.products;
         result.objective = f;
         result.kkt_residual = kkt;
         result.solve_time = start.elapsed().as_secs_f64();
@@ -681,7 +807,15 @@ impl RiskMapFitter {
     }
 
     /// `y = H x` through the padded stencil product.
-    fn apply(&self, padded: &mut [f64], x: &[f64], mask: Option<&[bool]>, y: &mut [f64]) {
+    fn apply(
+        &self,
+        count: &mut usize,
+        padded: &mut [f64],
+        x: &[f64],
+        mask: Option<&[bool]>,
+        y: &mut [f64],
+    ) {
+        *count += 1;
         let (k1, k2) = (self.knots_x.order(), self.knots_y.order());
         let (n1, n2) = (self.n1, self.n2);
         let p2 = n2 + 2 * (k2 - 1);
@@ -697,57 +831,95 @@ impl RiskMapFitter {
                 }
             }
         }
-        match (k1, k2) {
-            (4, 4) => self.product::<4, 4>(padded, y),
-            (3, 3) => self.product::<3, 3>(padded, y),
-            _ => self.product_any(padded, y),
+        #[cfg(target_arch = "x86_64")]
+        if self.simd {
+            // SAFETY: `simd` is true only if the CPU reported avx2 and fma.
+            unsafe { self.product_avx2(padded, y) };
+            return;
         }
+        self.product::<false>(padded, y)
     }
 
-    /// `y = H x` from the padded `x`, fixed orders (K2 <= 4: the partial sums of a
-    /// stencil row fit one 8-lane accumulator, which the compiler vectorises).
-    fn product<const K1: usize, const K2: usize>(&self, padded: &[f64], y: &mut [f64]) {
-        const LANES: usize = 8;
-        let (sw, rows) = (2 * K2 - 1, 2 * K1 - 1);
-        let ss = rows * sw;
+    /// [`Self::product`] compiled for AVX2 + FMA.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn product_avx2(&self, padded: &[f64], y: &mut [f64]) {
+        self.product::<true>(padded, y)
+    }
+
+    /// [`Self::product`] for a stencil width `SW` known at compile time: the `SW`
+    /// entries of one stencil row `a` are summed in a register per j (y is loaded and
+    /// stored once per `a` instead of once per entry).
+    #[inline(always)]
+    fn product_fused<const SW: usize, const FMA: bool>(&self, padded: &[f64], y: &mut [f64]) {
+        let k1 = self.knots_x.order();
         let (n1, n2) = (self.n1, self.n2);
-        let p2 = n2 + 2 * (K2 - 1);
-        debug_assert!(sw <= LANES);
+        let n = n1 * n2;
+        let p2 = n2 + SW - 1;
         for i in 0..n1 {
-            for j in 0..n2 {
-                let row = i * n2 + j;
-                let st = &self.normal[row * ss..row * ss + ss];
-                let mut acc = [0.0; LANES];
-                for a in 0..rows {
-                    let xs = &padded[(i + a) * p2 + j..(i + a) * p2 + j + sw];
-                    let hs = &st[a * sw..a * sw + sw];
-                    for b in 0..sw {
-                        acc[b] += hs[b] * xs[b];
+            let yl = &mut y[i * n2..(i + 1) * n2];
+            yl.fill(0.0);
+            for a in 0..2 * k1 - 1 {
+                let xrow = &padded[(i + a) * p2..(i + a + 1) * p2];
+                let base = a * SW * n + i * n2;
+                let h: [&[f64]; SW] =
+                    std::array::from_fn(|b| &self.dia[base + b * n..base + b * n + n2]);
+                let x: [&[f64]; SW] = std::array::from_fn(|b| &xrow[b..b + n2]);
+                for j in 0..n2 {
+                    let mut acc = yl[j];
+                    for b in 0..SW {
+                        acc = madd::<FMA>(h[b][j], x[b][j], acc);
                     }
+                    yl[j] = acc;
                 }
-                y[row] = acc.iter().sum();
             }
         }
     }
 
-    /// `y = H x` from the padded `x`, any orders.
-    fn product_any(&self, padded: &[f64], y: &mut [f64]) {
+    /// `y = H x` from the padded `x` with H in diagonal (DIA) layout: for each x-line
+    /// `i` and stencil entry `(a, b)`, `y[i, ..] += H_ab[i, ..] * x[i + a, b ..]`, all
+    /// contiguous in j (vectorised over j, any orders).
+    #[inline(always)]
+    fn product<const FMA: bool>(&self, padded: &[f64], y: &mut [f64]) {
+        match self.sw {
+            7 => return self.product_fused::<7, FMA>(padded, y),
+            5 => return self.product_fused::<5, FMA>(padded, y),
+            _ => {}
+        }
         let (k1, k2) = (self.knots_x.order(), self.knots_y.order());
         let (n1, n2) = (self.n1, self.n2);
+        let n = n1 * n2;
         let p2 = n2 + 2 * (k2 - 1);
-        let (sw, ss) = (self.sw, self.ss);
-        let rows = 2 * k1 - 1;
+        let (sw, rows) = (self.sw, 2 * k1 - 1);
         for i in 0..n1 {
-            for j in 0..n2 {
-                let row = i * n2 + j;
-                let st = &self.normal[row * ss..row * ss + ss];
-                let mut acc = 0.0;
-                for a in 0..rows {
-                    let xs = &padded[(i + a) * p2 + j..(i + a) * p2 + j + sw];
-                    let hs = &st[a * sw..a * sw + sw];
-                    acc += hs.iter().zip(xs).map(|(h, v)| h * v).sum::<f64>();
+            let yl = &mut y[i * n2..(i + 1) * n2];
+            yl.fill(0.0);
+            for a in 0..rows {
+                let xrow = &padded[(i + a) * p2..(i + a + 1) * p2];
+                for b in 0..sw {
+                    let e = a * sw + b;
+                    let h = &self.dia[e * n + i * n2..e * n + (i + 1) * n2];
+                    let x = &xrow[b..b + n2];
+                    for ((yv, &hv), &xv) in yl.iter_mut().zip(h).zip(x) {
+                        *yv = madd::<FMA>(hv, xv, *yv);
+                    }
                 }
-                y[row] = acc;
+            }
+        }
+    }
+
+    /// Copy the stencil (row-major, as assembled) into the DIA layout of
+    /// [`Self::product`].
+    fn copy_to_dia(&mut self) {
+        let (n, ss) = (self.num_coefficients(), self.ss);
+        const BLOCK: usize = 64;
+        for r0 in (0..n).step_by(BLOCK) {
+            let r1 = (r0 + BLOCK).min(n);
+            for e in 0..ss {
+                let d = &mut self.dia[e * n + r0..e * n + r1];
+                for (k, v) in d.iter_mut().enumerate() {
+                    *v = self.normal[(r0 + k) * ss + e];
+                }
             }
         }
     }
@@ -755,14 +927,18 @@ impl RiskMapFitter {
     /// Diagonal of H.
     fn diag(&self, row: usize) -> f64 {
         let centre = (self.knots_x.order() - 1) * self.sw + (self.knots_y.order() - 1);
-        self.normal[row * self.ss + centre]
+        self.dia[centre * self.num_coefficients() + row]
     }
 
     /// Gershgorin bound of the largest eigenvalue of H (largest absolute row sum).
     fn gershgorin(&self) -> f64 {
-        self.normal
-            .chunks_exact(self.ss)
-            .map(|r| r.iter().map(|v| v.abs()).sum::<f64>())
+        let n = self.num_coefficients();
+        (0..n)
+            .map(|row| {
+                (0..self.ss)
+                    .map(|e| self.dia[e * n + row].abs())
+                    .sum::<f64>()
+            })
             .fold(0.0, f64::max)
     }
 
@@ -776,7 +952,9 @@ impl RiskMapFitter {
     fn objective_and_kkt(&mut self, c: &[f64]) -> (f64, f64) {
         let mut padded = std::mem::take(&mut self.work.padded);
         let mut hc = std::mem::take(&mut self.work.hc);
-        self.apply(&mut padded, c, None, &mut hc);
+        let mut count = 0;
+        self.apply(&mut count, &mut padded, c, None, &mut hc);
+        self.work.products += count;
         let f = objective(c, &hc, &self.rhs, self.zz);
         let kkt = projected_gradient_norm(c, &hc, &self.rhs) / self.kkt_scale();
         self.work.padded = padded;
@@ -792,7 +970,7 @@ impl RiskMapFitter {
         let status;
         let mut it: usize = 0;
         loop {
-            self.apply(&mut w.padded, c, None, &mut w.hc);
+            self.apply(&mut w.products, &mut w.padded, c, None, &mut w.hc);
             let kkt = projected_gradient_norm(c, &w.hc, &self.rhs) / scale;
             if !kkt.is_finite() {
                 status = FitStatus::NumericalError;
@@ -829,7 +1007,7 @@ impl RiskMapFitter {
         loop {
             // Check KKT at c every few iterations (costs one product).
             if it.is_multiple_of(10) {
-                self.apply(&mut w.padded, c, None, &mut w.hc);
+                self.apply(&mut w.products, &mut w.padded, c, None, &mut w.hc);
                 let kkt = projected_gradient_norm(c, &w.hc, &self.rhs) / scale;
                 if !kkt.is_finite() {
                     status = FitStatus::NumericalError;
@@ -844,7 +1022,13 @@ impl RiskMapFitter {
                 status = s;
                 break;
             }
-            self.apply(&mut w.padded, &w.trial, None, &mut w.htrial);
+            self.apply(
+                &mut w.products,
+                &mut w.padded,
+                &w.trial,
+                None,
+                &mut w.htrial,
+            );
             // c_new = P(y - step * g(y)); restart if (y - c_new)^T (c_new - c) > 0.
             w.dir.copy_from_slice(c);
             let mut restart = 0.0;
@@ -871,7 +1055,7 @@ impl RiskMapFitter {
         (status, it, 0)
     }
 
-    /// Projected Newton (Bertsekas): Newton step on the free set by Jacobi-PCG, scaled
+    /// Projected Newton (Bertsekas): Newton step on the free set by PCG, scaled
     /// gradient step on the epsilon-active set, Armijo search along the projection arc.
     fn projected_newton(&mut self, c: &mut [f64], lim: &Limits) -> (FitStatus, usize, usize) {
         let n = c.len();
@@ -884,8 +1068,18 @@ impl RiskMapFitter {
         let l_bound = self.gershgorin();
         let status;
         let (mut it, mut cg_total) = (0, 0);
-        self.apply(&mut w.padded, c, None, &mut w.hc);
+        let cold = c.iter().all(|&v| v == 0.0);
+        if cold && self.settings.lumped_start {
+            self.lumped_guess(c);
+        }
+        self.apply(&mut w.products, &mut w.padded, c, None, &mut w.hc);
         let mut f = objective(c, &w.hc, &self.rhs, self.zz);
+        if cold && !(f < 0.5 * self.zz) {
+            // The guess did not lower J(0) = z^T z / 2: start from 0 after all.
+            c.fill(0.0);
+            w.hc.fill(0.0);
+            f = 0.5 * self.zz;
+        }
         loop {
             for i in 0..n {
                 w.grad[i] = w.hc[i] - self.rhs[i];
@@ -919,6 +1113,9 @@ impl RiskMapFitter {
             // No need to solve beyond the KKT tolerance: the free gradient after a
             // full step is the CG residual, so stop once it is a fraction of it.
             let floor = PCG_TOLERANCE_FRACTION * lim.tol * scale;
+            if any_free && self.settings.preconditioner == FitPreconditioner::LineBlock {
+                self.factor_line_blocks(&w.free, &mut w.band);
+            }
             let cg = if any_free {
                 self.pcg(&mut w, eta, floor)
             } else {
@@ -940,7 +1137,13 @@ impl RiskMapFitter {
                     w.trial[i] = t;
                     decrease += w.grad[i] * (t - c[i]);
                 }
-                self.apply(&mut w.padded, &w.trial, None, &mut w.htrial);
+                self.apply(
+                    &mut w.products,
+                    &mut w.padded,
+                    &w.trial,
+                    None,
+                    &mut w.htrial,
+                );
                 let f_trial = objective(&w.trial, &w.htrial, &self.rhs, self.zz);
                 if f_trial <= f + 1e-4 * decrease && decrease <= 0.0 {
                     accepted = true;
@@ -955,7 +1158,13 @@ impl RiskMapFitter {
                 for i in 0..n {
                     w.trial[i] = (c[i] - gamma * w.grad[i]).max(0.0);
                 }
-                self.apply(&mut w.padded, &w.trial, None, &mut w.htrial);
+                self.apply(
+                    &mut w.products,
+                    &mut w.padded,
+                    &w.trial,
+                    None,
+                    &mut w.htrial,
+                );
                 f = objective(&w.trial, &w.htrial, &self.rhs, self.zz);
             }
             c.copy_from_slice(&w.trial);
@@ -966,30 +1175,31 @@ impl RiskMapFitter {
         (status, it, cg_total)
     }
 
-    /// Jacobi-preconditioned CG for H_FF d_F = -g_F, from d = 0, to a relative residual
-    /// of `eta`. Writes d into `w.dir` (free entries). Returns the iteration count.
+    /// Preconditioned CG for H_FF d_F = -g_F, from d = 0, to a relative residual of
+    /// `eta` (2-norm) or an absolute one of `floor`. Writes d into `w.dir` (free
+    /// entries). Returns the iteration count.
     fn pcg(&self, w: &mut Work, eta: f64, floor: f64) -> usize {
         let n = w.dir.len();
-        let mut rz = 0.0;
         let mut r0 = 0.0;
         for i in 0..n {
             w.dir[i] = 0.0;
-            if w.free[i] {
-                w.r[i] = -w.grad[i];
-                w.z[i] = w.r[i] * w.inv_diag[i];
-                rz += w.r[i] * w.z[i];
-                r0 += w.r[i] * w.r[i];
-            } else {
-                w.r[i] = 0.0;
-                w.z[i] = 0.0;
-            }
-            w.p[i] = w.z[i];
+            w.r[i] = if w.free[i] { -w.grad[i] } else { 0.0 };
+            r0 += w.r[i] * w.r[i];
         }
+        self.precondition(w);
+        let mut rz = dot(&w.r, &w.z);
+        w.p.copy_from_slice(&w.z);
         let target = (eta * eta * r0).max(floor * floor);
         let max_cg = 500.min(n);
         let mut k = 0;
         while k < max_cg {
-            self.apply(&mut w.padded, &w.p, Some(&w.free), &mut w.q);
+            self.apply(
+                &mut w.products,
+                &mut w.padded,
+                &w.p,
+                Some(&w.free),
+                &mut w.q,
+            );
             let mut pq = 0.0;
             for i in 0..n {
                 if w.free[i] {
@@ -1000,20 +1210,20 @@ impl RiskMapFitter {
                 break;
             }
             let alpha = rz / pq;
-            let (mut rr, mut rz_new) = (0.0, 0.0);
+            let mut rr = 0.0;
             for i in 0..n {
                 if w.free[i] {
                     w.dir[i] += alpha * w.p[i];
                     w.r[i] -= alpha * w.q[i];
-                    w.z[i] = w.r[i] * w.inv_diag[i];
                     rr += w.r[i] * w.r[i];
-                    rz_new += w.r[i] * w.z[i];
                 }
             }
             k += 1;
             if rr <= target {
                 break;
             }
+            self.precondition(w);
+            let rz_new = dot(&w.r, &w.z);
             let beta = rz_new / rz;
             rz = rz_new;
             for i in 0..n {
@@ -1023,6 +1233,152 @@ impl RiskMapFitter {
             }
         }
         k
+    }
+
+    /// `w.z = M^-1 w.r` on the free set (zero elsewhere), `M` the chosen
+    /// preconditioner of `H_FF`.
+    fn precondition(&self, w: &mut Work) {
+        match self.settings.preconditioner {
+            FitPreconditioner::Jacobi => {
+                for i in 0..w.z.len() {
+                    w.z[i] = if w.free[i] {
+                        w.r[i] * w.inv_diag[i]
+                    } else {
+                        0.0
+                    };
+                }
+            }
+            FitPreconditioner::LineBlock => self.solve_line_blocks(&w.band, &w.r, &mut w.z),
+        }
+    }
+
+    /// Banded Cholesky `L L^T` of every x-line block `H_ii` (couplings `(i, j)` -
+    /// `(i, j')`, `|j - j'| < k2`) restricted to `free`; rows off the free set become
+    /// zero rows (their solution is 0). Layout in `band`: see [`Work::band`]. A pivot
+    /// that is not clearly positive (only possible with lambda = 0) is replaced by the
+    /// diagonal of H, which keeps the preconditioner symmetric positive definite.
+    fn factor_line_blocks(&self, free: &[bool], band: &mut [f64]) {
+        let (k1, k2) = (self.knots_x.order(), self.knots_y.order());
+        let b = k2 - 1;
+        let (n1, n2) = (self.n1, self.n2);
+        // Offset of the di = 0 row of a stencil; entry dj is at `mid + b + dj`.
+        let mid = (k1 - 1) * self.sw;
+        let n = n1 * n2;
+        // H(r, r + dj) for dj = -b..=b from the DIA copy (the solver touches only it).
+        let h = |r: usize, dj: usize| self.dia[(mid + dj) * n + r];
+        for i in 0..n1 {
+            for j in 0..n2 {
+                let r = i * n2 + j;
+                let mut st = [0.0; MAX_ORDER];
+                for (t, v) in st.iter_mut().enumerate().take(b + 1) {
+                    *v = h(r, b - t);
+                }
+                // st[t] = H(r, r - t).
+                band[r * k2..(r + 1) * k2].fill(0.0);
+                if !free[r] || !(st[0] > 0.0) {
+                    continue;
+                }
+                let tmax = b.min(j);
+                for t in (1..=tmax).rev() {
+                    let c = r - t;
+                    if !free[c] {
+                        continue;
+                    }
+                    let mut v = st[t];
+                    for u in t + 1..=tmax {
+                        v -= band[r * k2 + u] * band[c * k2 + u - t];
+                    }
+                    band[r * k2 + t] = v * band[c * k2];
+                }
+                let mut d = st[0];
+                for t in 1..=tmax {
+                    d -= band[r * k2 + t] * band[r * k2 + t];
+                }
+                if !(d > 1e-12 * st[0]) {
+                    d = st[0];
+                }
+                band[r * k2] = 1.0 / d.sqrt();
+            }
+        }
+    }
+
+    /// `z = (L L^T)^-1 r` line by line with the factors of [`Self::factor_line_blocks`]
+    /// (four lines in lockstep: independent recurrences overlap in the CPU).
+    fn solve_line_blocks(&self, band: &[f64], r: &[f64], z: &mut [f64]) {
+        let mut i = 0;
+        while i + 4 <= self.n1 {
+            self.solve_lines::<4>(band, r, z, i);
+            i += 4;
+        }
+        while i < self.n1 {
+            self.solve_lines::<1>(band, r, z, i);
+            i += 1;
+        }
+    }
+
+    /// Forward and back substitution of lines `i0 .. i0 + L`.
+    #[inline(always)]
+    fn solve_lines<const L: usize>(&self, band: &[f64], r: &[f64], z: &mut [f64], i0: usize) {
+        let k2 = self.knots_y.order();
+        let b = k2 - 1;
+        let n2 = self.n2;
+        for j in 0..n2 {
+            for l in 0..L {
+                let row = (i0 + l) * n2 + j;
+                let mut v = r[row];
+                for t in 1..=b.min(j) {
+                    v -= band[row * k2 + t] * z[row - t];
+                }
+                z[row] = v * band[row * k2];
+            }
+        }
+        for j in (0..n2).rev() {
+            for l in 0..L {
+                let row = (i0 + l) * n2 + j;
+                let mut v = z[row];
+                for t in 1..=b.min(n2 - 1 - j) {
+                    v -= band[(row + t) * k2 + t] * z[row + t];
+                }
+                z[row] = v * band[row * k2];
+            }
+        }
+    }
+
+    /// The lumped quasi-interpolant `c_i = max(0, b_i / sum_j H_ij)` (for a constant
+    /// risk v over the support it gives about v).
+    fn lumped_guess(&self, c: &mut [f64]) {
+        let n = c.len();
+        c.fill(0.0);
+        for d in self.dia.chunks_exact(n) {
+            for (s, v) in c.iter_mut().zip(d) {
+                *s += v;
+            }
+        }
+        for (ci, b) in c.iter_mut().zip(&self.rhs) {
+            *ci = if *ci > 0.0 { (b / *ci).max(0.0) } else { 0.0 };
+        }
+    }
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+/// `a * b + c`, fused when `FMA` (only in code compiled with the fma feature).
+#[inline(always)]
+fn madd<const FMA: bool>(a: f64, b: f64, c: f64) -> f64 {
+    if FMA { a.mul_add(b, c) } else { a * b + c }
+}
+
+/// Whether the AVX2 + FMA kernels can run on this CPU.
+fn simd_available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
     }
 }
 
@@ -1105,4 +1461,166 @@ pub fn fit_risk_map(
     let result = fitter.fit(points, &mut coeffs);
     let map = fitter.to_map(&coeffs)?;
     Ok((map, result))
+}
+
+#[cfg(test)]
+mod component_tests {
+    use super::*;
+
+    fn hash(mut x: u64) -> f64 {
+        x ^= x >> 33;
+        x = x.wrapping_mul(0xff51afd7ed558ccd);
+        x ^= x >> 33;
+        x = x.wrapping_mul(0xc4ceb9fe1a85ec53);
+        x ^= x >> 33;
+        (x >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    /// An assembled fitter over a 6 m x 5 m area with random points and risks.
+    fn assembled(order: [usize; 2], lambda: f64, seed: u64) -> (RiskMapFitter, Vec<(DVec2, f64)>) {
+        let area = Area {
+            x_min: 0.0,
+            x_max: 6.0,
+            y_min: -1.0,
+            y_max: 4.0,
+        };
+        let s = FitSettings::builder()
+            .order(order)
+            .knot_spacing(0.45)
+            .lambda(lambda)
+            .build()
+            .unwrap();
+        let mut f = RiskMapFitter::for_area(area, s).unwrap();
+        let pts: Vec<(DVec2, f64)> = (0..900u64)
+            .map(|k| {
+                let p = DVec2::new(
+                    6.0 * hash(seed + 3 * k),
+                    -1.0 + 5.0 * hash(seed + 3 * k + 1),
+                );
+                (p, 40.0 * hash(seed + 3 * k + 2) - 5.0)
+            })
+            .collect();
+        f.assemble(pts.iter().copied());
+        (f, pts)
+    }
+
+    /// H(r, r + di n2 + dj) from the row-major stencil.
+    fn entry(f: &RiskMapFitter, r: usize, di: isize, dj: isize) -> f64 {
+        let (k1, k2) = (f.knots_x.order() as isize, f.knots_y.order() as isize);
+        f.normal[r * f.ss + ((di + k1 - 1) * f.sw as isize + dj + k2 - 1) as usize]
+    }
+
+    #[test]
+    fn line_block_preconditioner_solves_each_free_block_exactly() {
+        for (seed, order) in [[4, 4], [3, 2], [2, 5], [1, 3], [5, 1]]
+            .into_iter()
+            .enumerate()
+        {
+            let (mut f, _) = assembled(order, [0.1, 1e-3, 0.0, 1.0, 0.01][seed], seed as u64);
+            let n = f.num_coefficients();
+            let free: Vec<bool> = (0..n)
+                .map(|i| hash(1000 + i as u64) < 0.7 && f.diag(i) > 0.0)
+                .collect();
+            let r: Vec<f64> = (0..n)
+                .map(|i| {
+                    if free[i] {
+                        hash(5000 + i as u64) - 0.5
+                    } else {
+                        0.0
+                    }
+                })
+                .collect();
+            let mut band = std::mem::take(&mut f.work.band);
+            f.factor_line_blocks(&free, &mut band);
+            let mut z = vec![f64::NAN; n];
+            f.solve_line_blocks(&band, &r, &mut z);
+            let (n2, b) = (f.n2 as isize, order[1] as isize - 1);
+            for row in 0..n {
+                if !free[row] {
+                    assert_eq!(z[row], 0.0);
+                    continue;
+                }
+                let j = row as isize % n2;
+                let mut bz = 0.0;
+                for dj in -b..=b {
+                    let c = row as isize + dj;
+                    if j + dj >= 0 && j + dj < n2 && free[c as usize] {
+                        bz += entry(&f, row, 0, dj) * z[c as usize];
+                    }
+                }
+                assert!(
+                    (bz - r[row]).abs() <= 1e-9 * (1.0 + r[row].abs()),
+                    "order {order:?} row {row}: {bz} vs {}",
+                    r[row]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn dia_product_and_bucketed_assembly_match_direct_sums() {
+        for (seed, order) in [[4, 4], [3, 3], [2, 2], [3, 5]].into_iter().enumerate() {
+            let (mut f, pts) = assembled(order, 0.05, 77 + seed as u64);
+            let n = f.num_coefficients();
+            // Assembly: against the plain per-point sum of A^T A, A^T z, z^T z.
+            let (k1, k2) = (order[0], order[1]);
+            let mut dense = vec![0.0; n * n];
+            let mut rhs = vec![0.0; n];
+            let mut zz = 0.0;
+            for &(p, z) in &pts {
+                let (sx, sy) = (f.knots_x.find_span(p.x), f.knots_y.find_span(p.y));
+                let (mut bx, mut by) = ([0.0; MAX_ORDER], [0.0; MAX_ORDER]);
+                f.knots_x.basis(p.x, sx, &mut bx);
+                f.knots_y.basis(p.y, sy, &mut by);
+                let idx = |a: usize, b: usize| (sx + 1 - k1 + a) * f.n2 + sy + 1 - k2 + b;
+                for a in 0..k1 {
+                    for b in 0..k2 {
+                        rhs[idx(a, b)] += bx[a] * by[b] * z;
+                        for c in 0..k1 {
+                            for d in 0..k2 {
+                                dense[idx(a, b) * n + idx(c, d)] += bx[a] * by[b] * bx[c] * by[d];
+                            }
+                        }
+                    }
+                }
+                zz += z * z;
+            }
+            for i in 0..n {
+                dense[i * n + i] += 0.05;
+            }
+            assert!((f.zz - zz).abs() <= 1e-9 * zz);
+            for r in 0..n {
+                assert!((f.rhs[r] - rhs[r]).abs() <= 1e-9 * (1.0 + rhs[r].abs()));
+                let (i, j) = ((r / f.n2) as isize, (r % f.n2) as isize);
+                for di in -(k1 as isize - 1)..k1 as isize {
+                    for dj in -(k2 as isize - 1)..k2 as isize {
+                        let (i2, j2) = (i + di, j + dj);
+                        if i2 < 0 || j2 < 0 || i2 >= f.n1 as isize || j2 >= f.n2 as isize {
+                            continue;
+                        }
+                        let c = (i2 * f.n2 as isize + j2) as usize;
+                        let want = dense[r * n + c];
+                        let got = entry(&f, r, di, dj);
+                        assert!((got - want).abs() <= 1e-9 * (1.0 + want.abs()), "{r} {c}");
+                    }
+                }
+            }
+            // Product: DIA (with and without a mask) against the dense matrix.
+            let x: Vec<f64> = (0..n).map(|i| hash(9000 + i as u64) - 0.3).collect();
+            let mask: Vec<bool> = (0..n).map(|i| hash(7000 + i as u64) < 0.6).collect();
+            for m in [None, Some(&mask[..])] {
+                let mut padded = std::mem::take(&mut f.work.padded);
+                let mut y = vec![0.0; n];
+                f.apply(&mut 0, &mut padded, &x, m, &mut y);
+                f.work.padded = padded;
+                for r in 0..n {
+                    let want: f64 = (0..n)
+                        .filter(|&c| m.is_none_or(|m| m[c]))
+                        .map(|c| dense[r * n + c] * x[c])
+                        .sum();
+                    assert!((y[r] - want).abs() <= 1e-9 * (1.0 + want.abs()), "{r}");
+                }
+            }
+        }
+    }
 }

@@ -34,8 +34,8 @@ pub mod fit;
 pub mod map;
 
 pub use fit::{
-    DEFAULT_KNOT_SPACING, DEFAULT_LAMBDA, FitMethod, FitResult, FitSettings, FitSettingsBuilder,
-    FitStatus, RECOMMENDED_INFLATE_PER_EGO_WIDTH, RiskMapFitter, fit_risk_map,
+    DEFAULT_KNOT_SPACING, DEFAULT_LAMBDA, FitMethod, FitPreconditioner, FitResult, FitSettings,
+    FitSettingsBuilder, FitStatus, RECOMMENDED_INFLATE_PER_EGO_WIDTH, RiskMapFitter, fit_risk_map,
 };
 pub use map::RiskMap;
 

@@ -532,3 +532,37 @@ fn fidelity_table() {
         }
     }
 }
+
+#[test]
+fn every_preconditioner_and_start_satisfies_kkt_on_random_problems() {
+    for seed in 11..17u64 {
+        let order = [[4, 4], [3, 3], [2, 5], [4, 2], [1, 3], [5, 4]][(seed - 11) as usize];
+        let (area, pts) = random_problem(seed, order);
+        let lambda = [1e-3, 0.1, 1e-2, 1.0, 1e-2, 0.0][(seed - 11) as usize];
+        let mut objectives = Vec::new();
+        for pre in [FitPreconditioner::LineBlock, FitPreconditioner::Jacobi] {
+            for lumped in [true, false] {
+                let s = FitSettings::builder()
+                    .order(order)
+                    .knot_spacing(0.5)
+                    .lambda(lambda)
+                    .preconditioner(pre)
+                    .lumped_start(lumped)
+                    .kkt_tolerance(1e-8)
+                    .build()
+                    .unwrap();
+                let (map, r) = fit_risk_map(area, pts.iter().copied(), &s).unwrap();
+                assert_eq!(r.status, FitStatus::Converged, "seed {seed} {pre}: {r:?}");
+                check_kkt(&map, &pts, lambda, 1e-7);
+                objectives.push(r.objective);
+            }
+        }
+        let best = objectives.iter().copied().fold(f64::INFINITY, f64::min);
+        for o in &objectives {
+            assert!(
+                (o - best) <= 1e-7 * best.max(1.0),
+                "seed {seed}: {objectives:?}"
+            );
+        }
+    }
+}

@@ -421,6 +421,8 @@ pub struct SqpState {
     pub regularization: f64,
     pub(crate) qp: LevelQp,
     lin: Linearization,
+    /// Far from a solution: subproblems use `qp_tol_loose` (inexact SQP).
+    pub(crate) far: bool,
 }
 
 /// What one level's solve did.
@@ -459,6 +461,7 @@ impl SqpState {
             regularization: settings.regularization,
             qp: LevelQp::new(p, stage, settings),
             lin: Linearization::default(),
+            far: true,
         }
     }
 
@@ -468,6 +471,7 @@ impl SqpState {
         self.risk_penalty = settings.risk_penalty_init;
         self.regularization = settings.regularization;
         self.z.clear();
+        self.far = true;
     }
 }
 
@@ -589,6 +593,9 @@ pub(crate) fn solve_level(
             let b = budget + relax * cur.excess + if relax >= 1.0 { set.tol_feas } else { 0.0 };
             st.qp
                 .fill(p, &st.w, x0, &st.lin, st.regularization, b, set.tol_feas);
+            st.qp
+                .qp
+                .set_tolerance(if st.far { set.qp_tol_loose } else { set.qp_tol });
             let t0 = Instant::now();
             qs = st.qp.qp.solve();
             tq += t0.elapsed().as_secs_f64();
@@ -619,10 +626,17 @@ pub(crate) fn solve_level(
         let step = dw.iter().fold(0.0f64, |a, v| a.max(v.abs()));
         rep.kkt = stat;
         st.z.clone_from(&lq.qp.z);
+        let loose = lq.qp.tolerance() > set.qp_tol;
+        st.far = stat > set.qp_loose_above * set.tol_kkt * gscale && step > set.tol_step;
         if cur.viol <= set.tol_feas
             && cur.excess <= 0.0
             && (stat <= set.tol_kkt * gscale || step <= set.tol_step)
         {
+            if loose {
+                // inexact subproblem: confirm with an exact one at the same point
+                st.far = false;
+                continue;
+            }
             rep.status = SolveStatus::Converged;
             finished = true;
             break;

@@ -5,8 +5,10 @@
 //! once per problem shape and updated in place across iterations and cycles.
 //!
 //! - [`TwoLevelSolver::solve`] (cold): scores rollouts of constant steering x braking
-//!   profiles on the map, solves OCP1 from the best `seeds_to_solve` of them, keeps the
-//!   best (lowest J1, ties broken by J2), then solves OCP2 from it.
+//!   profiles by their J1 on the map, runs `seed_max_iterations` OCP1 iterations from each
+//!   of the best `seeds_to_solve`, continues the best (converged first, then lowest J1,
+//!   ties broken by J2) to convergence, then solves OCP2 from it. The result names the
+//!   winning seed.
 //! - [`TwoLevelSolver::shift`] moves both stored solutions forward by `dt`;
 //!   [`TwoLevelSolver::solve_warm`] starts OCP1 and OCP2 from them (no seeding unless
 //!   the warm OCP1 fails).

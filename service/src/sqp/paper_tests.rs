@@ -272,10 +272,33 @@ fn warm_cycle_diagnostic() {
     solver.shift(0.1);
     let r = solver.solve_warm(map, x1).result;
     eprintln!(
-        "warm: {:?} {:?} qp {:.1} ms total {:.1} ms",
+        "warm: {:?} {:?} clarabel {} qp {:.1} ms total {:.1} ms",
         r.status,
         r.iterations,
+        r.qp_iterations,
         r.qp_time * 1e3,
         r.total_time * 1e3
     );
+}
+
+#[test]
+#[ignore = "diagnostic: clarabel iterations of the inexact SQP (qp_tol_loose)"]
+fn inexact_sqp_diagnostic() {
+    for n in 1..=3 {
+        let (s, map, _) = cached(n);
+        let p = OcpProblem::from_scenario(s).unwrap();
+        for (loose, above) in [(3e-3, 10.0), (1e-2, 10.0), (1e-3, 30.0), (1e-2, 30.0)] {
+            let set = SqpSettings::builder()
+                .qp_tol_loose(loose)
+                .qp_loose_above(above)
+                .build()
+                .unwrap();
+            let mut solver = TwoLevelSolver::new(&p, set).unwrap();
+            let r = solver.solve(map, p.x0).result;
+            eprintln!(
+                "case {n} loose {loose:.0e} above {above}: {:?} it {:?} total {} clarabel {} J1* {:.5e} J2 {:.5e}",
+                r.status, r.iterations, r.total_iterations, r.qp_iterations, r.j1_star, r.j2
+            );
+        }
+    }
 }

@@ -195,6 +195,30 @@ impl Qp {
         }
     }
 
+    /// The current clarabel tolerance (gap and feasibility).
+    pub fn tolerance(&self) -> f64 {
+        self.settings.tol_feas
+    }
+
+    /// Sets clarabel's gap/feasibility tolerance for the next solves (kept in the solver
+    /// object: no rebuild, no new symbolic factorisation).
+    pub fn set_tolerance(&mut self, tol: f64) {
+        if tol == self.settings.tol_feas || !(tol.is_finite() && tol > 0.0) {
+            return;
+        }
+        let mut s = self.settings.clone();
+        s.tol_gap_abs = tol;
+        s.tol_gap_rel = tol;
+        s.tol_feas = tol;
+        s.tol_ktratio = tol * 10.0;
+        if let Some(solver) = self.solver.as_mut()
+            && solver.update_settings(s.clone()).is_err()
+        {
+            return;
+        }
+        self.settings = s;
+    }
+
     /// Solves with the current `p, a, q, b`; the solution lands in `x`, `z`.
     pub fn solve(&mut self) -> QpStatus {
         self.p_pat.scatter(&self.p, &mut self.p_nz);

@@ -40,6 +40,13 @@ pub struct SqpSettings {
     pub risk_penalty_init: f64,
     /// clarabel tolerance (gap and feasibility).
     pub qp_tol: f64,
+    /// clarabel tolerance while the SQP is far from a solution (inexact SQP): used from a
+    /// new start point until the stationarity measure `||grad L||_inf` drops below
+    /// `qp_loose_above * tol_kkt * max(1, ||grad f||_inf)`; convergence is only declared
+    /// after a subproblem solved with `qp_tol`. Equal to `qp_tol` = always exact.
+    pub qp_tol_loose: f64,
+    /// Threshold factor of the loose-tolerance phase (see `qp_tol_loose`), >= 1.
+    pub qp_loose_above: f64,
     /// clarabel iteration limit.
     pub qp_max_iter: u32,
     /// Seed steering commands, as fractions of the steering bounds (-1 = steer_min, 1 = steer_max).
@@ -70,6 +77,8 @@ impl Default for SqpSettings {
             penalty_init: 10.0,
             risk_penalty_init: 100.0,
             qp_tol: 1e-6,
+            qp_tol_loose: 1e-3,
+            qp_loose_above: 10.0,
             qp_max_iter: 100,
             seed_steering: vec![-1.0, -0.5, 0.0, 0.5, 1.0],
             seed_braking: vec![0.0, 0.5, 1.0],
@@ -144,6 +153,19 @@ impl SqpSettings {
         pos("penalty_init", self.penalty_init)?;
         pos("risk_penalty_init", self.risk_penalty_init)?;
         pos("qp_tol", self.qp_tol)?;
+        pos("qp_tol_loose", self.qp_tol_loose)?;
+        if self.qp_tol_loose < self.qp_tol {
+            return Err(Error::InvalidSetting {
+                name: "qp_tol_loose",
+                reason: "must be >= qp_tol".into(),
+            });
+        }
+        if !(self.qp_loose_above >= 1.0 && self.qp_loose_above.is_finite()) {
+            return Err(Error::InvalidSetting {
+                name: "qp_loose_above",
+                reason: "must be finite and >= 1".into(),
+            });
+        }
         if self.qp_max_iter == 0 {
             return Err(Error::InvalidSetting {
                 name: "qp_max_iter",
@@ -217,6 +239,8 @@ setters!(
     penalty_init: f64,
     risk_penalty_init: f64,
     qp_tol: f64,
+    qp_tol_loose: f64,
+    qp_loose_above: f64,
     qp_max_iter: u32,
     seed_steering: Vec<f64>,
     seed_braking: Vec<f64>,

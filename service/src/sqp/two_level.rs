@@ -43,9 +43,9 @@ pub struct SqpResult {
     pub total_iterations: usize,
     /// Seeds OCP1 was solved from.
     pub seeds_solved: usize,
-    /// Last stationarity residual `||grad L||_inf` per level.
+    /// Last stationarity residual `||grad L||_inf` per level (-1 if no subproblem was solved).
     pub kkt: [f64; 2],
-    /// Constraint violation of the returned iterate per level.
+    /// Constraint violation of the returned iterate per level (-1 if unknown).
     pub violation: [f64; 2],
     /// Status per level (OCP1, OCP2).
     pub status: [SolveStatus; 2],
@@ -361,6 +361,9 @@ impl TwoLevelSolver {
         let deadline = self.deadline(start);
         let mut times = Times::default();
         let iters = self.settings.warm_max_iterations;
+        // a warm start is near a solution: exact subproblems from the first one
+        self.risk.far = false;
+        self.steering.far = false;
         self.risk.w[..NX].copy_from_slice(&x0);
         self.risk.regularization = self.settings.regularization;
         let rep1 = solve_level(

@@ -63,6 +63,10 @@ pub struct ReplayOptions {
     /// and iceoryx2 prefix, configured from the stream, and stop it at the end.
     #[arg(long)]
     pub spawn: bool,
+    /// Run a private planner in a thread of this process instead (the same daemon over
+    /// the same iceoryx2 path; no riskplan-service binary needed).
+    #[arg(long, conflicts_with_all = ["spawn", "service_bin"])]
+    pub in_process: bool,
     /// The riskplan-service binary for --spawn (default: next to this executable).
     #[arg(long, value_name = "PATH")]
     pub service_bin: Option<PathBuf>,
@@ -100,6 +104,7 @@ impl Default for ReplayOptions {
             iceoryx_prefix: None,
             iceoryx_root: None,
             spawn: false,
+            in_process: false,
             service_bin: None,
             budget_ms: None,
             realtime: false,
@@ -114,6 +119,11 @@ impl Default for ReplayOptions {
 }
 
 impl ReplayOptions {
+    /// True when the replay runs its own planner (`--spawn` or `--in-process`).
+    pub fn private(&self) -> bool {
+        self.spawn || self.in_process
+    }
+
     fn validate(&self) -> Result<()> {
         if !(self.timeout.is_finite() && self.timeout > 0.0) {
             bail!("--timeout must be > 0 s, got {}", self.timeout);
@@ -123,8 +133,10 @@ impl ReplayOptions {
         {
             bail!("--budget-ms must be > 0, got {b}");
         }
-        if self.budget_ms.is_some() && !self.spawn {
-            bail!("--budget-ms sets the spawned service's budget: use it with --spawn");
+        if self.budget_ms.is_some() && !self.private() {
+            bail!(
+                "--budget-ms sets the private service's budget: use it with --spawn or --in-process"
+            );
         }
         Ok(())
     }
@@ -159,14 +171,20 @@ struct Connection {
 }
 
 fn connect(header: &StreamHeader, scenario: &Scenario, opts: &ReplayOptions) -> Result<Connection> {
-    if opts.spawn {
-        let bin = service_binary(opts.service_bin.as_deref())?;
+    if opts.private() {
+        let bin = match opts.in_process {
+            true => None,
+            false => Some(service_binary(opts.service_bin.as_deref())?),
+        };
         let config = service_config(header, scenario, opts.budget_ms)?;
         let mut spawned = SpawnedService::prepare(config, opts.instance.as_deref())?;
         let iox = config_with_prefix(&spawned.prefix, Some(&spawned.root_str()))?;
         let mut client = PlannerClient::connect_with_config(&spawned.instance, &iox)
             .context("connecting to the spawned service's namespace")?;
-        spawned.start(&bin)?;
+        match &bin {
+            Some(bin) => spawned.start(bin)?,
+            None => spawned.start_in_process()?,
+        }
         let status = spawned.wait_ready(&mut client)?;
         return Ok(Connection {
             client,
@@ -262,6 +280,27 @@ fn count_frames(stream: &Path) -> Result<u64> {
     Ok(n)
 }
 
+/// The planner's counters before the replay's first cycle.
+struct Baseline {
+    boot_id: u64,
+    cycles: u64,
+    misses: u64,
+    budget_ms: f64,
+}
+
+impl Baseline {
+    /// From a status that already counts `own_cycles` of the replay's cycles, with
+    /// `own_misses` deadline misses among them.
+    fn of(s: &PlannerStatus, own_cycles: u64, own_misses: u64) -> Self {
+        Self {
+            boot_id: s.boot_id,
+            cycles: s.cycles_served.saturating_sub(own_cycles),
+            misses: s.deadline_misses.saturating_sub(own_misses),
+            budget_ms: s.config.cycle_budget_ns as f64 * 1e-6,
+        }
+    }
+}
+
 /// Stream clock -> the wire's nanosecond timestamps.
 struct Clock {
     base_ns: u64,
@@ -269,6 +308,25 @@ struct Clock {
 }
 
 impl Clock {
+    /// A fresh (spawned) planner gets sequence numbers from 1 and timestamps from
+    /// 1 s, so its recordings are reproducible; a running one gets them from the wall
+    /// clock (microseconds and nanoseconds since 1970), newer than any earlier replay's.
+    fn new(fresh: bool) -> Self {
+        if fresh {
+            return Self {
+                base_seq: 0,
+                base_ns: 1_000_000_000,
+            };
+        }
+        let now = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos() as u64);
+        Self {
+            base_seq: now / 1000,
+            base_ns: now,
+        }
+    }
+
     fn ns(&self, t: f64) -> u64 {
         self.base_ns
             .saturating_add((t.max(0.0) * 1e9).round() as u64)
@@ -313,17 +371,8 @@ pub fn replay(stream: &Path, opts: &ReplayOptions) -> Result<ReplayReport> {
         }
         None => None,
     };
-    let clock = match conn.client.latest_trajectory() {
-        Some(t) => Clock {
-            base_seq: t.state_sequence,
-            base_ns: t.state_timestamp_ns.saturating_add(1_000_000_000),
-        },
-        None => Clock {
-            base_seq: 0,
-            base_ns: 1_000_000_000,
-        },
-    };
-    let start_status = conn.status;
+    let clock = Clock::new(conn.spawned.is_some());
+    let mut start_status = conn.status.map(|s| Baseline::of(&s, 0, 0));
     let pb = progress_bar(count, opts.quiet);
     if !opts.quiet {
         pb.suspend(|| println!("{}", report::frame_header()));
@@ -346,6 +395,21 @@ pub fn replay(stream: &Path, opts: &ReplayOptions) -> Result<ReplayReport> {
         let state = frame_state(&frame, k, closed_loop, &scenario, &mut driver)?;
         let fr = replay_frame(&mut conn, &clock, &scenario, &frame, k, state, opts)?;
         if let Some(a) = &fr.answer {
+            if start_status.is_none() {
+                // A running service publishes its status only after a cycle: take the
+                // one after this first answer, less this cycle.
+                start_status = conn
+                    .client
+                    .wait_status(Duration::from_secs(1), |s| s.cycles_served > 0)
+                    .ok()
+                    .map(|s| {
+                        Baseline::of(
+                            &s,
+                            1,
+                            u64::from(a.timing.cycle_ns > s.config.cycle_budget_ns),
+                        )
+                    });
+            }
             if let Some(d) = driver.as_mut() {
                 d.follow(frame.time, a);
             }
@@ -386,8 +450,8 @@ pub fn replay(stream: &Path, opts: &ReplayOptions) -> Result<ReplayReport> {
         .iter()
         .filter(|f: &&FrameResult| f.answer.is_some())
         .count() as u64;
-    let end_status = start_status.and_then(|s0| {
-        let want = s0.cycles_served + answered;
+    let end_status = start_status.as_ref().and_then(|s0| {
+        let want = s0.cycles + answered;
         conn.client
             .wait_status(Duration::from_secs(2), |s| {
                 s.boot_id == s0.boot_id && s.cycles_served >= want
@@ -399,10 +463,10 @@ pub fn replay(stream: &Path, opts: &ReplayOptions) -> Result<ReplayReport> {
         None => driven_open,
     };
     let (min_clearance, min_clearance_time) = driven_clearance(&scenario, &driven);
-    let budget_ms = start_status.map(|s| s.config.cycle_budget_ns as f64 * 1e-6);
+    let budget_ms = start_status.as_ref().map(|s| s.budget_ms);
     let service_deadline_misses = start_status
         .zip(end_status)
-        .map(|(a, b)| b.deadline_misses.saturating_sub(a.deadline_misses));
+        .map(|(a, b)| b.deadline_misses.saturating_sub(a.misses));
     let report = ReplayReport {
         scenario,
         header,

@@ -279,7 +279,8 @@ pub fn summary_table(r: &ReplayReport) -> String {
         statuses.join(", ")
     ));
     out.push_str(&format!(
-        "minimum clearance to objects (exact footprint geometry): driven path {:.3} m at t = {:.2} s ({}); planned paths {:.3} m\n",
+        "minimum clearance to objects (exact footprint geometry): {} {:.3} m at t = {:.2} s ({}); planned paths {:.3} m\n",
+        if r.closed_loop { "driven path" } else { "the stream's ego path" },
         r.min_clearance,
         r.min_clearance_time,
         if r.collision_free() { "collision-free" } else { "COLLISION" },

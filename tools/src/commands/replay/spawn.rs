@@ -1,7 +1,13 @@
-//! A private `riskplan-service` child process for `replay --spawn` (and the demo):
-//! its own instance name, iceoryx2 file prefix and root directory, a configuration
-//! file made from the stream (risk table, vehicle, horizon), and clean-up of its
-//! shared-memory files when it is dropped.
+//! A private planning service for `replay --spawn` (a `riskplan-service` child
+//! process) or `replay --in-process` (the same daemon, `riskplan_service::daemon::run`,
+//! in a thread of this process, over the same iceoryx2 path): its own instance name,
+//! iceoryx2 file prefix and root directory, a configuration made from the stream
+//! (risk table, vehicle, horizon), and clean-up of its shared-memory files when it is
+//! dropped.
+//!
+//! The in-process daemon cannot be stopped before the process exits (it ends on
+//! SIGINT/SIGTERM only): dropping it removes its files and leaves the idle thread
+//! to end with the process. Use it for one replay per process (the demo).
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -112,6 +118,7 @@ pub fn service_config(
 #[derive(Debug)]
 pub struct SpawnedService {
     child: Option<Child>,
+    thread: Option<std::thread::JoinHandle<()>>,
     /// Its instance name.
     pub instance: String,
     /// Its iceoryx2 file prefix.
@@ -139,6 +146,7 @@ impl SpawnedService {
         config.service.iceoryx_root = format!("{}/", root.display());
         let me = Self {
             child: None,
+            thread: None,
             instance,
             prefix,
             log: root.join("service.log"),
@@ -172,14 +180,38 @@ impl SpawnedService {
         Ok(())
     }
 
+    /// Starts the daemon in a thread of this process instead of a child process.
+    pub fn start_in_process(&mut self) -> Result<()> {
+        let config = self.config.clone();
+        let (prefix, root) = (self.prefix.clone(), self.root_str());
+        let log = self.log.clone();
+        let thread = std::thread::Builder::new()
+            .name("riskplan-service".into())
+            .spawn(move || {
+                let result = riskplan_types::services::config_with_prefix(&prefix, Some(&root))
+                    .map_err(riskplan_service::Error::from)
+                    .and_then(|iox| riskplan_service::daemon::run(config, Some(&iox)));
+                if let Err(e) = result {
+                    let _ = std::fs::write(&log, format!("riskplan-service thread: {e}\n"));
+                }
+            })
+            .context("starting the planner thread")?;
+        self.thread = Some(thread);
+        Ok(())
+    }
+
     /// Its iceoryx2 root directory as the service's flag takes it (ends with `/`).
     pub fn root_str(&self) -> String {
         format!("{}/", self.root.display())
     }
 
-    /// The child's process id.
+    /// The planner's process id (this process for an in-process planner).
     pub fn pid(&self) -> Option<u32> {
-        self.child.as_ref().map(Child::id)
+        match (&self.child, &self.thread) {
+            (Some(c), _) => Some(c.id()),
+            (None, Some(_)) => Some(std::process::id()),
+            (None, None) => None,
+        }
     }
 
     /// The last lines of its log.
@@ -191,6 +223,12 @@ impl SpawnedService {
 
     /// An error unless the process still runs.
     pub fn check_alive(&mut self) -> Result<()> {
+        if let Some(t) = &self.thread {
+            if t.is_finished() {
+                bail!("the planner thread ended: {}", self.log_tail());
+            }
+            return Ok(());
+        }
         let Some(child) = self.child.as_mut() else {
             bail!("the service was stopped");
         };

@@ -1,0 +1,1217 @@
+//! `riskplan bench`: the latency of a planning cycle over iceoryx2, with its two
+//! baselines measured in the same run.
+//!
+//! A private `riskplan-service` is started (E's [`SpawnedService`]: its own instance,
+//! iceoryx2 prefix and root); this process is the client. A paper case is replayed as
+//! a stream of *episodes*: `--episode-frames` frames at 10 Hz, each with a freshly
+//! generated labelled cloud (`generate_points` on `Scenario::at_time(t)`, seed + frame
+//! index, so the map is refitted every cycle) and the open-loop ego state
+//! (constant speed, steering held). Every cycle publishes the cloud, then the state,
+//! and waits (on the trajectory event) for the trajectory that answers the state. The
+//! latency is measured from just before the state is published to the answer copied
+//! out of shared memory. The first cycle of each episode (the ego jumps back to the
+//! start, so the shifted warm start is useless) is reported separately and left out of
+//! the percentiles. Sequence numbers and timestamps increase throughout.
+//!
+//! In the same run, in blocks of `--block` cycles taking turns with the full cycles:
+//! 1. *raw IPC*: an iceoryx2 round trip of a ping (a one-point slice with a cloud header)
+//!    answered by a `Trajectory`-sized pong, with the same WaitSet + event wake-ups
+//!    (`riskplan_service::daemon::echo`), between this process and the echo peer: the
+//!    planning service itself when it serves the echo topic, else a `riskplan bench
+//!    --echo-peer` process started next to it (the report says which); the same ping
+//!    with the whole cloud's number of points shows the transport does not copy; and
+//!    once per block a *busy* ping, whose peer spins for the block's median service
+//!    time before answering (this side sleeps on the event meanwhile, as in a cycle),
+//!    reported minus the busy time: what waking up after a long sleep costs;
+//! 2. *in-process planning*: the same [`Planner`] cycle (`on_cloud` + `plan`, same
+//!    configuration, same frames) called directly, without IPC.
+//!
+//! Then a sweep over cloud sizes (`--points`, clouds made by point spacing) and over
+//! the number of shooting intervals (`--intervals`), each with the same three
+//! measurements. `--pin` pins this process to CPU 0 and the service (and echo peer)
+//! to CPU 1.
+
+pub mod stats;
+
+// The echo peer lives in the service crate (`service/src/daemon/echo.rs`); until the
+// daemon module exports it, the same file is compiled here.
+#[path = "../../../service/src/daemon/echo.rs"]
+#[allow(dead_code)]
+pub mod echo;
+
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use riskplan_client::{CloudInfo, PlannerClient};
+use riskplan_service::cycle::{Planner, PlannerConfig};
+use riskplan_service::risk_map::RECOMMENDED_INFLATE_PER_EGO_WIDTH;
+use riskplan_types::cloud::{PointSettings, generate_points};
+use riskplan_types::scenario::{Area, Scenario, paper_case};
+use riskplan_types::services::{self, Ipc, config_with_prefix};
+use riskplan_types::stream::{Frame, StreamHeader};
+use riskplan_types::wire::{
+    CloudHeader, LabeledPoint, MAX_INTERVALS, PlanStatus, PlannerStatus, Trajectory, VehicleState,
+    WIRE_VERSION,
+};
+use serde::Serialize;
+
+use self::echo::EchoClient;
+use self::stats::{Histogram, Summary, summarize};
+use super::replay::sim::{ego_array, open_loop_ego};
+use super::replay::spawn::{SpawnedService, service_binary, service_config};
+
+/// Cycles of the main run by default (a few minutes for the whole bench here).
+pub const DEFAULT_CYCLES: usize = 100;
+/// Frame rate of the replayed stream (Hz): the state's timestamps advance by 1/rate.
+pub const FRAME_RATE: f64 = 10.0;
+/// Shooting intervals of the main run (the paper's N).
+pub const MAIN_INTERVALS: usize = 50;
+/// How long to wait for any one answer.
+const ANSWER_TIMEOUT: Duration = Duration::from_secs(60);
+/// How long a ping may wait for its pong.
+const PING_TIMEOUT: Duration = Duration::from_secs(5);
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Planning cycles of the main run (N = 50, the paper's ~42k points); each baseline
+    /// gets as many.
+    #[arg(long, default_value_t = DEFAULT_CYCLES)]
+    pub cycles: usize,
+    /// Cycles per sweep point (default: cycles / 5, at least 20).
+    #[arg(long)]
+    pub sweep_cycles: Option<usize>,
+    /// Cloud sizes of the sweep (points, comma separated), made by point spacing.
+    #[arg(long, value_delimiter = ',', default_values_t = vec![1_000usize, 10_000, 40_000, 160_000])]
+    pub points: Vec<usize>,
+    /// Shooting intervals N of the sweep (comma separated).
+    #[arg(long, value_delimiter = ',', default_values_t = vec![25usize, 50, 100, 200])]
+    pub intervals: Vec<usize>,
+    /// Pin this process to CPU 0, the service and the echo peer to CPU 1.
+    #[arg(long)]
+    pub pin: bool,
+    /// Paper case (1, 2 or 3).
+    #[arg(long, default_value_t = 1)]
+    pub case: u8,
+    /// Only the main run (no sweeps).
+    #[arg(long)]
+    pub no_sweep: bool,
+    /// Frames per episode (10 Hz); the ego restarts from the case's start after each.
+    #[arg(long, default_value_t = 16)]
+    pub episode_frames: usize,
+    /// Cycles per block; full cycles, pings and in-process cycles take turns by block.
+    #[arg(long, default_value_t = 10)]
+    pub block: usize,
+    /// Cycle budget (ms) of the service and the in-process planner (default: the service's).
+    #[arg(long, value_name = "MS")]
+    pub budget_ms: Option<f64>,
+    /// The riskplan-service binary (default: next to this executable, or $RISKPLAN_SERVICE_BIN).
+    #[arg(long, value_name = "PATH")]
+    pub service_bin: Option<PathBuf>,
+    /// Write every sample as JSON here.
+    #[arg(long, value_name = "FILE")]
+    pub json: Option<PathBuf>,
+    /// Run as the echo peer of an instance (used by the bench itself).
+    #[arg(long, hide = true)]
+    pub echo_peer: bool,
+    #[arg(long, hide = true)]
+    pub peer_instance: Option<String>,
+    #[arg(long, hide = true)]
+    pub peer_prefix: Option<String>,
+    #[arg(long, hide = true)]
+    pub peer_root: Option<String>,
+}
+
+/// Where the echo side of the raw-IPC baseline runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub enum EchoMode {
+    /// In the planning service's own WaitSet loop (same two processes as the cycle).
+    Daemon,
+    /// In a `riskplan bench --echo-peer` process next to the service.
+    Process,
+    /// In a thread of the bench process (tests only).
+    #[allow(dead_code)]
+    Thread,
+}
+
+/// How to run the bench (the library form of [`Args`]).
+#[derive(Debug, Clone)]
+pub struct BenchOptions {
+    pub cycles: usize,
+    pub sweep_cycles: usize,
+    pub points: Vec<usize>,
+    pub intervals: Vec<usize>,
+    pub pin: bool,
+    pub case: u8,
+    pub sweep: bool,
+    pub episode_frames: usize,
+    pub block: usize,
+    pub budget_ms: Option<f64>,
+    pub service_bin: Option<PathBuf>,
+    /// Echo peer when the service does not serve the echo: a process, or (tests) a thread.
+    pub echo_fallback: EchoMode,
+    /// Print progress lines.
+    pub verbose: bool,
+}
+
+impl BenchOptions {
+    fn validate(&self) -> Result<()> {
+        if self.cycles == 0 || self.sweep_cycles == 0 || self.block == 0 {
+            bail!("--cycles, --sweep-cycles and --block must be >= 1");
+        }
+        if self.episode_frames < 2 {
+            bail!("--episode-frames must be >= 2");
+        }
+        if let Some(n) = self
+            .intervals
+            .iter()
+            .find(|&&n| n == 0 || n > MAX_INTERVALS)
+        {
+            bail!("--intervals: {n} is outside 1..={MAX_INTERVALS}");
+        }
+        if let Some(n) = self.points.iter().find(|&&n| !(10..=2_000_000).contains(&n)) {
+            bail!("--points: {n} is outside 10..=2000000");
+        }
+        if let Some(b) = self.budget_ms
+            && !(b.is_finite() && b > 0.0)
+        {
+            bail!("--budget-ms must be > 0, got {b}");
+        }
+        Ok(())
+    }
+}
+
+/// One full cycle over IPC.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct FullSample {
+    /// State sequence sent, and the one the answer says it answers.
+    pub sequence: u64,
+    pub answered_sequence: u64,
+    pub episode_start: bool,
+    /// State published -> trajectory received (ns).
+    pub latency_ns: u64,
+    /// Publishing the cloud (copy into shared memory + send + notify), before the state (ns).
+    pub cloud_publish_ns: u64,
+    /// The service's own timing fields (ns).
+    pub receive_ns: u64,
+    pub fit_ns: u64,
+    pub ocp1_ns: u64,
+    pub ocp2_ns: u64,
+    pub cycle_ns: u64,
+    /// The service's time inside the latency: `cycle_ns`, plus `fit_ns` when the fit ran
+    /// in an earlier wake-up (on the cloud event) than the cycle (on the state event).
+    pub service_ns: u64,
+    /// `latency - service` (ns, may be slightly negative, see the notes).
+    pub ipc_wait_ns: i64,
+    /// True when the fit ran in the same wake-up as the cycle.
+    pub fit_in_cycle: bool,
+    pub status: u32,
+    pub iterations: [u32; 2],
+    pub warm: bool,
+}
+
+/// One in-process cycle (no IPC).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct InProcSample {
+    pub episode_start: bool,
+    /// `on_cloud` + `plan` (ns).
+    pub total_ns: u64,
+    pub fit_ns: u64,
+    pub ocp1_ns: u64,
+    pub ocp2_ns: u64,
+    pub status: u32,
+    pub iterations: [u32; 2],
+    pub warm: bool,
+}
+
+/// What one workload (cloud size x N) measured.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunResult {
+    pub label: String,
+    pub intervals: usize,
+    /// Points per frame (first frame; all frames are within a few points of it).
+    pub points: usize,
+    pub echo: EchoMode,
+    pub full: Vec<FullSample>,
+    /// Raw round trips: a one-point ping, and a ping of the cloud's number of points (ns).
+    pub raw_ns: Vec<u64>,
+    pub raw_cloud_ns: Vec<u64>,
+    /// Raw round trips of a one-point ping whose peer stays busy for the median service
+    /// time of the block before answering, minus that busy time (one per block, ns).
+    pub raw_busy_ns: Vec<u64>,
+    pub inproc: Vec<InProcSample>,
+    /// Deadline misses the service counted during this workload.
+    pub deadline_misses: Option<u64>,
+    /// Zero-copy evidence from the service's status: allocations and bytes while
+    /// receiving and validating the last cloud.
+    pub receive_allocations: Option<u64>,
+    pub receive_bytes: Option<u64>,
+}
+
+/// Everything a bench run measured.
+#[derive(Debug, Clone, Serialize)]
+pub struct BenchReport {
+    pub case: u8,
+    pub pinned: bool,
+    pub main: RunResult,
+    pub points_sweep: Vec<RunResult>,
+    pub intervals_sweep: Vec<RunResult>,
+}
+
+/// The frames of one workload: clouds and ego states of one episode.
+struct Workload {
+    label: String,
+    frames: Vec<(Vec<LabeledPoint>, [f64; 5])>,
+    area: Area,
+}
+
+fn make_workload(
+    scenario: &Scenario,
+    header: &StreamHeader,
+    spacing: f64,
+    frames: usize,
+    label: String,
+) -> Result<Workload> {
+    let settings = PointSettings::default()
+        .spacing(spacing)
+        .inflate(RECOMMENDED_INFLATE_PER_EGO_WIDTH * scenario.vehicle.width);
+    let mut out = Vec::with_capacity(frames);
+    for k in 0..frames {
+        let t = k as f64 / FRAME_RATE;
+        let cloud = generate_points(&scenario.at_time(t), &settings.seed(1 + k as u64))
+            .with_context(|| format!("points of frame {k}"))?;
+        let frame = Frame::from_cloud(t, None, &cloud, header)?;
+        let ego = ego_array(&open_loop_ego(&scenario.vehicle, &scenario.ego, t));
+        out.push((frame.wire_points(), ego));
+    }
+    Ok(Workload {
+        label,
+        frames: out,
+        area: scenario.area,
+    })
+}
+
+/// Point spacing (m) that gives about `n` points over `area`.
+fn spacing_for(area: &Area, n: usize) -> f64 {
+    (area.width() * area.height() / n as f64).sqrt()
+}
+
+/// Pins every thread of process `pid` (0: the calling thread) to `cpu`.
+fn pin(pid: u32, cpu: usize) -> Result<()> {
+    let tids: Vec<i32> = if pid == 0 {
+        vec![0]
+    } else {
+        let mut t: Vec<i32> = std::fs::read_dir(format!("/proc/{pid}/task"))
+            .map(|d| {
+                d.flatten()
+                    .filter_map(|e| e.file_name().to_str()?.parse().ok())
+                    .collect()
+            })
+            .unwrap_or_default();
+        if t.is_empty() {
+            t.push(pid as i32);
+        }
+        t
+    };
+    for tid in tids {
+        // SAFETY: a zeroed cpu_set_t is a valid empty set; CPU_SET and sched_setaffinity
+        // only read/write that set, whose size is passed.
+        let rc = unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            libc::CPU_SET(cpu, &mut set);
+            libc::sched_setaffinity(tid, std::mem::size_of::<libc::cpu_set_t>(), &set)
+        };
+        if rc != 0 {
+            bail!(
+                "sched_setaffinity(tid {tid}, cpu {cpu}): {}",
+                std::io::Error::last_os_error()
+            );
+        }
+    }
+    Ok(())
+}
+
+fn unique() -> String {
+    static N: AtomicU32 = AtomicU32::new(0);
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.subsec_nanos())
+        .unwrap_or(0);
+    format!(
+        "{}x{}x{:x}",
+        std::process::id(),
+        N.fetch_add(1, Ordering::Relaxed),
+        nanos & 0xffff
+    )
+}
+
+/// A running service with this process connected as its client and echo client.
+struct Peer {
+    // Drop order: the echo peer stops first (Drop), then the ports, then the service.
+    echo_client: EchoClient,
+    _echo_node: iceoryx2::node::Node<Ipc>,
+    client: PlannerClient,
+    echo_child: Option<Child>,
+    echo_thread: Option<(std::thread::JoinHandle<()>, Arc<AtomicBool>)>,
+    echo: EchoMode,
+    spawned: SpawnedService,
+    sequence: u64,
+    timestamp_ns: u64,
+}
+
+impl Drop for Peer {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.echo_child.take() {
+            // SAFETY: kill(2) on our own child's pid.
+            unsafe {
+                libc::kill(c.id() as i32, libc::SIGTERM);
+            }
+            let start = Instant::now();
+            while start.elapsed() < Duration::from_secs(2) {
+                if let Ok(Some(_)) = c.try_wait() {
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+        if let Some((h, stop)) = self.echo_thread.take() {
+            stop.store(true, Ordering::Relaxed);
+            let _ = h.join();
+        }
+    }
+}
+
+impl Peer {
+    fn start(config: PlannerConfig, opts: &BenchOptions, bin: &std::path::Path) -> Result<Self> {
+        let instance = format!("bench-{}", unique());
+        let mut spawned = SpawnedService::prepare(config, Some(&instance))?;
+        let iox = config_with_prefix(&spawned.prefix, Some(&spawned.root_str()))?;
+        let mut client = PlannerClient::connect_with_config(&spawned.instance, &iox)
+            .context("connecting to the spawned service's namespace")?;
+        let echo_node = services::create_node("riskplan-bench-echo", Some(&iox))?;
+        let echo_client = EchoClient::new(&echo_node, &spawned.instance)?;
+        spawned.start(bin)?;
+        spawned.wait_ready(&mut client)?;
+        if opts.pin
+            && let Some(pid) = spawned.pid()
+        {
+            pin(pid, 1).context("pinning the service")?;
+        }
+        let mut peer = Peer {
+            echo_client,
+            _echo_node: echo_node,
+            client,
+            echo_child: None,
+            echo_thread: None,
+            echo: EchoMode::Daemon,
+            spawned,
+            sequence: 0,
+            timestamp_ns: 1_000_000_000,
+        };
+        if !peer.echo_client.peer_present() {
+            peer.start_echo(opts.echo_fallback, &iox, opts.pin)?;
+        }
+        peer.wait_echo()?;
+        Ok(peer)
+    }
+
+    fn start_echo(
+        &mut self,
+        mode: EchoMode,
+        iox: &iceoryx2::config::Config,
+        pin_it: bool,
+    ) -> Result<()> {
+        let instance = self.spawned.instance.clone();
+        match mode {
+            EchoMode::Thread => {
+                let stop = Arc::new(AtomicBool::new(false));
+                let flag = stop.clone();
+                let iox = iox.clone();
+                let h = std::thread::spawn(move || {
+                    let Ok(node) = services::create_node("riskplan-bench-echo-peer", Some(&iox))
+                    else {
+                        return;
+                    };
+                    let _ = echo::run_until(&node, &instance, &|| flag.load(Ordering::Relaxed));
+                });
+                self.echo_thread = Some((h, stop));
+                self.echo = EchoMode::Thread;
+            }
+            EchoMode::Process | EchoMode::Daemon => {
+                let exe = std::env::current_exe().context("locating the riskplan executable")?;
+                let child = Command::new(exe)
+                    .args(["bench", "--echo-peer", "--peer-instance", &instance])
+                    .args(["--peer-prefix", &self.spawned.prefix])
+                    .args(["--peer-root", &self.spawned.root_str()])
+                    .stdin(Stdio::null())
+                    .stdout(Stdio::null())
+                    .spawn()
+                    .context("starting the echo peer")?;
+                if pin_it {
+                    pin(child.id(), 1).context("pinning the echo peer")?;
+                }
+                self.echo_child = Some(child);
+                self.echo = EchoMode::Process;
+            }
+        }
+        Ok(())
+    }
+
+    /// Pings until the echo peer answers (it may still be starting).
+    fn wait_echo(&mut self) -> Result<()> {
+        let start = Instant::now();
+        while start.elapsed() < Duration::from_secs(30) {
+            if let Some(c) = self.echo_child.as_mut()
+                && let Ok(Some(s)) = c.try_wait()
+            {
+                bail!("the echo peer exited: {s}");
+            }
+            if self.echo_client.peer_present()
+                && self
+                    .echo_client
+                    .ping(1, Duration::from_millis(200))?
+                    .is_some()
+            {
+                return Ok(());
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        bail!("the echo peer did not answer within 30 s")
+    }
+
+    fn status(&mut self) -> Option<PlannerStatus> {
+        self.client.status().ok().flatten()
+    }
+
+    /// One cycle: cloud, then state; waits for the answer.
+    fn full_cycle(&mut self, w: &Workload, k: usize) -> Result<FullSample> {
+        let (points, ego) = &w.frames[k % w.frames.len()];
+        self.sequence += 1;
+        self.timestamp_ns += (1e9 / FRAME_RATE) as u64;
+        let (seq, ts) = (self.sequence, self.timestamp_ns);
+        let a = &w.area;
+        let info = CloudInfo {
+            timestamp_ns: ts,
+            x_min: a.x_min,
+            x_max: a.x_max,
+            y_min: a.y_min,
+            y_max: a.y_max,
+        };
+        let c0 = Instant::now();
+        self.client
+            .publish_points(points, info)
+            .context("publishing a cloud")?;
+        let cloud_publish_ns = c0.elapsed().as_nanos() as u64;
+        let state = VehicleState::new(seq, ts, *ego);
+        let t0 = Instant::now();
+        self.client
+            .publish_state(&state)
+            .context("publishing a state")?;
+        let answer = self.client.wait_answer(seq, ANSWER_TIMEOUT);
+        let latency_ns = t0.elapsed().as_nanos() as u64;
+        let t = answer.with_context(|| {
+            format!(
+                "waiting for the answer to state {seq}\n{}",
+                self.spawned.log_tail()
+            )
+        })?;
+        Ok(full_sample(
+            &t,
+            seq,
+            k.is_multiple_of(w.frames.len()),
+            latency_ns,
+            cloud_publish_ns,
+        ))
+    }
+}
+
+fn full_sample(
+    t: &Trajectory,
+    seq: u64,
+    episode_start: bool,
+    latency_ns: u64,
+    cloud_publish_ns: u64,
+) -> FullSample {
+    let tm = t.timing;
+    let inside = tm.fit_ns + tm.ocp1_ns + tm.ocp2_ns;
+    let fit_in_cycle = tm.cycle_ns >= inside;
+    let service_ns = if fit_in_cycle {
+        tm.cycle_ns
+    } else {
+        tm.cycle_ns + tm.fit_ns
+    };
+    FullSample {
+        sequence: seq,
+        answered_sequence: t.state_sequence,
+        episode_start,
+        latency_ns,
+        cloud_publish_ns,
+        receive_ns: tm.receive_ns,
+        fit_ns: tm.fit_ns,
+        ocp1_ns: tm.ocp1_ns,
+        ocp2_ns: tm.ocp2_ns,
+        cycle_ns: tm.cycle_ns,
+        service_ns,
+        ipc_wait_ns: latency_ns as i64 - service_ns as i64,
+        fit_in_cycle,
+        status: t.status,
+        iterations: [t.sqp_iterations_ocp1, t.sqp_iterations_ocp2],
+        warm: t.warm_start != 0,
+    }
+}
+
+/// The in-process baseline: the same cycle as the daemon's, called directly.
+struct InProc {
+    planner: Planner,
+    out: Box<Trajectory>,
+    budget: Duration,
+    sequence: u64,
+    timestamp_ns: u64,
+}
+
+impl InProc {
+    fn new(config: PlannerConfig) -> Result<Self> {
+        let budget = Duration::from_nanos(config.budget_ns());
+        Ok(Self {
+            planner: Planner::new(config)?,
+            out: Box::default(),
+            budget,
+            sequence: 0,
+            timestamp_ns: 1_000_000_000,
+        })
+    }
+
+    fn cycle(&mut self, w: &Workload, k: usize) -> InProcSample {
+        let (points, ego) = &w.frames[k % w.frames.len()];
+        self.sequence += 1;
+        self.timestamp_ns += (1e9 / FRAME_RATE) as u64;
+        let a = &w.area;
+        let header = CloudHeader {
+            version: WIRE_VERSION,
+            reserved: 0,
+            sequence: self.sequence,
+            timestamp_ns: self.timestamp_ns,
+            x_min: a.x_min,
+            x_max: a.x_max,
+            y_min: a.y_min,
+            y_max: a.y_max,
+            num_points: points.len() as u64,
+        };
+        let state = VehicleState::new(self.sequence, self.timestamp_ns, *ego);
+        let t0 = Instant::now();
+        let cloud = self.planner.on_cloud(&header, points);
+        // As the daemon: 85 % of what is left of the budget after the fit.
+        let remaining = self.budget.saturating_sub(t0.elapsed()).mul_f64(0.85);
+        let r = self.planner.plan(&state, remaining, &mut self.out);
+        let total_ns = t0.elapsed().as_nanos() as u64;
+        InProcSample {
+            episode_start: k.is_multiple_of(w.frames.len()),
+            total_ns,
+            fit_ns: cloud.fit_ns,
+            ocp1_ns: r.ocp1_ns,
+            ocp2_ns: r.ocp2_ns,
+            status: self.out.status,
+            iterations: r.iterations,
+            warm: r.warm,
+        }
+    }
+}
+
+fn measure(
+    peer: &mut Peer,
+    config: &PlannerConfig,
+    w: &Workload,
+    cycles: usize,
+    opts: &BenchOptions,
+) -> Result<RunResult> {
+    let mut inproc = InProc::new(config.clone())?;
+    let cloud_points = w.frames[0].0.len();
+    let before = peer.status();
+    let mut r = RunResult {
+        label: w.label.clone(),
+        intervals: config.horizon.intervals,
+        points: cloud_points,
+        echo: peer.echo,
+        full: Vec::with_capacity(cycles),
+        raw_ns: Vec::with_capacity(cycles),
+        raw_cloud_ns: Vec::with_capacity(cycles),
+        raw_busy_ns: Vec::new(),
+        inproc: Vec::with_capacity(cycles),
+        deadline_misses: None,
+        receive_allocations: None,
+        receive_bytes: None,
+    };
+    let started = Instant::now();
+    let mut k = 0;
+    while k < cycles {
+        let end = (k + opts.block).min(cycles);
+        for i in k..end {
+            r.full.push(peer.full_cycle(w, i)?);
+        }
+        for _ in k..end {
+            let p = peer.echo_client.ping(1, PING_TIMEOUT)?;
+            let p = p.context("the echo peer did not answer a ping")?;
+            r.raw_ns.push(p.round_trip.as_nanos() as u64);
+            let p = peer.echo_client.ping(cloud_points, PING_TIMEOUT)?;
+            let p = p.context("the echo peer did not answer a cloud-sized ping")?;
+            r.raw_cloud_ns.push(p.round_trip.as_nanos() as u64);
+        }
+        let mut svc: Vec<f64> = r.full[k..].iter().map(|s| s.service_ns as f64).collect();
+        svc.sort_by(f64::total_cmp);
+        let busy = Duration::from_nanos(stats::quantile(&svc, 0.5) as u64);
+        let p = peer.echo_client.ping_busy(1, busy, PING_TIMEOUT + busy)?;
+        let p = p.context("the echo peer did not answer a busy ping")?;
+        r.raw_busy_ns
+            .push(p.round_trip.saturating_sub(p.peer_busy).as_nanos() as u64);
+        for i in k..end {
+            r.inproc.push(inproc.cycle(w, i));
+        }
+        k = end;
+        if opts.verbose && (k % (10 * opts.block) == 0 || k == cycles) {
+            eprintln!(
+                "  {}: {k}/{cycles} cycles, {:.1} s",
+                w.label,
+                started.elapsed().as_secs_f64()
+            );
+        }
+    }
+    // The last status (published right after the last trajectory) may still be on its way.
+    let want = before.map_or(0, |s| s.cycles_served) + cycles as u64;
+    let after = peer
+        .client
+        .wait_status(Duration::from_secs(2), |s| s.cycles_served >= want)
+        .ok();
+    if let (Some(b), Some(a)) = (before, after) {
+        r.deadline_misses = Some(a.deadline_misses.saturating_sub(b.deadline_misses));
+    }
+    if let Some(a) = after {
+        r.receive_allocations = Some(a.last_receive_allocations);
+        r.receive_bytes = Some(a.last_receive_bytes);
+    }
+    Ok(r)
+}
+
+/// The planner configuration of the bench: the stream's (risk table, vehicle, horizon),
+/// with `intervals` and room for the largest cloud.
+fn bench_config(
+    header: &StreamHeader,
+    scenario: &Scenario,
+    opts: &BenchOptions,
+    intervals: usize,
+) -> Result<PlannerConfig> {
+    let mut c = service_config(header, scenario, opts.budget_ms)?;
+    c.horizon.intervals = intervals;
+    let largest = opts.points.iter().copied().max().unwrap_or(0);
+    c.map.max_points = c.map.max_points.max(2 * largest);
+    c.validate().context("bench configuration")?;
+    Ok(c)
+}
+
+/// Runs the whole bench as `opts` says.
+pub fn run_bench(opts: &BenchOptions) -> Result<BenchReport> {
+    opts.validate()?;
+    let scenario = paper_case(opts.case)
+        .with_context(|| format!("--case {}: there are paper cases 1, 2 and 3", opts.case))?;
+    let header = StreamHeader::from_scenario(&scenario, FRAME_RATE, false, "riskplan bench")?;
+    let bin = service_binary(opts.service_bin.as_deref())?;
+    if opts.pin {
+        let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+        if cpus < 2 {
+            bail!("--pin needs 2 CPUs, this process may use {cpus}");
+        }
+        pin(0, 0).context("pinning the bench process")?;
+    }
+    let paper_spacing = PointSettings::default().spacing;
+    let log = |s: String| {
+        if opts.verbose {
+            eprintln!("{s}");
+        }
+    };
+
+    let config = bench_config(&header, &scenario, opts, MAIN_INTERVALS)?;
+    let mut peer = Peer::start(config.clone(), opts, &bin)?;
+    log(format!(
+        "service {} up (pid {:?}), echo peer: {:?}",
+        peer.spawned.instance,
+        peer.spawned.pid(),
+        peer.echo
+    ));
+    let main_w = make_workload(
+        &scenario,
+        &header,
+        paper_spacing,
+        opts.episode_frames,
+        format!("N={MAIN_INTERVALS} paper cloud"),
+    )?;
+    log(format!(
+        "main run: N = {MAIN_INTERVALS}, {} points, {} cycles",
+        main_w.frames[0].0.len(),
+        opts.cycles
+    ));
+    let main = measure(&mut peer, &config, &main_w, opts.cycles, opts)?;
+
+    let mut points_sweep = Vec::new();
+    let mut intervals_sweep = Vec::new();
+    if opts.sweep {
+        for &n in &opts.points {
+            let w = make_workload(
+                &scenario,
+                &header,
+                spacing_for(&scenario.area, n),
+                opts.episode_frames,
+                format!("N={MAIN_INTERVALS} ~{n} points"),
+            )?;
+            log(format!(
+                "sweep: {} ({} points)",
+                w.label,
+                w.frames[0].0.len()
+            ));
+            points_sweep.push(measure(&mut peer, &config, &w, opts.sweep_cycles, opts)?);
+        }
+        drop(peer);
+        for &n in &opts.intervals {
+            let c = bench_config(&header, &scenario, opts, n)?;
+            let mut p = Peer::start(c.clone(), opts, &bin)?;
+            let mut w = make_workload(
+                &scenario,
+                &header,
+                paper_spacing,
+                opts.episode_frames,
+                String::new(),
+            )?;
+            w.label = format!("N={n} paper cloud");
+            log(format!("sweep: {}", w.label));
+            intervals_sweep.push(measure(&mut p, &c, &w, opts.sweep_cycles, opts)?);
+        }
+    }
+    Ok(BenchReport {
+        case: opts.case,
+        pinned: opts.pin,
+        main,
+        points_sweep,
+        intervals_sweep,
+    })
+}
+
+// ---------------------------------------------------------------- report
+
+fn ms(ns: f64) -> f64 {
+    ns * 1e-6
+}
+
+fn steady_full(r: &RunResult) -> impl Iterator<Item = &FullSample> {
+    r.full.iter().filter(|s| !s.episode_start)
+}
+
+fn steady_inproc(r: &RunResult) -> impl Iterator<Item = &InProcSample> {
+    r.inproc.iter().filter(|s| !s.episode_start)
+}
+
+fn sum_of<T>(it: impl Iterator<Item = T>, f: impl Fn(T) -> f64) -> Option<Summary> {
+    summarize(&it.map(f).collect::<Vec<f64>>())
+}
+
+/// Medians and percentiles of one workload, the figures the tables print (ns).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Figures {
+    pub full: Summary,
+    pub raw: Summary,
+    pub raw_cloud: Summary,
+    /// `None` without busy pings.
+    pub raw_busy: Option<Summary>,
+    pub inproc: Summary,
+    pub fit: Summary,
+    pub ocp1: Summary,
+    pub ocp2: Summary,
+    pub service: Summary,
+    pub ipc_wait: Summary,
+    pub inproc_fit: Summary,
+    pub inproc_ocp: Summary,
+    /// (OCP1 + OCP2 time) / (OCP1 + OCP2 SQP iterations) of the full cycles.
+    pub per_iteration: Option<Summary>,
+}
+
+impl Figures {
+    /// `None` if a measurement has no steady-state sample.
+    pub fn of(r: &RunResult) -> Option<Self> {
+        let raw: Vec<f64> = r.raw_ns.iter().map(|&v| v as f64).collect();
+        let raw_cloud: Vec<f64> = r.raw_cloud_ns.iter().map(|&v| v as f64).collect();
+        Some(Self {
+            full: sum_of(steady_full(r), |s| s.latency_ns as f64)?,
+            raw: summarize(&raw)?,
+            raw_cloud: summarize(&raw_cloud)?,
+            raw_busy: summarize(&r.raw_busy_ns.iter().map(|&v| v as f64).collect::<Vec<_>>()),
+            inproc: sum_of(steady_inproc(r), |s| s.total_ns as f64)?,
+            fit: sum_of(steady_full(r), |s| s.fit_ns as f64)?,
+            ocp1: sum_of(steady_full(r), |s| s.ocp1_ns as f64)?,
+            ocp2: sum_of(steady_full(r), |s| s.ocp2_ns as f64)?,
+            service: sum_of(steady_full(r), |s| s.service_ns as f64)?,
+            ipc_wait: sum_of(steady_full(r), |s| s.ipc_wait_ns.max(0) as f64)?,
+            inproc_fit: sum_of(steady_inproc(r), |s| s.fit_ns as f64)?,
+            inproc_ocp: sum_of(steady_inproc(r), |s| (s.ocp1_ns + s.ocp2_ns) as f64)?,
+            per_iteration: sum_of(steady_full(r), |s| {
+                let it = s.iterations[0] + s.iterations[1];
+                if it == 0 {
+                    f64::NAN
+                } else {
+                    (s.ocp1_ns + s.ocp2_ns) as f64 / f64::from(it)
+                }
+            }),
+        })
+    }
+
+    /// Full cycle / (raw IPC + in-process planning), on medians.
+    pub fn ratio_p50(&self) -> f64 {
+        self.full.p50 / (self.raw.p50 + self.inproc.p50)
+    }
+
+    /// The same on the 99th percentiles.
+    pub fn ratio_p99(&self) -> f64 {
+        self.full.p99 / (self.raw.p99 + self.inproc.p99)
+    }
+}
+
+fn row_ms(name: &str, s: &Summary) -> String {
+    format!(
+        "  {name:<28} {:>6} {:>9.3} {:>9.3} {:>9.3} {:>9.3} {:>9.3} {:>9.3}\n",
+        s.n,
+        ms(s.min),
+        ms(s.p50),
+        ms(s.p90),
+        ms(s.p99),
+        ms(s.p999),
+        ms(s.max)
+    )
+}
+
+fn row_us(name: &str, s: &Summary) -> String {
+    format!(
+        "  {name:<28} {:>6} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1}\n",
+        s.n,
+        s.min * 1e-3,
+        s.p50 * 1e-3,
+        s.p90 * 1e-3,
+        s.p99 * 1e-3,
+        s.p999 * 1e-3,
+        s.max * 1e-3
+    )
+}
+
+fn status_line(r: &RunResult) -> String {
+    let mut counts = std::collections::BTreeMap::<String, usize>::new();
+    for s in &r.full {
+        let name = PlanStatus::from_u32(s.status)
+            .map_or_else(|| format!("code {}", s.status), |p| format!("{p:?}"));
+        *counts.entry(name).or_default() += 1;
+    }
+    counts
+        .iter()
+        .map(|(k, v)| format!("{k} {v}"))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// The detailed report of one workload.
+pub fn detail(r: &RunResult) -> String {
+    let Some(f) = Figures::of(r) else {
+        return format!("{}: no steady-state samples\n", r.label);
+    };
+    let head = format!(
+        "  {:<28} {:>6} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}\n",
+        "", "n", "min", "p50", "p90", "p99", "p99.9", "max"
+    );
+    let mut o = format!(
+        "{}: N = {}, {} points per cloud, echo peer: {:?}\n",
+        r.label, r.intervals, r.points, r.echo
+    );
+    o += &format!("full cycle over IPC (ms; first cycle of each episode left out):\n{head}");
+    o += &row_ms("latency state -> trajectory", &f.full);
+    o += &row_ms("  service: fit", &f.fit);
+    o += &row_ms("  service: OCP1", &f.ocp1);
+    o += &row_ms("  service: OCP2", &f.ocp2);
+    o += &row_ms("  service: whole cycle", &f.service);
+    o += "baselines (same run, in turns of blocks):\n";
+    o += &row_ms("(2) in-process planning", &f.inproc);
+    o += &row_ms("    in-process: fit", &f.inproc_fit);
+    o += &row_ms("    in-process: OCP1+OCP2", &f.inproc_ocp);
+    o += &format!("IPC (µs):\n{head}");
+    o += &row_us("IPC + waiting (lat - svc)", &f.ipc_wait);
+    o += &row_us("(1) raw round trip, 1 point", &f.raw);
+    o += &row_us(&format!("    raw, {} points", r.points), &f.raw_cloud);
+    if let Some(b) = &f.raw_busy {
+        o += &row_us("    raw, peer busy (- busy)", b);
+    }
+    o += &format!(
+        "IPC overhead (1) = {:.1} µs p50, {:.1} µs p99; planning (2) = {:.3} ms p50, {:.3} ms p99\n",
+        f.raw.p50 * 1e-3,
+        f.raw.p99 * 1e-3,
+        ms(f.inproc.p50),
+        ms(f.inproc.p99)
+    );
+    o += &format!(
+        "full / ((1) + (2)) = {:.3} on medians, {:.3} on p99\n",
+        f.ratio_p50(),
+        f.ratio_p99()
+    );
+    let starts: Vec<f64> = r
+        .full
+        .iter()
+        .filter(|s| s.episode_start)
+        .map(|s| s.latency_ns as f64)
+        .collect();
+    if let Some(s) = summarize(&starts) {
+        o += &format!(
+            "episode starts (left out): {} cycles, latency p50 {:.3} ms, max {:.3} ms\n",
+            s.n,
+            ms(s.p50),
+            ms(s.max)
+        );
+    }
+    let warm = steady_full(r).filter(|s| s.warm).count();
+    let n = steady_full(r).count();
+    let split = r.full.iter().filter(|s| !s.fit_in_cycle).count();
+    let neg = r.full.iter().filter(|s| s.ipc_wait_ns < 0).count();
+    let it1 = sum_of(steady_full(r), |s| f64::from(s.iterations[0]));
+    let it2 = sum_of(steady_full(r), |s| f64::from(s.iterations[1]));
+    o += &format!(
+        "statuses: {}; warm starts {warm}/{n}; SQP iterations p50 OCP1 {:.0} OCP2 {:.0}; \
+         fit in an earlier wake-up than the cycle: {split}; latency < service time: {neg}\n",
+        status_line(r),
+        it1.map_or(f64::NAN, |s| s.p50),
+        it2.map_or(f64::NAN, |s| s.p50),
+    );
+    if let Some(d) = r.deadline_misses {
+        o += &format!("service deadline misses: {d}");
+    }
+    if let (Some(a), Some(b)) = (r.receive_allocations, r.receive_bytes) {
+        o += &format!("; receive+validate of the last cloud: {a} allocations, {b} bytes");
+    }
+    o += "\n";
+    let lat: Vec<f64> = steady_full(r).map(|s| s.latency_ns as f64).collect();
+    if let Some(h) = Histogram::auto(&lat, 20) {
+        o += "histogram of the full-cycle latency:\n";
+        o += &h.render(1e6, "ms", 50);
+    }
+    o
+}
+
+/// One line per workload of a sweep.
+pub fn sweep_table(title: &str, runs: &[RunResult]) -> String {
+    let mut o = format!(
+        "{title}\n  {:<24} {:>7} {:>4} | {:>19} | {:>19} | {:>8} {:>8} {:>6} {:>8} | {:>6}\n",
+        "workload",
+        "points",
+        "N",
+        "full p50 / p99 ms",
+        "inproc p50 / p99 ms",
+        "fit ms",
+        "OCP ms",
+        "SQP it",
+        "ms/it",
+        "ratio"
+    );
+    o += &format!(
+        "  {:<24} {:>7} {:>4}   {:>19}   {:>19}   {:>8} {:>8} {:>6} {:>8}   {:>6}\n",
+        "", "", "", "", "", "p50", "p50", "p50", "p50", "p50"
+    );
+    for r in runs {
+        let Some(f) = Figures::of(r) else {
+            o += &format!("  {:<24} no samples\n", r.label);
+            continue;
+        };
+        let its = sum_of(steady_full(r), |s| {
+            f64::from(s.iterations[0] + s.iterations[1])
+        });
+        o += &format!(
+            "  {:<24} {:>7} {:>4} | {:>9.3} {:>9.3} | {:>9.3} {:>9.3} | {:>8.3} {:>8.3} {:>6.0} {:>8.3} | {:>6.3}\n",
+            r.label,
+            r.points,
+            r.intervals,
+            ms(f.full.p50),
+            ms(f.full.p99),
+            ms(f.inproc.p50),
+            ms(f.inproc.p99),
+            ms(f.fit.p50),
+            ms(f.ocp1.p50 + f.ocp2.p50),
+            its.map_or(f64::NAN, |s| s.p50),
+            f.per_iteration.map_or(f64::NAN, |s| ms(s.p50)),
+            f.ratio_p50()
+        );
+        let busy = f.raw_busy.map_or_else(
+            || "-".to_string(),
+            |b| format!("{:.1} / {:.1}", b.p50 * 1e-3, b.p99 * 1e-3),
+        );
+        o += &format!(
+            "  {:<24} IPC µs p50 / p99: raw 1 pt {:.1} / {:.1}, raw {} pts {:.1} / {:.1}, raw busy {busy}, \
+             lat-svc {:.1} / {:.1}; statuses {}\n",
+            "",
+            f.raw.p50 * 1e-3,
+            f.raw.p99 * 1e-3,
+            r.points,
+            f.raw_cloud.p50 * 1e-3,
+            f.raw_cloud.p99 * 1e-3,
+            f.ipc_wait.p50 * 1e-3,
+            f.ipc_wait.p99 * 1e-3,
+            status_line(r)
+        );
+    }
+    o
+}
+
+fn run_echo_peer(args: &Args) -> Result<()> {
+    let (Some(instance), Some(prefix)) = (&args.peer_instance, &args.peer_prefix) else {
+        bail!("--echo-peer needs --peer-instance and --peer-prefix");
+    };
+    let iox = config_with_prefix(prefix, args.peer_root.as_deref())?;
+    let node = services::create_node("riskplan-bench-echo-peer", Some(&iox))?;
+    echo::run_standalone(&node, instance)?;
+    Ok(())
+}
+
+pub fn run(args: Args) -> Result<()> {
+    if args.echo_peer {
+        return run_echo_peer(&args);
+    }
+    let opts = BenchOptions {
+        cycles: args.cycles,
+        sweep_cycles: args.sweep_cycles.unwrap_or((args.cycles / 5).max(20)),
+        points: args.points.clone(),
+        intervals: args.intervals.clone(),
+        pin: args.pin,
+        case: args.case,
+        sweep: !args.no_sweep,
+        episode_frames: args.episode_frames,
+        block: args.block,
+        budget_ms: args.budget_ms,
+        service_bin: args.service_bin.clone(),
+        echo_fallback: EchoMode::Process,
+        verbose: true,
+    };
+    let started = Instant::now();
+    let report = run_bench(&opts)?;
+    println!(
+        "riskplan bench: paper case {}, {} cycles (sweeps {}), {}, block {}, episode {} frames at {} Hz",
+        report.case,
+        opts.cycles,
+        opts.sweep_cycles,
+        if report.pinned {
+            "bench on CPU 0, service + echo on CPU 1"
+        } else {
+            "not pinned"
+        },
+        opts.block,
+        opts.episode_frames,
+        FRAME_RATE
+    );
+    println!();
+    print!("{}", detail(&report.main));
+    if !report.points_sweep.is_empty() {
+        println!();
+        print!(
+            "{}",
+            sweep_table(
+                "sweep over cloud size (zero copy: raw IPC flat):",
+                &report.points_sweep
+            )
+        );
+    }
+    if !report.intervals_sweep.is_empty() {
+        println!();
+        print!(
+            "{}",
+            sweep_table("sweep over shooting intervals N:", &report.intervals_sweep)
+        );
+    }
+    println!("\nwall time {:.1} s", started.elapsed().as_secs_f64());
+    if let Some(path) = &args.json {
+        let text = serde_json::to_string(&report).context("encoding the samples")?;
+        std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
+        println!("samples: {}", path.display());
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The riskplan-service binary: `$RISKPLAN_SERVICE_BIN`, else built (release) by cargo.
+    fn service_bin() -> PathBuf {
+        if let Some(p) = std::env::var_os("RISKPLAN_SERVICE_BIN") {
+            return PathBuf::from(p);
+        }
+        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+        let status = Command::new(cargo)
+            .args([
+                "build",
+                "--release",
+                "-p",
+                "riskplan-service",
+                "--bin",
+                "riskplan-service",
+            ])
+            .status()
+            .expect("running cargo build");
+        assert!(status.success(), "building riskplan-service failed");
+        let target = std::env::var_os("CARGO_TARGET_DIR").map_or_else(
+            || PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../target"),
+            PathBuf::from,
+        );
+        target.join("release/riskplan-service")
+    }
+
+    #[test]
+    fn every_cycle_is_answered_with_its_own_sequence_number() {
+        let opts = BenchOptions {
+            cycles: 12,
+            sweep_cycles: 4,
+            points: vec![1000, 4000],
+            intervals: vec![25],
+            pin: false,
+            case: 1,
+            sweep: true,
+            episode_frames: 4,
+            block: 4,
+            budget_ms: None,
+            service_bin: Some(service_bin()),
+            echo_fallback: EchoMode::Thread,
+            verbose: false,
+        };
+        let report = run_bench(&opts).expect("bench");
+        let runs = std::iter::once(&report.main)
+            .chain(&report.points_sweep)
+            .chain(&report.intervals_sweep);
+        let mut n = 0;
+        for r in runs {
+            let want = if n == 0 { 12 } else { 4 };
+            assert_eq!(r.full.len(), want, "{}", r.label);
+            assert_eq!(r.inproc.len(), want);
+            assert_eq!(r.raw_ns.len(), want);
+            assert_eq!(r.raw_cloud_ns.len(), want);
+            assert_eq!(r.raw_busy_ns.len(), want.div_ceil(opts.block));
+            for (i, s) in r.full.iter().enumerate() {
+                assert_eq!(s.answered_sequence, s.sequence, "{} cycle {i}", r.label);
+                assert!(PlanStatus::from_u32(s.status).is_some());
+                assert!(s.latency_ns > 0);
+            }
+            // sequence numbers increase by one per cycle within a service
+            for w in r.full.windows(2) {
+                assert_eq!(w[1].sequence, w[0].sequence + 1);
+            }
+            assert!(r.full.iter().filter(|s| s.episode_start).count() >= 1);
+            let first = r.full.first().map(|s| s.episode_start);
+            assert_eq!(first, Some(true));
+            n += 1;
+        }
+        assert_eq!(n, 1 + 2 + 1);
+        assert_eq!(report.points_sweep[0].intervals, MAIN_INTERVALS);
+        assert_eq!(report.intervals_sweep[0].intervals, 25);
+        // the report renders
+        assert!(detail(&report.main).contains("full / ((1) + (2))"));
+    }
+}
