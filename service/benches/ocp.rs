@@ -12,7 +12,7 @@ use riskplan_service::ocp::OcpProblem;
 use riskplan_service::risk_map::{
     FitSettings, RECOMMENDED_INFLATE_PER_EGO_WIDTH, RiskMap, fit_risk_map,
 };
-use riskplan_service::sqp::{SqpSettings, TwoLevelSolver};
+use riskplan_service::sqp::{SolveStatus, SqpSettings, TwoLevelSolver};
 use riskplan_types::cloud::{PointSettings, generate_points};
 use riskplan_types::scenario::{Scenario, paper_case};
 
@@ -120,8 +120,12 @@ fn bench(c: &mut Criterion) {
                 .max_duration(Some(0.05))
                 .build()
                 .expect("settings");
-            let mut solver = TwoLevelSolver::new(&p, warm_set).expect("solver");
+            // the cold solve runs to convergence (no time budget); the warm settings
+            // apply from the cycle on
+            let mut solver = TwoLevelSolver::new(&p, SqpSettings::default()).expect("solver");
             let cold = solver.solve(&map, p.x0);
+            assert_eq!(cold.result.status, [SolveStatus::Converged; 2]);
+            solver.set_settings(warm_set).expect("settings");
             let snap = solver.snapshot();
             let k = (0.1 / p.h()).round() as usize;
             let x1 = cold.steering.states[k];

@@ -3,8 +3,8 @@
 //! `daemon` module touches iceoryx2.
 
 pub mod cycle;
-pub mod error;
 pub mod daemon;
+pub mod error;
 pub mod model;
 pub mod ocp;
 pub mod risk_map;

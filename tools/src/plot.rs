@@ -223,6 +223,7 @@ fn draw_heat<DB: DrawingBackend>(
     if !fig.paths.is_empty() {
         chart
             .configure_series_labels()
+            .position(SeriesLabelPosition::LowerRight)
             .background_style(WHITE.mix(0.8))
             .border_style(BLACK)
             .label_font(("sans-serif", 14))

@@ -47,6 +47,12 @@ fn service_bin() -> &'static PathBuf {
         }
         let exe = PathBuf::from(env!("CARGO_BIN_EXE_riskplan"));
         let dir = exe.parent().expect("profile directory").to_path_buf();
+        let bin = dir.join(format!("riskplan-service{}", std::env::consts::EXE_SUFFIX));
+        // `cargo test --workspace` builds it (the service has an integration test), with
+        // the workspace's features; building it again with `-p` would rebuild it.
+        if bin.is_file() {
+            return bin;
+        }
         let release = dir.file_name().is_some_and(|n| n == "release");
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let workspace = Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -69,7 +75,6 @@ fn service_bin() -> &'static PathBuf {
             .status()
             .expect("running cargo build");
         assert!(status.success(), "building riskplan-service failed");
-        let bin = dir.join(format!("riskplan-service{}", std::env::consts::EXE_SUFFIX));
         assert!(bin.is_file(), "{} missing after the build", bin.display());
         bin
     })
@@ -504,5 +509,42 @@ fn open_loop_realtime_replay_with_an_in_process_planner_answers_every_frame() {
             "frame {}: the plan starts at the stream's state",
             a.frame
         );
+    }
+}
+
+/// The README's first command, shortened: the demo plans offline, drives a closed loop
+/// against an in-process planner over iceoryx2 (private namespace), and writes its
+/// figures as PNGs of the expected size.
+#[test]
+fn the_demo_runs_end_to_end_and_writes_its_figures() {
+    let _one = serial();
+    let dir = Scratch::new("demo");
+    let out = dir.path("riskplan-demo");
+    let o = run(riskplan()
+        .args(["demo", "--case", "1", "--duration", "1", "--out"])
+        .arg(&out));
+    let text = stdout(&o);
+    assert!(text.contains("answers: 11 of 11"), "{text}");
+    assert!(text.contains("(collision-free)"), "{text}");
+    let expected = [
+        (
+            "paper-case-1.map.png",
+            (1000, (820.0 * 44.0 / 60.0) as u32 + 110),
+        ),
+        ("paper-case-1.time.png", (900, 60 + 4 * 220)),
+        ("driven-map.png", (1000, (820.0 * 44.0 / 60.0) as u32 + 110)),
+        ("driven-time.png", (900, 940)),
+        ("latency.png", (900, 500)),
+    ];
+    for (name, size) in expected {
+        assert_eq!(png_size(&out.join(name)), size, "{name}");
+    }
+    for stage in ["risk", "steering"] {
+        riskplan_types::formats::TrajectoryFile::from_path(
+            out.join(format!("paper-case-1.{stage}.json")),
+        )
+        .unwrap()
+        .validate()
+        .unwrap();
     }
 }

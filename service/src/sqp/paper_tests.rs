@@ -302,3 +302,31 @@ fn inexact_sqp_diagnostic() {
         }
     }
 }
+
+#[test]
+fn paper_case_2_inexact_matches_exact_subproblems() {
+    // case 2 has a non-zero J1*: the inexact SQP (default qp_tol_loose) must reach the
+    // same optimal values as exact subproblems throughout
+    let (s, map, inexact) = cached(2);
+    let p = OcpProblem::from_scenario(s).unwrap();
+    let set = SqpSettings::builder()
+        .qp_tol_loose(SqpSettings::default().qp_tol)
+        .build()
+        .unwrap();
+    let exact = TwoLevelSolver::new(&p, set)
+        .unwrap()
+        .solve(map, p.x0)
+        .result;
+    let r = &inexact.result;
+    assert_eq!(exact.status, [SolveStatus::Converged; 2]);
+    assert_eq!(r.status, [SolveStatus::Converged; 2]);
+    let rel = |a: f64, b: f64| (a - b).abs() / a.abs().max(b.abs()).max(1e-3);
+    assert!(
+        rel(exact.j1_star, r.j1_star) < 1e-3,
+        "{} vs {}",
+        exact.j1_star,
+        r.j1_star
+    );
+    assert!(rel(exact.j2, r.j2) < 1e-2, "{} vs {}", exact.j2, r.j2);
+    assert!(exact.qp_iterations > r.qp_iterations);
+}

@@ -124,6 +124,15 @@ fn settings_builder_validation_and_toml() {
         ..Default::default()
     };
     assert!(TwoLevelSolver::new(&p, bad).is_err());
+    // the inexact-SQP tolerance may not be tighter than the exact one
+    assert!(SqpSettings::builder().qp_tol_loose(1e-8).build().is_err());
+    assert!(SqpSettings::builder().qp_loose_above(0.5).build().is_err());
+    assert!(
+        SqpSettings::builder()
+            .qp_tol_loose(SqpSettings::default().qp_tol)
+            .build()
+            .is_ok()
+    );
 }
 
 #[test]
@@ -219,4 +228,47 @@ fn time_budget_returns_a_plan() {
         r.result.status
     );
     assert!(r.steering.states.iter().flatten().all(|v| v.is_finite()));
+}
+
+#[test]
+fn inexact_subproblems_reach_the_exact_solution() {
+    // loose clarabel tolerances far from the solution (inexact SQP) must not change what
+    // the SQP converges to: J1* and J2 agree within the SQP tolerances
+    let (p, _) = solver();
+    let map = bump_field(17.0);
+    let exact_set = SqpSettings::builder()
+        .qp_tol_loose(SqpSettings::default().qp_tol)
+        .build()
+        .unwrap();
+    let mut exact = TwoLevelSolver::new(&p, exact_set).unwrap();
+    let mut inexact = TwoLevelSolver::new(&p, SqpSettings::default()).unwrap();
+    let (e, i) = (exact.solve(&map, p.x0), inexact.solve(&map, p.x0));
+    eprintln!(
+        "exact J1* {:.6e} J2 {:.6e} it {:?} | inexact J1* {:.6e} J2 {:.6e} it {:?}",
+        e.result.j1_star,
+        e.result.j2,
+        e.result.iterations,
+        i.result.j1_star,
+        i.result.j2,
+        i.result.iterations
+    );
+    assert_eq!(e.result.status, [SolveStatus::Converged; 2]);
+    assert_eq!(i.result.status, [SolveStatus::Converged; 2]);
+    check_trajectory(&p, &i.steering, &p.x0);
+    let rel = |a: f64, b: f64| (a - b).abs() / a.abs().max(b.abs()).max(1e-3);
+    assert!(
+        rel(e.result.j1_star, i.result.j1_star) < 1e-2,
+        "J1* {} vs {}",
+        e.result.j1_star,
+        i.result.j1_star
+    );
+    assert!(
+        rel(e.result.j2, i.result.j2) < 1e-2,
+        "J2 {} vs {}",
+        e.result.j2,
+        i.result.j2
+    );
+    // (the plans themselves may differ by decimetres: J2 is flat along the budget)
+    let r = &i.result;
+    assert!(r.j1 <= r.j1_star + r.epsilon * (1.0 + 1e-6));
 }

@@ -111,6 +111,10 @@ pub struct Args {
     /// The riskplan-service binary (default: next to this executable, or $RISKPLAN_SERVICE_BIN).
     #[arg(long, value_name = "PATH")]
     pub service_bin: Option<PathBuf>,
+    /// SQP iterations per level of a warm solve (`[sqp] warm_max_iterations`; default the
+    /// service's; 1 = real-time iteration).
+    #[arg(long, value_name = "K")]
+    pub warm_iterations: Option<usize>,
     /// Write every sample as JSON here.
     #[arg(long, value_name = "FILE")]
     pub json: Option<PathBuf>,
@@ -151,6 +155,8 @@ pub struct BenchOptions {
     pub block: usize,
     pub budget_ms: Option<f64>,
     pub service_bin: Option<PathBuf>,
+    /// `[sqp] warm_max_iterations` of the service and the in-process planner.
+    pub warm_iterations: Option<usize>,
     /// Echo peer when the service does not serve the echo: a process, or (tests) a thread.
     pub echo_fallback: EchoMode,
     /// Print progress lines.
@@ -172,7 +178,11 @@ impl BenchOptions {
         {
             bail!("--intervals: {n} is outside 1..={MAX_INTERVALS}");
         }
-        if let Some(n) = self.points.iter().find(|&&n| !(10..=2_000_000).contains(&n)) {
+        if let Some(n) = self
+            .points
+            .iter()
+            .find(|&&n| !(10..=2_000_000).contains(&n))
+        {
             bail!("--points: {n} is outside 10..=2000000");
         }
         if let Some(b) = self.budget_ms
@@ -706,6 +716,9 @@ fn bench_config(
 ) -> Result<PlannerConfig> {
     let mut c = service_config(header, scenario, opts.budget_ms)?;
     c.horizon.intervals = intervals;
+    if let Some(k) = opts.warm_iterations {
+        c.sqp.warm_max_iterations = k;
+    }
     let largest = opts.points.iter().copied().max().unwrap_or(0);
     c.map.max_points = c.map.max_points.max(2 * largest);
     c.validate().context("bench configuration")?;
@@ -1089,13 +1102,15 @@ pub fn run(args: Args) -> Result<()> {
         block: args.block,
         budget_ms: args.budget_ms,
         service_bin: args.service_bin.clone(),
+        warm_iterations: args.warm_iterations,
         echo_fallback: EchoMode::Process,
         verbose: true,
     };
     let started = Instant::now();
     let report = run_bench(&opts)?;
     println!(
-        "riskplan bench: paper case {}, {} cycles (sweeps {}), {}, block {}, episode {} frames at {} Hz",
+        "riskplan bench: paper case {}, {} cycles (sweeps {}), {}, block {}, episode {} frames at {} Hz, \
+         warm SQP iterations {}",
         report.case,
         opts.cycles,
         opts.sweep_cycles,
@@ -1106,7 +1121,9 @@ pub fn run(args: Args) -> Result<()> {
         },
         opts.block,
         opts.episode_frames,
-        FRAME_RATE
+        FRAME_RATE,
+        opts.warm_iterations
+            .map_or_else(|| "service default".to_string(), |k| k.to_string())
     );
     println!();
     print!("{}", detail(&report.main));
@@ -1179,6 +1196,7 @@ mod tests {
             block: 4,
             budget_ms: None,
             service_bin: Some(service_bin()),
+            warm_iterations: None,
             echo_fallback: EchoMode::Thread,
             verbose: false,
         };

@@ -247,6 +247,15 @@ pub fn min_clearance(scenario: &Scenario, traj: &Trajectory) -> f64 {
 pub fn print_summary(out: &PlanOutput) {
     let r = &out.result.result;
     println!(
+        "{}: N = {} shooting intervals over {} s, epsilon {}",
+        out.scenario.name,
+        out.problem.intervals(),
+        out.problem.t_final(),
+        out.problem
+            .epsilon_setting()
+            .map_or("1e-3 * max(J1*, 1)".to_string(), |e| e.to_string())
+    );
+    println!(
         "{:<9} {:>11} {:>11} {:>11} {:>10} {:>6} {:>13}",
         "stage", "J1", "J2", "J1*", "epsilon", "iters", "clearance (m)"
     );
