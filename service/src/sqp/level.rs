@@ -41,7 +41,10 @@
 //! budget excess) is `<= tol_feas`, the risk budget holds exactly (the cone is tightened
 //! by `tol_feas` for that), and the Lagrangian's gradient
 //! `||grad f + A' z||_inf = ||P dw||_inf <= tol_kkt max(1, ||grad f||_inf)`, or the step is
-//! below `tol_step`.
+//! below `tol_step`, or (OCP1 only) the Gauss-Newton model predicts a J1 decrease of at most
+//! `tol_j1_star * eps`: J1* is only used through the budget J1* + eps (this ends the slow
+//! linear Gauss-Newton tail on a flat risk valley). The inexact-SQP flag only goes from
+//! loose to exact within one start point.
 
 use std::time::Instant;
 
@@ -627,10 +630,19 @@ pub(crate) fn solve_level(
         rep.kkt = stat;
         st.z.clone_from(&lq.qp.z);
         let loose = lq.qp.tolerance() > set.qp_tol;
-        st.far = stat > set.qp_loose_above * set.tol_kkt * gscale && step > set.tol_step;
+        // once near a solution, stay exact (a loose subproblem's step and predicted
+        // decrease are too inaccurate there; see `SqpSettings::qp_tol_loose`)
+        st.far = st.far && stat > set.qp_loose_above * set.tol_kkt * gscale && step > set.tol_step;
+        // OCP1: J1* is only needed to within a small fraction of eps (see tol_j1_star);
+        // the Gauss-Newton model's predicted decrease is -(q'dw + dw'P dw / 2)
+        let j1_known = stage == Stage::Risk && {
+            let qdw: f64 = lq.qp.q.iter().zip(dw).map(|(a, b)| a * b).sum();
+            let dpd: f64 = lq.pdw.iter().zip(dw).map(|(a, b)| a * b).sum();
+            -(qdw + 0.5 * dpd) <= set.tol_j1_star * p.epsilon_for(cur.j1)
+        };
         if cur.viol <= set.tol_feas
             && cur.excess <= 0.0
-            && (stat <= set.tol_kkt * gscale || step <= set.tol_step)
+            && (stat <= set.tol_kkt * gscale || step <= set.tol_step || j1_known)
         {
             if loose {
                 // inexact subproblem: confirm with an exact one at the same point

@@ -11,7 +11,9 @@
 //!   winning seed.
 //! - [`TwoLevelSolver::shift`] moves both stored solutions forward by `dt`;
 //!   [`TwoLevelSolver::solve_warm`] starts OCP1 and OCP2 from them (no seeding unless
-//!   the warm OCP1 fails).
+//!   the warm OCP1 fails). OCP1 starts from whichever shifted plan has the lower J1 from
+//!   the new x0 (the car drives the OCP2 plan, so x0 lies on it); OCP2 from the shifted
+//!   OCP2 plan if it meets the new budget J1* + eps, else from the new OCP1 solution.
 //!
 //! See [`level`] for the subproblems, the regularisation, the merit function and the
 //! termination test.

@@ -330,3 +330,145 @@ fn paper_case_2_inexact_matches_exact_subproblems() {
     assert!(rel(exact.j2, r.j2) < 1e-2, "{} vs {}", exact.j2, r.j2);
     assert!(exact.qp_iterations > r.qp_iterations);
 }
+
+/// Closed-loop cycles: the ego drives the first `dt` of each steering plan (the car
+/// model integrated from the plan's initial state), the solver is shifted by `dt` and
+/// warm-solved from the reached state. Returns each warm result and its x0.
+fn closed_loop(
+    s: &Scenario,
+    map: &RiskMap,
+    set: SqpSettings,
+    cycles: usize,
+    dt: f64,
+) -> Vec<(TwoLevelResult, [f64; NX])> {
+    closed_loop_maps(s, map, &|_| None, set, cycles, dt)
+}
+
+/// [`closed_loop`] with the map of cycle `k` (1-based) from `map_of(k)`, the cold
+/// solve's (`map`) where it gives `None`.
+fn closed_loop_maps(
+    s: &Scenario,
+    map: &RiskMap,
+    map_of: &dyn Fn(usize) -> Option<RiskMap>,
+    set: SqpSettings,
+    cycles: usize,
+    dt: f64,
+) -> Vec<(TwoLevelResult, [f64; NX])> {
+    let p = OcpProblem::from_scenario(s).unwrap();
+    let mut solver = TwoLevelSolver::new(&p, set).unwrap();
+    let mut r = solver.solve(map, p.x0);
+    assert_eq!(r.result.status, [SolveStatus::Converged; 2]);
+    let mut x = p.x0;
+    let mut out = Vec::new();
+    for cycle in 1..=cycles {
+        let fitted = map_of(cycle);
+        let map = fitted.as_ref().unwrap_or(map);
+        let mut t = 0.0;
+        for (k, u) in r.steering.controls.iter().enumerate() {
+            let len = (r.steering.t[k + 1] - r.steering.t[k]).min(dt - t);
+            if len <= 1e-12 {
+                break;
+            }
+            x = p.model.integrate(&x, u, len, 20);
+            x[3] = x[3].max(0.0);
+            t += len;
+        }
+        solver.shift(dt);
+        r = solver.solve_warm(map, x);
+        out.push((r.clone(), x));
+    }
+    out
+}
+
+#[test]
+fn paper_case_3_closed_loop_warm_cycles_converge() {
+    // the car drives the steering plan, so x0 is off the risk plan: the warm OCP1
+    // must still converge within the warm budget every cycle, and every plan must be
+    // collision-free by exact geometry
+    let (s, map, _) = cached(3);
+    let p = OcpProblem::from_scenario(s).unwrap();
+    let set = SqpSettings::default();
+    let budget = set.warm_max_iterations;
+    for (i, (r, x0)) in closed_loop(s, map, set, 10, 0.1).iter().enumerate() {
+        let res = &r.result;
+        eprintln!(
+            "cycle {}: {:?} it {:?} J1* {:.4e} J1 {:.4e} J2 {:.4e}",
+            i + 1,
+            res.status,
+            res.iterations,
+            res.j1_star,
+            res.j1,
+            res.j2
+        );
+        assert!(res.warm, "cycle {}: fell back to a cold solve", i + 1);
+        assert_eq!(res.status, [SolveStatus::Converged; 2], "cycle {}", i + 1);
+        assert!(
+            res.iterations.iter().all(|&it| it <= budget),
+            "cycle {}: {:?}",
+            i + 1,
+            res.iterations
+        );
+        assert!(
+            res.j1 <= res.j1_star + res.epsilon * (1.0 + 1e-6),
+            "cycle {}: J1 {} > J1* {} + eps {}",
+            i + 1,
+            res.j1,
+            res.j1_star,
+            res.epsilon
+        );
+        check_trajectory(&p, &r.risk, x0);
+        check_trajectory(&p, &r.steering, x0);
+        for tr in [&r.risk, &r.steering] {
+            let c = clearance(s, &p.model, tr);
+            assert!(
+                c > 0.0,
+                "cycle {} {:?}: footprint hits an object",
+                i + 1,
+                tr.stage
+            );
+        }
+    }
+}
+
+#[test]
+#[ignore = "diagnostic: closed-loop warm cycles, per-iteration trace with RUST_LOG=riskplan_service::sqp=trace"]
+fn closed_loop_diagnostic() {
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        .with_test_writer()
+        .try_init();
+    let (s, map, _) = cached(3);
+    // C3_RESEED=1: a new cloud (jitter seed) every cycle, as the demo's stream does
+    let reseed = std::env::var("C3_RESEED").is_ok();
+    let map_of = |k: usize| {
+        reseed.then(|| {
+            let inflate = RECOMMENDED_INFLATE_PER_EGO_WIDTH * s.vehicle.width;
+            let set = PointSettings::default().inflate(inflate).seed(1 + k as u64);
+            let cloud = generate_points(s, &set).expect("points");
+            fit_risk_map(
+                s.area,
+                cloud.points.iter().map(|p| (p.pos, p.risk)),
+                &FitSettings::default(),
+            )
+            .expect("fit")
+            .0
+        })
+    };
+    let runs = closed_loop_maps(s, map, &map_of, SqpSettings::default(), 20, 0.1);
+    for (i, (r, _)) in runs.iter().enumerate() {
+        let res = &r.result;
+        eprintln!(
+            "cycle {}: {:?} it {:?} total {} clarabel {} kkt {:?} J1* {:.4e} J1 {:.4e} J2 {:.4e} v0 {:.2}",
+            i + 1,
+            res.status,
+            res.iterations,
+            res.total_iterations,
+            res.qp_iterations,
+            res.kkt,
+            res.j1_star,
+            res.j1,
+            res.j2,
+            r.steering.states[0][3]
+        );
+    }
+}

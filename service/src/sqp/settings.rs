@@ -20,6 +20,12 @@ pub struct SqpSettings {
     pub tol_kkt: f64,
     /// Constraint-violation tolerance (defects in m, rad, m/s; risk budget in J1 units).
     pub tol_feas: f64,
+    /// OCP1 only: a feasible iterate whose Gauss-Newton step predicts a J1 decrease of at
+    /// most `tol_j1_star * eps` (eps of the risk constraint (21) at the current J1) also
+    /// counts as converged: J1* enters OCP2 only through the budget J1* + eps, so it is
+    /// known well enough. This ends the slow linear Gauss-Newton tail on a flat risk
+    /// valley (a fraction of 1e-4 of J1 per iteration).
+    pub tol_j1_star: f64,
     /// A step with `||dw||_inf <= tol_step` at a feasible point also counts as converged.
     pub tol_step: f64,
     /// Initial Levenberg-Marquardt regularisation mu (the subproblem adds `mu ||dw||^2`).
@@ -67,6 +73,7 @@ impl Default for SqpSettings {
             max_duration: None,
             tol_kkt: 1e-3,
             tol_feas: 1e-6,
+            tol_j1_star: 1e-2,
             tol_step: 1e-8,
             regularization: 1e-4,
             regularization_min: 1e-8,
@@ -136,6 +143,7 @@ impl SqpSettings {
         pos("tol_kkt", self.tol_kkt)?;
         pos("tol_feas", self.tol_feas)?;
         pos("tol_step", self.tol_step)?;
+        pos("tol_j1_star", self.tol_j1_star)?;
         pos("regularization", self.regularization)?;
         pos("regularization_min", self.regularization_min)?;
         pos("regularization_max", self.regularization_max)?;
@@ -229,6 +237,7 @@ setters!(
     max_duration: Option<f64>,
     tol_kkt: f64,
     tol_feas: f64,
+    tol_j1_star: f64,
     tol_step: f64,
     regularization: f64,
     regularization_min: f64,

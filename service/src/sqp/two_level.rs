@@ -364,7 +364,7 @@ impl TwoLevelSolver {
         // a warm start is near a solution: exact subproblems from the first one
         self.risk.far = false;
         self.steering.far = false;
-        self.risk.w[..NX].copy_from_slice(&x0);
+        let j1_steering_start = self.choose_warm_risk_start(map, &x0);
         self.risk.regularization = self.settings.regularization;
         let rep1 = solve_level(
             &self.problem,
@@ -389,6 +389,19 @@ impl TwoLevelSolver {
             j2: ev.j2,
             ..rep1
         };
+        // OCP2 starts from the shifted OCP2 plan if it meets the new risk budget; if the
+        // map or x0 moved J1* so that it does not, from the new OCP1 solution, which
+        // meets it by construction (the elastic budget would only halve the excess per
+        // iteration when the Gauss-Newton cone cannot reach the budget in one step)
+        let budget = rep1.j1 + self.problem.epsilon_for(rep1.j1);
+        if j1_steering_start > budget || !j1_steering_start.is_finite() {
+            tracing::debug!(
+                "warm OCP2 start: shifted OCP2 J1 {j1_steering_start:.4e} > budget {budget:.4e}, from OCP1"
+            );
+            self.steering.w.clone_from(&self.risk.w);
+            self.steering.reset(&self.settings);
+            self.steering.far = false;
+        }
         self.steering.w[..NX].copy_from_slice(&x0);
         self.steering.regularization = self.settings.regularization;
         let seed = SeedInfo {
@@ -410,6 +423,45 @@ impl TwoLevelSolver {
             true,
             iters,
         )
+    }
+
+    /// Sets OCP1's warm start: the shifted OCP1 solution or the shifted OCP2 solution,
+    /// whichever has the lower J1 when its controls are simulated from `x0`. Returns
+    /// the J1 of the shifted OCP2 solution from `x0` (+inf if it leaves the area).
+    ///
+    /// The car drives the *steering* plan, so `x0` lies on the shifted OCP2 trajectory,
+    /// not on the OCP1 one. Re-simulating OCP1's controls from it makes the path drift
+    /// (a few cm of lateral offset and heading at 0.1 s grow over the horizon); on a
+    /// tight risk valley such as paper case 3's pedestrian gap the drifted path has a
+    /// J1 of 3-40 times J1* and the warm OCP1 needs 10+ iterations back. The OCP2 plan
+    /// from `x0` is within eps of J1* (its budget) by construction.
+    fn choose_warm_risk_start(&mut self, map: &impl RiskField, x0: &State) -> f64 {
+        let p = &self.problem;
+        self.risk.w[..NX].copy_from_slice(x0);
+        p.simulate(x0, &mut self.risk.w);
+        let j_risk = p.evaluate(&self.risk.w, map).j1;
+        let mut alt = self.steering.w.clone();
+        alt[..NX].copy_from_slice(x0);
+        p.simulate(x0, &mut alt);
+        let j_steer = p.evaluate(&alt, map).j1;
+        let tol = self.settings.tol_feas;
+        let score = |j: f64, w: &[f64]| {
+            if p.position_excess(w) <= tol && j.is_finite() {
+                j
+            } else {
+                f64::INFINITY
+            }
+        };
+        let (s_risk, s_steer) = (score(j_risk, &self.risk.w), score(j_steer, &alt));
+        let use_steering = s_steer < s_risk;
+        tracing::debug!(
+            "warm OCP1 start: shifted OCP1 J1 {j_risk:.4e}, shifted OCP2 J1 {j_steer:.4e} -> {}",
+            if use_steering { "OCP2" } else { "OCP1" }
+        );
+        if use_steering {
+            self.risk.w = alt;
+        }
+        s_steer
     }
 
     /// OCP2 after OCP1 and the assembly of the result.
