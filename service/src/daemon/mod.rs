@@ -9,6 +9,7 @@
 //! as dropped. SIGINT/SIGTERM make the wait return and the daemon exit cleanly.
 
 pub mod alloc;
+pub mod echo;
 
 use std::hash::{BuildHasher, Hasher};
 use std::time::{Duration, Instant};
@@ -388,6 +389,14 @@ pub fn run(config: PlannerConfig, iox: Option<&Config>) -> Result<RunSummary> {
     } else {
         None
     };
+    // `riskplan bench`'s raw-IPC baseline: answer pings in this WaitSet (see echo.rs).
+    // Optional: the planner runs without it if it cannot be set up.
+    let echo = echo::EchoServer::new(&daemon.node, &instance)
+        .inspect_err(|e| warn!(error = %e, "no echo service"))
+        .ok();
+    let echo_guard = echo
+        .as_ref()
+        .and_then(|e| waitset.attach_notification(e.listener()).ok());
     daemon.publish_status()?;
     info!(
         instance,
@@ -401,6 +410,14 @@ pub fn run(config: PlannerConfig, iox: Option<&Config>) -> Result<RunSummary> {
         let mut timer = false;
         let mut failure = None;
         let result = waitset.wait_and_process_once(|id| {
+            if let (Some(g), Some(e)) = (&echo_guard, &echo)
+                && id.has_event_from(g)
+            {
+                if let Err(e) = e.serve() {
+                    warn!(error = %e, "echo ping");
+                }
+                return CallbackProgression::Continue;
+            }
             woke.get_or_insert_with(Instant::now);
             if id.has_event_from(&state_guard) {
                 drain(&state_listener);

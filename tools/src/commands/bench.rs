@@ -33,11 +33,7 @@
 
 pub mod stats;
 
-// The echo peer lives in the service crate (`service/src/daemon/echo.rs`); until the
-// daemon module exports it, the same file is compiled here.
-#[path = "../../../service/src/daemon/echo.rs"]
-#[allow(dead_code)]
-pub mod echo;
+pub use riskplan_service::daemon::echo;
 
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
