@@ -38,7 +38,7 @@ pub use riskplan_service::daemon::echo;
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
@@ -58,7 +58,7 @@ use serde::Serialize;
 use self::echo::EchoClient;
 use self::stats::{Histogram, Summary, summarize};
 use super::replay::sim::{ego_array, open_loop_ego};
-use super::replay::spawn::{SpawnedService, service_binary, service_config};
+use super::replay::spawn::{SpawnedService, service_binary, service_config, unique};
 
 /// Cycles of the main run by default (a few minutes for the whole bench here).
 pub const DEFAULT_CYCLES: usize = 100;
@@ -338,20 +338,6 @@ fn pin(pid: u32, cpu: usize) -> Result<()> {
         }
     }
     Ok(())
-}
-
-fn unique() -> String {
-    static N: AtomicU32 = AtomicU32::new(0);
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.subsec_nanos())
-        .unwrap_or(0);
-    format!(
-        "{}x{}x{:x}",
-        std::process::id(),
-        N.fetch_add(1, Ordering::Relaxed),
-        nanos & 0xffff
-    )
 }
 
 /// A running service with this process connected as its client and echo client.

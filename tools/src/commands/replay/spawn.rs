@@ -59,7 +59,7 @@ pub fn service_binary(explicit: Option<&Path>) -> Result<PathBuf> {
 }
 
 /// A unique suffix for names: process id, a counter and the clock.
-fn unique() -> String {
+pub fn unique() -> String {
     static N: AtomicU32 = AtomicU32::new(0);
     let nanos = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
