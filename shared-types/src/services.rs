@@ -189,78 +189,36 @@ pub fn open_or_create_services(
 ) -> Result<PlannerServices, TypesError> {
     validate_instance(instance)?;
 
-    let name = service_name(instance, topic::STATE);
-    let state = Topic {
-        data: node
-            .service_builder(&sn(&name)?)
-            .publish_subscribe::<VehicleState>()
-            .subscriber_max_buffer_size(qos::STATE_BUFFER)
-            .history_size(qos::HISTORY)
-            .max_publishers(qos::MAX_PUBLISHERS)
-            .max_subscribers(qos::MAX_SUBSCRIBERS)
-            .max_nodes(qos::MAX_NODES)
-            .subscriber_max_borrowed_samples(qos::MAX_BORROWED)
-            .enable_safe_overflow(true)
-            .open_or_create()
-            .map_err(|e| ipc_err(format!("opening service {name:?}"), e))?,
-        event: open_event(node, instance, topic::STATE)?,
-        name,
-    };
-
-    let name = service_name(instance, topic::POINTS);
-    let points = Topic {
-        data: node
-            .service_builder(&sn(&name)?)
-            .publish_subscribe::<[LabeledPoint]>()
-            .user_header::<CloudHeader>()
-            .subscriber_max_buffer_size(qos::POINTS_BUFFER)
-            .history_size(qos::HISTORY)
-            .max_publishers(qos::MAX_PUBLISHERS)
-            .max_subscribers(qos::MAX_SUBSCRIBERS)
-            .max_nodes(qos::MAX_NODES)
-            .subscriber_max_borrowed_samples(qos::MAX_BORROWED)
-            .enable_safe_overflow(true)
-            .open_or_create()
-            .map_err(|e| ipc_err(format!("opening service {name:?}"), e))?,
-        event: open_event(node, instance, topic::POINTS)?,
-        name,
-    };
-
-    let name = service_name(instance, topic::TRAJECTORY);
-    let trajectory = Topic {
-        data: node
-            .service_builder(&sn(&name)?)
-            .publish_subscribe::<Trajectory>()
-            .subscriber_max_buffer_size(qos::TRAJECTORY_BUFFER)
-            .history_size(qos::HISTORY)
-            .max_publishers(qos::MAX_PUBLISHERS)
-            .max_subscribers(qos::MAX_SUBSCRIBERS)
-            .max_nodes(qos::MAX_NODES)
-            .subscriber_max_borrowed_samples(qos::MAX_BORROWED)
-            .enable_safe_overflow(true)
-            .open_or_create()
-            .map_err(|e| ipc_err(format!("opening service {name:?}"), e))?,
-        event: open_event(node, instance, topic::TRAJECTORY)?,
-        name,
-    };
-
-    let name = service_name(instance, topic::STATUS);
-    let status = Topic {
-        data: node
-            .service_builder(&sn(&name)?)
-            .publish_subscribe::<PlannerStatus>()
-            .subscriber_max_buffer_size(qos::STATUS_BUFFER)
-            .history_size(qos::HISTORY)
-            .max_publishers(qos::MAX_PUBLISHERS)
-            .max_subscribers(qos::MAX_SUBSCRIBERS)
-            .max_nodes(qos::MAX_NODES)
-            .subscriber_max_borrowed_samples(qos::MAX_BORROWED)
-            .enable_safe_overflow(true)
-            .open_or_create()
-            .map_err(|e| ipc_err(format!("opening service {name:?}"), e))?,
-        event: open_event(node, instance, topic::STATUS)?,
-        name,
-    };
+    // One QoS for every topic: `$builder` is the typed publish-subscribe builder.
+    macro_rules! topic {
+        ($topic:expr, $buffer:expr, |$b:ident| $typed:expr) => {{
+            let name = service_name(instance, $topic);
+            let $b = node.service_builder(&sn(&name)?);
+            Topic {
+                data: $typed
+                    .subscriber_max_buffer_size($buffer)
+                    .history_size(qos::HISTORY)
+                    .max_publishers(qos::MAX_PUBLISHERS)
+                    .max_subscribers(qos::MAX_SUBSCRIBERS)
+                    .max_nodes(qos::MAX_NODES)
+                    .subscriber_max_borrowed_samples(qos::MAX_BORROWED)
+                    .enable_safe_overflow(true)
+                    .open_or_create()
+                    .map_err(|e| ipc_err(format!("opening service {name:?}"), e))?,
+                event: open_event(node, instance, $topic)?,
+                name,
+            }
+        }};
+    }
+    let state = topic!(topic::STATE, qos::STATE_BUFFER, |b| b
+        .publish_subscribe::<VehicleState>());
+    let points = topic!(topic::POINTS, qos::POINTS_BUFFER, |b| b
+        .publish_subscribe::<[LabeledPoint]>()
+        .user_header::<CloudHeader>());
+    let trajectory = topic!(topic::TRAJECTORY, qos::TRAJECTORY_BUFFER, |b| b
+        .publish_subscribe::<Trajectory>());
+    let status = topic!(topic::STATUS, qos::STATUS_BUFFER, |b| b
+        .publish_subscribe::<PlannerStatus>());
 
     Ok(PlannerServices {
         state,
