@@ -6,6 +6,22 @@
 //! ([`riskplan_types::services::open_or_create_services`]), so a client may start
 //! before or after the planner.
 //!
+//! # Faults
+//!
+//! - **No planner yet**: [`PlannerClient::connect`] succeeds without a planner (it
+//!   creates the services); inputs published meanwhile wait in the topics' history
+//!   (the last state and the last cloud). [`PlannerClient::wait_for_service`] blocks
+//!   until a planner is up; a `wait_*` call ends with
+//!   [`ClientError::ServiceNotRunning`] after its timeout while none is.
+//! - **A planner (re)starts**: the client notices the new boot id (from its status or
+//!   a trajectory) and re-offers its last state and cloud to it (iceoryx2 history), so
+//!   a state that was in flight when the old planner died, or that was published
+//!   before any planner ran, is answered by the new one. The next `wait_*` call reports
+//!   [`ClientError::ServiceRestarted`] once; call it again for the answer.
+//! - **The client reads slowly**: the planner never waits for it; trajectories that
+//!   do not fit in the subscriber's buffer are not delivered to it (the planner counts
+//!   them in `PlannerStatus::undelivered_trajectories`).
+//!
 //! # Example
 //!
 //! ```no_run
@@ -80,9 +96,11 @@ pub enum ClientError {
         /// The instance name.
         instance: String,
     },
-    /// A trajectory arrived from a planner process other than the one seen before:
-    /// the planner restarted. The new trajectory is available from
-    /// [`PlannerClient::latest_trajectory`]; its sequence numbers start again at 1.
+    /// A planner process other than the one seen before announced itself (a status or
+    /// a trajectory with a new boot id): the planner restarted. Reported once, by the
+    /// next `wait_*` call; the client has re-offered its last state and cloud to the
+    /// new planner, so calling the wait again gets their answer. The new planner's
+    /// trajectory sequence numbers start again at 1.
     #[error("the planner restarted (boot id {old_boot_id:#x} -> {new_boot_id:#x})")]
     ServiceRestarted {
         /// Boot id of the planner seen before.
@@ -149,7 +167,14 @@ pub struct PlannerClient {
     /// A match that arrived together with a restart report, returned by the next wait.
     pending: Option<Box<Trajectory>>,
     latest_status: Option<PlannerStatus>,
+    /// Boot id of the planner seen last (from a trajectory or a status).
     boot_id: Option<u64>,
+    /// Boot ids seen before (their late samples are no restart).
+    old_boots: Vec<u64>,
+    /// A restart noticed but not yet reported: (first old boot id, newest boot id).
+    restart: Option<(u64, u64)>,
+    sent_state: bool,
+    sent_cloud: bool,
     cloud_sequence: u64,
 }
 
@@ -277,6 +302,10 @@ impl PlannerClient {
             pending: None,
             latest_status: None,
             boot_id: None,
+            old_boots: Vec::new(),
+            restart: None,
+            sent_state: false,
+            sent_cloud: false,
             cloud_sequence: 0,
         })
     }
@@ -297,6 +326,7 @@ impl PlannerClient {
         self.state_publisher
             .send_copy(*state)
             .map_err(|e| ipc("sending state", e))?;
+        self.sent_state = true;
         self.state_notifier
             .notify()
             .map_err(|e| ipc("notifying state", e))?;
@@ -347,21 +377,62 @@ impl PlannerClient {
         self.notify_cloud()
     }
 
-    fn notify_cloud(&self) -> Result<(), ClientError> {
+    fn notify_cloud(&mut self) -> Result<(), ClientError> {
+        self.sent_cloud = true;
         self.cloud_notifier
             .notify()
             .map(|_| ())
             .map_err(|e| ipc("notifying cloud", e))
     }
 
-    /// Takes every trajectory that arrived; returns the newest one matching `accept`,
-    /// or the restart it saw.
+    /// Notes a planner boot id seen on a trajectory or a status. A boot id not seen
+    /// before is a new planner process: a restart if another one was seen before
+    /// (reported by the next `wait_*` call), and in any case the last state and cloud
+    /// are re-offered to it.
+    fn note_boot(&mut self, boot: u64) -> Result<(), ClientError> {
+        if self.boot_id == Some(boot) || self.old_boots.contains(&boot) {
+            return Ok(());
+        }
+        if let Some(old) = self.boot_id.replace(boot) {
+            if self.old_boots.len() >= 8 {
+                self.old_boots.remove(0);
+            }
+            self.old_boots.push(old);
+            let first = self.restart.map_or(old, |(first, _)| first);
+            self.restart = Some((first, boot));
+        }
+        self.resync()
+    }
+
+    /// Re-offers the last cloud and state to a planner that connected since they were
+    /// sent: the publishers deliver their history (one sample each) to new subscribers
+    /// when they update their connections; the notifications wake the planner.
+    fn resync(&mut self) -> Result<(), ClientError> {
+        if self.sent_cloud {
+            self.cloud_publisher
+                .update_connections()
+                .map_err(|e| ipc("updating cloud connections", e))?;
+            self.cloud_notifier
+                .notify()
+                .map_err(|e| ipc("notifying cloud", e))?;
+        }
+        if self.sent_state {
+            self.state_publisher
+                .update_connections()
+                .map_err(|e| ipc("updating state connections", e))?;
+            self.state_notifier
+                .notify()
+                .map_err(|e| ipc("notifying state", e))?;
+        }
+        Ok(())
+    }
+
+    /// Takes every trajectory that arrived; returns the newest one matching `accept`.
     fn drain(
         &mut self,
         mut accept: impl FnMut(&Trajectory) -> bool,
     ) -> Result<Option<Box<Trajectory>>, ClientError> {
         let mut found = None;
-        let mut restarted = None;
         loop {
             let sample = match self.trajectory_subscriber.receive() {
                 Ok(Some(s)) => s,
@@ -372,33 +443,21 @@ impl PlannerClient {
             if t.version != WIRE_VERSION {
                 continue;
             }
-            if let Some(old) = self.boot_id
-                && old != t.boot_id
-            {
-                restarted = Some((old, t.boot_id));
-                found = None;
-            }
-            self.boot_id = Some(t.boot_id);
+            self.note_boot(t.boot_id)?;
             let boxed = Box::new(*t);
             if accept(&boxed) {
                 found = Some(boxed.clone());
             }
-            self.latest = Some(boxed);
-        }
-        if let Some((old_boot_id, new_boot_id)) = restarted {
-            self.pending = found;
-            return Err(ClientError::ServiceRestarted {
-                old_boot_id,
-                new_boot_id,
-            });
+            if Some(boxed.boot_id) == self.boot_id {
+                self.latest = Some(boxed);
+            }
         }
         Ok(found)
     }
 
-    /// The newest trajectory received so far (takes what arrived, never blocks).
+    /// The newest trajectory of the current planner received so far (takes what
+    /// arrived, never blocks). A restart seen here is reported by the next `wait_*` call.
     pub fn latest_trajectory(&mut self) -> Option<&Trajectory> {
-        // A restart seen here is reported by the next `wait_*` call's boot-id check
-        // only if it happens later; here the newest trajectory is simply returned.
         let _ = self.drain(|_| false);
         self.latest.as_deref()
     }
@@ -407,9 +466,10 @@ impl PlannerClient {
     /// counter, starting at 1), or `timeout` passes. Waits on the trajectory event, not
     /// by polling.
     ///
-    /// Errors: [`ClientError::ServiceRestarted`] when the answer comes from a new
-    /// planner process (call again with `after_seq = 0`), [`ClientError::ServiceNotRunning`]
-    /// or [`ClientError::Timeout`] when nothing came in time.
+    /// Errors: [`ClientError::ServiceRestarted`] once when a new planner process was
+    /// noticed (call again, with `after_seq = 0`: its numbers start again at 1; the
+    /// last state was re-offered to it), [`ClientError::ServiceNotRunning`] or
+    /// [`ClientError::Timeout`] when nothing came in time.
     pub fn wait_trajectory(
         &mut self,
         after_seq: u64,
@@ -439,7 +499,18 @@ impl PlannerClient {
             return Ok(*t);
         }
         loop {
-            if let Some(t) = self.drain(&mut accept)? {
+            let found = self.drain(&mut accept)?;
+            // A planner that just started announces itself by a status (and a
+            // trajectory-event wake-up): noting its boot re-offers the last inputs.
+            self.status()?;
+            if let Some((old_boot_id, new_boot_id)) = self.restart.take() {
+                self.pending = found;
+                return Err(ClientError::ServiceRestarted {
+                    old_boot_id,
+                    new_boot_id,
+                });
+            }
+            if let Some(t) = found {
                 return Ok(*t);
             }
             let waited = start.elapsed();
@@ -474,18 +545,55 @@ impl PlannerClient {
             > 0
     }
 
-    /// The newest planner status received so far.
+    /// The newest status of the current planner received so far (takes what arrived,
+    /// never blocks). A new planner seen here is handled as in [`Self::wait_trajectory`].
     pub fn status(&mut self) -> Result<Option<PlannerStatus>, ClientError> {
-        while let Some(s) = self
+        while let Some(sample) = self
             .status_subscriber
             .receive()
             .map_err(|e| ipc("receiving status", e))?
         {
-            if s.payload().version == WIRE_VERSION {
-                self.latest_status = Some(*s.payload());
+            let s = *sample.payload();
+            drop(sample);
+            if s.version != WIRE_VERSION {
+                continue;
+            }
+            self.note_boot(s.boot_id)?;
+            if Some(s.boot_id) == self.boot_id {
+                self.latest_status = Some(s);
             }
         }
         Ok(self.latest_status)
+    }
+
+    /// Blocks (on the status event) until a planner serves this instance, or `timeout`
+    /// passes; returns its first status. For a client started before the planner:
+    /// inputs published before are then answered (they are re-offered to it).
+    ///
+    /// Errors: [`ClientError::ServiceNotRunning`] when no planner came in time.
+    pub fn wait_for_service(&mut self, timeout: Duration) -> Result<PlannerStatus, ClientError> {
+        let start = Instant::now();
+        let mut dead = None;
+        loop {
+            let status = self.status()?;
+            if self.is_service_running() {
+                if let Some(s) = status
+                    && Some(s.boot_id) != dead
+                {
+                    return Ok(s);
+                }
+            } else {
+                // What was seen so far came from a planner that is gone.
+                dead = self.boot_id;
+            }
+            let waited = start.elapsed();
+            if waited >= timeout {
+                return Err(self.nothing_came(waited));
+            }
+            self.status_listener
+                .timed_wait(|_| {}, timeout - waited)
+                .map_err(|e| ipc("waiting on status event", e))?;
+        }
     }
 
     /// Blocks (on the status event) until a status accepted by `accept` arrives, or
@@ -512,7 +620,7 @@ impl PlannerClient {
         }
     }
 
-    /// Boot id of the planner seen last (`None` before the first trajectory).
+    /// Boot id of the planner seen last (`None` before its first status or trajectory).
     pub fn planner_boot_id(&self) -> Option<u64> {
         self.boot_id
     }

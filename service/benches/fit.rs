@@ -191,12 +191,45 @@ fn bench(c: &mut Criterion) {
 }
 
 /// Timings of repeated fits (ms): median, min and max of the wall time (assembly +
-/// solve), of the solve and of the assembly.
+/// solve) and of the solve, and the on-CPU time of this thread for the fit, the solve
+/// and the assembly (robust against other processes taking the CPU).
 struct Timing {
     fit: [f64; 3],
     solve: [f64; 3],
-    assembly: [f64; 3],
+    cpu_fit: [f64; 3],
+    cpu_solve: [f64; 3],
+    cpu_assembly: [f64; 3],
     last: FitResult,
+}
+
+/// On-CPU time of this thread (ms) from `/proc/thread-self/schedstat` (Linux; NaN
+/// elsewhere).
+fn cpu_ms() -> f64 {
+    std::fs::read_to_string("/proc/thread-self/schedstat")
+        .ok()
+        .and_then(|s| s.split_whitespace().next()?.parse::<f64>().ok())
+        .map_or(f64::NAN, |ns| ns * 1e-6)
+}
+
+/// Mean of per-round means (with their min and max): the CPU clock advances in
+/// scheduler ticks, so single readings are quantised, their mean is not biased.
+fn mean_stats(v: Vec<[f64; 3]>) -> [f64; 3] {
+    let m: Vec<f64> = v.iter().map(|t| t[0]).collect();
+    let mean = m.iter().sum::<f64>() / m.len() as f64;
+    [
+        mean,
+        m.iter().copied().fold(f64::INFINITY, f64::min),
+        m.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+    ]
+}
+
+/// Mean, min and max.
+fn mean_min_max(v: &[f64]) -> [f64; 3] {
+    [
+        v.iter().sum::<f64>() / v.len() as f64,
+        v.iter().copied().fold(f64::INFINITY, f64::min),
+        v.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+    ]
 }
 
 fn stats(mut v: Vec<f64>) -> [f64; 3] {
@@ -205,22 +238,32 @@ fn stats(mut v: Vec<f64>) -> [f64; 3] {
 }
 
 fn time_runs(f: &mut RiskMapFitter, data: &[(DVec2, f64)], start: &[f64], runs: usize) -> Timing {
-    let (mut fits, mut solves, mut asm) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut fits, mut solves) = (Vec::new(), Vec::new());
+    let (mut cfits, mut csolves, mut casm) = (Vec::new(), Vec::new(), Vec::new());
     let mut last = None;
     let mut c = start.to_vec();
     for _ in 0..runs {
         c.copy_from_slice(start);
+        // `fit` = `assemble` + `solve`; called separately to time both on the CPU.
         let t = Instant::now();
-        let r = f.fit(data.iter().copied(), &mut c);
+        let c0 = cpu_ms();
+        f.assemble(data.iter().copied());
+        let c1 = cpu_ms();
+        let r = f.solve(&mut c);
+        let c2 = cpu_ms();
         fits.push(t.elapsed().as_secs_f64() * 1e3);
         solves.push(r.solve_time * 1e3);
-        asm.push(r.assembly_time * 1e3);
+        cfits.push(c2 - c0);
+        csolves.push(c2 - c1);
+        casm.push(c1 - c0);
         last = Some(r);
     }
     Timing {
         fit: stats(fits),
         solve: stats(solves),
-        assembly: stats(asm),
+        cpu_fit: mean_min_max(&cfits),
+        cpu_solve: mean_min_max(&csolves),
+        cpu_assembly: mean_min_max(&casm),
         last: last.expect("at least one run"),
     }
 }
@@ -239,30 +282,38 @@ fn fixed_point_and_summary(cases: &[Case]) {
         .unwrap_or(3);
     println!(
         "\nfit summary (KKT tolerance {:e}; ms as median [min-max] over all runs; FP/x = \
-         fixed-point time / variant time, median [min-max] over {rounds} rounds):",
+         fixed-point time / variant time, median [min-max] over {rounds} rounds; \
+         cpu = on-CPU time of the thread, mean [min-max of the round means], ratio of \
+         round means):",
         tol()
     );
     println!(
-        "{:5} {:15} {:21} {:>22} {:>22} {:>19} {:>6} {:>6} {:>6} {:>9} {:>8} {:>19} {:>19}",
+        "{:5} {:15} {:21} {:>22} {:>22} {:>22} {:>22} {:>19} {:>6} {:>6} {:>6} {:>9} {:>8} {:>19} {:>19} {:>19}",
         "kind",
         "case",
         "method",
         "fit ms",
         "solve ms",
-        "assembly ns/pt",
+        "fit cpu ms",
+        "solve cpu ms",
+        "asm cpu ns/pt",
         "iters",
         "cg",
         "Hx",
         "kkt",
         "status",
         "FP/fit",
-        "FP/solve"
+        "FP/solve",
+        "FP/solve cpu"
     );
     for case in cases {
         let zero = vec![0.0; fitter(case, FIXED_POINT).num_coefficients()];
         let base = base_solution(case);
         for (kind, start, data) in [("cold", &zero, &case.points), ("warm", &base, &case.moved)] {
             let mut all: Vec<Variant> = VARIANTS.to_vec();
+            if let Ok(keep) = std::env::var("FIT_BENCH_VARIANTS") {
+                all.retain(|v| keep.split(',').any(|k| k == v.name));
+            }
             all.push(FIXED_POINT);
             let mut fitters: Vec<RiskMapFitter> = all.iter().map(|v| fitter(case, *v)).collect();
             let mut per_round: Vec<Vec<Timing>> = Vec::new();
@@ -272,7 +323,7 @@ fn fixed_point_and_summary(cases: &[Case]) {
                     let runs = if v.method == FitMethod::FixedPoint {
                         3
                     } else {
-                        7
+                        15
                     };
                     row.push(time_runs(f, data, start, runs));
                 }
@@ -282,9 +333,17 @@ fn fixed_point_and_summary(cases: &[Case]) {
             for (k, v) in all.iter().enumerate() {
                 let fit = stats(per_round.iter().flat_map(|r| r[k].fit).collect());
                 let solve = stats(per_round.iter().flat_map(|r| r[k].solve).collect());
-                let asm = stats(per_round.iter().flat_map(|r| r[k].assembly).collect());
+                let cfit = mean_stats(per_round.iter().map(|r| r[k].cpu_fit).collect());
+                let csolve = mean_stats(per_round.iter().map(|r| r[k].cpu_solve).collect());
+                let casm = mean_stats(per_round.iter().map(|r| r[k].cpu_assembly).collect());
                 let used = per_round[0][k].last.points_used.max(1) as f64;
-                let asm_ns = asm.map(|t| t * 1e6 / used);
+                let asm_ns = casm.map(|t| t * 1e6 / used);
+                let ratio_cpu = stats(
+                    per_round
+                        .iter()
+                        .map(|r| r[fp].cpu_solve[0] / r[k].cpu_solve[0])
+                        .collect(),
+                );
                 let ratio_fit = stats(
                     per_round
                         .iter()
@@ -299,11 +358,13 @@ fn fixed_point_and_summary(cases: &[Case]) {
                 );
                 let last = &per_round[rounds - 1][k].last;
                 println!(
-                    "{kind:5} {:15} {:21} {:>22} {:>22} {:>19} {:6} {:6} {:6} {:9.2e} {:>8} {:>19} {:>19}",
+                    "{kind:5} {:15} {:21} {:>22} {:>22} {:>22} {:>22} {:>19} {:6} {:6} {:6} {:9.2e} {:>8} {:>19} {:>19} {:>19}",
                     case.label,
                     v.name,
                     ms(fit),
                     ms(solve),
+                    ms(cfit),
+                    ms(csolve),
                     format!("{:.0} [{:.0}-{:.0}]", asm_ns[0], asm_ns[1], asm_ns[2]),
                     last.iterations,
                     last.cg_iterations,
@@ -317,6 +378,10 @@ fn fixed_point_and_summary(cases: &[Case]) {
                     format!(
                         "{:.1} [{:.1}-{:.1}]",
                         ratio_solve[0], ratio_solve[1], ratio_solve[2]
+                    ),
+                    format!(
+                        "{:.1} [{:.1}-{:.1}]",
+                        ratio_cpu[0], ratio_cpu[1], ratio_cpu[2]
                     ),
                 );
             }

@@ -9,12 +9,14 @@
 //! - `fit_warm_42k`: one fit (assemble + projected Newton) warm from the converged
 //!   coefficients, as the daemon refits every cycle;
 //! - `fit_cold_42k`: the same from zero coefficients;
-//! - `sqp_iteration`: one SQP iteration of each level. The subproblem solver is private to
-//!   `riskplan_service::sqp`, so this is `TwoLevelSolver::solve_warm` after `restore` and
-//!   `shift(0.1)` with `warm_max_iterations = 1` (one linearisation + one clarabel QP per
-//!   level, two in all);
-//! - `qp_solve`: the clarabel part of that call only (its `qp_time`, update + solve, per
-//!   subproblem), measured with `iter_custom` from the solver's own clock.
+//! - `sqp_iteration_both_levels/{riccati,clarabel}`: one SQP iteration of each level.
+//!   The subproblem solver is private to `riskplan_service::sqp`, so this is
+//!   `TwoLevelSolver::solve_warm` after `restore` and `shift(0.1)` with
+//!   `warm_max_iterations = 1` (one linearisation + one QP per level, two in all), with
+//!   each `SqpSettings::qp_solver`;
+//! - `qp_solve/{riccati,clarabel}`: one QP solve, i.e. the subproblem-solver part of that
+//!   call only (its `qp_time`, fill conversion + solve, per subproblem), measured with
+//!   `iter_custom` from the solver's own clock.
 //!
 //! Run: `cargo bench -p riskplan-service --bench kernels`
 
@@ -27,7 +29,7 @@ use riskplan_service::ocp::OcpProblem;
 use riskplan_service::risk_map::{
     FitSettings, RECOMMENDED_INFLATE_PER_EGO_WIDTH, RiskField, RiskMapFitter,
 };
-use riskplan_service::sqp::{SqpSettings, TwoLevelSolver};
+use riskplan_service::sqp::{QpSolverKind, SqpSettings, TwoLevelSolver};
 use riskplan_types::cloud::{PointSettings, SplitMix64, generate_points};
 use riskplan_types::scenario::paper_case;
 
@@ -88,51 +90,58 @@ fn bench(c: &mut Criterion) {
     });
 
     let p = OcpProblem::from_scenario(&s).expect("problem");
-    let one = SqpSettings::builder()
-        .warm_max_iterations(1)
-        .build()
-        .expect("settings");
-    let mut solver = TwoLevelSolver::new(&p, one).expect("solver");
-    let cold = solver.solve(&map, p.x0);
-    let snap = solver.snapshot();
-    let k = (0.1 / p.h()).round() as usize;
-    let x1 = cold.steering.states[k];
-    solver.shift(0.1);
-    let r = solver.solve_warm(&map, x1).result;
-    eprintln!(
-        "kernels: one warm iteration per level: status {:?} iterations {:?}, total {:.3} ms, \
-         qp {:.3} ms ({} clarabel iterations), sens {:.3} ms, risk {:.3} ms",
-        r.status,
-        r.iterations,
-        r.total_time * 1e3,
-        r.qp_time * 1e3,
-        r.qp_iterations,
-        r.sens_time * 1e3,
-        r.risk_time * 1e3
-    );
-    g.bench_function("sqp_iteration_both_levels", |b| {
-        b.iter(|| {
-            solver.restore(&snap);
-            solver.shift(0.1);
-            black_box(solver.solve_warm(&map, x1))
-        })
-    });
-    let mut seen = std::collections::BTreeMap::<[usize; 2], usize>::new();
-    g.bench_function("qp_solve", |b| {
-        b.iter_custom(|iters| {
-            let mut total = 0.0;
-            for _ in 0..iters {
+    for kind in [QpSolverKind::Riccati, QpSolverKind::Clarabel] {
+        let kn = match kind {
+            QpSolverKind::Riccati => "riccati",
+            QpSolverKind::Clarabel => "clarabel",
+        };
+        let one = SqpSettings::builder()
+            .warm_max_iterations(1)
+            .qp_solver(kind)
+            .build()
+            .expect("settings");
+        let mut solver = TwoLevelSolver::new(&p, one).expect("solver");
+        let cold = solver.solve(&map, p.x0);
+        let snap = solver.snapshot();
+        let k = (0.1 / p.h()).round() as usize;
+        let x1 = cold.steering.states[k];
+        solver.shift(0.1);
+        let r = solver.solve_warm(&map, x1).result;
+        eprintln!(
+            "kernels ({kn}): one warm iteration per level: status {:?} iterations {:?}, total {:.3} ms, \
+             qp {:.3} ms ({} interior-point iterations), sens {:.3} ms, risk {:.3} ms",
+            r.status,
+            r.iterations,
+            r.total_time * 1e3,
+            r.qp_time * 1e3,
+            r.qp_iterations,
+            r.sens_time * 1e3,
+            r.risk_time * 1e3
+        );
+        g.bench_function(format!("sqp_iteration_both_levels/{kn}"), |b| {
+            b.iter(|| {
                 solver.restore(&snap);
                 solver.shift(0.1);
-                let r = solver.solve_warm(&map, x1).result;
-                *seen.entry(r.iterations).or_default() += 1;
-                let subproblems = (r.iterations[0] + r.iterations[1]).max(1);
-                total += r.qp_time / subproblems as f64;
-            }
-            Duration::from_secs_f64(total)
-        })
-    });
-    eprintln!("kernels: qp_solve: SQP iterations (OCP1, OCP2) seen -> calls: {seen:?}");
+                black_box(solver.solve_warm(&map, x1))
+            })
+        });
+        let mut seen = std::collections::BTreeMap::<[usize; 2], usize>::new();
+        g.bench_function(format!("qp_solve/{kn}"), |b| {
+            b.iter_custom(|iters| {
+                let mut total = 0.0;
+                for _ in 0..iters {
+                    solver.restore(&snap);
+                    solver.shift(0.1);
+                    let r = solver.solve_warm(&map, x1).result;
+                    *seen.entry(r.iterations).or_default() += 1;
+                    let subproblems = (r.iterations[0] + r.iterations[1]).max(1);
+                    total += r.qp_time / subproblems as f64;
+                }
+                Duration::from_secs_f64(total)
+            })
+        });
+        eprintln!("kernels ({kn}): qp_solve: SQP iterations (OCP1, OCP2) seen -> calls: {seen:?}");
+    }
     g.finish();
 }
 

@@ -1,6 +1,9 @@
 //! Two-level OCP benchmarks on the paper cases (risk map fitted once, outside the
 //! timing): cold solves (seeding included) at N = 50 and N = 100, and warm cycles
-//! (shift by 0.1 s, then one budgeted warm re-solve of both levels) at N = 50.
+//! (shift by 0.1 s, then one budgeted warm re-solve of both levels) at N = 50, each
+//! with both subproblem solvers (`riccati`, `clarabel`) in the same run. Ends with a
+//! summary of median wall and thread-CPU times, the QP / sensitivities / risk split and
+//! the Riccati : clarabel CPU ratio.
 //!
 //! Run: `cargo bench -p riskplan-service --bench ocp`
 
@@ -12,7 +15,7 @@ use riskplan_service::ocp::OcpProblem;
 use riskplan_service::risk_map::{
     FitSettings, RECOMMENDED_INFLATE_PER_EGO_WIDTH, RiskMap, fit_risk_map,
 };
-use riskplan_service::sqp::{SolveStatus, SqpSettings, TwoLevelSolver};
+use riskplan_service::sqp::{QpSolverKind, SolveStatus, SqpSettings, TwoLevelSolver};
 use riskplan_types::cloud::{PointSettings, generate_points};
 use riskplan_types::scenario::{Scenario, paper_case};
 
@@ -31,7 +34,7 @@ fn fitted(n: u8) -> (Scenario, RiskMap) {
 
 fn report(name: &str, r: &riskplan_service::sqp::SqpResult) {
     eprintln!(
-        "{name}: status {:?} iterations {:?} total {} (clarabel {}) | total {:.2} ms, qp {:.2} ms, sens {:.2} ms, risk {:.2} ms",
+        "{name}: status {:?} iterations {:?} total {} (ipm {}) | total {:.2} ms, qp {:.2} ms, sens {:.2} ms, risk {:.2} ms",
         r.status,
         r.iterations,
         r.total_iterations,
@@ -51,21 +54,49 @@ fn thread_cpu() -> f64 {
         .map_or(0.0, |ns| ns * 1e-9)
 }
 
-/// Median wall and CPU milliseconds of `reps` runs of `f` (CPU time excludes waiting
-/// for a core, so it is the load-independent figure on a busy machine).
+/// Median wall and mean thread-CPU milliseconds of `reps` runs of `f` (CPU time excludes
+/// waiting for a core, so it is the load-independent figure on a busy machine; the
+/// mean over all runs, because this kernel's schedstat advances in 4 ms ticks).
 fn wall_cpu(reps: usize, mut f: impl FnMut()) -> (f64, f64) {
-    let (mut wall, mut cpu) = (Vec::new(), Vec::new());
+    let mut wall = Vec::new();
+    let c0 = thread_cpu();
     for _ in 0..reps {
-        let (t, c) = (std::time::Instant::now(), thread_cpu());
+        let t = std::time::Instant::now();
         f();
-        cpu.push((thread_cpu() - c) * 1e3);
         wall.push(t.elapsed().as_secs_f64() * 1e3);
     }
-    let med = |v: &mut Vec<f64>| {
-        v.sort_by(f64::total_cmp);
-        v[v.len() / 2]
-    };
-    (med(&mut wall), med(&mut cpu))
+    let cpu = (thread_cpu() - c0) * 1e3 / reps as f64;
+    wall.sort_by(f64::total_cmp);
+    (wall[wall.len() / 2], cpu)
+}
+
+/// One row of the end-of-run summary: bench name, median wall and thread-CPU ms, and the
+/// QP split of one solve (qp / sens / risk / total ms, interior-point iterations).
+struct Row {
+    name: String,
+    wall: f64,
+    cpu: f64,
+    split: [f64; 4],
+    qp_its: usize,
+}
+
+fn split(r: &riskplan_service::sqp::SqpResult) -> ([f64; 4], usize) {
+    (
+        [
+            r.qp_time * 1e3,
+            r.sens_time * 1e3,
+            r.risk_time * 1e3,
+            r.total_time * 1e3,
+        ],
+        r.qp_iterations,
+    )
+}
+
+fn kind_name(k: QpSolverKind) -> &'static str {
+    match k {
+        QpSolverKind::Riccati => "riccati",
+        QpSolverKind::Clarabel => "clarabel",
+    }
 }
 
 fn bench(c: &mut Criterion) {
@@ -73,83 +104,125 @@ fn bench(c: &mut Criterion) {
     g.sample_size(10)
         .warm_up_time(Duration::from_millis(500))
         .measurement_time(Duration::from_secs(3));
-    for n in 1..=3u8 {
-        let (s, map) = fitted(n);
-        for intervals in [50usize, 100] {
-            let mut p = OcpProblem::from_scenario(&s).expect("problem");
-            p.set_intervals(intervals).expect("N");
-            let mut solver = TwoLevelSolver::new(&p, SqpSettings::default()).expect("solver");
-            report(
-                &format!("case {n} N={intervals} cold"),
-                &solver.solve(&map, p.x0).result,
-            );
-            let (w, cpu) = wall_cpu(5, || {
-                black_box(solver.solve(&map, p.x0));
-            });
-            eprintln!("case {n} N={intervals} cold: median of 5: wall {w:.1} ms, cpu {cpu:.1} ms");
-            g.bench_function(format!("cold/case{n}/N{intervals}"), |b| {
-                b.iter(|| black_box(solver.solve(&map, p.x0)))
-            });
-            if intervals == 50 {
-                // the same solve with exact subproblems throughout (before the inexact SQP)
-                let exact = SqpSettings::builder()
-                    .qp_tol_loose(SqpSettings::default().qp_tol)
-                    .build()
-                    .expect("settings");
-                let mut solver = TwoLevelSolver::new(&p, exact).expect("solver");
-                report(
-                    &format!("case {n} N={intervals} cold exact-QP"),
-                    &solver.solve(&map, p.x0).result,
-                );
+    let mut rows: Vec<Row> = Vec::new();
+    let cases: Vec<(u8, Scenario, RiskMap)> = (1..=3u8)
+        .map(|n| {
+            let (s, m) = fitted(n);
+            (n, s, m)
+        })
+        .collect();
+    for kind in [QpSolverKind::Riccati, QpSolverKind::Clarabel] {
+        let kn = kind_name(kind);
+        let base = SqpSettings::builder()
+            .qp_solver(kind)
+            .build()
+            .expect("settings");
+        for (n, s, map) in &cases {
+            let (n, map) = (*n, map);
+            for intervals in [50usize, 100] {
+                let mut p = OcpProblem::from_scenario(s).expect("problem");
+                p.set_intervals(intervals).expect("N");
+                let mut solver = TwoLevelSolver::new(&p, base.clone()).expect("solver");
+                let first = solver.solve(map, p.x0).result;
+                let name = format!("cold/{kn}/case{n}/N{intervals}");
+                report(&name, &first);
                 let (w, cpu) = wall_cpu(5, || {
-                    black_box(solver.solve(&map, p.x0));
+                    black_box(solver.solve(map, p.x0));
                 });
-                eprintln!(
-                    "case {n} N={intervals} cold exact-QP: median of 5: wall {w:.1} ms, cpu {cpu:.1} ms"
-                );
-                g.bench_function(format!("cold_exact_qp/case{n}/N{intervals}"), |b| {
-                    b.iter(|| black_box(solver.solve(&map, p.x0)))
+                eprintln!("{name}: 5 runs: median wall {w:.1} ms, mean cpu {cpu:.1} ms");
+                let (sp, its) = split(&first);
+                rows.push(Row {
+                    name: name.clone(),
+                    wall: w,
+                    cpu,
+                    split: sp,
+                    qp_its: its,
                 });
-            }
-            if intervals != 50 {
-                continue;
-            }
-            // warm cycle: shift by 0.1 s, re-solve from the state the plan predicts
-            let warm_set = SqpSettings::builder()
-                .warm_max_iterations(1)
-                .max_duration(Some(0.05))
-                .build()
-                .expect("settings");
-            // the cold solve runs to convergence (no time budget); the warm settings
-            // apply from the cycle on
-            let mut solver = TwoLevelSolver::new(&p, SqpSettings::default()).expect("solver");
-            let cold = solver.solve(&map, p.x0);
-            assert_eq!(cold.result.status, [SolveStatus::Converged; 2]);
-            solver.set_settings(warm_set).expect("settings");
-            let snap = solver.snapshot();
-            let k = (0.1 / p.h()).round() as usize;
-            let x1 = cold.steering.states[k];
-            solver.shift(0.1);
-            report(
-                &format!("case {n} warm cycle"),
-                &solver.solve_warm(&map, x1).result,
-            );
-            let (w, cpu) = wall_cpu(21, || {
-                solver.restore(&snap);
+                g.bench_function(name, |b| b.iter(|| black_box(solver.solve(map, p.x0))));
+                if intervals != 50 {
+                    continue;
+                }
+                // warm cycle: shift by 0.1 s, re-solve from the state the plan predicts;
+                // the cold solve runs to convergence (no time budget), the warm
+                // settings (one SQP iteration per level, 50 ms budget) apply from the
+                // cycle on
+                let warm_set = SqpSettings {
+                    warm_max_iterations: 1,
+                    max_duration: Some(0.05),
+                    ..base.clone()
+                };
+                let mut solver = TwoLevelSolver::new(&p, base.clone()).expect("solver");
+                let cold = solver.solve(map, p.x0);
+                assert_eq!(cold.result.status, [SolveStatus::Converged; 2]);
+                solver.set_settings(warm_set).expect("settings");
+                let snap = solver.snapshot();
+                let k = (0.1 / p.h()).round() as usize;
+                let x1 = cold.steering.states[k];
                 solver.shift(0.1);
-                black_box(solver.solve_warm(&map, x1));
-            });
-            eprintln!("case {n} warm cycle: median of 21: wall {w:.2} ms, cpu {cpu:.2} ms");
-            g.bench_function(format!("warm_cycle/case{n}/N{intervals}"), |b| {
-                b.iter(|| {
+                let first = solver.solve_warm(map, x1).result;
+                let name = format!("warm_cycle/{kn}/case{n}/N{intervals}");
+                report(&name, &first);
+                let (w, cpu) = wall_cpu(41, || {
                     solver.restore(&snap);
                     solver.shift(0.1);
-                    black_box(solver.solve_warm(&map, x1))
-                })
-            });
+                    black_box(solver.solve_warm(map, x1));
+                });
+                eprintln!("{name}: 41 runs: median wall {w:.2} ms, mean cpu {cpu:.2} ms");
+                let (sp, its) = split(&first);
+                rows.push(Row {
+                    name: name.clone(),
+                    wall: w,
+                    cpu,
+                    split: sp,
+                    qp_its: its,
+                });
+                g.bench_function(name, |b| {
+                    b.iter(|| {
+                        solver.restore(&snap);
+                        solver.shift(0.1);
+                        black_box(solver.solve_warm(map, x1))
+                    })
+                });
+            }
         }
     }
     g.finish();
+    summary(&rows);
+}
+
+/// Prints the summary table: medians of wall and thread CPU time per bench, the QP /
+/// sensitivities / risk split of one solve, and the Riccati : clarabel CPU ratio.
+fn summary(rows: &[Row]) {
+    eprintln!(
+        "\nsummary (ms; wall = median, cpu = mean thread CPU of 5 cold / 41 warm runs; split of one solve: qp / sens / risk / total ms; IPM iterations)"
+    );
+    eprintln!(
+        "{:<32} {:>9} {:>9} {:>30} {:>6} {:>18}",
+        "bench", "wall", "cpu", "qp/sens/risk/total", "ipm", "cpu riccati:clar"
+    );
+    for r in rows {
+        let other = r.name.replace("/riccati/", "/clarabel/");
+        let ratio = if other != r.name {
+            rows.iter()
+                .find(|o| o.name == other)
+                .map(|o| format!("{:.3}", r.cpu / o.cpu))
+                .unwrap_or_default()
+        } else {
+            String::new()
+        };
+        eprintln!(
+            "{:<32} {:>9.2} {:>9.2} {:>30} {:>6} {:>18}",
+            r.name,
+            r.wall,
+            r.cpu,
+            format!(
+                "{:.2}/{:.2}/{:.2}/{:.2}",
+                r.split[0], r.split[1], r.split[2], r.split[3]
+            ),
+            r.qp_its,
+            ratio
+        );
+    }
 }
 
 criterion_group!(benches, bench);

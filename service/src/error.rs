@@ -14,6 +14,9 @@ pub enum Error {
     /// An iceoryx2 call of the daemon failed (node, service, port, wait).
     #[error("iceoryx2: {context}: {message}")]
     Ipc { context: String, message: String },
+    /// Another live planner process already serves this instance name.
+    #[error("instance `{instance}` is already served by riskplan-service pid {pid}")]
+    InstanceInUse { instance: String, pid: String },
 }
 
 /// Result alias of the planner library.

@@ -16,6 +16,10 @@ use crate::scenario::{Area, Scenario};
 /// Most points [`generate_points`] makes (guards against a tiny spacing).
 pub const MAX_GENERATED_POINTS: usize = 10_000_000;
 
+/// Longest line (bytes, with its line break) [`read_csv`] accepts: a file without
+/// line breaks must not be read into memory as one line.
+pub const MAX_CSV_LINE_BYTES: usize = 1 << 20;
+
 /// One labelled point: position (m), risk value, class.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CloudPoint {
@@ -400,7 +404,8 @@ const COLUMNS: [&str; 4] = ["x", "y", "risk", "class"];
 /// header or column count, a field that is not a number, a negative risk.
 /// Rows with NaN/inf values are skipped and counted; if `area` is given,
 /// rows outside it are skipped and counted. Classes are numbered in order of
-/// first appearance; an empty class field gives [`CloudPoint::NO_CLASS`].
+/// first appearance; an empty class field gives [`CloudPoint::NO_CLASS`]. A line
+/// longer than [`MAX_CSV_LINE_BYTES`] is an error.
 pub fn read_csv<R: Read>(r: R, area: Option<&Area>) -> Result<CsvCloud, TypesError> {
     let mut reader = BufReader::new(r);
     let mut out = CsvCloud::default();
@@ -410,13 +415,20 @@ pub fn read_csv<R: Read>(r: R, area: Option<&Area>) -> Result<CsvCloud, TypesErr
     let mut line_no = 0usize;
     loop {
         buf.clear();
-        let n = reader
+        let n = (&mut reader)
+            .take(MAX_CSV_LINE_BYTES as u64 + 1)
             .read_until(b'\n', &mut buf)
             .map_err(|e| TypesError::io(format!("reading CSV line {}", line_no + 1), e))?;
         if n == 0 {
             break;
         }
         line_no += 1;
+        if n > MAX_CSV_LINE_BYTES {
+            return Err(TypesError::csv_line(
+                line_no,
+                format!("line longer than {MAX_CSV_LINE_BYTES} bytes"),
+            ));
+        }
         let line = std::str::from_utf8(&buf)
             .map_err(|_| TypesError::csv_line(line_no, "not valid UTF-8"))?;
         let line = line.trim_end_matches(['\n', '\r']);
@@ -472,6 +484,14 @@ pub fn read_csv<R: Read>(r: R, area: Option<&Area>) -> Result<CsvCloud, TypesErr
         if area.is_some_and(|a| !a.contains(pos)) {
             out.skipped_outside_area += 1;
             continue;
+        }
+        if ncol == 4 && fields[3].contains(char::is_control) {
+            return Err(TypesError::csv(
+                line_no,
+                4,
+                COLUMNS[3],
+                format!("class name {:?} contains a control character", fields[3]),
+            ));
         }
         let class = match fields[3] {
             name if ncol == 4 && !name.is_empty() => {

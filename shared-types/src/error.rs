@@ -71,13 +71,16 @@ pub enum TypesError {
 
     /// Any of the above, in a named file.
     ///
-    /// Display: `scenarios/x.json: scenario field `name`: must not be empty`.
-    #[error("{file}: {source}")]
+    /// Display: `scenarios/x.json: scenario field `name`: must not be empty`. The
+    /// inner error is part of the message and deliberately not a `source()`, so an
+    /// error report (anyhow's `Caused by:`) does not print it twice; see
+    /// [`TypesError::inner`].
+    #[error("{file}: {error}")]
     InFile {
         /// The file's path as given by the user.
         file: String,
-        #[source]
-        source: Box<TypesError>,
+        /// The error inside the file.
+        error: Box<TypesError>,
     },
 
     /// An iceoryx2 call failed (creating a node, opening a service, creating a port).
@@ -142,7 +145,15 @@ impl TypesError {
     pub fn in_file(self, file: impl AsRef<Path>) -> Self {
         TypesError::InFile {
             file: file.as_ref().display().to_string(),
-            source: Box::new(self),
+            error: Box::new(self),
+        }
+    }
+
+    /// The error without its [`TypesError::InFile`] wrappers (to match on its kind).
+    pub fn inner(&self) -> &TypesError {
+        match self {
+            TypesError::InFile { error, .. } => error.inner(),
+            other => other,
         }
     }
 }
@@ -177,6 +188,8 @@ mod tests {
             e.to_string(),
             "points.csv: CSV line 3: expected 3 columns, got 2"
         );
+        assert!(std::error::Error::source(&e).is_none(), "not printed twice");
+        assert!(matches!(e.inner(), TypesError::Csv { line: 3, .. }));
         let e = TypesError::io("writing CSV", std::io::Error::other("disk full"));
         assert_eq!(e.to_string(), "I/O error (writing CSV): disk full");
     }

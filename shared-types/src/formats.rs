@@ -24,6 +24,7 @@ pub struct RiskMapFile {
     /// Always [`RISK_MAP_FORMAT`].
     pub format: String,
     /// Orders `[k1, k2]` in x and y (4 = cubic).
+    #[serde(deserialize_with = "crate::scenario::pair::required")]
     pub order: [usize; 2],
     /// Full clamped knot vector in x (end knots repeated k1 times), length n1 + k1 (m).
     pub knots_x: Vec<f64>,

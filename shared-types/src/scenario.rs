@@ -15,6 +15,10 @@ use crate::geometry::Shape;
 /// The format tag every scenario file carries.
 pub const SCENARIO_FORMAT: &str = "risk-scenario/1";
 
+/// Largest `horizon.intervals` N a scenario file may ask for (the OCP's size grows
+/// with N; a corrupt N must not make a planner allocate without bound).
+pub const MAX_INTERVALS_FILE: usize = 100_000;
+
 /// A scenario: the area, the roads, the objects, the ego and the horizon.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -106,8 +110,43 @@ pub struct Object {
     pub class: String,
     pub shape: Shape,
     /// Velocity (m/s) for objects that move in a stream.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(
+        default,
+        skip_serializing_if = "Option::is_none",
+        deserialize_with = "pair::optional"
+    )]
     pub velocity: Option<[f64; 2]>,
+}
+
+/// Deserialisers of fixed pairs `[a, b]` whose errors say "invalid length 3" for
+/// `[a, b, c]` (serde_json's own says "trailing characters" there).
+pub(crate) mod pair {
+    use serde::de::{Deserialize, Deserializer, Error};
+
+    fn exact<'de, D: Deserializer<'de>, T>(v: Vec<T>) -> Result<[T; 2], D::Error> {
+        let n = v.len();
+        <[T; 2]>::try_from(v).map_err(|_| D::Error::invalid_length(n, &"an array of 2"))
+    }
+
+    /// `[T; 2]`.
+    pub(crate) fn required<'de, D, T>(d: D) -> Result<[T; 2], D::Error>
+    where
+        D: Deserializer<'de>,
+        T: Deserialize<'de>,
+    {
+        exact::<D, T>(Vec::<T>::deserialize(d)?)
+    }
+
+    /// `Option<[T; 2]>` (`null` is `None`).
+    pub(crate) fn optional<'de, D, T>(d: D) -> Result<Option<[T; 2]>, D::Error>
+    where
+        D: Deserializer<'de>,
+        T: Deserialize<'de>,
+    {
+        Option::<Vec<T>>::deserialize(d)?
+            .map(exact::<D, T>)
+            .transpose()
+    }
 }
 
 /// The three paper cases (Wang & Gerdts, Sec. IV), embedded in the binary.
@@ -335,6 +374,15 @@ impl Scenario {
             return Err(field_err(
                 "horizon.intervals",
                 "must be >= 1 (the number of shooting intervals N), got 0",
+            ));
+        }
+        if self.horizon.intervals > MAX_INTERVALS_FILE {
+            return Err(field_err(
+                "horizon.intervals",
+                format!(
+                    "must be at most {MAX_INTERVALS_FILE}, got {}",
+                    self.horizon.intervals
+                ),
             ));
         }
         Ok(())

@@ -11,6 +11,7 @@
 
 use iceoryx2::config::Config;
 use iceoryx2::node::Node;
+use iceoryx2::port::backpressure_strategy::BackpressureStrategy;
 use iceoryx2::prelude::{
     AllocationStrategy, FileName, NodeBuilder, NodeName, Path, SemanticString, ServiceName, ipc,
 };
@@ -32,6 +33,9 @@ pub mod topic {
     pub const TRAJECTORY: &str = "trajectory";
     /// Planner health.
     pub const STATUS: &str = "status";
+    /// Ownership marker of an instance: a service with one publisher slot that the
+    /// running planner holds (see [`super::open_owner_service`]).
+    pub const OWNER: &str = "planner";
 }
 
 /// The quality of service every riskplan service is created with.
@@ -60,6 +64,16 @@ pub mod qos {
     pub const MAX_EVENT_PORTS: usize = 32;
     /// Initial slice capacity of a cloud publisher; grows in powers of two.
     pub const INITIAL_MAX_POINTS: usize = 4096;
+    /// Safe overflow (a full subscriber buffer drops its oldest sample) on the input
+    /// topics (state, points) and the status: the planner drains them every cycle and
+    /// counts sequence gaps as dropped, and only the newest status matters.
+    pub const SAFE_OVERFLOW_INPUTS: bool = true;
+    /// No safe overflow on the trajectory topic: the planner's publisher uses
+    /// `BackpressureStrategy::DiscardData` (see [`super::trajectory_publisher`]), so a
+    /// full subscriber buffer makes `send` skip that subscriber, which the planner sees
+    /// (`send` returns the number of subscribers reached) and counts as undelivered.
+    /// The planner never blocks on a reader.
+    pub const SAFE_OVERFLOW_TRAJECTORY: bool = false;
 }
 
 /// Longest accepted instance name.
@@ -191,7 +205,7 @@ pub fn open_or_create_services(
 
     // One QoS for every topic: `$builder` is the typed publish-subscribe builder.
     macro_rules! topic {
-        ($topic:expr, $buffer:expr, |$b:ident| $typed:expr) => {{
+        ($topic:expr, $buffer:expr, $overflow:expr, |$b:ident| $typed:expr) => {{
             let name = service_name(instance, $topic);
             let $b = node.service_builder(&sn(&name)?);
             Topic {
@@ -202,7 +216,7 @@ pub fn open_or_create_services(
                     .max_subscribers(qos::MAX_SUBSCRIBERS)
                     .max_nodes(qos::MAX_NODES)
                     .subscriber_max_borrowed_samples(qos::MAX_BORROWED)
-                    .enable_safe_overflow(true)
+                    .enable_safe_overflow($overflow)
                     .open_or_create()
                     .map_err(|e| ipc_err(format!("opening service {name:?}"), e))?,
                 event: open_event(node, instance, $topic)?,
@@ -210,15 +224,21 @@ pub fn open_or_create_services(
             }
         }};
     }
-    let state = topic!(topic::STATE, qos::STATE_BUFFER, |b| b
+    let inputs = qos::SAFE_OVERFLOW_INPUTS;
+    let state = topic!(topic::STATE, qos::STATE_BUFFER, inputs, |b| b
         .publish_subscribe::<VehicleState>());
-    let points = topic!(topic::POINTS, qos::POINTS_BUFFER, |b| b
+    let points = topic!(topic::POINTS, qos::POINTS_BUFFER, inputs, |b| b
         .publish_subscribe::<[LabeledPoint]>()
         .user_header::<CloudHeader>());
-    let trajectory = topic!(topic::TRAJECTORY, qos::TRAJECTORY_BUFFER, |b| b
-        .publish_subscribe::<Trajectory>());
-    let status = topic!(topic::STATUS, qos::STATUS_BUFFER, |b| b
-        .publish_subscribe::<PlannerStatus>());
+    let trajectory = topic!(
+        topic::TRAJECTORY,
+        qos::TRAJECTORY_BUFFER,
+        qos::SAFE_OVERFLOW_TRAJECTORY,
+        |b| b.publish_subscribe::<Trajectory>()
+    );
+    let status = topic!(topic::STATUS, qos::STATUS_BUFFER, inputs, |b| b
+        .publish_subscribe::<PlannerStatus>(
+    ));
 
     Ok(PlannerServices {
         state,
@@ -240,6 +260,45 @@ pub fn cloud_publisher(
         .allocation_strategy(AllocationStrategy::PowerOfTwo)
         .create()
         .map_err(|e| ipc_err(format!("creating publisher of {:?}", points.name), e))
+}
+
+/// The trajectory publisher: `BackpressureStrategy::DiscardData`, so a subscriber whose
+/// buffer is full is skipped instead of blocking the planner (the topic has no safe
+/// overflow, see [`qos::SAFE_OVERFLOW_TRAJECTORY`]); `send` returns how many
+/// subscribers were reached.
+pub fn trajectory_publisher(
+    trajectory: &Topic<Trajectory, ()>,
+) -> Result<iceoryx2::port::publisher::Publisher<Ipc, Trajectory, ()>, TypesError> {
+    trajectory
+        .data
+        .publisher_builder()
+        .backpressure_strategy(BackpressureStrategy::DiscardData)
+        .create()
+        .map_err(|e| ipc_err(format!("creating publisher of {:?}", trajectory.name), e))
+}
+
+/// The instance's ownership marker `riskplan/<instance>/planner`: a publish-subscribe
+/// service of the owner's process id with exactly one publisher slot. The planner that
+/// creates the publisher owns the instance; a second planner's publisher creation
+/// fails with `ExceedsMaxSupportedPublishers` (iceoryx2 registers ports atomically, so
+/// two planners starting at once cannot both win). A crashed owner's slot is freed by
+/// iceoryx2's dead-node cleanup.
+pub fn open_owner_service(
+    node: &Node<Ipc>,
+    instance: &str,
+) -> Result<publish_subscribe::PortFactory<Ipc, u64, ()>, TypesError> {
+    validate_instance(instance)?;
+    let name = service_name(instance, topic::OWNER);
+    node.service_builder(&sn(&name)?)
+        .publish_subscribe::<u64>()
+        .max_publishers(1)
+        .max_subscribers(qos::MAX_SUBSCRIBERS)
+        .max_nodes(qos::MAX_NODES)
+        .history_size(1)
+        .subscriber_max_buffer_size(1)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| ipc_err(format!("opening service {name:?}"), e))
 }
 
 /// Wraps an iceoryx2 error of `context` (for callers building ports).

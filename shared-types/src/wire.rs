@@ -82,10 +82,12 @@ pub struct VehicleState {
     pub version: u32,
     /// Reserved, zero.
     pub reserved: u32,
-    /// Increases per state; a state whose sequence or timestamp is not newer than the
-    /// last one is answered with [`PlanStatus::StateOutOfOrder`].
+    /// Increases by one per state of this publisher. It identifies the state (echoed in
+    /// [`Trajectory::state_sequence`]) and counts losses (gaps); it does not order
+    /// states: a duplicate or restarted sequence with a newer timestamp is planned.
     pub sequence: u64,
-    /// Measurement time (ns, vehicle clock).
+    /// Measurement time (ns, vehicle clock). This orders states: one not newer than
+    /// the last *planned* state is answered with [`PlanStatus::StateOutOfOrder`].
     pub timestamp_ns: u64,
     /// Rear-axle midpoint (m).
     pub x: f64,
@@ -122,6 +124,11 @@ impl VehicleState {
 
 /// How a planning cycle ended. Carried on the wire as `u32` ([`Trajectory::status`]);
 /// decode with [`PlanStatus::from_u32`], which maps unknown values to `None`.
+///
+/// A rejected cloud (codes 3-7, 9, 12-14 for a cloud) is reported once, by the answer to
+/// the next state, which is a fallback; the last good map stays in use for the states
+/// after it. A rejected state changes nothing: the reference state and the warm start
+/// are those of the last planned state.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 #[repr(u32)]
 pub enum PlanStatus {
@@ -144,10 +151,12 @@ pub enum PlanStatus {
     CloudOverCapacity = 6,
     /// A point has a class id missing from the risk table (fallback).
     UnknownClass = 7,
-    /// The state is not newer than the last one (sequence or timestamp); fallback
-    /// from that state; the warm start is kept.
+    /// The state's timestamp is not newer than the last planned state's (a duplicate or
+    /// a reordered delivery); fallback from that state; the warm start is kept.
     StateOutOfOrder = 8,
-    /// The newest cloud is older than `max_cloud_age` relative to the state (fallback).
+    /// The map's cloud and the state are more than `max_cloud_age` apart (in either
+    /// direction), or, as the answer to a cloud, the cloud is not newer than the map's
+    /// own cloud (duplicate or reordered delivery; the map is kept). Fallback.
     StaleCloud = 9,
     /// No cloud has arrived yet (fallback).
     NoCloud = 10,
@@ -160,7 +169,9 @@ pub enum PlanStatus {
     /// The risk map fit failed (fallback).
     FitFailed = 14,
     /// The state is outside the planner's bounds: position outside the map area shrunk
-    /// by the body length, negative speed, or steering angle outside its bounds (fallback).
+    /// by the body length, speed below -0.1 m/s (smaller negative speeds are standstill
+    /// noise, planned from 0) or above `cycle.max_speed`, |yaw| above 1e4 rad, or
+    /// steering angle outside its bounds (fallback; the warm start is kept).
     InvalidState = 15,
 }
 
@@ -424,6 +435,21 @@ pub struct PlannerStatus {
     pub last_timing: CycleTiming,
     /// The configuration in force.
     pub config: ConfigSummary,
+    // Fault accounting (appended; the layout before is unchanged). With these,
+    // `states_received == cycles_served - timer_cycles + superseded_states + failed_cycles`:
+    // every state that reached the planner was answered or counted.
+    /// States received (every state taken from the topic, answered or superseded).
+    pub states_received: u64,
+    /// Cycles run by the fixed-rate timer without a new state.
+    pub timer_cycles: u64,
+    /// Cycles that took a state but could not publish its answer (an iceoryx2 failure).
+    pub failed_cycles: u64,
+    /// Trajectories not delivered to a subscriber because its buffer was full (a
+    /// subscriber that stopped reading, or a dead one not yet cleaned up), summed over
+    /// subscribers. The planner never waits for a reader.
+    pub undelivered_trajectories: u64,
+    /// Dead nodes (crashed processes) whose resources this planner removed.
+    pub dead_nodes_cleaned: u64,
 }
 
 #[cfg(test)]

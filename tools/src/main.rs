@@ -40,6 +40,8 @@ enum Command {
     Replay(commands::replay::Args),
     /// Latency benchmark: full cycle over IPC vs raw IPC and in-process planning; sweeps.
     Bench(commands::bench::Args),
+    /// Soak: many cycles with moving objects; memory must stay flat, nothing lost.
+    Soak(commands::soak::Args),
 }
 
 fn main() -> Result<()> {
@@ -55,6 +57,7 @@ fn main() -> Result<()> {
         Command::Inspect(a) => commands::inspect::run(a),
         Command::Replay(a) => commands::replay::run(a),
         Command::Bench(a) => commands::bench::run(a),
+        Command::Soak(a) => commands::soak::run(a),
     }
 }
 

@@ -223,6 +223,9 @@ pub struct CycleConfig {
     /// Fixed-rate timer (ms): re-plan on the newest state at this period even without a
     /// new state; 0 = off (a cycle per state only).
     pub timer_period_ms: f64,
+    /// Largest speed (m/s) a state may carry; a faster state is answered with
+    /// `InvalidState` (a plausibility check, not an OCP bound).
+    pub max_speed: f64,
 }
 
 impl Default for CycleConfig {
@@ -231,6 +234,7 @@ impl Default for CycleConfig {
             budget_ms: 400.0,
             max_cloud_age_ms: 2000.0,
             timer_period_ms: 0.0,
+            max_speed: 100.0,
         }
     }
 }
@@ -302,6 +306,7 @@ impl PlannerConfig {
         for (name, v) in [
             ("cycle.budget_ms", c.budget_ms),
             ("cycle.max_cloud_age_ms", c.max_cloud_age_ms),
+            ("cycle.max_speed", c.max_speed),
         ] {
             if !(v.is_finite() && v > 0.0) {
                 return Err(setting(name, format!("must be > 0, got {v}")));

@@ -12,9 +12,47 @@
 //! Every state gets a trajectory. A bad input gives a status code
 //! ([`PlanStatus`]) and the *fallback*: brake at `accel_min` (limited so the speed
 //! stays >= 0) and hold the steering angle, integrated with the car model from the
-//! state (or from the last good state if the state itself is unusable, or from the
-//! origin at rest if there is none). A bad cloud makes the map unusable until a good
-//! cloud arrives.
+//! state (or from the last planned state if the state itself is unusable, or from the
+//! origin at rest if there is none).
+//!
+//! A bad input changes nothing else:
+//! - A **rejected cloud** (any [`Planner::validate_cloud`] status, or a failed fit)
+//!   is answered once: the next trajectory carries its status and its sequence in
+//!   `cloud_sequence` (a fallback). The last good map stays in use, so the trajectory
+//!   after that is planned on it again (warm). Before the first good cloud every
+//!   state is answered with the last rejection's status (else [`PlanStatus::NoCloud`]).
+//! - A **rejected state** (version, non-finite, out of order, [`PlanStatus::InvalidState`])
+//!   does not become the planner's reference state and does not touch the warm start.
+//!   Only a state that is planned on becomes the reference ("last planned state"):
+//!   the state order, the warm start's time shift and the timer's replan use it. So
+//!   a state whose timestamp is absurd (far in the future) is answered with
+//!   [`PlanStatus::StaleCloud`] and cannot block the states after it.
+//!
+//! # Time and sequence numbers
+//! Timestamps (the vehicle's clock) order the inputs; sequence numbers only identify
+//! them (echoed in the answer) and count losses. A publisher that restarts its
+//! sequence numbers is served normally.
+//! - A state is [`PlanStatus::StateOutOfOrder`] if its timestamp is not newer than the
+//!   last planned state's (equal = a duplicate).
+//! - A map is usable for a state if `|state ts - cloud ts| <= max_cloud_age` (else
+//!   [`PlanStatus::StaleCloud`]): a cloud from the future is as suspect as an old one.
+//! - A cloud whose timestamp is not newer than the map's cloud is rejected with
+//!   [`PlanStatus::StaleCloud`] (reordered or duplicate delivery), unless it is more
+//!   than `max_cloud_age` older: then the map's own timestamp is the suspect one, and
+//!   the cloud is taken, so a cloud with a corrupt future timestamp cannot lock the
+//!   map.
+//! - A cloud from the future (a corrupt timestamp, or the vehicle's clock jumped) is
+//!   taken: the planner cannot tell the two apart before the next state. States
+//!   more than `max_cloud_age` older than it are answered with
+//!   [`PlanStatus::StaleCloud`] until a cloud with a sane time replaces it (taken by
+//!   the rule above). A cloud taken that is more than `max_cloud_age` older than the last planned
+//!   state resets the reference state (and the warm start) for the same reason.
+//!
+//! # State bounds ([`PlanStatus::InvalidState`])
+//! Position inside the map area shrunk by the body length, steering angle inside the
+//! steering bounds, `|phi| <= MAX_ABS_YAW`, speed `<= cycle.max_speed`. A speed in
+//! `[-SPEED_TOLERANCE, 0)` (estimator noise at standstill) is planned from `v = 0`;
+//! a more negative speed is invalid (the car model drives forwards only).
 
 pub mod config;
 mod fallback;
@@ -34,15 +72,31 @@ pub use solve::SolveReport;
 use crate::risk_map::{FitResult, FitStatus, RiskMap, RiskMapFitter};
 use crate::{Error, Result};
 
-/// Why the map cannot be used, or which cloud made it.
+/// Largest |yaw| (rad) a state may carry (an unwrapped yaw of ~1600 turns); beyond it
+/// the angle's resolution is too coarse to plan on.
+pub const MAX_ABS_YAW: f64 = 1e4;
+
+/// Largest |coordinate| (m) of a cloud's area: the points are f32, which resolve
+/// 6 cm there.
+pub const MAX_ABS_COORDINATE: f64 = 1e6;
+
+/// Negative speeds down to this (m/s) are taken as standstill noise and planned from 0.
+pub const SPEED_TOLERANCE: f64 = 0.1;
+
+/// The cloud the map was fitted from.
 #[derive(Debug, Clone, Copy, PartialEq)]
-enum MapState {
-    /// No cloud yet.
-    None,
-    /// The last cloud was rejected with this status.
-    Bad { status: PlanStatus, sequence: u64 },
-    /// The map was fitted from this cloud.
-    Good { sequence: u64, timestamp_ns: u64 },
+struct GoodMap {
+    sequence: u64,
+    timestamp_ns: u64,
+}
+
+/// The newest cloud rejected since the map's cloud.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Rejection {
+    status: PlanStatus,
+    sequence: u64,
+    /// True once a trajectory carried the status.
+    reported: bool,
 }
 
 /// What [`Planner::on_cloud`] did.
@@ -63,8 +117,10 @@ pub struct Planner {
     fitter: Option<RiskMapFitter>,
     coeffs: Vec<f64>,
     map: Option<RiskMap>,
-    map_state: MapState,
+    good: Option<GoodMap>,
+    rejected: Option<Rejection>,
     solver: solve::Solver,
+    /// The last planned state (the reference for order, warm shift and the timer).
     last_state: Option<VehicleState>,
     fits: u64,
 }
@@ -73,7 +129,8 @@ impl std::fmt::Debug for Planner {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Planner")
             .field("area", &self.area)
-            .field("map_state", &self.map_state)
+            .field("good", &self.good)
+            .field("rejected", &self.rejected)
             .field("fits", &self.fits)
             .finish_non_exhaustive()
     }
@@ -94,7 +151,8 @@ impl Planner {
             fitter: None,
             coeffs: Vec::new(),
             map: None,
-            map_state: MapState::None,
+            good: None,
+            rejected: None,
             solver,
             last_state: None,
             fits: 0,
@@ -111,17 +169,31 @@ impl Planner {
         self.fits
     }
 
-    /// The current risk map, if the last cloud was good.
+    /// The risk map in use (from the last good cloud), if any.
     pub fn map(&self) -> Option<&RiskMap> {
-        match self.map_state {
-            MapState::Good { .. } => self.map.as_ref(),
-            _ => None,
-        }
+        self.good.and(self.map.as_ref())
     }
 
-    /// Checks a cloud without copying or allocating: version, finite area, the area
-    /// the configuration demands, size limits, every point finite, inside the area and
-    /// of a known class.
+    /// Sequence number of the cloud the map in use was fitted from.
+    pub fn map_sequence(&self) -> Option<u64> {
+        self.good.map(|g| g.sequence)
+    }
+
+    /// The last planned state (the reference for the state order and the warm start).
+    pub fn last_planned_state(&self) -> Option<&VehicleState> {
+        self.last_state.as_ref()
+    }
+
+    /// Checks a cloud without copying or allocating, in this order: version
+    /// ([`PlanStatus::VersionMismatch`]), newer than the map's cloud
+    /// ([`PlanStatus::StaleCloud`], see the module docs), finite area
+    /// ([`PlanStatus::NonFinite`]), a non-empty area within [`MAX_ABS_COORDINATE`]
+    /// that the configuration allows and whose coefficient count fits
+    /// ([`PlanStatus::InvalidArea`]), at least one point
+    /// ([`PlanStatus::EmptyCloud`]), at most `max_points` and `num_points` equal to the
+    /// slice length ([`PlanStatus::CloudOverCapacity`]), every point finite and inside
+    /// the area, boundary included ([`PlanStatus::PointsOutsideArea`]), every class id
+    /// in the risk table ([`PlanStatus::UnknownClass`]). `reserved` is ignored.
     pub fn validate_cloud(
         &self,
         header: &CloudHeader,
@@ -130,11 +202,18 @@ impl Planner {
         if header.version != WIRE_VERSION {
             return Err(PlanStatus::VersionMismatch);
         }
+        let max_age = self.config.max_cloud_age_ns();
+        if let Some(g) = self.good
+            && header.timestamp_ns <= g.timestamp_ns
+            && g.timestamp_ns - header.timestamp_ns <= max_age
+        {
+            return Err(PlanStatus::StaleCloud);
+        }
         let a = [header.x_min, header.x_max, header.y_min, header.y_max];
         if !a.iter().all(|v| v.is_finite()) {
             return Err(PlanStatus::NonFinite);
         }
-        if !(a[0] < a[1] && a[2] < a[3]) {
+        if !(a[0] < a[1] && a[2] < a[3]) || a.iter().any(|v| v.abs() > MAX_ABS_COORDINATE) {
             return Err(PlanStatus::InvalidArea);
         }
         if let Some(fixed) = self.config.map.area
@@ -145,9 +224,8 @@ impl Planner {
         let spacing = self.config.fit.knot_spacing;
         let n1 = ((a[1] - a[0]) / spacing).ceil() + self.config.fit.order[0] as f64;
         let n2 = ((a[3] - a[2]) / spacing).ceil() + self.config.fit.order[1] as f64;
-        let too_many = (n1 * n2).partial_cmp(&(self.config.map.max_coefficients as f64));
-        if too_many != Some(std::cmp::Ordering::Less) && too_many != Some(std::cmp::Ordering::Equal)
-        {
+        // An overflow to infinity (a huge area) is refused too.
+        if n1 * n2 > self.config.map.max_coefficients as f64 {
             return Err(PlanStatus::InvalidArea);
         }
         if points.is_empty() {
@@ -156,6 +234,7 @@ impl Planner {
         if points.len() > self.config.map.max_points || header.num_points != points.len() as u64 {
             return Err(PlanStatus::CloudOverCapacity);
         }
+        // Rounding to f32 is monotonic: a point inside the area in f64 is inside in f32.
         let (x0, x1, y0, y1) = (a[0] as f32, a[1] as f32, a[2] as f32, a[3] as f32);
         let mut unknown = false;
         for p in points {
@@ -178,63 +257,57 @@ impl Planner {
 
     /// Takes a new cloud: validates it ([`Planner::validate_cloud`]) and refits the map,
     /// warm from the previous coefficients when the area is unchanged. A rejected
-    /// cloud makes the map unusable until a good one arrives.
+    /// cloud (or a failed fit) leaves the map in use untouched; the next trajectory
+    /// reports it (see the module docs).
     pub fn on_cloud(&mut self, header: &CloudHeader, points: &[LabeledPoint]) -> CloudReport {
         let area = match self.validate_cloud(header, points) {
             Ok(a) => a,
-            Err(status) => {
-                self.map_state = MapState::Bad {
-                    status,
-                    sequence: header.sequence,
-                };
-                return CloudReport {
-                    rejected: Some(status),
-                    fit: None,
-                    fit_ns: 0,
-                };
-            }
+            Err(status) => return self.reject(status, header.sequence, 0),
         };
         let start = Instant::now();
         let result = self.fit(area, points);
         let fit_ns = start.elapsed().as_nanos() as u64;
         match result {
             Ok(fit) => {
-                self.map_state = MapState::Good {
+                self.good = Some(GoodMap {
                     sequence: header.sequence,
                     timestamp_ns: header.timestamp_ns,
-                };
+                });
+                self.rejected = None;
+                let max_age = self.config.max_cloud_age_ns();
+                if self
+                    .last_state
+                    .is_some_and(|s| s.timestamp_ns.saturating_sub(header.timestamp_ns) > max_age)
+                {
+                    self.last_state = None;
+                    self.solver.forget();
+                }
                 CloudReport {
                     rejected: None,
                     fit: Some(fit),
                     fit_ns,
                 }
             }
-            Err(_) => {
-                self.map_state = MapState::Bad {
-                    status: PlanStatus::FitFailed,
-                    sequence: header.sequence,
-                };
-                CloudReport {
-                    rejected: Some(PlanStatus::FitFailed),
-                    fit: None,
-                    fit_ns,
-                }
-            }
+            Err(_) => self.reject(PlanStatus::FitFailed, header.sequence, fit_ns),
         }
     }
 
-    fn fit(&mut self, area: Area, points: &[LabeledPoint]) -> Result<FitResult> {
-        if self.area != Some(area) || self.fitter.is_none() {
-            let fitter = RiskMapFitter::for_area(area, self.config.fit.clone())?;
-            self.coeffs = vec![0.0; fitter.num_coefficients()];
-            self.map = Some(fitter.to_map(&self.coeffs)?);
-            self.fitter = Some(fitter);
-            self.area = Some(area);
-            self.solver.set_area(area)?;
+    fn reject(&mut self, status: PlanStatus, sequence: u64, fit_ns: u64) -> CloudReport {
+        self.rejected = Some(Rejection {
+            status,
+            sequence,
+            reported: false,
+        });
+        CloudReport {
+            rejected: Some(status),
+            fit: None,
+            fit_ns,
         }
-        let (Some(fitter), Some(map)) = (self.fitter.as_mut(), self.map.as_mut()) else {
-            return Err(Error::InvalidInput("no fitter".into()));
-        };
+    }
+
+    /// Fits the map of `area`. A new area gets a new fitter, map and solver, which
+    /// replace the old ones only if the fit succeeds (the old map stays usable).
+    fn fit(&mut self, area: Area, points: &[LabeledPoint]) -> Result<FitResult> {
         let risk = &self.config.risk;
         let iter = points.iter().map(|p| {
             (
@@ -242,28 +315,27 @@ impl Planner {
                 risk.risk_of(p.class).unwrap_or(0.0),
             )
         });
-        let result = fitter.fit(iter, &mut self.coeffs);
-        self.fits += 1;
-        match result.status {
-            FitStatus::Converged
-            | FitStatus::MaxIterations
-            | FitStatus::TimeLimit
-            | FitStatus::NoData => {
-                if !self.coeffs.iter().all(|c| c.is_finite()) {
-                    self.coeffs.fill(0.0);
-                    return Err(Error::InvalidInput("non-finite coefficients".into()));
-                }
-                map.set_coefficients(&self.coeffs)?;
-                Ok(result)
-            }
-            FitStatus::NumericalError | FitStatus::InvalidInput => {
-                self.coeffs.fill(0.0);
-                Err(Error::InvalidInput(format!(
-                    "fit ended with {:?}",
-                    result.status
-                )))
-            }
+        if self.area == Some(area)
+            && let (Some(fitter), Some(map)) = (self.fitter.as_mut(), self.map.as_mut())
+        {
+            let result = fitter.fit(iter, &mut self.coeffs);
+            self.fits += 1;
+            let ok = check_fit(&result, &mut self.coeffs);
+            return ok.and_then(|()| map.set_coefficients(&self.coeffs).map(|()| result));
         }
+        let mut fitter = RiskMapFitter::for_area(area, self.config.fit.clone())?;
+        let mut coeffs = vec![0.0; fitter.num_coefficients()];
+        let solver = self.solver.build(area)?;
+        let result = fitter.fit(iter, &mut coeffs);
+        self.fits += 1;
+        check_fit(&result, &mut coeffs)?;
+        let map = fitter.to_map(&coeffs)?;
+        self.coeffs = coeffs;
+        self.map = Some(map);
+        self.fitter = Some(fitter);
+        self.area = Some(area);
+        self.solver.install(solver);
+        Ok(result)
     }
 
     /// Plans for `state` and writes the answer into `out` (status, stage, costs, nodes,
@@ -279,8 +351,8 @@ impl Planner {
         self.plan_inner(state, budget, out, true)
     }
 
-    /// Plans again from the last good state (the fixed-rate timer); `None` if there is
-    /// none yet.
+    /// Plans again from the last planned state (the fixed-rate timer); `None` if there
+    /// is none yet.
     pub fn replan(&mut self, budget: Duration, out: &mut Trajectory) -> Option<SolveReport> {
         let state = self.last_state?;
         Some(self.plan_inner(&state, budget, out, false))
@@ -296,12 +368,8 @@ impl Planner {
         reset(out);
         out.state_sequence = state.sequence;
         out.state_timestamp_ns = state.timestamp_ns;
-        out.cloud_sequence = match self.map_state {
-            MapState::Good { sequence, .. } | MapState::Bad { sequence, .. } => sequence,
-            MapState::None => 0,
-        };
-        let status = self.check_state(state, check_order);
-        if let Some(status) = status {
+        out.cloud_sequence = self.good.map_or(0, |g| g.sequence);
+        if let Some(status) = self.check_state(state, check_order) {
             let from = if finite_state(state) && state.version == WIRE_VERSION {
                 state.as_array()
             } else {
@@ -309,31 +377,34 @@ impl Planner {
             };
             return self.fallback(status, &from, out);
         }
-        // The state is good and newer than the last one: it becomes the last state.
-        let previous = self.last_state.replace(*state);
-        let dt = previous
-            .map(|p| state.timestamp_ns.saturating_sub(p.timestamp_ns) as f64 * 1e-9)
-            .unwrap_or(0.0);
-        let x0 = state.as_array();
-        let map_status = match self.map_state {
-            MapState::None => Some(PlanStatus::NoCloud),
-            MapState::Bad { status, .. } => Some(status),
-            MapState::Good { timestamp_ns, .. } => {
-                let age = state.timestamp_ns.saturating_sub(timestamp_ns);
-                (age > self.config.max_cloud_age_ns()).then_some(PlanStatus::StaleCloud)
-            }
-        };
-        if let Some(status) = map_status {
-            self.solver.forget();
+        let mut x0 = state.as_array();
+        x0[3] = x0[3].max(0.0);
+        // A cloud rejected since the map's: answered once (always, if there is no map).
+        if let Some(r) = self.rejected.as_mut()
+            && (!r.reported || self.good.is_none())
+        {
+            r.reported = true;
+            out.cloud_sequence = r.sequence;
+            let status = r.status;
             return self.fallback(status, &x0, out);
         }
+        let Some(good) = self.good else {
+            return self.fallback(PlanStatus::NoCloud, &x0, out);
+        };
+        if state.timestamp_ns.abs_diff(good.timestamp_ns) > self.config.max_cloud_age_ns() {
+            return self.fallback(PlanStatus::StaleCloud, &x0, out);
+        }
         if !self.solver.accepts(&x0) {
-            self.solver.forget();
             return self.fallback(PlanStatus::InvalidState, &x0, out);
         }
         let Some(map) = self.map.as_ref() else {
             return self.fallback(PlanStatus::NoCloud, &x0, out);
         };
+        // The state is planned on: it becomes the reference.
+        let previous = self.last_state.replace(*state);
+        let dt = previous
+            .map(|p| state.timestamp_ns.saturating_sub(p.timestamp_ns) as f64 * 1e-9)
+            .unwrap_or(0.0);
         let report = self.solver.solve(map, x0, dt, budget, out);
         if !out.is_finite() || !report.status.is_planned() {
             let status = if report.status.is_planned() {
@@ -351,7 +422,7 @@ impl Planner {
         report
     }
 
-    /// `Some(status)` if the state cannot be planned on.
+    /// `Some(status)` if the state cannot be planned on, whatever the map.
     fn check_state(&self, state: &VehicleState, check_order: bool) -> Option<PlanStatus> {
         if state.version != WIRE_VERSION {
             return Some(PlanStatus::VersionMismatch);
@@ -361,9 +432,18 @@ impl Planner {
         }
         if let Some(last) = &self.last_state
             && check_order
-            && (state.sequence <= last.sequence || state.timestamp_ns <= last.timestamp_ns)
+            && state.timestamp_ns <= last.timestamp_ns
         {
             return Some(PlanStatus::StateOutOfOrder);
+        }
+        let v = &self.config.vehicle;
+        let inside = state.delta >= v.steer_min && state.delta <= v.steer_max;
+        if !inside
+            || state.v < -SPEED_TOLERANCE
+            || state.v > self.config.cycle.max_speed
+            || state.phi.abs() > MAX_ABS_YAW
+        {
+            return Some(PlanStatus::InvalidState);
         }
         None
     }
@@ -377,6 +457,22 @@ impl Planner {
             ..SolveReport::default()
         }
     }
+}
+
+/// Ok if a fit's result can be used; else zeroes the coefficients (the next fit is cold).
+fn check_fit(result: &FitResult, coeffs: &mut [f64]) -> Result<()> {
+    let usable = matches!(
+        result.status,
+        FitStatus::Converged | FitStatus::MaxIterations | FitStatus::TimeLimit | FitStatus::NoData
+    );
+    if usable && coeffs.iter().all(|c| c.is_finite()) {
+        return Ok(());
+    }
+    coeffs.fill(0.0);
+    Err(Error::InvalidInput(format!(
+        "fit ended with {:?}",
+        result.status
+    )))
 }
 
 /// Zeroes the numeric part of `out` (the arrays past the valid count must be zero).

@@ -92,11 +92,15 @@ impl Solver {
         })
     }
 
-    /// Rebuilds the OCP and the solver for a new map area (the warm start is lost).
-    pub(super) fn set_area(&mut self, area: Area) -> Result<()> {
+    /// A solver for a new map area (installed with [`Solver::install`]).
+    pub(super) fn build(&self, area: Area) -> Result<TwoLevelSolver> {
         let problem = problem_for(&self.config, area)?;
-        self.solver = Some(TwoLevelSolver::new(&problem, self.config.sqp.clone())?);
-        Ok(())
+        TwoLevelSolver::new(&problem, self.config.sqp.clone())
+    }
+
+    /// Takes a solver built for a new area (the warm start is lost).
+    pub(super) fn install(&mut self, solver: TwoLevelSolver) {
+        self.solver = Some(solver);
     }
 
     /// Drops the warm start (the next solve is cold).

@@ -115,8 +115,14 @@ fn bad_states_are_answered() {
     let good = grid_cloud();
     assert_eq!(p.on_cloud(&header(1, good.len()), &good).rejected, None);
     let _ = plan(&mut p, &state(5, 100));
-    let t = plan(&mut p, &state(4, 200));
+    let t = plan(&mut p, &state(6, 50));
     assert_eq!(t.plan_status(), Some(PlanStatus::StateOutOfOrder));
+    let t = plan(&mut p, &state(7, 100));
+    assert_eq!(
+        t.plan_status(),
+        Some(PlanStatus::StateOutOfOrder),
+        "duplicate"
+    );
     let mut nan = state(6, 300);
     nan.v = f64::NAN;
     let t = plan(&mut p, &nan);
@@ -153,4 +159,228 @@ fn good_inputs_are_planned_and_the_next_cycle_is_warm() {
         warm.iterations[0] + warm.iterations[1] <= cold.iterations[0] + cold.iterations[1],
         "warm {warm:?} vs cold {cold:?}"
     );
+}
+
+fn planned(t: &Trajectory) -> bool {
+    t.plan_status().is_some_and(|s| s.is_planned())
+}
+
+/// A plan, then `bad` (a bad state at +1 ms), then the plan's node 1 (+50 ms): that
+/// one is planned warm from the first plan, as if the bad state never came.
+fn bad_state_changes_nothing(p: &mut Planner, first: &Trajectory, bad: VehicleState) -> PlanStatus {
+    let t = plan(p, &bad);
+    let status = t.plan_status().expect("known status");
+    assert!(!status.is_planned(), "{bad:?} was planned");
+    assert_eq!(t.stage, stage::FALLBACK);
+    let ts = first.state_timestamp_ns;
+    let next = VehicleState::new(first.state_sequence + 2, ts + 50_000_000, first.states[1]);
+    let t = plan(p, &next);
+    assert!(planned(&t), "after {bad:?}: {:?}", t.plan_status());
+    assert_eq!(t.warm_start, 1, "after {bad:?} the warm start is kept");
+    status
+}
+
+#[test]
+fn rejected_states_do_not_touch_the_reference_or_the_warm_start() {
+    let mut p = planner();
+    let good = grid_cloud();
+    assert_eq!(p.on_cloud(&header(1, good.len()), &good).rejected, None);
+    let mut t = plan(&mut p, &state(1, 0));
+    assert!(planned(&t));
+    type Case = (&'static str, fn(&mut VehicleState), PlanStatus);
+    let cases: Vec<Case> = vec![
+        ("v < -tolerance", |s| s.v = -1.0, PlanStatus::InvalidState),
+        ("v huge", |s| s.v = 1e6, PlanStatus::InvalidState),
+        ("phi huge", |s| s.phi = 1e300, PlanStatus::InvalidState),
+        ("delta > max", |s| s.delta = 0.5, PlanStatus::InvalidState),
+        ("x outside", |s| s.x = 1e300, PlanStatus::InvalidState),
+        ("y -inf", |s| s.y = f64::NEG_INFINITY, PlanStatus::NonFinite),
+        ("version", |s| s.version = 2, PlanStatus::VersionMismatch),
+        (
+            "far future",
+            |s| s.timestamp_ns = u64::MAX,
+            PlanStatus::StaleCloud,
+        ),
+        (
+            "time back",
+            |s| s.timestamp_ns = 0,
+            PlanStatus::StateOutOfOrder,
+        ),
+    ];
+    for (what, edit, expected) in cases {
+        let mut bad = VehicleState::new(
+            t.state_sequence + 1,
+            t.state_timestamp_ns + 1_000_000,
+            t.states[0],
+        );
+        edit(&mut bad);
+        let got = bad_state_changes_nothing(&mut p, &t, bad);
+        assert_eq!(got, expected, "{what}");
+        t = p_last(&mut p);
+    }
+}
+
+/// Replans the last planned state (the timer path) to get its trajectory.
+fn p_last(p: &mut Planner) -> Trajectory {
+    let mut out = Trajectory::default();
+    let r = p
+        .replan(Duration::from_millis(500), &mut out)
+        .expect("a last state");
+    assert!(r.status.is_planned(), "{r:?}");
+    out
+}
+
+#[test]
+fn a_rejected_cloud_is_reported_once_and_keeps_the_map() {
+    let mut p = planner();
+    let good = grid_cloud();
+    let mut h = header(10, good.len());
+    h.timestamp_ns = 1_000_000_000;
+    assert_eq!(p.on_cloud(&h, &good).rejected, None);
+    let fits = p.fits();
+    let t = plan(&mut p, &state(1, 1000));
+    assert!(planned(&t));
+    let mut bad = h;
+    bad.sequence = 11;
+    bad.timestamp_ns += 1;
+    bad.x_min = 36.0; // inverted
+    assert_eq!(
+        p.on_cloud(&bad, &good).rejected,
+        Some(PlanStatus::InvalidArea)
+    );
+    // Reordered / duplicate delivery: not newer than the map's cloud.
+    assert_eq!(p.on_cloud(&h, &good).rejected, Some(PlanStatus::StaleCloud));
+    assert_eq!(p.fits(), fits);
+    assert_eq!(p.map_sequence(), Some(10));
+    let r = plan(&mut p, &state(2, 1001));
+    assert_eq!(r.plan_status(), Some(PlanStatus::StaleCloud));
+    assert_eq!(r.cloud_sequence, 10);
+    let t2 = plan(&mut p, &VehicleState::new(3, 1_050_000_000, t.states[1]));
+    assert!(planned(&t2), "{:?}", t2.plan_status());
+    assert_eq!(t2.cloud_sequence, 10);
+    assert_eq!(t2.warm_start, 1);
+    // A restarted publisher (sequence 1, newer time) is taken.
+    let mut again = h;
+    again.sequence = 1;
+    again.timestamp_ns = 1_060_000_000;
+    assert_eq!(p.on_cloud(&again, &good).rejected, None);
+    assert_eq!(p.map_sequence(), Some(1));
+}
+
+#[test]
+fn corrupt_future_timestamps_cannot_lock_the_planner() {
+    let mut p = planner();
+    let good = grid_cloud();
+    let mut future = header(1, good.len());
+    future.timestamp_ns = u64::MAX - 1;
+    assert_eq!(p.on_cloud(&future, &good).rejected, None);
+    let t = plan(&mut p, &state(1, 100));
+    assert_eq!(t.plan_status(), Some(PlanStatus::StaleCloud));
+    // A state from the same future is planned on the future map...
+    let t = plan(
+        &mut p,
+        &VehicleState::new(2, u64::MAX - 1, state(0, 0).as_array()),
+    );
+    assert!(planned(&t));
+    // ...but a cloud with a sane time is taken (much older than the suspect map) and
+    // resets the reference, so sane states are planned again.
+    let mut sane = header(2, good.len());
+    sane.timestamp_ns = 200_000_000;
+    assert_eq!(p.on_cloud(&sane, &good).rejected, None);
+    let t = plan(&mut p, &state(3, 300));
+    assert!(planned(&t), "{:?}", t.plan_status());
+}
+
+#[test]
+fn slightly_negative_speed_is_standstill_and_sequences_may_restart() {
+    let mut p = planner();
+    let good = grid_cloud();
+    assert_eq!(p.on_cloud(&header(1, good.len()), &good).rejected, None);
+    let mut s = state(100, 0);
+    s.v = -0.05;
+    let t = plan(&mut p, &s);
+    assert!(planned(&t), "{:?}", t.plan_status());
+    assert_eq!(t.states[0][3], 0.0);
+    // The publisher restarted: sequence 1 again, newer time.
+    let t = plan(&mut p, &state(1, 100));
+    assert!(planned(&t), "{:?}", t.plan_status());
+}
+
+#[test]
+fn huge_and_tiny_areas_and_reserved_fields() {
+    let p = planner();
+    let pts = [LabeledPoint {
+        x: 0.0,
+        y: 0.0,
+        class: 0,
+    }];
+    let check = |x_min: f64, x_max: f64| {
+        let h = CloudHeader {
+            x_min,
+            x_max,
+            y_min: -1.0,
+            y_max: 1.0,
+            ..header(1, 1)
+        };
+        p.validate_cloud(&h, &pts)
+    };
+    assert_eq!(check(-1e300, 1e300), Err(PlanStatus::InvalidArea));
+    assert_eq!(check(-f64::MAX, f64::MAX), Err(PlanStatus::InvalidArea));
+    assert_eq!(check(1e39, 1e39 + 1e30), Err(PlanStatus::InvalidArea));
+    assert_eq!(check(0.0, 0.0), Err(PlanStatus::InvalidArea));
+    assert_eq!(check(-0.0, 0.0), Err(PlanStatus::InvalidArea));
+    assert_eq!(check(-1.0, f64::INFINITY), Err(PlanStatus::NonFinite));
+    assert!(check(-1e-6, 1e-6).is_ok());
+    let h = CloudHeader {
+        reserved: 7,
+        ..header(1, 1)
+    };
+    assert!(p.validate_cloud(&h, &pts).is_ok(), "reserved is ignored");
+    let h = CloudHeader {
+        num_points: 0,
+        ..header(1, 1)
+    };
+    assert_eq!(
+        p.validate_cloud(&h, &pts),
+        Err(PlanStatus::CloudOverCapacity)
+    );
+    let edge = [LabeledPoint {
+        x: -25.0,
+        y: 39.0,
+        class: 5,
+    }];
+    assert!(
+        p.validate_cloud(&header(1, 1), &edge).is_ok(),
+        "boundary is inside"
+    );
+    let big = [LabeledPoint {
+        x: f32::MAX,
+        y: 0.0,
+        class: 0,
+    }];
+    assert_eq!(
+        p.validate_cloud(&header(1, 1), &big),
+        Err(PlanStatus::PointsOutsideArea)
+    );
+}
+
+#[test]
+fn a_tiny_area_is_answered_without_panic() {
+    let mut p = planner();
+    let h = CloudHeader {
+        x_min: -1e-6,
+        x_max: 1e-6,
+        y_min: -1e-6,
+        y_max: 1e-6,
+        ..header(1, 1)
+    };
+    let pts = [LabeledPoint {
+        x: 0.0,
+        y: 0.0,
+        class: 0,
+    }];
+    let r = p.on_cloud(&h, &pts);
+    let t = plan(&mut p, &VehicleState::new(1, 0, [0.0; 5]));
+    let st = t.plan_status().expect("status");
+    assert!(!st.is_planned(), "{r:?} {st:?}");
 }

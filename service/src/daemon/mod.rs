@@ -7,6 +7,20 @@
 //! then a [`PlannerStatus`]. States and clouds that a newer one replaced before a cycle
 //! took them are counted as superseded; sequence gaps (samples lost in a full buffer)
 //! as dropped. SIGINT/SIGTERM make the wait return and the daemon exit cleanly.
+//!
+//! Faults (see tests/tests/faults.rs):
+//! - One planner per instance: at start the daemon takes the single publisher slot of
+//!   `riskplan/<instance>/planner` ([`services::open_owner_service`]). A second planner
+//!   with the same instance name gets [`Error::InstanceInUse`] naming the owner's pid;
+//!   a crashed owner's slot is freed by iceoryx2's dead-node cleanup first, so a
+//!   restart after a crash is never blocked.
+//! - Crashed peers: dead nodes are cleaned up at start and then at most once per
+//!   [`CLEANUP_PERIOD`] after a cycle (counted in `dead_nodes_cleaned`).
+//! - Slow readers: the trajectory publisher skips a subscriber whose buffer is full
+//!   (never blocks) and counts it in `undelivered_trajectories`.
+//! - Several publishers: sequence gaps are counted per publisher; of the states taken
+//!   in one wake-up the planner answers the last one of the publisher with the newest
+//!   timestamp (the others are superseded).
 
 pub mod alloc;
 pub mod echo;
@@ -16,10 +30,13 @@ use std::time::{Duration, Instant};
 
 use iceoryx2::config::Config;
 use iceoryx2::node::Node;
+use iceoryx2::node::{NodeState, NodeView};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::publisher::PublisherCreateError;
 use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::PortFactory;
 use iceoryx2::prelude::{CallbackProgression, WaitSetBuilder};
 use iceoryx2::waitset::WaitSetRunResult;
 use riskplan_types::services::{self, Ipc, PlannerServices};
@@ -27,7 +44,7 @@ use riskplan_types::wire::{
     CloudHeader, CycleTiming, LabeledPoint, PlanStatus, PlannerStatus, Trajectory, VehicleState,
     WIRE_VERSION,
 };
-use tracing::{debug, info, warn};
+use tracing::{debug, error, info, warn};
 
 use crate::cycle::{Planner, PlannerConfig};
 use crate::{Error, Result};
@@ -75,6 +92,55 @@ pub fn iceoryx_config(config: &PlannerConfig) -> Result<Option<Config>> {
     Ok(Some(services::config_with_prefix(prefix, root)?))
 }
 
+/// How often (at most) the daemon removes what crashed processes left, after a cycle.
+pub const CLEANUP_PERIOD: Duration = Duration::from_secs(1);
+
+/// Last sequence number seen per publisher, for counting gaps (lost samples) per
+/// publisher. Bounded: the least recently seen publisher is forgotten first. Never
+/// allocates after construction.
+struct Sequences {
+    last: Vec<(u128, u64)>,
+}
+
+impl Sequences {
+    const CAPACITY: usize = 16;
+
+    fn new() -> Self {
+        Self {
+            last: Vec::with_capacity(Self::CAPACITY + 1),
+        }
+    }
+
+    /// Records `seq` from `publisher`; returns how many numbers it skipped above the
+    /// highest one seen from it. A sequence that goes back (a restarted publisher, a
+    /// duplicate) counts no loss and does not lower the mark, so `10, 3, 11` counts 0.
+    fn gap(&mut self, publisher: u128, seq: u64) -> u64 {
+        let (lost, highest) = match self.last.iter().position(|(p, _)| *p == publisher) {
+            Some(i) => {
+                let (_, high) = self.last.remove(i);
+                let lost = seq.saturating_sub(high).saturating_sub(1);
+                (lost, high.max(seq))
+            }
+            None => (0, seq),
+        };
+        if self.last.len() >= Self::CAPACITY {
+            self.last.remove(0);
+        }
+        self.last.push((publisher, highest));
+        lost
+    }
+}
+
+/// True when a sample from `publisher` stamped `timestamp_ns` replaces the candidate
+/// `(candidate_publisher, candidate_timestamp_ns)`: a later sample of the same
+/// publisher always does, another publisher's only if it is not older.
+fn replaces(candidate: Option<(u128, u64)>, publisher: u128, timestamp_ns: u64) -> bool {
+    match candidate {
+        Some((p, t)) => p == publisher || timestamp_ns >= t,
+        None => true,
+    }
+}
+
 /// The publish side and the counters of the daemon (everything but the listeners and
 /// the WaitSet, which borrow each other).
 struct Daemon {
@@ -87,12 +153,15 @@ struct Daemon {
     traj_notifier: Notifier<Ipc>,
     status_pub: Publisher<Ipc, PlannerStatus, ()>,
     status_notifier: Notifier<Ipc>,
+    /// The instance's ownership marker, held for the daemon's life.
+    _owner: Publisher<Ipc, u64, ()>,
     out: Box<Trajectory>,
     status: PlannerStatus,
     budget: Duration,
-    last_state_seen: Option<u64>,
-    last_cloud_seen: Option<u64>,
+    state_seen: Sequences,
+    cloud_seen: Sequences,
     pending_fit_ns: u64,
+    last_cleanup: Instant,
 }
 
 fn boot_id() -> u64 {
@@ -110,6 +179,7 @@ impl Daemon {
         let node = services::create_node(&format!("riskplan-service-{instance}"), iox)?;
         let cleanup = node.try_cleanup_dead_nodes();
         info!(?cleanup, "cleaned up what dead nodes left");
+        let (owner, cleaned) = claim_instance(&node, &instance)?;
         let services = services::open_or_create_services(&node, &instance)?;
         let state_sub = services
             .state
@@ -123,12 +193,7 @@ impl Daemon {
             .subscriber_builder()
             .create()
             .map_err(|e| ipc("creating cloud subscriber", e))?;
-        let traj_pub = services
-            .trajectory
-            .data
-            .publisher_builder()
-            .create()
-            .map_err(|e| ipc("creating trajectory publisher", e))?;
+        let traj_pub = services::trajectory_publisher(&services.trajectory)?;
         let traj_notifier = services
             .trajectory
             .event
@@ -153,6 +218,7 @@ impl Daemon {
             boot_id: boot_id(),
             pid: std::process::id() as u64,
             config: config.summary(),
+            dead_nodes_cleaned: cleanup.cleanups + cleaned,
             ..PlannerStatus::default()
         };
         let budget = Duration::from_nanos(config.budget_ns());
@@ -169,23 +235,33 @@ impl Daemon {
             traj_notifier,
             status_pub,
             status_notifier,
+            _owner: owner,
             out,
             status,
             budget,
-            last_state_seen: None,
-            last_cloud_seen: None,
+            state_seen: Sequences::new(),
+            cloud_seen: Sequences::new(),
             pending_fit_ns: 0,
+            last_cleanup: Instant::now(),
         })
     }
 
-    /// Counts a sequence number: gaps are dropped samples.
-    fn gap(last: &mut Option<u64>, seq: u64) -> u64 {
-        let lost = match *last {
-            Some(l) if seq > l + 1 => seq - l - 1,
-            _ => 0,
-        };
-        *last = Some(seq);
-        lost
+    /// Removes what dead nodes left (at most once per [`CLEANUP_PERIOD`]); publishes a
+    /// status when it removed something.
+    fn cleanup_if_due(&mut self) -> Result<()> {
+        if self.last_cleanup.elapsed() < CLEANUP_PERIOD {
+            return Ok(());
+        }
+        self.last_cleanup = Instant::now();
+        let cleanup = self.node.try_cleanup_dead_nodes();
+        if cleanup.cleanups + cleanup.failed_cleanups > 0 {
+            info!(?cleanup, "cleaned up what dead nodes left");
+        }
+        if cleanup.cleanups > 0 {
+            self.status.dead_nodes_cleaned += cleanup.cleanups;
+            self.publish_status()?;
+        }
+        Ok(())
     }
 
     /// Takes every cloud that arrived; validates and fits the newest in place.
@@ -193,6 +269,7 @@ impl Daemon {
         let (a0, b0) = alloc::counters();
         let start = Instant::now();
         let mut newest = None;
+        let mut candidate = None;
         let mut received = 0u64;
         while let Some(sample) = self
             .cloud_sub
@@ -200,9 +277,14 @@ impl Daemon {
             .map_err(|e| ipc("receiving cloud", e))?
         {
             received += 1;
-            let seq = sample.user_header().sequence;
-            self.status.dropped_clouds += Self::gap(&mut self.last_cloud_seen, seq);
-            newest = Some(sample);
+            let publisher = sample.header().publisher_id().value();
+            let head = sample.user_header();
+            let (seq, ts) = (head.sequence, head.timestamp_ns);
+            self.status.dropped_clouds += self.cloud_seen.gap(publisher, seq);
+            if replaces(candidate, publisher, ts) {
+                candidate = Some((publisher, ts));
+                newest = Some(sample);
+            }
         }
         let Some(sample) = newest else {
             return Ok(None);
@@ -242,6 +324,7 @@ impl Daemon {
     /// Takes every state that arrived; returns the newest.
     fn take_states(&mut self) -> Result<Option<VehicleState>> {
         let mut newest = None;
+        let mut candidate = None;
         let mut received = 0u64;
         while let Some(sample) = self
             .state_sub
@@ -249,10 +332,15 @@ impl Daemon {
             .map_err(|e| ipc("receiving state", e))?
         {
             received += 1;
+            let publisher = sample.header().publisher_id().value();
             let s = *sample.payload();
-            self.status.dropped_states += Self::gap(&mut self.last_state_seen, s.sequence);
-            newest = Some(s);
+            self.status.dropped_states += self.state_seen.gap(publisher, s.sequence);
+            if replaces(candidate, publisher, s.timestamp_ns) {
+                candidate = Some((publisher, s.timestamp_ns));
+                newest = Some(s);
+            }
         }
+        self.status.states_received += received;
         if received > 1 {
             self.status.superseded_states += received - 1;
         }
@@ -266,14 +354,27 @@ impl Daemon {
         let state = self.take_states()?;
         let remaining = self.budget.saturating_sub(woke.elapsed()).mul_f64(0.85);
         let report = match state {
-            Some(s) => self.planner.plan(&s, remaining, &mut self.out),
+            Some(s) => {
+                debug!(state = s.sequence, "cycle start");
+                self.planner.plan(&s, remaining, &mut self.out)
+            }
             None if timer => match self.planner.replan(remaining, &mut self.out) {
                 Some(r) => r,
                 None => return Ok(()),
             },
             None => return Ok(()),
         };
-        self.publish(woke, receive_ns, &report)
+        let served = self.status.cycles_served;
+        let result = self.publish(woke, receive_ns, &report);
+        if self.status.cycles_served > served {
+            if state.is_none() {
+                self.status.timer_cycles += 1;
+            }
+        } else if state.is_some() {
+            // The state was taken but its answer could not be sent: counted.
+            self.status.failed_cycles += 1;
+        }
+        result
     }
 
     fn publish(
@@ -303,11 +404,19 @@ impl Daemon {
             .loan_uninit()
             .map_err(|e| ipc("loaning trajectory", e))?;
         let sample = sample.write_payload(**out);
-        sample.send().map_err(|e| ipc("sending trajectory", e))?;
+        let reached = sample.send().map_err(|e| ipc("sending trajectory", e))?;
+        s.cycles_served += 1;
+        // Subscribers skipped because their buffer was full (DiscardData, no overflow).
+        let subscribers = self
+            .services
+            .trajectory
+            .data
+            .dynamic_config()
+            .number_of_subscribers();
+        s.undelivered_trajectories += subscribers.saturating_sub(reached) as u64;
         self.traj_notifier
             .notify()
             .map_err(|e| ipc("notifying trajectory", e))?;
-        s.cycles_served += 1;
         if out.timing.cycle_ns > self.budget.as_nanos() as u64 {
             s.deadline_misses += 1;
             warn!(
@@ -356,7 +465,7 @@ fn drain(listener: &Listener<Ipc>) {
 pub fn run(config: PlannerConfig, iox: Option<&Config>) -> Result<RunSummary> {
     let timer_period = config.cycle.timer_period_ms;
     let instance = config.service.instance.clone();
-    let mut daemon = Daemon::new(config, iox)?;
+    let mut daemon = Daemon::new(config, iox).inspect_err(|e| error!(error = %e, "start"))?;
     let state_listener = daemon
         .services
         .state
@@ -398,6 +507,12 @@ pub fn run(config: PlannerConfig, iox: Option<&Config>) -> Result<RunSummary> {
         .as_ref()
         .and_then(|e| waitset.attach_notification(e.listener()).ok());
     daemon.publish_status()?;
+    // Wake clients blocked on the trajectory event too: they read the new status and
+    // re-offer their last inputs to this planner (see `PlannerClient`).
+    daemon
+        .traj_notifier
+        .notify()
+        .map_err(|e| ipc("notifying trajectory", e))?;
     info!(
         instance,
         boot_id = format!("{:#x}", daemon.status.boot_id),
@@ -446,6 +561,9 @@ pub fn run(config: PlannerConfig, iox: Option<&Config>) -> Result<RunSummary> {
         {
             warn!(error = %e, "cycle failed");
         }
+        if let Err(e) = daemon.cleanup_if_due() {
+            warn!(error = %e, "dead-node cleanup");
+        }
     }
     let _ = &daemon.node;
     let summary = RunSummary {
@@ -454,4 +572,96 @@ pub fn run(config: PlannerConfig, iox: Option<&Config>) -> Result<RunSummary> {
     };
     info!(?summary, "riskplan-service stopped");
     Ok(summary)
+}
+
+/// How many times a start retries the ownership marker after removing a dead owner.
+const CLAIM_ATTEMPTS: usize = 20;
+
+/// Takes the instance's ownership marker (see [`services::open_owner_service`]):
+/// returns the held publisher and the number of dead nodes removed on the way, or
+/// [`Error::InstanceInUse`] with the live owner's pid.
+fn claim_instance(node: &Node<Ipc>, instance: &str) -> Result<(Publisher<Ipc, u64, ()>, u64)> {
+    let owner = services::open_owner_service(node, instance)?;
+    let mut cleaned = 0;
+    for _ in 0..CLAIM_ATTEMPTS {
+        match owner.publisher_builder().create() {
+            Ok(publisher) => {
+                publisher
+                    .send_copy(u64::from(std::process::id()))
+                    .map_err(|e| ipc("announcing the instance owner", e))?;
+                return Ok((publisher, cleaned));
+            }
+            Err(PublisherCreateError::ExceedsMaxSupportedPublishers) => {}
+            Err(e) => return Err(ipc("creating the instance owner marker", e)),
+        }
+        // Somebody holds the slot: a live planner refuses us; a dead one is removed.
+        let mut holders = Vec::new();
+        owner.dynamic_config().list_publishers(|p| {
+            holders.push(p.node_id);
+            CallbackProgression::Continue
+        });
+        let mut live = Vec::new();
+        for id in holders {
+            if let Ok(Some(NodeState::Alive(view))) = Node::<Ipc>::state_of(node.config(), id) {
+                live.push(match view.details() {
+                    Some(d) => d.process_id().value().to_string(),
+                    None => "unknown".to_string(),
+                });
+            }
+        }
+        if !live.is_empty() {
+            return Err(Error::InstanceInUse {
+                instance: instance.to_string(),
+                pid: live.join(", "),
+            });
+        }
+        let cleanup = node.blocking_cleanup_dead_nodes(Duration::from_secs(1));
+        cleaned += cleanup.cleanups;
+        info!(?cleanup, "removed a dead planner of this instance");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    Err(Error::InstanceInUse {
+        instance: instance.to_string(),
+        pid: "unknown: a dead owner's resources could not be removed".to_string(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gaps_are_counted_per_publisher() {
+        let mut s = Sequences::new();
+        assert_eq!(s.gap(1, 1), 0);
+        assert_eq!(s.gap(2, 100), 0);
+        assert_eq!(s.gap(1, 2), 0);
+        assert_eq!(s.gap(1, 5), 2);
+        assert_eq!(s.gap(2, 101), 0);
+        // Going back is not a gap, and does not make the next number look like one.
+        assert_eq!(s.gap(2, 50), 0);
+        assert_eq!(s.gap(2, 102), 0);
+        assert_eq!(s.gap(2, 104), 1);
+        // The largest sequence number does not overflow.
+        assert_eq!(s.gap(3, u64::MAX - 1), 0);
+        assert_eq!(s.gap(3, u64::MAX), 0);
+        assert_eq!(s.gap(3, u64::MAX), 0);
+        assert_eq!(s.gap(3, 0), 0);
+        for p in 10..40 {
+            s.gap(p, 1);
+        }
+        assert!(s.last.len() <= Sequences::CAPACITY);
+        assert_eq!(s.last.capacity(), Sequences::CAPACITY + 1);
+    }
+
+    #[test]
+    fn newest_state_across_publishers() {
+        assert!(replaces(None, 1, 0));
+        assert!(
+            replaces(Some((1, 50)), 1, 10),
+            "same publisher: later sample"
+        );
+        assert!(!replaces(Some((1, 50)), 2, 10), "other publisher: older");
+        assert!(replaces(Some((1, 50)), 2, 50));
+    }
 }

@@ -183,7 +183,7 @@ impl KnotVector {
     /// The span index `mu` with `t_mu <= x < t_{mu+1}`, `k - 1 <= mu <= n - 1`, found by
     /// binary search. `x` is clamped to the domain; the right end belongs to the last
     /// span. NaN maps to the first span.
-    #[inline]
+    #[inline(always)]
     pub fn find_span(&self, x: f64) -> usize {
         let k = self.order;
         let n = self.num_basis();

@@ -4,11 +4,13 @@
 //!
 //! where row `s` of `A` holds the `k1 * k2` non-zero basis products at point `s` and
 //! `z_s` its risk value. The normal matrix `H = A^T A + lambda I` is assembled straight
-//! into a fixed banded stencil: coefficient `(i, j)` couples only to `(i + di, j + dj)`
-//! with `|di| < k1`, `|dj| < k2`, so each row of `H` is a `(2 k1 - 1) x (2 k2 - 1)`
-//! block of numbers. No dense matrix, no triplets. The points are bucketed by knot
-//! cell and summed per cell before they touch the stencil; the products `H x` run on
-//! a diagonal-layout (DIA) copy, vectorised along y (AVX2 + FMA when available).
+//! into the banded diagonal (DIA) layout that the products `H x` read: coefficient
+//! `(i, j)` couples only to `(i + di, j + dj)` with `|di| < k1`, `|dj| < k2`, so H is
+//! `(2 k1 - 1) (2 k2 - 1)` planes of `n1 n2` numbers. No dense matrix, no triplets, no
+//! second copy. The basis is evaluated in polynomial form per knot span (Horner), the
+//! points are bucketed by knot cell and each cell sums only the `P1 x P2` distinct
+//! tensor products (10 x 10 for cubic) before touching the planes (see `assembly.rs`).
+//! The products `H x` are vectorised along y (AVX2 + FMA when available).
 //!
 //! Methods: projected Newton (Bertsekas 1982: Newton step on the free variables by
 //! preconditioned CG (x-line block Jacobi by default), scaled gradient on the
@@ -33,6 +35,10 @@ use serde::{Deserialize, Serialize};
 use super::basis::{KnotVector, MAX_ORDER};
 use super::map::RiskMap;
 use crate::error::{Error, Result};
+
+#[path = "assembly.rs"]
+mod assembly;
+use assembly::SpanPolynomials;
 
 /// Default orders `[k1, k2]`: cubic, so the map is C2.
 pub const DEFAULT_ORDER: [usize; 2] = [4, 4];
@@ -59,8 +65,7 @@ pub const DEFAULT_MAX_ITERATIONS: usize = 100_000;
 /// Default time limit of one solve (s).
 pub const DEFAULT_MAX_TIME: f64 = 10.0;
 
-/// Most coefficients a fitter accepts (its two stencil copies, row-major for the
-/// assembly and DIA for the products, then take about 3.2 GB for cubic).
+/// Most coefficients a fitter accepts (its stencil then takes about 1.6 GB for cubic).
 pub const MAX_COEFFICIENTS: usize = 4_000_000;
 
 /// How the fit (9) is solved.
@@ -343,10 +348,13 @@ pub struct RiskMapFitter {
     /// Stencil width in y (2 k2 - 1) and size ((2 k1 - 1)(2 k2 - 1)).
     sw: usize,
     ss: usize,
-    /// H = A^T A + lambda I, row (i, j) has `ss` entries.
-    normal: Vec<f64>,
-    /// The same H in diagonal layout: entry `e` of row `r` at `dia[e * n + r]`.
+    /// H = A^T A + lambda I in diagonal layout by x-line: entry `e` (stencil position
+    /// `(di, dj)`, `e = (di + k1 - 1) sw + dj + k2 - 1`) of row `(i, j)` at
+    /// `dia[(i ss + e) n2 + j]`, so the `ss` planes of one x-line are contiguous.
     dia: Vec<f64>,
+    /// Polynomial form of the basis on each knot span, x and y.
+    poly_x: SpanPolynomials,
+    poly_y: SpanPolynomials,
     /// A^T z.
     rhs: Vec<f64>,
     /// z^T z.
@@ -368,6 +376,8 @@ struct Work {
     dir: Vec<f64>,
     trial: Vec<f64>,
     htrial: Vec<f64>,
+    /// `H d_F` of the Newton direction on the free set (summed by the CG).
+    hd: Vec<f64>,
     r: Vec<f64>,
     z: Vec<f64>,
     p: Vec<f64>,
@@ -384,6 +394,10 @@ struct Work {
     start: Vec<u32>,
     cursor: Vec<u32>,
     sorted: Vec<[f64; 3]>,
+    /// DIA offsets of the entries of one cell's block and their index in its sums.
+    flush: Vec<(usize, usize)>,
+    /// One column of cells' sums during the assembly, `[sum][cy]`.
+    colbuf: Vec<f64>,
     /// Products `H x` of the current solve.
     products: usize,
 }
@@ -423,6 +437,10 @@ impl RiskMapFitter {
         let ss = (2 * k1 - 1) * sw;
         let padded_len = (n1 + 2 * (k1 - 1)) * (n2 + 2 * (k2 - 1));
         let v = || vec![0.0; n];
+        let (poly_x, poly_y) = (
+            SpanPolynomials::new(&knots_x),
+            SpanPolynomials::new(&knots_y),
+        );
         Ok(Self {
             knots_x,
             knots_y,
@@ -431,8 +449,9 @@ impl RiskMapFitter {
             n2,
             sw,
             ss,
-            normal: vec![0.0; n * ss],
             dia: vec![0.0; n * ss],
+            poly_x,
+            poly_y,
             rhs: v(),
             zz: 0.0,
             points_used: 0,
@@ -446,6 +465,7 @@ impl RiskMapFitter {
                 dir: v(),
                 trial: v(),
                 htrial: v(),
+                hd: v(),
                 r: v(),
                 z: v(),
                 p: v(),
@@ -491,55 +511,11 @@ impl RiskMapFitter {
     /// Returns the number of points used.
     pub fn assemble(&mut self, points: impl IntoIterator<Item = (DVec2, f64)>) -> usize {
         let start = Instant::now();
-        self.normal.fill(0.0);
-        self.rhs.fill(0.0);
-        self.zz = 0.0;
-        let (k1, k2) = (self.knots_x.order(), self.knots_y.order());
-        let (used, skipped) = match (k1, k2) {
-            (4, 4) => self.accumulate_fixed::<4, 4>(points),
-            (3, 3) => self.accumulate_fixed::<3, 3>(points),
-            (2, 2) => self.accumulate_fixed::<2, 2>(points),
-            _ => self.accumulate_any(points),
-        };
-        self.mirror_upper_to_lower();
-        let lambda = self.settings.lambda;
-        let centre = (k1 - 1) * self.sw + (k2 - 1);
-        for row in 0..self.num_coefficients() {
-            self.normal[row * self.ss + centre] += lambda;
-        }
-        self.copy_to_dia();
+        let (used, skipped) = self.assemble_dia(points);
         self.points_used = used;
         self.points_skipped = skipped;
         self.assembly_time = start.elapsed().as_secs_f64();
         used
-    }
-
-    /// Copy each accumulated upper entry (column after row) to its symmetric partner.
-    fn mirror_upper_to_lower(&mut self) {
-        let (k1, k2) = (self.knots_x.order() as isize, self.knots_y.order() as isize);
-        let (n1, n2) = (self.n1 as isize, self.n2 as isize);
-        let (sw, ss) = (self.sw as isize, self.ss as isize);
-        for i in 0..n1 {
-            for j in 0..n2 {
-                let row = i * n2 + j;
-                for di in 0..k1 {
-                    let i2 = i + di;
-                    if i2 >= n1 {
-                        break;
-                    }
-                    for dj in -(k2 - 1)..k2 {
-                        let j2 = j + dj;
-                        if (di == 0 && dj <= 0) || j2 < 0 || j2 >= n2 {
-                            continue;
-                        }
-                        let col = i2 * n2 + j2;
-                        let up = row * ss + (di + k1 - 1) * sw + (dj + k2 - 1);
-                        let lo = col * ss + (k1 - 1 - di) * sw + (k2 - 1 - dj);
-                        self.normal[lo as usize] = self.normal[up as usize];
-                    }
-                }
-            }
-        }
     }
 
     /// Whether `p` lies in the area (closed) and `z` is finite.
@@ -547,179 +523,6 @@ impl RiskMapFitter {
         let (xa, xb) = self.knots_x.domain();
         let (ya, yb) = self.knots_y.domain();
         p.x >= xa && p.x <= xb && p.y >= ya && p.y <= yb && z.is_finite()
-    }
-
-    /// [`Self::accumulate`] with AVX2 + FMA when the CPU has them.
-    fn accumulate_fixed<const K1: usize, const K2: usize>(
-        &mut self,
-        points: impl IntoIterator<Item = (DVec2, f64)>,
-    ) -> (usize, usize) {
-        #[cfg(target_arch = "x86_64")]
-        if self.simd {
-            // SAFETY: `simd` is true only if the CPU reported avx2 and fma.
-            return unsafe { self.accumulate_avx2::<K1, K2, _>(points) };
-        }
-        self.accumulate::<K1, K2, false>(points)
-    }
-
-    /// [`Self::accumulate`] compiled for AVX2 + FMA.
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,fma")]
-    unsafe fn accumulate_avx2<const K1: usize, const K2: usize, I>(
-        &mut self,
-        points: I,
-    ) -> (usize, usize)
-    where
-        I: IntoIterator<Item = (DVec2, f64)>,
-    {
-        self.accumulate::<K1, K2, true>(points)
-    }
-
-    /// The accumulation for fixed orders (unrolled by the compiler). The points are
-    /// first bucketed by knot cell (counting sort, O(points)); each cell's points are
-    /// summed into a local `K1 K2 x K1 K2` block (in L1) that is added to the stencil
-    /// once per cell. A point's outer product is `(bx bx^T) (x) (by by^T)`: row
-    /// (ai, aj), column block bi gets `(bx[ai] bx[bi]) * (by[aj] by[..])`, one K2-wide
-    /// multiply-add. Only column blocks `bi >= ai` are summed (the diagonal block in
-    /// full; its part left of the diagonal, like the lower half, is overwritten by the
-    /// mirror). Returns (used, skipped).
-    #[inline(always)]
-    fn accumulate<const K1: usize, const K2: usize, const FMA: bool>(
-        &mut self,
-        points: impl IntoIterator<Item = (DVec2, f64)>,
-    ) -> (usize, usize) {
-        let (sw, ss, n2) = (2 * K2 - 1, (2 * K1 - 1) * (2 * K2 - 1), self.n2);
-        let (ncx, ncy) = (self.n1 + 1 - K1, self.n2 + 1 - K2);
-        let cells = ncx * ncy;
-        let mut w = std::mem::take(&mut self.work);
-        w.raw.clear();
-        w.cell.clear();
-        let mut skipped = 0;
-        for (p, z) in points {
-            if !self.usable(p, z) {
-                skipped += 1;
-                continue;
-            }
-            let sx = self.knots_x.find_span(p.x);
-            let sy = self.knots_y.find_span(p.y);
-            w.raw.push([p.x, p.y, z]);
-            w.cell.push(((sx + 1 - K1) * ncy + (sy + 1 - K2)) as u32);
-        }
-        let used = w.raw.len();
-        w.start.clear();
-        w.start.resize(cells + 1, 0);
-        for &c in &w.cell {
-            w.start[c as usize + 1] += 1;
-        }
-        for k in 1..=cells {
-            w.start[k] += w.start[k - 1];
-        }
-        w.cursor.clear();
-        w.cursor.extend_from_slice(&w.start[..cells]);
-        w.sorted.clear();
-        w.sorted.resize(used, [0.0; 3]);
-        for (k, &c) in w.cell.iter().enumerate() {
-            let d = &mut w.cursor[c as usize];
-            w.sorted[*d as usize] = w.raw[k];
-            *d += 1;
-        }
-        let mut bxm = [0.0; MAX_ORDER];
-        let mut bym = [0.0; MAX_ORDER];
-        let mut zz = 0.0;
-        for cell in 0..cells {
-            let (a, b) = (w.start[cell] as usize, w.start[cell + 1] as usize);
-            if a == b {
-                continue;
-            }
-            let (cx, cy) = (cell / ncy, cell % ncy);
-            let (sx, sy) = (cx + K1 - 1, cy + K2 - 1);
-            let mut acc = [[[[0.0; K2]; K1]; K2]; K1];
-            let mut racc = [[0.0; K2]; K1];
-            for &[x, y, z] in &w.sorted[a..b] {
-                self.knots_x.basis(x, sx, &mut bxm);
-                self.knots_y.basis(y, sy, &mut bym);
-                let mut bx = [0.0; K1];
-                let mut by = [0.0; K2];
-                bx.copy_from_slice(&bxm[..K1]);
-                by.copy_from_slice(&bym[..K2]);
-                let mut py = [[0.0; K2]; K2];
-                for aj in 0..K2 {
-                    for bj in 0..K2 {
-                        py[aj][bj] = by[aj] * by[bj];
-                    }
-                }
-                for ai in 0..K1 {
-                    for aj in 0..K2 {
-                        racc[ai][aj] = madd::<FMA>(bx[ai] * by[aj], z, racc[ai][aj]);
-                        for bi in ai..K1 {
-                            let s = bx[ai] * bx[bi];
-                            let chunk = &mut acc[ai][aj][bi];
-                            for bj in 0..K2 {
-                                chunk[bj] = madd::<FMA>(s, py[aj][bj], chunk[bj]);
-                            }
-                        }
-                    }
-                }
-                zz += z * z;
-            }
-            let row0 = cx * n2 + cy;
-            for ai in 0..K1 {
-                for aj in 0..K2 {
-                    let row = row0 + ai * n2 + aj;
-                    self.rhs[row] += racc[ai][aj];
-                    let st = &mut self.normal[row * ss..row * ss + ss];
-                    for bi in ai..K1 {
-                        let off = (bi + K1 - 1 - ai) * sw + (K2 - 1 - aj);
-                        for (e, &v) in st[off..off + K2].iter_mut().zip(&acc[ai][aj][bi]) {
-                            *e += v;
-                        }
-                    }
-                }
-            }
-        }
-        self.zz += zz;
-        self.work = w;
-        (used, skipped)
-    }
-
-    /// [`Self::accumulate`] for any orders.
-    fn accumulate_any(&mut self, points: impl IntoIterator<Item = (DVec2, f64)>) -> (usize, usize) {
-        let (k1, k2) = (self.knots_x.order(), self.knots_y.order());
-        let (sw, ss, n2) = (self.sw, self.ss, self.n2);
-        let (mut used, mut skipped) = (0, 0);
-        let mut bx = [0.0; MAX_ORDER];
-        let mut by = [0.0; MAX_ORDER];
-        for (p, z) in points {
-            if !self.usable(p, z) {
-                skipped += 1;
-                continue;
-            }
-            used += 1;
-            let sx = self.knots_x.find_span(p.x);
-            let sy = self.knots_y.find_span(p.y);
-            self.knots_x.basis(p.x, sx, &mut bx);
-            self.knots_y.basis(p.y, sy, &mut by);
-            let by = &by[..k2];
-            let row0 = (sx + 1 - k1) * n2 + (sy + 1 - k2);
-            for (ai, &wx) in bx.iter().enumerate().take(k1) {
-                for (aj, &wy) in by.iter().enumerate() {
-                    let wa = wx * wy;
-                    let row = row0 + ai * n2 + aj;
-                    self.rhs[row] += wa * z;
-                    let st = &mut self.normal[row * ss..row * ss + ss];
-                    for (bi, &vx) in bx.iter().enumerate().take(k1).skip(ai) {
-                        let s = wa * vx;
-                        let off = (bi + k1 - 1 - ai) * sw + (k2 - 1 - aj);
-                        let first = if bi == ai { aj } else { 0 };
-                        for (e, &vy) in st[off + first..off + k2].iter_mut().zip(&by[first..]) {
-                            *e += s * vy;
-                        }
-                    }
-                }
-            }
-            self.zz += z * z;
-        }
-        (used, skipped)
     }
 
     /// Assemble from `points` and solve; `coeffs` (length `n1 * n2`, x index major) is
@@ -853,18 +656,21 @@ impl RiskMapFitter {
     #[inline(always)]
     fn product_fused<const SW: usize, const FMA: bool>(&self, padded: &[f64], y: &mut [f64]) {
         let k1 = self.knots_x.order();
-        let (n1, n2) = (self.n1, self.n2);
-        let n = n1 * n2;
+        let (n1, n2, ss) = (self.n1, self.n2, self.ss);
         let p2 = n2 + SW - 1;
         for i in 0..n1 {
             let yl = &mut y[i * n2..(i + 1) * n2];
             yl.fill(0.0);
+            let line = &self.dia[i * ss * n2..(i + 1) * ss * n2];
             for a in 0..2 * k1 - 1 {
                 let xrow = &padded[(i + a) * p2..(i + a + 1) * p2];
-                let base = a * SW * n + i * n2;
-                let h: [&[f64]; SW] =
-                    std::array::from_fn(|b| &self.dia[base + b * n..base + b * n + n2]);
-                let x: [&[f64]; SW] = std::array::from_fn(|b| &xrow[b..b + n2]);
+                let hrow = &line[a * SW * n2..(a + 1) * SW * n2];
+                let mut h: [&[f64]; SW] = [&[]; SW];
+                let mut x: [&[f64]; SW] = [&[]; SW];
+                for b in 0..SW {
+                    h[b] = &hrow[b * n2..(b + 1) * n2];
+                    x[b] = &xrow[b..b + n2];
+                }
                 for j in 0..n2 {
                     let mut acc = yl[j];
                     for b in 0..SW {
@@ -887,18 +693,18 @@ impl RiskMapFitter {
             _ => {}
         }
         let (k1, k2) = (self.knots_x.order(), self.knots_y.order());
-        let (n1, n2) = (self.n1, self.n2);
-        let n = n1 * n2;
+        let (n1, n2, ss) = (self.n1, self.n2, self.ss);
         let p2 = n2 + 2 * (k2 - 1);
         let (sw, rows) = (self.sw, 2 * k1 - 1);
         for i in 0..n1 {
             let yl = &mut y[i * n2..(i + 1) * n2];
             yl.fill(0.0);
+            let line = &self.dia[i * ss * n2..(i + 1) * ss * n2];
             for a in 0..rows {
                 let xrow = &padded[(i + a) * p2..(i + a + 1) * p2];
                 for b in 0..sw {
                     let e = a * sw + b;
-                    let h = &self.dia[e * n + i * n2..e * n + (i + 1) * n2];
+                    let h = &line[e * n2..(e + 1) * n2];
                     let x = &xrow[b..b + n2];
                     for ((yv, &hv), &xv) in yl.iter_mut().zip(h).zip(x) {
                         *yv = madd::<FMA>(hv, xv, *yv);
@@ -908,38 +714,23 @@ impl RiskMapFitter {
         }
     }
 
-    /// Copy the stencil (row-major, as assembled) into the DIA layout of
-    /// [`Self::product`].
-    fn copy_to_dia(&mut self) {
-        let (n, ss) = (self.num_coefficients(), self.ss);
-        const BLOCK: usize = 64;
-        for r0 in (0..n).step_by(BLOCK) {
-            let r1 = (r0 + BLOCK).min(n);
-            for e in 0..ss {
-                let d = &mut self.dia[e * n + r0..e * n + r1];
-                for (k, v) in d.iter_mut().enumerate() {
-                    *v = self.normal[(r0 + k) * ss + e];
-                }
-            }
-        }
-    }
-
     /// Diagonal of H.
     fn diag(&self, row: usize) -> f64 {
         let centre = (self.knots_x.order() - 1) * self.sw + (self.knots_y.order() - 1);
-        self.dia[centre * self.num_coefficients() + row]
+        self.dia[self.dia_index(centre, row / self.n2, row % self.n2)]
     }
 
     /// Gershgorin bound of the largest eigenvalue of H (largest absolute row sum).
     fn gershgorin(&self) -> f64 {
-        let n = self.num_coefficients();
-        (0..n)
-            .map(|row| {
-                (0..self.ss)
-                    .map(|e| self.dia[e * n + row].abs())
-                    .sum::<f64>()
-            })
-            .fold(0.0, f64::max)
+        let n2 = self.n2;
+        let mut best = 0.0_f64;
+        for line in self.dia.chunks_exact(self.ss * n2) {
+            for j in 0..n2 {
+                let s: f64 = (0..self.ss).map(|e| line[e * n2 + j].abs()).sum();
+                best = best.max(s);
+            }
+        }
+        best
     }
 
     /// Scale of the KKT residual.
@@ -1068,6 +859,9 @@ impl RiskMapFitter {
         let l_bound = self.gershgorin();
         let status;
         let (mut it, mut cg_total) = (0, 0);
+        // The last step kept the zero pattern of c and was a full unprojected Newton step:
+        // the active set is settled, so solve the free system to the tolerance at once.
+        let mut settled = false;
         let cold = c.iter().all(|&v| v == 0.0);
         if cold && self.settings.lumped_start {
             self.lumped_guess(c);
@@ -1109,7 +903,7 @@ impl RiskMapFitter {
                 any_free |= w.free[i];
             }
             // Newton direction on the free set: H_FF d_F = -g_F (inexact, forcing eta).
-            let eta = forcing(kkt);
+            let eta = if settled { 0.0 } else { forcing(kkt) };
             // No need to solve beyond the KKT tolerance: the free gradient after a
             // full step is the CG residual, so stop once it is a fraction of it.
             let floor = PCG_TOLERANCE_FRACTION * lim.tol * scale;
@@ -1119,6 +913,7 @@ impl RiskMapFitter {
             let cg = if any_free {
                 self.pcg(&mut w, eta, floor)
             } else {
+                w.hd.fill(0.0);
                 0
             };
             cg_total += cg;
@@ -1130,20 +925,37 @@ impl RiskMapFitter {
             // Armijo search along the projection arc.
             let mut alpha = 1.0;
             let mut accepted = false;
+            let mut unprojected = false;
             for _ in 0..40 {
                 let mut decrease = 0.0;
+                // Whether the trial point is c + d_F exactly (no bound hit on the free
+                // set, the active entries stay at 0): then H trial = H c + H d_F, with
+                // H d_F summed by the CG, and no product is needed.
+                let mut exact = alpha == 1.0;
                 for i in 0..n {
                     let t = (c[i] + alpha * w.dir[i]).max(0.0);
+                    exact &= if w.free[i] {
+                        t == c[i] + w.dir[i]
+                    } else {
+                        t == 0.0 && c[i] == 0.0
+                    };
                     w.trial[i] = t;
                     decrease += w.grad[i] * (t - c[i]);
                 }
-                self.apply(
-                    &mut w.products,
-                    &mut w.padded,
-                    &w.trial,
-                    None,
-                    &mut w.htrial,
-                );
+                if exact {
+                    for i in 0..n {
+                        w.htrial[i] = w.hc[i] + w.hd[i];
+                    }
+                } else {
+                    self.apply(
+                        &mut w.products,
+                        &mut w.padded,
+                        &w.trial,
+                        None,
+                        &mut w.htrial,
+                    );
+                }
+                unprojected = exact;
                 let f_trial = objective(&w.trial, &w.htrial, &self.rhs, self.zz);
                 if f_trial <= f + 1e-4 * decrease && decrease <= 0.0 {
                     accepted = true;
@@ -1167,6 +979,11 @@ impl RiskMapFitter {
                 );
                 f = objective(&w.trial, &w.htrial, &self.rhs, self.zz);
             }
+            settled = accepted
+                && unprojected
+                && c.iter()
+                    .zip(&w.trial)
+                    .all(|(&a, &b)| (a > 0.0) == (b > 0.0));
             c.copy_from_slice(&w.trial);
             std::mem::swap(&mut w.hc, &mut w.htrial);
             it += 1;
@@ -1183,6 +1000,7 @@ impl RiskMapFitter {
         let mut r0 = 0.0;
         for i in 0..n {
             w.dir[i] = 0.0;
+            w.hd[i] = 0.0;
             w.r[i] = if w.free[i] { -w.grad[i] } else { 0.0 };
             r0 += w.r[i] * w.r[i];
         }
@@ -1193,13 +1011,9 @@ impl RiskMapFitter {
         let max_cg = 500.min(n);
         let mut k = 0;
         while k < max_cg {
-            self.apply(
-                &mut w.products,
-                &mut w.padded,
-                &w.p,
-                Some(&w.free),
-                &mut w.q,
-            );
+            // p is zero off the free set (so is the preconditioned residual): q = H p
+            // needs no mask, and it is the full column product, summed into H d.
+            self.apply(&mut w.products, &mut w.padded, &w.p, None, &mut w.q);
             let mut pq = 0.0;
             for i in 0..n {
                 if w.free[i] {
@@ -1212,6 +1026,7 @@ impl RiskMapFitter {
             let alpha = rz / pq;
             let mut rr = 0.0;
             for i in 0..n {
+                w.hd[i] += alpha * w.q[i];
                 if w.free[i] {
                     w.dir[i] += alpha * w.p[i];
                     w.r[i] -= alpha * w.q[i];
@@ -1263,9 +1078,8 @@ impl RiskMapFitter {
         let (n1, n2) = (self.n1, self.n2);
         // Offset of the di = 0 row of a stencil; entry dj is at `mid + b + dj`.
         let mid = (k1 - 1) * self.sw;
-        let n = n1 * n2;
-        // H(r, r + dj) for dj = -b..=b from the DIA copy (the solver touches only it).
-        let h = |r: usize, dj: usize| self.dia[(mid + dj) * n + r];
+        // H(r, r + dj) for dj = -b..=b.
+        let h = |r: usize, dj: usize| self.dia[self.dia_index(mid + dj, r / n2, r % n2)];
         for i in 0..n1 {
             for j in 0..n2 {
                 let r = i * n2 + j;
@@ -1303,9 +1117,13 @@ impl RiskMapFitter {
     }
 
     /// `z = (L L^T)^-1 r` line by line with the factors of [`Self::factor_line_blocks`]
-    /// (four lines in lockstep: independent recurrences overlap in the CPU).
+    /// (eight lines in lockstep: independent recurrences overlap in the CPU).
     fn solve_line_blocks(&self, band: &[f64], r: &[f64], z: &mut [f64]) {
         let mut i = 0;
+        while i + 8 <= self.n1 {
+            self.solve_lines::<8>(band, r, z, i);
+            i += 8;
+        }
         while i + 4 <= self.n1 {
             self.solve_lines::<4>(band, r, z, i);
             i += 4;
@@ -1347,11 +1165,16 @@ impl RiskMapFitter {
     /// The lumped quasi-interpolant `c_i = max(0, b_i / sum_j H_ij)` (for a constant
     /// risk v over the support it gives about v).
     fn lumped_guess(&self, c: &mut [f64]) {
-        let n = c.len();
         c.fill(0.0);
-        for d in self.dia.chunks_exact(n) {
-            for (s, v) in c.iter_mut().zip(d) {
-                *s += v;
+        for (line, out) in self
+            .dia
+            .chunks_exact(self.ss * self.n2)
+            .zip(c.chunks_exact_mut(self.n2))
+        {
+            for plane in line.chunks_exact(self.n2) {
+                for (s, v) in out.iter_mut().zip(plane) {
+                    *s += v;
+                }
             }
         }
         for (ci, b) in c.iter_mut().zip(&self.rhs) {
@@ -1507,7 +1330,8 @@ mod component_tests {
     /// H(r, r + di n2 + dj) from the row-major stencil.
     fn entry(f: &RiskMapFitter, r: usize, di: isize, dj: isize) -> f64 {
         let (k1, k2) = (f.knots_x.order() as isize, f.knots_y.order() as isize);
-        f.normal[r * f.ss + ((di + k1 - 1) * f.sw as isize + dj + k2 - 1) as usize]
+        let e = ((di + k1 - 1) * f.sw as isize + dj + k2 - 1) as usize;
+        f.dia[f.dia_index(e, r / f.n2, r % f.n2)]
     }
 
     #[test]

@@ -1,7 +1,9 @@
 //! One level of the two-level OCP solved by Gauss-Newton SQP.
 //!
 //! # Subproblems
-//! At the iterate `w` the step `dw` solves (clarabel, variables `dw`):
+//! At the iterate `w` the step `dw` solves (variables `dw`; by the Riccati interior-point
+//! method of [`super::riccati`] or by clarabel, `SqpSettings::qp_solver`; both get the
+//! same data, the clarabel arrays are filled and converted to the stage form):
 //! - OCP1: `min ||r + J dw||^2 + mu ||dw||^2` (P = 2(J'J + mu I), block diagonal
 //!   7x7 per interval), s.t. the linearised continuity `x_{k+1} + dx_{k+1} =
 //!   F + S_k (dx_k, du_k)`, the fixed initial state `x_0 + dx_0 = x0` (zero cone), and
@@ -51,6 +53,8 @@ use std::time::Instant;
 use clarabel::solver::SupportedConeT;
 
 use super::qp::{Pattern, Qp, QpStatus, QpTolerances};
+use super::riccati::{IpmSettings, IpmStatus, RiccatiQp, StageQp, Start, WarmState};
+use super::settings::QpSolverKind;
 use super::{SolveStatus, SqpSettings};
 use crate::model::{NX, NXU, State};
 use crate::ocp::{Linearization, OcpProblem, Stage};
@@ -74,6 +78,23 @@ pub(crate) struct LevelQp {
     pdw: Vec<f64>,
     jbuf: Vec<[f64; NXU]>,
     rbuf: Vec<f64>,
+    /// Which solver runs the subproblems.
+    kind: QpSolverKind,
+    /// The Riccati interior-point solver's data and workspace (used if `kind` is
+    /// `Riccati`; the clarabel arrays are still filled and converted, so both solvers
+    /// see the same subproblem).
+    stage_qp: StageQp,
+    ipm: RiccatiQp,
+    /// How the next Riccati solve starts (cold after a new SQP start point, else from
+    /// the previous subproblem's multipliers and slacks if `qp_warm_start`).
+    next_start: Start,
+    warm_start: bool,
+    /// Warm-start pushes: within an SQP start point, and for the first subproblem after
+    /// a shift (`SqpSettings::qp_warm_push`, `qp_warm_push_shift`).
+    push: f64,
+    push_shift: f64,
+    next_push: f64,
+    last_iterations: u32,
 }
 
 fn box_rows(p: &OcpProblem) -> Vec<(usize, f64, f64)> {
@@ -178,7 +199,26 @@ impl LevelQp {
                 max_iter: settings.qp_max_iter,
             },
         );
+        let bounds: Vec<(usize, f64)> = boxes.iter().map(|&(v, sg, _)| (v, sg)).collect();
+        let stage_qp = StageQp::new(n, &bounds, stage == Stage::Steering);
+        let ipm = RiccatiQp::new(
+            &stage_qp,
+            IpmSettings {
+                tol: settings.qp_tol,
+                max_iter: settings.qp_max_iter,
+                warm_push: settings.qp_warm_push,
+            },
+        );
         let mut lq = LevelQp {
+            kind: settings.qp_solver,
+            stage_qp,
+            ipm,
+            next_start: Start::Cold,
+            warm_start: settings.qp_warm_start,
+            push: settings.qp_warm_push,
+            push_shift: settings.qp_warm_push_shift,
+            next_push: settings.qp_warm_push,
+            last_iterations: 0,
             stage,
             qp,
             p_rows: pr,
@@ -322,6 +362,214 @@ impl LevelQp {
         }
     }
 
+    /// The subproblem tolerance in use.
+    pub fn tolerance(&self) -> f64 {
+        match self.kind {
+            QpSolverKind::Clarabel => self.qp.tolerance(),
+            QpSolverKind::Riccati => self.ipm.settings.tol,
+        }
+    }
+
+    /// Sets the subproblem tolerance (both solvers; no rebuild).
+    pub fn set_tolerance(&mut self, tol: f64) {
+        self.qp.set_tolerance(tol);
+        if tol.is_finite() && tol > 0.0 {
+            self.ipm.settings.tol = tol;
+        }
+    }
+
+    /// The next Riccati solve starts cold (a new SQP start point).
+    pub fn cold_next(&mut self) {
+        self.next_start = Start::Cold;
+    }
+
+    /// Riccati refinement steps so far (diagnostics).
+    #[cfg(test)]
+    pub fn refinements(&self) -> u64 {
+        self.ipm.refinements
+    }
+
+    /// The Riccati solver's warm-start state (multipliers and how the next solve starts).
+    pub(crate) fn warm_state(&self) -> (WarmState, Start) {
+        (self.ipm.warm_state(), self.next_start)
+    }
+
+    /// Returns to a [`LevelQp::warm_state`].
+    pub(crate) fn set_warm_state(&mut self, w: &(WarmState, Start)) {
+        self.ipm.set_warm_state(&w.0);
+        self.next_start = w.1;
+    }
+
+    /// Shifts the Riccati multipliers by `stages` shooting intervals (the SQP's
+    /// [`crate::sqp::TwoLevelSolver::shift`] by a whole number of intervals): interval /
+    /// node `k` takes the old `k + stages`, the tail repeats the last one. The next
+    /// subproblem then starts from them (its slacks come from the new iterate).
+    pub(crate) fn shift_warm(&mut self, stages: usize) {
+        let n = self.n;
+        if stages == 0 {
+            return;
+        }
+        if stages >= n {
+            self.next_start = Start::Cold;
+            return;
+        }
+        self.next_push = self.push_shift;
+        let pi = &mut self.ipm.pi;
+        for k in 0..=n {
+            let src = (k + stages).min(n);
+            for i in 0..NX {
+                pi[NX * k + i] = pi[NX * src + i];
+            }
+        }
+        // box rows: 4 per interval (controls), then 5 per node k = 1..N (see `box_rows`)
+        let lam = &mut self.ipm.lam;
+        for k in 0..n {
+            let src = (k + stages).min(n - 1);
+            for i in 0..4 {
+                lam[4 * k + i] = lam[4 * src + i];
+            }
+        }
+        let base = 4 * n;
+        for k in 1..=n {
+            let src = (k + stages).min(n);
+            for i in 0..5 {
+                lam[base + 5 * (k - 1) + i] = lam[base + 5 * (src - 1) + i];
+            }
+        }
+    }
+
+    /// Interior-point iterations of the last subproblem.
+    pub fn last_iterations(&self) -> u32 {
+        self.last_iterations
+    }
+
+    /// Solves the filled subproblem with the selected solver; the step lands in
+    /// `qp.x`, the multipliers in `qp.z` (clarabel's layout for both solvers).
+    pub fn solve(&mut self) -> QpStatus {
+        match self.kind {
+            QpSolverKind::Clarabel => {
+                let st = self.qp.solve();
+                self.last_iterations = self.qp.last_iterations;
+                st
+            }
+            QpSolverKind::Riccati => self.solve_riccati(),
+        }
+    }
+
+    fn solve_riccati(&mut self) -> QpStatus {
+        self.fill_stage();
+        let start = if self.warm_start {
+            self.next_start
+        } else {
+            Start::Cold
+        };
+        self.ipm.settings.warm_push = self.next_push;
+        self.next_push = self.push;
+        let st = self.ipm.solve(&self.stage_qp, start);
+        self.last_iterations = self.ipm.iterations;
+        match st {
+            IpmStatus::Solved => {
+                if self.ipm.z.iter().any(|v| !v.is_finite()) {
+                    self.next_start = Start::Cold;
+                    return QpStatus::Failed;
+                }
+                self.write_back();
+                self.next_start = Start::Dual;
+                QpStatus::Solved
+            }
+            IpmStatus::Infeasible => {
+                self.next_start = Start::Cold;
+                QpStatus::Infeasible
+            }
+            IpmStatus::Failed => {
+                self.next_start = Start::Cold;
+                QpStatus::Failed
+            }
+        }
+    }
+
+    /// Converts the filled clarabel arrays into the stage form (same subproblem).
+    fn fill_stage(&mut self) {
+        let n = self.n;
+        let qp = &self.qp;
+        let d = &mut self.stage_qp;
+        for k in 0..=n {
+            d.hess[k] = [[0.0; NXU]; NXU];
+            let width = if k < n { NXU } else { NX };
+            d.grad[k] = [0.0; NXU];
+            d.grad[k][..width].copy_from_slice(&qp.q[OcpProblem::xi(k)..OcpProblem::xi(k) + width]);
+        }
+        for t in 0..qp.p.len() {
+            let (i, j) = (self.p_rows[t], self.p_cols[t]);
+            let k = i / NXU;
+            let (a, b) = (i % NXU, j - NXU * k);
+            d.hess[k][a][b] = qp.p[t];
+            d.hess[k][b][a] = qp.p[t];
+        }
+        d.x_init.copy_from_slice(&qp.b[..NX]);
+        let mut t = NX;
+        for k in 0..n {
+            for r in 0..NX {
+                for c in 0..NXU {
+                    d.dynamics[k][r][c] = -qp.a[t];
+                    t += 1;
+                }
+                t += 1;
+                d.offset[k][r] = qp.b[NX + NX * k + r];
+            }
+        }
+        for i in 0..self.boxes.len() {
+            d.bound_rhs[i] = qp.b[self.neq + i];
+        }
+        if self.stage == Stage::Steering {
+            let mut at = t + self.boxes.len();
+            let mut row = self.soc_row + 1;
+            for k in 0..=n {
+                let width = if k < n { NXU } else { NX };
+                d.quad_r[k] = [[0.0; NXU]; NXU];
+                d.quad_d[k] = [0.0; NXU];
+                for i in 0..width {
+                    d.quad_d[k][i] = qp.b[row + i];
+                    for c in i..width {
+                        d.quad_r[k][i][c] = -qp.a[at];
+                        at += 1;
+                    }
+                }
+                row += width;
+            }
+            d.quad_t2 = qp.b[self.soc_row].powi(2);
+        }
+    }
+
+    /// Writes the Riccati solution into clarabel's `x`, `z` layout: equality duals =
+    /// costates, box duals, and the cone dual `(2 lam_g t, -2 lam_g (d + R dz))` of the
+    /// squared constraint's multiplier `lam_g`.
+    fn write_back(&mut self) {
+        let ipm = &self.ipm;
+        let qp = &mut self.qp;
+        qp.x.copy_from_slice(&ipm.z);
+        qp.z[..self.neq].copy_from_slice(&ipm.pi);
+        qp.z[self.neq..self.neq + self.boxes.len()].copy_from_slice(&ipm.lam);
+        if self.stage == Stage::Steering {
+            let d = &self.stage_qp;
+            let lg = ipm.lg;
+            qp.z[self.soc_row] = 2.0 * lg * d.quad_t2.sqrt();
+            let mut row = self.soc_row + 1;
+            for k in 0..=self.n {
+                let width = if k < self.n { NXU } else { NX };
+                let o = OcpProblem::xi(k);
+                for i in 0..width {
+                    let y = d.quad_d[k][i]
+                        + (i..width)
+                            .map(|c| d.quad_r[k][i][c] * ipm.z[o + c])
+                            .sum::<f64>();
+                    qp.z[row + i] = -2.0 * lg * y;
+                }
+                row += width;
+            }
+        }
+    }
+
     #[cfg(test)]
     pub(crate) fn fill_for_test(
         &mut self,
@@ -334,13 +582,24 @@ impl LevelQp {
     ) {
         self.fill(p, w, x0, lin, mu, budget, 1e-6);
     }
+    /// The subproblem objective `q'x + x'Px / 2` at `x`.
     #[cfg(test)]
-    pub(crate) fn solve_for_test(&mut self) -> QpStatus {
-        self.qp.solve()
+    pub(crate) fn objective_for_test(&self, x: &[f64]) -> f64 {
+        let mut px = vec![0.0; x.len()];
+        self.qp.p_times(&self.p_rows, &self.p_cols, x, &mut px);
+        x.iter()
+            .zip(&px)
+            .zip(&self.qp.q)
+            .map(|((x, px), q)| q * x + 0.5 * x * px)
+            .sum()
     }
     #[cfg(test)]
-    pub(crate) fn last_iterations(&self) -> u32 {
-        self.qp.last_iterations
+    pub(crate) fn step_for_test(&self) -> (&[f64], &[f64]) {
+        (&self.qp.x, &self.qp.z)
+    }
+    #[cfg(test)]
+    pub(crate) fn solve_for_test(&mut self) -> QpStatus {
+        self.solve()
     }
     #[cfg(test)]
     pub(crate) fn describe(&self) -> String {
@@ -443,9 +702,9 @@ pub struct LevelReport {
     pub j1: f64,
     /// J2 of the returned iterate.
     pub j2: f64,
-    /// Seconds in clarabel.
+    /// Seconds in the subproblem solver.
     pub qp_time: f64,
-    /// clarabel (interior-point) iterations summed over the subproblems.
+    /// Interior-point iterations summed over the subproblems.
     pub qp_iterations: usize,
     /// Seconds integrating with sensitivities.
     pub sens_time: f64,
@@ -475,6 +734,7 @@ impl SqpState {
         self.regularization = settings.regularization;
         self.z.clear();
         self.far = true;
+        self.qp.cold_next();
     }
 }
 
@@ -597,12 +857,11 @@ pub(crate) fn solve_level(
             st.qp
                 .fill(p, &st.w, x0, &st.lin, st.regularization, b, set.tol_feas);
             st.qp
-                .qp
                 .set_tolerance(if st.far { set.qp_tol_loose } else { set.qp_tol });
             let t0 = Instant::now();
-            qs = st.qp.qp.solve();
+            qs = st.qp.solve();
             tq += t0.elapsed().as_secs_f64();
-            rep.qp_iterations += st.qp.qp.last_iterations as usize;
+            rep.qp_iterations += st.qp.last_iterations() as usize;
             if qs != QpStatus::Infeasible {
                 break;
             }
@@ -629,7 +888,7 @@ pub(crate) fn solve_level(
         let step = dw.iter().fold(0.0f64, |a, v| a.max(v.abs()));
         rep.kkt = stat;
         st.z.clone_from(&lq.qp.z);
-        let loose = lq.qp.tolerance() > set.qp_tol;
+        let loose = lq.tolerance() > set.qp_tol;
         // once near a solution, stay exact (a loose subproblem's step and predicted
         // decrease are too inaccurate there; see `SqpSettings::qp_tol_loose`)
         st.far = st.far && stat > set.qp_loose_above * set.tol_kkt * gscale && step > set.tol_step;
@@ -707,7 +966,7 @@ pub(crate) fn solve_level(
         {
             tracing::trace!(
                 "{stage:?} it {it} qp {} its {:.2} ms f {:.6e} j1 {:.3e} viol {:.2e} stat {:.2e}/{:.2e} step {:.2e} alpha {alpha:.3e} mu {:.1e} rho {:.1e} rho_r {:.1e} dir {:.2e}",
-                st.qp.qp.last_iterations,
+                st.qp.last_iterations(),
                 tq * 1e3,
                 cur.f,
                 cur.j1,

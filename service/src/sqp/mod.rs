@@ -1,8 +1,12 @@
-//! Gauss-Newton SQP for the paper's two-level OCP, with clarabel subproblems.
+//! Gauss-Newton SQP for the paper's two-level OCP. The subproblems are solved by a
+//! structure-exploiting Riccati interior-point method (`riccati`, the default) or by
+//! clarabel (`SqpSettings::qp_solver`).
 //!
 //! The entry point is [`TwoLevelSolver`]: a caller-owned solver (OpEn style) that holds
-//! the iterate, multipliers, penalties and the clarabel objects of both levels, built
-//! once per problem shape and updated in place across iterations and cycles.
+//! the iterate, multipliers, penalties and the subproblem solvers' workspaces of both
+//! levels, built once per problem shape and updated in place across iterations and
+//! cycles (the Riccati solver warm-starts each subproblem from the previous one's
+//! multipliers, shifted with `shift`).
 //!
 //! - [`TwoLevelSolver::solve`] (cold): scores rollouts of constant steering x braking
 //!   profiles by their J1 on the map, runs `seed_max_iterations` OCP1 iterations from each
@@ -20,11 +24,12 @@
 
 mod level;
 mod qp;
+mod riccati;
 mod settings;
 mod two_level;
 
 pub use level::{LevelReport, SqpState};
-pub use settings::{SqpSettings, SqpSettingsBuilder};
+pub use settings::{QpSolverKind, SqpSettings, SqpSettingsBuilder};
 pub use two_level::{SeedInfo, SolverSnapshot, SqpResult, TwoLevelResult, TwoLevelSolver};
 
 /// How the solve of one level ended. A failed solve is a status, not an error.
@@ -37,9 +42,9 @@ pub enum SolveStatus {
     MaxIterations,
     /// `max_duration` ran out; the best (feasible if any) iterate is returned.
     TimeLimit,
-    /// clarabel reported the subproblem infeasible.
+    /// The subproblem solver reported the subproblem infeasible.
     InfeasibleSubproblem,
-    /// clarabel failed, or the line search found no acceptable step.
+    /// The subproblem solver failed, or the line search found no acceptable step.
     NumericalFailure,
     /// The initial state was not usable (not finite); a fallback trajectory is returned.
     InvalidInput,

@@ -184,6 +184,140 @@ fn paper_case_warm_start() {
     check_trajectory(&p, &warm.steering, &x1);
 }
 
+/// The SQP's real subproblems (paper case 1, both levels; OCP2 with an inactive and an
+/// active risk budget) solved by the Riccati interior-point method and by clarabel:
+/// same status, same step, same equality multipliers.
+#[test]
+fn riccati_and_clarabel_agree_on_paper_subproblems() {
+    use super::level::LevelQp;
+    use super::qp::QpStatus;
+    let (s, map, r) = cached(1);
+    let p = OcpProblem::from_scenario(s).unwrap();
+    let solved = r.risk.clone();
+    let mut w_opt = vec![0.0; p.nw()];
+    for k in 0..=p.intervals() {
+        w_opt[OcpProblem::xi(k)..OcpProblem::xi(k) + NX].copy_from_slice(&solved.states[k]);
+        if k < p.intervals() {
+            w_opt[OcpProblem::ui(k)..OcpProblem::ui(k) + 2].copy_from_slice(&solved.controls[k]);
+        }
+    }
+    let rollout = p.rollout(&p.x0, [-5.0, 0.1]);
+    let mut checked = 0;
+    for w in [rollout, w_opt] {
+        let mut lin = crate::ocp::Linearization::default();
+        p.linearize(&w, map, &mut lin);
+        for (stage, budget) in [
+            (crate::ocp::Stage::Risk, 0.0),
+            (crate::ocp::Stage::Steering, 2.0 * lin.j1 + 1.0),
+            (crate::ocp::Stage::Steering, 0.9 * lin.j1 + 1e-4),
+        ] {
+            let mut out = Vec::new();
+            for kind in [QpSolverKind::Riccati, QpSolverKind::Clarabel] {
+                let set = SqpSettings::builder()
+                    .qp_solver(kind)
+                    .qp_tol(1e-8)
+                    .build()
+                    .unwrap();
+                let mut lq = LevelQp::new(&p, stage, &set);
+                lq.fill_for_test(&p, &w, &p.x0, &lin, 1e-4, budget);
+                let st = lq.solve_for_test();
+                let (x, z) = lq.step_for_test();
+                let f = lq.objective_for_test(x);
+                out.push((st, x.to_vec(), z[..NX * (p.intervals() + 1)].to_vec(), f));
+            }
+            assert_eq!(
+                out[0].0, out[1].0,
+                "{stage:?} budget {budget}: statuses differ"
+            );
+            if out[0].0 != QpStatus::Solved {
+                continue;
+            }
+            // the objective is flat along the Levenberg-Marquardt-only directions (curvature
+            // 2 mu), so a gap tolerance tol fixes the step only to ~sqrt(tol / mu): compare
+            // the optimal values tightly and the steps to that accuracy
+            let (f0, f1) = (out[0].3, out[1].3);
+            assert!(
+                (f0 - f1).abs() <= 1e-6 * f1.abs().max(1.0),
+                "{stage:?} budget {budget}: optimal values {f0} vs {f1}"
+            );
+            let scale = out[1].1.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+            let dx = out[0]
+                .1
+                .iter()
+                .zip(&out[1].1)
+                .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+            assert!(
+                dx <= 1e-2 * scale,
+                "{stage:?} budget {budget}: steps differ by {dx} (scale {scale})"
+            );
+            let zs = out[1].2.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+            let dz = out[0]
+                .2
+                .iter()
+                .zip(&out[1].2)
+                .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+            assert!(
+                dz <= 1e-2 * zs,
+                "{stage:?} budget {budget}: multipliers differ by {dz} (scale {zs})"
+            );
+            checked += 1;
+        }
+    }
+    assert!(checked >= 4, "only {checked} subproblems were solvable");
+}
+
+#[test]
+#[ignore = "diagnostic: Riccati IPM iterations with and without the subproblem warm start"]
+fn riccati_warm_start_diagnostic() {
+    for n in 1..=3 {
+        let (s, map, _) = cached(n);
+        let p = OcpProblem::from_scenario(s).unwrap();
+        for (warm, push) in [
+            (false, 1e-2),
+            (true, 1e-1),
+            (true, 1e-2),
+            (true, 1e-3),
+            (true, 1e-4),
+        ] {
+            let set = SqpSettings::builder()
+                .qp_warm_start(warm)
+                .qp_warm_push(push)
+                .qp_warm_push_shift(push)
+                .build()
+                .unwrap();
+            let mut solver = TwoLevelSolver::new(&p, set.clone()).unwrap();
+            let r = solver.solve(map, p.x0);
+            let snap = solver.snapshot();
+            let k = (0.1 / p.h()).round() as usize;
+            let x1 = r.steering.states[k];
+            solver
+                .set_settings(SqpSettings {
+                    warm_max_iterations: 1,
+                    ..set
+                })
+                .unwrap();
+            solver.restore(&snap);
+            solver.shift(0.1);
+            let rw = solver.solve_warm(map, x1).result;
+            let refs = solver.state(crate::ocp::Stage::Risk).qp.refinements()
+                + solver.state(crate::ocp::Stage::Steering).qp.refinements();
+            eprintln!("refinements {refs}");
+            eprintln!(
+                "case {n} warm {warm} push {push:.0e}: cold {:?} its {:?} total {} ipm {} qp {:.1} ms total {:.1} ms | warm cycle {:?} ipm {} qp {:.2} ms",
+                r.result.status,
+                r.result.iterations,
+                r.result.total_iterations,
+                r.result.qp_iterations,
+                r.result.qp_time * 1e3,
+                r.result.total_time * 1e3,
+                rw.status,
+                rw.qp_iterations,
+                rw.qp_time * 1e3
+            );
+        }
+    }
+}
+
 #[test]
 #[ignore = "diagnostic: prints clarabel timing of one subproblem"]
 fn qp_timing_diagnostic() {
@@ -454,11 +588,18 @@ fn closed_loop_diagnostic() {
             .0
         })
     };
-    let runs = closed_loop_maps(s, map, &map_of, SqpSettings::default(), 20, 0.1);
+    // C3_CLARABEL=1: the same with clarabel subproblems
+    let kind = if std::env::var("C3_CLARABEL").is_ok() {
+        QpSolverKind::Clarabel
+    } else {
+        QpSolverKind::Riccati
+    };
+    let set = SqpSettings::builder().qp_solver(kind).build().unwrap();
+    let runs = closed_loop_maps(s, map, &map_of, set, 20, 0.1);
     for (i, (r, _)) in runs.iter().enumerate() {
         let res = &r.result;
         eprintln!(
-            "cycle {}: {:?} it {:?} total {} clarabel {} kkt {:?} J1* {:.4e} J1 {:.4e} J2 {:.4e} v0 {:.2}",
+            "{kind:?} cycle {}: {:?} it {:?} total {} ipm {} kkt {:?} J1* {:.4e} J1 {:.4e} J2 {:.4e} v0 {:.2}",
             i + 1,
             res.status,
             res.iterations,

@@ -4,6 +4,19 @@ use serde::{Deserialize, Serialize};
 
 use crate::{Error, Result};
 
+/// Which solver runs the SQP's subproblems.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum QpSolverKind {
+    /// The structure-exploiting Riccati interior-point method of `sqp::riccati`
+    /// (Mehrotra predictor-corrector, Riccati recursion over the 7x7 stage blocks,
+    /// OCP2's cone as one quadratic inequality with a rank-one Sherman-Morrison term).
+    #[default]
+    Riccati,
+    /// clarabel 0.11 (general sparse conic interior-point method), patterns built once.
+    Clarabel,
+}
+
 /// Settings of the two-level SQP. Every field has a default (`#[serde(default)]`), so a
 /// TOML table may give only the fields it changes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -44,17 +57,30 @@ pub struct SqpSettings {
     pub penalty_init: f64,
     /// Initial penalty on the risk-budget violation `max(0, J1 - J1* - eps)` (OCP2).
     pub risk_penalty_init: f64,
-    /// clarabel tolerance (gap and feasibility).
+    /// Subproblem tolerance (gap and feasibility; clarabel's, or the Riccati method's relative
+    /// stationarity / feasibility / gap tolerance).
     pub qp_tol: f64,
-    /// clarabel tolerance while the SQP is far from a solution (inexact SQP): used from a
+    /// Subproblem tolerance while the SQP is far from a solution (inexact SQP): used from a
     /// new start point until the stationarity measure `||grad L||_inf` drops below
     /// `qp_loose_above * tol_kkt * max(1, ||grad f||_inf)`; convergence is only declared
     /// after a subproblem solved with `qp_tol`. Equal to `qp_tol` = always exact.
     pub qp_tol_loose: f64,
     /// Threshold factor of the loose-tolerance phase (see `qp_tol_loose`), >= 1.
     pub qp_loose_above: f64,
-    /// clarabel iteration limit.
+    /// Subproblem (interior-point) iteration limit, both solvers.
     pub qp_max_iter: u32,
+    /// The subproblem solver.
+    pub qp_solver: QpSolverKind,
+    /// Riccati solver only: start each subproblem after the first of an SQP start point
+    /// from the previous subproblem's multipliers and slacks (`z = 0`).
+    pub qp_warm_start: bool,
+    /// Riccati warm start: slacks and multipliers are raised to at least this value
+    /// (the cold start uses slacks >= 1 with multipliers 1/slack), in (0, 1].
+    pub qp_warm_push: f64,
+    /// Riccati warm start of the first subproblem after `TwoLevelSolver::shift` (from the
+    /// shifted multipliers of the previous cycle's converged subproblem, which is close to
+    /// the new one): the push as in `qp_warm_push`, in (0, 1].
+    pub qp_warm_push_shift: f64,
     /// Seed steering commands, as fractions of the steering bounds (-1 = steer_min, 1 = steer_max).
     pub seed_steering: Vec<f64>,
     /// Seed braking levels, as fractions of `accel_min` (0 = coast, 1 = full braking).
@@ -87,6 +113,10 @@ impl Default for SqpSettings {
             qp_tol_loose: 1e-3,
             qp_loose_above: 10.0,
             qp_max_iter: 100,
+            qp_solver: QpSolverKind::default(),
+            qp_warm_start: true,
+            qp_warm_push: 1e-1,
+            qp_warm_push_shift: 1e-4,
             seed_steering: vec![-1.0, -0.5, 0.0, 0.5, 1.0],
             seed_braking: vec![0.0, 0.5, 1.0],
             seeds_to_solve: 3,
@@ -180,6 +210,21 @@ impl SqpSettings {
                 reason: "must be >= 1".into(),
             });
         }
+        if !(self.qp_warm_push.is_finite() && self.qp_warm_push > 0.0 && self.qp_warm_push <= 1.0) {
+            return Err(Error::InvalidSetting {
+                name: "qp_warm_push",
+                reason: format!("must be in (0, 1], got {}", self.qp_warm_push),
+            });
+        }
+        if !(self.qp_warm_push_shift.is_finite()
+            && self.qp_warm_push_shift > 0.0
+            && self.qp_warm_push_shift <= 1.0)
+        {
+            return Err(Error::InvalidSetting {
+                name: "qp_warm_push_shift",
+                reason: format!("must be in (0, 1], got {}", self.qp_warm_push_shift),
+            });
+        }
         if self.seed_steering.is_empty() || self.seed_braking.is_empty() {
             return Err(Error::InvalidSetting {
                 name: "seed_steering/seed_braking",
@@ -251,6 +296,10 @@ setters!(
     qp_tol_loose: f64,
     qp_loose_above: f64,
     qp_max_iter: u32,
+    qp_solver: QpSolverKind,
+    qp_warm_start: bool,
+    qp_warm_push: f64,
+    qp_warm_push_shift: f64,
     seed_steering: Vec<f64>,
     seed_braking: Vec<f64>,
     seeds_to_solve: usize,

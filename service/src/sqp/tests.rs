@@ -118,6 +118,24 @@ fn settings_builder_validation_and_toml() {
     let back: SqpSettings = toml::from_str(&toml::to_string(&s).unwrap()).unwrap();
     assert_eq!(back, s);
     assert!(toml::from_str::<SqpSettings>("no_such_field = 1").is_err());
+    // the subproblem solver: default Riccati, clarabel selectable from TOML
+    assert_eq!(SqpSettings::default().qp_solver, QpSolverKind::Riccati);
+    let s: SqpSettings = toml::from_str("qp_solver = \"clarabel\"\n").unwrap();
+    assert_eq!(s.qp_solver, QpSolverKind::Clarabel);
+    assert!(toml::from_str::<SqpSettings>("qp_solver = \"osqp\"").is_err());
+    let e = SqpSettings::builder()
+        .qp_warm_push(0.0)
+        .build()
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("qp_warm_push"), "{e}");
+    assert!(SqpSettings::builder().qp_warm_push(2.0).build().is_err());
+    assert!(
+        SqpSettings::builder()
+            .qp_warm_push_shift(f64::NAN)
+            .build()
+            .is_err()
+    );
     let p = OcpProblem::from_scenario(&case(1)).unwrap();
     let bad = SqpSettings {
         seeds_to_solve: 0,
@@ -160,6 +178,45 @@ fn two_levels_converge_on_an_analytic_field() {
     );
     assert!(res.seed.is_some());
     assert_eq!(res.qp_rebuilds, 0);
+}
+
+/// Both subproblem solvers drive the SQP to the same two-level solution (clarabel stays
+/// available behind `qp_solver`).
+#[test]
+fn riccati_and_clarabel_subproblems_give_the_same_plan() {
+    let p = OcpProblem::from_scenario(&case(1)).unwrap();
+    let map = bump_field(17.0);
+    let mut out = Vec::new();
+    for kind in [QpSolverKind::Riccati, QpSolverKind::Clarabel] {
+        let set = SqpSettings::builder().qp_solver(kind).build().unwrap();
+        let mut s = TwoLevelSolver::new(&p, set).unwrap();
+        let r = s.solve(&map, p.x0);
+        assert_eq!(r.result.status, [SolveStatus::Converged; 2], "{kind:?}");
+        check_trajectory(&p, &r.steering, &p.x0);
+        assert!(r.result.j1 <= r.result.j1_star + r.result.epsilon * (1.0 + 1e-6));
+        // after a shift the warm solve (shifted subproblem multipliers for Riccati)
+        s.shift(2.0 * p.h());
+        let x1 = r.steering.states[2];
+        let w = s.solve_warm(&map, x1);
+        assert!(
+            w.result.warm && w.result.status.iter().all(|s| s.is_usable()),
+            "{kind:?}"
+        );
+        out.push(r.result);
+    }
+    let rel = |a: f64, b: f64| (a - b).abs() / a.abs().max(b.abs()).max(1e-12);
+    assert!(
+        rel(out[0].j1_star, out[1].j1_star) < 1e-3,
+        "J1* {} vs {}",
+        out[0].j1_star,
+        out[1].j1_star
+    );
+    assert!(
+        rel(out[0].j2, out[1].j2) < 1e-2,
+        "J2 {} vs {}",
+        out[0].j2,
+        out[1].j2
+    );
 }
 
 #[test]

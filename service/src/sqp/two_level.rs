@@ -3,6 +3,7 @@
 use std::time::Instant;
 
 use super::level::{LevelReport, SqpState, solve_level};
+use super::riccati::{Start, WarmState};
 use super::{SolveStatus, SqpSettings};
 use crate::Result;
 use crate::model::{NU, NX, State};
@@ -53,9 +54,11 @@ pub struct SqpResult {
     pub seed: Option<SeedInfo>,
     /// Whether this was a warm solve that did not need to fall back to seeding.
     pub warm: bool,
-    /// Seconds in clarabel (update + solve).
+    /// Seconds in the subproblem solver (clarabel: update + solve; Riccati: conversion
+    /// to the stage form + solve).
     pub qp_time: f64,
-    /// clarabel iterations summed over all subproblems of the call.
+    /// Interior-point iterations (of the selected subproblem solver) summed over all
+    /// subproblems of the call.
     pub qp_iterations: usize,
     /// Seconds integrating with sensitivities.
     pub sens_time: f64,
@@ -63,7 +66,8 @@ pub struct SqpResult {
     pub risk_time: f64,
     /// Seconds of the whole call.
     pub total_time: f64,
-    /// Times a clarabel object had to be rebuilt because an update was refused.
+    /// Times a clarabel object had to be rebuilt because an update was refused (0 with
+    /// the Riccati solver).
     pub qp_rebuilds: usize,
 }
 
@@ -150,7 +154,11 @@ impl TwoLevelSolver {
     pub fn set_settings(&mut self, settings: SqpSettings) -> Result<()> {
         settings.validate()?;
         let rebuild = settings.qp_tol != self.settings.qp_tol
-            || settings.qp_max_iter != self.settings.qp_max_iter;
+            || settings.qp_max_iter != self.settings.qp_max_iter
+            || settings.qp_solver != self.settings.qp_solver
+            || settings.qp_warm_start != self.settings.qp_warm_start
+            || settings.qp_warm_push != self.settings.qp_warm_push
+            || settings.qp_warm_push_shift != self.settings.qp_warm_push_shift;
         self.settings = settings;
         if rebuild {
             let (w1, w2) = (self.risk.w.clone(), self.steering.w.clone());
@@ -172,8 +180,9 @@ impl TwoLevelSolver {
     pub fn has_solution(&self) -> bool {
         self.have_solution
     }
-    /// A copy of both levels' iterates, multipliers and penalties (not the clarabel
-    /// objects), to return to with [`TwoLevelSolver::restore`].
+    /// A copy of both levels' iterates, multipliers and penalties and the Riccati
+    /// subproblem solver's warm-start multipliers (not the clarabel objects), to return
+    /// to with [`TwoLevelSolver::restore`].
     pub fn snapshot(&self) -> SolverSnapshot {
         SolverSnapshot {
             risk: Saved::of(&self.risk),
@@ -628,6 +637,16 @@ impl TwoLevelSolver {
         }
         self.risk.w = shift_w(&self.problem, &self.risk.w, dt);
         self.steering.w = shift_w(&self.problem, &self.steering.w, dt);
+        // the subproblem multipliers move with the plan if dt is a whole number of
+        // intervals; otherwise the next subproblems start cold
+        let j = dt / self.problem.h();
+        for st in [&mut self.risk, &mut self.steering] {
+            if (j - j.round()).abs() <= 1e-6 {
+                st.qp.shift_warm(j.round() as usize);
+            } else {
+                st.qp.cold_next();
+            }
+        }
     }
 
     /// Checks that an initial state is inside the bounds, with a clear error.
@@ -644,7 +663,8 @@ pub struct SolverSnapshot {
     have_solution: bool,
 }
 
-/// A level's iterate, multipliers, penalties and regularisation (not the QP object).
+/// A level's iterate, multipliers, penalties and regularisation, and the Riccati
+/// solver's warm-start multipliers (not the clarabel object).
 #[derive(Debug, Clone)]
 struct Saved {
     w: Vec<f64>,
@@ -652,6 +672,7 @@ struct Saved {
     penalty: f64,
     risk_penalty: f64,
     regularization: f64,
+    ipm: (WarmState, Start),
 }
 
 impl Saved {
@@ -662,6 +683,7 @@ impl Saved {
             penalty: s.penalty,
             risk_penalty: s.risk_penalty,
             regularization: s.regularization,
+            ipm: s.qp.warm_state(),
         }
     }
     fn restore(self, s: &mut SqpState) {
@@ -670,6 +692,7 @@ impl Saved {
         s.penalty = self.penalty;
         s.risk_penalty = self.risk_penalty;
         s.regularization = self.regularization;
+        s.qp.set_warm_state(&self.ipm);
     }
 }
 

@@ -8,4 +8,5 @@ pub mod map;
 pub mod plan;
 pub mod points;
 pub mod replay;
+pub mod soak;
 pub mod stream;

@@ -6,7 +6,7 @@ use anyhow::{Context, Result};
 use glam::DVec2;
 use riskplan_service::ocp::{OcpProblem, Stage, Trajectory};
 use riskplan_service::risk_map::{FitResult, FitSettings, RiskField, RiskMap};
-use riskplan_service::sqp::{SqpResult, SqpSettings, TwoLevelResult, TwoLevelSolver};
+use riskplan_service::sqp::{QpSolverKind, SqpResult, SqpSettings, TwoLevelResult, TwoLevelSolver};
 use riskplan_types::cloud::generate_points;
 use riskplan_types::geometry::ego_footprint;
 use riskplan_types::scenario::Scenario;
@@ -62,6 +62,8 @@ pub struct PlanOutput {
     pub fit_result: Option<FitResult>,
     pub problem: OcpProblem,
     pub result: TwoLevelResult,
+    /// The QP solver of the SQP's subproblems.
+    pub qp_solver: QpSolverKind,
 }
 
 /// Fits (or reads) the map and solves both levels.
@@ -84,7 +86,9 @@ pub fn plan(
         problem.set_intervals(n)?;
     }
     problem.set_epsilon(opts.epsilon)?;
-    let mut solver = TwoLevelSolver::new(&problem, SqpSettings::default())?;
+    let settings = SqpSettings::default();
+    let qp_solver = settings.qp_solver;
+    let mut solver = TwoLevelSolver::new(&problem, settings)?;
     let e = scenario.ego;
     let result = solver.solve(&map, [e.x, e.y, e.phi, e.v, e.delta]);
     Ok(PlanOutput {
@@ -94,6 +98,7 @@ pub fn plan(
         fit_result,
         problem,
         result,
+        qp_solver,
     })
 }
 
@@ -145,7 +150,7 @@ pub fn write_outputs(out: &PlanOutput, dir: &Path, png: bool) -> Result<()> {
     let r = &out.result.result;
     for traj in [&out.result.risk, &out.result.steering] {
         let mut tf = traj.to_file(name, r.j1_star, r.epsilon);
-        tf.solver = solver_info(r);
+        tf.solver = solver_info(r, out.qp_solver);
         let path = file(&format!("{}.json", stage_name(traj.stage)));
         std::fs::write(&path, serde_json::to_string_pretty(&tf)?)
             .with_context(|| format!("writing {}", path.display()))?;
@@ -311,9 +316,13 @@ fn stage_name(stage: Stage) -> &'static str {
 }
 
 /// The `solver` object of a `risk-trajectory/1` file.
-fn solver_info(r: &SqpResult) -> serde_json::Value {
+fn solver_info(r: &SqpResult, qp: QpSolverKind) -> serde_json::Value {
+    let method = match qp {
+        QpSolverKind::Riccati => "gauss-newton SQP, Riccati interior-point QP subproblems",
+        QpSolverKind::Clarabel => "gauss-newton SQP, clarabel QP/SOCP subproblems",
+    };
     serde_json::json!({
-        "method": "gauss-newton SQP, clarabel QP/SOCP subproblems",
+        "method": method,
         "status": [format!("{:?}", r.status[0]), format!("{:?}", r.status[1])],
         "iterations": r.iterations,
         "kkt": r.kkt,

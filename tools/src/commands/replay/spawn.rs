@@ -9,6 +9,7 @@
 //! SIGINT/SIGTERM only): dropping it removes its files and leaves the idle thread
 //! to end with the process. Use it for one replay per process (the demo).
 
+use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicU32, Ordering};
@@ -164,7 +165,26 @@ impl SpawnedService {
     pub fn start(&mut self, bin: &Path) -> Result<()> {
         let log_file = std::fs::File::create(&self.log)
             .with_context(|| format!("creating {}", self.log.display()))?;
-        let child = Command::new(bin)
+        let mut command = Command::new(bin);
+        // The service must not outlive this process, also when it is killed or
+        // interrupted (Ctrl-C) before `Drop` runs: the kernel sends the child SIGTERM
+        // (a clean daemon shutdown) when its parent dies.
+        // SAFETY: the closure runs between fork and exec and only calls
+        // async-signal-safe functions (prctl, getppid, raise).
+        unsafe {
+            command.pre_exec(|| {
+                let parent = libc::getppid();
+                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                // The parent died between fork and prctl: go now.
+                if libc::getppid() != parent {
+                    libc::raise(libc::SIGTERM);
+                }
+                Ok(())
+            });
+        }
+        let child = command
             .arg("--config")
             .arg(self.root.join("config.toml"))
             .args(["--instance", &self.instance])

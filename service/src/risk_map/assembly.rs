@@ -1,0 +1,569 @@
+//! Assembly of `H = A^T A + lambda I`, `A^T z` and `z^T z` straight into the diagonal
+//! (DIA) layout that the products `H x` read (see [`RiskMapFitter::dia`]).
+//!
+//! The basis is evaluated in polynomial form: on knot span `s` each of the `k` non-zero
+//! basis functions is a polynomial of degree `k - 1` in the local coordinate
+//! `u = (x - t_s) / (t_{s+1} - t_s)` in `[0, 1]`, its coefficients computed once per
+//! knot vector by the Cox-de Boor recursion (6)-(7) on polynomials (any order, any
+//! knots). A point then costs `k - 1` fused multiply-adds per basis function (Horner).
+//!
+//! For fixed orders the points are bucketed by knot cell (counting sort, O(points),
+//! buffers kept in the fitter). A point's outer product `(bx bx^T) (x) (by by^T)` has
+//! only `P1 x P2` distinct numbers (`P = k (k + 1) / 2` products `b_a b_b`, `a <= b`,
+//! per direction: 10 x 10 for cubic), so each cell sums `px py^T` (100 multiply-adds
+//! per point for cubic instead of 136 for the upper half of the 16 x 16 block) and
+//! adds the upper half of its block into the DIA planes once. The lower half is a
+//! shifted copy of the upper planes (symmetry), the diagonal gets lambda.
+
+use super::{MAX_ORDER, RiskMapFitter, madd};
+use crate::risk_map::basis::KnotVector;
+use glam::DVec2;
+
+/// Polynomial coefficients of the non-zero basis functions on every knot span of one
+/// direction.
+#[derive(Debug, Clone)]
+pub(super) struct SpanPolynomials {
+    k: usize,
+    /// `coef[(cell * k + p) * k + a]`: coefficient of `u^p` of `B_{cell + a}` on
+    /// span `cell + k - 1` (zero on empty spans).
+    coef: Vec<f64>,
+    /// Left knot of each cell (m).
+    start: Vec<f64>,
+    /// `1 / (t_{s+1} - t_s)` of each cell (0 on empty spans).
+    inv_width: Vec<f64>,
+}
+
+impl SpanPolynomials {
+    /// Cox-de Boor on polynomials in `u`: `x - t_i = (t_s - t_i) + h u`.
+    pub(super) fn new(kv: &KnotVector) -> Self {
+        let k = kv.order();
+        let t = kv.knots();
+        let cells = kv.num_basis() + 1 - k;
+        let mut coef = vec![0.0; cells * k * k];
+        let mut start = vec![0.0; cells];
+        let mut inv_width = vec![0.0; cells];
+        for c in 0..cells {
+            let s = c + k - 1;
+            let h = t[s + 1] - t[s];
+            start[c] = t[s];
+            if !(h > 0.0) {
+                continue;
+            }
+            inv_width[c] = 1.0 / h;
+            // cur[r][d]: coefficient of u^d of N_{s - p + 1 + r, p} at order p.
+            let mut cur = [[0.0; MAX_ORDER]; MAX_ORDER];
+            cur[0][0] = 1.0;
+            for p in 2..=k {
+                let mut next = [[0.0; MAX_ORDER]; MAX_ORDER];
+                for r in 0..p {
+                    let i = s + 1 + r - p;
+                    // (x - t_i) / (t_{i+p-1} - t_i) N_{i,p-1}; N_{i,p-1} is cur[r - 1].
+                    if r >= 1 {
+                        let d = t[i + p - 1] - t[i];
+                        if d > 0.0 {
+                            mul_linear(&cur[r - 1], (t[s] - t[i]) / d, h / d, &mut next[r]);
+                        }
+                    }
+                    // (t_{i+p} - x) / (t_{i+p} - t_{i+1}) N_{i+1,p-1}; that is cur[r].
+                    if r + 1 < p {
+                        let d = t[i + p] - t[i + 1];
+                        if d > 0.0 {
+                            mul_linear(&cur[r], (t[i + p] - t[s]) / d, -h / d, &mut next[r]);
+                        }
+                    }
+                }
+                cur = next;
+            }
+            for (a, poly) in cur.iter().enumerate().take(k) {
+                for (p, &v) in poly.iter().enumerate().take(k) {
+                    coef[(c * k + p) * k + a] = v;
+                }
+            }
+        }
+        Self {
+            k,
+            coef,
+            start,
+            inv_width,
+        }
+    }
+
+    /// Knot cell (span - (k - 1)) and local coordinate `u` of `x` (in the domain).
+    #[inline(always)]
+    pub(super) fn locate(&self, kv: &KnotVector, x: f64) -> (usize, f64) {
+        let c = kv.find_span(x) + 1 - self.k;
+        (c, (x - self.start[c]) * self.inv_width[c])
+    }
+
+    /// The coefficients of cell `c`, `[p][a]` with stride `k`.
+    #[inline(always)]
+    fn cell(&self, c: usize) -> &[f64] {
+        &self.coef[c * self.k * self.k..(c + 1) * self.k * self.k]
+    }
+
+    /// The `K` basis values at `u` in cell `c` (Horner, vectorised over the functions).
+    #[inline(always)]
+    fn eval<const K: usize, const FMA: bool>(&self, c: usize, u: f64) -> [f64; K] {
+        let cf = &self.coef[c * K * K..(c + 1) * K * K];
+        let mut b = [0.0; K];
+        b.copy_from_slice(&cf[(K - 1) * K..K * K]);
+        for p in (0..K - 1).rev() {
+            for a in 0..K {
+                b[a] = madd::<FMA>(b[a], u, cf[p * K + a]);
+            }
+        }
+        b
+    }
+
+    /// The `k` basis values at `u` in cell `c` into `out[..k]` (any order).
+    #[inline]
+    pub(super) fn eval_any(&self, c: usize, u: f64, out: &mut [f64; MAX_ORDER]) {
+        let k = self.k;
+        let cf = self.cell(c);
+        out[..k].copy_from_slice(&cf[(k - 1) * k..k * k]);
+        for p in (0..k - 1).rev() {
+            for a in 0..k {
+                out[a] = out[a] * u + cf[p * k + a];
+            }
+        }
+    }
+}
+
+/// `out += poly * (a0 + a1 u)` (coefficients in increasing degree).
+fn mul_linear(poly: &[f64; MAX_ORDER], a0: f64, a1: f64, out: &mut [f64; MAX_ORDER]) {
+    for d in (0..MAX_ORDER).rev() {
+        let lower = if d > 0 { poly[d - 1] } else { 0.0 };
+        out[d] += a0 * poly[d] + a1 * lower;
+    }
+}
+
+impl RiskMapFitter {
+    /// Offset of DIA entry `e` of row `(i, j)`.
+    #[inline(always)]
+    pub(super) fn dia_index(&self, e: usize, i: usize, j: usize) -> usize {
+        (i * self.ss + e) * self.n2 + j
+    }
+
+    /// Assemble from `points` into `dia`, `rhs`, `zz` (all zeroed here); returns
+    /// (used, skipped).
+    pub(super) fn assemble_dia(
+        &mut self,
+        points: impl IntoIterator<Item = (DVec2, f64)>,
+    ) -> (usize, usize) {
+        self.dia.fill(0.0);
+        self.rhs.fill(0.0);
+        self.zz = 0.0;
+        let (k1, k2) = (self.knots_x.order(), self.knots_y.order());
+        let counts = match (k1, k2) {
+            (4, 4) => self.bucketed::<4, 4, 10, 10>(points),
+            (3, 3) => self.bucketed::<3, 3, 6, 6>(points),
+            (2, 2) => self.bucketed::<2, 2, 3, 3>(points),
+            _ => self.per_point_any(points),
+        };
+        self.mirror_dia();
+        let centre = (k1 - 1) * self.sw + (k2 - 1);
+        let lambda = self.settings.lambda;
+        for i in 0..self.n1 {
+            let at = self.dia_index(centre, i, 0);
+            for v in &mut self.dia[at..at + self.n2] {
+                *v += lambda;
+            }
+        }
+        counts
+    }
+
+    /// Bucket the usable points by knot cell (counting sort into `work.sorted` as
+    /// `[u, v, z]`, offsets in `work.start`), then run the cell kernel.
+    fn bucketed<const K1: usize, const K2: usize, const P1: usize, const P2: usize>(
+        &mut self,
+        points: impl IntoIterator<Item = (DVec2, f64)>,
+    ) -> (usize, usize) {
+        let (ncx, ncy) = (self.n1 + 1 - K1, self.n2 + 1 - K2);
+        let cells = ncx * ncy;
+        let mut w = std::mem::take(&mut self.work);
+        w.raw.clear();
+        w.cell.clear();
+        let mut skipped = 0;
+        for (p, z) in points {
+            if !self.usable(p, z) {
+                skipped += 1;
+                continue;
+            }
+            let (cx, u) = self.poly_x.locate(&self.knots_x, p.x);
+            let (cy, v) = self.poly_y.locate(&self.knots_y, p.y);
+            w.raw.push([u, v, z]);
+            w.cell.push((cx * ncy + cy) as u32);
+        }
+        let used = w.raw.len();
+        w.start.clear();
+        w.start.resize(cells + 1, 0);
+        for &c in &w.cell {
+            w.start[c as usize + 1] += 1;
+        }
+        for k in 1..=cells {
+            w.start[k] += w.start[k - 1];
+        }
+        w.cursor.clear();
+        w.cursor.extend_from_slice(&w.start[..cells]);
+        w.sorted.clear();
+        w.sorted.resize(used, [0.0; 3]);
+        for (k, &c) in w.cell.iter().enumerate() {
+            let d = &mut w.cursor[c as usize];
+            w.sorted[*d as usize] = w.raw[k];
+            *d += 1;
+        }
+        // Where each of the cell's P1 x P2 sums goes: (DIA offset from the cell's base,
+        // index into the sums), the upper half of the block in row order.
+        w.flush.clear();
+        let (sw, ss, n2) = (self.sw, self.ss, self.n2);
+        for ai in 0..K1 {
+            for aj in 0..K2 {
+                for bi in ai..K1 {
+                    let first = if bi == ai { aj } else { 0 };
+                    for bj in first..K2 {
+                        let e = (bi + K1 - 1 - ai) * sw + (bj + K2 - 1 - aj);
+                        let m = pair(K1, ai, bi) * P2 + pair(K2, aj, bj);
+                        w.flush.push(((ai * ss + e) * n2 + aj, m));
+                    }
+                }
+            }
+        }
+        #[cfg(target_arch = "x86_64")]
+        if self.simd {
+            // SAFETY: `simd` is true only if the CPU reported avx2 and fma.
+            unsafe { self.cells_avx2::<K1, K2, P1, P2>(&mut w) };
+            self.work = w;
+            return (used, skipped);
+        }
+        self.cells::<K1, K2, P1, P2, false>(&mut w);
+        self.work = w;
+        (used, skipped)
+    }
+
+    /// [`Self::cells`] compiled for AVX2 + FMA.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn cells_avx2<const K1: usize, const K2: usize, const P1: usize, const P2: usize>(
+        &mut self,
+        w: &mut super::Work,
+    ) {
+        self.cells::<K1, K2, P1, P2, true>(w)
+    }
+
+    /// Per cell: sum `px py^T` and `bx by^T z` over its points into a column buffer
+    /// (`work.colbuf[m * ncy + cy]`, one column of cells `cx` at a time), then add the
+    /// column to the DIA planes and `rhs` with contiguous (vectorised) adds along y.
+    #[inline(always)]
+    fn cells<
+        const K1: usize,
+        const K2: usize,
+        const P1: usize,
+        const P2: usize,
+        const FMA: bool,
+    >(
+        &mut self,
+        w: &mut super::Work,
+    ) {
+        let (ncx, ncy) = (self.n1 + 1 - K1, self.n2 + 1 - K2);
+        let (ss, n2) = (self.ss, self.n2);
+        let nm = P1 * P2;
+        w.colbuf.clear();
+        w.colbuf.resize((nm + K1 * K2) * ncy, 0.0);
+        let (mbuf, rbuf) = w.colbuf.split_at_mut(nm * ncy);
+        let mut zz = 0.0;
+        for cx in 0..ncx {
+            for cy in 0..ncy {
+                let cell = cx * ncy + cy;
+                let (a, b) = (w.start[cell] as usize, w.start[cell + 1] as usize);
+                let mut m = [[0.0; P2]; P1];
+                let mut rz = [[0.0; K2]; K1];
+                for &[u, v, z] in &w.sorted[a..b] {
+                    let bx = self.poly_x.eval::<K1, FMA>(cx, u);
+                    let by = self.poly_y.eval::<K2, FMA>(cy, v);
+                    let px = pair_products::<K1, P1>(&bx);
+                    let py = pair_products::<K2, P2>(&by);
+                    for p in 0..P1 {
+                        for q in 0..P2 {
+                            m[p][q] = madd::<FMA>(px[p], py[q], m[p][q]);
+                        }
+                    }
+                    for ai in 0..K1 {
+                        let s = bx[ai] * z;
+                        for aj in 0..K2 {
+                            rz[ai][aj] = madd::<FMA>(s, by[aj], rz[ai][aj]);
+                        }
+                    }
+                    zz = madd::<FMA>(z, z, zz);
+                }
+                for (k, &v) in m.as_flattened().iter().enumerate() {
+                    mbuf[k * ncy + cy] = v;
+                }
+                for (k, &v) in rz.as_flattened().iter().enumerate() {
+                    rbuf[k * ncy + cy] = v;
+                }
+            }
+            let base = cx * ss * n2;
+            for &(off, mi) in &w.flush {
+                let dst = &mut self.dia[base + off..base + off + ncy];
+                for (d, &v) in dst.iter_mut().zip(&mbuf[mi * ncy..(mi + 1) * ncy]) {
+                    *d += v;
+                }
+            }
+            for ai in 0..K1 {
+                for aj in 0..K2 {
+                    let row = (cx + ai) * n2 + aj;
+                    let src = &rbuf[(ai * K2 + aj) * ncy..(ai * K2 + aj + 1) * ncy];
+                    for (d, &v) in self.rhs[row..row + ncy].iter_mut().zip(src) {
+                        *d += v;
+                    }
+                }
+            }
+        }
+        self.zz += zz;
+    }
+
+    /// Any orders: each point adds the upper half of its outer product to the DIA
+    /// planes directly (no bucketing).
+    fn per_point_any(&mut self, points: impl IntoIterator<Item = (DVec2, f64)>) -> (usize, usize) {
+        let (k1, k2) = (self.knots_x.order(), self.knots_y.order());
+        let (sw, ss, n2) = (self.sw, self.ss, self.n2);
+        let (mut used, mut skipped) = (0, 0);
+        let mut bx = [0.0; MAX_ORDER];
+        let mut by = [0.0; MAX_ORDER];
+        for (p, z) in points {
+            if !self.usable(p, z) {
+                skipped += 1;
+                continue;
+            }
+            used += 1;
+            let (cx, u) = self.poly_x.locate(&self.knots_x, p.x);
+            let (cy, v) = self.poly_y.locate(&self.knots_y, p.y);
+            self.poly_x.eval_any(cx, u, &mut bx);
+            self.poly_y.eval_any(cy, v, &mut by);
+            for ai in 0..k1 {
+                for aj in 0..k2 {
+                    let wa = bx[ai] * by[aj];
+                    self.rhs[(cx + ai) * n2 + cy + aj] += wa * z;
+                    let base = ((cx + ai) * ss) * n2 + cy + aj;
+                    for bi in ai..k1 {
+                        let s = wa * bx[bi];
+                        let first = if bi == ai { aj } else { 0 };
+                        for bj in first..k2 {
+                            let e = (bi + k1 - 1 - ai) * sw + (bj + k2 - 1 - aj);
+                            self.dia[base + e * n2] += s * by[bj];
+                        }
+                    }
+                }
+            }
+            self.zz += z * z;
+        }
+        (used, skipped)
+    }
+
+    /// Fill the lower DIA planes from the upper ones: `H((i,j), (i+di, j+dj)) =
+    /// H((i+di, j+dj), (i,j))`.
+    fn mirror_dia(&mut self) {
+        let (k1, k2) = (self.knots_x.order(), self.knots_y.order());
+        let (n1, n2, sw) = (self.n1, self.n2 as isize, self.sw);
+        for di in 0..k1 {
+            for dj in -(k2 as isize - 1)..k2 as isize {
+                if di == 0 && dj <= 0 {
+                    continue;
+                }
+                let e = (di + k1 - 1) * sw + (dj + k2 as isize - 1) as usize;
+                let e2 = (k1 - 1 - di) * sw + (k2 as isize - 1 - dj) as usize;
+                let (j0, j1) = ((-dj).max(0), (n2 - dj).min(n2));
+                let len = (j1 - j0) as usize;
+                for i in 0..n1.saturating_sub(di) {
+                    let src = self.dia_index(e, i, j0 as usize);
+                    let dst = self.dia_index(e2, i + di, (j0 + dj) as usize);
+                    self.dia.copy_within(src..src + len, dst);
+                }
+            }
+        }
+    }
+}
+
+/// Index of the unordered pair `(a, b)` of `0..k` in the order `(0,0), (0,1), ..,
+/// (0,k-1), (1,1), ..`.
+#[inline(always)]
+const fn pair(k: usize, a: usize, b: usize) -> usize {
+    let (a, b) = if a <= b { (a, b) } else { (b, a) };
+    a * k - a * a.saturating_sub(1) / 2 + (b - a)
+}
+
+/// The `P = K (K + 1) / 2` products `b_a b_b`, `a <= b`, in [`pair`] order.
+#[inline(always)]
+fn pair_products<const K: usize, const P: usize>(b: &[f64; K]) -> [f64; P] {
+    let mut out = [0.0; P];
+    let mut idx = 0;
+    for a in 0..K {
+        for c in a..K {
+            out[idx] = b[a] * b[c];
+            idx += 1;
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::{FitSettings, RiskMapFitter};
+    use super::*;
+
+    fn hash(mut x: u64) -> f64 {
+        x ^= x >> 33;
+        x = x.wrapping_mul(0xff51afd7ed558ccd);
+        x ^= x >> 33;
+        x = x.wrapping_mul(0xc4ceb9fe1a85ec53);
+        x ^= x >> 33;
+        (x >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    /// Clamped non-uniform knots over `[lo, lo + 3]` (a double interior knot if k >= 2).
+    fn knots(k: usize, lo: f64) -> KnotVector {
+        let mut t = vec![lo; k];
+        let interior: &[f64] = if k >= 2 {
+            &[0.3, 0.9, 0.9, 1.25, 1.7, 2.2, 2.6]
+        } else {
+            &[0.3, 0.9, 1.25, 1.7, 2.2, 2.6]
+        };
+        t.extend(interior.iter().map(|v| lo + v));
+        t.extend(std::iter::repeat_n(lo + 3.0, k));
+        KnotVector::new(t, k).unwrap()
+    }
+
+    #[test]
+    fn span_polynomials_equal_the_basis_recursion() {
+        for k in 1..=MAX_ORDER {
+            for kv in [
+                knots(k, -1.0),
+                KnotVector::uniform(0.0, 5.0, 0.7, k).unwrap(),
+            ] {
+                let poly = SpanPolynomials::new(&kv);
+                let (lo, hi) = kv.domain();
+                for s in 0..400u64 {
+                    let x = match s {
+                        0 => lo,
+                        1 => hi,
+                        2 => lo + 0.9,
+                        _ => lo + (hi - lo) * hash(s + 100 * k as u64),
+                    };
+                    let span = kv.find_span(x);
+                    let mut want = [0.0; MAX_ORDER];
+                    kv.basis(x, span, &mut want);
+                    let (c, u) = poly.locate(&kv, x);
+                    assert_eq!(c + k - 1, span);
+                    let mut got = [0.0; MAX_ORDER];
+                    poly.eval_any(c, u, &mut got);
+                    for a in 0..k {
+                        assert!(
+                            (got[a] - want[a]).abs() <= 1e-13,
+                            "k {k} x {x}: {got:?} vs {want:?}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    /// The DIA assembly (bucketed kernels for orders (2,2), (3,3), (4,4), per point
+    /// otherwise) against a dense sum over the points with the Piegl-Tiller basis, on
+    /// non-uniform knots with a double knot: every entry of H, A^T z and z^T z to
+    /// 1e-12 relative to the largest entry.
+    #[test]
+    fn dia_assembly_equals_the_dense_reference_for_orders_1_to_5() {
+        for k1 in 1..=5 {
+            for k2 in 1..=5 {
+                let (kx, ky) = (knots(k1, -1.0), knots(k2, 2.0));
+                let lambda = 0.03;
+                let s = FitSettings::builder().lambda(lambda).build().unwrap();
+                let mut f = RiskMapFitter::new(kx.clone(), ky.clone(), s).unwrap();
+                let seed = 1000 * (k1 * 8 + k2) as u64;
+                let mut pts: Vec<(DVec2, f64)> = (0..700u64)
+                    .map(|m| {
+                        let p = DVec2::new(
+                            -1.0 + 3.0 * hash(seed + 3 * m),
+                            2.0 + 3.0 * hash(seed + 3 * m + 1),
+                        );
+                        (p, 40.0 * hash(seed + 3 * m + 2) - 5.0)
+                    })
+                    .collect();
+                // Points on knots, corners and edges.
+                for (x, y) in [
+                    (-1.0, 2.0),
+                    (2.0, 5.0),
+                    (-0.1, 2.9),
+                    (2.0, 3.25),
+                    (0.7, 5.0),
+                ] {
+                    pts.push((DVec2::new(x, y), 7.0));
+                }
+                f.assemble(pts.iter().copied());
+                let (n1, n2) = (kx.num_basis(), ky.num_basis());
+                let n = n1 * n2;
+                let mut dense = vec![0.0; n * n];
+                let mut rhs = vec![0.0; n];
+                let mut zz = 0.0;
+                for &(p, z) in &pts {
+                    let (sx, sy) = (kx.find_span(p.x), ky.find_span(p.y));
+                    let (mut bx, mut by) = ([0.0; MAX_ORDER], [0.0; MAX_ORDER]);
+                    kx.basis(p.x, sx, &mut bx);
+                    ky.basis(p.y, sy, &mut by);
+                    let idx = |a: usize, b: usize| (sx + 1 - k1 + a) * n2 + sy + 1 - k2 + b;
+                    for a in 0..k1 {
+                        for b in 0..k2 {
+                            rhs[idx(a, b)] += bx[a] * by[b] * z;
+                            for c in 0..k1 {
+                                for d in 0..k2 {
+                                    dense[idx(a, b) * n + idx(c, d)] +=
+                                        bx[a] * by[b] * bx[c] * by[d];
+                                }
+                            }
+                        }
+                    }
+                    zz += z * z;
+                }
+                for i in 0..n {
+                    dense[i * n + i] += lambda;
+                }
+                let hmax = dense.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+                let bmax = rhs.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+                assert!((f.zz - zz).abs() <= 1e-12 * zz);
+                let (sw, ss) = (2 * k2 - 1, (2 * k1 - 1) * (2 * k2 - 1));
+                for r in 0..n {
+                    assert!((f.rhs[r] - rhs[r]).abs() <= 1e-12 * bmax, "{k1} {k2} {r}");
+                    let (i, j) = (r / n2, r % n2);
+                    for e in 0..ss {
+                        let (di, dj) = ((e / sw) as isize - k1 as isize + 1, (e % sw) as isize);
+                        let dj = dj - k2 as isize + 1;
+                        let (i2, j2) = (i as isize + di, j as isize + dj);
+                        let inside = i2 >= 0 && j2 >= 0 && i2 < n1 as isize && j2 < n2 as isize;
+                        let want = if inside {
+                            dense[r * n + (i2 as usize) * n2 + j2 as usize]
+                        } else {
+                            0.0
+                        };
+                        let got = f.dia[f.dia_index(e, i, j)];
+                        assert!(
+                            (got - want).abs() <= 1e-12 * hmax,
+                            "orders ({k1},{k2}) row {r} entry ({di},{dj}): {got} vs {want}"
+                        );
+                    }
+                }
+                // Off-stencil couplings are zero in the dense sum.
+                for r in 0..n {
+                    for c in 0..n {
+                        let (di, dj) = (
+                            (c / n2) as isize - (r / n2) as isize,
+                            (c % n2) as isize - (r % n2) as isize,
+                        );
+                        if di.unsigned_abs() >= k1 || dj.unsigned_abs() >= k2 {
+                            assert_eq!(dense[r * n + c], 0.0);
+                        }
+                    }
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,251 @@
+//! `riskplan soak` at CI size: a few hundred cycles against a private service (small
+//! cloud, N = 20, real-time iteration, so it takes seconds). Asserts the report's
+//! properties, never its timings: every state answered, no answer unusable, every
+//! status a known one, memory flat within the stated threshold, no NaN anywhere.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::{Mutex, MutexGuard, OnceLock};
+
+use riskplan_types::wire::PlanStatus;
+use serde_json::Value;
+
+fn riskplan() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_riskplan"))
+}
+
+/// The `riskplan-service` binary next to `riskplan`, built once if missing.
+fn service_bin() -> &'static PathBuf {
+    static BIN: OnceLock<PathBuf> = OnceLock::new();
+    BIN.get_or_init(|| {
+        if let Some(p) = std::env::var_os("RISKPLAN_SERVICE_BIN") {
+            return PathBuf::from(p);
+        }
+        let exe = PathBuf::from(env!("CARGO_BIN_EXE_riskplan"));
+        let dir = exe.parent().expect("profile directory").to_path_buf();
+        let bin = dir.join(format!("riskplan-service{}", std::env::consts::EXE_SUFFIX));
+        if bin.is_file() {
+            return bin;
+        }
+        let release = dir.file_name().is_some_and(|n| n == "release");
+        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+        let workspace = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .parent()
+            .expect("workspace")
+            .to_path_buf();
+        let mut cmd = Command::new(cargo);
+        cmd.args([
+            "build",
+            "-p",
+            "riskplan-service",
+            "--bin",
+            "riskplan-service",
+        ]);
+        if release {
+            cmd.arg("--release");
+        }
+        let status = cmd
+            .current_dir(&workspace)
+            .status()
+            .expect("running cargo build");
+        assert!(status.success(), "building riskplan-service failed");
+        assert!(bin.is_file(), "{} missing after the build", bin.display());
+        bin
+    })
+}
+
+/// One soak at a time: each runs a planner on the machine's cores.
+fn serial() -> MutexGuard<'static, ()> {
+    static LOCK: Mutex<()> = Mutex::new(());
+    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn out_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("riskplan-soak-test-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&d).expect("temp dir");
+    d
+}
+
+fn show(o: &Output) -> String {
+    format!(
+        "status {:?}\nstdout:\n{}\nstderr:\n{}",
+        o.status,
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+/// Fast settings: ~5000 points, N = 20, 1 + 1 SQP iterations, a ring of 8 clouds.
+const FAST: [&str; 8] = [
+    "--points",
+    "5000",
+    "--intervals",
+    "20",
+    "--warm-iterations",
+    "1",
+    "--clouds",
+    "8",
+];
+
+fn run_soak(name: &str, extra: &[&str]) -> (Output, Value) {
+    let dir = out_dir(name);
+    let json = dir.join("soak.json");
+    let out = riskplan()
+        .arg("soak")
+        .args(FAST)
+        .args(extra)
+        .arg("--quiet")
+        .arg("--json")
+        .arg(&json)
+        .output()
+        .expect("running riskplan soak");
+    let text =
+        std::fs::read_to_string(&json).unwrap_or_else(|_| panic!("no report\n{}", show(&out)));
+    let v: Value = serde_json::from_str(&text).expect("report JSON");
+    let _ = std::fs::remove_dir_all(&dir);
+    (out, v)
+}
+
+/// Every number in the report is there: serde_json writes NaN and infinities as null,
+/// and every optional field is filled in a healthy run.
+fn assert_no_null(v: &Value, path: &str) {
+    match v {
+        Value::Null => panic!("null (NaN, infinite or missing) at {path}"),
+        Value::Array(a) => a
+            .iter()
+            .enumerate()
+            .for_each(|(i, x)| assert_no_null(x, &format!("{path}[{i}]"))),
+        Value::Object(o) => o
+            .iter()
+            .for_each(|(k, x)| assert_no_null(x, &format!("{path}.{k}"))),
+        _ => {}
+    }
+}
+
+fn u(v: &Value, key: &str) -> u64 {
+    v[key]
+        .as_u64()
+        .unwrap_or_else(|| panic!("{key} is not a count: {}", v[key]))
+}
+
+fn check_report(v: &Value, cycles: u64, out: &Output) {
+    let ctx = show(out);
+    assert!(out.status.success(), "soak failed\n{ctx}");
+    assert_no_null(v, "report");
+    assert_eq!(v["failures"].as_array().map(Vec::len), Some(0), "{ctx}");
+    assert_eq!(u(v, "cycles"), cycles);
+    // Every state answered, nothing lost, nothing unusable.
+    assert_eq!(u(v, "answered"), cycles, "{ctx}");
+    for reason in ["without_reason", "superseded_or_dropped", "restart"] {
+        assert_eq!(u(&v["unanswered"], reason), 0, "unanswered {reason}\n{ctx}");
+    }
+    assert_eq!(u(v, "unusable"), 0, "{ctx}");
+    // Statuses: known names only, one per answer, and the planner actually planned.
+    let known: Vec<String> = PlanStatus::ALL.iter().map(|s| format!("{s:?}")).collect();
+    let statuses = v["statuses"].as_object().expect("statuses");
+    let mut total = 0;
+    let mut planned = 0;
+    for (name, n) in statuses {
+        assert!(known.contains(name), "unknown status {name}");
+        let n = n.as_u64().expect("count");
+        total += n;
+        if name == "Ok" || name == "BudgetExhausted" {
+            planned += n;
+        }
+    }
+    assert_eq!(total, cycles);
+    assert!(planned > cycles / 2, "most cycles planned: {statuses:?}");
+    // The map is refitted regularly, every cloud reached the service.
+    let clouds = &v["cloud_accounting"];
+    let published = u(clouds, "published");
+    assert_eq!(published, cycles.div_ceil(2));
+    assert_eq!(u(clouds, "received") + u(clouds, "dropped"), published);
+    assert!(u(clouds, "fits") >= published / 2, "{clouds}");
+    // Memory: sampled, positive, flat within the stated threshold.
+    let max = v["max_growth_kib"].as_f64().expect("threshold");
+    let samples = v["memory_samples"].as_array().expect("samples");
+    assert!(samples.len() >= 10, "{} memory samples", samples.len());
+    for s in samples {
+        assert!(u(&s["service"], "vm_rss_kib") > 0);
+        assert!(u(&s["client"], "vm_rss_kib") > 0);
+    }
+    let cycles_sampled: Vec<u64> = samples.iter().map(|s| u(s, "cycle")).collect();
+    assert!(cycles_sampled.windows(2).all(|w| w[1] > w[0]));
+    assert_eq!(cycles_sampled.last().copied(), Some(cycles));
+    for who in ["service_memory", "client_memory"] {
+        let g = &v[who];
+        assert_eq!(g["flat"], Value::Bool(true), "{who}: {g}");
+        let grew = g["end_minus_start_kib"].as_i64().expect("kib") as f64;
+        assert!(grew <= max, "{who} grew {grew} KiB > {max}");
+        assert!(g["fitted_growth_kib"].as_f64().expect("kib") <= max);
+    }
+    // Latency percentiles are ordered (values are not asserted).
+    let lat = &v["latency"];
+    let p: Vec<f64> = ["min_ms", "p50_ms", "p90_ms", "p99_ms", "max_ms"]
+        .iter()
+        .map(|k| lat[*k].as_f64().expect("ms"))
+        .collect();
+    assert!(p[0] > 0.0 && p.windows(2).all(|w| w[1] >= w[0]), "{lat}");
+    assert_eq!(u(lat, "n"), cycles - u(v, "warmup"));
+    assert!(v["cycles_per_s"].as_f64().expect("rate") > 0.0);
+    assert!(u(v, "deadline_misses") >= u(v, "deadline_misses_measured"));
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("verdict: PASS"), "{ctx}");
+}
+
+#[test]
+fn soak_300_cycles_spawned_memory_flat_and_every_state_answered() {
+    let _g = serial();
+    let bin = service_bin().display().to_string();
+    let (out, v) = run_soak("spawn", &["--cycles", "300", "--service-bin", &bin]);
+    check_report(&v, 300, &out);
+    assert_eq!(v["mode"], "spawn");
+    assert_ne!(v["service_pid"], v["client_pid"]);
+}
+
+#[test]
+fn soak_in_process_short() {
+    let _g = serial();
+    let (out, v) = run_soak(
+        "inproc",
+        &[
+            "--cycles",
+            "80",
+            "--in-process",
+            "--warmup",
+            "20",
+            "--sample-every",
+            "5",
+        ],
+    );
+    check_report(&v, 80, &out);
+    assert_eq!(v["mode"], "in-process");
+    assert_eq!(v["service_pid"], v["client_pid"]);
+}
+
+#[test]
+fn bad_settings_are_refused_before_anything_starts() {
+    for args in [
+        &["--cycles", "2"][..],
+        &["--cloud-every", "0"],
+        &["--points", "3"],
+        &["--intervals", "0"],
+        &["--budget-ms", "-1"],
+        &["--case", "9"],
+        &["--cycles", "10", "--warmup", "9"],
+    ] {
+        let out = riskplan()
+            .arg("soak")
+            .args(args)
+            .arg("--quiet")
+            .output()
+            .expect("running riskplan soak");
+        assert!(!out.status.success(), "{args:?} accepted\n{}", show(&out));
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            err.contains("Error") || err.contains("error"),
+            "{args:?}: {err}"
+        );
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+    }
+}
