@@ -4,9 +4,13 @@
 //! A private `riskplan-service` is started (E's [`SpawnedService`]: its own instance,
 //! iceoryx2 prefix and root); this process is the client. A paper case is replayed as
 //! a stream of *episodes*: `--episode-frames` frames at 10 Hz, each with a freshly
-//! generated labelled cloud (`generate_points` on `Scenario::at_time(t)`, seed + frame
-//! index, so the map is refitted every cycle) and the open-loop ego state
-//! (constant speed, steering held). Every cycle publishes the cloud, then the state,
+//! generated labelled cloud ([`workload`]: objects wobbling by a few cm, a new jitter
+//! seed every cycle, so no cloud repeats and the map is refitted every cycle) and an
+//! ego state ([`ego`]): by default *closed loop* (`--ego closed`: the previous state
+//! integrated along the received trajectory's controls for one cycle period, with the
+//! replay's simulation of the planner's car model, as a vehicle that follows its plan),
+//! or the scripted *open-loop* path (`--ego open`: constant speed, steering held,
+//! whatever the planner answers). Every cycle publishes the cloud, then the state,
 //! and waits (on the trajectory event) for the trajectory that answers the state. The
 //! latency is measured from just before the state is published to the answer copied
 //! out of shared memory. The first cycle of each episode (the ego jumps back to the
@@ -24,14 +28,28 @@
 //!    time before answering (this side sleeps on the event meanwhile, as in a cycle),
 //!    reported minus the busy time: what waking up after a long sleep costs;
 //! 2. *in-process planning*: the same [`Planner`] cycle (`on_cloud` + `plan`, same
-//!    configuration, same frames) called directly, without IPC.
+//!    configuration, same clouds) called directly, without IPC; in closed loop its ego
+//!    follows its own answers.
+//!
+//! The breakdown of a full cycle is the answer's own `timing` (the wire's
+//! `CycleTiming`): receive + validate, fit, OCP1 and OCP2 (the solver measures their
+//! sum; the split between them is the daemon's estimate by iteration counts), the rest
+//! of the cycle (whole cycle minus those parts), and *IPC + waiting* = latency minus
+//! the service's time (clamped at 0; the cycles where it was negative, the daemon
+//! having woken on the cloud's event just before the state was published, are
+//! counted). Also reported: statuses, SQP iterations per level (p50/p99/max), their
+//! medians by frame of the episode (how the warm start settles after the jump), and
+//! the *warm-start gap* (the state sent vs where the previous answer planned the ego
+//! to be at that time: what the shifted warm start is off by).
 //!
 //! Then a sweep over cloud sizes (`--points`, clouds made by point spacing) and over
 //! the number of shooting intervals (`--intervals`), each with the same three
 //! measurements. `--pin` pins this process to CPU 0 and the service (and echo peer)
 //! to CPU 1.
 
+pub mod ego;
 pub mod stats;
+pub mod workload;
 
 pub use riskplan_service::daemon::echo;
 
@@ -44,11 +62,10 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use riskplan_client::{CloudInfo, PlannerClient};
 use riskplan_service::cycle::{Planner, PlannerConfig};
-use riskplan_service::risk_map::RECOMMENDED_INFLATE_PER_EGO_WIDTH;
-use riskplan_types::cloud::{PointSettings, generate_points};
+use riskplan_types::cloud::PointSettings;
 use riskplan_types::scenario::{Area, Scenario, paper_case};
 use riskplan_types::services::{self, Ipc, config_with_prefix};
-use riskplan_types::stream::{Frame, StreamHeader};
+use riskplan_types::stream::StreamHeader;
 use riskplan_types::wire::{
     CloudHeader, LabeledPoint, MAX_INTERVALS, PlanStatus, PlannerStatus, Trajectory, VehicleState,
     WIRE_VERSION,
@@ -56,8 +73,9 @@ use riskplan_types::wire::{
 use serde::Serialize;
 
 use self::echo::EchoClient;
+use self::ego::{Ego, EgoMode};
 use self::stats::{Histogram, Summary, summarize};
-use super::replay::sim::{ego_array, open_loop_ego};
+use self::workload::{DEFAULT_WOBBLE, Workload};
 use super::replay::spawn::{SpawnedService, service_binary, service_config, unique};
 
 /// Cycles of the main run by default (a few minutes for the whole bench here).
@@ -98,6 +116,14 @@ pub struct Args {
     /// Frames per episode (10 Hz); the ego restarts from the case's start after each.
     #[arg(long, default_value_t = 16)]
     pub episode_frames: usize,
+    /// Ego states: `closed` (follow each received trajectory for one cycle period) or
+    /// `open` (the scripted path: constant speed, steering held).
+    #[arg(long, value_enum, default_value_t = EgoMode::Closed)]
+    pub ego: EgoMode,
+    /// Largest displacement (m) of each object from one cloud to the next (every cloud
+    /// differs anyway by its jitter seed).
+    #[arg(long, value_name = "M", default_value_t = DEFAULT_WOBBLE)]
+    pub object_wobble: f64,
     /// Cycles per block; full cycles, pings and in-process cycles take turns by block.
     #[arg(long, default_value_t = 10)]
     pub block: usize,
@@ -148,6 +174,10 @@ pub struct BenchOptions {
     pub case: u8,
     pub sweep: bool,
     pub episode_frames: usize,
+    /// Closed- or open-loop ego states.
+    pub ego: EgoMode,
+    /// Object displacement between clouds (m).
+    pub wobble: f64,
     pub block: usize,
     pub budget_ms: Option<f64>,
     pub service_bin: Option<PathBuf>,
@@ -186,6 +216,9 @@ impl BenchOptions {
         {
             bail!("--budget-ms must be > 0, got {b}");
         }
+        if !(self.wobble.is_finite() && (0.0..=1.0).contains(&self.wobble)) {
+            bail!("--object-wobble must be in 0..=1 m, got {}", self.wobble);
+        }
         Ok(())
     }
 }
@@ -197,6 +230,10 @@ pub struct FullSample {
     pub sequence: u64,
     pub answered_sequence: u64,
     pub episode_start: bool,
+    /// The ego state sent `[x, y, phi, v, delta]`.
+    pub ego: [f64; 5],
+    /// Warm-start gap of the state sent (m, see [`Ego::state_at`]; NaN: none).
+    pub start_gap_m: f64,
     /// State published -> trajectory received (ns).
     pub latency_ns: u64,
     /// Publishing the cloud (copy into shared memory + send + notify), before the state (ns).
@@ -223,6 +260,8 @@ pub struct FullSample {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct InProcSample {
     pub episode_start: bool,
+    /// The ego state planned from.
+    pub ego: [f64; 5],
     /// `on_cloud` + `plan` (ns).
     pub total_ns: u64,
     pub fit_ns: u64,
@@ -241,6 +280,9 @@ pub struct RunResult {
     /// Points per frame (first frame; all frames are within a few points of it).
     pub points: usize,
     pub echo: EchoMode,
+    pub ego: EgoMode,
+    /// Frames per episode: sample `i` is frame `i % episode_frames` of its episode.
+    pub episode_frames: usize,
     pub full: Vec<FullSample>,
     /// Raw round trips: a one-point ping, and a ping of the cloud's number of points (ns).
     pub raw_ns: Vec<u64>,
@@ -262,42 +304,12 @@ pub struct RunResult {
 pub struct BenchReport {
     pub case: u8,
     pub pinned: bool,
+    pub ego: EgoMode,
+    /// Object wobble between clouds (m).
+    pub wobble: f64,
     pub main: RunResult,
     pub points_sweep: Vec<RunResult>,
     pub intervals_sweep: Vec<RunResult>,
-}
-
-/// The frames of one workload: clouds and ego states of one episode.
-struct Workload {
-    label: String,
-    frames: Vec<(Vec<LabeledPoint>, [f64; 5])>,
-    area: Area,
-}
-
-fn make_workload(
-    scenario: &Scenario,
-    header: &StreamHeader,
-    spacing: f64,
-    frames: usize,
-    label: String,
-) -> Result<Workload> {
-    let settings = PointSettings::default()
-        .spacing(spacing)
-        .inflate(RECOMMENDED_INFLATE_PER_EGO_WIDTH * scenario.vehicle.width);
-    let mut out = Vec::with_capacity(frames);
-    for k in 0..frames {
-        let t = k as f64 / FRAME_RATE;
-        let cloud = generate_points(&scenario.at_time(t), &settings.seed(1 + k as u64))
-            .with_context(|| format!("points of frame {k}"))?;
-        let frame = Frame::from_cloud(t, None, &cloud, header)?;
-        let ego = ego_array(&open_loop_ego(&scenario.vehicle, &scenario.ego, t));
-        out.push((frame.wire_points(), ego));
-    }
-    Ok(Workload {
-        label,
-        frames: out,
-        area: scenario.area,
-    })
 }
 
 /// Point spacing (m) that gives about `n` points over `area`.
@@ -480,9 +492,16 @@ impl Peer {
         self.client.status().ok().flatten()
     }
 
-    /// One cycle: cloud, then state; waits for the answer.
-    fn full_cycle(&mut self, w: &Workload, k: usize) -> Result<FullSample> {
-        let (points, ego) = &w.frames[k % w.frames.len()];
+    /// One cycle: cloud, then `ego`'s state at `frame` of the episode; waits for the
+    /// answer, which `ego` then follows.
+    fn full_cycle(
+        &mut self,
+        w: &Workload,
+        points: &[LabeledPoint],
+        ego: &mut Ego,
+        frame: usize,
+    ) -> Result<FullSample> {
+        let (x, gap) = ego.state_at(frame);
         self.sequence += 1;
         self.timestamp_ns += (1e9 / FRAME_RATE) as u64;
         let (seq, ts) = (self.sequence, self.timestamp_ns);
@@ -499,7 +518,7 @@ impl Peer {
             .publish_points(points, info)
             .context("publishing a cloud")?;
         let cloud_publish_ns = c0.elapsed().as_nanos() as u64;
-        let state = VehicleState::new(seq, ts, *ego);
+        let state = VehicleState::new(seq, ts, x);
         let t0 = Instant::now();
         self.client
             .publish_state(&state)
@@ -512,13 +531,10 @@ impl Peer {
                 self.spawned.log_tail()
             )
         })?;
-        Ok(full_sample(
-            &t,
-            seq,
-            k.is_multiple_of(w.frames.len()),
-            latency_ns,
-            cloud_publish_ns,
-        ))
+        ego.follow(x, &t);
+        let mut s = full_sample(&t, seq, frame == 0, x, latency_ns, cloud_publish_ns);
+        s.start_gap_m = gap;
+        Ok(s)
     }
 }
 
@@ -526,6 +542,7 @@ fn full_sample(
     t: &Trajectory,
     seq: u64,
     episode_start: bool,
+    ego: [f64; 5],
     latency_ns: u64,
     cloud_publish_ns: u64,
 ) -> FullSample {
@@ -541,6 +558,8 @@ fn full_sample(
         sequence: seq,
         answered_sequence: t.state_sequence,
         episode_start,
+        ego,
+        start_gap_m: f64::NAN,
         latency_ns,
         cloud_publish_ns,
         receive_ns: tm.receive_ns,
@@ -578,8 +597,15 @@ impl InProc {
         })
     }
 
-    fn cycle(&mut self, w: &Workload, k: usize) -> InProcSample {
-        let (points, ego) = &w.frames[k % w.frames.len()];
+    /// One cycle on `points` from `ego`'s state at `frame`; `ego` follows the answer.
+    fn cycle(
+        &mut self,
+        w: &Workload,
+        points: &[LabeledPoint],
+        ego: &mut Ego,
+        frame: usize,
+    ) -> InProcSample {
+        let (x, _) = ego.state_at(frame);
         self.sequence += 1;
         self.timestamp_ns += (1e9 / FRAME_RATE) as u64;
         let a = &w.area;
@@ -594,15 +620,17 @@ impl InProc {
             y_max: a.y_max,
             num_points: points.len() as u64,
         };
-        let state = VehicleState::new(self.sequence, self.timestamp_ns, *ego);
+        let state = VehicleState::new(self.sequence, self.timestamp_ns, x);
         let t0 = Instant::now();
         let cloud = self.planner.on_cloud(&header, points);
         // As the daemon: 85 % of what is left of the budget after the fit.
         let remaining = self.budget.saturating_sub(t0.elapsed()).mul_f64(0.85);
         let r = self.planner.plan(&state, remaining, &mut self.out);
         let total_ns = t0.elapsed().as_nanos() as u64;
+        ego.follow(x, &self.out);
         InProcSample {
-            episode_start: k.is_multiple_of(w.frames.len()),
+            episode_start: frame == 0,
+            ego: x,
             total_ns,
             fit_ns: cloud.fit_ns,
             ocp1_ns: r.ocp1_ns,
@@ -617,18 +645,26 @@ impl InProc {
 fn measure(
     peer: &mut Peer,
     config: &PlannerConfig,
+    scenario: &Scenario,
     w: &Workload,
     cycles: usize,
     opts: &BenchOptions,
 ) -> Result<RunResult> {
     let mut inproc = InProc::new(config.clone())?;
-    let cloud_points = w.frames[0].0.len();
+    let cloud_points = w.points;
+    let frames = opts.episode_frames;
+    let period = 1.0 / FRAME_RATE;
+    // Each series drives its own ego (closed loop: along its own answers).
+    let mut ego_full = Ego::new(opts.ego, scenario, frames, period);
+    let mut ego_inproc = Ego::new(opts.ego, scenario, frames, period);
     let before = peer.status();
     let mut r = RunResult {
         label: w.label.clone(),
         intervals: config.horizon.intervals,
         points: cloud_points,
         echo: peer.echo,
+        ego: opts.ego,
+        episode_frames: frames,
         full: Vec::with_capacity(cycles),
         raw_ns: Vec::with_capacity(cycles),
         raw_cloud_ns: Vec::with_capacity(cycles),
@@ -642,8 +678,13 @@ fn measure(
     let mut k = 0;
     while k < cycles {
         let end = (k + opts.block).min(cycles);
-        for i in k..end {
-            r.full.push(peer.full_cycle(w, i)?);
+        // The block's clouds, made before its cycles (outside every measurement).
+        let clouds = (k..end)
+            .map(|i| w.cloud(i, (i % frames) as f64 * period))
+            .collect::<Result<Vec<_>>>()?;
+        for (i, points) in (k..end).zip(&clouds) {
+            r.full
+                .push(peer.full_cycle(w, points, &mut ego_full, i % frames)?);
         }
         for _ in k..end {
             let p = peer.echo_client.ping(1, PING_TIMEOUT)?;
@@ -660,8 +701,9 @@ fn measure(
         let p = p.context("the echo peer did not answer a busy ping")?;
         r.raw_busy_ns
             .push(p.round_trip.saturating_sub(p.peer_busy).as_nanos() as u64);
-        for i in k..end {
-            r.inproc.push(inproc.cycle(w, i));
+        for (i, points) in (k..end).zip(&clouds) {
+            r.inproc
+                .push(inproc.cycle(w, points, &mut ego_inproc, i % frames));
         }
         k = end;
         if opts.verbose && (k % (10 * opts.block) == 0 || k == cycles) {
@@ -736,57 +778,60 @@ pub fn run_bench(opts: &BenchOptions) -> Result<BenchReport> {
         peer.spawned.pid(),
         peer.echo
     ));
-    let main_w = make_workload(
+    let main_w = Workload::new(
         &scenario,
         &header,
         paper_spacing,
-        opts.episode_frames,
+        opts.wobble,
         format!("N={MAIN_INTERVALS} paper cloud"),
     )?;
     log(format!(
-        "main run: N = {MAIN_INTERVALS}, {} points, {} cycles",
-        main_w.frames[0].0.len(),
-        opts.cycles
+        "main run: N = {MAIN_INTERVALS}, {} points, {} cycles, {:?}-loop ego",
+        main_w.points, opts.cycles, opts.ego
     ));
-    let main = measure(&mut peer, &config, &main_w, opts.cycles, opts)?;
+    let main = measure(&mut peer, &config, &scenario, &main_w, opts.cycles, opts)?;
 
     let mut points_sweep = Vec::new();
     let mut intervals_sweep = Vec::new();
     if opts.sweep {
         for &n in &opts.points {
-            let w = make_workload(
+            let w = Workload::new(
                 &scenario,
                 &header,
                 spacing_for(&scenario.area, n),
-                opts.episode_frames,
+                opts.wobble,
                 format!("N={MAIN_INTERVALS} ~{n} points"),
             )?;
-            log(format!(
-                "sweep: {} ({} points)",
-                w.label,
-                w.frames[0].0.len()
-            ));
-            points_sweep.push(measure(&mut peer, &config, &w, opts.sweep_cycles, opts)?);
+            log(format!("sweep: {} ({} points)", w.label, w.points));
+            points_sweep.push(measure(
+                &mut peer,
+                &config,
+                &scenario,
+                &w,
+                opts.sweep_cycles,
+                opts,
+            )?);
         }
         drop(peer);
         for &n in &opts.intervals {
             let c = bench_config(&header, &scenario, opts, n)?;
             let mut p = Peer::start(c.clone(), opts, &bin)?;
-            let mut w = make_workload(
+            let w = Workload::new(
                 &scenario,
                 &header,
                 paper_spacing,
-                opts.episode_frames,
-                String::new(),
+                opts.wobble,
+                format!("N={n} paper cloud"),
             )?;
-            w.label = format!("N={n} paper cloud");
             log(format!("sweep: {}", w.label));
-            intervals_sweep.push(measure(&mut p, &c, &w, opts.sweep_cycles, opts)?);
+            intervals_sweep.push(measure(&mut p, &c, &scenario, &w, opts.sweep_cycles, opts)?);
         }
     }
     Ok(BenchReport {
         case: opts.case,
         pinned: opts.pin,
+        ego: opts.ego,
+        wobble: opts.wobble,
         main,
         points_sweep,
         intervals_sweep,
@@ -820,10 +865,18 @@ pub struct Figures {
     /// `None` without busy pings.
     pub raw_busy: Option<Summary>,
     pub inproc: Summary,
+    pub receive: Summary,
     pub fit: Summary,
     pub ocp1: Summary,
     pub ocp2: Summary,
+    /// OCP1 + OCP2 (the solver's measured total; the split above is an estimate).
+    pub ocp: Summary,
+    /// The rest of the service's time: whole cycle - receive - fit - OCP1 - OCP2
+    /// (clamped at 0; state handling, shift, copying the answer, publishing).
+    pub rest: Summary,
     pub service: Summary,
+    /// SQP iterations of OCP1 and OCP2.
+    pub iterations: [Summary; 2],
     pub ipc_wait: Summary,
     pub inproc_fit: Summary,
     pub inproc_ocp: Summary,
@@ -842,10 +895,20 @@ impl Figures {
             raw_cloud: summarize(&raw_cloud)?,
             raw_busy: summarize(&r.raw_busy_ns.iter().map(|&v| v as f64).collect::<Vec<_>>()),
             inproc: sum_of(steady_inproc(r), |s| s.total_ns as f64)?,
+            receive: sum_of(steady_full(r), |s| s.receive_ns as f64)?,
             fit: sum_of(steady_full(r), |s| s.fit_ns as f64)?,
             ocp1: sum_of(steady_full(r), |s| s.ocp1_ns as f64)?,
             ocp2: sum_of(steady_full(r), |s| s.ocp2_ns as f64)?,
+            ocp: sum_of(steady_full(r), |s| (s.ocp1_ns + s.ocp2_ns) as f64)?,
+            rest: sum_of(steady_full(r), |s| {
+                let parts = s.receive_ns + s.fit_ns + s.ocp1_ns + s.ocp2_ns;
+                s.service_ns.saturating_sub(parts) as f64
+            })?,
             service: sum_of(steady_full(r), |s| s.service_ns as f64)?,
+            iterations: [
+                sum_of(steady_full(r), |s| f64::from(s.iterations[0]))?,
+                sum_of(steady_full(r), |s| f64::from(s.iterations[1]))?,
+            ],
             ipc_wait: sum_of(steady_full(r), |s| s.ipc_wait_ns.max(0) as f64)?,
             inproc_fit: sum_of(steady_inproc(r), |s| s.fit_ns as f64)?,
             inproc_ocp: sum_of(steady_inproc(r), |s| (s.ocp1_ns + s.ocp2_ns) as f64)?,
@@ -897,11 +960,12 @@ fn row_us(name: &str, s: &Summary) -> String {
     )
 }
 
-fn status_line(r: &RunResult) -> String {
+/// `Status count, ...` of a series of status codes.
+fn status_counts(codes: impl Iterator<Item = u32>) -> String {
     let mut counts = std::collections::BTreeMap::<String, usize>::new();
-    for s in &r.full {
-        let name = PlanStatus::from_u32(s.status)
-            .map_or_else(|| format!("code {}", s.status), |p| format!("{p:?}"));
+    for c in codes {
+        let name =
+            PlanStatus::from_u32(c).map_or_else(|| format!("code {c}"), |p| format!("{p:?}"));
         *counts.entry(name).or_default() += 1;
     }
     counts
@@ -909,6 +973,30 @@ fn status_line(r: &RunResult) -> String {
         .map(|(k, v)| format!("{k} {v}"))
         .collect::<Vec<_>>()
         .join(", ")
+}
+
+fn status_line(r: &RunResult) -> String {
+    status_counts(r.full.iter().map(|s| s.status))
+}
+
+fn inproc_status_line(r: &RunResult) -> String {
+    status_counts(r.inproc.iter().map(|s| s.status))
+}
+
+/// Medians of the OCP time and SQP iterations by frame of the episode (frame 0, the
+/// jump back to the start, included): how fast the warm start settles after a jump.
+fn by_frame(r: &RunResult) -> String {
+    let e = r.episode_frames.max(1);
+    let mut o = String::from("by frame of the episode (p50 OCP1+OCP2 ms / SQP its OCP1+OCP2):");
+    for f in 0..e {
+        let at = || r.full.iter().enumerate().filter(move |(i, _)| i % e == f);
+        let ocp = sum_of(at(), |(_, s)| ms((s.ocp1_ns + s.ocp2_ns) as f64));
+        let its = sum_of(at(), |(_, s)| f64::from(s.iterations[0] + s.iterations[1]));
+        if let (Some(a), Some(b)) = (ocp, its) {
+            o += &format!(" {f}: {:.1}/{:.0}", a.p50, b.p50);
+        }
+    }
+    o + "\n"
 }
 
 /// The detailed report of one workload.
@@ -921,14 +1009,20 @@ pub fn detail(r: &RunResult) -> String {
         "", "n", "min", "p50", "p90", "p99", "p99.9", "max"
     );
     let mut o = format!(
-        "{}: N = {}, {} points per cloud, echo peer: {:?}\n",
-        r.label, r.intervals, r.points, r.echo
+        "{}: N = {}, {} points per cloud, {:?}-loop ego, echo peer: {:?}\n",
+        r.label, r.intervals, r.points, r.ego, r.echo
     );
-    o += &format!("full cycle over IPC (ms; first cycle of each episode left out):\n{head}");
+    o += &format!(
+        "full cycle over IPC (ms; first cycle of each episode left out; breakdown = the \
+         trajectory's timing fields):\n{head}"
+    );
     o += &row_ms("latency state -> trajectory", &f.full);
+    o += &row_ms("  service: receive+validate", &f.receive);
     o += &row_ms("  service: fit", &f.fit);
-    o += &row_ms("  service: OCP1", &f.ocp1);
-    o += &row_ms("  service: OCP2", &f.ocp2);
+    o += &row_ms("  service: OCP1 (est. split)", &f.ocp1);
+    o += &row_ms("  service: OCP2 (est. split)", &f.ocp2);
+    o += &row_ms("  service: OCP1+OCP2", &f.ocp);
+    o += &row_ms("  service: rest of cycle", &f.rest);
     o += &row_ms("  service: whole cycle", &f.service);
     o += "baselines (same run, in turns of blocks):\n";
     o += &row_ms("(2) in-process planning", &f.inproc);
@@ -971,15 +1065,31 @@ pub fn detail(r: &RunResult) -> String {
     let n = steady_full(r).count();
     let split = r.full.iter().filter(|s| !s.fit_in_cycle).count();
     let neg = r.full.iter().filter(|s| s.ipc_wait_ns < 0).count();
-    let it1 = sum_of(steady_full(r), |s| f64::from(s.iterations[0]));
-    let it2 = sum_of(steady_full(r), |s| f64::from(s.iterations[1]));
+    let [it1, it2] = f.iterations;
     o += &format!(
-        "statuses: {}; warm starts {warm}/{n}; SQP iterations p50 OCP1 {:.0} OCP2 {:.0}; \
-         fit in an earlier wake-up than the cycle: {split}; latency < service time: {neg}\n",
+        "statuses: {}; warm starts {warm}/{n}; fit in an earlier wake-up than the cycle: \
+         {split}; latency < service time: {neg}\n",
         status_line(r),
-        it1.map_or(f64::NAN, |s| s.p50),
-        it2.map_or(f64::NAN, |s| s.p50),
     );
+    o += &format!(
+        "SQP iterations per cycle: OCP1 p50 {:.0} p99 {:.0} max {:.0}; OCP2 p50 {:.0} p99 {:.0} \
+         max {:.0}; in-process statuses: {}\n",
+        it1.p50,
+        it1.p99,
+        it1.max,
+        it2.p50,
+        it2.p99,
+        it2.max,
+        inproc_status_line(r)
+    );
+    o += &by_frame(r);
+    if let Some(g) = sum_of(steady_full(r), |s| s.start_gap_m * 1e3) {
+        o += &format!(
+            "warm-start gap (state sent vs where the previous answer planned it, mm): \
+             p50 {:.3} p90 {:.3} p99 {:.3} max {:.3}\n",
+            g.p50, g.p90, g.p99, g.max
+        );
+    }
     if let Some(d) = r.deadline_misses {
         o += &format!("service deadline misses: {d}");
     }
@@ -1081,6 +1191,8 @@ pub fn run(args: Args) -> Result<()> {
         case: args.case,
         sweep: !args.no_sweep,
         episode_frames: args.episode_frames,
+        ego: args.ego,
+        wobble: args.object_wobble,
         block: args.block,
         budget_ms: args.budget_ms,
         service_bin: args.service_bin.clone(),
@@ -1091,9 +1203,10 @@ pub fn run(args: Args) -> Result<()> {
     let started = Instant::now();
     let report = run_bench(&opts)?;
     println!(
-        "riskplan bench: paper case {}, {} cycles (sweeps {}), {}, block {}, episode {} frames at {} Hz, \
-         warm SQP iterations {}",
+        "riskplan bench: paper case {}, {:?}-loop ego, {} cycles (sweeps {}), {}, block {}, episode {} \
+         frames at {} Hz, object wobble {} m, warm SQP iterations {}",
         report.case,
+        opts.ego,
         opts.cycles,
         opts.sweep_cycles,
         if report.pinned {
@@ -1104,6 +1217,7 @@ pub fn run(args: Args) -> Result<()> {
         opts.block,
         opts.episode_frames,
         FRAME_RATE,
+        opts.wobble,
         opts.warm_iterations
             .map_or_else(|| "service default".to_string(), |k| k.to_string())
     );
@@ -1175,6 +1289,8 @@ mod tests {
             case: 1,
             sweep: true,
             episode_frames: 4,
+            ego: EgoMode::Closed,
+            wobble: DEFAULT_WOBBLE,
             block: 4,
             budget_ms: None,
             service_bin: Some(service_bin()),
@@ -1204,6 +1320,23 @@ mod tests {
                 assert_eq!(w[1].sequence, w[0].sequence + 1);
             }
             assert!(r.full.iter().filter(|s| s.episode_start).count() >= 1);
+            // Closed loop: episodes start at the case's start; in between, the ego
+            // moves on by about v * period along the plan it was sent.
+            let start = crate::commands::replay::sim::ego_array(&paper_case(1).expect("case").ego);
+            for (i, w) in r.full.windows(2).enumerate() {
+                if w[1].episode_start {
+                    assert_eq!(w[1].ego, start, "{} cycle {}", r.label, i + 1);
+                    continue;
+                }
+                let step = glam::DVec2::new(w[1].ego[0] - w[0].ego[0], w[1].ego[1] - w[0].ego[1]);
+                let v = w[0].ego[3].max(w[1].ego[3]);
+                assert!(
+                    step.length() <= v / FRAME_RATE + 1e-6,
+                    "{} cycle {i}",
+                    r.label
+                );
+                assert!(w[1].ego.iter().all(|x| x.is_finite()));
+            }
             let first = r.full.first().map(|s| s.episode_start);
             assert_eq!(first, Some(true));
             n += 1;
