@@ -18,14 +18,13 @@
 //! The daemon binary: `RISKPLAN_SERVICE_BIN`, else the one next to this test, else
 //! built once with `$CARGO build --release -p riskplan-service --bin riskplan-service`.
 
-use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
-use std::sync::OnceLock;
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::Duration;
 
 use riskplan_client::PlannerClient;
 use riskplan_service::cycle::PlannerConfig;
+use riskplan_tests::service_bin;
 use riskplan_types::cloud::{PointSettings, generate_points};
 use riskplan_types::scenario::{Scenario, paper_case};
 use riskplan_types::services::config_with_prefix;
@@ -41,47 +40,6 @@ const NODE_NS: u64 = 50 * MS;
 const MAX_POINTS: usize = 5000;
 /// The default `cycle.max_cloud_age_ms`.
 const MAX_AGE_NS: u64 = 2000 * MS;
-
-fn service_bin() -> &'static PathBuf {
-    static BIN: OnceLock<PathBuf> = OnceLock::new();
-    BIN.get_or_init(|| {
-        if let Ok(p) = std::env::var("RISKPLAN_SERVICE_BIN") {
-            return PathBuf::from(p);
-        }
-        let exe = std::env::current_exe().expect("test executable path");
-        if let Some(bin) = exe
-            .parent()
-            .and_then(|deps| deps.parent())
-            .map(|dir| dir.join("riskplan-service"))
-            .filter(|bin| bin.is_file())
-        {
-            return bin;
-        }
-        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-        let workspace = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-            .parent()
-            .expect("workspace dir")
-            .to_path_buf();
-        let status = Command::new(cargo)
-            .args([
-                "build",
-                "--release",
-                "-p",
-                "riskplan-service",
-                "--bin",
-                "riskplan-service",
-            ])
-            .current_dir(&workspace)
-            .status()
-            .expect("running cargo build");
-        assert!(status.success(), "building riskplan-service failed");
-        std::env::var("CARGO_TARGET_DIR")
-            .map(PathBuf::from)
-            .unwrap_or_else(|_| workspace.join("target"))
-            .join("release")
-            .join("riskplan-service")
-    })
-}
 
 /// A private iceoryx2 namespace and its daemon; everything removed on drop.
 struct Harness {

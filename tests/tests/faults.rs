@@ -18,14 +18,14 @@ use std::io::{BufRead, BufReader, Read};
 use std::os::unix::fs::PermissionsExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::atomic::{AtomicU32, Ordering};
+use std::sync::Mutex;
 use std::sync::mpsc::{Receiver, channel};
-use std::sync::{Mutex, OnceLock};
 use std::time::{Duration, Instant};
 
 use iceoryx2::node::{Node, NodeState, NodeView};
 use iceoryx2::prelude::{CallbackProgression, PortFactory};
 use riskplan_client::{ClientError, CloudInfo, PlannerClient};
+use riskplan_tests::{service_bin, unique};
 use riskplan_types::cloud::{PointSettings, generate_points};
 use riskplan_types::scenario::{Scenario, paper_case};
 use riskplan_types::services::{
@@ -37,53 +37,6 @@ use riskplan_types::wire::{
 
 const WAIT: Duration = Duration::from_secs(60);
 const MS: u64 = 1_000_000;
-
-fn service_bin() -> &'static PathBuf {
-    static BIN: OnceLock<PathBuf> = OnceLock::new();
-    BIN.get_or_init(|| {
-        if let Ok(p) = std::env::var("RISKPLAN_SERVICE_BIN") {
-            return PathBuf::from(p);
-        }
-        let exe = std::env::current_exe().expect("test executable path");
-        if let Some(bin) = exe
-            .parent()
-            .and_then(|deps| deps.parent())
-            .map(|dir| dir.join("riskplan-service"))
-            .filter(|bin| bin.is_file())
-        {
-            return bin;
-        }
-        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-        let manifest_dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-        let workspace = manifest_dir.parent().expect("workspace dir").to_path_buf();
-        let status = Command::new(cargo)
-            .args([
-                "build",
-                "--release",
-                "-p",
-                "riskplan-service",
-                "--bin",
-                "riskplan-service",
-            ])
-            .current_dir(&workspace)
-            .status()
-            .expect("running cargo build");
-        assert!(status.success(), "building riskplan-service failed");
-        let target = std::env::var("CARGO_TARGET_DIR")
-            .map(PathBuf::from)
-            .unwrap_or_else(|_| workspace.join("target"));
-        target.join("release").join("riskplan-service")
-    })
-}
-
-fn unique() -> String {
-    static N: AtomicU32 = AtomicU32::new(0);
-    format!(
-        "{}x{}",
-        std::process::id(),
-        N.fetch_add(1, Ordering::Relaxed)
-    )
-}
 
 /// Lines a child writes, read by a thread (so a full pipe never blocks the child).
 fn lines_of(pipe: impl Read + Send + 'static, echo: &'static str) -> Receiver<String> {

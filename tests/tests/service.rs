@@ -9,14 +9,13 @@
 //! `$CARGO build --release -p riskplan-service --bin riskplan-service`, or taken from
 //! `RISKPLAN_SERVICE_BIN` if set.
 
-use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
-use std::sync::atomic::{AtomicU32, Ordering};
-use std::sync::{OnceLock, RwLock};
+use std::sync::RwLock;
 use std::time::{Duration, Instant};
 
 use riskplan_client::{ClientError, CloudInfo, PlannerClient};
 use riskplan_service::cycle::{Planner, PlannerConfig};
+use riskplan_tests::{service_bin, unique};
 use riskplan_types::cloud::{PointSettings, generate_points};
 use riskplan_types::geometry::ego_footprint;
 use riskplan_types::scenario::{Scenario, paper_case};
@@ -32,48 +31,6 @@ const MS: u64 = 1_000_000;
 /// budget is never judged while other daemons load the two cores.
 static CPU: RwLock<()> = RwLock::new(());
 
-/// The daemon binary: `RISKPLAN_SERVICE_BIN`, else the one `cargo test --workspace
-/// --release` built next to this test (the service's own integration test makes cargo
-/// build it with the workspace's features), else built here once.
-fn service_bin() -> &'static PathBuf {
-    static BIN: OnceLock<PathBuf> = OnceLock::new();
-    BIN.get_or_init(|| {
-        if let Ok(p) = std::env::var("RISKPLAN_SERVICE_BIN") {
-            return PathBuf::from(p);
-        }
-        // target/<profile>/deps/<this test> -> target/<profile>/riskplan-service
-        let exe = std::env::current_exe().expect("test executable path");
-        if let Some(bin) = exe
-            .parent()
-            .and_then(|deps| deps.parent())
-            .map(|dir| dir.join("riskplan-service"))
-            .filter(|bin| bin.is_file())
-        {
-            return bin;
-        }
-        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-        let manifest_dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-        let workspace = manifest_dir.parent().expect("workspace dir").to_path_buf();
-        let status = Command::new(cargo)
-            .args([
-                "build",
-                "--release",
-                "-p",
-                "riskplan-service",
-                "--bin",
-                "riskplan-service",
-            ])
-            .current_dir(&workspace)
-            .status()
-            .expect("running cargo build");
-        assert!(status.success(), "building riskplan-service failed");
-        let target = std::env::var("CARGO_TARGET_DIR")
-            .map(PathBuf::from)
-            .unwrap_or_else(|_| workspace.join("target"));
-        target.join("release").join("riskplan-service")
-    })
-}
-
 /// One test's private iceoryx2 namespace and its daemon.
 struct Harness {
     instance: String,
@@ -81,15 +38,6 @@ struct Harness {
     root: String,
     child: Option<Child>,
     args: Vec<String>,
-}
-
-fn unique() -> String {
-    static N: AtomicU32 = AtomicU32::new(0);
-    format!(
-        "{}x{}",
-        std::process::id(),
-        N.fetch_add(1, Ordering::Relaxed)
-    )
 }
 
 impl Harness {
