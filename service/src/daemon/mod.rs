@@ -177,6 +177,12 @@ impl Daemon {
     fn new(config: PlannerConfig, iox: Option<&Config>) -> Result<Self> {
         let instance = config.service.instance.clone();
         let node = services::create_node(&format!("riskplan-service-{instance}"), iox)?;
+        // iceoryx2 installs its SIGINT/SIGTERM handler lazily, at the first check of a
+        // termination request. Check once now: a signal that arrives after the first
+        // status is published but before the first wait then ends the daemon cleanly
+        // instead of killing it by the signal's default action.
+        node.wait(Duration::ZERO)
+            .map_err(|e| ipc("termination requested while starting", e))?;
         let cleanup = node.try_cleanup_dead_nodes();
         info!(?cleanup, "cleaned up what dead nodes left");
         let (owner, cleaned) = claim_instance(&node, &instance)?;
