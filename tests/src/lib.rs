@@ -6,6 +6,9 @@ use std::process::Command;
 use std::sync::OnceLock;
 use std::sync::atomic::{AtomicU32, Ordering};
 
+use riskplan_client::CloudInfo;
+use riskplan_types::scenario::Scenario;
+
 /// The daemon binary: `RISKPLAN_SERVICE_BIN`, else the one `cargo test --workspace
 /// --release` built next to the calling test (`target/<profile>/deps/<test>` ->
 /// `target/<profile>/riskplan-service`; the service's own integration test makes cargo
@@ -55,4 +58,20 @@ pub fn unique() -> String {
         std::process::id(),
         N.fetch_add(1, Ordering::Relaxed)
     )
+}
+
+/// The cloud's area and timestamp for the client, from a scenario's area.
+pub fn info(s: &Scenario, timestamp_ns: u64) -> CloudInfo {
+    CloudInfo {
+        timestamp_ns,
+        x_min: s.area.x_min,
+        x_max: s.area.x_max,
+        y_min: s.area.y_min,
+        y_max: s.area.y_max,
+    }
+}
+
+/// The scenario's initial ego state `[x, y, phi, v, delta]`.
+pub fn ego(s: &Scenario) -> [f64; 5] {
+    [s.ego.x, s.ego.y, s.ego.phi, s.ego.v, s.ego.delta]
 }

@@ -24,8 +24,8 @@ use std::time::{Duration, Instant};
 
 use iceoryx2::node::{Node, NodeState, NodeView};
 use iceoryx2::prelude::{CallbackProgression, PortFactory};
-use riskplan_client::{ClientError, CloudInfo, PlannerClient};
-use riskplan_tests::{service_bin, unique};
+use riskplan_client::{ClientError, PlannerClient};
+use riskplan_tests::{ego, info, service_bin, unique};
 use riskplan_types::cloud::{PointSettings, generate_points};
 use riskplan_types::scenario::{Scenario, paper_case};
 use riskplan_types::services::{
@@ -261,20 +261,6 @@ fn small_cloud(s: &Scenario) -> Vec<LabeledPoint> {
             class: cloud.class_name(p).and_then(default_class_id).unwrap_or(0),
         })
         .collect()
-}
-
-fn info(s: &Scenario, timestamp_ns: u64) -> CloudInfo {
-    CloudInfo {
-        timestamp_ns,
-        x_min: s.area.x_min,
-        x_max: s.area.x_max,
-        y_min: s.area.y_min,
-        y_max: s.area.y_max,
-    }
-}
-
-fn ego(s: &Scenario) -> [f64; 5] {
-    [s.ego.x, s.ego.y, s.ego.phi, s.ego.v, s.ego.delta]
 }
 
 /// A cloud and state `seq` (timestamp `seq * 10 ms`, as the fault client's), answered.

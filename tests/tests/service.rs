@@ -13,9 +13,9 @@ use std::process::{Child, Command, Stdio};
 use std::sync::RwLock;
 use std::time::{Duration, Instant};
 
-use riskplan_client::{ClientError, CloudInfo, PlannerClient};
+use riskplan_client::{ClientError, PlannerClient};
 use riskplan_service::cycle::{Planner, PlannerConfig};
-use riskplan_tests::{service_bin, unique};
+use riskplan_tests::{ego, info, service_bin, unique};
 use riskplan_types::cloud::{PointSettings, generate_points};
 use riskplan_types::geometry::ego_footprint;
 use riskplan_types::scenario::{Scenario, paper_case};
@@ -127,20 +127,6 @@ fn case_cloud(scenario: &Scenario) -> Vec<LabeledPoint> {
             }
         })
         .collect()
-}
-
-fn info(s: &Scenario, timestamp_ns: u64) -> CloudInfo {
-    CloudInfo {
-        timestamp_ns,
-        x_min: s.area.x_min,
-        x_max: s.area.x_max,
-        y_min: s.area.y_min,
-        y_max: s.area.y_max,
-    }
-}
-
-fn ego(s: &Scenario) -> [f64; 5] {
-    [s.ego.x, s.ego.y, s.ego.phi, s.ego.v, s.ego.delta]
 }
 
 fn answer(c: &mut PlannerClient, seq: u64) -> Trajectory {
