@@ -620,6 +620,22 @@ impl PlannerClient {
         }
     }
 
+    /// Blocks until the planner has finished with the cloud of `sequence` (the value
+    /// [`Self::publish_points`] returned): its map is in use, or it was rejected, or a
+    /// newer cloud of this client replaced it. The planner fits clouds in the
+    /// background and plans each state on the newest map ready, so a client that needs
+    /// its next state planned on this cloud calls this first. Returns that status.
+    ///
+    /// Errors: [`ClientError::ServiceNotRunning`] (or a timeout error) when no such
+    /// status came within `timeout`.
+    pub fn wait_cloud_taken(
+        &mut self,
+        sequence: u64,
+        timeout: Duration,
+    ) -> Result<PlannerStatus, ClientError> {
+        self.wait_status(timeout, |s| s.last_cloud_sequence >= sequence)
+    }
+
     /// Boot id of the planner seen last (`None` before its first status or trajectory).
     pub fn planner_boot_id(&self) -> Option<u64> {
         self.boot_id

@@ -17,6 +17,9 @@ pub enum Error {
     /// Another live planner process already serves this instance name.
     #[error("instance `{instance}` is already served by riskplan-service pid {pid}")]
     InstanceInUse { instance: String, pid: String },
+    /// The background fit thread could not be started or ended (a panic in the fit).
+    #[error("background fit thread: {0}; the planner cannot refit its risk map")]
+    FitThread(String),
 }
 
 /// Result alias of the planner library.

@@ -450,6 +450,22 @@ pub struct PlannerStatus {
     pub undelivered_trajectories: u64,
     /// Dead nodes (crashed processes) whose resources this planner removed.
     pub dead_nodes_cleaned: u64,
+    // The background fit (appended).
+    /// Sequence number of the newest cloud the planner has finished with: its map is in
+    /// use, or it was rejected (0 before the first). A client that needs a state planned
+    /// on the cloud it just published waits until this reaches the cloud's sequence
+    /// (`PlannerClient::wait_cloud_taken`).
+    pub last_cloud_sequence: u64,
+    /// Sequence number of the cloud whose map is in use (0 = no map yet).
+    pub map_cloud_sequence: u64,
+    /// Wall time of the last fit (ns), assembly included; it ran beside the cycles.
+    pub last_fit_ns: u64,
+    /// 1 while a fit runs on the background thread, else 0.
+    pub fit_in_flight: u64,
+    /// Clouds received that the planner is done with: fitted, rejected or superseded.
+    /// `clouds_received - clouds_finished` clouds are being fitted or held for the next
+    /// fit (at most 2).
+    pub clouds_finished: u64,
 }
 
 #[cfg(test)]

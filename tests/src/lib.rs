@@ -75,3 +75,18 @@ pub fn info(s: &Scenario, timestamp_ns: u64) -> CloudInfo {
 pub fn ego(s: &Scenario) -> [f64; 5] {
     [s.ego.x, s.ego.y, s.ego.phi, s.ego.v, s.ego.delta]
 }
+
+/// Waits (up to 30 s) until the planner has received `sent` clouds and finished with
+/// every one (fitted, rejected or superseded), so the next state is planned on the
+/// newest good one: the daemon fits in the background and never holds a state for a
+/// fit while it has a usable map. Panics on a timeout (a test harness).
+pub fn wait_clouds_finished(
+    client: &mut riskplan_client::PlannerClient,
+    sent: u64,
+) -> riskplan_types::wire::PlannerStatus {
+    client
+        .wait_status(std::time::Duration::from_secs(30), |s| {
+            s.clouds_received >= sent && s.clouds_finished == s.clouds_received
+        })
+        .unwrap_or_else(|e| panic!("the planner did not finish {sent} clouds: {e}"))
+}

@@ -236,6 +236,7 @@ impl Drive {
             .publish_points_with_header(h, points)
             .expect("publish cloud");
         self.clouds_sent += 1;
+        riskplan_tests::wait_clouds_finished(&mut self.client, self.clouds_sent);
     }
 
     /// A good cloud (the map from now on).

@@ -400,7 +400,9 @@ fn each_bad_input_gets_its_status_and_the_next_good_input_is_served() {
     ];
     for (what, pts, status) in bad_clouds {
         let (q, t) = next(&mut seq, &mut ts);
-        c.publish_points(&pts, info(&s, t)).expect("cloud");
+        let cloud = c.publish_points(&pts, info(&s, t)).expect("cloud");
+        // The cloud is validated on the fit thread: wait for its verdict.
+        c.wait_cloud_taken(cloud, WAIT).expect("cloud taken");
         c.publish_state(&VehicleState::new(q, t, ego(&s)))
             .expect("state");
         let tr = answer(&mut c, q);
@@ -413,7 +415,8 @@ fn each_bad_input_gets_its_status_and_the_next_good_input_is_served() {
     let (q, t) = next(&mut seq, &mut ts);
     let mut bad_area = info(&s, t);
     bad_area.x_max = f64::NAN;
-    c.publish_points(&good, bad_area).expect("cloud");
+    let cloud = c.publish_points(&good, bad_area).expect("cloud");
+    c.wait_cloud_taken(cloud, WAIT).expect("cloud taken");
     c.publish_state(&VehicleState::new(q, t, ego(&s)))
         .expect("state");
     assert_eq!(statuses(&answer(&mut c, q)), Some(PlanStatus::NonFinite));
@@ -774,4 +777,92 @@ fn every_state_is_answered_or_counted_as_superseded() {
         "answered {answered:?}, superseded {}",
         st.superseded_states
     );
+}
+
+/// The background fit: a burst of full-size clouds, each followed at once by a state,
+/// arrives faster than the planner fits. Every state is answered without waiting for
+/// the fits (planned on the newest map ready, which never goes back), every cloud is
+/// accounted for (fitted or superseded, none lost), and the newest cloud's map ends up
+/// in use: no newest input is lost.
+#[test]
+fn a_burst_of_clouds_is_fitted_in_the_background_and_ends_on_the_newest() {
+    let _cpu = CPU.read();
+    let s = paper_case(1).expect("case");
+    let mut h = Harness::new(&[]);
+    let mut c = h.client();
+    h.start(&mut c);
+    let first = c
+        .publish_points(&case_cloud_small(&s), info(&s, 0))
+        .expect("cloud");
+    c.wait_cloud_taken(first, WAIT).expect("first map");
+    let big = case_cloud(&s);
+    let burst = 8u64;
+    let mut last_cloud = first;
+    let mut map_seen = first;
+    for k in 1..=burst {
+        let ts = k * 20 * MS;
+        last_cloud = c.publish_points(&big, info(&s, ts)).expect("cloud");
+        c.publish_state(&VehicleState::new(k, ts, ego(&s)))
+            .expect("state");
+        let t = answer(&mut c, k);
+        assert!(
+            statuses(&t).is_some_and(|st| st.is_planned()),
+            "state {k}: {:?}",
+            statuses(&t)
+        );
+        assert!(
+            t.cloud_sequence >= map_seen && t.cloud_sequence <= last_cloud,
+            "state {k} planned on cloud {} (newest ready before: {map_seen}, newest sent: \
+             {last_cloud})",
+            t.cloud_sequence
+        );
+        map_seen = t.cloud_sequence;
+    }
+    let st = c
+        .wait_cloud_taken(last_cloud, WAIT)
+        .expect("the last cloud");
+    assert_eq!(
+        st.map_cloud_sequence, last_cloud,
+        "the newest cloud's map is in use"
+    );
+    assert_eq!(st.clouds_received, burst + 1);
+    assert_eq!(st.clouds_finished, st.clouds_received, "none held or lost");
+    assert_eq!(st.fits + st.superseded_clouds, st.clouds_received);
+    assert_eq!(st.fit_in_flight, 0);
+    assert!(st.last_fit_ns > 0);
+    // The next state is planned on it.
+    let ts = (burst + 1) * 20 * MS;
+    c.publish_state(&VehicleState::new(burst + 1, ts, ego(&s)))
+        .expect("state");
+    assert_eq!(answer(&mut c, burst + 1).cloud_sequence, last_cloud);
+}
+
+/// `cycle.fit_in_background = false`: the daemon fits on its own thread before it
+/// takes the state, so a state published right after its cloud is planned on it.
+#[test]
+fn the_inline_fit_plans_each_state_on_the_cloud_before_it() {
+    let _cpu = CPU.read();
+    let s = paper_case(2).expect("case");
+    let dir = std::env::temp_dir().join(format!("riskplan-inline-{}", unique()));
+    std::fs::create_dir_all(&dir).expect("dir");
+    let cfg = dir.join("inline.toml");
+    std::fs::write(&cfg, "[cycle]\nfit_in_background = false\n").expect("config");
+    let mut h = Harness::new(&["--config", cfg.to_str().expect("utf-8")]);
+    let mut c = h.client();
+    h.start(&mut c);
+    for k in 1..=4u64 {
+        let ts = k * 100 * MS;
+        let cloud = c
+            .publish_points(&case_cloud_small(&s), info(&s, ts))
+            .expect("cloud");
+        c.publish_state(&VehicleState::new(k, ts, ego(&s)))
+            .expect("state");
+        let t = answer(&mut c, k);
+        assert!(statuses(&t).is_some_and(|st| st.is_planned()));
+        assert_eq!(
+            t.cloud_sequence, cloud,
+            "state {k} planned on its own cloud"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
 }

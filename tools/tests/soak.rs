@@ -111,12 +111,20 @@ fn check_report(v: &Value, cycles: u64, out: &Output) {
     }
     assert_eq!(total, cycles);
     assert!(planned > cycles / 2, "most cycles planned: {statuses:?}");
-    // The map is refitted regularly, every cloud reached the service.
+    // Every cloud reached the service and is accounted for: fitted (in the background),
+    // superseded by a newer one during a fit, or still in flight; the map was refitted
+    // while the planner served.
     let clouds = &v["cloud_accounting"];
     let published = u(clouds, "published");
     assert_eq!(published, cycles.div_ceil(2));
     assert_eq!(u(clouds, "received") + u(clouds, "dropped"), published);
-    assert!(u(clouds, "fits") >= published / 2, "{clouds}");
+    assert_eq!(
+        u(clouds, "fits") + u(clouds, "superseded") + u(clouds, "in_flight"),
+        u(clouds, "received"),
+        "{clouds}"
+    );
+    assert!(u(clouds, "in_flight") <= 2, "{clouds}");
+    assert!(u(clouds, "fits") >= 2, "{clouds}");
     // Memory: sampled, positive, flat within the stated threshold.
     let max = v["max_growth_kib"].as_f64().expect("threshold");
     let samples = v["memory_samples"].as_array().expect("samples");

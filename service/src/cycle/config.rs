@@ -226,6 +226,11 @@ pub struct CycleConfig {
     /// Largest speed (m/s) a state may carry; a faster state is answered with
     /// `InvalidState` (a plausibility check, not an OCP bound).
     pub max_speed: f64,
+    /// Fit the risk map on a background thread (default): a state is planned at once
+    /// on the newest map whose fit has finished, and waits for a fit only when it has
+    /// no usable map. `false`: the daemon fits each cloud on its own thread before it
+    /// takes the next state (one core; every state sees the newest cloud).
+    pub fit_in_background: bool,
 }
 
 impl Default for CycleConfig {
@@ -235,6 +240,7 @@ impl Default for CycleConfig {
             max_cloud_age_ms: 2000.0,
             timer_period_ms: 0.0,
             max_speed: 100.0,
+            fit_in_background: true,
         }
     }
 }

@@ -54,22 +54,24 @@
 //! `[-SPEED_TOLERANCE, 0)` (estimator noise at standstill) is planned from `v = 0`;
 //! a more negative speed is invalid (the car model drives forwards only).
 
+pub mod background;
 pub mod config;
 mod fallback;
+pub mod map_fit;
 mod solve;
 
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use glam::DVec2;
 use riskplan_types::scenario::Area;
 use riskplan_types::wire::{
     CloudHeader, LabeledPoint, PlanStatus, Trajectory, VehicleState, WIRE_VERSION, stage,
 };
 
 pub use config::PlannerConfig;
+pub use map_fit::{FitOutcome, FittedMap, MapFitter};
 pub use solve::SolveReport;
 
-use crate::risk_map::{FitResult, FitStatus, RiskMap, RiskMapFitter};
+use crate::risk_map::{FitResult, RiskMap};
 use crate::{Error, Result};
 
 /// Largest |yaw| (rad) a state may carry (an unwrapped yaw of ~1600 turns); beyond it
@@ -113,9 +115,12 @@ pub struct CloudReport {
 /// The planning cycle's state; see the module docs.
 pub struct Planner {
     config: PlannerConfig,
+    /// The area of the map in use.
     area: Option<Area>,
-    fitter: Option<RiskMapFitter>,
-    coeffs: Vec<f64>,
+    /// The inline fitter of [`Planner::on_cloud`].
+    map_fitter: MapFitter,
+    /// The coefficient buffer a fit writes into (recycled).
+    spare: Vec<f64>,
     map: Option<RiskMap>,
     good: Option<GoodMap>,
     rejected: Option<Rejection>,
@@ -145,11 +150,12 @@ impl Planner {
     pub fn new(config: PlannerConfig) -> Result<Self> {
         config.validate()?;
         let solver = solve::Solver::new(&config)?;
+        let map_fitter = MapFitter::new(&config);
         Ok(Self {
             config,
             area: None,
-            fitter: None,
-            coeffs: Vec::new(),
+            map_fitter,
+            spare: Vec::new(),
             map: None,
             good: None,
             rejected: None,
@@ -199,100 +205,89 @@ impl Planner {
         header: &CloudHeader,
         points: &[LabeledPoint],
     ) -> std::result::Result<Area, PlanStatus> {
-        if header.version != WIRE_VERSION {
-            return Err(PlanStatus::VersionMismatch);
-        }
-        let max_age = self.config.max_cloud_age_ns();
-        if let Some(g) = self.good
-            && header.timestamp_ns <= g.timestamp_ns
-            && g.timestamp_ns - header.timestamp_ns <= max_age
-        {
-            return Err(PlanStatus::StaleCloud);
-        }
-        let a = [header.x_min, header.x_max, header.y_min, header.y_max];
-        if !a.iter().all(|v| v.is_finite()) {
-            return Err(PlanStatus::NonFinite);
-        }
-        if !(a[0] < a[1] && a[2] < a[3]) || a.iter().any(|v| v.abs() > MAX_ABS_COORDINATE) {
-            return Err(PlanStatus::InvalidArea);
-        }
-        if let Some(fixed) = self.config.map.area
-            && fixed != a
-        {
-            return Err(PlanStatus::InvalidArea);
-        }
-        let spacing = self.config.fit.knot_spacing;
-        let n1 = ((a[1] - a[0]) / spacing).ceil() + self.config.fit.order[0] as f64;
-        let n2 = ((a[3] - a[2]) / spacing).ceil() + self.config.fit.order[1] as f64;
-        // An overflow to infinity (a huge area) is refused too.
-        if n1 * n2 > self.config.map.max_coefficients as f64 {
-            return Err(PlanStatus::InvalidArea);
-        }
-        if points.is_empty() {
-            return Err(PlanStatus::EmptyCloud);
-        }
-        if points.len() > self.config.map.max_points || header.num_points != points.len() as u64 {
-            return Err(PlanStatus::CloudOverCapacity);
-        }
-        // Rounding to f32 is monotonic: a point inside the area in f64 is inside in f32.
-        let (x0, x1, y0, y1) = (a[0] as f32, a[1] as f32, a[2] as f32, a[3] as f32);
-        let mut unknown = false;
-        for p in points {
-            if !(p.x >= x0 && p.x <= x1 && p.y >= y0 && p.y <= y1) {
-                // NaN fails every comparison, so it lands here too.
-                return Err(PlanStatus::PointsOutsideArea);
-            }
-            unknown |= self.config.risk.risk_of(p.class).is_none();
-        }
-        if unknown {
-            return Err(PlanStatus::UnknownClass);
-        }
-        Ok(Area {
-            x_min: a[0],
-            x_max: a[1],
-            y_min: a[2],
-            y_max: a[3],
-        })
+        validate_cloud(&self.config, self.map_timestamp(), header, points)
     }
 
-    /// Takes a new cloud: validates it ([`Planner::validate_cloud`]) and refits the map,
-    /// warm from the previous coefficients when the area is unchanged. A rejected
-    /// cloud (or a failed fit) leaves the map in use untouched; the next trajectory
-    /// reports it (see the module docs).
+    /// Timestamp (ns) of the cloud the map in use was fitted from.
+    pub fn map_timestamp(&self) -> Option<u64> {
+        self.good.map(|g| g.timestamp_ns)
+    }
+
+    /// Takes a new cloud: validates it ([`Planner::validate_cloud`]) and refits the map
+    /// inline, warm from the previous coefficients when the area is unchanged. A
+    /// rejected cloud (or a failed fit) leaves the map in use untouched; the next
+    /// trajectory reports it (see the module docs). The daemon does the same in two
+    /// halves, the fit on a background thread: [`Planner::validate_cloud`], then
+    /// [`Planner::apply_fit`] or [`Planner::reject_cloud`].
     pub fn on_cloud(&mut self, header: &CloudHeader, points: &[LabeledPoint]) -> CloudReport {
         let area = match self.validate_cloud(header, points) {
             Ok(a) => a,
-            Err(status) => return self.reject(status, header.sequence, 0),
+            Err(status) => return self.reject_cloud(status, header.sequence),
         };
-        let start = Instant::now();
-        let result = self.fit(area, points);
-        let fit_ns = start.elapsed().as_nanos() as u64;
-        match result {
-            Ok(fit) => {
-                self.good = Some(GoodMap {
-                    sequence: header.sequence,
-                    timestamp_ns: header.timestamp_ns,
-                });
-                self.rejected = None;
-                let max_age = self.config.max_cloud_age_ns();
-                if self
-                    .last_state
-                    .is_some_and(|s| s.timestamp_ns.saturating_sub(header.timestamp_ns) > max_age)
-                {
-                    self.last_state = None;
-                    self.solver.forget();
-                }
-                CloudReport {
-                    rejected: None,
-                    fit: Some(fit),
-                    fit_ns,
-                }
-            }
-            Err(_) => self.reject(PlanStatus::FitFailed, header.sequence, fit_ns),
+        self.fit_validated(header, area, points)
+    }
+
+    /// The second half of [`Planner::on_cloud`]: fits a cloud that
+    /// [`Planner::validate_cloud`] accepted for `area`, inline, and applies the outcome.
+    pub fn fit_validated(
+        &mut self,
+        header: &CloudHeader,
+        area: Area,
+        points: &[LabeledPoint],
+    ) -> CloudReport {
+        let spare = std::mem::take(&mut self.spare);
+        let outcome = self.map_fitter.fit(area, points, spare);
+        self.apply_fit(header, outcome)
+    }
+
+    /// Takes the outcome of fitting the cloud of `header` (validated by
+    /// [`Planner::validate_cloud`] against this planner, with no other cloud taken
+    /// since): installs the map, or records a failed fit as the cloud's rejection.
+    pub fn apply_fit(&mut self, header: &CloudHeader, outcome: FitOutcome) -> CloudReport {
+        self.fits += u64::from(outcome.fit.is_some());
+        let fit_ns = outcome.fit_ns;
+        let installed = outcome.map.and_then(|m| self.install_map(outcome.area, m));
+        if installed.is_err() {
+            let mut report = self.reject_cloud(PlanStatus::FitFailed, header.sequence);
+            report.fit_ns = fit_ns;
+            return report;
+        }
+        self.good = Some(GoodMap {
+            sequence: header.sequence,
+            timestamp_ns: header.timestamp_ns,
+        });
+        self.rejected = None;
+        let max_age = self.config.max_cloud_age_ns();
+        if self
+            .last_state
+            .is_some_and(|s| s.timestamp_ns.saturating_sub(header.timestamp_ns) > max_age)
+        {
+            self.last_state = None;
+            self.solver.forget();
+        }
+        CloudReport {
+            rejected: None,
+            fit: outcome.fit,
+            fit_ns,
         }
     }
 
-    fn reject(&mut self, status: PlanStatus, sequence: u64, fit_ns: u64) -> CloudReport {
+    /// Takes what the background fit thread made of a cloud ([`background`]):
+    /// installs its map, or records its rejection.
+    pub fn apply_background(&mut self, outcome: background::CloudOutcome) -> CloudReport {
+        match outcome.fit {
+            Ok(fit) => self.apply_fit(&outcome.header, fit),
+            Err(status) => {
+                if self.spare.capacity() < outcome.spare.capacity() {
+                    self.spare = outcome.spare;
+                }
+                self.reject_cloud(status, outcome.header.sequence)
+            }
+        }
+    }
+
+    /// Records a rejected cloud (answered once by the next trajectory).
+    pub fn reject_cloud(&mut self, status: PlanStatus, sequence: u64) -> CloudReport {
         self.rejected = Some(Rejection {
             status,
             sequence,
@@ -301,41 +296,46 @@ impl Planner {
         CloudReport {
             rejected: Some(status),
             fit: None,
-            fit_ns,
+            fit_ns: 0,
         }
     }
 
-    /// Fits the map of `area`. A new area gets a new fitter, map and solver, which
-    /// replace the old ones only if the fit succeeds (the old map stays usable).
-    fn fit(&mut self, area: Area, points: &[LabeledPoint]) -> Result<FitResult> {
-        let risk = &self.config.risk;
-        let iter = points.iter().map(|p| {
-            (
-                DVec2::new(p.x as f64, p.y as f64),
-                risk.risk_of(p.class).unwrap_or(0.0),
-            )
-        });
-        if self.area == Some(area)
-            && let (Some(fitter), Some(map)) = (self.fitter.as_mut(), self.map.as_mut())
-        {
-            let result = fitter.fit(iter, &mut self.coeffs);
-            self.fits += 1;
-            let ok = check_fit(&result, &mut self.coeffs);
-            return ok.and_then(|()| map.set_coefficients(&self.coeffs).map(|()| result));
+    /// The coefficient buffer a background fit writes into (returned by
+    /// [`Planner::apply_fit`] for reuse, so a steady stream of clouds allocates nothing).
+    pub fn take_spare(&mut self) -> Vec<f64> {
+        std::mem::take(&mut self.spare)
+    }
+
+    /// True when `state` has no map to be planned on (none yet, or too old for it):
+    /// the daemon then waits for a fit in flight instead of answering with a fallback.
+    pub fn needs_map(&self, state: &VehicleState) -> bool {
+        self.good.is_none_or(|g| {
+            state.timestamp_ns.abs_diff(g.timestamp_ns) > self.config.max_cloud_age_ns()
+        })
+    }
+
+    /// Installs a fitted map. A new area gets a new solver (the warm start is lost);
+    /// coefficients must be for the area of the map in use.
+    fn install_map(&mut self, area: Area, map: FittedMap) -> Result<()> {
+        match map {
+            FittedMap::Coefficients(c) => {
+                let result = match self.map.as_mut() {
+                    Some(m) if self.area == Some(area) => m.set_coefficients(&c),
+                    _ => Err(Error::InvalidInput(
+                        "new coefficients for an area without a map".into(),
+                    )),
+                };
+                self.spare = c;
+                result
+            }
+            FittedMap::New(map) => {
+                let solver = self.solver.build(area)?;
+                self.map = Some(*map);
+                self.area = Some(area);
+                self.solver.install(solver);
+                Ok(())
+            }
         }
-        let mut fitter = RiskMapFitter::for_area(area, self.config.fit.clone())?;
-        let mut coeffs = vec![0.0; fitter.num_coefficients()];
-        let solver = self.solver.build(area)?;
-        let result = fitter.fit(iter, &mut coeffs);
-        self.fits += 1;
-        check_fit(&result, &mut coeffs)?;
-        let map = fitter.to_map(&coeffs)?;
-        self.coeffs = coeffs;
-        self.map = Some(map);
-        self.fitter = Some(fitter);
-        self.area = Some(area);
-        self.solver.install(solver);
-        Ok(result)
     }
 
     /// Plans for `state` and writes the answer into `out` (status, stage, costs, nodes,
@@ -459,20 +459,69 @@ impl Planner {
     }
 }
 
-/// Ok if a fit's result can be used; else zeroes the coefficients (the next fit is cold).
-fn check_fit(result: &FitResult, coeffs: &mut [f64]) -> Result<()> {
-    let usable = matches!(
-        result.status,
-        FitStatus::Converged | FitStatus::MaxIterations | FitStatus::TimeLimit | FitStatus::NoData
-    );
-    if usable && coeffs.iter().all(|c| c.is_finite()) {
-        return Ok(());
+/// [`Planner::validate_cloud`] for a planner whose map came from a cloud stamped
+/// `map_timestamp_ns` (what the background fit thread runs, with the stamp of the map
+/// in use when the cloud was submitted).
+pub fn validate_cloud(
+    config: &PlannerConfig,
+    map_timestamp_ns: Option<u64>,
+    header: &CloudHeader,
+    points: &[LabeledPoint],
+) -> std::result::Result<Area, PlanStatus> {
+    if header.version != WIRE_VERSION {
+        return Err(PlanStatus::VersionMismatch);
     }
-    coeffs.fill(0.0);
-    Err(Error::InvalidInput(format!(
-        "fit ended with {:?}",
-        result.status
-    )))
+    let max_age = config.max_cloud_age_ns();
+    if let Some(g) = map_timestamp_ns
+        && header.timestamp_ns <= g
+        && g - header.timestamp_ns <= max_age
+    {
+        return Err(PlanStatus::StaleCloud);
+    }
+    let a = [header.x_min, header.x_max, header.y_min, header.y_max];
+    if !a.iter().all(|v| v.is_finite()) {
+        return Err(PlanStatus::NonFinite);
+    }
+    if !(a[0] < a[1] && a[2] < a[3]) || a.iter().any(|v| v.abs() > MAX_ABS_COORDINATE) {
+        return Err(PlanStatus::InvalidArea);
+    }
+    if let Some(fixed) = config.map.area
+        && fixed != a
+    {
+        return Err(PlanStatus::InvalidArea);
+    }
+    let spacing = config.fit.knot_spacing;
+    let n1 = ((a[1] - a[0]) / spacing).ceil() + config.fit.order[0] as f64;
+    let n2 = ((a[3] - a[2]) / spacing).ceil() + config.fit.order[1] as f64;
+    // An overflow to infinity (a huge area) is refused too.
+    if n1 * n2 > config.map.max_coefficients as f64 {
+        return Err(PlanStatus::InvalidArea);
+    }
+    if points.is_empty() {
+        return Err(PlanStatus::EmptyCloud);
+    }
+    if points.len() > config.map.max_points || header.num_points != points.len() as u64 {
+        return Err(PlanStatus::CloudOverCapacity);
+    }
+    // Rounding to f32 is monotonic: a point inside the area in f64 is inside in f32.
+    let (x0, x1, y0, y1) = (a[0] as f32, a[1] as f32, a[2] as f32, a[3] as f32);
+    let mut unknown = false;
+    for p in points {
+        if !(p.x >= x0 && p.x <= x1 && p.y >= y0 && p.y <= y1) {
+            // NaN fails every comparison, so it lands here too.
+            return Err(PlanStatus::PointsOutsideArea);
+        }
+        unknown |= config.risk.risk_of(p.class).is_none();
+    }
+    if unknown {
+        return Err(PlanStatus::UnknownClass);
+    }
+    Ok(Area {
+        x_min: a[0],
+        x_max: a[1],
+        y_min: a[2],
+        y_max: a[3],
+    })
 }
 
 /// Zeroes the numeric part of `out` (the arrays past the valid count must be zero).

@@ -384,3 +384,120 @@ fn a_tiny_area_is_answered_without_panic() {
     let st = t.plan_status().expect("status");
     assert!(!st.is_planned(), "{r:?} {st:?}");
 }
+
+/// The same cloud with the road band moved by `dy` (m): another map.
+fn moved_cloud(dy: f32) -> Vec<LabeledPoint> {
+    let mut pts = grid_cloud();
+    for p in &mut pts {
+        p.class = if (10.0 + dy..24.0 + dy).contains(&p.y) {
+            0
+        } else {
+            1
+        };
+    }
+    pts
+}
+
+#[test]
+fn a_background_fit_gives_the_inline_fit_and_states_meanwhile_use_the_old_map() {
+    let config = PlannerConfig::default();
+    let (first, second) = (grid_cloud(), moved_cloud(2.0));
+    let h1 = header(1, first.len());
+    let h2 = CloudHeader {
+        timestamp_ns: 50_000_000,
+        ..header(2, second.len())
+    };
+    // Reference: both clouds fitted inline.
+    let mut inline = Planner::new(config.clone()).expect("planner");
+    assert_eq!(inline.on_cloud(&h1, &first).rejected, None);
+    assert_eq!(inline.on_cloud(&h2, &second).rejected, None);
+
+    let mut p = Planner::new(config.clone()).expect("planner");
+    let mut bg = background::BackgroundFitter::spawn(&config, || (0, 0)).expect("fit thread");
+    let mut fit_in_background = |p: &mut Planner, h: &CloudHeader, pts: &[LabeledPoint]| {
+        let spare = p.take_spare();
+        // SAFETY: a Vec's buffer does not move when the Vec is moved.
+        unsafe { bg.submit(*h, p.map_timestamp(), pts.to_vec(), spare) }.expect("idle");
+        assert!(bg.is_busy());
+        // SAFETY: as above.
+        let refused = unsafe { bg.submit(*h, None, Vec::new(), Vec::new()) };
+        assert!(refused.is_err(), "one cloud at a time");
+        let plan_meanwhile = plan(p, &state(h.sequence, 100 * h.sequence));
+        let (outcome, owner) = bg
+            .take_timeout(Duration::from_secs(30))
+            .expect("alive")
+            .expect("fitted");
+        assert_eq!(owner, pts, "the points come back untouched");
+        assert!(!bg.is_busy());
+        assert_eq!(p.apply_background(outcome).rejected, None);
+        plan_meanwhile
+    };
+    let t = fit_in_background(&mut p, &h1, &first);
+    assert_eq!(
+        t.plan_status(),
+        Some(PlanStatus::NoCloud),
+        "no map while fitting"
+    );
+    let before = p.map().expect("map").coefficients().to_vec();
+    let t = fit_in_background(&mut p, &h2, &second);
+    // The state planned during the second fit used the first map.
+    assert!(t.plan_status().is_some_and(|s| s.is_planned()));
+    assert_eq!(t.cloud_sequence, 1);
+    assert_eq!(p.map_sequence(), Some(2));
+    let t = plan(&mut p, &state(3, 300));
+    assert_eq!(t.cloud_sequence, 2);
+    // Same warm start (cloud 1's coefficients) -> the same fit as inline.
+    let (a, b) = (p.map().expect("map"), inline.map().expect("map"));
+    let diff = a
+        .coefficients()
+        .iter()
+        .zip(b.coefficients())
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max);
+    assert!(diff < 1e-9, "background and inline fits differ by {diff}");
+    assert_ne!(a.coefficients(), &before[..], "the new map is installed");
+}
+
+#[test]
+fn a_background_rejection_keeps_the_map_and_is_reported_once() {
+    let config = PlannerConfig::default();
+    let mut p = Planner::new(config.clone()).expect("planner");
+    let good = grid_cloud();
+    assert_eq!(p.on_cloud(&header(1, good.len()), &good).rejected, None);
+    let before = p.map().expect("map").coefficients().to_vec();
+    let mut bg = background::BackgroundFitter::spawn(&config, || (0, 0)).expect("fit thread");
+    let mut bad = good.clone();
+    bad[7].x = f32::NAN;
+    let h = CloudHeader {
+        timestamp_ns: 50_000_000,
+        ..header(2, bad.len())
+    };
+    // SAFETY: a Vec's buffer does not move when the Vec is moved.
+    unsafe { bg.submit(h, p.map_timestamp(), bad, p.take_spare()) }.expect("idle");
+    let (outcome, _) = bg
+        .take_timeout(Duration::from_secs(30))
+        .expect("alive")
+        .expect("validated");
+    assert_eq!(
+        p.apply_background(outcome).rejected,
+        Some(PlanStatus::PointsOutsideArea)
+    );
+    assert_eq!(p.map().expect("map").coefficients(), &before[..]);
+    let t = plan(&mut p, &state(1, 100));
+    assert_eq!(t.plan_status(), Some(PlanStatus::PointsOutsideArea));
+    assert_eq!(t.cloud_sequence, 2);
+    let t = plan(&mut p, &state(2, 200));
+    assert!(t.plan_status().is_some_and(|s| s.is_planned()));
+    assert_eq!(t.cloud_sequence, 1, "planned on the last good map");
+}
+
+#[test]
+fn needs_map_until_a_fresh_map_is_in_use() {
+    let mut p = planner();
+    assert!(p.needs_map(&state(1, 0)));
+    let good = grid_cloud();
+    assert_eq!(p.on_cloud(&header(1, good.len()), &good).rejected, None);
+    assert!(!p.needs_map(&state(1, 100)));
+    let too_late = p.config().cycle.max_cloud_age_ms as u64 + 1;
+    assert!(p.needs_map(&state(2, too_late)), "a stale map is no map");
+}

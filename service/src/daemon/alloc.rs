@@ -2,10 +2,13 @@
 //! that receiving a cloud does not copy it (no allocation that grows with the points).
 
 use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::cell::Cell;
 
-static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
-static BYTES: AtomicU64 = AtomicU64::new(0);
+std::thread_local! {
+    /// `(allocations, bytes)` of this thread: the receive path is measured on the
+    /// daemon's thread while the background fit runs on another.
+    static COUNTS: Cell<(u64, u64)> = const { Cell::new((0, 0)) };
+}
 
 /// The system allocator, counting allocations and bytes. Install with
 /// `#[global_allocator] static A: CountingAllocator = CountingAllocator;`.
@@ -39,14 +42,15 @@ unsafe impl GlobalAlloc for CountingAllocator {
 }
 
 fn count(bytes: usize) {
-    ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-    BYTES.fetch_add(bytes as u64, Ordering::Relaxed);
+    // `try_with`: a thread being torn down (its locals gone) is not counted.
+    let _ = COUNTS.try_with(|c| {
+        let (n, b) = c.get();
+        c.set((n + 1, b + bytes as u64));
+    });
 }
 
-/// `(allocations, bytes)` counted so far (zero unless the allocator is installed).
+/// `(allocations, bytes)` counted so far on the calling thread (zero unless the
+/// allocator is installed).
 pub fn counters() -> (u64, u64) {
-    (
-        ALLOCATIONS.load(Ordering::Relaxed),
-        BYTES.load(Ordering::Relaxed),
-    )
+    COUNTS.try_with(Cell::get).unwrap_or((0, 0))
 }

@@ -1,10 +1,16 @@
 //! The planning daemon: the only part of riskplan that touches iceoryx2.
 //!
 //! It sleeps in a `WaitSet` on the state and point events (and an optional interval
-//! timer); on each wake-up it takes the newest cloud (refitting the map through the
-//! [`Planner`]), then the newest state, runs one planning cycle under the cycle budget
-//! and publishes a trajectory that echoes the state's and the cloud's sequence numbers,
-//! then a [`PlannerStatus`]. States and clouds that a newer one replaced before a cycle
+//! timer); on each wake-up it takes the newest cloud, validates it in place and hands
+//! it (the shared-memory sample itself, no copy) to the background fit thread
+//! ([`BackgroundFitter`]), then takes the newest state, runs one planning cycle under
+//! the cycle budget on the newest map whose fit has finished, and publishes a
+//! trajectory that echoes the state's and the map's cloud sequence numbers, then a
+//! [`PlannerStatus`]. While a fit runs the daemon wakes every [`FIT_POLL`] to install
+//! its map as soon as it is ready; a state with no usable map (none yet, or too old)
+//! waits for the fit in flight instead of getting a fallback. A cloud that arrives
+//! during a fit is held and fitted next (a newer one supersedes it). With
+//! `cycle.fit_in_background = false` the fit runs inline, before the next state. States and clouds that a newer one replaced before a cycle
 //! took them are counted as superseded; sequence gaps (samples lost in a full buffer)
 //! as dropped. SIGINT/SIGTERM make the wait return and the daemon exit cleanly.
 //!
@@ -38,6 +44,7 @@ use iceoryx2::port::publisher::PublisherCreateError;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::PortFactory;
 use iceoryx2::prelude::{CallbackProgression, WaitSetBuilder};
+use iceoryx2::sample::Sample;
 use iceoryx2::waitset::WaitSetRunResult;
 use riskplan_types::services::{self, Ipc, PlannerServices};
 use riskplan_types::wire::{
@@ -46,7 +53,8 @@ use riskplan_types::wire::{
 };
 use tracing::{debug, error, info, warn};
 
-use crate::cycle::{Planner, PlannerConfig};
+use crate::cycle::background::BackgroundFitter;
+use crate::cycle::{CloudReport, Planner, PlannerConfig};
 use crate::{Error, Result};
 
 fn ipc(context: &str, e: impl std::fmt::Debug) -> Error {
@@ -141,6 +149,13 @@ fn replaces(candidate: Option<(u128, u64)>, publisher: u128, timestamp_ns: u64) 
     }
 }
 
+/// How often the daemon checks whether a background fit has finished (only while one
+/// runs): the delay between a fit's end and its map being in use.
+pub const FIT_POLL: Duration = Duration::from_millis(1);
+
+/// A cloud as received: the shared-memory sample, read in place.
+type CloudSample = Sample<Ipc, [LabeledPoint], CloudHeader>;
+
 /// The publish side and the counters of the daemon (everything but the listeners and
 /// the WaitSet, which borrow each other).
 struct Daemon {
@@ -162,6 +177,12 @@ struct Daemon {
     cloud_seen: Sequences,
     pending_fit_ns: u64,
     last_cleanup: Instant,
+    /// The background fit (`None`: fit inline) and the cloud it is fitting.
+    fitter: Option<BackgroundFitter<CloudSample>>,
+    /// The newest cloud that arrived while a fit ran; validated when it is submitted.
+    next_cloud: Option<CloudSample>,
+    /// A cloud was finished with since the last status (publish one).
+    status_due: bool,
 }
 
 fn boot_id() -> u64 {
@@ -230,6 +251,11 @@ impl Daemon {
         let budget = Duration::from_nanos(config.budget_ns());
         let mut out = Box::<Trajectory>::default();
         out.boot_id = status.boot_id;
+        let fitter = if config.cycle.fit_in_background {
+            Some(BackgroundFitter::spawn(&config, alloc::counters)?)
+        } else {
+            None
+        };
         let planner = Planner::new(config)?;
         Ok(Self {
             planner,
@@ -249,6 +275,9 @@ impl Daemon {
             cloud_seen: Sequences::new(),
             pending_fit_ns: 0,
             last_cleanup: Instant::now(),
+            fitter,
+            next_cloud: None,
+            status_due: false,
         })
     }
 
@@ -270,61 +299,134 @@ impl Daemon {
         Ok(())
     }
 
-    /// Takes every cloud that arrived; validates and fits the newest in place.
+    /// Takes every cloud that arrived and starts on the newest (held if a fit runs);
+    /// returns the receive + validation time (ns) of a cloud started now.
     fn take_clouds(&mut self) -> Result<Option<u64>> {
-        let (a0, b0) = alloc::counters();
         let start = Instant::now();
-        let mut newest = None;
-        let mut candidate = None;
-        let mut received = 0u64;
+        let mut newest = self.next_cloud.take();
+        let mut candidate = newest.as_ref().map(|s| {
+            (
+                s.header().publisher_id().value(),
+                s.user_header().timestamp_ns,
+            )
+        });
         while let Some(sample) = self
             .cloud_sub
             .receive()
             .map_err(|e| ipc("receiving cloud", e))?
         {
-            received += 1;
+            self.status.clouds_received += 1;
             let publisher = sample.header().publisher_id().value();
             let head = sample.user_header();
             let (seq, ts) = (head.sequence, head.timestamp_ns);
             self.status.dropped_clouds += self.cloud_seen.gap(publisher, seq);
             if replaces(candidate, publisher, ts) {
                 candidate = Some((publisher, ts));
+                let superseded = u64::from(newest.is_some());
+                self.status.superseded_clouds += superseded;
+                self.status.clouds_finished += superseded;
                 newest = Some(sample);
+            } else {
+                self.status.superseded_clouds += 1;
+                self.status.clouds_finished += 1;
             }
         }
         let Some(sample) = newest else {
             return Ok(None);
         };
-        self.status.clouds_received += received;
-        self.status.superseded_clouds += received - 1;
+        if self.fitter.as_ref().is_some_and(|f| f.is_busy()) {
+            self.next_cloud = Some(sample);
+            return Ok(None);
+        }
+        self.start_cloud(sample, start).map(Some)
+    }
+
+    /// Starts on a cloud: hands it to the background fit thread (which validates it in
+    /// place and fits it), or validates and fits it here (inline); returns the time
+    /// spent on this thread (ns).
+    fn start_cloud(&mut self, sample: CloudSample, start: Instant) -> Result<u64> {
         let header = *sample.user_header();
-        let points: &[LabeledPoint] = sample.payload();
-        let valid = self.planner.validate_cloud(&header, points);
-        let (a1, b1) = alloc::counters();
-        let receive_ns = start.elapsed().as_nanos() as u64;
-        self.status.last_receive_allocations = a1 - a0;
-        self.status.last_receive_bytes = b1 - b0;
-        self.status.last_cloud_points = points.len() as u64;
-        let report = self.planner.on_cloud(&header, points);
+        self.status.last_cloud_points = sample.len() as u64;
+        let Some(fitter) = self.fitter.as_mut() else {
+            let (a0, b0) = alloc::counters();
+            let valid = self.planner.validate_cloud(&header, &sample);
+            let (a1, b1) = alloc::counters();
+            self.status.last_receive_allocations = a1 - a0;
+            self.status.last_receive_bytes = b1 - b0;
+            let receive_ns = start.elapsed().as_nanos() as u64;
+            let report = match valid {
+                Ok(area) => self.planner.fit_validated(&header, area, &sample),
+                Err(status) => self.planner.reject_cloud(status, header.sequence),
+            };
+            self.cloud_done(&header, sample.len(), &report);
+            return Ok(receive_ns);
+        };
+        let spare = self.planner.take_spare();
+        let map_ts = self.planner.map_timestamp();
+        // SAFETY: the sample's payload is in shared memory that stays mapped and
+        // unwritten while the sample is held (by the fitter, until the outcome is taken).
+        if unsafe { fitter.submit(header, map_ts, sample, spare) }.is_err() {
+            return Err(Error::FitThread("it does not take clouds".into()));
+        }
+        self.status.fit_in_flight = 1;
+        Ok(start.elapsed().as_nanos() as u64)
+    }
+
+    /// Installs the background fit's map (or its rejection) if it has ended (waiting up
+    /// to `wait`), then starts on the held cloud; true if a fit ended.
+    fn poll_fit(&mut self, wait: Duration) -> Result<bool> {
+        let Some(fitter) = self.fitter.as_mut() else {
+            return Ok(false);
+        };
+        let taken = if wait.is_zero() {
+            fitter.try_take()?
+        } else {
+            fitter.take_timeout(wait)?
+        };
+        let Some((outcome, sample)) = taken else {
+            return Ok(false);
+        };
+        self.status.fit_in_flight = 0;
+        let points = sample.len();
+        drop(sample);
+        let header = outcome.header;
+        (
+            self.status.last_receive_allocations,
+            self.status.last_receive_bytes,
+        ) = outcome.validate_allocations;
+        let report = self.planner.apply_background(outcome);
+        self.cloud_done(&header, points, &report);
+        if let Some(next) = self.next_cloud.take() {
+            self.start_cloud(next, Instant::now())?;
+        }
+        Ok(true)
+    }
+
+    /// Accounts for a cloud the planner has finished with (fitted or rejected).
+    fn cloud_done(&mut self, header: &CloudHeader, points: usize, report: &CloudReport) {
         self.pending_fit_ns += report.fit_ns;
         if report.fit.is_some() {
             self.status.fits += 1;
+            self.status.last_fit_ns = report.fit_ns;
         }
-        match (valid, report.rejected) {
-            (_, Some(status)) => warn!(
+        self.status.last_cloud_sequence = header.sequence;
+        self.status.clouds_finished += 1;
+        self.status_due = true;
+        self.status.map_cloud_sequence = self.planner.map_sequence().unwrap_or(0);
+        match report.rejected {
+            Some(status) => warn!(
                 sequence = header.sequence,
-                points = points.len(),
+                points,
                 ?status,
                 "cloud rejected"
             ),
-            _ => debug!(
+            None => debug!(
                 sequence = header.sequence,
-                points = points.len(),
+                points,
                 fit_ms = report.fit_ns as f64 * 1e-6,
                 "cloud fitted"
             ),
         }
-        Ok(Some(receive_ns))
     }
 
     /// Takes every state that arrived; returns the newest.
@@ -353,11 +455,22 @@ impl Daemon {
         Ok(newest)
     }
 
+    /// True while a background fit runs.
+    fn fitting(&self) -> bool {
+        self.fitter.as_ref().is_some_and(|f| f.is_busy())
+    }
+
     /// One wake-up: clouds, then the newest state (or, on the timer, the last state
     /// again), plan and publish.
     fn serve(&mut self, woke: Instant, timer: bool) -> Result<()> {
+        self.poll_fit(Duration::ZERO)?;
         let receive_ns = self.take_clouds()?.unwrap_or(0);
         let state = self.take_states()?;
+        if state.is_some_and(|s| self.planner.needs_map(&s)) {
+            // No usable map: the fit in flight (if any) is worth waiting for.
+            let left = self.budget.saturating_sub(woke.elapsed()).mul_f64(0.5);
+            self.poll_fit(left)?;
+        }
         let remaining = self.budget.saturating_sub(woke.elapsed()).mul_f64(0.85);
         let report = match state {
             Some(s) => {
@@ -449,6 +562,7 @@ impl Daemon {
     }
 
     fn publish_status(&mut self) -> Result<()> {
+        self.status_due = false;
         self.status.sequence += 1;
         self.status.fits = self.planner.fits();
         self.status_pub
@@ -530,7 +644,7 @@ pub fn run(config: PlannerConfig, iox: Option<&Config>) -> Result<RunSummary> {
         let mut woke = None;
         let mut timer = false;
         let mut failure = None;
-        let result = waitset.wait_and_process_once(|id| {
+        let on_event = |id: iceoryx2::waitset::WaitSetAttachmentId<Ipc>| {
             if let (Some(g), Some(e)) = (&echo_guard, &echo)
                 && id.has_event_from(g)
             {
@@ -548,7 +662,12 @@ pub fn run(config: PlannerConfig, iox: Option<&Config>) -> Result<RunSummary> {
                 timer = true;
             }
             CallbackProgression::Continue
-        });
+        };
+        let result = if daemon.fitting() {
+            waitset.wait_and_process_once_with_timeout(on_event, FIT_POLL)
+        } else {
+            waitset.wait_and_process_once(on_event)
+        };
         match result {
             Ok(WaitSetRunResult::Interrupt) | Ok(WaitSetRunResult::TerminationRequest) => {
                 info!("termination requested");
@@ -562,9 +681,19 @@ pub fn run(config: PlannerConfig, iox: Option<&Config>) -> Result<RunSummary> {
         if let Some(e) = failure {
             return Err(e);
         }
-        if let Some(woke) = woke
-            && let Err(e) = daemon.serve(woke, timer)
-        {
+        let mut served = match woke {
+            Some(woke) => daemon.serve(woke, timer),
+            None => daemon.poll_fit(Duration::ZERO).map(|_| ()),
+        };
+        if served.is_ok() && daemon.status_due {
+            // A cloud fitted or rejected without a cycle after it: tell waiting clients.
+            served = daemon.publish_status();
+        }
+        if let Err(e) = served {
+            if matches!(e, Error::FitThread(_)) {
+                error!(error = %e, "stopping");
+                return Err(e);
+            }
             warn!(error = %e, "cycle failed");
         }
         if let Err(e) = daemon.cleanup_if_due() {

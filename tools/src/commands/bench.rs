@@ -13,7 +13,13 @@
 //! whatever the planner answers). Every cycle publishes the cloud, then the state,
 //! and waits (on the trajectory event) for the trajectory that answers the state. The
 //! latency is measured from just before the state is published to the answer copied
-//! out of shared memory. The first cycle of each episode (the ego jumps back to the
+//! out of shared memory. The service fits each cloud on its background thread while
+//! it plans the state on the previous cloud's map (the fit overlaps the cycle, on the
+//! other core); the bench then waits until the cloud's map is in use before the next
+//! cycle, so every cloud is fitted and the map is refitted every cycle (the report
+//! gives the cloud -> map time and how many answers used which map). `--fit-inline`
+//! makes the service fit on its cycle thread instead: the state then waits for the
+//! fit of its own cloud. The first cycle of each episode (the ego jumps back to the
 //! start, so the shifted warm start is useless) is reported separately and left out of
 //! the percentiles. Sequence numbers and timestamps increase throughout.
 //!
@@ -29,7 +35,8 @@
 //!    reported minus the busy time: what waking up after a long sleep costs;
 //! 2. *in-process planning*: the same [`Planner`] cycle (`on_cloud` + `plan`, same
 //!    configuration, same clouds) called directly, without IPC; in closed loop its ego
-//!    follows its own answers.
+//!    follows its own answers. Its time is `plan` alone when the service fits in the
+//!    background (the part on the state's path), `on_cloud` + `plan` with `--fit-inline`.
 //!
 //! The breakdown of a full cycle is the answer's own `timing` (the wire's
 //! `CycleTiming`): receive + validate, fit, OCP1 and OCP2 (the solver measures their
@@ -44,8 +51,8 @@
 //!
 //! Then a sweep over cloud sizes (`--points`, clouds made by point spacing) and over
 //! the number of shooting intervals (`--intervals`), each with the same three
-//! measurements. `--pin` pins this process to CPU 0 and the service (and echo peer)
-//! to CPU 1.
+//! measurements. `--pin` pins this process and the service's fit thread to CPU 0, the
+//! service's cycle thread (and the echo peer) to CPU 1.
 
 pub mod ego;
 pub mod stats;
@@ -61,6 +68,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use riskplan_client::{CloudInfo, PlannerClient};
+use riskplan_service::cycle::background::FIT_THREAD_NAME;
 use riskplan_service::cycle::{Planner, PlannerConfig};
 use riskplan_types::cloud::PointSettings;
 use riskplan_types::scenario::{Area, Scenario, paper_case};
@@ -137,6 +145,11 @@ pub struct Args {
     /// service's; 1 = real-time iteration).
     #[arg(long, value_name = "K")]
     pub warm_iterations: Option<usize>,
+    /// Fit inline on the service's thread (`[cycle] fit_in_background = false`): the
+    /// state then waits for the fit of the cloud published with it. Default: the fit
+    /// runs on the service's background thread beside the cycle (see the module docs).
+    #[arg(long)]
+    pub fit_inline: bool,
     /// Write every sample as JSON here.
     #[arg(long, value_name = "FILE")]
     pub json: Option<PathBuf>,
@@ -183,6 +196,9 @@ pub struct BenchOptions {
     pub service_bin: Option<PathBuf>,
     /// `[sqp] warm_max_iterations` of the service and the in-process planner.
     pub warm_iterations: Option<usize>,
+    /// `[cycle] fit_in_background` of the service (and how the in-process baseline
+    /// counts the fit).
+    pub fit_in_background: bool,
     /// Echo peer when the service does not serve the echo: a process, or (tests) a thread.
     pub echo_fallback: EchoMode,
     /// Print progress lines.
@@ -249,8 +265,16 @@ pub struct FullSample {
     pub service_ns: u64,
     /// `latency - service` (ns, may be slightly negative, see the notes).
     pub ipc_wait_ns: i64,
-    /// True when the fit ran in the same wake-up as the cycle.
+    /// True when the fit ran in the same wake-up as the cycle (inline fit only).
     pub fit_in_cycle: bool,
+    /// The service fitted on its background thread (the fit is not in `service_ns`).
+    pub fit_in_background: bool,
+    /// Cloud published -> the service reports its map in use (background fit; the
+    /// fit overlapped the cycle; ns). 0 with the inline fit.
+    pub map_ns: u64,
+    /// Cycles the map planned on lags this cycle's cloud: 0 = planned on it (inline
+    /// fit), 1 = on the previous cloud's map (its fit ran beside the previous cycle).
+    pub map_lag: u64,
     pub status: u32,
     pub iterations: [u32; 2],
     pub warm: bool,
@@ -262,7 +286,7 @@ pub struct InProcSample {
     pub episode_start: bool,
     /// The ego state planned from.
     pub ego: [f64; 5],
-    /// `on_cloud` + `plan` (ns).
+    /// `plan` (ns), plus `on_cloud` with the inline fit.
     pub total_ns: u64,
     pub fit_ns: u64,
     pub ocp1_ns: u64,
@@ -317,37 +341,57 @@ fn spacing_for(area: &Area, n: usize) -> f64 {
     (area.width() * area.height() / n as f64).sqrt()
 }
 
+/// Thread ids of process `pid` (0: the calling thread, as tid 0).
+fn threads(pid: u32) -> Vec<i32> {
+    if pid == 0 {
+        return vec![0];
+    }
+    let mut t: Vec<i32> = std::fs::read_dir(format!("/proc/{pid}/task"))
+        .map(|d| {
+            d.flatten()
+                .filter_map(|e| e.file_name().to_str()?.parse().ok())
+                .collect()
+        })
+        .unwrap_or_default();
+    if t.is_empty() {
+        t.push(pid as i32);
+    }
+    t
+}
+
 /// Pins every thread of process `pid` (0: the calling thread) to `cpu`.
 fn pin(pid: u32, cpu: usize) -> Result<()> {
-    let tids: Vec<i32> = if pid == 0 {
-        vec![0]
-    } else {
-        let mut t: Vec<i32> = std::fs::read_dir(format!("/proc/{pid}/task"))
-            .map(|d| {
-                d.flatten()
-                    .filter_map(|e| e.file_name().to_str()?.parse().ok())
-                    .collect()
-            })
-            .unwrap_or_default();
-        if t.is_empty() {
-            t.push(pid as i32);
-        }
-        t
+    threads(pid)
+        .into_iter()
+        .try_for_each(|tid| pin_thread(tid, cpu))
+}
+
+/// Pins the service: its cycle thread (and everything else) to CPU 1, its background
+/// fit thread to CPU 0 beside this (mostly waiting) process, as a deployment on two
+/// cores would.
+fn pin_service(pid: u32) -> Result<()> {
+    for tid in threads(pid) {
+        let comm =
+            std::fs::read_to_string(format!("/proc/{pid}/task/{tid}/comm")).unwrap_or_default();
+        let cpu = if comm.trim() == FIT_THREAD_NAME { 0 } else { 1 };
+        pin_thread(tid, cpu)?;
+    }
+    Ok(())
+}
+
+fn pin_thread(tid: i32, cpu: usize) -> Result<()> {
+    // SAFETY: a zeroed cpu_set_t is a valid empty set; CPU_SET and sched_setaffinity
+    // only read/write that set, whose size is passed.
+    let rc = unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        libc::CPU_SET(cpu, &mut set);
+        libc::sched_setaffinity(tid, std::mem::size_of::<libc::cpu_set_t>(), &set)
     };
-    for tid in tids {
-        // SAFETY: a zeroed cpu_set_t is a valid empty set; CPU_SET and sched_setaffinity
-        // only read/write that set, whose size is passed.
-        let rc = unsafe {
-            let mut set: libc::cpu_set_t = std::mem::zeroed();
-            libc::CPU_SET(cpu, &mut set);
-            libc::sched_setaffinity(tid, std::mem::size_of::<libc::cpu_set_t>(), &set)
-        };
-        if rc != 0 {
-            bail!(
-                "sched_setaffinity(tid {tid}, cpu {cpu}): {}",
-                std::io::Error::last_os_error()
-            );
-        }
+    if rc != 0 {
+        bail!(
+            "sched_setaffinity(tid {tid}, cpu {cpu}): {}",
+            std::io::Error::last_os_error()
+        );
     }
     Ok(())
 }
@@ -364,6 +408,7 @@ struct Peer {
     spawned: SpawnedService,
     sequence: u64,
     timestamp_ns: u64,
+    fit_in_background: bool,
 }
 
 impl Drop for Peer {
@@ -404,7 +449,7 @@ impl Peer {
         if opts.pin
             && let Some(pid) = spawned.pid()
         {
-            pin(pid, 1).context("pinning the service")?;
+            pin_service(pid).context("pinning the service")?;
         }
         let mut peer = Peer {
             echo_client,
@@ -416,6 +461,7 @@ impl Peer {
             spawned,
             sequence: 0,
             timestamp_ns: 1_000_000_000,
+            fit_in_background: opts.fit_in_background,
         };
         if !peer.echo_client.peer_present() {
             peer.start_echo(opts.echo_fallback, &iox, opts.pin)?;
@@ -514,7 +560,8 @@ impl Peer {
             y_max: a.y_max,
         };
         let c0 = Instant::now();
-        self.client
+        let cloud_seq = self
+            .client
             .publish_points(points, info)
             .context("publishing a cloud")?;
         let cloud_publish_ns = c0.elapsed().as_nanos() as u64;
@@ -534,6 +581,19 @@ impl Peer {
         ego.follow(x, &t);
         let mut s = full_sample(&t, seq, frame == 0, x, latency_ns, cloud_publish_ns);
         s.start_gap_m = gap;
+        s.map_lag = cloud_seq.saturating_sub(t.cloud_sequence);
+        if self.fit_in_background {
+            // The cloud's fit ran beside this cycle: wait for its map before the next
+            // cycle, so every cloud is fitted (the map is refitted every cycle).
+            self.client
+                .wait_cloud_taken(cloud_seq, ANSWER_TIMEOUT)
+                .with_context(|| format!("waiting for the map of cloud {cloud_seq}"))?;
+            s.map_ns = c0.elapsed().as_nanos() as u64;
+            s.fit_in_cycle = false;
+            s.fit_in_background = true;
+            s.service_ns = s.cycle_ns;
+            s.ipc_wait_ns = s.latency_ns as i64 - s.service_ns as i64;
+        }
         Ok(s)
     }
 }
@@ -570,6 +630,9 @@ fn full_sample(
         service_ns,
         ipc_wait_ns: latency_ns as i64 - service_ns as i64,
         fit_in_cycle,
+        fit_in_background: false,
+        map_ns: 0,
+        map_lag: 0,
         status: t.status,
         iterations: [t.sqp_iterations_ocp1, t.sqp_iterations_ocp2],
         warm: t.warm_start != 0,
@@ -579,6 +642,8 @@ fn full_sample(
 /// The in-process baseline: the same cycle as the daemon's, called directly.
 struct InProc {
     planner: Planner,
+    /// Count only `plan` (the fit runs beside the cycle in the service).
+    fit_in_background: bool,
     out: Box<Trajectory>,
     budget: Duration,
     sequence: u64,
@@ -589,6 +654,7 @@ impl InProc {
     fn new(config: PlannerConfig) -> Result<Self> {
         let budget = Duration::from_nanos(config.budget_ns());
         Ok(Self {
+            fit_in_background: config.cycle.fit_in_background,
             planner: Planner::new(config)?,
             out: Box::default(),
             budget,
@@ -621,9 +687,13 @@ impl InProc {
             num_points: points.len() as u64,
         };
         let state = VehicleState::new(self.sequence, self.timestamp_ns, x);
-        let t0 = Instant::now();
+        let mut t0 = Instant::now();
         let cloud = self.planner.on_cloud(&header, points);
-        // As the daemon: 85 % of what is left of the budget after the fit.
+        if self.fit_in_background {
+            // The service fits beside the cycle: only `plan` is on the state's path.
+            t0 = Instant::now();
+        }
+        // As the daemon: 85 % of what is left of the budget (after an inline fit).
         let remaining = self.budget.saturating_sub(t0.elapsed()).mul_f64(0.85);
         let r = self.planner.plan(&state, remaining, &mut self.out);
         let total_ns = t0.elapsed().as_nanos() as u64;
@@ -743,6 +813,7 @@ fn bench_config(
     if let Some(k) = opts.warm_iterations {
         c.sqp.warm_max_iterations = k;
     }
+    c.cycle.fit_in_background = opts.fit_in_background;
     let largest = opts.points.iter().copied().max().unwrap_or(0);
     c.map.max_points = c.map.max_points.max(2 * largest);
     c.validate().context("bench configuration")?;
@@ -901,7 +972,8 @@ impl Figures {
             ocp2: sum_of(steady_full(r), |s| s.ocp2_ns as f64)?,
             ocp: sum_of(steady_full(r), |s| (s.ocp1_ns + s.ocp2_ns) as f64)?,
             rest: sum_of(steady_full(r), |s| {
-                let parts = s.receive_ns + s.fit_ns + s.ocp1_ns + s.ocp2_ns;
+                let fit = if s.fit_in_background { 0 } else { s.fit_ns };
+                let parts = s.receive_ns + fit + s.ocp1_ns + s.ocp2_ns;
                 s.service_ns.saturating_sub(parts) as f64
             })?,
             service: sum_of(steady_full(r), |s| s.service_ns as f64)?,
@@ -1061,6 +1133,22 @@ pub fn detail(r: &RunResult) -> String {
             ms(s.max)
         );
     }
+    if let Some(m) = sum_of(steady_full(r).filter(|s| s.fit_in_background), |s| {
+        s.map_ns as f64
+    }) {
+        let lag = |k: u64| steady_full(r).filter(|s| s.map_lag == k).count();
+        o += &format!(
+            "fit on the service's background thread, beside the cycle (`service: fit` = the \
+             fit that ended before the cycle): cloud published -> its map in use p50 {:.3} ms, \
+             p99 {:.3} ms; answers planned on this cycle's cloud {}, on the previous cloud's \
+             map {}, older {}\n",
+            ms(m.p50),
+            ms(m.p99),
+            lag(0),
+            lag(1),
+            steady_full(r).filter(|s| s.map_lag > 1).count()
+        );
+    }
     let warm = steady_full(r).filter(|s| s.warm).count();
     let n = steady_full(r).count();
     let split = r.full.iter().filter(|s| !s.fit_in_cycle).count();
@@ -1197,6 +1285,7 @@ pub fn run(args: Args) -> Result<()> {
         budget_ms: args.budget_ms,
         service_bin: args.service_bin.clone(),
         warm_iterations: args.warm_iterations,
+        fit_in_background: !args.fit_inline,
         echo_fallback: EchoMode::Process,
         verbose: true,
     };
@@ -1295,6 +1384,7 @@ mod tests {
             budget_ms: None,
             service_bin: Some(service_bin()),
             warm_iterations: None,
+            fit_in_background: true,
             echo_fallback: EchoMode::Thread,
             verbose: false,
         };

@@ -4,9 +4,13 @@
 //! table of latency percentiles, deadline misses, statuses and the minimum
 //! clearance to the objects; optionally a recording (`.rpr`) and figures.
 //!
-//! Per frame: the cloud is published, then the ego state (sequence numbers and
-//! timestamps from the stream's clock: `timestamp = base + t`); the latency is
-//! measured from publishing the state to receiving the trajectory that answers it.
+//! Per frame: the cloud is published, the replay waits until the service has fitted
+//! it (the service fits in the background and plans each state on the newest map
+//! ready, so without the wait a state could be planned on the previous frame's map),
+//! then the ego state is published (sequence numbers and timestamps from the stream's
+//! clock: `timestamp = base + t`); the latency is measured from publishing the state to
+//! receiving the trajectory that answers it, the frame latency from publishing the
+//! cloud (fit included).
 //! In closed loop the ego between two frames follows the received plan (see
 //! [`sim`]); the replay is then a simulation of the planner driving.
 //!
@@ -541,9 +545,15 @@ fn replay_frame(
     };
     let seq = clock.base_seq + k as u64 + 1;
     let cloud_sent = Instant::now();
-    conn.client
+    let cloud_seq = conn
+        .client
         .publish_points(&frame.wire_points(), info)
         .with_context(|| format!("publishing the cloud of frame {k}"))?;
+    // The service fits in the background and plans a state on the newest map ready:
+    // a replay waits for the frame's map, so each state is planned on its own cloud.
+    conn.client
+        .wait_cloud_taken(cloud_seq, Duration::from_secs_f64(opts.timeout))
+        .with_context(|| format!("waiting for the map of frame {k}"))?;
     let state_msg = VehicleState::new(seq, ts, state);
     let sent = Instant::now();
     conn.client

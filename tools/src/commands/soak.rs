@@ -303,6 +303,9 @@ pub struct Unanswered {
 }
 
 /// Clouds published and what the service says it did with them (counter differences).
+/// The service fits in the background and drives as fast as it answers, so clouds that
+/// arrive during a fit are superseded by newer ones: `received = fits + superseded +
+/// rejected + in_flight`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
 pub struct CloudAccounting {
     pub published: u64,
@@ -310,6 +313,8 @@ pub struct CloudAccounting {
     pub fits: u64,
     pub superseded: u64,
     pub dropped: u64,
+    /// Received but not finished at the end (being fitted, or held for the next fit).
+    pub in_flight: u64,
 }
 
 /// Everything a soak run measured.
@@ -603,6 +608,7 @@ pub fn run_soak(args: &Args) -> Result<SoakReport> {
         fits: diff(|s| s.fits, first_status).unwrap_or(0),
         superseded: diff(|s| s.superseded_clouds, first_status).unwrap_or(0),
         dropped: diff(|s| s.dropped_clouds, first_status).unwrap_or(0),
+        in_flight: last_status.map_or(0, |s| s.clouds_received.saturating_sub(s.clouds_finished)),
     };
     let deadline_misses = diff(|s| s.deadline_misses, first_status);
     let deadline_misses_measured = diff(|s| s.deadline_misses, warm_status);
@@ -784,8 +790,8 @@ pub fn summary(r: &SoakReport) -> String {
     );
     let a = &r.cloud_accounting;
     o += &format!(
-        "clouds: {} published, {} received, {} fits, {} superseded, {} dropped\n",
-        a.published, a.received, a.fits, a.superseded, a.dropped
+        "clouds: {} published, {} received, {} fits, {} superseded, {} dropped, {} in flight at the end\n",
+        a.published, a.received, a.fits, a.superseded, a.dropped, a.in_flight
     );
     o += &format!(
         "memory after the warm-up ({} samples, threshold {} KiB):\n",

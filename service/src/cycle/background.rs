@@ -1,0 +1,234 @@
+//! The background fit: a thread that fits the risk map of one cloud at a time while the
+//! daemon's thread keeps planning on the map in use, so a state never waits behind a
+//! fit (issue #6: the fit takes 5-20 ms, the OCP ~2 ms).
+//!
+//! The cloud is not copied: the daemon hands over the iceoryx2 sample itself, which
+//! this module keeps alive (on the daemon's thread) until the outcome has been taken;
+//! the worker reads the points in place, validates them ([`super::validate_cloud`],
+//! against the map in use when the cloud was submitted: only an outcome changes the
+//! map, and one cloud is in flight at a time) and fits them. The daemon holds the
+//! newest cloud that arrives meanwhile and submits it next.
+
+use std::ops::Deref;
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender, TryRecvError};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use std::time::Instant;
+
+use riskplan_types::wire::{CloudHeader, LabeledPoint, PlanStatus};
+
+use super::config::PlannerConfig;
+use super::map_fit::{FitOutcome, MapFitter};
+use super::validate_cloud;
+
+/// Name of the fit thread (as in `/proc/<pid>/task/<tid>/comm`).
+pub const FIT_THREAD_NAME: &str = "riskplan-fit";
+
+/// Validates and fits one cloud on the fit thread.
+fn run_job(
+    config: &PlannerConfig,
+    fitter: &mut MapFitter,
+    job: Job,
+    points: &[LabeledPoint],
+    counters: fn() -> (u64, u64),
+) -> CloudOutcome {
+    let (a0, b0) = counters();
+    let start = Instant::now();
+    let valid = validate_cloud(config, job.map_timestamp_ns, &job.header, points);
+    let validate_ns = start.elapsed().as_nanos() as u64;
+    let (a1, b1) = counters();
+    let (fit, spare) = match valid {
+        Ok(area) => (Ok(fitter.fit(area, points, job.spare)), Vec::new()),
+        Err(status) => (Err(status), job.spare),
+    };
+    CloudOutcome {
+        header: job.header,
+        fit,
+        spare,
+        validate_ns,
+        validate_allocations: (a1 - a0, b1 - b0),
+    }
+}
+use crate::{Error, Result};
+
+/// A view of points that another owner keeps alive (see [`BackgroundFitter::submit`]).
+struct SharedPoints {
+    ptr: *const LabeledPoint,
+    len: usize,
+}
+
+// SAFETY: the points are only read, and `BackgroundFitter` keeps their owner alive and
+// unmoved-in-memory until the worker has finished with them (see `submit`).
+unsafe impl Send for SharedPoints {}
+
+struct Job {
+    header: CloudHeader,
+    map_timestamp_ns: Option<u64>,
+    points: SharedPoints,
+    spare: Vec<f64>,
+}
+
+/// What the fit thread made of one cloud.
+#[derive(Debug)]
+pub struct CloudOutcome {
+    /// The cloud's header.
+    pub header: CloudHeader,
+    /// The fit, or why the cloud was rejected before one (the spare buffer comes back
+    /// in [`CloudOutcome::spare`] then).
+    pub fit: std::result::Result<FitOutcome, PlanStatus>,
+    /// The coefficient buffer, when no fit took it.
+    pub spare: Vec<f64>,
+    /// Validation time (ns): the scan of the points.
+    pub validate_ns: u64,
+    /// Heap allocations and bytes made while validating (the zero-copy check).
+    pub validate_allocations: (u64, u64),
+}
+
+/// The fit thread and the cloud it is fitting. `K` owns the points (an iceoryx2 sample
+/// in the daemon, a `Vec` in tests).
+pub struct BackgroundFitter<K> {
+    jobs: Option<Sender<Job>>,
+    done: Receiver<CloudOutcome>,
+    worker: Option<JoinHandle<()>>,
+    /// The owner of the points being fitted; dropped once the outcome is taken.
+    held: Option<K>,
+}
+
+impl<K> std::fmt::Debug for BackgroundFitter<K> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("BackgroundFitter")
+            .field("busy", &self.held.is_some())
+            .finish_non_exhaustive()
+    }
+}
+
+impl<K: Deref<Target = [LabeledPoint]>> BackgroundFitter<K> {
+    /// Starts the fit thread (`riskplan-fit`) with the configuration's validation rules
+    /// and fit settings. `counters` reads the calling thread's allocation counters
+    /// (`(allocations, bytes)`, for the zero-copy check; `|| (0, 0)` if none).
+    pub fn spawn(config: &PlannerConfig, counters: fn() -> (u64, u64)) -> Result<Self> {
+        let (jobs, job_rx) = mpsc::channel::<Job>();
+        let (done_tx, done) = mpsc::channel();
+        let mut fitter = MapFitter::new(config);
+        let config = config.clone();
+        let worker = std::thread::Builder::new()
+            .name(FIT_THREAD_NAME.into())
+            .spawn(move || {
+                for job in job_rx {
+                    // SAFETY: `submit`'s contract: the owner keeps the points alive and
+                    // in place until this outcome has been received.
+                    let points =
+                        unsafe { std::slice::from_raw_parts(job.points.ptr, job.points.len) };
+                    let outcome = run_job(&config, &mut fitter, job, points, counters);
+                    if done_tx.send(outcome).is_err() {
+                        break;
+                    }
+                }
+            })
+            .map_err(|e| Error::FitThread(format!("cannot start it: {e}")))?;
+        Ok(Self {
+            jobs: Some(jobs),
+            done,
+            worker: Some(worker),
+            held: None,
+        })
+    }
+
+    /// True while a fit runs (its outcome not yet taken).
+    pub fn is_busy(&self) -> bool {
+        self.held.is_some()
+    }
+
+    /// Starts validating and fitting the cloud `header` whose points `owner` holds,
+    /// for a planner whose map in use came from a cloud stamped `map_timestamp_ns`;
+    /// `spare` is the buffer for the coefficients. Returns `owner` back if a fit is
+    /// still running or the fit thread is gone.
+    ///
+    /// # Safety
+    /// The slice `owner` derefs to must stay at the same address and unchanged while
+    /// `owner` is moved into and held by `self` (true for an iceoryx2 sample, whose
+    /// payload lives in shared memory that the publisher does not write while it is
+    /// loaned to a subscriber, and for a `Vec` or `Box` that is not mutated).
+    pub unsafe fn submit(
+        &mut self,
+        header: CloudHeader,
+        map_timestamp_ns: Option<u64>,
+        owner: K,
+        spare: Vec<f64>,
+    ) -> std::result::Result<(), K> {
+        let Some(jobs) = self.jobs.as_ref().filter(|_| self.held.is_none()) else {
+            return Err(owner);
+        };
+        let points = SharedPoints {
+            ptr: owner.as_ptr(),
+            len: owner.len(),
+        };
+        // Held before the job is sent: the worker may finish at once.
+        self.held = Some(owner);
+        if jobs
+            .send(Job {
+                header,
+                map_timestamp_ns,
+                points,
+                spare,
+            })
+            .is_err()
+        {
+            return Err(self.held.take().expect("just set"));
+        }
+        Ok(())
+    }
+
+    /// The finished fit's outcome, with the owner of its points, if the fit has ended.
+    /// Errors when the fit thread died (a panic in the numerics).
+    pub fn try_take(&mut self) -> Result<Option<(CloudOutcome, K)>> {
+        if self.held.is_none() {
+            return Ok(None);
+        }
+        match self.done.try_recv() {
+            Ok(outcome) => Ok(self.release(outcome)),
+            Err(TryRecvError::Empty) => Ok(None),
+            Err(TryRecvError::Disconnected) => Err(self.died()),
+        }
+    }
+
+    /// As [`Self::try_take`], waiting up to `timeout` for the fit to end.
+    pub fn take_timeout(&mut self, timeout: Duration) -> Result<Option<(CloudOutcome, K)>> {
+        if self.held.is_none() {
+            return Ok(None);
+        }
+        match self.done.recv_timeout(timeout) {
+            Ok(outcome) => Ok(self.release(outcome)),
+            Err(RecvTimeoutError::Timeout) => Ok(None),
+            Err(RecvTimeoutError::Disconnected) => Err(self.died()),
+        }
+    }
+
+    fn release(&mut self, outcome: CloudOutcome) -> Option<(CloudOutcome, K)> {
+        self.held.take().map(|k| (outcome, k))
+    }
+
+    fn died(&mut self) -> Error {
+        self.stop();
+        Error::FitThread("it ended unexpectedly".into())
+    }
+}
+
+impl<K> BackgroundFitter<K> {
+    /// Ends the thread after its current fit; the held points are released after it
+    /// (the worker may still read them until it has ended).
+    fn stop(&mut self) {
+        self.jobs = None;
+        if let Some(w) = self.worker.take() {
+            let _ = w.join();
+        }
+        self.held = None;
+    }
+}
+
+impl<K> Drop for BackgroundFitter<K> {
+    fn drop(&mut self) {
+        self.stop();
+    }
+}

@@ -1,0 +1,134 @@
+//! The cloud side of a cycle: fitting the risk map of a validated cloud, warm from the
+//! previous coefficients when the area is unchanged. A [`MapFitter`] knows nothing of
+//! the planner's state; the [`super::Planner`] decides what a fit's [`FitOutcome`]
+//! changes. The daemon runs it on a background thread ([`super::background`]); the
+//! in-process [`super::Planner::on_cloud`] runs it inline.
+
+use std::time::Instant;
+
+use glam::DVec2;
+use riskplan_types::scenario::Area;
+use riskplan_types::wire::LabeledPoint;
+
+use super::config::{PlannerConfig, RiskConfig};
+use crate::risk_map::{FitResult, FitSettings, FitStatus, RiskMap, RiskMapFitter};
+use crate::{Error, Result};
+
+/// A fitted map, as it leaves the fitter.
+#[derive(Debug, Clone)]
+pub enum FittedMap {
+    /// New coefficients for the map of the same area (written into the caller's buffer).
+    Coefficients(Vec<f64>),
+    /// The first map of a new area (knots and coefficients).
+    New(Box<RiskMap>),
+}
+
+/// What one fit produced.
+#[derive(Debug)]
+pub struct FitOutcome {
+    /// The area the cloud was validated for.
+    pub area: Area,
+    /// The map, or why the fit failed (the previous map stays in use).
+    pub map: std::result::Result<FittedMap, Error>,
+    /// The fit's result (status, iterations, KKT residual, times), if it ran.
+    pub fit: Option<FitResult>,
+    /// Wall time of the fit, assembly included (ns).
+    pub fit_ns: u64,
+}
+
+/// The risk-map fitter of the current area and its warm coefficients.
+#[derive(Debug)]
+pub struct MapFitter {
+    settings: FitSettings,
+    /// `class id -> risk` of the configuration.
+    risk: RiskConfig,
+    area: Option<Area>,
+    fitter: Option<RiskMapFitter>,
+    coeffs: Vec<f64>,
+}
+
+impl MapFitter {
+    /// A fitter for the configuration's fit settings and risk table (nothing is
+    /// allocated before the first fit).
+    pub fn new(config: &PlannerConfig) -> Self {
+        Self {
+            settings: config.fit.clone(),
+            risk: config.risk.clone(),
+            area: None,
+            fitter: None,
+            coeffs: Vec::new(),
+        }
+    }
+
+    /// Fits the map of a cloud already validated for `area`. A new area gets a new
+    /// fitter, which replaces the old one only if the fit succeeds. `spare` is the
+    /// buffer the coefficients are written into when the area is unchanged (no
+    /// allocation once its capacity suffices).
+    pub fn fit(&mut self, area: Area, points: &[LabeledPoint], spare: Vec<f64>) -> FitOutcome {
+        let start = Instant::now();
+        let (map, fit) = self.fit_inner(area, points, spare);
+        FitOutcome {
+            area,
+            map,
+            fit,
+            fit_ns: start.elapsed().as_nanos() as u64,
+        }
+    }
+
+    fn fit_inner(
+        &mut self,
+        area: Area,
+        points: &[LabeledPoint],
+        mut spare: Vec<f64>,
+    ) -> (Result<FittedMap>, Option<FitResult>) {
+        let risk = &self.risk;
+        let iter = points.iter().map(|p| {
+            (
+                DVec2::new(p.x as f64, p.y as f64),
+                risk.risk_of(p.class).unwrap_or(0.0),
+            )
+        });
+        if self.area == Some(area)
+            && let Some(fitter) = self.fitter.as_mut()
+        {
+            let result = fitter.fit(iter, &mut self.coeffs);
+            let map = check_fit(&result, &mut self.coeffs).map(|()| {
+                spare.clear();
+                spare.extend_from_slice(&self.coeffs);
+                FittedMap::Coefficients(spare)
+            });
+            return (map, Some(result));
+        }
+        let mut fitter = match RiskMapFitter::for_area(area, self.settings.clone()) {
+            Ok(f) => f,
+            Err(e) => return (Err(e), None),
+        };
+        let mut coeffs = vec![0.0; fitter.num_coefficients()];
+        let result = fitter.fit(iter, &mut coeffs);
+        let map = check_fit(&result, &mut coeffs)
+            .and_then(|()| fitter.to_map(&coeffs))
+            .map(|m| {
+                self.coeffs = coeffs;
+                self.fitter = Some(fitter);
+                self.area = Some(area);
+                FittedMap::New(Box::new(m))
+            });
+        (map, Some(result))
+    }
+}
+
+/// Ok if a fit's result can be used; else zeroes the coefficients (the next fit is cold).
+fn check_fit(result: &FitResult, coeffs: &mut [f64]) -> Result<()> {
+    let usable = matches!(
+        result.status,
+        FitStatus::Converged | FitStatus::MaxIterations | FitStatus::TimeLimit | FitStatus::NoData
+    );
+    if usable && coeffs.iter().all(|c| c.is_finite()) {
+        return Ok(());
+    }
+    coeffs.fill(0.0);
+    Err(Error::InvalidInput(format!(
+        "fit ended with {:?}",
+        result.status
+    )))
+}
