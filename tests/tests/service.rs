@@ -837,17 +837,13 @@ fn a_burst_of_clouds_is_fitted_in_the_background_and_ends_on_the_newest() {
     assert_eq!(answer(&mut c, burst + 1).cloud_sequence, last_cloud);
 }
 
-/// `cycle.fit_in_background = false`: the daemon fits on its own thread before it
+/// `--fit-inline` (`cycle.fit_in_background = false`): the daemon fits on its own thread before it
 /// takes the state, so a state published right after its cloud is planned on it.
 #[test]
 fn the_inline_fit_plans_each_state_on_the_cloud_before_it() {
     let _cpu = CPU.read();
     let s = paper_case(2).expect("case");
-    let dir = std::env::temp_dir().join(format!("riskplan-inline-{}", unique()));
-    std::fs::create_dir_all(&dir).expect("dir");
-    let cfg = dir.join("inline.toml");
-    std::fs::write(&cfg, "[cycle]\nfit_in_background = false\n").expect("config");
-    let mut h = Harness::new(&["--config", cfg.to_str().expect("utf-8")]);
+    let mut h = Harness::new(&["--fit-inline"]);
     let mut c = h.client();
     h.start(&mut c);
     for k in 1..=4u64 {
@@ -864,5 +860,4 @@ fn the_inline_fit_plans_each_state_on_the_cloud_before_it() {
             "state {k} planned on its own cloud"
         );
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -41,6 +41,10 @@ struct Args {
     /// Fixed-rate re-planning period in ms, 0 = off (`[cycle] timer_period_ms`).
     #[arg(long)]
     timer_period_ms: Option<f64>,
+    /// Fit the risk map on the cycle's thread, before the next state, instead of on the
+    /// background fit thread (`[cycle] fit_in_background = false`).
+    #[arg(long)]
+    fit_inline: bool,
     /// Largest cloud accepted (`[map] max_points`).
     #[arg(long)]
     max_points: Option<usize>,
@@ -94,6 +98,9 @@ fn load(args: &Args) -> anyhow::Result<PlannerConfig> {
     setf(&mut config.fit.lambda, args.lambda);
     if let Some(v) = args.max_points {
         config.map.max_points = v;
+    }
+    if args.fit_inline {
+        config.cycle.fit_in_background = false;
     }
     if let Some(v) = args.intervals {
         config.horizon.intervals = v;
