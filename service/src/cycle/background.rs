@@ -25,6 +25,28 @@ use super::validate_cloud;
 /// Name of the fit thread (as in `/proc/<pid>/task/<tid>/comm`).
 pub const FIT_THREAD_NAME: &str = "riskplan-fit";
 
+/// Nice value the fit thread gives itself (the cycle thread keeps the process's):
+/// when both want the same core, the scheduler runs the cycle first, so a state's
+/// latency does not depend on a fit in progress.
+pub const FIT_THREAD_NICE: i32 = 10;
+
+/// Lowers the calling thread's priority to [`FIT_THREAD_NICE`] (raising a nice value
+/// needs no privilege); a failure is logged and the fit runs at normal priority.
+fn lower_priority() {
+    // SAFETY: gettid has no preconditions; setpriority only changes the scheduling
+    // priority of the given thread (Linux: PRIO_PROCESS with a thread id is per thread).
+    let rc = unsafe {
+        let tid = libc::gettid();
+        libc::setpriority(libc::PRIO_PROCESS, tid as libc::id_t, FIT_THREAD_NICE)
+    };
+    if rc != 0 {
+        tracing::warn!(
+            error = %std::io::Error::last_os_error(),
+            "could not lower the fit thread's priority"
+        );
+    }
+}
+
 /// Validates and fits one cloud on the fit thread.
 fn run_job(
     config: &PlannerConfig,
@@ -115,6 +137,7 @@ impl<K: Deref<Target = [LabeledPoint]>> BackgroundFitter<K> {
         let worker = std::thread::Builder::new()
             .name(FIT_THREAD_NAME.into())
             .spawn(move || {
+                lower_priority();
                 for job in job_rx {
                     // SAFETY: `submit`'s contract: the owner keeps the points alive and
                     // in place until this outcome has been received.
