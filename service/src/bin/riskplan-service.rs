@@ -45,6 +45,10 @@ struct Args {
     /// background fit thread (`[cycle] fit_in_background = false`).
     #[arg(long)]
     fit_inline: bool,
+    /// Real-time priority of the cycle thread, 1..=99 = SCHED_FIFO, 0 = normal
+    /// (`[cycle] realtime_priority`).
+    #[arg(long)]
+    realtime_priority: Option<u8>,
     /// Largest cloud accepted (`[map] max_points`).
     #[arg(long)]
     max_points: Option<usize>,
@@ -98,6 +102,9 @@ fn load(args: &Args) -> anyhow::Result<PlannerConfig> {
     setf(&mut config.fit.lambda, args.lambda);
     if let Some(v) = args.max_points {
         config.map.max_points = v;
+    }
+    if let Some(p) = args.realtime_priority {
+        config.cycle.realtime_priority = p;
     }
     if args.fit_inline {
         config.cycle.fit_in_background = false;

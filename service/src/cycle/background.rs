@@ -18,31 +18,39 @@ use std::time::Instant;
 
 use riskplan_types::wire::{CloudHeader, LabeledPoint, PlanStatus};
 
-use super::config::PlannerConfig;
+use super::config::{FitPriority, PlannerConfig};
 use super::map_fit::{FitOutcome, MapFitter};
 use super::validate_cloud;
 
 /// Name of the fit thread (as in `/proc/<pid>/task/<tid>/comm`).
 pub const FIT_THREAD_NAME: &str = "riskplan-fit";
 
-/// Nice value the fit thread gives itself (the cycle thread keeps the process's):
-/// when both want the same core, the scheduler runs the cycle first, so a state's
-/// latency does not depend on a fit in progress.
+/// Nice value of the fit thread under [`FitPriority::Low`].
 pub const FIT_THREAD_NICE: i32 = 10;
 
-/// Lowers the calling thread's priority to [`FIT_THREAD_NICE`] (raising a nice value
-/// needs no privilege); a failure is logged and the fit runs at normal priority.
-fn lower_priority() {
-    // SAFETY: gettid has no preconditions; setpriority only changes the scheduling
-    // priority of the given thread (Linux: PRIO_PROCESS with a thread id is per thread).
+/// Applies `priority` to the calling thread (lowering a priority needs no privilege);
+/// a failure is logged and the fit runs at the process's priority.
+fn set_fit_priority(priority: FitPriority) {
+    // SAFETY: gettid has no preconditions; setpriority and sched_setscheduler only
+    // change the scheduling of the given thread (Linux: per thread for a thread id).
     let rc = unsafe {
         let tid = libc::gettid();
-        libc::setpriority(libc::PRIO_PROCESS, tid as libc::id_t, FIT_THREAD_NICE)
+        match priority {
+            FitPriority::Normal => 0,
+            FitPriority::Low => {
+                libc::setpriority(libc::PRIO_PROCESS, tid as libc::id_t, FIT_THREAD_NICE)
+            }
+            FitPriority::Idle => {
+                let param = libc::sched_param { sched_priority: 0 };
+                libc::sched_setscheduler(tid, libc::SCHED_IDLE, &param)
+            }
+        }
     };
     if rc != 0 {
         tracing::warn!(
             error = %std::io::Error::last_os_error(),
-            "could not lower the fit thread's priority"
+            ?priority,
+            "could not set the fit thread's priority"
         );
     }
 }
@@ -134,10 +142,11 @@ impl<K: Deref<Target = [LabeledPoint]>> BackgroundFitter<K> {
         let (done_tx, done) = mpsc::channel();
         let mut fitter = MapFitter::new(config);
         let config = config.clone();
+        let priority = config.cycle.fit_priority;
         let worker = std::thread::Builder::new()
             .name(FIT_THREAD_NAME.into())
             .spawn(move || {
-                lower_priority();
+                set_fit_priority(priority);
                 for job in job_rx {
                     // SAFETY: `submit`'s contract: the owner keeps the points alive and
                     // in place until this outcome has been received.

@@ -231,6 +231,30 @@ pub struct CycleConfig {
     /// no usable map. `false`: the daemon fits each cloud on its own thread before it
     /// takes the next state (one core; every state sees the newest cloud).
     pub fit_in_background: bool,
+    /// Real-time priority of the cycle thread: 0 = normal scheduling (default);
+    /// 1..=99 = `SCHED_FIFO` at that priority, so a state is served before any normal
+    /// process on its core (needs `CAP_SYS_NICE` or an `ulimit -r` of at least it; the
+    /// planner refuses to start without it). The fit thread stays at normal scheduling.
+    pub realtime_priority: u8,
+    /// Scheduling of the background fit thread (see [`FitPriority`]).
+    pub fit_priority: FitPriority,
+}
+
+/// How the background fit thread is scheduled against the cycle thread and the rest of
+/// the machine.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FitPriority {
+    /// The process's own priority.
+    Normal,
+    /// Nice 10 (default): a cycle or a client on the same core is scheduled first, and
+    /// the fit still gets its share of a busy machine, so the map stays fresh.
+    #[default]
+    Low,
+    /// `SCHED_IDLE`: the fit runs only on a core nothing else wants, and is preempted at
+    /// once by any other thread; on a machine that is busy anyway the map can go stale
+    /// (states then get `StaleCloud` after `max_cloud_age_ms`).
+    Idle,
 }
 
 impl Default for CycleConfig {
@@ -241,6 +265,8 @@ impl Default for CycleConfig {
             timer_period_ms: 0.0,
             max_speed: 100.0,
             fit_in_background: true,
+            realtime_priority: 0,
+            fit_priority: FitPriority::Low,
         }
     }
 }
@@ -320,6 +346,15 @@ impl PlannerConfig {
         }
         if !(c.timer_period_ms.is_finite() && c.timer_period_ms >= 0.0) {
             return Err(setting("cycle.timer_period_ms", "must be >= 0"));
+        }
+        if c.realtime_priority > 99 {
+            return Err(setting(
+                "cycle.realtime_priority",
+                format!(
+                    "must be 0 (normal) or 1..=99 (SCHED_FIFO), got {}",
+                    c.realtime_priority
+                ),
+            ));
         }
         self.sqp.validate()?;
         let v = &self.vehicle;

@@ -256,6 +256,8 @@ impl Daemon {
         } else {
             None
         };
+        // After the fit thread is spawned: only the cycle thread runs in real time.
+        set_realtime(config.cycle.realtime_priority)?;
         let planner = Planner::new(config)?;
         Ok(Self {
             planner,
@@ -707,6 +709,31 @@ pub fn run(config: PlannerConfig, iox: Option<&Config>) -> Result<RunSummary> {
     };
     info!(?summary, "riskplan-service stopped");
     Ok(summary)
+}
+
+/// Puts the calling thread under `SCHED_FIFO` at `priority` (0: leaves it alone);
+/// the error names `cycle.realtime_priority` and what is missing.
+pub fn set_realtime(priority: u8) -> Result<()> {
+    if priority == 0 {
+        return Ok(());
+    }
+    let param = libc::sched_param {
+        sched_priority: i32::from(priority),
+    };
+    // SAFETY: `param` is a valid sched_param; pid 0 is the calling thread.
+    let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
+    if rc != 0 {
+        return Err(Error::InvalidSetting {
+            name: "cycle.realtime_priority",
+            reason: format!(
+                "SCHED_FIFO at {priority}: {} (needs CAP_SYS_NICE or `ulimit -r {priority}`; \
+                 0 = normal scheduling)",
+                std::io::Error::last_os_error()
+            ),
+        });
+    }
+    info!(priority, "cycle thread runs SCHED_FIFO");
+    Ok(())
 }
 
 /// How many times a start retries the ownership marker after removing a dead owner.

@@ -69,6 +69,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use riskplan_client::{CloudInfo, PlannerClient};
 use riskplan_service::cycle::background::FIT_THREAD_NAME;
+use riskplan_service::cycle::config::FitPriority;
 use riskplan_service::cycle::{Planner, PlannerConfig};
 use riskplan_types::cloud::PointSettings;
 use riskplan_types::scenario::{Area, Scenario, paper_case};
@@ -145,6 +146,15 @@ pub struct Args {
     /// service's; 1 = real-time iteration).
     #[arg(long, value_name = "K")]
     pub warm_iterations: Option<usize>,
+    /// Real-time priority (1..=99, SCHED_FIFO) of the service's cycle thread and of this
+    /// process's client thread (`[cycle] realtime_priority`; needs CAP_SYS_NICE). 0 =
+    /// normal scheduling.
+    #[arg(long, value_name = "PRIO", default_value_t = 0)]
+    pub realtime: u8,
+    /// Scheduling of the service's fit thread (`[cycle] fit_priority`): normal, low
+    /// (nice 10, the default) or idle (SCHED_IDLE).
+    #[arg(long, value_enum, default_value_t = FitPriorityArg::Low)]
+    pub fit_priority: FitPriorityArg,
     /// Fit inline on the service's thread (`[cycle] fit_in_background = false`): the
     /// state then waits for the fit of the cloud published with it. Default: the fit
     /// runs on the service's background thread beside the cycle (see the module docs).
@@ -162,6 +172,24 @@ pub struct Args {
     pub peer_prefix: Option<String>,
     #[arg(long, hide = true)]
     pub peer_root: Option<String>,
+}
+
+/// `--fit-priority` (clap's value enum for [`FitPriority`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum FitPriorityArg {
+    Normal,
+    Low,
+    Idle,
+}
+
+impl From<FitPriorityArg> for FitPriority {
+    fn from(a: FitPriorityArg) -> Self {
+        match a {
+            FitPriorityArg::Normal => Self::Normal,
+            FitPriorityArg::Low => Self::Low,
+            FitPriorityArg::Idle => Self::Idle,
+        }
+    }
 }
 
 /// Where the echo side of the raw-IPC baseline runs.
@@ -199,6 +227,10 @@ pub struct BenchOptions {
     /// `[cycle] fit_in_background` of the service (and how the in-process baseline
     /// counts the fit).
     pub fit_in_background: bool,
+    /// `[cycle] realtime_priority` of the service, and of this process's thread.
+    pub realtime: u8,
+    /// `[cycle] fit_priority` of the service.
+    pub fit_priority: FitPriority,
     /// Echo peer when the service does not serve the echo: a process, or (tests) a thread.
     pub echo_fallback: EchoMode,
     /// Print progress lines.
@@ -814,6 +846,8 @@ fn bench_config(
         c.sqp.warm_max_iterations = k;
     }
     c.cycle.fit_in_background = opts.fit_in_background;
+    c.cycle.realtime_priority = opts.realtime;
+    c.cycle.fit_priority = opts.fit_priority;
     let largest = opts.points.iter().copied().max().unwrap_or(0);
     c.map.max_points = c.map.max_points.max(2 * largest);
     c.validate().context("bench configuration")?;
@@ -834,6 +868,7 @@ pub fn run_bench(opts: &BenchOptions) -> Result<BenchReport> {
         }
         pin(0, 0).context("pinning the bench process")?;
     }
+    riskplan_service::daemon::set_realtime(opts.realtime).context("--realtime")?;
     let paper_spacing = PointSettings::default().spacing;
     let log = |s: String| {
         if opts.verbose {
@@ -1286,6 +1321,8 @@ pub fn run(args: Args) -> Result<()> {
         service_bin: args.service_bin.clone(),
         warm_iterations: args.warm_iterations,
         fit_in_background: !args.fit_inline,
+        realtime: args.realtime,
+        fit_priority: args.fit_priority.into(),
         echo_fallback: EchoMode::Process,
         verbose: true,
     };
@@ -1293,13 +1330,13 @@ pub fn run(args: Args) -> Result<()> {
     let report = run_bench(&opts)?;
     println!(
         "riskplan bench: paper case {}, {:?}-loop ego, {} cycles (sweeps {}), {}, block {}, episode {} \
-         frames at {} Hz, object wobble {} m, warm SQP iterations {}",
+         frames at {} Hz, object wobble {} m, warm SQP iterations {}, fit {}, scheduling {}",
         report.case,
         opts.ego,
         opts.cycles,
         opts.sweep_cycles,
         if report.pinned {
-            "bench on CPU 0, service + echo on CPU 1"
+            "bench + service fit thread on CPU 0, service cycle thread + echo on CPU 1"
         } else {
             "not pinned"
         },
@@ -1308,7 +1345,20 @@ pub fn run(args: Args) -> Result<()> {
         FRAME_RATE,
         opts.wobble,
         opts.warm_iterations
-            .map_or_else(|| "service default".to_string(), |k| k.to_string())
+            .map_or_else(|| "service default".to_string(), |k| k.to_string()),
+        if opts.fit_in_background {
+            "in the background"
+        } else {
+            "inline"
+        },
+        if opts.realtime > 0 {
+            format!(
+                "SCHED_FIFO {} (bench and service cycle threads), fit thread {:?}",
+                opts.realtime, opts.fit_priority
+            )
+        } else {
+            format!("normal, fit thread {:?}", opts.fit_priority)
+        }
     );
     println!();
     print!("{}", detail(&report.main));
@@ -1385,6 +1435,8 @@ mod tests {
             service_bin: Some(service_bin()),
             warm_iterations: None,
             fit_in_background: true,
+            realtime: 0,
+            fit_priority: FitPriority::Low,
             echo_fallback: EchoMode::Thread,
             verbose: false,
         };
