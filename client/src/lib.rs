@@ -68,7 +68,7 @@ use std::time::{Duration, Instant};
 
 use iceoryx2::config::Config;
 use iceoryx2::node::Node;
-use iceoryx2::port::listener::Listener;
+use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -108,6 +108,10 @@ pub enum ClientError {
         /// Boot id of the planner now.
         new_boot_id: u64,
     },
+    /// A signal (SIGINT, SIGTERM) interrupted a wait: the caller should finish up (e.g.
+    /// report what it has) and exit.
+    #[error("interrupted by a signal while waiting")]
+    Interrupted,
     /// An argument cannot be used (e.g. a bad instance name).
     #[error("invalid argument: {0}")]
     InvalidArgument(String),
@@ -127,6 +131,14 @@ impl From<TypesError> for ClientError {
             TypesError::Ipc { context, message } => ClientError::Ipc { context, message },
             other => ClientError::InvalidArgument(other.to_string()),
         }
+    }
+}
+
+/// A listener's wait error: [`ClientError::Interrupted`] for a signal, else `Ipc`.
+fn wait_error(context: &str, e: ListenerWaitError) -> ClientError {
+    match e {
+        ListenerWaitError::InterruptSignal => ClientError::Interrupted,
+        e => ipc(context, e),
     }
 }
 
@@ -308,6 +320,16 @@ impl PlannerClient {
             sent_cloud: false,
             cloud_sequence: 0,
         })
+    }
+
+    /// Makes SIGINT and SIGTERM end a blocking `wait_*` call with
+    /// [`ClientError::Interrupted`] instead of killing the process (iceoryx2's
+    /// process-wide signal handler; opt-in, because it changes the process's signal
+    /// handling). Returns `Interrupted` if such a signal already arrived.
+    pub fn catch_termination_signals(&self) -> Result<(), ClientError> {
+        self.node
+            .wait(Duration::ZERO)
+            .map_err(|_| ClientError::Interrupted)
     }
 
     /// The instance name.
@@ -519,7 +541,7 @@ impl PlannerClient {
             }
             self.trajectory_listener
                 .timed_wait(|_| {}, timeout - waited)
-                .map_err(|e| ipc("waiting on trajectory event", e))?;
+                .map_err(|e| wait_error("waiting on trajectory event", e))?;
         }
     }
 
@@ -592,7 +614,7 @@ impl PlannerClient {
             }
             self.status_listener
                 .timed_wait(|_| {}, timeout - waited)
-                .map_err(|e| ipc("waiting on status event", e))?;
+                .map_err(|e| wait_error("waiting on status event", e))?;
         }
     }
 
@@ -616,7 +638,7 @@ impl PlannerClient {
             }
             self.status_listener
                 .timed_wait(|_| {}, timeout - waited)
-                .map_err(|e| ipc("waiting on status event", e))?;
+                .map_err(|e| wait_error("waiting on status event", e))?;
         }
     }
 

@@ -359,6 +359,8 @@ pub struct SoakReport {
     pub client_memory: Growth,
     pub memory_samples: Vec<MemorySample>,
     /// Why the run failed (empty: passed).
+    /// A signal ended the run early (the report covers `cycles`).
+    pub interrupted: bool,
     pub failures: Vec<String>,
 }
 
@@ -468,6 +470,10 @@ pub fn run_soak(args: &Args) -> Result<SoakReport> {
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_secs());
     let load_start = load_average();
+    // Ctrl-C ends the run with a (partial) report instead of killing the process.
+    conn.client
+        .catch_termination_signals()
+        .context("interrupted before the soak started")?;
     let first_status = conn.client.status().ok().flatten();
     let mut warm_status: Option<PlannerStatus> = None;
     let mut latency = LogHistogram::default();
@@ -483,6 +489,7 @@ pub fn run_soak(args: &Args) -> Result<SoakReport> {
     let loop_start = Instant::now();
     let mut measured_start = loop_start;
     let mut cycles_done = 0;
+    let mut interrupted = false;
 
     for c in 0..args.cycles {
         let k = c % args.episode_frames;
@@ -542,6 +549,11 @@ pub fn run_soak(args: &Args) -> Result<SoakReport> {
                 pb.suspend(|| eprintln!("state {seq}: no answer within {timeout:?}"));
             }
             Err(ClientError::ServiceRestarted { .. }) => unanswered.restart += 1,
+            Err(ClientError::Interrupted) => {
+                // Ctrl-C: stop here and report what was measured.
+                interrupted = true;
+                break;
+            }
             Err(e) => {
                 return Err(e).with_context(|| {
                     format!(
@@ -645,7 +657,7 @@ pub fn run_soak(args: &Args) -> Result<SoakReport> {
         load_start,
         load_end: load_average(),
         wall_s,
-        cycles_per_s: (cycles_done - warmup) as f64 / measured_s.max(1e-9),
+        cycles_per_s: cycles_done.saturating_sub(warmup) as f64 / measured_s.max(1e-9),
         answered,
         unanswered,
         unusable,
@@ -661,6 +673,7 @@ pub fn run_soak(args: &Args) -> Result<SoakReport> {
         service_memory,
         client_memory,
         memory_samples: samples,
+        interrupted,
         failures: Vec::new(),
     };
     report.failures = failures(&report);
@@ -670,6 +683,12 @@ pub fn run_soak(args: &Args) -> Result<SoakReport> {
 /// What makes a run fail.
 pub fn failures(r: &SoakReport) -> Vec<String> {
     let mut f = Vec::new();
+    if r.interrupted {
+        f.push(format!(
+            "interrupted by a signal after {} of {} cycles (this report covers those)",
+            r.cycles, r.cycles_requested
+        ));
+    }
     let mem = |name: &str, g: &Growth, f: &mut Vec<String>| {
         if !g.flat {
             f.push(format!(
