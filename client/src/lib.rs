@@ -332,6 +332,13 @@ impl PlannerClient {
             .map_err(|_| ClientError::Interrupted)
     }
 
+    /// True once SIGINT or SIGTERM arrived since [`Self::catch_termination_signals`]
+    /// (a signal that came while the caller was not blocked in a `wait_*` does not
+    /// interrupt anything: a loop checks this once per round).
+    pub fn termination_requested(&self) -> bool {
+        self.node.wait(Duration::ZERO).is_err()
+    }
+
     /// The instance name.
     pub fn instance(&self) -> &str {
         &self.instance

@@ -213,3 +213,56 @@ fn bad_settings_are_refused_before_anything_starts() {
         assert!(!err.contains("panicked"), "{args:?}: {err}");
     }
 }
+
+/// Ctrl-C (SIGINT to the soak) ends the run early with a report that says so: exit 1,
+/// the verdict lists the interruption, every state sent before it was answered, and
+/// the spawned service is stopped with it.
+#[test]
+fn sigint_ends_the_soak_with_a_partial_report() {
+    use std::io::{BufRead, BufReader};
+    let _g = serial();
+    let bin = service_bin().display().to_string();
+    let dir = out_dir("sigint");
+    let json = dir.join("soak.json");
+    let mut child = riskplan()
+        .arg("soak")
+        .args(FAST)
+        .args(["--cycles", "1000000", "--max-seconds", "300", "--service-bin", &bin])
+        .arg("--json")
+        .arg(&json)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("running riskplan soak");
+    // The first progress line: the service is up and cycles run. The rest of stderr is
+    // drained by the thread, so the child never blocks on a full pipe.
+    let stderr = child.stderr.take().expect("stderr");
+    let (tx, rx) = std::sync::mpsc::channel();
+    let reader = std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            if line.starts_with("soak: service") {
+                let _ = tx.send(());
+            }
+        }
+    });
+    rx.recv_timeout(std::time::Duration::from_secs(120))
+        .expect("the soak did not start");
+    std::thread::sleep(std::time::Duration::from_millis(500));
+    // SAFETY: kill(2) on our own child's pid.
+    let rc = unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    assert_eq!(rc, 0);
+    let out = child.wait_with_output().expect("soak exits");
+    reader.join().expect("stderr reader");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(out.status.code(), Some(1), "stdout:\n{stdout}");
+    assert!(
+        stdout.contains("interrupted by a signal"),
+        "stdout:\n{stdout}"
+    );
+    let v: Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).expect("report")).expect("JSON");
+    assert_eq!(v["interrupted"], true);
+    assert!(u(&v, "cycles") > 0 && u(&v, "cycles") < 1_000_000);
+    assert_eq!(u(&v["unanswered"], "without_reason"), 0);
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -564,6 +564,9 @@ pub fn run_soak(args: &Args) -> Result<SoakReport> {
             }
         }
         driver.advance_to(t_k + CYCLE_DT);
+        if conn.client.termination_requested() {
+            interrupted = true;
+        }
         let done = c + 1;
         cycles_done = done;
         let out_of_time = args
@@ -573,7 +576,7 @@ pub fn run_soak(args: &Args) -> Result<SoakReport> {
             warm_status = conn.client.status().ok().flatten();
             measured_start = Instant::now();
         }
-        let last = done == args.cycles || out_of_time;
+        let last = done == args.cycles || out_of_time || interrupted;
         if done >= warmup && ((done - warmup).is_multiple_of(period) || last) {
             let sample = MemorySample {
                 cycle: done,
@@ -597,6 +600,10 @@ pub fn run_soak(args: &Args) -> Result<SoakReport> {
         pb.inc(1);
         if out_of_time {
             pb.suspend(|| eprintln!("--max-seconds reached after {done} cycles"));
+            break;
+        }
+        if interrupted {
+            pb.suspend(|| eprintln!("interrupted by a signal after {done} cycles"));
             break;
         }
     }
