@@ -227,7 +227,14 @@ fn sigint_ends_the_soak_with_a_partial_report() {
     let mut child = riskplan()
         .arg("soak")
         .args(FAST)
-        .args(["--cycles", "1000000", "--max-seconds", "300", "--service-bin", &bin])
+        .args([
+            "--cycles",
+            "1000000",
+            "--max-seconds",
+            "300",
+            "--service-bin",
+            &bin,
+        ])
         .arg("--json")
         .arg(&json)
         .stdout(std::process::Stdio::piped())
