@@ -85,10 +85,18 @@ struct Variant {
     lumped_start: bool,
 }
 
-/// The default, helper A's first projected Newton (Jacobi, cold start at 0), FISTA.
-const VARIANTS: [Variant; 3] = [
+/// The default (projected Newton, Kronecker preconditioner), the previous default
+/// (x-line block Jacobi), helper A's first projected Newton (Jacobi, cold start at 0),
+/// FISTA.
+const VARIANTS: [Variant; 4] = [
     Variant {
         name: "projected_newton",
+        method: FitMethod::ProjectedNewton,
+        preconditioner: FitPreconditioner::Kronecker,
+        lumped_start: true,
+    },
+    Variant {
+        name: "newton_line_block",
         method: FitMethod::ProjectedNewton,
         preconditioner: FitPreconditioner::LineBlock,
         lumped_start: true,
@@ -314,7 +322,10 @@ fn fixed_point_and_summary(cases: &[Case]) {
             if let Ok(keep) = std::env::var("FIT_BENCH_VARIANTS") {
                 all.retain(|v| keep.split(',').any(|k| k == v.name));
             }
-            all.push(FIXED_POINT);
+            // `FIT_BENCH_NO_FIXED_POINT` (for profiling): ratios are then to the last variant.
+            if std::env::var_os("FIT_BENCH_NO_FIXED_POINT").is_none() {
+                all.push(FIXED_POINT);
+            }
             let mut fitters: Vec<RiskMapFitter> = all.iter().map(|v| fitter(case, *v)).collect();
             let mut per_round: Vec<Vec<Timing>> = Vec::new();
             for _ in 0..rounds {

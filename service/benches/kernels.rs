@@ -9,6 +9,11 @@
 //! - `fit_warm_42k`: one fit (assemble + projected Newton) warm from the converged
 //!   coefficients, as the daemon refits every cycle;
 //! - `fit_cold_42k`: the same from zero coefficients;
+//! - `linearize_n50`: `OcpProblem::linearize` (defects, RK4 sensitivities, the J1
+//!   residuals and their Jacobian rows: ~1000 risk evaluations with derivatives) at the
+//!   converged steering plan, N = 50;
+//! - `simulate_evaluate_n50`: `OcpProblem::simulate_evaluate` (a line-search trial:
+//!   forward simulation and J1, J2; ~1000 risk values) at the same plan;
 //! - `sqp_iteration_both_levels/{riccati,clarabel}`: one SQP iteration of each level.
 //!   The subproblem solver is private to `riskplan_service::sqp`, so this is
 //!   `TwoLevelSolver::solve_warm` after `restore` and `shift(0.1)` with
@@ -25,7 +30,7 @@ use std::time::Duration;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use glam::DVec2;
-use riskplan_service::ocp::OcpProblem;
+use riskplan_service::ocp::{Linearization, OcpProblem, Stage};
 use riskplan_service::risk_map::{
     FitSettings, RECOMMENDED_INFLATE_PER_EGO_WIDTH, RiskField, RiskMapFitter,
 };
@@ -90,6 +95,30 @@ fn bench(c: &mut Criterion) {
     });
 
     let p = OcpProblem::from_scenario(&s).expect("problem");
+    // the OCP's evaluation kernels at the converged case-1 steering plan
+    {
+        let mut solver = TwoLevelSolver::new(&p, SqpSettings::default()).expect("solver");
+        let r = solver.solve(&map, p.x0);
+        let w0 = solver.state(Stage::Steering).w.clone();
+        let mut lin = Linearization::default();
+        p.linearize(&w0, &map, &mut lin);
+        eprintln!(
+            "kernels: linearize at the case-1 plan ({} residuals, J1 {:.4e} = {:.4e} of the solve)",
+            lin.r.len(),
+            lin.j1,
+            r.result.j1
+        );
+        g.bench_function("linearize_n50", |b| {
+            b.iter(|| {
+                p.linearize(&w0, &map, &mut lin);
+                black_box(lin.j1)
+            })
+        });
+        let mut w = w0.clone();
+        g.bench_function("simulate_evaluate_n50", |b| {
+            b.iter(|| black_box(p.simulate_evaluate(&p.x0, &mut w, &map)))
+        });
+    }
     for kind in [QpSolverKind::Riccati, QpSolverKind::Clarabel] {
         let kn = match kind {
             QpSolverKind::Riccati => "riccati",

@@ -109,25 +109,51 @@ impl CarModel {
         out
     }
 
+    /// `f(x, u)` and its Jacobian `[A | B]` with one `sin_cos` and one `tan` (the
+    /// integrators' inner kernel; equal to [`CarModel::f`] and [`CarModel::jac`]).
+    #[inline]
+    pub fn f_jac(&self, x: &State, u: &Control) -> (State, Sens) {
+        // the same expressions as `f` and `jac` (bit-identical results)
+        let (s, c) = x[2].sin_cos();
+        let t = x[4].tan();
+        let l = self.wheelbase;
+        let it = 1.0 / self.steer_latency;
+        let f = [
+            x[3] * c,
+            x[3] * s,
+            x[3] * t / l,
+            u[0],
+            (u[1] - x[4]) / self.steer_latency,
+        ];
+        let mut j = [[0.0; NXU]; NX];
+        j[0][2] = -x[3] * s;
+        j[0][3] = c;
+        j[1][2] = x[3] * c;
+        j[1][3] = s;
+        j[2][3] = t / l;
+        j[2][4] = x[3] * (1.0 + t * t) / l;
+        j[3][5] = 1.0;
+        j[4][4] = -it;
+        j[4][6] = it;
+        (f, j)
+    }
+
     /// One RK4 step of length `h` that also propagates the sensitivity `s`
     /// (d state / d (x_k, u_k)) exactly through the four stages.
     pub fn rk4_step_sens(&self, x: &State, s: &Sens, u: &Control, h: f64) -> (State, Sens) {
+        // dk/dp = A ss + [0 | B], using the sparsity of A = df/dx: rows 0, 1 depend on
+        // (phi, v), row 2 on (v, delta), row 3 on nothing, row 4 on delta
         let stage = |xs: &State, ss: &Sens| -> (State, Sens) {
-            let k = self.f(xs, u);
-            let j = self.jac(xs, u);
-            // dk/dp = A * ss + B * [0 | I]
+            let (k, j) = self.f_jac(xs, u);
             let mut dk = [[0.0; NXU]; NX];
-            for i in 0..NX {
-                for c in 0..NXU {
-                    let mut acc = 0.0;
-                    for m in 0..NX {
-                        acc += j[i][m] * ss[m][c];
-                    }
-                    dk[i][c] = acc;
-                }
-                dk[i][5] += j[i][5];
-                dk[i][6] += j[i][6];
+            for c in 0..NXU {
+                dk[0][c] = j[0][2] * ss[2][c] + j[0][3] * ss[3][c];
+                dk[1][c] = j[1][2] * ss[2][c] + j[1][3] * ss[3][c];
+                dk[2][c] = j[2][3] * ss[3][c] + j[2][4] * ss[4][c];
+                dk[4][c] = j[4][4] * ss[4][c];
             }
+            dk[3][5] += j[3][5];
+            dk[4][6] += j[4][6];
             (k, dk)
         };
         let (k1, d1) = stage(x, s);
@@ -223,6 +249,24 @@ mod tests {
                     "df{i}/d{c}: {fd} vs {}",
                     j[i][c]
                 );
+            }
+        }
+    }
+
+    #[test]
+    fn fused_f_jac_equals_f_and_jac() {
+        let m = car();
+        for (x, u) in [
+            ([1.0, 2.0, 0.7, 12.0, 0.2], [-3.0, -0.3]),
+            ([-5.0, 0.5, -2.9, 0.0, -0.45], [2.0, 0.4]),
+        ] {
+            let (f, j) = m.f_jac(&x, &u);
+            let (f0, j0) = (m.f(&x, &u), m.jac(&x, &u));
+            for i in 0..NX {
+                assert_eq!(f[i], f0[i]);
+                for c in 0..NXU {
+                    assert_eq!(j[i][c], j0[i][c]);
+                }
             }
         }
     }

@@ -113,6 +113,8 @@ pub struct Linearization {
     pub sens_time: f64,
     /// Seconds spent evaluating the risk map.
     pub risk_time: f64,
+    /// Scratch: state and sensitivity at each substep point of one interval.
+    path: Vec<(State, Sens)>,
 }
 
 /// J1, J2 and the defects' norms at a point (no derivatives).
@@ -464,6 +466,36 @@ impl OcpProblem {
         ev
     }
 
+    /// [`OcpProblem::simulate`] followed by [`OcpProblem::evaluate`] in one pass: the
+    /// node states of `w` become the forward simulation of its controls from `x0`, and
+    /// J1 and J2 are evaluated on the same RK4 substep states (so the defects are 0).
+    /// Bit-identical to the two calls, at half the integration work.
+    pub fn simulate_evaluate(&self, x0: &State, w: &mut [f64], map: &impl RiskField) -> Evaluation {
+        let s = self.substeps();
+        let hs = self.h() / s as f64;
+        let offsets = self.body_offsets();
+        let mut j1 = 0.0;
+        let mut x = *x0;
+        for k in 0..self.intervals {
+            w[Self::xi(k)..Self::xi(k) + NX].copy_from_slice(&x);
+            let u = Self::control(w, k);
+            for j in 0..s {
+                let wt = if k == 0 && j == 0 { 0.5 * hs } else { hs };
+                j1 += wt * self.running_cost(map, &x, &offsets);
+                x = self.model.rk4_step(&x, &u, hs);
+            }
+        }
+        let n = self.intervals;
+        w[Self::xi(n)..Self::xi(n) + NX].copy_from_slice(&x);
+        j1 += 0.5 * hs * self.running_cost(map, &x, &offsets);
+        Evaluation {
+            j1,
+            j2: self.j2(w),
+            defect_l1: 0.0,
+            defect_inf: 0.0,
+        }
+    }
+
     /// Defects, sensitivities, residuals and their Jacobian at `w` into `lin`
     /// (its vectors are resized on first use and reused afterwards).
     pub fn linearize(&self, w: &[f64], map: &impl RiskField, lin: &mut Linearization) {
@@ -481,28 +513,36 @@ impl OcpProblem {
         lin.risk_time = 0.0;
         let mut ri = 0;
         let mut j1 = 0.0;
+        // per interval: integrate with sensitivities through the substeps (kept in
+        // `lin.path`), then the residuals at the substep points (two clock reads per
+        // phase and interval, not per substep)
+        lin.path.resize(s, ([0.0; NX], sens_identity()));
         for k in 0..n {
             let u = Self::control(w, k);
+            let t0 = std::time::Instant::now();
             let mut x = Self::state(w, k);
             let mut sx = sens_identity();
             for j in 0..s {
+                lin.path[j] = (x, sx);
+                (x, sx) = self.model.rk4_step_sens(&x, &sx, &u, hs);
+            }
+            let t1 = std::time::Instant::now();
+            lin.sens_time += (t1 - t0).as_secs_f64();
+            for j in 0..s {
                 let wt = if k == 0 && j == 0 { 0.5 * hs } else { hs };
-                let t0 = std::time::Instant::now();
+                let (xj, sj) = &lin.path[j];
                 j1 += self.residuals_at(
                     map,
-                    &x,
-                    &sx,
+                    xj,
+                    sj,
                     wt,
                     &offsets,
                     &mut lin.r[ri..ri + nb],
                     &mut lin.jr[ri..ri + nb],
                 );
-                let t1 = std::time::Instant::now();
-                lin.risk_time += (t1 - t0).as_secs_f64();
                 ri += nb;
-                (x, sx) = self.model.rk4_step_sens(&x, &sx, &u, hs);
-                lin.sens_time += t1.elapsed().as_secs_f64();
             }
+            lin.risk_time += t1.elapsed().as_secs_f64();
             let xn = Self::state(w, k + 1);
             for i in 0..NX {
                 lin.defects[NX * k + i] = x[i] - xn[i];

@@ -183,3 +183,21 @@ fn rollout_keeps_speed_nonnegative() {
     let ev = p.evaluate(&w, &field());
     assert!(ev.defect_inf < 1e-9, "{}", ev.defect_inf);
 }
+
+#[test]
+fn simulate_evaluate_equals_simulate_then_evaluate() {
+    let p = OcpProblem::from_scenario(&case(1)).unwrap();
+    let map = field();
+    let x0 = [26.0, 17.3, 3.1, 18.0, 0.02];
+    let mut a = test_w(&p);
+    let mut b = a.clone();
+    p.simulate(&x0, &mut a);
+    let ev = p.evaluate(&a, &map);
+    let fused = p.simulate_evaluate(&x0, &mut b, &map);
+    assert_eq!(a, b, "node states");
+    assert!(ev.j1 > 1e-3, "the path should see risk, J1 = {}", ev.j1);
+    assert_eq!(ev.j1, fused.j1);
+    assert_eq!(ev.j2, fused.j2);
+    assert_eq!(ev.defect_inf, 0.0);
+    assert_eq!(fused.defect_l1, 0.0);
+}

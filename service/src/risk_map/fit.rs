@@ -13,10 +13,14 @@
 //! The products `H x` are vectorised along y (AVX2 + FMA when available).
 //!
 //! Methods: projected Newton (Bertsekas 1982: Newton step on the free variables by
-//! preconditioned CG (x-line block Jacobi by default), scaled gradient on the
-//! estimated active set, Armijo search along the projection arc), accelerated projected gradient (FISTA with
-//! gradient restart) and the paper's projected fixed-point iteration, eq. (11), with
-//! step `gamma = step_factor / L`, `L` the Gershgorin bound of `H`.
+//! preconditioned CG, scaled gradient on the estimated active set, Armijo search along
+//! the projection arc), accelerated projected gradient (FISTA with gradient restart) and
+//! the paper's projected fixed-point iteration, eq. (11), with step
+//! `gamma = step_factor / L`, `L` the Gershgorin bound of `H`. The default CG
+//! preconditioner ([`FitPreconditioner::Kronecker`]) is exact along y (banded Cholesky
+//! of the x-line blocks on the free set) and models the coupling along x by the
+//! normalised x-coupling of H per y index (banded Cholesky along x): exact when H is a
+//! Kronecker product, about 2x fewer CG iterations than the x-line blocks alone.
 //!
 //! **KKT residual** (the stopping test): the projected gradient `pg_i = g_i` if
 //! `c_i > 0`, `min(g_i, 0)` if `c_i = 0` (`g = H c - A^T z`), in the max norm, divided
@@ -114,11 +118,21 @@ impl std::str::FromStr for FitMethod {
 pub enum FitPreconditioner {
     /// Diagonal of `H` (helper A's first version).
     Jacobi,
-    /// Block Jacobi over x-lines (the default): for each x index `i` the `n2 x n2`
-    /// banded block `H_ii` restricted to the free set, factored by a banded Cholesky
-    /// (bandwidth `k2 - 1`, `O(n1 n2 k2^2)` per Newton step). It is exact along y.
-    #[default]
+    /// Block Jacobi over x-lines: for each x index `i` the `n2 x n2` banded block
+    /// `H_ii` restricted to the free set, factored by a banded Cholesky (bandwidth
+    /// `k2 - 1`, `O(n1 n2 k2^2)` per Newton step). It is exact along y only.
     LineBlock,
+    /// The default: x-line blocks times an x-direction factor, `M = L (C (x) I) L^T`
+    /// on the free set F, with `L L^T` the x-line blocks of [`Self::LineBlock`] (exact
+    /// along y) and, for each y index j, `C_j` the diagonally normalised coupling of H
+    /// along x, `C_j(i, i') = H(ij, i'j) / sqrt(H(ij, ij) H(i'j, i'j))`, restricted to
+    /// F and factored by a banded Cholesky along x (vectorised over j). If H is a
+    /// Kronecker product `G_x (x) G_y` (uniform point density, lambda = 0, all free) it
+    /// is the exact inverse; in general it is symmetric positive definite on F. It
+    /// halves the CG iterations of [`Self::LineBlock`] (paper case 1: 17 vs 33 cold,
+    /// 8 vs 26 warm, 1 m knots) for about one fifth of a product per iteration more.
+    #[default]
+    Kronecker,
 }
 
 impl std::fmt::Display for FitPreconditioner {
@@ -126,6 +140,7 @@ impl std::fmt::Display for FitPreconditioner {
         f.write_str(match self {
             Self::Jacobi => "jacobi",
             Self::LineBlock => "line_block",
+            Self::Kronecker => "kronecker",
         })
     }
 }
@@ -151,7 +166,7 @@ pub struct FitSettings {
     pub max_time: f64,
     /// Fixed-point step `gamma = step_factor / L` in (0, 2) (paper: gamma in (0, 1)).
     pub step_factor: f64,
-    /// Preconditioner of the projected Newton CG (default: x-line block Jacobi).
+    /// Preconditioner of the projected Newton CG (default: [`FitPreconditioner::Kronecker`]).
     pub preconditioner: FitPreconditioner,
     /// Projected Newton only: a cold start (all coefficients 0) begins at the lumped
     /// quasi-interpolant `c = max(0, A^T z / rowsum(H))` when that lowers J (default
@@ -382,11 +397,25 @@ struct Work {
     z: Vec<f64>,
     p: Vec<f64>,
     q: Vec<f64>,
-    free: Vec<bool>,
     inv_diag: Vec<f64>,
-    /// Banded Cholesky factors of the x-line blocks, `k2` numbers per row:
-    /// `[1 / L_rr, L_{r,r-1}, .., L_{r,r-k2+1}]`.
+    /// Banded Cholesky factors of the x-line blocks, [`LINES`] lines interleaved:
+    /// `band[((g n2 + j) k2 + t) LINES + l]` is entry `t` of row `j` of line
+    /// `g LINES + l`, the entries of a row being `[1 / L_rr, L_{r,r-1}, ..,
+    /// L_{r,r-k2+1}]`.
     band: Vec<f64>,
+    /// The entries of H that [`RiskMapFitter::factor_lines`] factors, in the layout
+    /// of `band` (gathered once per solve).
+    hl: Vec<f64>,
+    /// Scratch of the line solves (`n2 x LINES`).
+    lanes: Vec<f64>,
+    /// Banded Cholesky factors along x of the Kronecker preconditioner, per y index
+    /// restricted to the free set: `band_x[(i k1 + t) n2 + j]` = entry `t` of row `i`
+    /// of column `j` (`[1 / L_ii, L_{i,i-1}, ..]`).
+    band_x: Vec<f64>,
+    /// Free set as 1.0 / 0.0.
+    mask: Vec<f64>,
+    /// `1 / sqrt(H_ii)` (0 where H_ii = 0).
+    isd: Vec<f64>,
     /// Assembly buffers (grown on demand, kept): usable points `[x, y, z]`, their knot
     /// cell, the cell offsets of the counting sort, its cursors, the sorted points.
     raw: Vec<[f64; 3]>,
@@ -470,9 +499,13 @@ impl RiskMapFitter {
                 z: v(),
                 p: v(),
                 q: v(),
-                free: vec![false; n],
                 inv_diag: v(),
-                band: vec![0.0; n * k2],
+                band: vec![0.0; n1.div_ceil(LINES) * LINES * n2 * k2],
+                hl: vec![0.0; n1.div_ceil(LINES) * LINES * n2 * k2],
+                lanes: vec![0.0; n2 * LINES],
+                band_x: vec![0.0; n * k1],
+                mask: v(),
+                isd: v(),
                 ..Work::default()
             },
         })
@@ -618,49 +651,95 @@ impl RiskMapFitter {
         mask: Option<&[bool]>,
         y: &mut [f64],
     ) {
-        *count += 1;
-        let (k1, k2) = (self.knots_x.order(), self.knots_y.order());
-        let (n1, n2) = (self.n1, self.n2);
-        let p2 = n2 + 2 * (k2 - 1);
-        for i in 0..n1 {
-            let dst = &mut padded[(i + k1 - 1) * p2 + k2 - 1..(i + k1 - 1) * p2 + k2 - 1 + n2];
-            let src = &x[i * n2..(i + 1) * n2];
-            match mask {
-                None => dst.copy_from_slice(src),
-                Some(m) => {
+        match mask {
+            None => self.pad(padded, x),
+            Some(m) => {
+                let (k1, k2) = (self.knots_x.order(), self.knots_y.order());
+                let n2 = self.n2;
+                let p2 = n2 + 2 * (k2 - 1);
+                for i in 0..self.n1 {
+                    let at = (i + k1 - 1) * p2 + k2 - 1;
+                    let dst = &mut padded[at..at + n2];
+                    let src = &x[i * n2..(i + 1) * n2];
                     for ((d, &s), &f) in dst.iter_mut().zip(src).zip(&m[i * n2..(i + 1) * n2]) {
                         *d = if f { s } else { 0.0 };
                     }
                 }
             }
         }
+        self.product_padded::<false>(count, padded, y);
+    }
+
+    /// Line `i` of the padded vector (the interior, `n2` numbers).
+    #[inline(always)]
+    fn padded_line<'a>(&self, padded: &'a mut [f64], i: usize) -> &'a mut [f64] {
+        let (k1, k2) = (self.knots_x.order(), self.knots_y.order());
+        let p2 = self.n2 + 2 * (k2 - 1);
+        let at = (i + k1 - 1) * p2 + k2 - 1;
+        &mut padded[at..at + self.n2]
+    }
+
+    /// Copy `x` into the interior of the padded vector (its border stays 0).
+    #[inline(always)]
+    fn pad(&self, padded: &mut [f64], x: &[f64]) {
+        let n2 = self.n2;
+        for i in 0..self.n1 {
+            self.padded_line(padded, i)
+                .copy_from_slice(&x[i * n2..(i + 1) * n2]);
+        }
+    }
+
+    /// `y = H x` with `x` already in `padded`; returns `x . y` if `DOT` (else 0).
+    #[inline(always)]
+    fn product_padded<const DOT: bool>(
+        &self,
+        count: &mut usize,
+        padded: &[f64],
+        y: &mut [f64],
+    ) -> f64 {
+        *count += 1;
         #[cfg(target_arch = "x86_64")]
         if self.simd {
             // SAFETY: `simd` is true only if the CPU reported avx2 and fma.
-            unsafe { self.product_avx2(padded, y) };
-            return;
+            return unsafe { self.product_avx2::<DOT>(padded, y) };
         }
-        self.product::<false>(padded, y)
+        self.product::<false, DOT>(padded, y)
     }
 
     /// [`Self::product`] compiled for AVX2 + FMA.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
-    unsafe fn product_avx2(&self, padded: &[f64], y: &mut [f64]) {
-        self.product::<true>(padded, y)
+    unsafe fn product_avx2<const DOT: bool>(&self, padded: &[f64], y: &mut [f64]) -> f64 {
+        self.product::<true, DOT>(padded, y)
+    }
+
+    /// `x . y` of line `i` (x from `padded`), if `DOT`.
+    #[inline(always)]
+    fn line_dot<const DOT: bool>(&self, padded: &[f64], yl: &[f64], i: usize) -> f64 {
+        if !DOT {
+            return 0.0;
+        }
+        let (k1, k2) = (self.knots_x.order(), self.knots_y.order());
+        let p2 = self.n2 + 2 * (k2 - 1);
+        let at = (i + k1 - 1) * p2 + k2 - 1;
+        dot(&padded[at..at + self.n2], yl)
     }
 
     /// [`Self::product`] for a stencil width `SW` known at compile time: the `SW`
     /// entries of one stencil row `a` are summed in a register per j (y is loaded and
     /// stored once per `a` instead of once per entry).
     #[inline(always)]
-    fn product_fused<const SW: usize, const FMA: bool>(&self, padded: &[f64], y: &mut [f64]) {
+    fn product_fused<const SW: usize, const FMA: bool, const DOT: bool>(
+        &self,
+        padded: &[f64],
+        y: &mut [f64],
+    ) -> f64 {
         let k1 = self.knots_x.order();
         let (n1, n2, ss) = (self.n1, self.n2, self.ss);
         let p2 = n2 + SW - 1;
+        let mut xy = 0.0;
         for i in 0..n1 {
             let yl = &mut y[i * n2..(i + 1) * n2];
-            yl.fill(0.0);
             let line = &self.dia[i * ss * n2..(i + 1) * ss * n2];
             for a in 0..2 * k1 - 1 {
                 let xrow = &padded[(i + a) * p2..(i + a + 1) * p2];
@@ -671,31 +750,35 @@ impl RiskMapFitter {
                     h[b] = &hrow[b * n2..(b + 1) * n2];
                     x[b] = &xrow[b..b + n2];
                 }
+                let first = a == 0;
                 for j in 0..n2 {
-                    let mut acc = yl[j];
+                    let mut acc = if first { 0.0 } else { yl[j] };
                     for b in 0..SW {
                         acc = madd::<FMA>(h[b][j], x[b][j], acc);
                     }
                     yl[j] = acc;
                 }
             }
+            xy += self.line_dot::<DOT>(padded, yl, i);
         }
+        xy
     }
 
     /// `y = H x` from the padded `x` with H in diagonal (DIA) layout: for each x-line
     /// `i` and stencil entry `(a, b)`, `y[i, ..] += H_ab[i, ..] * x[i + a, b ..]`, all
     /// contiguous in j (vectorised over j, any orders).
     #[inline(always)]
-    fn product<const FMA: bool>(&self, padded: &[f64], y: &mut [f64]) {
+    fn product<const FMA: bool, const DOT: bool>(&self, padded: &[f64], y: &mut [f64]) -> f64 {
         match self.sw {
-            7 => return self.product_fused::<7, FMA>(padded, y),
-            5 => return self.product_fused::<5, FMA>(padded, y),
+            7 => return self.product_fused::<7, FMA, DOT>(padded, y),
+            5 => return self.product_fused::<5, FMA, DOT>(padded, y),
             _ => {}
         }
         let (k1, k2) = (self.knots_x.order(), self.knots_y.order());
         let (n1, n2, ss) = (self.n1, self.n2, self.ss);
         let p2 = n2 + 2 * (k2 - 1);
         let (sw, rows) = (self.sw, 2 * k1 - 1);
+        let mut xy = 0.0;
         for i in 0..n1 {
             let yl = &mut y[i * n2..(i + 1) * n2];
             yl.fill(0.0);
@@ -711,10 +794,13 @@ impl RiskMapFitter {
                     }
                 }
             }
+            xy += self.line_dot::<DOT>(padded, yl, i);
         }
+        xy
     }
 
     /// Diagonal of H.
+    #[cfg(test)]
     fn diag(&self, row: usize) -> f64 {
         let centre = (self.knots_x.order() - 1) * self.sw + (self.knots_y.order() - 1);
         self.dia[self.dia_index(centre, row / self.n2, row % self.n2)]
@@ -722,12 +808,19 @@ impl RiskMapFitter {
 
     /// Gershgorin bound of the largest eigenvalue of H (largest absolute row sum).
     fn gershgorin(&self) -> f64 {
+        const B: usize = 64;
         let n2 = self.n2;
         let mut best = 0.0_f64;
         for line in self.dia.chunks_exact(self.ss * n2) {
-            for j in 0..n2 {
-                let s: f64 = (0..self.ss).map(|e| line[e * n2 + j].abs()).sum();
-                best = best.max(s);
+            for j0 in (0..n2).step_by(B) {
+                let len = B.min(n2 - j0);
+                let mut acc = [0.0_f64; B];
+                for plane in line.chunks_exact(n2) {
+                    for (a, v) in acc.iter_mut().zip(&plane[j0..j0 + len]) {
+                        *a += v.abs();
+                    }
+                }
+                best = acc.iter().fold(best, |m, &v| m.max(v));
             }
         }
         best
@@ -755,13 +848,36 @@ impl RiskMapFitter {
 
     /// The paper's eq. (11): c <- P(c - gamma (H c - A^T z)), gamma = step_factor / L.
     fn fixed_point(&mut self, c: &mut [f64], lim: &Limits) -> (FitStatus, usize, usize) {
+        #[cfg(target_arch = "x86_64")]
+        if self.simd {
+            // SAFETY: `simd` is true only if the CPU reported avx2 and fma.
+            return unsafe { self.fixed_point_avx2(c, lim) };
+        }
+        self.fixed_point_body(c, lim)
+    }
+
+    /// [`Self::fixed_point`] compiled for AVX2 + FMA (its vector loops, as the default
+    /// method's).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn fixed_point_avx2(
+        &mut self,
+        c: &mut [f64],
+        lim: &Limits,
+    ) -> (FitStatus, usize, usize) {
+        self.fixed_point_body(c, lim)
+    }
+
+    #[inline(always)]
+    fn fixed_point_body(&mut self, c: &mut [f64], lim: &Limits) -> (FitStatus, usize, usize) {
         let gamma = self.settings.step_factor / self.gershgorin();
         let scale = self.kkt_scale();
         let mut w = std::mem::take(&mut self.work);
         let status;
         let mut it: usize = 0;
+        self.pad(&mut w.padded, c);
         loop {
-            self.apply(&mut w.products, &mut w.padded, c, None, &mut w.hc);
+            self.product_padded::<false>(&mut w.products, &w.padded, &mut w.hc);
             let kkt = projected_gradient_norm(c, &w.hc, &self.rhs) / scale;
             if !kkt.is_finite() {
                 status = FitStatus::NumericalError;
@@ -775,8 +891,20 @@ impl RiskMapFitter {
                 status = s;
                 break;
             }
-            for ((ci, &h), &b) in c.iter_mut().zip(&w.hc).zip(&self.rhs) {
-                *ci = (*ci - gamma * (h - b)).max(0.0);
+            // The update, written into the padded vector of the next product as well.
+            let n2 = self.n2;
+            for i in 0..self.n1 {
+                let line = self.padded_line(&mut w.padded, i);
+                let r = i * n2..(i + 1) * n2;
+                for (((ci, &h), &b), pv) in c[r.clone()]
+                    .iter_mut()
+                    .zip(&w.hc[r.clone()])
+                    .zip(&self.rhs[r])
+                    .zip(line.iter_mut())
+                {
+                    *ci = (*ci - gamma * (h - b)).max(0.0);
+                    *pv = *ci;
+                }
             }
             it += 1;
         }
@@ -849,19 +977,42 @@ impl RiskMapFitter {
     /// Projected Newton (Bertsekas): Newton step on the free set by PCG, scaled
     /// gradient step on the epsilon-active set, Armijo search along the projection arc.
     fn projected_newton(&mut self, c: &mut [f64], lim: &Limits) -> (FitStatus, usize, usize) {
+        #[cfg(target_arch = "x86_64")]
+        if self.simd {
+            // SAFETY: `simd` is true only if the CPU reported avx2 and fma.
+            return unsafe { self.projected_newton_avx2(c, lim) };
+        }
+        self.projected_newton_body(c, lim)
+    }
+
+    /// [`Self::projected_newton`] compiled for AVX2 + FMA (its vector loops).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn projected_newton_avx2(
+        &mut self,
+        c: &mut [f64],
+        lim: &Limits,
+    ) -> (FitStatus, usize, usize) {
+        self.projected_newton_body(c, lim)
+    }
+
+    #[inline(always)]
+    fn projected_newton_body(&mut self, c: &mut [f64], lim: &Limits) -> (FitStatus, usize, usize) {
         let n = c.len();
         let scale = self.kkt_scale();
+        let pre = self.settings.preconditioner;
         let mut w = std::mem::take(&mut self.work);
-        for row in 0..n {
-            let d = self.diag(row);
-            w.inv_diag[row] = if d > 0.0 { 1.0 / d } else { 0.0 };
+        self.inverse_diagonal(&mut w.inv_diag, &mut w.isd);
+        if pre != FitPreconditioner::Jacobi {
+            self.gather_lines(&mut w.hl);
         }
-        let l_bound = self.gershgorin();
         let status;
         let (mut it, mut cg_total) = (0, 0);
         // The last step kept the zero pattern of c and was a full unprojected Newton step:
         // the active set is settled, so solve the free system to the tolerance at once.
         let mut settled = false;
+        // The preconditioner's factors are those of the free set in `w.mask`.
+        let mut factored = false;
         let cold = c.iter().all(|&v| v == 0.0);
         if cold && self.settings.lumped_start {
             self.lumped_guess(c);
@@ -875,10 +1026,8 @@ impl RiskMapFitter {
             f = 0.5 * self.zz;
         }
         loop {
-            for i in 0..n {
-                w.grad[i] = w.hc[i] - self.rhs[i];
-            }
-            let kkt = projected_gradient_norm(c, &w.hc, &self.rhs) / scale;
+            let (pg, eps, cmax) = gradient_pass(c, &w.hc, &self.rhs, &mut w.grad);
+            let kkt = pg / scale;
             if !kkt.is_finite() || !f.is_finite() {
                 status = FitStatus::NumericalError;
                 break;
@@ -891,61 +1040,61 @@ impl RiskMapFitter {
                 status = s;
                 break;
             }
-            // epsilon-active set: c_i <= eps and g_i > 0.
-            let mut eps = 0.0_f64;
+            // epsilon-active set: c_i <= eps and g_i > 0; the free set F is the rest
+            // (where H_ii > 0), as a 0/1 mask.
+            let eps = eps.min(1e-3 * (1.0 + cmax));
+            let mut nfree = 0usize;
+            let mut changed = !factored;
+            // The CG's start residual r = -g_F as well.
             for i in 0..n {
-                eps = eps.max((c[i] - (c[i] - w.grad[i]).max(0.0)).abs());
-            }
-            let eps = eps.min(1e-3 * (1.0 + c.iter().fold(0.0_f64, |m, v| m.max(*v))));
-            let mut any_free = false;
-            for i in 0..n {
-                w.free[i] = !(c[i] <= eps && w.grad[i] > 0.0) && w.inv_diag[i] > 0.0;
-                any_free |= w.free[i];
+                let free = !(c[i] <= eps && w.grad[i] > 0.0) && w.inv_diag[i] > 0.0;
+                let m = if free { 1.0 } else { 0.0 };
+                changed |= w.mask[i] != m;
+                w.mask[i] = m;
+                w.r[i] = -w.grad[i] * m;
+                nfree += free as usize;
             }
             // Newton direction on the free set: H_FF d_F = -g_F (inexact, forcing eta).
             let eta = if settled { 0.0 } else { forcing(kkt) };
             // No need to solve beyond the KKT tolerance: the free gradient after a
             // full step is the CG residual, so stop once it is a fraction of it.
             let floor = PCG_TOLERANCE_FRACTION * lim.tol * scale;
-            if any_free && self.settings.preconditioner == FitPreconditioner::LineBlock {
-                self.factor_line_blocks(&w.free, &mut w.band);
-            }
-            let cg = if any_free {
+            let cg = if nfree > 0 {
+                // The factors depend on the free set only: refactor when it changed.
+                factored = true;
+                match pre {
+                    _ if !changed => {}
+                    FitPreconditioner::Jacobi => {}
+                    FitPreconditioner::LineBlock => self.factor_lines(&w.hl, &w.mask, &mut w.band),
+                    FitPreconditioner::Kronecker => {
+                        self.factor_lines(&w.hl, &w.mask, &mut w.band);
+                        self.factor_columns(&w.isd, &w.mask, &mut w.band_x);
+                    }
+                }
                 self.pcg(&mut w, eta, floor)
             } else {
+                factored = false;
+                w.dir.fill(0.0);
                 w.hd.fill(0.0);
                 0
             };
             cg_total += cg;
-            for i in 0..n {
-                if !w.free[i] {
-                    w.dir[i] = -w.grad[i] * w.inv_diag[i];
-                }
-            }
-            // Armijo search along the projection arc.
+            // Armijo search along the projection arc (the first trial point also
+            // completes the direction: a scaled gradient step on the active set).
             let mut alpha = 1.0;
             let mut accepted = false;
             let mut unprojected = false;
-            for _ in 0..40 {
-                let mut decrease = 0.0;
-                // Whether the trial point is c + d_F exactly (no bound hit on the free
-                // set, the active entries stay at 0): then H trial = H c + H d_F, with
-                // H d_F summed by the CG, and no product is needed.
-                let mut exact = alpha == 1.0;
-                for i in 0..n {
-                    let t = (c[i] + alpha * w.dir[i]).max(0.0);
-                    exact &= if w.free[i] {
-                        t == c[i] + w.dir[i]
-                    } else {
-                        t == 0.0 && c[i] == 0.0
-                    };
-                    w.trial[i] = t;
-                    decrease += w.grad[i] * (t - c[i]);
-                }
-                if exact {
-                    for i in 0..n {
-                        w.htrial[i] = w.hc[i] + w.hd[i];
-                    }
+            for k in 0..40 {
+                let (decrease, exact) = if k == 0 {
+                    first_trial_point(c, &mut w.dir, &w.grad, &w.mask, &w.inv_diag, &mut w.trial)
+                } else {
+                    trial_point(c, &w.dir, &w.grad, &w.mask, alpha, &mut w.trial)
+                };
+                // The trial point is c + d exactly (no bound hit on the free set, the
+                // active entries stay at 0): then H trial = H c + H d_F, with H d_F
+                // summed by the CG, and no product is needed.
+                let f_trial = if exact {
+                    objective_of_sum(&w.trial, &w.hc, &w.hd, &self.rhs, self.zz, &mut w.htrial)
                 } else {
                     self.apply(
                         &mut w.products,
@@ -954,9 +1103,9 @@ impl RiskMapFitter {
                         None,
                         &mut w.htrial,
                     );
-                }
+                    objective(&w.trial, &w.htrial, &self.rhs, self.zz)
+                };
                 unprojected = exact;
-                let f_trial = objective(&w.trial, &w.htrial, &self.rhs, self.zz);
                 if f_trial <= f + 1e-4 * decrease && decrease <= 0.0 {
                     accepted = true;
                     f = f_trial;
@@ -966,7 +1115,7 @@ impl RiskMapFitter {
             }
             if !accepted {
                 // Fall back to a projected gradient step 1/L (always a descent).
-                let gamma = 1.0 / l_bound;
+                let gamma = 1.0 / self.gershgorin();
                 for i in 0..n {
                     w.trial[i] = (c[i] - gamma * w.grad[i]).max(0.0);
                 }
@@ -979,12 +1128,12 @@ impl RiskMapFitter {
                 );
                 f = objective(&w.trial, &w.htrial, &self.rhs, self.zz);
             }
-            settled = accepted
-                && unprojected
-                && c.iter()
-                    .zip(&w.trial)
-                    .all(|(&a, &b)| (a > 0.0) == (b > 0.0));
-            c.copy_from_slice(&w.trial);
+            let mut same_pattern = true;
+            for (a, &b) in c.iter_mut().zip(&w.trial) {
+                same_pattern &= (*a > 0.0) == (b > 0.0);
+                *a = b;
+            }
+            settled = accepted && unprojected && same_pattern;
             std::mem::swap(&mut w.hc, &mut w.htrial);
             it += 1;
         }
@@ -992,47 +1141,55 @@ impl RiskMapFitter {
         (status, it, cg_total)
     }
 
+    /// `1 / H_ii` and `1 / sqrt(H_ii)` (0 where `H_ii <= 0`).
+    #[inline(always)]
+    fn inverse_diagonal(&self, inv_diag: &mut [f64], isd: &mut [f64]) {
+        let centre = (self.knots_x.order() - 1) * self.sw + (self.knots_y.order() - 1);
+        let n2 = self.n2;
+        for i in 0..self.n1 {
+            let at = self.dia_index(centre, i, 0);
+            let d = &self.dia[at..at + n2];
+            let inv = &mut inv_diag[i * n2..(i + 1) * n2];
+            let s = &mut isd[i * n2..(i + 1) * n2];
+            for j in 0..n2 {
+                let v = if d[j] > 0.0 { 1.0 / d[j] } else { 0.0 };
+                inv[j] = v;
+                s[j] = v.sqrt();
+            }
+        }
+    }
+
     /// Preconditioned CG for H_FF d_F = -g_F, from d = 0, to a relative residual of
-    /// `eta` (2-norm) or an absolute one of `floor`. Writes d into `w.dir` (free
-    /// entries). Returns the iteration count.
+    /// `eta` (2-norm) or an absolute one of `floor`. Writes d into `w.dir` (zero off
+    /// the free set) and `H d` into `w.hd`. Returns the iteration count.
+    #[inline(always)]
     fn pcg(&self, w: &mut Work, eta: f64, floor: f64) -> usize {
         let n = w.dir.len();
-        let mut r0 = 0.0;
-        for i in 0..n {
-            w.dir[i] = 0.0;
-            w.hd[i] = 0.0;
-            w.r[i] = if w.free[i] { -w.grad[i] } else { 0.0 };
-            r0 += w.r[i] * w.r[i];
-        }
+        let r0 = dot(&w.r, &w.r);
         self.precondition(w);
         let mut rz = dot(&w.r, &w.z);
         w.p.copy_from_slice(&w.z);
+        self.pad(&mut w.padded, &w.p);
         let target = (eta * eta * r0).max(floor * floor);
         let max_cg = 500.min(n);
         let mut k = 0;
         while k < max_cg {
             // p is zero off the free set (so is the preconditioned residual): q = H p
             // needs no mask, and it is the full column product, summed into H d.
-            self.apply(&mut w.products, &mut w.padded, &w.p, None, &mut w.q);
-            let mut pq = 0.0;
-            for i in 0..n {
-                if w.free[i] {
-                    pq += w.p[i] * w.q[i];
-                }
-            }
+            let pq = self.product_padded::<true>(&mut w.products, &w.padded, &mut w.q);
             if !(pq > 0.0) {
+                if k == 0 {
+                    w.dir.fill(0.0);
+                    w.hd.fill(0.0);
+                }
                 break;
             }
             let alpha = rz / pq;
-            let mut rr = 0.0;
-            for i in 0..n {
-                w.hd[i] += alpha * w.q[i];
-                if w.free[i] {
-                    w.dir[i] += alpha * w.p[i];
-                    w.r[i] -= alpha * w.q[i];
-                    rr += w.r[i] * w.r[i];
-                }
-            }
+            let rr = if k == 0 {
+                cg_update::<true>(alpha, w)
+            } else {
+                cg_update::<false>(alpha, w)
+            };
             k += 1;
             if rr <= target {
                 break;
@@ -1041,9 +1198,14 @@ impl RiskMapFitter {
             let rz_new = dot(&w.r, &w.z);
             let beta = rz_new / rz;
             rz = rz_new;
-            for i in 0..n {
-                if w.free[i] {
-                    w.p[i] = w.z[i] + beta * w.p[i];
+            // p = z + beta p, written into the padded vector of the next product too.
+            let n2 = self.n2;
+            for i in 0..self.n1 {
+                let line = self.padded_line(&mut w.padded, i);
+                let r = i * n2..(i + 1) * n2;
+                for ((p, &z), pv) in w.p[r.clone()].iter_mut().zip(&w.z[r]).zip(line.iter_mut()) {
+                    *p = z + beta * *p;
+                    *pv = *p;
                 }
             }
         }
@@ -1052,118 +1214,583 @@ impl RiskMapFitter {
 
     /// `w.z = M^-1 w.r` on the free set (zero elsewhere), `M` the chosen
     /// preconditioner of `H_FF`.
+    #[inline(always)]
     fn precondition(&self, w: &mut Work) {
         match self.settings.preconditioner {
             FitPreconditioner::Jacobi => {
                 for i in 0..w.z.len() {
-                    w.z[i] = if w.free[i] {
-                        w.r[i] * w.inv_diag[i]
-                    } else {
-                        0.0
-                    };
+                    w.z[i] = w.r[i] * w.inv_diag[i] * w.mask[i];
                 }
             }
-            FitPreconditioner::LineBlock => self.solve_line_blocks(&w.band, &w.r, &mut w.z),
+            FitPreconditioner::LineBlock => {
+                self.forward_lines(&w.band, &w.r, &mut w.z, &mut w.lanes);
+                self.back_lines(&w.band, &mut w.z, &mut w.lanes);
+            }
+            FitPreconditioner::Kronecker => {
+                self.forward_lines(&w.band, &w.r, &mut w.z, &mut w.lanes);
+                self.solve_columns(&w.band_x, &mut w.z);
+                self.back_lines(&w.band, &mut w.z, &mut w.lanes);
+            }
         }
     }
 
     /// Banded Cholesky `L L^T` of every x-line block `H_ii` (couplings `(i, j)` -
-    /// `(i, j')`, `|j - j'| < k2`) restricted to `free`; rows off the free set become
-    /// zero rows (their solution is 0). Layout in `band`: see [`Work::band`]. A pivot
-    /// that is not clearly positive (only possible with lambda = 0) is replaced by the
+    /// `(i, j')`, `|j - j'| < k2`) restricted to the free set (`mask`); rows off the
+    /// free set are zero rows (their solution is 0). [`LINES`] lines are factored in
+    /// lockstep (one lane each); layout in `band`: see [`Work::band`]. A pivot that is
+    /// not clearly positive (only possible with lambda = 0) is replaced by the
     /// diagonal of H, which keeps the preconditioner symmetric positive definite.
-    fn factor_line_blocks(&self, free: &[bool], band: &mut [f64]) {
+    #[inline(always)]
+    fn factor_lines(&self, hl: &[f64], mask: &[f64], band: &mut [f64]) {
+        let k2 = self.knots_y.order();
+        let b = k2 - 1;
+        let (n1, n2) = (self.n1, self.n2);
+        let gsz = n2 * k2 * LINES;
+        for g in 0..n1.div_ceil(LINES) {
+            let i0 = g * LINES;
+            let lanes = LINES.min(n1 - i0);
+            let gb = &mut band[g * gsz..(g + 1) * gsz];
+            gb.copy_from_slice(&hl[g * gsz..(g + 1) * gsz]);
+            for j in 0..n2 {
+                let tmax = b.min(j);
+                let mut m = [0.0; LINES];
+                for l in 0..lanes {
+                    m[l] = mask[(i0 + l) * n2 + j];
+                }
+                let (done, row) = gb.split_at_mut(j * k2 * LINES);
+                let row = &mut row[..k2 * LINES];
+                for t in (1..=tmax).rev() {
+                    let c = &done[(j - t) * k2 * LINES..(j - t + 1) * k2 * LINES];
+                    let mut v = [0.0; LINES];
+                    v.copy_from_slice(&row[t * LINES..(t + 1) * LINES]);
+                    for u in t + 1..=tmax {
+                        for l in 0..LINES {
+                            v[l] -= row[u * LINES + l] * c[(u - t) * LINES + l];
+                        }
+                    }
+                    for l in 0..LINES {
+                        row[t * LINES + l] = v[l] * c[l] * m[l];
+                    }
+                }
+                if tmax < b {
+                    row[(tmax + 1) * LINES..].fill(0.0);
+                }
+                let mut h = [0.0; LINES];
+                h.copy_from_slice(&row[..LINES]);
+                let mut d = h;
+                for t in 1..=tmax {
+                    for l in 0..LINES {
+                        d[l] -= row[t * LINES + l] * row[t * LINES + l];
+                    }
+                }
+                for l in 0..LINES {
+                    let dd = if d[l] > 1e-12 * h[l] { d[l] } else { h[l] };
+                    row[l] = if m[l] > 0.0 { 1.0 / dd.sqrt() } else { 0.0 };
+                }
+            }
+        }
+    }
+
+    /// The entries `H(r, r - t)`, `t < k2`, of the x-line blocks in the layout of
+    /// [`Work::band`] (what [`Self::factor_lines`] factors); unused lanes get an
+    /// identity row.
+    #[inline(always)]
+    fn gather_lines(&self, hl: &mut [f64]) {
         let (k1, k2) = (self.knots_x.order(), self.knots_y.order());
         let b = k2 - 1;
         let (n1, n2) = (self.n1, self.n2);
-        // Offset of the di = 0 row of a stencil; entry dj is at `mid + b + dj`.
         let mid = (k1 - 1) * self.sw;
-        // H(r, r + dj) for dj = -b..=b.
-        let h = |r: usize, dj: usize| self.dia[self.dia_index(mid + dj, r / n2, r % n2)];
-        for i in 0..n1 {
-            for j in 0..n2 {
-                let r = i * n2 + j;
-                let mut st = [0.0; MAX_ORDER];
-                for (t, v) in st.iter_mut().enumerate().take(b + 1) {
-                    *v = h(r, b - t);
-                }
-                // st[t] = H(r, r - t).
-                band[r * k2..(r + 1) * k2].fill(0.0);
-                if !free[r] || !(st[0] > 0.0) {
-                    continue;
-                }
-                let tmax = b.min(j);
-                for t in (1..=tmax).rev() {
-                    let c = r - t;
-                    if !free[c] {
+        let gsz = n2 * k2 * LINES;
+        for g in 0..n1.div_ceil(LINES) {
+            let i0 = g * LINES;
+            let gb = &mut hl[g * gsz..(g + 1) * gsz];
+            for l in 0..LINES {
+                for t in 0..k2 {
+                    if i0 + l >= n1 {
+                        let v = if t == 0 { 1.0 } else { 0.0 };
+                        for j in 0..n2 {
+                            gb[(j * k2 + t) * LINES + l] = v;
+                        }
                         continue;
                     }
-                    let mut v = st[t];
-                    for u in t + 1..=tmax {
-                        v -= band[r * k2 + u] * band[c * k2 + u - t];
+                    let at = self.dia_index(mid + b - t, i0 + l, 0);
+                    let plane = &self.dia[at..at + n2];
+                    for j in 0..n2 {
+                        gb[(j * k2 + t) * LINES + l] = plane[j];
                     }
-                    band[r * k2 + t] = v * band[c * k2];
                 }
-                let mut d = st[0];
-                for t in 1..=tmax {
-                    d -= band[r * k2 + t] * band[r * k2 + t];
-                }
-                if !(d > 1e-12 * st[0]) {
-                    d = st[0];
-                }
-                band[r * k2] = 1.0 / d.sqrt();
             }
         }
     }
 
-    /// `z = (L L^T)^-1 r` line by line with the factors of [`Self::factor_line_blocks`]
-    /// (eight lines in lockstep: independent recurrences overlap in the CPU).
-    fn solve_line_blocks(&self, band: &[f64], r: &[f64], z: &mut [f64]) {
-        let mut i = 0;
-        while i + 8 <= self.n1 {
-            self.solve_lines::<8>(band, r, z, i);
-            i += 8;
-        }
-        while i + 4 <= self.n1 {
-            self.solve_lines::<4>(band, r, z, i);
-            i += 4;
-        }
-        while i < self.n1 {
-            self.solve_lines::<1>(band, r, z, i);
-            i += 1;
+    /// `z = L^-1 r` for every x-line with the factors of [`Self::factor_lines`]
+    /// ([`LINES`] lines per pass, one vector lane each; `s` holds the pass's values).
+    /// With AVX2 the lines are read and written in 4 x 4 blocks transposed in
+    /// registers.
+    #[inline(always)]
+    fn forward_lines(&self, band: &[f64], r: &[f64], z: &mut [f64], s: &mut [f64]) {
+        let k2 = self.knots_y.order();
+        let (n1, n2) = (self.n1, self.n2);
+        let gsz = n2 * k2 * LINES;
+        for g in 0..n1.div_ceil(LINES) {
+            let i0 = g * LINES;
+            let lanes = LINES.min(n1 - i0);
+            let gb = &band[g * gsz..(g + 1) * gsz];
+            #[allow(unused_mut)]
+            let mut j_start = 0;
+            #[cfg(target_arch = "x86_64")]
+            if self.simd && lanes == LINES {
+                // SAFETY: avx2 + fma present; the group has LINES full lines.
+                j_start = unsafe { self.forward_blocks_avx2(gb, r, z, s, i0) };
+            }
+            for j in j_start..n2 {
+                self.forward_step(gb, r, z, s, i0, lanes, j);
+            }
         }
     }
 
-    /// Forward and back substitution of lines `i0 .. i0 + L`.
+    /// Row `j` of [`Self::forward_lines`] for lines `i0 .. i0 + lanes`.
     #[inline(always)]
-    fn solve_lines<const L: usize>(&self, band: &[f64], r: &[f64], z: &mut [f64], i0: usize) {
+    #[allow(clippy::too_many_arguments)]
+    fn forward_step(
+        &self,
+        gb: &[f64],
+        r: &[f64],
+        z: &mut [f64],
+        s: &mut [f64],
+        i0: usize,
+        lanes: usize,
+        j: usize,
+    ) {
+        let k2 = self.knots_y.order();
+        let n2 = self.n2;
+        let mut v = [0.0; LINES];
+        for l in 0..lanes {
+            v[l] = r[(i0 + l) * n2 + j];
+        }
+        let row = &gb[j * k2 * LINES..(j + 1) * k2 * LINES];
+        for t in 1..=(k2 - 1).min(j) {
+            let prev = &s[(j - t) * LINES..(j - t + 1) * LINES];
+            for l in 0..LINES {
+                v[l] -= row[t * LINES + l] * prev[l];
+            }
+        }
+        for l in 0..LINES {
+            v[l] *= row[l];
+        }
+        s[j * LINES..(j + 1) * LINES].copy_from_slice(&v);
+        for l in 0..lanes {
+            z[(i0 + l) * n2 + j] = v[l];
+        }
+    }
+
+    /// The rows `0 .. 4 floor(n2 / 4)` of [`Self::forward_lines`] for the full group
+    /// at line `i0`; returns where the rest starts.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn forward_blocks_avx2(
+        &self,
+        gb: &[f64],
+        r: &[f64],
+        z: &mut [f64],
+        s: &mut [f64],
+        i0: usize,
+    ) -> usize {
+        use std::arch::x86_64::*;
         let k2 = self.knots_y.order();
         let b = k2 - 1;
         let n2 = self.n2;
-        for j in 0..n2 {
-            for l in 0..L {
-                let row = (i0 + l) * n2 + j;
-                let mut v = r[row];
-                for t in 1..=b.min(j) {
-                    v -= band[row * k2 + t] * z[row - t];
+        let jfull = n2 - n2 % 4;
+        assert!(gb.len() >= n2 * k2 * LINES && s.len() >= n2 * LINES);
+        assert!(r.len() >= (i0 + LINES) * n2 && z.len() >= (i0 + LINES) * n2);
+        let (gp, sp) = (gb.as_ptr(), s.as_mut_ptr());
+        for j0 in (0..jfull).step_by(4) {
+            let mut t = [[_mm256_setzero_pd(); 4]; 2];
+            for (h, th) in t.iter_mut().enumerate() {
+                let mut rows = [_mm256_setzero_pd(); 4];
+                for (l, row) in rows.iter_mut().enumerate() {
+                    // SAFETY: (i0 + 4h + l) n2 + j0 + 3 < (i0 + LINES) n2 <= r.len().
+                    *row = unsafe { _mm256_loadu_pd(r.as_ptr().add((i0 + 4 * h + l) * n2 + j0)) };
                 }
-                z[row] = v * band[row * k2];
+                *th = transpose4(rows);
+            }
+            for jj in 0..4 {
+                let j = j0 + jj;
+                // SAFETY: j < n2 and t <= b < k2, so every offset is inside gb and s.
+                unsafe {
+                    let row = gp.add(j * k2 * LINES);
+                    let (mut va, mut vb) = (t[0][jj], t[1][jj]);
+                    for tt in 1..=b.min(j) {
+                        let prev = sp.add((j - tt) * LINES);
+                        va = _mm256_fnmadd_pd(
+                            _mm256_loadu_pd(row.add(tt * LINES)),
+                            _mm256_loadu_pd(prev),
+                            va,
+                        );
+                        vb = _mm256_fnmadd_pd(
+                            _mm256_loadu_pd(row.add(tt * LINES + 4)),
+                            _mm256_loadu_pd(prev.add(4)),
+                            vb,
+                        );
+                    }
+                    va = _mm256_mul_pd(va, _mm256_loadu_pd(row));
+                    vb = _mm256_mul_pd(vb, _mm256_loadu_pd(row.add(4)));
+                    _mm256_storeu_pd(sp.add(j * LINES), va);
+                    _mm256_storeu_pd(sp.add(j * LINES + 4), vb);
+                    t[0][jj] = va;
+                    t[1][jj] = vb;
+                }
+            }
+            for (h, th) in t.iter().enumerate() {
+                let rows = transpose4(*th);
+                for (l, row) in rows.iter().enumerate() {
+                    // SAFETY: as the loads above.
+                    unsafe {
+                        _mm256_storeu_pd(z.as_mut_ptr().add((i0 + 4 * h + l) * n2 + j0), *row)
+                    };
+                }
             }
         }
-        for j in (0..n2).rev() {
-            for l in 0..L {
-                let row = (i0 + l) * n2 + j;
-                let mut v = z[row];
-                for t in 1..=b.min(n2 - 1 - j) {
-                    v -= band[(row + t) * k2 + t] * z[row + t];
+        jfull
+    }
+
+    /// `z = L^-T z` for every x-line (the back substitution of [`Self::forward_lines`]).
+    #[inline(always)]
+    fn back_lines(&self, band: &[f64], z: &mut [f64], s: &mut [f64]) {
+        let k2 = self.knots_y.order();
+        let (n1, n2) = (self.n1, self.n2);
+        let gsz = n2 * k2 * LINES;
+        for g in 0..n1.div_ceil(LINES) {
+            let i0 = g * LINES;
+            let lanes = LINES.min(n1 - i0);
+            let gb = &band[g * gsz..(g + 1) * gsz];
+            let blocks = cfg!(target_arch = "x86_64") && self.simd && lanes == LINES;
+            let jfull = if blocks { n2 - n2 % 4 } else { 0 };
+            for j in (jfull..n2).rev() {
+                self.back_step(gb, z, s, i0, lanes, j);
+            }
+            #[cfg(target_arch = "x86_64")]
+            if blocks {
+                // SAFETY: avx2 + fma present; the group has LINES full lines.
+                unsafe { self.back_blocks_avx2(gb, z, s, i0, jfull) };
+            }
+        }
+    }
+
+    /// Row `j` of [`Self::back_lines`] for lines `i0 .. i0 + lanes`.
+    #[inline(always)]
+    fn back_step(
+        &self,
+        gb: &[f64],
+        z: &mut [f64],
+        s: &mut [f64],
+        i0: usize,
+        lanes: usize,
+        j: usize,
+    ) {
+        let k2 = self.knots_y.order();
+        let n2 = self.n2;
+        let mut v = [0.0; LINES];
+        for l in 0..lanes {
+            v[l] = z[(i0 + l) * n2 + j];
+        }
+        for t in 1..=(k2 - 1).min(n2 - 1 - j) {
+            let next = &s[(j + t) * LINES..(j + t + 1) * LINES];
+            let lt = &gb[((j + t) * k2 + t) * LINES..((j + t) * k2 + t + 1) * LINES];
+            for l in 0..LINES {
+                v[l] -= lt[l] * next[l];
+            }
+        }
+        let d = &gb[j * k2 * LINES..(j * k2 + 1) * LINES];
+        for l in 0..LINES {
+            v[l] *= d[l];
+        }
+        s[j * LINES..(j + 1) * LINES].copy_from_slice(&v);
+        for l in 0..lanes {
+            z[(i0 + l) * n2 + j] = v[l];
+        }
+    }
+
+    /// The rows `jfull - 1 .. 0` (`jfull` a multiple of 4) of [`Self::back_lines`] for
+    /// the full group at line `i0`, after the rows above `jfull`.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn back_blocks_avx2(
+        &self,
+        gb: &[f64],
+        z: &mut [f64],
+        s: &mut [f64],
+        i0: usize,
+        jfull: usize,
+    ) {
+        use std::arch::x86_64::*;
+        let k2 = self.knots_y.order();
+        let b = k2 - 1;
+        let n2 = self.n2;
+        assert!(jfull.is_multiple_of(4) && jfull <= n2);
+        assert!(gb.len() >= n2 * k2 * LINES && s.len() >= n2 * LINES);
+        assert!(z.len() >= (i0 + LINES) * n2);
+        let (gp, sp) = (gb.as_ptr(), s.as_mut_ptr());
+        for j0 in (0..jfull).step_by(4).rev() {
+            let mut t = [[_mm256_setzero_pd(); 4]; 2];
+            for (h, th) in t.iter_mut().enumerate() {
+                let mut rows = [_mm256_setzero_pd(); 4];
+                for (l, row) in rows.iter_mut().enumerate() {
+                    // SAFETY: (i0 + 4h + l) n2 + j0 + 3 < (i0 + LINES) n2 <= z.len().
+                    *row = unsafe { _mm256_loadu_pd(z.as_ptr().add((i0 + 4 * h + l) * n2 + j0)) };
                 }
-                z[row] = v * band[row * k2];
+                *th = transpose4(rows);
+            }
+            for jj in (0..4).rev() {
+                let j = j0 + jj;
+                // SAFETY: j + t < n2 and t < k2, so every offset is inside gb and s.
+                unsafe {
+                    let (mut va, mut vb) = (t[0][jj], t[1][jj]);
+                    for tt in 1..=b.min(n2 - 1 - j) {
+                        let lt = gp.add(((j + tt) * k2 + tt) * LINES);
+                        let next = sp.add((j + tt) * LINES);
+                        va = _mm256_fnmadd_pd(_mm256_loadu_pd(lt), _mm256_loadu_pd(next), va);
+                        vb = _mm256_fnmadd_pd(
+                            _mm256_loadu_pd(lt.add(4)),
+                            _mm256_loadu_pd(next.add(4)),
+                            vb,
+                        );
+                    }
+                    let d = gp.add(j * k2 * LINES);
+                    va = _mm256_mul_pd(va, _mm256_loadu_pd(d));
+                    vb = _mm256_mul_pd(vb, _mm256_loadu_pd(d.add(4)));
+                    _mm256_storeu_pd(sp.add(j * LINES), va);
+                    _mm256_storeu_pd(sp.add(j * LINES + 4), vb);
+                    t[0][jj] = va;
+                    t[1][jj] = vb;
+                }
+            }
+            for (h, th) in t.iter().enumerate() {
+                let rows = transpose4(*th);
+                for (l, row) in rows.iter().enumerate() {
+                    // SAFETY: as the loads above.
+                    unsafe {
+                        _mm256_storeu_pd(z.as_mut_ptr().add((i0 + 4 * h + l) * n2 + j0), *row)
+                    };
+                }
+            }
+        }
+    }
+
+    /// Banded Cholesky along x of the x-coupling of the Kronecker preconditioner,
+    /// `C_j(i, i') = H(i j, i' j) / sqrt(H(i j, i j) H(i' j, i' j))` (`isd` = 1 / sqrt
+    /// of the diagonal) plus [`KRONECKER_SHIFT`] on the diagonal, restricted to the free
+    /// set of column j, all columns at once (vectorised over j). Rows off the free set
+    /// are zero. Layout: see [`Work::band_x`].
+    #[inline(always)]
+    fn factor_columns(&self, isd: &[f64], mask: &[f64], bx: &mut [f64]) {
+        let (k1, k2) = (self.knots_x.order(), self.knots_y.order());
+        let (n1, n2) = (self.n1, self.n2);
+        let b = k1 - 1;
+        for i in 0..n1 {
+            let tmax = b.min(i);
+            let (done, cur) = bx.split_at_mut(i * k1 * n2);
+            let cur = &mut cur[..k1 * n2];
+            let mi = &mask[i * n2..(i + 1) * n2];
+            let si = &isd[i * n2..(i + 1) * n2];
+            for t in (1..=tmax).rev() {
+                let c = i - t;
+                let at = self.dia_index((k1 - 1 - t) * self.sw + k2 - 1, i, 0);
+                let plane = &self.dia[at..at + n2];
+                let sc = &isd[c * n2..(c + 1) * n2];
+                let crow = &done[c * k1 * n2..(c + 1) * k1 * n2];
+                let (lo, hi) = cur.split_at_mut((t + 1) * n2);
+                let dst = &mut lo[t * n2..(t + 1) * n2];
+                for j in 0..n2 {
+                    dst[j] = plane[j] * si[j] * sc[j];
+                }
+                for u in t + 1..=tmax {
+                    let a = &hi[(u - t - 1) * n2..(u - t) * n2];
+                    let e = &crow[(u - t) * n2..(u - t + 1) * n2];
+                    for j in 0..n2 {
+                        dst[j] -= a[j] * e[j];
+                    }
+                }
+                let c0 = &crow[..n2];
+                for j in 0..n2 {
+                    dst[j] *= c0[j] * mi[j];
+                }
+            }
+            cur[(tmax + 1) * n2..].fill(0.0);
+            let (d0, rest) = cur.split_at_mut(n2);
+            d0.fill(1.0 + KRONECKER_SHIFT);
+            for t in 1..=tmax {
+                let l = &rest[(t - 1) * n2..t * n2];
+                for j in 0..n2 {
+                    d0[j] -= l[j] * l[j];
+                }
+            }
+            for j in 0..n2 {
+                let d = if d0[j] > 1e-12 {
+                    d0[j]
+                } else {
+                    1.0 + KRONECKER_SHIFT
+                };
+                d0[j] = mi[j] / d.sqrt();
+            }
+        }
+    }
+
+    /// `z = (L L^T)^-1 z` along x with the factors of [`Self::factor_columns`]. With
+    /// AVX2 and cubic x (three couplings) eight columns at a time (the last block
+    /// masked) run the whole recurrence over the lines in registers; otherwise line by
+    /// line.
+    #[inline(always)]
+    fn solve_columns(&self, bx: &[f64], z: &mut [f64]) {
+        let n2 = self.n2;
+        #[cfg(target_arch = "x86_64")]
+        if self.simd && self.knots_x.order() == 4 {
+            for j in (0..n2).step_by(8) {
+                // SAFETY: avx2 + fma present; columns j .. min(j + 8, n2) exist.
+                unsafe { self.solve_column_block_avx2(bx, z, j, (n2 - j).min(8)) };
+            }
+            return;
+        }
+        self.solve_column_range(bx, z, 0..n2);
+    }
+
+    /// Forward and back substitution along x of the `w <= 8` columns `j .. j + w`,
+    /// cubic x (order 4): the last three lines' values stay in registers.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn solve_column_block_avx2(&self, bx: &[f64], z: &mut [f64], j: usize, w: usize) {
+        use std::arch::x86_64::*;
+        const K1: usize = 4;
+        let (n1, n2) = (self.n1, self.n2);
+        assert!(self.knots_x.order() == K1 && (1..=8).contains(&w) && j + w <= n2);
+        assert!(bx.len() >= n1 * K1 * n2 && z.len() >= n1 * n2);
+        let (bp, zp) = (bx.as_ptr(), z.as_mut_ptr());
+        // Lane k of half h is column j + 4 h + k, active if 4 h + k < w; an inactive
+        // half is never touched.
+        let lane = |h: usize| {
+            let on = |k: usize| if 4 * h + k < w { -1_i64 } else { 0 };
+            _mm256_setr_epi64x(on(0), on(1), on(2), on(3))
+        };
+        let mask = [lane(0), lane(1)];
+        let halves = if w > 4 { 2 } else { 1 };
+        let zero = [_mm256_setzero_pd(); 2];
+        // SAFETY (every load and store below): offsets `(i K1 + t) n2 + j + 4 h + k`
+        // and `i n2 + j + 4 h + k` with i < n1, t < K1 and 4 h + k < w <= n2 - j stay
+        // inside bx and z (checked above); masked-off lanes are not accessed and an
+        // inactive half is skipped.
+        let ld = |p: *const f64| {
+            let mut v = zero;
+            for h in 0..halves {
+                v[h] = unsafe { _mm256_maskload_pd(p.add(4 * h), mask[h]) };
+            }
+            v
+        };
+        let l = |i: usize, t: usize| ld(unsafe { bp.add((i * K1 + t) * n2 + j) });
+        let (mut p1, mut p2, mut p3) = (zero, zero, zero);
+        for i in 0..n1 {
+            let (l1, l2, l3, d) = (l(i, 1), l(i, 2), l(i, 3), l(i, 0));
+            let v = ld(unsafe { zp.add(i * n2 + j) });
+            let mut out = zero;
+            for h in 0..halves {
+                let mut a = _mm256_fnmadd_pd(l3[h], p3[h], v[h]);
+                a = _mm256_fnmadd_pd(l2[h], p2[h], a);
+                a = _mm256_fnmadd_pd(l1[h], p1[h], a);
+                out[h] = _mm256_mul_pd(a, d[h]);
+                unsafe { _mm256_maskstore_pd(zp.add(i * n2 + j + 4 * h), mask[h], out[h]) };
+            }
+            (p3, p2, p1) = (p2, p1, out);
+        }
+        let (mut q1, mut q2, mut q3) = (zero, zero, zero);
+        for i in (0..n1).rev() {
+            let m = |t: usize| if i + t < n1 { l(i + t, t) } else { zero };
+            let (m1, m2, m3, d) = (m(1), m(2), m(3), l(i, 0));
+            let v = ld(unsafe { zp.add(i * n2 + j) });
+            let mut out = zero;
+            for h in 0..halves {
+                let mut a = _mm256_fnmadd_pd(m3[h], q3[h], v[h]);
+                a = _mm256_fnmadd_pd(m2[h], q2[h], a);
+                a = _mm256_fnmadd_pd(m1[h], q1[h], a);
+                out[h] = _mm256_mul_pd(a, d[h]);
+                unsafe { _mm256_maskstore_pd(zp.add(i * n2 + j + 4 * h), mask[h], out[h]) };
+            }
+            (q3, q2, q1) = (q2, q1, out);
+        }
+    }
+
+    /// [`Self::solve_columns`] for the columns `cols` (each line in one pass over its
+    /// couplings).
+    #[inline(always)]
+    fn solve_column_range(&self, bx: &[f64], z: &mut [f64], cols: std::ops::Range<usize>) {
+        let k1 = self.knots_x.order();
+        let (n1, n2) = (self.n1, self.n2);
+        let b = k1 - 1;
+        let (j0, j1) = (cols.start, cols.end);
+        let row = |i: usize, t: usize| &bx[(i * k1 + t) * n2 + j0..(i * k1 + t) * n2 + j1];
+        for i in 0..n1 {
+            let (lo, hi) = z.split_at_mut(i * n2);
+            let zi = &mut hi[j0..j1];
+            let d = row(i, 0);
+            match b.min(i) {
+                3 => {
+                    let (l1, l2, l3) = (row(i, 1), row(i, 2), row(i, 3));
+                    let (s1, s2, s3) = (
+                        &lo[(i - 1) * n2 + j0..(i - 1) * n2 + j1],
+                        &lo[(i - 2) * n2 + j0..(i - 2) * n2 + j1],
+                        &lo[(i - 3) * n2 + j0..(i - 3) * n2 + j1],
+                    );
+                    for j in 0..j1 - j0 {
+                        zi[j] = (zi[j] - l1[j] * s1[j] - l2[j] * s2[j] - l3[j] * s3[j]) * d[j];
+                    }
+                }
+                tmax => {
+                    for t in 1..=tmax {
+                        let src = &lo[(i - t) * n2 + j0..(i - t) * n2 + j1];
+                        let l = row(i, t);
+                        for j in 0..j1 - j0 {
+                            zi[j] -= l[j] * src[j];
+                        }
+                    }
+                    for j in 0..j1 - j0 {
+                        zi[j] *= d[j];
+                    }
+                }
+            }
+        }
+        for i in (0..n1).rev() {
+            let (lo, hi) = z.split_at_mut((i + 1) * n2);
+            let zi = &mut lo[i * n2 + j0..i * n2 + j1];
+            let d = row(i, 0);
+            match b.min(n1 - 1 - i) {
+                3 => {
+                    let (l1, l2, l3) = (row(i + 1, 1), row(i + 2, 2), row(i + 3, 3));
+                    let (s1, s2, s3) = (
+                        &hi[j0..j1],
+                        &hi[n2 + j0..n2 + j1],
+                        &hi[2 * n2 + j0..2 * n2 + j1],
+                    );
+                    for j in 0..j1 - j0 {
+                        zi[j] = (zi[j] - l1[j] * s1[j] - l2[j] * s2[j] - l3[j] * s3[j]) * d[j];
+                    }
+                }
+                tmax => {
+                    for t in 1..=tmax {
+                        let src = &hi[(t - 1) * n2 + j0..(t - 1) * n2 + j1];
+                        let l = row(i + t, t);
+                        for j in 0..j1 - j0 {
+                            zi[j] -= l[j] * src[j];
+                        }
+                    }
+                    for j in 0..j1 - j0 {
+                        zi[j] *= d[j];
+                    }
+                }
             }
         }
     }
 
     /// The lumped quasi-interpolant `c_i = max(0, b_i / sum_j H_ij)` (for a constant
     /// risk v over the support it gives about v).
+    #[inline(always)]
     fn lumped_guess(&self, c: &mut [f64]) {
         c.fill(0.0);
         for (line, out) in self
@@ -1183,8 +1810,195 @@ impl RiskMapFitter {
     }
 }
 
+/// Lines factored and solved in lockstep by the line-block preconditioners (one
+/// vector lane per line).
+const LINES: usize = 8;
+
+/// Diagonal shift of the normalised x-coupling of the Kronecker preconditioner.
+const KRONECKER_SHIFT: f64 = 0.0;
+
+/// `a . b` with eight partial sums (vectorisable).
+#[inline(always)]
 fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let mut s: f64 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
+    let mut acc = [0.0; 8];
+    for (x, y) in ca.zip(cb) {
+        for l in 0..8 {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    for v in acc {
+        s += v;
+    }
+    s
+}
+
+/// One CG update: `H d += alpha q`, `d += alpha p` (`=` if `FIRST`: d starts at 0),
+/// `r -= alpha q` on the free set; returns `r . r`.
+#[inline(always)]
+fn cg_update<const FIRST: bool>(alpha: f64, w: &mut Work) -> f64 {
+    let n = w.r.len();
+    let (hd, dir, r) = (&mut w.hd[..n], &mut w.dir[..n], &mut w.r[..n]);
+    let (q, p, mask) = (&w.q[..n], &w.p[..n], &w.mask[..n]);
+    let mut acc = [0.0; 8];
+    let full = n - n % 8;
+    for i0 in (0..full).step_by(8) {
+        for l in 0..8 {
+            let i = i0 + l;
+            if FIRST {
+                hd[i] = alpha * q[i];
+                dir[i] = alpha * p[i];
+            } else {
+                hd[i] += alpha * q[i];
+                dir[i] += alpha * p[i];
+            }
+            let v = r[i] - alpha * q[i] * mask[i];
+            r[i] = v;
+            acc[l] += v * v;
+        }
+    }
+    let mut s = 0.0;
+    for i in full..n {
+        if FIRST {
+            hd[i] = alpha * q[i];
+            dir[i] = alpha * p[i];
+        } else {
+            hd[i] += alpha * q[i];
+            dir[i] += alpha * p[i];
+        }
+        let v = r[i] - alpha * q[i] * mask[i];
+        r[i] = v;
+        s += v * v;
+    }
+    for v in acc {
+        s += v;
+    }
+    s
+}
+
+/// `grad = H c - A^T z`; returns the max norm of the projected gradient, the largest
+/// `|c - P(c - grad)|` and the largest coefficient.
+#[inline(always)]
+fn gradient_pass(c: &[f64], hc: &[f64], b: &[f64], grad: &mut [f64]) -> (f64, f64, f64) {
+    let mut m = [0.0_f64; 3];
+    for i in 0..c.len() {
+        let g = hc[i] - b[i];
+        grad[i] = g;
+        let pg = if c[i] > 0.0 { g } else { g.min(0.0) };
+        m[0] = m[0].max(pg.abs());
+        m[1] = m[1].max((c[i] - (c[i] - g).max(0.0)).abs());
+        m[2] = m[2].max(c[i]);
+    }
+    (m[0], m[1], m[2])
+}
+
+/// The first trial point `P(c + d)` (alpha = 1), completing the direction `d` on the
+/// active set with the scaled gradient step `-g_i / H_ii`; returns as [`trial_point`].
+#[inline(always)]
+fn first_trial_point(
+    c: &[f64],
+    d: &mut [f64],
+    g: &[f64],
+    mask: &[f64],
+    inv_diag: &[f64],
+    trial: &mut [f64],
+) -> (f64, bool) {
+    let mut decrease = 0.0;
+    let mut inexact = 0usize;
+    for i in 0..c.len() {
+        let m = mask[i];
+        let di = m * d[i] - (1.0 - m) * g[i] * inv_diag[i];
+        d[i] = di;
+        let t = (c[i] + di).max(0.0);
+        let exact = if m > 0.0 {
+            t == c[i] + di
+        } else {
+            t == 0.0 && c[i] == 0.0
+        };
+        inexact += !exact as usize;
+        trial[i] = t;
+        decrease += g[i] * (t - c[i]);
+    }
+    (decrease, inexact == 0)
+}
+
+/// J(t) with `H t = hc + hd` (written into `ht`).
+#[inline(always)]
+fn objective_of_sum(t: &[f64], hc: &[f64], hd: &[f64], b: &[f64], zz: f64, ht: &mut [f64]) -> f64 {
+    let n = t.len();
+    let (hc, hd, b, ht) = (&hc[..n], &hd[..n], &b[..n], &mut ht[..n]);
+    let full = n - n % 8;
+    let mut acc = [0.0; 8];
+    for i0 in (0..full).step_by(8) {
+        for l in 0..8 {
+            let i = i0 + l;
+            let h = hc[i] + hd[i];
+            ht[i] = h;
+            acc[l] += t[i] * (0.5 * h - b[i]);
+        }
+    }
+    let mut s = 0.0;
+    for i in full..n {
+        let h = hc[i] + hd[i];
+        ht[i] = h;
+        s += t[i] * (0.5 * h - b[i]);
+    }
+    for v in acc {
+        s += v;
+    }
+    s + 0.5 * zz
+}
+
+/// Trial point `P(c + alpha d)` of the projection arc; returns the directional
+/// decrease `g . (trial - c)` and whether the trial is exactly `c + d` (alpha = 1, no
+/// free entry projected, every active entry at 0).
+#[inline(always)]
+fn trial_point(
+    c: &[f64],
+    d: &[f64],
+    g: &[f64],
+    mask: &[f64],
+    alpha: f64,
+    trial: &mut [f64],
+) -> (f64, bool) {
+    let mut decrease = 0.0;
+    let mut inexact = 0usize;
+    for i in 0..c.len() {
+        let t = (c[i] + alpha * d[i]).max(0.0);
+        let exact = if mask[i] > 0.0 {
+            t == c[i] + d[i]
+        } else {
+            t == 0.0 && c[i] == 0.0
+        };
+        inexact += !exact as usize;
+        trial[i] = t;
+        decrease += g[i] * (t - c[i]);
+    }
+    (decrease, alpha == 1.0 && inexact == 0)
+}
+
+/// Transpose of a 4 x 4 block of doubles held as four rows.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+fn transpose4(r: [std::arch::x86_64::__m256d; 4]) -> [std::arch::x86_64::__m256d; 4] {
+    use std::arch::x86_64::*;
+    let t0 = _mm256_unpacklo_pd(r[0], r[1]);
+    let t1 = _mm256_unpackhi_pd(r[0], r[1]);
+    let t2 = _mm256_unpacklo_pd(r[2], r[3]);
+    let t3 = _mm256_unpackhi_pd(r[2], r[3]);
+    [
+        _mm256_permute2f128_pd(t0, t2, 0x20),
+        _mm256_permute2f128_pd(t1, t3, 0x20),
+        _mm256_permute2f128_pd(t0, t2, 0x31),
+        _mm256_permute2f128_pd(t1, t3, 0x31),
+    ]
 }
 
 /// `a * b + c`, fused when `FMA` (only in code compiled with the fma feature).
@@ -1228,31 +2042,58 @@ impl Limits {
 /// (in gradient units), or below the forcing term [`forcing`] times the start.
 const PCG_TOLERANCE_FRACTION: f64 = 0.3;
 
-/// Inexact-Newton forcing term eta(kkt) = sqrt(kkt) in [1e-6, 0.1] (relative CG
-/// residual; superlinear convergence). Measured on paper case 1: eta = 0.1 and
-/// eta = kkt need the same total CG work (53-68 iterations).
+/// Inexact-Newton forcing term eta(kkt) = kkt^1.5 in [1e-6, 0.1] (relative CG
+/// residual; superlinear convergence of order 1.5). Measured on paper case 1 with the
+/// Kronecker preconditioner (whose CG iterations each cut the residual ~5x, so a
+/// tighter solve is cheap next to a Newton step): against sqrt(kkt), 4-5 instead of
+/// 5-6 Newton steps cold and 3-4 instead of 4-5 warm.
 fn forcing(kkt: f64) -> f64 {
-    kkt.sqrt().clamp(1e-6, 0.1)
+    (kkt * kkt.sqrt()).clamp(1e-6, 0.1)
 }
 
 /// J(c) = 1/2 c^T H c - b^T c + 1/2 z^T z.
+#[inline(always)]
 fn objective(c: &[f64], hc: &[f64], b: &[f64], zz: f64) -> f64 {
+    let n = c.len();
+    let full = n - n % 8;
+    let mut acc = [0.0; 8];
+    for i0 in (0..full).step_by(8) {
+        for l in 0..8 {
+            let i = i0 + l;
+            acc[l] += c[i] * (0.5 * hc[i] - b[i]);
+        }
+    }
     let mut s = 0.0;
-    for i in 0..c.len() {
+    for i in full..n {
         s += c[i] * (0.5 * hc[i] - b[i]);
+    }
+    for v in acc {
+        s += v;
     }
     s + 0.5 * zz
 }
 
-/// Max norm of the projected gradient of (9) at c >= 0.
+/// Max norm of the projected gradient of (9) at c >= 0 (the KKT residual of every
+/// method).
+#[inline(always)]
 fn projected_gradient_norm(c: &[f64], hc: &[f64], b: &[f64]) -> f64 {
-    let mut m = 0.0_f64;
-    for i in 0..c.len() {
+    let n = c.len();
+    let full = n - n % 8;
+    let pg = |i: usize| {
         let g = hc[i] - b[i];
-        let pg = if c[i] > 0.0 { g } else { g.min(0.0) };
-        m = m.max(pg.abs());
+        (if c[i] > 0.0 { g } else { g.min(0.0) }).abs()
+    };
+    let mut acc = [0.0_f64; 8];
+    for i0 in (0..full).step_by(8) {
+        for l in 0..8 {
+            acc[l] = acc[l].max(pg(i0 + l));
+        }
     }
-    m
+    let mut m = 0.0_f64;
+    for i in full..n {
+        m = m.max(pg(i));
+    }
+    acc.iter().fold(m, |m, &v| m.max(v))
 }
 
 fn check_area(area: &Area) -> Result<()> {
@@ -1354,10 +2195,15 @@ mod component_tests {
                     }
                 })
                 .collect();
+            let mask: Vec<f64> = free.iter().map(|&b| if b { 1.0 } else { 0.0 }).collect();
             let mut band = std::mem::take(&mut f.work.band);
-            f.factor_line_blocks(&free, &mut band);
+            let mut hl = std::mem::take(&mut f.work.hl);
+            let mut lanes = std::mem::take(&mut f.work.lanes);
+            f.gather_lines(&mut hl);
+            f.factor_lines(&hl, &mask, &mut band);
             let mut z = vec![f64::NAN; n];
-            f.solve_line_blocks(&band, &r, &mut z);
+            f.forward_lines(&band, &r, &mut z, &mut lanes);
+            f.back_lines(&band, &mut z, &mut lanes);
             let (n2, b) = (f.n2 as isize, order[1] as isize - 1);
             for row in 0..n {
                 if !free[row] {
@@ -1378,6 +2224,115 @@ mod component_tests {
                     r[row]
                 );
             }
+        }
+    }
+
+    /// `z = M^-1 r` of the fitter's preconditioner on the free set `mask`.
+    fn preconditioned(f: &mut RiskMapFitter, mask: &[f64], r: &[f64]) -> Vec<f64> {
+        let mut w = std::mem::take(&mut f.work);
+        f.inverse_diagonal(&mut w.inv_diag, &mut w.isd);
+        w.mask.copy_from_slice(mask);
+        f.gather_lines(&mut w.hl);
+        f.factor_lines(&w.hl, &w.mask, &mut w.band);
+        f.factor_columns(&w.isd, &w.mask, &mut w.band_x);
+        w.r.copy_from_slice(r);
+        w.z.fill(f64::NAN);
+        f.precondition(&mut w);
+        let z = w.z.clone();
+        f.work = w;
+        z
+    }
+
+    #[test]
+    fn kronecker_preconditioner_is_exact_for_a_kronecker_matrix_and_spd_on_a_free_set() {
+        for (seed, order) in [[4, 4], [3, 2], [2, 5], [1, 3], [5, 1]]
+            .into_iter()
+            .enumerate()
+        {
+            let (mut f, _) = assembled(order, 0.0, 300 + seed as u64);
+            let (n1, n2, n) = (f.n1, f.n2, f.num_coefficients());
+            let (k1, k2) = (order[0] as isize, order[1] as isize);
+            // H = G_x (x) G_y with random symmetric banded, diagonally dominant factors.
+            let band = |m: usize, k: isize, salt: u64| -> Vec<Vec<f64>> {
+                let mut g = vec![vec![0.0; m]; m];
+                for a in 0..m {
+                    for d in 1..k {
+                        let b = a + d as usize;
+                        if b < m {
+                            let v = hash(salt + (a * 31 + b) as u64) - 0.3;
+                            g[a][b] = v;
+                            g[b][a] = v;
+                        }
+                    }
+                }
+                for a in 0..m {
+                    g[a][a] =
+                        0.5 + hash(salt + 7 * a as u64) + g[a].iter().map(|v| v.abs()).sum::<f64>();
+                }
+                g
+            };
+            let (gx, gy) = (band(n1, k1, 11), band(n2, k2, 23));
+            for r in 0..n {
+                let (i, j) = ((r / n2) as isize, (r % n2) as isize);
+                for di in -(k1 - 1)..k1 {
+                    for dj in -(k2 - 1)..k2 {
+                        let e = ((di + k1 - 1) * f.sw as isize + dj + k2 - 1) as usize;
+                        let (i2, j2) = (i + di, j + dj);
+                        let inside = i2 >= 0 && j2 >= 0 && i2 < n1 as isize && j2 < n2 as isize;
+                        let at = f.dia_index(e, i as usize, j as usize);
+                        f.dia[at] = if inside {
+                            gx[i as usize][i2 as usize] * gy[j as usize][j2 as usize]
+                        } else {
+                            0.0
+                        };
+                    }
+                }
+            }
+            let r: Vec<f64> = (0..n).map(|i| hash(5000 + i as u64) - 0.5).collect();
+            let z = preconditioned(&mut f, &vec![1.0; n], &r);
+            let mut hz = vec![0.0; n];
+            let mut padded = std::mem::take(&mut f.work.padded);
+            f.apply(&mut 0, &mut padded, &z, None, &mut hz);
+            f.work.padded = padded;
+            for i in 0..n {
+                assert!(
+                    (hz[i] - r[i]).abs() <= 1e-9 * (1.0 + r[i].abs()),
+                    "order {order:?} row {i}: {} vs {}",
+                    hz[i],
+                    r[i]
+                );
+            }
+            // On a random free set of the assembled (non-Kronecker) H: zero off the
+            // free set, symmetric, positive definite.
+            let (mut f, _) = assembled(order, [0.1, 1e-3, 0.0, 1.0, 0.01][seed], seed as u64);
+            let mask: Vec<f64> = (0..n)
+                .map(|i| {
+                    if hash(1000 + i as u64) < 0.7 && f.diag(i) > 0.0 {
+                        1.0
+                    } else {
+                        0.0
+                    }
+                })
+                .collect();
+            let on =
+                |v: Vec<f64>| -> Vec<f64> { v.iter().zip(&mask).map(|(a, m)| a * m).collect() };
+            let r1 = on((0..n).map(|i| hash(6000 + i as u64) - 0.5).collect());
+            let r2 = on((0..n).map(|i| hash(8000 + i as u64) - 0.5).collect());
+            let (z1, z2) = (
+                preconditioned(&mut f, &mask, &r1),
+                preconditioned(&mut f, &mask, &r2),
+            );
+            for i in 0..n {
+                if mask[i] == 0.0 {
+                    assert_eq!((z1[i], z2[i]), (0.0, 0.0));
+                }
+            }
+            let (a, b) = (dot(&z1, &r2), dot(&z2, &r1));
+            assert!(
+                (a - b).abs() <= 1e-10 * (a.abs() + b.abs() + 1e-300),
+                "{order:?}: {a} vs {b}"
+            );
+            assert!(dot(&z1, &r1) > 0.0 && dot(&z2, &r2) > 0.0);
         }
     }
 

@@ -540,7 +540,11 @@ fn every_preconditioner_and_start_satisfies_kkt_on_random_problems() {
         let (area, pts) = random_problem(seed, order);
         let lambda = [1e-3, 0.1, 1e-2, 1.0, 1e-2, 0.0][(seed - 11) as usize];
         let mut objectives = Vec::new();
-        for pre in [FitPreconditioner::LineBlock, FitPreconditioner::Jacobi] {
+        for pre in [
+            FitPreconditioner::Kronecker,
+            FitPreconditioner::LineBlock,
+            FitPreconditioner::Jacobi,
+        ] {
             for lumped in [true, false] {
                 let s = FitSettings::builder()
                     .order(order)
@@ -562,6 +566,102 @@ fn every_preconditioner_and_start_satisfies_kkt_on_random_problems() {
             assert!(
                 (o - best) <= 1e-7 * best.max(1.0),
                 "seed {seed}: {objectives:?}"
+            );
+        }
+    }
+}
+
+/// A clamped knot vector of order `k` over [a, b] with interior knots graded
+/// towards `a` (spacing growing geometrically), and a double knot.
+fn graded_knots(a: f64, b: f64, k: usize, spans: usize, seed: u64) -> KnotVector {
+    let mut t = vec![a; k];
+    let mut x = 0.0;
+    let mut inner = Vec::new();
+    for s in 1..spans {
+        x += 1.0 + 0.15 * s as f64 + 0.5 * hash(seed + s as u64);
+        inner.push(x);
+    }
+    let total = x + 1.0 + 0.15 * spans as f64;
+    for v in &inner {
+        t.push(a + (b - a) * v / total);
+    }
+    // A double knot in the middle (C^{k-3} there; still a valid basis).
+    if k >= 2 {
+        let mid = t[k + inner.len() / 2];
+        t.push(mid);
+        t.sort_by(f64::total_cmp);
+    }
+    t.extend(std::iter::repeat_n(b, k));
+    KnotVector::new(t, k).unwrap()
+}
+
+#[test]
+fn kronecker_preconditioner_reaches_kkt_on_non_uniform_problems() {
+    // Non-uniform knots in both directions, a point density that varies by 20x over the
+    // area (dense near a corner, sparse elsewhere, and an empty strip with no data at
+    // all), lambda = 0 and > 0: the default (Kronecker-preconditioned projected
+    // Newton) must satisfy the KKT conditions of (9), checked point by point, and reach
+    // the objective of the Jacobi-preconditioned and fixed-point solves.
+    for (case, (order, lambda)) in [
+        ([4, 4], 0.0),
+        ([4, 4], 0.1),
+        ([3, 2], 1e-3),
+        ([2, 5], 0.0),
+        ([5, 3], 1.0),
+        ([4, 4], 1e-2),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let seed = 40 + case as u64;
+        let kx = graded_knots(-3.0, 7.0, order[0], 14, seed);
+        let ky = graded_knots(1.0, 9.0, order[1], 11, seed + 7);
+        let mut pts = Vec::new();
+        for s in 0..4000u64 {
+            // Density ~ 1 / (0.05 + u v): many points near (-3, 1).
+            let (u, v) = (hash(seed * 31 + 3 * s), hash(seed * 31 + 3 * s + 1));
+            let (u, v) = (u * u, v.powf(1.5));
+            let p = DVec2::new(-3.0 + 10.0 * u, 1.0 + 8.0 * v);
+            if (4.0..4.8).contains(&p.x) {
+                continue; // no data in this strip
+            }
+            let blob = 30.0 * (-(p - DVec2::new(1.0, 4.0)).length_squared() / 3.0).exp();
+            let step = if p.y > 6.0 && p.x < 2.0 { 20.0 } else { 0.0 };
+            let noise = 6.0 * (hash(seed * 31 + 3 * s + 2) - 0.6);
+            pts.push((p, blob + step + noise));
+        }
+        let mut objectives = Vec::new();
+        for (method, pre) in [
+            (FitMethod::ProjectedNewton, FitPreconditioner::Kronecker),
+            (FitMethod::ProjectedNewton, FitPreconditioner::Jacobi),
+            (FitMethod::FixedPoint, FitPreconditioner::Kronecker),
+        ] {
+            let s = FitSettings::builder()
+                .order(order)
+                .lambda(lambda)
+                .method(method)
+                .preconditioner(pre)
+                .kkt_tolerance(1e-9)
+                .max_iterations(2_000_000)
+                .max_time(60.0)
+                .build()
+                .unwrap();
+            let mut f = RiskMapFitter::new(kx.clone(), ky.clone(), s).unwrap();
+            let mut c = vec![0.0; f.num_coefficients()];
+            let r = f.fit(pts.iter().copied(), &mut c);
+            assert_eq!(
+                r.status,
+                FitStatus::Converged,
+                "case {case} {method} {pre}: {r:?}"
+            );
+            check_kkt(&f.to_map(&c).unwrap(), &pts, lambda, 1e-8);
+            objectives.push((r.objective, r.cg_iterations));
+        }
+        let best = objectives.iter().map(|o| o.0).fold(f64::INFINITY, f64::min);
+        for o in &objectives {
+            assert!(
+                o.0 - best <= 1e-7 * best.max(1.0),
+                "case {case}: {objectives:?}"
             );
         }
     }

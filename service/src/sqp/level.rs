@@ -47,6 +47,21 @@
 //! `tol_j1_star * eps`: J1* is only used through the budget J1* + eps (this ends the slow
 //! linear Gauss-Newton tail on a flat risk valley). The inexact-SQP flag only goes from
 //! loose to exact within one start point.
+//!
+//! Warm solves (`TwoLevelSolver::solve_warm`) add one test per level, on the model's
+//! predicted decrease `pred = -(q'dw + dw'P dw / 2)` of an exact subproblem: a feasible
+//! iterate is converged when `pred <= warm_tol_j1 * eps` (OCP1) or
+//! `pred <= warm_tol_j2 * max(J2, 1e-6)` (OCP2), either for the next step (the iterate is
+//! returned as it is) or for the full step (alpha = 1) that led to it (the iterate after
+//! the step is returned, feasibility checked there). `LevelReport::warm_stop` says when
+//! this test, not the cold ones, ended a level.
+//!
+//! # Work per iteration
+//! Every iterate is a simulation, so the line search evaluates a trial with one fused
+//! pass (`OcpProblem::simulate_evaluate`). The full step (alpha = 1) is linearised
+//! instead when that linearisation will likely be used (the next iteration, or OCP2
+//! starting from OCP1's solution); a linearisation is reused whenever the next one is
+//! asked for at the same point within the same solve call (same map).
 
 use std::time::Instant;
 
@@ -57,7 +72,7 @@ use super::riccati::{IpmSettings, IpmStatus, RiccatiQp, StageQp, Start, WarmStat
 use super::settings::QpSolverKind;
 use super::{SolveStatus, SqpSettings};
 use crate::model::{NX, NXU, State};
-use crate::ocp::{Linearization, OcpProblem, Stage};
+use crate::ocp::{Evaluation, Linearization, OcpProblem, Stage};
 use crate::risk_map::RiskField;
 
 /// The subproblem's fixed structure for one level and problem shape.
@@ -78,6 +93,7 @@ pub(crate) struct LevelQp {
     pdw: Vec<f64>,
     jbuf: Vec<[f64; NXU]>,
     rbuf: Vec<f64>,
+    vbuf: Vec<f64>,
     /// Which solver runs the subproblems.
     kind: QpSolverKind,
     /// The Riccati interior-point solver's data and workspace (used if `kind` is
@@ -207,6 +223,8 @@ impl LevelQp {
                 tol: settings.qp_tol,
                 max_iter: settings.qp_max_iter,
                 warm_push: settings.qp_warm_push,
+                // off: see `riccati::WARM_RESTART_BELOW` for what it did
+                restart_below: 0.0,
             },
         );
         let mut lq = LevelQp {
@@ -233,6 +251,7 @@ impl LevelQp {
             pdw: vec![0.0; nw],
             jbuf: Vec::new(),
             rbuf: Vec::new(),
+            vbuf: Vec::new(),
         };
         lq.fill_constant_a();
         lq
@@ -344,7 +363,8 @@ impl LevelQp {
                     self.jbuf.extend_from_slice(&lin.jr[lo..hi]);
                     self.rbuf.clear();
                     self.rbuf.extend_from_slice(&lin.r[lo..hi]);
-                    let (rk, qtr, pp) = compress(&mut self.jbuf, &mut self.rbuf, width);
+                    let (rk, qtr, pp) =
+                        compress(&mut self.jbuf, &mut self.rbuf, width, &mut self.vbuf);
                     perp2 += pp;
                     for i in 0..width {
                         qp.b[row + i] = qtr[i];
@@ -627,6 +647,7 @@ fn compress(
     j: &mut [[f64; NXU]],
     r: &mut [f64],
     width: usize,
+    v: &mut Vec<f64>,
 ) -> ([[f64; NXU]; NXU], [f64; NXU], f64) {
     let m = j.len();
     let steps = width.min(m);
@@ -636,8 +657,10 @@ fn compress(
             continue;
         }
         let alpha = if j[c][c] > 0.0 { -norm } else { norm };
-        // v = x - alpha e1, stored in a scratch column
-        let mut v: Vec<f64> = (c..m).map(|i| j[i][c]).collect();
+        // v = x - alpha e1, stored in a scratch column (caller-owned: no allocation
+        // once it has grown to the block's row count)
+        v.clear();
+        v.extend((c..m).map(|i| j[i][c]));
         v[0] -= alpha;
         let vv: f64 = v.iter().map(|x| x * x).sum();
         if vv == 0.0 {
@@ -683,8 +706,25 @@ pub struct SqpState {
     pub regularization: f64,
     pub(crate) qp: LevelQp,
     lin: Linearization,
+    /// The point `lin` was made at and the solve call (`epoch`) it belongs to: within
+    /// one call the map is fixed, so a linearisation at the same `w` is reused.
+    lin_w: Vec<f64>,
+    lin_epoch: u64,
+    /// The current solve call (set by the two-level solver for each call).
+    pub(crate) epoch: u64,
+    /// Scratch: the linearisation of a line-search trial.
+    lin_trial: Linearization,
+    /// Linearisations reused so far (diagnostics).
+    pub(crate) lin_reuses: usize,
     /// Far from a solution: subproblems use `qp_tol_loose` (inexact SQP).
     pub(crate) far: bool,
+    /// Set by the caller right before `solve_level` when `w`'s node states are already
+    /// the forward simulation of its controls from this x0 (`solve_level` then skips its
+    /// own); consumed (reset) by every `solve_level` call.
+    pub(crate) simulated_from: Option<State>,
+    /// A warm solve: the warm termination tests (`SqpSettings::warm_tol_j1`,
+    /// `warm_tol_j2`) apply.
+    pub(crate) warm: bool,
 }
 
 /// What one level's solve did.
@@ -710,6 +750,9 @@ pub struct LevelReport {
     pub sens_time: f64,
     /// Seconds evaluating the risk map (linearisation).
     pub risk_time: f64,
+    /// Whether a warm termination test (`SqpSettings::warm_tol_j1` / `warm_tol_j2`)
+    /// ended the level (status `Converged`).
+    pub warm_stop: bool,
 }
 
 impl SqpState {
@@ -723,7 +766,25 @@ impl SqpState {
             regularization: settings.regularization,
             qp: LevelQp::new(p, stage, settings),
             lin: Linearization::default(),
+            lin_w: Vec::new(),
+            lin_epoch: u64::MAX,
+            epoch: 0,
+            lin_trial: Linearization::default(),
+            lin_reuses: 0,
             far: true,
+            simulated_from: None,
+            warm: false,
+        }
+    }
+
+    /// Takes `other`'s iterate and its linearisation cache (OCP2 starting from OCP1's
+    /// solution: same point, same map within one call).
+    pub(crate) fn start_from(&mut self, other: &SqpState) {
+        self.w.clone_from(&other.w);
+        if other.lin_epoch == other.epoch && other.lin_w == other.w {
+            self.lin.clone_from(&other.lin);
+            self.lin_w.clone_from(&other.lin_w);
+            self.lin_epoch = other.lin_epoch;
         }
     }
 
@@ -772,6 +833,7 @@ pub(crate) fn solve_level(
     set: &SqpSettings,
 ) -> LevelReport {
     let stage = st.qp.stage;
+    let st_warm = st.warm;
     let mut rep = LevelReport {
         status: SolveStatus::MaxIterations,
         iterations: 0,
@@ -783,6 +845,19 @@ pub(crate) fn solve_level(
         qp_iterations: 0,
         sens_time: 0.0,
         risk_time: 0.0,
+        warm_stop: false,
+    };
+    // the warm termination threshold on the model's predicted decrease at a point with
+    // costs (j1, j2), if the warm tests apply (see `SqpSettings::warm_tol_j1`)
+    let warm_threshold = |j1: f64, j2: f64| -> Option<f64> {
+        if !st_warm {
+            return None;
+        }
+        let t = match stage {
+            Stage::Risk => set.warm_tol_j1 * p.epsilon_for(j1),
+            Stage::Steering => set.warm_tol_j2 * j2.max(1e-6),
+        };
+        (t > 0.0).then_some(t)
     };
     let point = |j1: f64, j2: f64, d_l1: f64, d_inf: f64, w: &[f64], rho: f64, rho_r: f64| {
         let (m_l1, m_inf) = init_mismatch(w, x0);
@@ -819,7 +894,9 @@ pub(crate) fn solve_level(
     };
     let mut trial = vec![0.0; st.w.len()];
     // every iterate is a forward simulation of its controls from x0 (no defects)
-    p.simulate(x0, &mut st.w);
+    if st.simulated_from.take() != Some(*x0) || st.w[..NX] != x0[..] {
+        p.simulate(x0, &mut st.w);
+    }
     let mut finished = false;
     let mut it = 0;
     while it < max_iter {
@@ -827,9 +904,17 @@ pub(crate) fn solve_level(
             rep.status = SolveStatus::TimeLimit;
             break;
         }
-        p.linearize(&st.w, map, &mut st.lin);
-        rep.sens_time += st.lin.sens_time;
-        rep.risk_time += st.lin.risk_time;
+        // reuse the linearisation if it was made at this very point in this call (the
+        // accepted full step of the line search, or OCP1's last point handed to OCP2)
+        if st.lin_epoch == st.epoch && st.lin_w == st.w {
+            st.lin_reuses += 1;
+        } else {
+            p.linearize(&st.w, map, &mut st.lin);
+            st.lin_w.clone_from(&st.w);
+            st.lin_epoch = st.epoch;
+            rep.sens_time += st.lin.sens_time;
+            rep.risk_time += st.lin.risk_time;
+        }
         let d_l1: f64 = st.lin.defects.iter().map(|v| v.abs()).sum();
         let d_inf = st.lin.defects.iter().fold(0.0f64, |a, v| a.max(v.abs()));
         let cur = point(
@@ -894,14 +979,17 @@ pub(crate) fn solve_level(
         st.far = st.far && stat > set.qp_loose_above * set.tol_kkt * gscale && step > set.tol_step;
         // OCP1: J1* is only needed to within a small fraction of eps (see tol_j1_star);
         // the Gauss-Newton model's predicted decrease is -(q'dw + dw'P dw / 2)
-        let j1_known = stage == Stage::Risk && {
+        let pred = {
             let qdw: f64 = lq.qp.q.iter().zip(dw).map(|(a, b)| a * b).sum();
             let dpd: f64 = lq.pdw.iter().zip(dw).map(|(a, b)| a * b).sum();
-            -(qdw + 0.5 * dpd) <= set.tol_j1_star * p.epsilon_for(cur.j1)
+            -(qdw + 0.5 * dpd)
         };
+        let j1_known = stage == Stage::Risk && pred <= set.tol_j1_star * p.epsilon_for(cur.j1);
+        // warm solves: the predicted decrease is small against eps (OCP1) or J2 (OCP2)
+        let warm_known = !loose && warm_threshold(cur.j1, cur.j2).is_some_and(|t| pred <= t);
         if cur.viol <= set.tol_feas
             && cur.excess <= 0.0
-            && (stat <= set.tol_kkt * gscale || step <= set.tol_step || j1_known)
+            && (stat <= set.tol_kkt * gscale || step <= set.tol_step || j1_known || warm_known)
         {
             if loose {
                 // inexact subproblem: confirm with an exact one at the same point
@@ -909,6 +997,8 @@ pub(crate) fn solve_level(
                 continue;
             }
             rep.status = SolveStatus::Converged;
+            rep.warm_stop =
+                warm_known && !(stat <= set.tol_kkt * gscale || step <= set.tol_step || j1_known);
             finished = true;
             break;
         }
@@ -940,12 +1030,32 @@ pub(crate) fn solve_level(
         // line search
         let mut alpha = 1.0;
         let mut accepted = None;
+        // the full step is linearised rather than only evaluated when its linearisation
+        // will likely be used: by the next iteration, or (OCP1) by OCP2 starting from
+        // OCP1's solution; not when a warm OCP2 is about to stop there
+        let likely_stop = warm_threshold(cur.j1, cur.j2).is_some_and(|t| pred <= t);
+        let lin_full_step = stage == Stage::Risk || (it < max_iter && !likely_stop);
+        let mut trial_linearized = false;
         while alpha >= set.min_step {
             for i in 0..trial.len() {
                 trial[i] = st.w[i] + alpha * dw[i];
             }
-            p.simulate(x0, &mut trial);
-            let ev = p.evaluate(&trial, map);
+            trial_linearized = alpha == 1.0 && lin_full_step;
+            let ev = if trial_linearized {
+                p.simulate(x0, &mut trial);
+                let lt = &mut st.lin_trial;
+                p.linearize(&trial, map, lt);
+                rep.sens_time += lt.sens_time;
+                rep.risk_time += lt.risk_time;
+                Evaluation {
+                    j1: lt.j1,
+                    j2: lt.j2,
+                    defect_l1: lt.defects.iter().map(|v| v.abs()).sum(),
+                    defect_inf: lt.defects.iter().fold(0.0f64, |a, v| a.max(v.abs())),
+                }
+            } else {
+                p.simulate_evaluate(x0, &mut trial, map)
+            };
             let tp = point(
                 ev.j1,
                 ev.j2,
@@ -983,6 +1093,11 @@ pub(crate) fn solve_level(
         match accepted {
             Some(tp) => {
                 std::mem::swap(&mut st.w, &mut trial);
+                if trial_linearized {
+                    std::mem::swap(&mut st.lin, &mut st.lin_trial);
+                    st.lin_w.clone_from(&st.w);
+                    st.lin_epoch = st.epoch;
+                }
                 consider(&mut best, &st.w, &tp);
                 rep.j1 = tp.j1;
                 rep.j2 = tp.j2;
@@ -992,6 +1107,19 @@ pub(crate) fn solve_level(
                 } else {
                     (st.regularization * 2.0).min(set.regularization_max)
                 };
+                // warm solves: a full step whose predicted decrease was small against
+                // eps (OCP1) or J2 (OCP2) to a feasible point ends the level there
+                if alpha == 1.0
+                    && !loose
+                    && tp.viol <= set.tol_feas
+                    && tp.excess <= 0.0
+                    && warm_threshold(tp.j1, tp.j2).is_some_and(|t| pred <= t)
+                {
+                    rep.status = SolveStatus::Converged;
+                    rep.warm_stop = true;
+                    finished = true;
+                    break;
+                }
             }
             None => {
                 st.regularization *= 10.0;
@@ -1024,6 +1152,45 @@ pub(crate) fn solve_level(
 mod tests {
     use super::*;
 
+    /// A linearisation the SQP reuses (the accepted full step's, or OCP1's handed to
+    /// OCP2) equals a fresh one at the same point, bit for bit.
+    #[test]
+    fn reused_linearisations_equal_fresh_ones() {
+        use crate::sqp::{SqpSettings, TwoLevelSolver};
+        let p = OcpProblem::from_scenario(&crate::sqp::tests::case(1)).unwrap();
+        let map = crate::sqp::tests::bump_field(17.0);
+        let mut solver = TwoLevelSolver::new(&p, SqpSettings::default()).unwrap();
+        let cold = solver.solve(&map, p.x0);
+        assert!(cold.result.status[0].is_usable());
+        solver.shift(0.1);
+        let warm = solver.solve_warm(&map, cold.steering.states[2]);
+        assert!(warm.result.warm);
+        let mut reuses = 0;
+        let mut checked = 0;
+        for stage in [Stage::Risk, Stage::Steering] {
+            let st = solver.state(stage);
+            reuses += st.lin_reuses;
+            if st.lin_epoch != st.epoch || st.lin_w.is_empty() {
+                continue;
+            }
+            let mut fresh = Linearization::default();
+            p.linearize(&st.lin_w, &map, &mut fresh);
+            let l = &st.lin;
+            assert_eq!(l.defects, fresh.defects, "{stage:?}");
+            assert_eq!(l.sens, fresh.sens, "{stage:?}");
+            assert_eq!(l.r, fresh.r, "{stage:?}");
+            assert_eq!(l.jr, fresh.jr, "{stage:?}");
+            assert_eq!((l.j1, l.j2), (fresh.j1, fresh.j2), "{stage:?}");
+            // the iterates are simulations: no defects at all
+            assert!(l.defects.iter().all(|&d| d == 0.0), "{stage:?}");
+            checked += 1;
+        }
+        assert!(
+            checked > 0 && reuses > 0,
+            "checked {checked} reuses {reuses}"
+        );
+    }
+
     #[test]
     fn compress_preserves_the_gauss_newton_model() {
         let mut j = vec![[0.0; NXU]; 20];
@@ -1035,7 +1202,7 @@ mod tests {
             r[i] = (i as f64 * 0.91).cos();
         }
         let (j0, r0) = (j.clone(), r.clone());
-        let (rk, qtr, perp) = compress(&mut j, &mut r, NXU);
+        let (rk, qtr, perp) = compress(&mut j, &mut r, NXU, &mut Vec::new());
         let d = [0.3, -1.0, 0.5, 2.0, 0.1, -0.7, 0.2];
         let full: f64 = (0..20)
             .map(|i| (r0[i] + (0..NXU).map(|c| j0[i][c] * d[c]).sum::<f64>()).powi(2))
@@ -1048,7 +1215,7 @@ mod tests {
         // fewer rows than columns (the final node block)
         let mut j = j0[..4].to_vec();
         let mut r = r0[..4].to_vec();
-        let (rk, qtr, perp) = compress(&mut j, &mut r, NX);
+        let (rk, qtr, perp) = compress(&mut j, &mut r, NX, &mut Vec::new());
         let full: f64 = (0..4)
             .map(|i| (r0[i] + (0..NX).map(|c| j0[i][c] * d[c]).sum::<f64>()).powi(2))
             .sum();

@@ -613,3 +613,133 @@ fn closed_loop_diagnostic() {
         );
     }
 }
+
+/// The fitted map of `s` at time `t` with every object moved by the latency bench's
+/// wobble offset of cycle `k` (within 5 cm) and the cloud's jitter seed `1 + k`.
+pub(crate) fn moved_map(s: &Scenario, k: usize, t: f64) -> RiskMap {
+    let mut m = s.at_time(t);
+    for (i, o) in m.objects.iter_mut().enumerate() {
+        let (fi, fk) = (i as f64, k as f64);
+        let r = 0.05 * (0.5 + 0.5 * (1.3 * fk + 2.1 * fi).sin().abs());
+        o.shape = o
+            .shape
+            .translated(r * glam::DVec2::from_angle(2.399_963 * fk + 0.7 * fi));
+    }
+    let inflate = RECOMMENDED_INFLATE_PER_EGO_WIDTH * s.vehicle.width;
+    let set = PointSettings::default().inflate(inflate).seed(1 + k as u64);
+    let cloud = generate_points(&m, &set).expect("points");
+    fit_risk_map(
+        m.area,
+        cloud.points.iter().map(|p| (p.pos, p.risk)),
+        &FitSettings::default(),
+    )
+    .expect("fit")
+    .0
+}
+
+#[test]
+#[ignore = "diagnostic: one warm cycle on a changed map, trace with RUST_LOG=riskplan_service::sqp=trace"]
+fn warm_changed_map_diagnostic() {
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        .with_test_writer()
+        .try_init();
+    let n: usize = std::env::var("CASE")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(1);
+    let (s, _, cold) = cached(n);
+    let p = OcpProblem::from_scenario(s).unwrap();
+    let map2 = moved_map(s, 1, 0.1);
+    let mut solver = TwoLevelSolver::new(&p, SqpSettings::default()).unwrap();
+    let c = solver.solve(&cached(n).1, p.x0);
+    assert_eq!(c.result.status, cold.result.status);
+    // WARM_ITS=1: real-time iteration
+    if let Some(its) = std::env::var("WARM_ITS").ok().and_then(|v| v.parse().ok()) {
+        let set = SqpSettings::builder()
+            .warm_max_iterations(its)
+            .build()
+            .unwrap();
+        solver.set_settings(set).unwrap();
+    }
+    solver.shift(0.1);
+    let r = solver.solve_warm(&map2, c.steering.states[2]).result;
+    eprintln!(
+        "warm changed: {:?} {:?} ipm {} J1* {:.6e} J1 {:.6e} eps {:.2e} J2 {:.6e} (risk {:.6e})",
+        r.status, r.iterations, r.qp_iterations, r.j1_star, r.j1, r.epsilon, r.j2, r.j2_risk
+    );
+}
+
+/// The warm termination tests (`warm_tol_j1`, `warm_tol_j2`) on a warm cycle whose map was
+/// refitted after every object moved by up to 5 cm: fewer SQP iterations than the same
+/// cycle without them, J1* within eps of that exact solve's, and the guarantees intact
+/// (converged, J1 <= J1* + eps, consistent and collision-free trajectories).
+#[test]
+fn warm_termination_on_a_changed_map_keeps_the_guarantees() {
+    for n in [1, 2] {
+        let (s, map, _) = cached(n);
+        let p = OcpProblem::from_scenario(s).unwrap();
+        let moved = moved_map(s, 1, 0.1);
+        let exact_set = SqpSettings::builder()
+            .warm_tol_j1(0.0)
+            .warm_tol_j2(0.0)
+            .build()
+            .unwrap();
+        let mut runs = Vec::new();
+        for set in [SqpSettings::default(), exact_set] {
+            let mut solver = TwoLevelSolver::new(&p, set).unwrap();
+            let cold = solver.solve(map, p.x0);
+            assert_eq!(cold.result.status, [SolveStatus::Converged; 2]);
+            let x1 = cold.steering.states[2];
+            solver.shift(0.1);
+            runs.push((solver.solve_warm(&moved, x1), x1));
+        }
+        let (fast, exact) = (&runs[0].0.result, &runs[1].0.result);
+        eprintln!(
+            "case {n}: warm rule {:?} {:?} stops {:?} J1* {:.6e} J2 {:.6e}; exact {:?} {:?} J1* {:.6e} J2 {:.6e}",
+            fast.status,
+            fast.iterations,
+            fast.warm_stops,
+            fast.j1_star,
+            fast.j2,
+            exact.status,
+            exact.iterations,
+            exact.j1_star,
+            exact.j2
+        );
+        assert!(fast.warm && exact.warm);
+        assert_eq!(exact.warm_stops, [false; 2]);
+        assert!(fast.warm_stops.iter().any(|&b| b), "{:?}", fast.warm_stops);
+        // case 2's OCP1 is a large-residual Gauss-Newton tail (J1* ~ 2, each step
+        // predicts 1-2 eps): it runs out of the warm budget either way
+        for l in 0..2 {
+            assert!(fast.status[l].is_usable(), "{:?}", fast.status);
+            if exact.status[l].is_converged() {
+                assert!(fast.status[l].is_converged(), "{:?}", fast.status);
+            }
+        }
+        assert_eq!(fast.status[1], SolveStatus::Converged);
+        let (fi, ei) = (fast.iterations, exact.iterations);
+        assert!(fi[0] + fi[1] < ei[0] + ei[1], "{fi:?} vs {ei:?}");
+        assert!(
+            (fast.j1_star - exact.j1_star).abs() <= fast.epsilon,
+            "J1* {} vs exact {} (eps {})",
+            fast.j1_star,
+            exact.j1_star,
+            fast.epsilon
+        );
+        assert!(fast.j1 <= fast.j1_star + fast.epsilon * (1.0 + 1e-6));
+        assert!(
+            fast.j2 <= 1.05 * exact.j2 + 1e-9,
+            "J2 {} vs {}",
+            fast.j2,
+            exact.j2
+        );
+        let (r, x1) = &runs[0];
+        check_trajectory(&p, &r.risk, x1);
+        check_trajectory(&p, &r.steering, x1);
+        for tr in [&r.risk, &r.steering] {
+            assert!(clearance(s, &p.model, tr) > 0.0, "case {n} {:?}", tr.stage);
+        }
+    }
+}

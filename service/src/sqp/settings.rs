@@ -39,6 +39,20 @@ pub struct SqpSettings {
     /// known well enough. This ends the slow linear Gauss-Newton tail on a flat risk
     /// valley (a fraction of 1e-4 of J1 per iteration).
     pub tol_j1_star: f64,
+    /// Warm solves only ([`crate::sqp::TwoLevelSolver::solve_warm`]), OCP1: a feasible
+    /// iterate counts as converged when the Gauss-Newton model predicts a J1 decrease of
+    /// at most `warm_tol_j1 * eps` for the next step, or predicted at most that for the
+    /// full step that led to it. A new map moves J1* by several eps per cycle (5 cm of
+    /// object wobble: 0.017 -> 0.0095 with eps = 0.001 on paper case 1), so resolving it
+    /// to 1 % of eps (`tol_j1_star`) only spends iterations on the Gauss-Newton tail;
+    /// the guarantee J1(steering) <= J1* + eps holds for the J1* returned, whatever its
+    /// accuracy. 0 = off (warm solves use the cold tests only).
+    pub warm_tol_j1: f64,
+    /// Warm solves only, OCP2: a feasible iterate (budget J1* + eps met) counts as
+    /// converged when the predicted J2 decrease of the next step, or of the full step
+    /// that led to it, is at most `warm_tol_j2 * max(J2, 1e-6)` (relative to J2, which
+    /// has its own units). 0 = off.
+    pub warm_tol_j2: f64,
     /// A step with `||dw||_inf <= tol_step` at a feasible point also counts as converged.
     pub tol_step: f64,
     /// Initial Levenberg-Marquardt regularisation mu (the subproblem adds `mu ||dw||^2`).
@@ -100,6 +114,8 @@ impl Default for SqpSettings {
             tol_kkt: 1e-3,
             tol_feas: 1e-6,
             tol_j1_star: 1e-2,
+            warm_tol_j1: 0.25,
+            warm_tol_j2: 1e-2,
             tol_step: 1e-8,
             regularization: 1e-4,
             regularization_min: 1e-8,
@@ -174,6 +190,17 @@ impl SqpSettings {
         pos("tol_feas", self.tol_feas)?;
         pos("tol_step", self.tol_step)?;
         pos("tol_j1_star", self.tol_j1_star)?;
+        for (name, v) in [
+            ("warm_tol_j1", self.warm_tol_j1),
+            ("warm_tol_j2", self.warm_tol_j2),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(Error::InvalidSetting {
+                    name,
+                    reason: format!("must be finite and >= 0, got {v}"),
+                });
+            }
+        }
         pos("regularization", self.regularization)?;
         pos("regularization_min", self.regularization_min)?;
         pos("regularization_max", self.regularization_max)?;
@@ -283,6 +310,8 @@ setters!(
     tol_kkt: f64,
     tol_feas: f64,
     tol_j1_star: f64,
+    warm_tol_j1: f64,
+    warm_tol_j2: f64,
     tol_step: f64,
     regularization: f64,
     regularization_min: f64,

@@ -14,7 +14,7 @@ pub(crate) fn case(n: usize) -> riskplan_types::scenario::Scenario {
     serde_json::from_str(text).expect("embedded scenario parses")
 }
 
-fn bump_field(y: f64) -> BumpField {
+pub(crate) fn bump_field(y: f64) -> BumpField {
     BumpField {
         min: DVec2::new(-25.0, -5.0),
         max: DVec2::new(35.0, 39.0),
@@ -151,6 +151,22 @@ fn settings_builder_validation_and_toml() {
             .build()
             .is_ok()
     );
+    // the warm termination tolerances: >= 0 (0 = off), finite; TOML may turn them off
+    let e = SqpSettings::builder()
+        .warm_tol_j1(-0.1)
+        .build()
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("warm_tol_j1"), "{e}");
+    let e = SqpSettings::builder()
+        .warm_tol_j2(f64::INFINITY)
+        .build()
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("warm_tol_j2"), "{e}");
+    let s: SqpSettings = toml::from_str("warm_tol_j1 = 0.0\nwarm_tol_j2 = 0.0\n").unwrap();
+    assert!(s.validate().is_ok());
+    assert_eq!((s.warm_tol_j1, s.warm_tol_j2), (0.0, 0.0));
 }
 
 #[test]

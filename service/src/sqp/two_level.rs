@@ -69,6 +69,10 @@ pub struct SqpResult {
     /// Times a clarabel object had to be rebuilt because an update was refused (0 with
     /// the Riccati solver).
     pub qp_rebuilds: usize,
+    /// Per level (OCP1, OCP2): whether a warm termination test
+    /// (`SqpSettings::warm_tol_j1` / `warm_tol_j2`) declared it converged.
+    #[serde(default)]
+    pub warm_stops: [bool; 2],
 }
 
 /// The two trajectories and the report of a solve.
@@ -101,6 +105,9 @@ pub struct TwoLevelSolver {
     risk: SqpState,
     steering: SqpState,
     have_solution: bool,
+    /// Counts `solve`/`solve_warm` calls (the map is fixed within one call, so the
+    /// levels reuse a linearisation at the same point only within it).
+    epoch: u64,
 }
 
 const _: () = {
@@ -138,6 +145,7 @@ impl TwoLevelSolver {
             problem: problem.clone(),
             settings,
             have_solution: false,
+            epoch: 0,
         })
     }
 
@@ -205,6 +213,13 @@ impl TwoLevelSolver {
         self.have_solution = false;
     }
 
+    /// A new solve call: linearisations of earlier calls (other maps) are not reused.
+    fn new_epoch(&mut self) {
+        self.epoch = self.epoch.wrapping_add(1);
+        self.risk.epoch = self.epoch;
+        self.steering.epoch = self.epoch;
+    }
+
     fn deadline(&self, start: Instant) -> Option<Instant> {
         self.settings
             .max_duration
@@ -247,6 +262,11 @@ impl TwoLevelSolver {
         let x0 = sanitize_state(x0);
         let deadline = self.deadline(start);
         let mut times = Times::default();
+        self.new_epoch();
+        self.risk.warm = false;
+        self.steering.warm = false;
+        self.risk.simulated_from = None;
+        self.steering.simulated_from = None;
         let p = &self.problem;
         // score the rollouts
         let mut scored: Vec<(f64, usize, f64, f64, Vec<f64>)> = self
@@ -286,12 +306,7 @@ impl TwoLevelSolver {
             );
             seeds_solved += 1;
             times.add(&rep);
-            let ev = self.problem.evaluate(&self.risk.w, map);
-            let rep = LevelReport {
-                j1: ev.j1,
-                j2: ev.j2,
-                ..rep
-            };
+            let rep = with_costs(&self.problem, rep, &self.risk.w, map);
             let seed = SeedInfo {
                 index: i,
                 steering: ds,
@@ -328,7 +343,7 @@ impl TwoLevelSolver {
                 &self.settings,
             );
             times.add(&rep);
-            let ev = self.problem.evaluate(&self.risk.w, map);
+            let ev = with_costs(&self.problem, rep, &self.risk.w, map);
             rep1 = LevelReport {
                 j1: ev.j1,
                 j2: ev.j2,
@@ -340,7 +355,7 @@ impl TwoLevelSolver {
                 ..rep
             };
         }
-        self.steering.w.clone_from(&self.risk.w);
+        self.steering.start_from(&self.risk);
         self.steering.reset(&self.settings);
         self.finish(
             map,
@@ -371,8 +386,11 @@ impl TwoLevelSolver {
         let mut times = Times::default();
         let iters = self.settings.warm_max_iterations;
         // a warm start is near a solution: exact subproblems from the first one
+        self.new_epoch();
         self.risk.far = false;
         self.steering.far = false;
+        self.risk.warm = true;
+        self.steering.warm = true;
         let j1_steering_start = self.choose_warm_risk_start(map, &x0);
         self.risk.regularization = self.settings.regularization;
         let rep1 = solve_level(
@@ -392,12 +410,7 @@ impl TwoLevelSolver {
             r.result.total_iterations += times.iterations;
             return r;
         }
-        let ev = self.problem.evaluate(&self.risk.w, map);
-        let rep1 = LevelReport {
-            j1: ev.j1,
-            j2: ev.j2,
-            ..rep1
-        };
+        let rep1 = with_costs(&self.problem, rep1, &self.risk.w, map);
         // OCP2 starts from the shifted OCP2 plan if it meets the new risk budget; if the
         // map or x0 moved J1* so that it does not, from the new OCP1 solution, which
         // meets it by construction (the elastic budget would only halve the excess per
@@ -407,11 +420,13 @@ impl TwoLevelSolver {
             tracing::debug!(
                 "warm OCP2 start: shifted OCP2 J1 {j1_steering_start:.4e} > budget {budget:.4e}, from OCP1"
             );
-            self.steering.w.clone_from(&self.risk.w);
+            self.steering.start_from(&self.risk);
             self.steering.reset(&self.settings);
             self.steering.far = false;
         }
-        self.steering.w[..NX].copy_from_slice(&x0);
+        // the shifted OCP2 plan simulated from x0, or the OCP1 solution (whose iterates
+        // are all simulations from x0)
+        self.steering.simulated_from = Some(x0);
         self.steering.regularization = self.settings.regularization;
         let seed = SeedInfo {
             index: usize::MAX,
@@ -435,8 +450,9 @@ impl TwoLevelSolver {
     }
 
     /// Sets OCP1's warm start: the shifted OCP1 solution or the shifted OCP2 solution,
-    /// whichever has the lower J1 when its controls are simulated from `x0`. Returns
-    /// the J1 of the shifted OCP2 solution from `x0` (+inf if it leaves the area).
+    /// whichever has the lower J1 when its controls are simulated from `x0`, and leaves
+    /// the shifted OCP2 solution simulated from `x0` as OCP2's start. Returns the J1 of
+    /// the shifted OCP2 solution from `x0` (+inf if it leaves the area).
     ///
     /// The car drives the *steering* plan, so `x0` lies on the shifted OCP2 trajectory,
     /// not on the OCP1 one. Re-simulating OCP1's controls from it makes the path drift
@@ -447,12 +463,10 @@ impl TwoLevelSolver {
     fn choose_warm_risk_start(&mut self, map: &impl RiskField, x0: &State) -> f64 {
         let p = &self.problem;
         self.risk.w[..NX].copy_from_slice(x0);
-        p.simulate(x0, &mut self.risk.w);
-        let j_risk = p.evaluate(&self.risk.w, map).j1;
+        let j_risk = p.simulate_evaluate(x0, &mut self.risk.w, map).j1;
         let mut alt = self.steering.w.clone();
         alt[..NX].copy_from_slice(x0);
-        p.simulate(x0, &mut alt);
-        let j_steer = p.evaluate(&alt, map).j1;
+        let j_steer = p.simulate_evaluate(x0, &mut alt, map).j1;
         let tol = self.settings.tol_feas;
         let score = |j: f64, w: &[f64]| {
             if p.position_excess(w) <= tol && j.is_finite() {
@@ -468,8 +482,11 @@ impl TwoLevelSolver {
             if use_steering { "OCP2" } else { "OCP1" }
         );
         if use_steering {
-            self.risk.w = alt;
+            self.risk.w.clone_from(&alt);
         }
+        // both start points are now simulations from x0 (OCP2 may start from `alt`)
+        self.risk.simulated_from = Some(*x0);
+        self.steering.w = alt;
         s_steer
     }
 
@@ -511,7 +528,7 @@ impl TwoLevelSolver {
                 if warm && !r.status.is_usable() && deadline.is_none_or(|d| Instant::now() < d) =>
             {
                 times.add(&r);
-                self.steering.w.clone_from(&self.risk.w);
+                self.steering.start_from(&self.risk);
                 self.steering.reset(&self.settings);
                 Some(solve_level(
                     &self.problem,
@@ -526,17 +543,17 @@ impl TwoLevelSolver {
             }
             r => r,
         };
-        let (status2, it2, kkt2, viol2) = match &rep2 {
+        let (status2, it2, kkt2, viol2, ev2) = match &rep2 {
             Some(r) => {
                 times.add(r);
-                (r.status, r.iterations, r.kkt, r.violation)
+                let c = with_costs(&self.problem, *r, &self.steering.w, map);
+                (r.status, r.iterations, r.kkt, r.violation, c)
             }
             None => {
                 self.steering.w.clone_from(&self.risk.w);
-                (SolveStatus::NotRun, 0, f64::NAN, rep1.violation)
+                (SolveStatus::NotRun, 0, f64::NAN, rep1.violation, rep1)
             }
         };
-        let ev2 = self.problem.evaluate(&self.steering.w, map);
         self.have_solution = true;
         let t = self.problem.node_times();
         let result = SqpResult {
@@ -559,6 +576,7 @@ impl TwoLevelSolver {
             risk_time: times.risk,
             total_time: start.elapsed().as_secs_f64(),
             qp_rebuilds: self.risk.qp.rebuilds() + self.steering.qp.rebuilds(),
+            warm_stops: [rep1.warm_stop, rep2.as_ref().is_some_and(|r| r.warm_stop)],
         };
         TwoLevelResult {
             risk: Trajectory::from_w(Stage::Risk, t.clone(), &self.risk.w, rep1.j1, rep1.j2),
@@ -618,6 +636,7 @@ impl TwoLevelSolver {
             risk_time: 0.0,
             total_time: start.elapsed().as_secs_f64(),
             qp_rebuilds: 0,
+            warm_stops: [false; 2],
         };
         self.have_solution = false;
         TwoLevelResult {
@@ -693,6 +712,21 @@ impl Saved {
         s.risk_penalty = self.risk_penalty;
         s.regularization = self.regularization;
         s.qp.set_warm_state(&self.ipm);
+    }
+}
+
+/// `rep` with J1 and J2 of the iterate `w` it returned: `solve_level` reports them
+/// (from the linearisation or the accepted line-search trial at `w`); only a level that
+/// ended before its first evaluation needs them evaluated here.
+fn with_costs(p: &OcpProblem, rep: LevelReport, w: &[f64], map: &impl RiskField) -> LevelReport {
+    if rep.j1.is_finite() && rep.j2.is_finite() {
+        return rep;
+    }
+    let ev = p.evaluate(w, map);
+    LevelReport {
+        j1: ev.j1,
+        j2: ev.j2,
+        ..rep
     }
 }
 

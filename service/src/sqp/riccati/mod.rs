@@ -156,7 +156,8 @@ impl StageQp {
             }
         }
     }
-    /// The objective `1/2 z'Hz + g'z`.
+    /// The objective `1/2 z'Hz + g'z` (the solver sums it inside `residuals`).
+    #[cfg(test)]
     pub fn objective(&self, z: &[f64]) -> f64 {
         let mut f = 0.0;
         for k in 0..=self.n {
@@ -224,7 +225,23 @@ pub(crate) struct IpmSettings {
     /// Warm start: slacks and multipliers are pushed to at least this (relative to
     /// the cold start's 1).
     pub warm_push: f64,
+    /// Warm start too close to the boundary: if the first step length of a warm solve
+    /// is below this, the solve starts again from the same warm point with the push
+    /// raised by [`WARM_RESTART_FACTOR`] (0 = never).
+    pub restart_below: f64,
 }
+
+/// The push factor of a warm restart (see `IpmSettings::restart_below`).
+pub(crate) const WARM_RESTART_FACTOR: f64 = 100.0;
+
+/// `IpmSettings::restart_below` that was tried for the SQP's subproblems (not used:
+/// `LevelQp` runs with 0). After a shift, a bound that became active on the new map but
+/// carries only the pushed multiplier can block the first steps (lengths 0.003-0.17 for
+/// 4 iterations on paper case 1 with a 5 cm object move); restarting at 0.05 saved 3.8
+/// IPM iterations per real-time-iteration cycle there, but cost 2 on an unchanged map
+/// (7 -> 9) and was neutral on the other paths.
+#[cfg_attr(not(test), allow(dead_code))]
+pub(crate) const WARM_RESTART_BELOW: f64 = 0.05;
 
 /// The Riccati factorisation and its solve scratch.
 #[derive(Debug, Clone)]
@@ -485,6 +502,8 @@ pub(crate) struct RiccatiQp {
     pub iterations: u32,
     /// Iterative-refinement steps taken (all solves; diagnostics).
     pub refinements: u64,
+    /// Warm restarts taken (all solves; diagnostics, see `IpmSettings::restart_below`).
+    pub restarts: u64,
     /// Residuals at the end of the last solve.
     pub residuals: Residuals,
     /// Whether the workspace holds a solution (a warm start is possible).
@@ -548,6 +567,7 @@ impl RiccatiQp {
             settings,
             iterations: 0,
             refinements: 0,
+            restarts: 0,
             residuals: Residuals::default(),
             has_solution: false,
         }
@@ -627,6 +647,17 @@ impl RiccatiQp {
             }
             it += 1;
             match self.iterate(data) {
+                Some(alpha)
+                    if it == 1 && start != Start::Cold && alpha < self.settings.restart_below =>
+                {
+                    // a warm start too close to the boundary: start again from the warm
+                    // multipliers (barely moved by the short step) with a larger push
+                    let p = self.settings.warm_push;
+                    self.settings.warm_push = (p * WARM_RESTART_FACTOR).min(1.0);
+                    self.initialize(data, start);
+                    self.settings.warm_push = p;
+                    self.restarts += 1;
+                }
                 Some(alpha) => stalled = alpha < 1e-10,
                 None => {
                     tracing::debug!("riccati ipm: factorisation failed at iteration {it}");
@@ -738,14 +769,17 @@ impl RiccatiQp {
         let n = self.n;
         let (z, pi) = (&self.z, &self.pi);
         let mut gmax: f64 = 0.0;
+        // the objective, summed in the same order as `StageQp::objective`
+        let mut f = 0.0;
         for k in 0..=n {
-            let w = self.width(k);
             let o = NXU * k;
-            for a in 0..w {
-                let hz: f64 = (0..w).map(|b| data.hess[k][a][b] * z[o + b]).sum();
-                gmax = gmax.max(data.grad[k][a].abs());
-                self.rd[o + a] = hz + data.grad[k][a];
-            }
+            let (fk, gk) = if k < n {
+                stage_gradient::<NXU>(&data.hess[k], &data.grad[k], &z[o..], &mut self.rd[o..])
+            } else {
+                stage_gradient::<NX>(&data.hess[k], &data.grad[k], &z[o..], &mut self.rd[o..])
+            };
+            f += fk;
+            gmax = gmax.max(gk);
             for a in 0..NX {
                 self.rd[o + a] += pi[NX * k + a];
             }
@@ -804,7 +838,6 @@ impl RiccatiQp {
         }
         pmax = self.re.iter().fold(pmax, |m, v| m.max(v.abs()));
         let dmax = self.rd.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-        let f = data.objective(z);
         self.f_scale = f.abs().max(1.0);
         Residuals {
             dual: dmax / gmax.max(1.0),
@@ -892,6 +925,32 @@ impl RiccatiQp {
         self.rcg = self.sg * self.lg + self.dsg_aff * self.dlg_aff - target;
         self.direction(data, self.need_refine);
         let alpha = (TAU * self.max_step(data.quad)).min(1.0);
+        if tracing::enabled!(tracing::Level::TRACE) {
+            // which slack or multiplier limits the step
+            let (mut worst, mut wi, mut kind) = (f64::INFINITY, usize::MAX, "");
+            for i in 0..self.s.len() {
+                if self.ds[i] < 0.0 && -self.s[i] / self.ds[i] < worst {
+                    (worst, wi, kind) = (-self.s[i] / self.ds[i], i, "s");
+                }
+                if self.dl[i] < 0.0 && -self.lam[i] / self.dl[i] < worst {
+                    (worst, wi, kind) = (-self.lam[i] / self.dl[i], i, "lam");
+                }
+            }
+            let (s, l) = if wi < self.s.len() {
+                (self.s[wi], self.lam[wi])
+            } else {
+                (0.0, 0.0)
+            };
+            tracing::trace!(
+                "riccati ipm step: a_aff {a_aff:.3e} sigma {sigma:.3e} alpha {alpha:.3e} limited by {kind} of box row {wi} (var {}, s {s:.3e}, lam {l:.3e}, rp {:.3e})",
+                if wi < self.s.len() {
+                    data.bound_var[wi]
+                } else {
+                    0
+                },
+                if wi < self.s.len() { self.rp[wi] } else { 0.0 }
+            );
+        }
         for (z, d) in self.z.iter_mut().zip(&self.dz) {
             *z += alpha * d;
         }
@@ -1068,6 +1127,31 @@ impl RiccatiQp {
         }
         a
     }
+}
+
+/// One stage of the QP's gradient at `z` (its first `W` entries, the stage's variables):
+/// writes `rd[a] = (H z)[a] + g[a]` and returns the stage's objective
+/// `z'(H z / 2 + g)` and `max |g_a|`. Fixed width, so the loops unroll.
+#[inline(always)]
+fn stage_gradient<const W: usize>(
+    h: &Mat7,
+    g: &[f64; NXU],
+    z: &[f64],
+    rd: &mut [f64],
+) -> (f64, f64) {
+    let (z, rd) = (&z[..W], &mut rd[..W]);
+    let mut f = 0.0;
+    let mut gmax: f64 = 0.0;
+    for a in 0..W {
+        let mut hz = 0.0;
+        for b in 0..W {
+            hz += h[a][b] * z[b];
+        }
+        gmax = gmax.max(g[a].abs());
+        rd[a] = hz + g[a];
+        f += z[a] * (0.5 * hz + g[a]);
+    }
+    (f, gmax)
 }
 
 /// Lower Cholesky factor of a symmetric positive-semidefinite 5x5 matrix; a pivot

@@ -208,6 +208,7 @@ fn settings(tol: f64) -> IpmSettings {
         tol,
         max_iter: 100,
         warm_push: 1e-2,
+        restart_below: 0.0,
     }
 }
 
@@ -595,4 +596,88 @@ fn solve_allocates_nothing_and_keeps_the_shape() {
             ipm.y2z.as_ptr()
         )
     );
+}
+
+#[test]
+fn fused_residual_pass_gives_the_objective_and_the_gradient() {
+    // `residuals` sums the objective in the same pass as the gradient `H z + g`
+    let mut rng = Rng::new(31);
+    for n in [1, 4, 9] {
+        let d = random_qp(&mut rng, n, false);
+        let mut ipm = RiccatiQp::new(&d, settings(1e-8));
+        let z: Vec<f64> = (0..d.nz()).map(|_| rng.range(-1.0, 1.0)).collect();
+        ipm.z.copy_from_slice(&z);
+        ipm.pi.iter_mut().for_each(|v| *v = 0.0);
+        ipm.lam.iter_mut().for_each(|v| *v = 0.0);
+        ipm.residuals(&d);
+        let f = d.objective(&z);
+        assert!(
+            (ipm.f_scale - f.abs().max(1.0)).abs() <= 1e-12 * ipm.f_scale,
+            "N {n}: {} vs {f}",
+            ipm.f_scale
+        );
+        let mut hz = vec![0.0; d.nz()];
+        d.hess_times(&z, &mut hz);
+        for k in 0..=n {
+            for a in 0..width(n, k) {
+                let i = NXU * k + a;
+                // pi = 0 and lam = 0: the costate and box terms vanish
+                let want = hz[i] + d.grad[k][a];
+                assert!(
+                    (ipm.rd[i] - want).abs() <= 1e-12 * (1.0 + want.abs()),
+                    "N {n} k {k} a {a}"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn warm_restart_from_a_blocked_start_still_solves() {
+    // a warm start from the multipliers of a QP whose linear cost pulled the other way,
+    // with a tiny push: the first step is blocked, the solver restarts with a larger
+    // push and must still meet the KKT conditions; counted against the same solves
+    // without the restart
+    let mut rng = Rng::new(41);
+    let (mut restarts, mut its_on, mut its_off, mut off_failed) = (0, 0, 0, 0);
+    for case in 0..8 {
+        let n = 15;
+        let mut d = random_qp(&mut rng, n, case % 2 == 1);
+        if d.quad {
+            with_budget(&mut d, 0.5);
+        }
+        let mut on = RiccatiQp::new(&d, settings(1e-8));
+        assert_eq!(on.solve(&d, Start::Cold), IpmStatus::Solved);
+        let mut off = on.clone();
+        for k in 0..=n {
+            for a in 0..width(n, k) {
+                d.grad[k][a] = -d.grad[k][a];
+            }
+        }
+        on.settings.warm_push = 1e-6;
+        on.settings.restart_below = WARM_RESTART_BELOW;
+        off.settings.warm_push = 1e-6;
+        let before = on.restarts;
+        assert_eq!(on.solve(&d, Start::Dual), IpmStatus::Solved, "case {case}");
+        check_kkt(&d, &on, 1e-5);
+        restarts += on.restarts - before;
+        its_on += on.iterations;
+        // without the restart the same start may not even get there in 100 iterations
+        if off.solve(&d, Start::Dual) == IpmStatus::Solved {
+            check_kkt(&d, &off, 1e-5);
+            for (a, b) in on.z.iter().zip(&off.z) {
+                assert!(
+                    (a - b).abs() <= 1e-4 * (1.0 + b.abs()),
+                    "case {case}: {a} vs {b}"
+                );
+            }
+        } else {
+            off_failed += 1;
+        }
+        its_off += off.iterations;
+    }
+    eprintln!(
+        "restarts {restarts}, iterations with {its_on}, without {its_off} ({off_failed} not solved without)"
+    );
+    assert!(restarts > 0, "no warm start was blocked");
 }
