@@ -480,4 +480,23 @@ mod tests {
         let dup = "[[risk.classes]]\nid=1\nname=\"a\"\nrisk=1.0\n[[risk.classes]]\nid=1\nname=\"b\"\nrisk=2.0\n";
         assert!(PlannerConfig::from_toml(dup).is_err());
     }
+
+    #[test]
+    fn scheduling_settings_parse_and_validate() {
+        let c = PlannerConfig::default();
+        assert!(c.cycle.fit_in_background);
+        assert_eq!(c.cycle.fit_priority, FitPriority::Low);
+        assert_eq!(c.cycle.realtime_priority, 0);
+        let c = PlannerConfig::from_toml(
+            "[cycle]\nfit_in_background = false\nfit_priority = \"idle\"\nrealtime_priority = 40\n",
+        )
+        .expect("scheduling settings");
+        assert!(!c.cycle.fit_in_background);
+        assert_eq!(c.cycle.fit_priority, FitPriority::Idle);
+        assert_eq!(c.cycle.realtime_priority, 40);
+        let err = PlannerConfig::from_toml("[cycle]\nrealtime_priority = 100\n")
+            .expect_err("priority above 99");
+        assert!(err.to_string().contains("cycle.realtime_priority"), "{err}");
+        assert!(PlannerConfig::from_toml("[cycle]\nfit_priority = \"high\"\n").is_err());
+    }
 }
