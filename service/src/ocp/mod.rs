@@ -583,8 +583,8 @@ impl OcpProblem {
         let v = x[3];
         let mut acc = 0.0;
         for (b, &d) in offsets.iter().enumerate() {
-            let e = map.eval(DVec2::new(x[0] + d * cs, x[1] + d * sn));
-            let (risk, g) = sanitize(e.value, e.grad);
+            let (value, grad) = map.value_gradient(DVec2::new(x[0] + d * cs, x[1] + d * sn));
+            let (risk, g) = sanitize(value, grad);
             r[b] = c * v * risk;
             acc += r[b] * r[b];
             // d r / d state

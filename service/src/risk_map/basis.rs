@@ -246,6 +246,18 @@ impl KnotVector {
     /// Values, first and second derivatives of the `k` non-zero basis functions at `x`
     /// on `span` (Piegl-Tiller A2.3); derivatives above the degree are zero.
     pub fn basis_derivatives(&self, x: f64, span: usize, ders: &mut BasisDerivatives) {
+        self.basis_derivatives_upto(x, span, 2, ders);
+    }
+
+    /// As [`Self::basis_derivatives`] up to derivative `n` (1 or 2; rows above `n` are
+    /// zero). Rows `0..=n` are bit-identical to those of `basis_derivatives`.
+    pub fn basis_derivatives_upto(
+        &self,
+        x: f64,
+        span: usize,
+        n: usize,
+        ders: &mut BasisDerivatives,
+    ) {
         let p = self.order - 1;
         let t = &self.knots;
         let mut ndu = [[0.0; MAX_ORDER]; MAX_ORDER];
@@ -268,7 +280,7 @@ impl KnotVector {
         for j in 0..=p {
             ders[0][j] = ndu[j][p];
         }
-        let nd = p.min(2);
+        let nd = p.min(n.min(2));
         let mut a = [[0.0; MAX_ORDER]; 2];
         for r in 0..=p {
             let (mut s1, mut s2) = (0, 1);

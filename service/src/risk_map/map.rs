@@ -185,7 +185,54 @@ impl RiskMap {
     }
 }
 
+impl RiskMap {
+    /// The basis rows `0..=n` in x and y at the clamped point (derivative rows of a
+    /// clamped coordinate zeroed) and the first coefficient of the active block.
+    fn basis_at(&self, p: DVec2, n: usize) -> (BasisDerivatives, BasisDerivatives, usize, usize) {
+        let (x, out_x) = Self::clamp(&self.knots_x, p.x);
+        let (y, out_y) = Self::clamp(&self.knots_y, p.y);
+        let (sx, sy) = (self.knots_x.find_span(x), self.knots_y.find_span(y));
+        let mut dx: BasisDerivatives = [[0.0; MAX_ORDER]; 3];
+        let mut dy: BasisDerivatives = [[0.0; MAX_ORDER]; 3];
+        self.knots_x.basis_derivatives_upto(x, sx, n, &mut dx);
+        self.knots_y.basis_derivatives_upto(y, sy, n, &mut dy);
+        if out_x {
+            dx[1] = [0.0; MAX_ORDER];
+            dx[2] = [0.0; MAX_ORDER];
+        }
+        if out_y {
+            dy[1] = [0.0; MAX_ORDER];
+            dy[2] = [0.0; MAX_ORDER];
+        }
+        let (i0, j0) = self.block_start(sx, sy);
+        (dx, dy, i0, j0)
+    }
+}
+
 impl RiskField for RiskMap {
+    fn value_gradient(&self, p: DVec2) -> (f64, DVec2) {
+        let (dx, dy, i0, j0) = self.basis_at(p, 1);
+        let (k1, k2, n2) = (
+            self.knots_x.order(),
+            self.knots_y.order(),
+            self.knots_y.num_basis(),
+        );
+        // The same sums, in the same order, as `eval` (bit-identical value and gradient).
+        let (mut v, mut gx, mut gy) = (0.0, 0.0, 0.0);
+        for a in 0..k1 {
+            let row = &self.coefficients[(i0 + a) * n2 + j0..(i0 + a) * n2 + j0 + k2];
+            let (mut s0, mut s1) = (0.0, 0.0);
+            for (b, &c) in row.iter().enumerate() {
+                s0 += c * dy[0][b];
+                s1 += c * dy[1][b];
+            }
+            v += dx[0][a] * s0;
+            gx += dx[1][a] * s0;
+            gy += dx[0][a] * s1;
+        }
+        (v, DVec2::new(gx, gy))
+    }
+
     fn risk(&self, p: DVec2) -> f64 {
         let (x, _) = Self::clamp(&self.knots_x, p.x);
         let (y, _) = Self::clamp(&self.knots_y, p.y);
@@ -210,22 +257,7 @@ impl RiskField for RiskMap {
     }
 
     fn eval(&self, p: DVec2) -> RiskEval {
-        let (x, out_x) = Self::clamp(&self.knots_x, p.x);
-        let (y, out_y) = Self::clamp(&self.knots_y, p.y);
-        let (sx, sy) = (self.knots_x.find_span(x), self.knots_y.find_span(y));
-        let mut dx: BasisDerivatives = [[0.0; MAX_ORDER]; 3];
-        let mut dy: BasisDerivatives = [[0.0; MAX_ORDER]; 3];
-        self.knots_x.basis_derivatives(x, sx, &mut dx);
-        self.knots_y.basis_derivatives(y, sy, &mut dy);
-        if out_x {
-            dx[1] = [0.0; MAX_ORDER];
-            dx[2] = [0.0; MAX_ORDER];
-        }
-        if out_y {
-            dy[1] = [0.0; MAX_ORDER];
-            dy[2] = [0.0; MAX_ORDER];
-        }
-        let (i0, j0) = self.block_start(sx, sy);
+        let (dx, dy, i0, j0) = self.basis_at(p, 2);
         let (k1, k2, n2) = (
             self.knots_x.order(),
             self.knots_y.order(),
@@ -278,6 +310,29 @@ mod tests {
         let n = kx.num_basis() * ky.num_basis();
         let c = (0..n).map(|_| 10.0 * pseudo_random(&mut seed)).collect();
         RiskMap::new(kx, ky, c).unwrap()
+    }
+
+    #[test]
+    fn value_gradient_is_bit_identical_to_eval() {
+        for k1 in 1..=5 {
+            for k2 in 1..=5 {
+                let map = test_map(k1, k2);
+                let mut seed = 5;
+                for _ in 0..400 {
+                    let p = DVec2::new(
+                        -3.5 + 8.0 * pseudo_random(&mut seed),
+                        -1.5 + 4.5 * pseudo_random(&mut seed),
+                    );
+                    let e = map.eval(p);
+                    let (v, g) = map.value_gradient(p);
+                    assert_eq!(
+                        (v.to_bits(), g.x.to_bits(), g.y.to_bits()),
+                        (e.value.to_bits(), e.grad.x.to_bits(), e.grad.y.to_bits()),
+                        "order ({k1}, {k2}) at {p:?}"
+                    );
+                }
+            }
+        }
     }
 
     /// Direct evaluation of eq. (2) with all basis functions.

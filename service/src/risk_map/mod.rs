@@ -25,6 +25,12 @@ pub trait RiskField {
     fn risk(&self, p: DVec2) -> f64;
     /// Risk, gradient and Hessian.
     fn eval(&self, p: DVec2) -> RiskEval;
+    /// Risk and gradient only (what the OCP's Gauss-Newton model needs); the same
+    /// numbers as `eval`'s.
+    fn value_gradient(&self, p: DVec2) -> (f64, DVec2) {
+        let e = self.eval(p);
+        (e.value, e.grad)
+    }
 }
 
 pub mod basis;
