@@ -55,25 +55,35 @@ fn set_fit_priority(priority: FitPriority) {
     }
 }
 
-/// Validates and fits one cloud on the fit thread.
-fn run_job(
+impl CloudOutcome {
+    /// Wall time of the fit (ns; 0 for a cloud rejected before one).
+    pub fn fit_ns(&self) -> u64 {
+        self.fit.as_ref().map_or(0, |f| f.fit_ns)
+    }
+}
+
+/// Validates and fits one cloud: what the fit thread does with a job, and what the
+/// inline fit ([`super::Planner::take_cloud`]) does on the caller's thread.
+pub(super) fn process_cloud(
     config: &PlannerConfig,
     fitter: &mut MapFitter,
-    job: Job,
+    header: CloudHeader,
+    map_timestamp_ns: Option<u64>,
     points: &[LabeledPoint],
+    spare: Vec<f64>,
     counters: fn() -> (u64, u64),
 ) -> CloudOutcome {
     let (a0, b0) = counters();
     let start = Instant::now();
-    let valid = validate_cloud(config, job.map_timestamp_ns, &job.header, points);
+    let valid = validate_cloud(config, map_timestamp_ns, &header, points);
     let validate_ns = start.elapsed().as_nanos() as u64;
     let (a1, b1) = counters();
     let (fit, spare) = match valid {
-        Ok(area) => (Ok(fitter.fit(area, points, job.spare)), Vec::new()),
-        Err(status) => (Err(status), job.spare),
+        Ok(area) => (Ok(fitter.fit(area, points, spare)), Vec::new()),
+        Err(status) => (Err(status), spare),
     };
     CloudOutcome {
-        header: job.header,
+        header,
         fit,
         spare,
         validate_ns,
@@ -152,7 +162,15 @@ impl<K: Deref<Target = [LabeledPoint]>> BackgroundFitter<K> {
                     // in place until this outcome has been received.
                     let points =
                         unsafe { std::slice::from_raw_parts(job.points.ptr, job.points.len) };
-                    let outcome = run_job(&config, &mut fitter, job, points, counters);
+                    let outcome = process_cloud(
+                        &config,
+                        &mut fitter,
+                        job.header,
+                        job.map_timestamp_ns,
+                        points,
+                        job.spare,
+                        counters,
+                    );
                     if done_tx.send(outcome).is_err() {
                         break;
                     }

@@ -216,28 +216,33 @@ impl Planner {
     /// Takes a new cloud: validates it ([`Planner::validate_cloud`]) and refits the map
     /// inline, warm from the previous coefficients when the area is unchanged. A
     /// rejected cloud (or a failed fit) leaves the map in use untouched; the next
-    /// trajectory reports it (see the module docs). The daemon does the same in two
-    /// halves, the fit on a background thread: [`Planner::validate_cloud`], then
-    /// [`Planner::apply_fit`] or [`Planner::reject_cloud`].
+    /// trajectory reports it (see the module docs). The daemon's fit thread does the
+    /// same ([`background`]), and [`Planner::apply_background`] applies its outcome.
     pub fn on_cloud(&mut self, header: &CloudHeader, points: &[LabeledPoint]) -> CloudReport {
-        let area = match self.validate_cloud(header, points) {
-            Ok(a) => a,
-            Err(status) => return self.reject_cloud(status, header.sequence),
-        };
-        self.fit_validated(header, area, points)
+        let outcome = self.take_cloud(header, points, || (0, 0));
+        self.apply_background(outcome)
     }
 
-    /// The second half of [`Planner::on_cloud`]: fits a cloud that
-    /// [`Planner::validate_cloud`] accepted for `area`, inline, and applies the outcome.
-    pub fn fit_validated(
+    /// The inline fit: validates and fits a cloud on this thread, as the fit thread
+    /// would (`counters` reads this thread's allocation counters for the zero-copy
+    /// check); apply the outcome with [`Planner::apply_background`].
+    pub fn take_cloud(
         &mut self,
         header: &CloudHeader,
-        area: Area,
         points: &[LabeledPoint],
-    ) -> CloudReport {
+        counters: fn() -> (u64, u64),
+    ) -> background::CloudOutcome {
         let spare = std::mem::take(&mut self.spare);
-        let outcome = self.map_fitter.fit(area, points, spare);
-        self.apply_fit(header, outcome)
+        let map_timestamp = self.map_timestamp();
+        background::process_cloud(
+            &self.config,
+            &mut self.map_fitter,
+            *header,
+            map_timestamp,
+            points,
+            spare,
+            counters,
+        )
     }
 
     /// Takes the outcome of fitting the cloud of `header` (validated by

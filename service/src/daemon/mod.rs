@@ -53,8 +53,8 @@ use riskplan_types::wire::{
 };
 use tracing::{debug, error, info, warn};
 
-use crate::cycle::background::BackgroundFitter;
-use crate::cycle::{CloudReport, Planner, PlannerConfig};
+use crate::cycle::background::{BackgroundFitter, CloudOutcome};
+use crate::cycle::{Planner, PlannerConfig};
 use crate::{Error, Result};
 
 fn ipc(context: &str, e: impl std::fmt::Debug) -> Error {
@@ -350,17 +350,9 @@ impl Daemon {
         let header = *sample.user_header();
         self.status.last_cloud_points = sample.len() as u64;
         let Some(fitter) = self.fitter.as_mut() else {
-            let (a0, b0) = alloc::counters();
-            let valid = self.planner.validate_cloud(&header, &sample);
-            let (a1, b1) = alloc::counters();
-            self.status.last_receive_allocations = a1 - a0;
-            self.status.last_receive_bytes = b1 - b0;
-            let receive_ns = start.elapsed().as_nanos() as u64;
-            let report = match valid {
-                Ok(area) => self.planner.fit_validated(&header, area, &sample),
-                Err(status) => self.planner.reject_cloud(status, header.sequence),
-            };
-            self.cloud_done(&header, sample.len(), &report);
+            let outcome = self.planner.take_cloud(&header, &sample, alloc::counters);
+            let receive_ns = start.elapsed().as_nanos() as u64 - outcome.fit_ns();
+            self.finish_cloud(outcome, sample.len());
             return Ok(receive_ns);
         };
         let spare = self.planner.take_spare();
@@ -391,24 +383,23 @@ impl Daemon {
         self.status.fit_in_flight = 0;
         let points = sample.len();
         drop(sample);
-        let header = outcome.header;
-        (
-            self.status.last_receive_allocations,
-            self.status.last_receive_bytes,
-        ) = outcome.validate_allocations;
-        let report = self.planner.apply_background(outcome);
-        self.cloud_done(&header, points, &report);
+        self.finish_cloud(outcome, points);
         if let Some(next) = self.next_cloud.take() {
             self.start_cloud(next, Instant::now())?;
         }
         Ok(true)
     }
 
-    /// Accounts for a cloud the planner has finished with (fitted or rejected).
-    fn cloud_done(&mut self, header: &CloudHeader, points: usize, report: &CloudReport) {
+    /// Applies what the fit made of a cloud and accounts for it (fitted or rejected).
+    fn finish_cloud(&mut self, outcome: CloudOutcome, points: usize) {
+        let header = outcome.header;
+        (
+            self.status.last_receive_allocations,
+            self.status.last_receive_bytes,
+        ) = outcome.validate_allocations;
+        let report = self.planner.apply_background(outcome);
         self.pending_fit_ns += report.fit_ns;
         if report.fit.is_some() {
-            self.status.fits += 1;
             self.status.last_fit_ns = report.fit_ns;
         }
         self.status.last_cloud_sequence = header.sequence;

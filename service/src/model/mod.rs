@@ -78,22 +78,8 @@ impl CarModel {
     }
 
     /// Jacobians `df/dx` (5x5) and `df/du` (5x2), stored as one 5x7 matrix `[A | B]`.
-    pub fn jac(&self, x: &State, _u: &Control) -> Sens {
-        let (s, c) = x[2].sin_cos();
-        let t = x[4].tan();
-        let l = self.wheelbase;
-        let it = 1.0 / self.steer_latency;
-        let mut j = [[0.0; NXU]; NX];
-        j[0][2] = -x[3] * s;
-        j[0][3] = c;
-        j[1][2] = x[3] * c;
-        j[1][3] = s;
-        j[2][3] = t / l;
-        j[2][4] = x[3] * (1.0 + t * t) / l;
-        j[3][5] = 1.0;
-        j[4][4] = -it;
-        j[4][6] = it;
-        j
+    pub fn jac(&self, x: &State, u: &Control) -> Sens {
+        self.f_jac(x, u).1
     }
 
     /// One RK4 step of length `h` without sensitivities.
@@ -110,10 +96,10 @@ impl CarModel {
     }
 
     /// `f(x, u)` and its Jacobian `[A | B]` with one `sin_cos` and one `tan` (the
-    /// integrators' inner kernel; equal to [`CarModel::f`] and [`CarModel::jac`]).
+    /// integrators' inner kernel; its `f` equals [`CarModel::f`]).
     #[inline]
     pub fn f_jac(&self, x: &State, u: &Control) -> (State, Sens) {
-        // the same expressions as `f` and `jac` (bit-identical results)
+        // the same expressions as `f` (bit-identical results)
         let (s, c) = x[2].sin_cos();
         let t = x[4].tan();
         let l = self.wheelbase;
