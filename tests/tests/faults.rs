@@ -686,24 +686,51 @@ fn shared_memory_and_iceoryx_files_are_private_to_the_user() {
     assert!(!files.is_empty(), "files under {}", h.root);
     files.push(PathBuf::from(&h.root));
     let mut report = Vec::new();
+    let mut suspects = Vec::new();
     for path in shm.iter().chain(&files) {
-        let meta = std::fs::symlink_metadata(path).expect("metadata");
-        let mode = meta.permissions().mode() & 0o777;
-        report.push(format!("{mode:o} {}", path.display()));
-        let name = path.to_string_lossy();
-        if meta.is_dir() {
-            // Directories: no write access for group or others.
-            assert_eq!(mode & 0o022, 0, "{mode:o} {name}");
-        } else if name.ends_with(".global_mgmt") {
-            // iceoryx2's node-id counter, created world-writable on purpose (compiled
-            // in; no config setting changes it). It holds no payload.
-        } else {
-            // Payload segments, dynamic configs, connections, event sockets, node and
-            // service files: owner only.
-            assert_eq!(mode & 0o077, 0, "{mode:o} {name}");
+        match permission_violation(path) {
+            Ok(Some(line)) => suspects.push((path.clone(), line)),
+            Ok(None) => report.push(path.display().to_string()),
+            // Removed between the listing and the stat (a connection closing): nothing
+            // left to leak.
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => panic!("metadata of {}: {e}", path.display()),
         }
     }
+    // A file caught between its creation and iceoryx2's chmod is looked at again a
+    // moment later: what must hold is the steady state, checked on the same file.
+    std::thread::sleep(Duration::from_millis(200));
+    let mut violations = Vec::new();
+    for (path, first) in suspects {
+        match permission_violation(&path) {
+            Ok(Some(line)) => violations.push(line),
+            Ok(None) => report.push(format!("{} (was {first})", path.display())),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => panic!("metadata of {}: {e}", path.display()),
+        }
+    }
+    assert!(violations.is_empty(), "not private: {violations:#?}");
     eprintln!("{}", report.join("\n"));
+}
+
+/// `Some("mode path")` if `path` is writable by group or others (a directory) or
+/// accessible by them at all (a file); iceoryx2's node-id counter `.global_mgmt` is
+/// created world-writable on purpose (compiled in, no config setting changes it) and
+/// holds no payload.
+fn permission_violation(path: &Path) -> std::io::Result<Option<String>> {
+    let meta = std::fs::symlink_metadata(path)?;
+    let mode = meta.permissions().mode() & 0o777;
+    let name = path.to_string_lossy();
+    let bad = if meta.is_dir() {
+        mode & 0o022 != 0
+    } else if name.ends_with(".global_mgmt") {
+        false
+    } else {
+        // Payload segments, dynamic configs, connections, event sockets, node and
+        // service files: owner only.
+        mode & 0o077 != 0
+    };
+    Ok(bad.then(|| format!("{mode:o} {name}")))
 }
 
 fn collect_files(dir: &Path, out: &mut Vec<PathBuf>) {
