@@ -29,7 +29,9 @@
 //!    (`riskplan_service::daemon::echo`), between this process and the echo peer: the
 //!    planning service itself when it serves the echo topic, else a `riskplan bench
 //!    --echo-peer` process started next to it (the report says which); the same ping
-//!    with the whole cloud's number of points shows the transport does not copy; and
+//!    with the whole cloud's number of points shows the transport does not copy
+//!    (`--pings` round trips of each per cycle, 10 by default, so that the p99 rests on
+//!    enough samples); and
 //!    once per block a *busy* ping, whose peer spins for the block's median service
 //!    time before answering (this side sleeps on the event meanwhile, as in a cycle),
 //!    reported minus the busy time: what waking up after a long sleep costs;
@@ -95,6 +97,8 @@ pub const FRAME_RATE: f64 = 10.0;
 pub const MAIN_INTERVALS: usize = 50;
 /// How long to wait for any one answer.
 const ANSWER_TIMEOUT: Duration = Duration::from_secs(60);
+/// Raw round trips of each size per cycle (`--pings`).
+pub const DEFAULT_PINGS_PER_CYCLE: usize = 10;
 /// How long a ping may wait for its pong.
 const PING_TIMEOUT: Duration = Duration::from_secs(5);
 
@@ -136,6 +140,10 @@ pub struct Args {
     /// Cycles per block; full cycles, pings and in-process cycles take turns by block.
     #[arg(long, default_value_t = 10)]
     pub block: usize,
+    /// Raw round trips per cycle (each of the one-point and the cloud-sized ping): they
+    /// are cheap, and a p99 needs far more samples than a cycle count gives.
+    #[arg(long, default_value_t = DEFAULT_PINGS_PER_CYCLE)]
+    pub pings: usize,
     /// Cycle budget (ms) of the service and the in-process planner (default: the service's).
     #[arg(long, value_name = "MS")]
     pub budget_ms: Option<f64>,
@@ -220,6 +228,8 @@ pub struct BenchOptions {
     /// Object displacement between clouds (m).
     pub wobble: f64,
     pub block: usize,
+    /// Raw round trips (of each size) per cycle.
+    pub pings: usize,
     pub budget_ms: Option<f64>,
     pub service_bin: Option<PathBuf>,
     /// `[sqp] warm_max_iterations` of the service and the in-process planner.
@@ -239,8 +249,8 @@ pub struct BenchOptions {
 
 impl BenchOptions {
     fn validate(&self) -> Result<()> {
-        if self.cycles == 0 || self.sweep_cycles == 0 || self.block == 0 {
-            bail!("--cycles, --sweep-cycles and --block must be >= 1");
+        if self.cycles == 0 || self.sweep_cycles == 0 || self.block == 0 || self.pings == 0 {
+            bail!("--cycles, --sweep-cycles, --block and --pings must be >= 1");
         }
         if self.episode_frames < 2 {
             bail!("--episode-frames must be >= 2");
@@ -788,7 +798,7 @@ fn measure(
             r.full
                 .push(peer.full_cycle(w, points, &mut ego_full, i % frames)?);
         }
-        for _ in k..end {
+        for _ in 0..(end - k) * opts.pings {
             let p = peer.echo_client.ping(1, PING_TIMEOUT)?;
             let p = p.context("the echo peer did not answer a ping")?;
             r.raw_ns.push(p.round_trip.as_nanos() as u64);
@@ -1317,6 +1327,7 @@ pub fn run(args: Args) -> Result<()> {
         ego: args.ego,
         wobble: args.object_wobble,
         block: args.block,
+        pings: args.pings,
         budget_ms: args.budget_ms,
         service_bin: args.service_bin.clone(),
         warm_iterations: args.warm_iterations,
@@ -1431,6 +1442,7 @@ mod tests {
             ego: EgoMode::Closed,
             wobble: DEFAULT_WOBBLE,
             block: 4,
+            pings: 3,
             budget_ms: None,
             service_bin: Some(service_bin()),
             warm_iterations: None,
@@ -1449,8 +1461,8 @@ mod tests {
             let want = if n == 0 { 12 } else { 4 };
             assert_eq!(r.full.len(), want, "{}", r.label);
             assert_eq!(r.inproc.len(), want);
-            assert_eq!(r.raw_ns.len(), want);
-            assert_eq!(r.raw_cloud_ns.len(), want);
+            assert_eq!(r.raw_ns.len(), want * opts.pings);
+            assert_eq!(r.raw_cloud_ns.len(), want * opts.pings);
             assert_eq!(r.raw_busy_ns.len(), want.div_ceil(opts.block));
             for (i, s) in r.full.iter().enumerate() {
                 assert_eq!(s.answered_sequence, s.sequence, "{} cycle {i}", r.label);
