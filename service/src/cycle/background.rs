@@ -125,6 +125,16 @@ pub struct CloudOutcome {
     pub validate_allocations: (u64, u64),
 }
 
+/// Calls its function when dropped: the fit thread's last wake-up, also when a panic
+/// unwinds it (its outcome channel is then closed, which the owner finds on waking).
+struct WakeOnDrop<F: Fn()>(F);
+
+impl<F: Fn()> Drop for WakeOnDrop<F> {
+    fn drop(&mut self) {
+        (self.0)();
+    }
+}
+
 /// The fit thread and the cloud it is fitting. `K` owns the points (an iceoryx2 sample
 /// in the daemon, a `Vec` in tests).
 pub struct BackgroundFitter<K> {
@@ -148,6 +158,17 @@ impl<K: Deref<Target = [LabeledPoint]>> BackgroundFitter<K> {
     /// and fit settings. `counters` reads the calling thread's allocation counters
     /// (`(allocations, bytes)`, for the zero-copy check; `|| (0, 0)` if none).
     pub fn spawn(config: &PlannerConfig, counters: fn() -> (u64, u64)) -> Result<Self> {
+        Self::spawn_with_wake(config, counters, || {})
+    }
+
+    /// As [`Self::spawn`]; the fit thread calls `wake` after each outcome it sends, and
+    /// once more when it ends (also by a panic), so the owner can sleep until then
+    /// instead of polling (the daemon: an eventfd in its WaitSet).
+    pub fn spawn_with_wake(
+        config: &PlannerConfig,
+        counters: fn() -> (u64, u64),
+        wake: impl Fn() + Send + 'static,
+    ) -> Result<Self> {
         let (jobs, job_rx) = mpsc::channel::<Job>();
         let (done_tx, done) = mpsc::channel();
         let mut fitter = MapFitter::new(config);
@@ -156,6 +177,7 @@ impl<K: Deref<Target = [LabeledPoint]>> BackgroundFitter<K> {
         let worker = std::thread::Builder::new()
             .name(FIT_THREAD_NAME.into())
             .spawn(move || {
+                let wake = WakeOnDrop(wake);
                 set_fit_priority(priority);
                 for job in job_rx {
                     // SAFETY: `submit`'s contract: the owner keeps the points alive and
@@ -174,6 +196,7 @@ impl<K: Deref<Target = [LabeledPoint]>> BackgroundFitter<K> {
                     if done_tx.send(outcome).is_err() {
                         break;
                     }
+                    (wake.0)();
                 }
             })
             .map_err(|e| Error::FitThread(format!("cannot start it: {e}")))?;

@@ -6,8 +6,9 @@
 //! ([`BackgroundFitter`]), then takes the newest state, runs one planning cycle under
 //! the cycle budget on the newest map whose fit has finished, and publishes a
 //! trajectory that echoes the state's and the map's cloud sequence numbers, then a
-//! [`PlannerStatus`]. While a fit runs the daemon wakes every [`FIT_POLL`] to install
-//! its map as soon as it is ready; a state with no usable map (none yet, or too old)
+//! [`PlannerStatus`]. The fit thread wakes the daemon when a fit ends (an eventfd in
+//! the WaitSet, [`fit_wake::FitWake`]), which installs its map at once; a state with no
+//! usable map (none yet, or too old)
 //! waits for the fit in flight instead of getting a fallback. A cloud that arrives
 //! during a fit is held and fitted next (a newer one supersedes it). With
 //! `cycle.fit_in_background = false` the fit runs inline, before the next state. States and clouds that a newer one replaced before a cycle
@@ -30,8 +31,10 @@
 
 pub mod alloc;
 pub mod echo;
+pub mod fit_wake;
 
 use std::hash::{BuildHasher, Hasher};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use iceoryx2::config::Config;
@@ -56,6 +59,7 @@ use tracing::{debug, error, info, warn};
 use crate::cycle::background::{BackgroundFitter, CloudOutcome};
 use crate::cycle::{Planner, PlannerConfig};
 use crate::{Error, Result};
+use fit_wake::FitWake;
 
 fn ipc(context: &str, e: impl std::fmt::Debug) -> Error {
     Error::Ipc {
@@ -149,10 +153,6 @@ fn replaces(candidate: Option<(u128, u64)>, publisher: u128, timestamp_ns: u64) 
     }
 }
 
-/// How often the daemon checks whether a background fit has finished (only while one
-/// runs): the delay between a fit's end and its map being in use.
-pub const FIT_POLL: Duration = Duration::from_millis(1);
-
 /// A cloud as received: the shared-memory sample, read in place.
 type CloudSample = Sample<Ipc, [LabeledPoint], CloudHeader>;
 
@@ -183,6 +183,8 @@ struct Daemon {
     next_cloud: Option<CloudSample>,
     /// A cloud was finished with since the last status (publish one).
     status_due: bool,
+    /// The fit thread's wake-up (attached to the WaitSet by [`run`]).
+    fit_wake: Arc<FitWake>,
 }
 
 fn boot_id() -> u64 {
@@ -251,8 +253,14 @@ impl Daemon {
         let budget = Duration::from_nanos(config.budget_ns());
         let mut out = Box::<Trajectory>::default();
         out.boot_id = status.boot_id;
+        let fit_wake = FitWake::new()?;
         let fitter = if config.cycle.fit_in_background {
-            Some(BackgroundFitter::spawn(&config, alloc::counters)?)
+            let wake = Arc::clone(&fit_wake);
+            Some(BackgroundFitter::spawn_with_wake(
+                &config,
+                alloc::counters,
+                move || wake.notify(),
+            )?)
         } else {
             None
         };
@@ -280,6 +288,7 @@ impl Daemon {
             fitter,
             next_cloud: None,
             status_due: false,
+            fit_wake,
         })
     }
 
@@ -448,11 +457,6 @@ impl Daemon {
         Ok(newest)
     }
 
-    /// True while a background fit runs.
-    fn fitting(&self) -> bool {
-        self.fitter.as_ref().is_some_and(|f| f.is_busy())
-    }
-
     /// One wake-up: clouds, then the newest state (or, on the timer, the last state
     /// again), plan and publish.
     fn serve(&mut self, woke: Instant, timer: bool) -> Result<()> {
@@ -602,6 +606,10 @@ pub fn run(config: PlannerConfig, iox: Option<&Config>) -> Result<RunSummary> {
     let cloud_guard = waitset
         .attach_notification(&cloud_listener)
         .map_err(|e| ipc("attaching cloud listener", e))?;
+    let fit_wake = Arc::clone(&daemon.fit_wake);
+    let fit_guard = waitset
+        .attach_notification(&*fit_wake)
+        .map_err(|e| ipc("attaching the fit thread's wake-up", e))?;
     let timer_guard = if timer_period > 0.0 {
         Some(
             waitset
@@ -646,6 +654,11 @@ pub fn run(config: PlannerConfig, iox: Option<&Config>) -> Result<RunSummary> {
                 }
                 return CallbackProgression::Continue;
             }
+            if id.has_event_from(&fit_guard) {
+                // A fit ended: installed below (not a cycle trigger).
+                fit_wake.drain();
+                return CallbackProgression::Continue;
+            }
             woke.get_or_insert_with(Instant::now);
             if id.has_event_from(&state_guard) {
                 drain(&state_listener);
@@ -656,11 +669,7 @@ pub fn run(config: PlannerConfig, iox: Option<&Config>) -> Result<RunSummary> {
             }
             CallbackProgression::Continue
         };
-        let result = if daemon.fitting() {
-            waitset.wait_and_process_once_with_timeout(on_event, FIT_POLL)
-        } else {
-            waitset.wait_and_process_once(on_event)
-        };
+        let result = waitset.wait_and_process_once(on_event);
         match result {
             Ok(WaitSetRunResult::Interrupt) | Ok(WaitSetRunResult::TerminationRequest) => {
                 info!("termination requested");
