@@ -67,6 +67,38 @@ fn bench(c: &mut Criterion) {
             )
         })
         .collect();
+    // the OCP's risk terms: value only (line search) and value + gradient
+    // (linearisation), through the power form (default) and the B-spline sums
+    let spline = map.clone().with_power_form(false);
+    eprintln!(
+        "kernels: the fitted map ({:?} coefficients) has a power form: {}",
+        map.shape(),
+        map.has_power_form()
+    );
+    // what a new set of coefficients costs on top of the fit (`set_coefficients`
+    // rebuilds the power form on the thread that installs the map)
+    let mut refit = map.clone();
+    g.bench_function("power_form_build", |b| {
+        b.iter(|| {
+            refit.set_coefficients(&coeffs).expect("coefficients");
+            black_box(refit.risk(DVec2::ZERO))
+        })
+    });
+    for (name, m) in [("power", &map), ("bspline", &spline)] {
+        g.bench_function(format!("risk_x1000/{name}"), |b| {
+            b.iter(|| black_box(probes.iter().map(|p| m.risk(*p)).sum::<f64>()))
+        });
+        g.bench_function(format!("value_gradient_x1000/{name}"), |b| {
+            b.iter(|| {
+                let mut acc = 0.0;
+                for p in &probes {
+                    let (v, gr) = m.value_gradient(*p);
+                    acc += v + gr.x + gr.y;
+                }
+                black_box(acc)
+            })
+        });
+    }
     g.bench_function("eval_derivs_x1000", |b| {
         b.iter(|| {
             let mut acc = 0.0;
@@ -108,16 +140,19 @@ fn bench(c: &mut Criterion) {
             lin.j1,
             r.result.j1
         );
-        g.bench_function("linearize_n50", |b| {
-            b.iter(|| {
-                p.linearize(&w0, &map, &mut lin);
-                black_box(lin.j1)
-            })
-        });
-        let mut w = w0.clone();
-        g.bench_function("simulate_evaluate_n50", |b| {
-            b.iter(|| black_box(p.simulate_evaluate(&p.x0, &mut w, &map)))
-        });
+        // the default map (power form) and the same map through the B-spline sums
+        for (suffix, m) in [("", &map), ("/bspline", &spline)] {
+            g.bench_function(format!("linearize_n50{suffix}"), |b| {
+                b.iter(|| {
+                    p.linearize(&w0, m, &mut lin);
+                    black_box(lin.j1)
+                })
+            });
+            let mut w = w0.clone();
+            g.bench_function(format!("simulate_evaluate_n50{suffix}"), |b| {
+                b.iter(|| black_box(p.simulate_evaluate(&p.x0, &mut w, m)))
+            });
+        }
     }
     for kind in [QpSolverKind::Riccati, QpSolverKind::Clarabel] {
         let kn = match kind {

@@ -374,6 +374,7 @@ fn closed_loop_summary(cases: &[(u8, Scenario, RiskMap)]) {
             let mut cpu = 0.0;
             let mut its = Vec::new();
             let mut ipm = 0;
+            let (mut trials, mut lins) = (0, 0);
             let mut worst_excess: f64 = f64::NEG_INFINITY;
             let mut warm_stops = 0;
             let mut evals = [0u64; 2];
@@ -417,6 +418,8 @@ fn closed_loop_summary(cases: &[(u8, Scenario, RiskMap)]) {
                     if rep == 0 {
                         its.push(res.iterations);
                         ipm += res.qp_iterations;
+                        trials += res.trials;
+                        lins += res.linearizations;
                         worst_excess = worst_excess.max(res.j1 - res.j1_star - res.epsilon);
                         *statuses.entry(format!("{:?}", res.status)).or_default() += 1;
                         warm_stops += res.warm_stops.iter().filter(|&&b| b).count();
@@ -430,7 +433,7 @@ fn closed_loop_summary(cases: &[(u8, Scenario, RiskMap)]) {
             let q = |f: f64| walls[((nc - 1) as f64 * f).round() as usize];
             eprintln!(
                 "closed_loop/{vname}/case{n}/N50: {CYCLES} cycles x {reps}: wall p50 {:.2} p90 {:.2} p99 {:.2} max {:.2} ms, mean cpu {:.2} ms; \
-                 SQP its {:?}, IPM its per cycle {:.1}, max J1 - J1* - eps {:.2e}, statuses {:?}, warm stops {}, mean J1* {:.5e} mean J2 {:.5e}; risk-map evaluations per cycle: {} value, {} with derivatives",
+                 SQP its {:?}, IPM its per cycle {:.1}, line-search trials {:.2} and linearisations {:.2} per cycle, max J1 - J1* - eps {:.2e}, statuses {:?}, warm stops {}, mean J1* {:.5e} mean J2 {:.5e}; risk-map evaluations per cycle: {} value, {} with derivatives",
                 q(0.5),
                 q(0.9),
                 q(0.99),
@@ -438,6 +441,8 @@ fn closed_loop_summary(cases: &[(u8, Scenario, RiskMap)]) {
                 cpu * 1e3 / nc as f64,
                 its,
                 ipm as f64 / CYCLES as f64,
+                trials as f64 / CYCLES as f64,
+                lins as f64 / CYCLES as f64,
                 worst_excess,
                 statuses,
                 warm_stops,

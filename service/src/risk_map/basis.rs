@@ -243,6 +243,52 @@ impl KnotVector {
         }
     }
 
+    /// The spacing `h` (m) of the spans if they are all equal (then the span of `x` is
+    /// found by one division), else `None`.
+    pub fn uniform_spacing(&self) -> Option<f64> {
+        (self.uniform_scale > 0.0).then(|| 1.0 / self.uniform_scale)
+    }
+
+    /// The `k` non-zero basis functions on `span` as polynomials in the local coordinate
+    /// `u = (x - t_span) / h`: `B_{span-k+1+r}(t_span + h u) = sum_p out[r][p] u^p`.
+    /// The same triangular scheme as [`Self::basis`] (Piegl-Tiller A2.2) with
+    /// polynomial instead of scalar entries; `h` is any positive length (m), usually the
+    /// span's width.
+    pub fn span_power_form(&self, span: usize, h: f64) -> [[f64; MAX_ORDER]; MAX_ORDER] {
+        let k = self.order;
+        let t = &self.knots;
+        let mut out = [[0.0; MAX_ORDER]; MAX_ORDER];
+        out[0][0] = 1.0;
+        for j in 1..k {
+            let inv = &self.inv[(span * k + j) * k..(span * k + j) * k + j];
+            // saved and the new entries have degree j
+            let mut saved = [0.0; MAX_ORDER];
+            for r in 0..j {
+                let mut temp = [0.0; MAX_ORDER];
+                for p in 0..j {
+                    temp[p] = out[r][p] * inv[r];
+                }
+                // right[r + 1] = (t[span + r + 1] - t_span) - h u
+                let c_right = t[span + r + 1] - t[span];
+                // left[j - r] = (t_span - t[span + 1 - j + r]) + h u
+                let c_left = t[span] - t[span + 1 - j + r];
+                let mut next = saved;
+                for p in 0..j {
+                    next[p] += c_right * temp[p];
+                    next[p + 1] -= h * temp[p];
+                }
+                out[r] = next;
+                saved = [0.0; MAX_ORDER];
+                for p in 0..j {
+                    saved[p] += c_left * temp[p];
+                    saved[p + 1] += h * temp[p];
+                }
+            }
+            out[j] = saved;
+        }
+        out
+    }
+
     /// Values, first and second derivatives of the `k` non-zero basis functions at `x`
     /// on `span` (Piegl-Tiller A2.3); derivatives above the degree are zero.
     pub fn basis_derivatives(&self, x: f64, span: usize, ders: &mut BasisDerivatives) {
@@ -464,6 +510,37 @@ mod tests {
                     for (i, &v) in b.iter().enumerate() {
                         let r = cox_de_boor(kv.knots(), i, k, x);
                         assert!((v - r).abs() < 1e-12, "k={k} i={i} x={x}: {v} vs {r}");
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn span_power_form_equals_the_basis() {
+        for order in 1..=6 {
+            for kv in knot_sets(order) {
+                let k = kv.order();
+                let t = kv.knots();
+                for span in k - 1..kv.num_basis() {
+                    let h = t[span + 1] - t[span];
+                    if h <= 0.0 {
+                        continue;
+                    }
+                    let pf = kv.span_power_form(span, h);
+                    for m in 0..=8 {
+                        let u = m as f64 / 8.0;
+                        let x = t[span] + h * u;
+                        let mut b = [0.0; MAX_ORDER];
+                        kv.basis(x, span, &mut b);
+                        for r in 0..k {
+                            let v: f64 = (0..k).rev().fold(0.0, |acc, p| acc * u + pf[r][p]);
+                            assert!(
+                                (v - b[r]).abs() <= 1e-13,
+                                "order {k} span {span} r {r} u {u}: {v} vs {}",
+                                b[r]
+                            );
+                        }
                     }
                 }
             }

@@ -21,11 +21,251 @@ use crate::error::{Error, Result};
 /// clamped coordinate is zero (so the gradient is zero outside in that direction, and
 /// entirely zero beyond a corner). This keeps a planner from exploiting an unknown
 /// region outside the map.
+///
+/// **Evaluation.** With uniform knots in both directions (what the fit builds) the map
+/// also keeps a power-form copy: one `k1 x k2` polynomial per knot cell in the cell's
+/// local coordinates, rebuilt with every new set of coefficients. [`RiskField::risk`],
+/// [`RiskField::value_gradient`] and [`RiskField::eval`] then evaluate by a direct cell
+/// lookup and Horner's scheme (no span search, no basis recursion); they agree with
+/// the B-spline sums to rounding (~1e-15 relative; tested) and with each other exactly.
+/// Other knots use the B-spline sums.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RiskMap {
     knots_x: KnotVector,
     knots_y: KnotVector,
     coefficients: Vec<f64>,
+    power: Option<PowerForm>,
+}
+
+/// The power form of a map with uniform knots: cell `(i, j)` (x span `i`, y span `j`)
+/// holds `a[p * k2 + q]`, the coefficient of `u^p v^q` with `u = (x - x_i) / h_x`,
+/// `v = (y - y_j) / h_y` (the cell's lower-left corner `(x_i, y_j)`).
+#[derive(Debug, Clone)]
+struct PowerForm {
+    k1: usize,
+    k2: usize,
+    cells: [usize; 2],
+    origin: [f64; 2],
+    /// The domain's upper ends (m).
+    hi: [f64; 2],
+    /// `1 / h` per direction (1/m).
+    scale: [f64; 2],
+    table: Vec<f64>,
+    /// All B-spline coefficients are >= 0 (as the fit's are), so the spline is >= 0:
+    /// values are clamped at 0 against the power form's rounding (a few 1e-17 below
+    /// 0 where the spline is 0).
+    nonneg: bool,
+    /// Per direction and span: the span's basis functions in power form.
+    mx: Vec<[[f64; MAX_ORDER]; MAX_ORDER]>,
+    my: Vec<[[f64; MAX_ORDER]; MAX_ORDER]>,
+    /// Scratch of [`PowerForm::refill`]: every coefficient row transformed along y.
+    ty: Vec<f64>,
+}
+
+impl PartialEq for PowerForm {
+    /// Derived data: equal knots and coefficients give equal tables (the scratch and
+    /// the span matrices are not compared).
+    fn eq(&self, o: &Self) -> bool {
+        (
+            self.k1,
+            self.k2,
+            self.cells,
+            self.origin,
+            self.hi,
+            self.scale,
+            self.nonneg,
+        ) == (o.k1, o.k2, o.cells, o.origin, o.hi, o.scale, o.nonneg)
+            && self.table == o.table
+    }
+}
+
+impl PowerForm {
+    /// The power form of the spline, or `None` unless both knot vectors are uniform.
+    fn build(kx: &KnotVector, ky: &KnotVector, c: &[f64]) -> Option<Self> {
+        let (hx, hy) = (kx.uniform_spacing()?, ky.uniform_spacing()?);
+        let (k1, k2) = (kx.order(), ky.order());
+        let (n1, n2) = (kx.num_basis(), ky.num_basis());
+        let cells = [n1 + 1 - k1, n2 + 1 - k2];
+        let ((x0, x1), (y0, y1)) = (kx.domain(), ky.domain());
+        let mut pf = Self {
+            k1,
+            k2,
+            cells,
+            origin: [x0, y0],
+            hi: [x1, y1],
+            scale: [1.0 / hx, 1.0 / hy],
+            table: vec![0.0; cells[0] * cells[1] * k1 * k2],
+            nonneg: false,
+            mx: (0..cells[0])
+                .map(|i| kx.span_power_form(i + k1 - 1, hx))
+                .collect(),
+            my: (0..cells[1])
+                .map(|j| ky.span_power_form(j + k2 - 1, hy))
+                .collect(),
+            ty: vec![0.0; n1 * cells[1] * k2],
+        };
+        pf.refill(c);
+        Some(pf)
+    }
+
+    /// Recomputes the table for new coefficients (same knots); allocates nothing.
+    fn refill(&mut self, c: &[f64]) {
+        self.nonneg = c.iter().all(|&v| v >= 0.0);
+        // constant orders let the compiler unroll the loops (the fit's default is 4 x 4)
+        match (self.k1, self.k2) {
+            (4, 4) => self.fill(c, 4, 4),
+            (3, 3) => self.fill(c, 3, 3),
+            (k1, k2) => self.fill(c, k1, k2),
+        }
+    }
+
+    /// `ty[i][j][q] = sum_s c[i][j + s] my[j][s][q]` for every coefficient row `i` and
+    /// y span `j`, then `a[i][j][p][q] = sum_r mx[i][r][p] ty[i + r][j][q]`.
+    #[inline(always)]
+    fn fill(&mut self, c: &[f64], k1: usize, k2: usize) {
+        let [c0, c1] = self.cells;
+        let n2 = c1 + k2 - 1;
+        let n1 = c0 + k1 - 1;
+        for i in 0..n1 {
+            for j in 0..c1 {
+                let row = &c[i * n2 + j..i * n2 + j + k2];
+                let m = &self.my[j];
+                let t = &mut self.ty[(i * c1 + j) * k2..(i * c1 + j + 1) * k2];
+                for q in 0..k2 {
+                    let mut acc = 0.0;
+                    for s in 0..k2 {
+                        acc += row[s] * m[s][q];
+                    }
+                    t[q] = acc;
+                }
+            }
+        }
+        let kk = k1 * k2;
+        for i in 0..c0 {
+            let m = &self.mx[i];
+            for j in 0..c1 {
+                let a = &mut self.table[(i * c1 + j) * kk..(i * c1 + j + 1) * kk];
+                for p in 0..k1 {
+                    for q in 0..k2 {
+                        let mut acc = 0.0;
+                        for r in 0..k1 {
+                            acc += m[r][p] * self.ty[((i + r) * c1 + j) * k2 + q];
+                        }
+                        a[p * k2 + q] = acc;
+                    }
+                }
+            }
+        }
+    }
+
+    /// The cell index and local coordinate of a (clamped) coordinate `v` in direction `d`.
+    #[inline(always)]
+    fn locate(&self, d: usize, v: f64) -> (usize, f64) {
+        let s = (v - self.origin[d]) * self.scale[d];
+        // v is clamped to the domain, so s >= 0 (up to rounding): truncation is floor
+        let i = (s.max(0.0) as usize).min(self.cells[d] - 1);
+        (i, s - i as f64)
+    }
+
+    #[inline(always)]
+    fn cell(&self, x: f64, y: f64) -> (&[f64], f64, f64) {
+        let (i, u) = self.locate(0, x);
+        let (j, v) = self.locate(1, y);
+        let kk = self.k1 * self.k2;
+        let o = (i * self.cells[1] + j) * kk;
+        (&self.table[o..o + kk], u, v)
+    }
+
+    /// Value, `d/du`, `d/dv`, `d2/du2`, `d2/dudv`, `d2/dv2` in local coordinates
+    /// (derivatives up to order `n`; the others 0). The value is computed the same way
+    /// whatever `n`.
+    #[inline(always)]
+    fn local(&self, a: &[f64], u: f64, v: f64, n: usize) -> [f64; 6] {
+        // constant orders let the compiler unroll the loops (the fit's default is 4 x 4)
+        match (self.k1, self.k2) {
+            (4, 4) => horner(a, 4, 4, u, v, n),
+            (3, 3) => horner(a, 3, 3, u, v, n),
+            (k1, k2) => horner(a, k1, k2, u, v, n),
+        }
+    }
+
+    /// Value and derivatives up to order `n` at the clamped point `(x, y)` in map
+    /// units; derivative rows across a clamped coordinate zeroed.
+    #[inline(always)]
+    fn eval(&self, p: DVec2, n: usize) -> [f64; 6] {
+        let (lo_x, hi_x) = self.bounds(0);
+        let (lo_y, hi_y) = self.bounds(1);
+        let (x, out_x) = clamp_to(p.x, lo_x, hi_x);
+        let (y, out_y) = clamp_to(p.y, lo_y, hi_y);
+        let (a, u, v) = self.cell(x, y);
+        let [f, fu, fv, fuu, fuv, fvv] = self.local(a, u, v, n);
+        let f = if self.nonneg { f.max(0.0) } else { f };
+        let [sx, sy] = [
+            if out_x { 0.0 } else { self.scale[0] },
+            if out_y { 0.0 } else { self.scale[1] },
+        ];
+        [
+            f,
+            fu * sx,
+            fv * sy,
+            fuu * sx * sx,
+            fuv * sx * sy,
+            fvv * sy * sy,
+        ]
+    }
+
+    /// The domain `[lo, hi]` in direction `d` (m).
+    #[inline(always)]
+    fn bounds(&self, d: usize) -> (f64, f64) {
+        (self.origin[d], self.hi[d])
+    }
+}
+
+/// `v` clamped to `[lo, hi]` (NaN to `lo`), and whether it was outside.
+#[inline(always)]
+fn clamp_to(v: f64, lo: f64, hi: f64) -> (f64, bool) {
+    if v.is_nan() || v < lo {
+        (lo, true)
+    } else if v > hi {
+        (hi, true)
+    } else {
+        (v, false)
+    }
+}
+
+/// Horner's scheme for `sum_pq a[p k2 + q] u^p v^q` and its derivatives up to order `n`:
+/// `[f, f_u, f_v, f_uu, f_uv, f_vv]`.
+#[inline(always)]
+fn horner(a: &[f64], k1: usize, k2: usize, u: f64, v: f64, n: usize) -> [f64; 6] {
+    {
+        let (mut f, mut fu, mut fv, mut fuu, mut fuv, mut fvv) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+        for p in (0..k1).rev() {
+            let row = &a[p * k2..p * k2 + k2];
+            // Horner in v: r, r', r''
+            let (mut r0, mut r1, mut r2) = (0.0, 0.0, 0.0);
+            for q in (0..k2).rev() {
+                if n >= 2 {
+                    r2 = r2 * v + 2.0 * r1;
+                }
+                if n >= 1 {
+                    r1 = r1 * v + r0;
+                }
+                r0 = r0 * v + row[q];
+            }
+            // Horner in u over the rows
+            if n >= 2 {
+                fuu = fuu * u + 2.0 * fu;
+                fuv = fuv * u + fv;
+                fvv = fvv * u + r2;
+            }
+            if n >= 1 {
+                fu = fu * u + f;
+                fv = fv * u + r1;
+            }
+            f = f * u + r0;
+        }
+        [f, fu, fv, fuu, fuv, fvv]
+    }
 }
 
 impl RiskMap {
@@ -46,11 +286,30 @@ impl RiskMap {
                 i % n2
             )));
         }
+        let power = PowerForm::build(&knots_x, &knots_y, &coefficients);
         Ok(Self {
             knots_x,
             knots_y,
             coefficients,
+            power,
         })
+    }
+
+    /// The same map with (`true`, where the knots allow it) or without its power-form
+    /// copy; without it every evaluation goes through the B-spline sums (a reference for
+    /// tests and benchmarks).
+    pub fn with_power_form(mut self, on: bool) -> Self {
+        self.power = if on {
+            PowerForm::build(&self.knots_x, &self.knots_y, &self.coefficients)
+        } else {
+            None
+        };
+        self
+    }
+
+    /// Whether evaluations use the power-form copy (see the type's docs).
+    pub fn has_power_form(&self) -> bool {
+        self.power.is_some()
     }
 
     /// The area covered by the knots (m).
@@ -114,6 +373,9 @@ impl RiskMap {
             return Err(Error::InvalidInput("non-finite coefficient".into()));
         }
         self.coefficients.copy_from_slice(coefficients);
+        if let Some(pf) = self.power.as_mut() {
+            pf.refill(&self.coefficients);
+        }
         Ok(())
     }
 
@@ -211,6 +473,10 @@ impl RiskMap {
 
 impl RiskField for RiskMap {
     fn value_gradient(&self, p: DVec2) -> (f64, DVec2) {
+        if let Some(pf) = &self.power {
+            let e = pf.eval(p, 1);
+            return (e[0], DVec2::new(e[1], e[2]));
+        }
         let (dx, dy, i0, j0) = self.basis_at(p, 1);
         let (k1, k2, n2) = (
             self.knots_x.order(),
@@ -234,6 +500,9 @@ impl RiskField for RiskMap {
     }
 
     fn risk(&self, p: DVec2) -> f64 {
+        if let Some(pf) = &self.power {
+            return pf.eval(p, 0)[0];
+        }
         let (x, _) = Self::clamp(&self.knots_x, p.x);
         let (y, _) = Self::clamp(&self.knots_y, p.y);
         let (sx, sy) = (self.knots_x.find_span(x), self.knots_y.find_span(y));
@@ -257,6 +526,14 @@ impl RiskField for RiskMap {
     }
 
     fn eval(&self, p: DVec2) -> RiskEval {
+        if let Some(pf) = &self.power {
+            let [v, gx, gy, hxx, hxy, hyy] = pf.eval(p, 2);
+            return RiskEval {
+                value: v,
+                grad: DVec2::new(gx, gy),
+                hess: DMat2::from_cols(DVec2::new(hxx, hxy), DVec2::new(hxy, hyy)),
+            };
+        }
         let (dx, dy, i0, j0) = self.basis_at(p, 2);
         let (k1, k2, n2) = (
             self.knots_x.order(),
@@ -312,11 +589,75 @@ mod tests {
         RiskMap::new(kx, ky, c).unwrap()
     }
 
+    /// As [`test_map`] with uniform knots in both directions (the power form is used).
+    fn uniform_map(k1: usize, k2: usize) -> RiskMap {
+        let kx = KnotVector::uniform(-3.0, 4.0, 0.9, k1).unwrap();
+        let ky = KnotVector::uniform(-1.0, 2.5, 0.6, k2).unwrap();
+        let mut seed = 11;
+        let n = kx.num_basis() * ky.num_basis();
+        let c = (0..n).map(|_| 10.0 * pseudo_random(&mut seed)).collect();
+        let map = RiskMap::new(kx, ky, c).unwrap();
+        assert!(map.power.is_some());
+        map
+    }
+
+    #[test]
+    fn power_form_agrees_with_the_b_spline_sums() {
+        for k1 in 1..=5 {
+            for k2 in 1..=5 {
+                let map = uniform_map(k1, k2);
+                let spline = RiskMap {
+                    power: None,
+                    ..map.clone()
+                };
+                let mut seed = 5;
+                for m in 0..600 {
+                    let p = if m == 0 {
+                        DVec2::new(f64::NAN, 0.3)
+                    } else {
+                        DVec2::new(
+                            -3.5 + 8.0 * pseudo_random(&mut seed),
+                            -1.5 + 4.5 * pseudo_random(&mut seed),
+                        )
+                    };
+                    let (a, b) = (map.eval(p), spline.eval(p));
+                    let at = format!("order ({k1}, {k2}) at {p:?}: {a:?} vs {b:?}");
+                    // coefficients up to 10, knot spacing 0.6-0.9 m
+                    assert!((a.value - b.value).abs() <= 1e-12, "{at}");
+                    assert!((a.value - map.risk(p)).abs() == 0.0, "{at}");
+                    assert!((a.grad - b.grad).length() <= 1e-10, "{at}");
+                    let dh = (a.hess - b.hess).to_cols_array();
+                    assert!(dh.iter().all(|d| d.abs() <= 1e-9), "{at}");
+                    // clamped coordinates: exactly zero derivatives on both paths
+                    assert_eq!(a.grad.x == 0.0, b.grad.x == 0.0, "{at}");
+                    assert_eq!(a.grad.y == 0.0, b.grad.y == 0.0, "{at}");
+                }
+                // a refit (same knots) rebuilds the power form
+                let c2: Vec<f64> = map.coefficients().iter().map(|c| 1.0 - c).collect();
+                let (mut m2, mut s2) = (map.clone(), spline.clone());
+                m2.set_coefficients(&c2).unwrap();
+                s2.set_coefficients(&c2).unwrap();
+                s2.power = None;
+                let p = DVec2::new(0.37, 0.81);
+                assert!((m2.risk(p) - s2.risk(p)).abs() <= 1e-12);
+            }
+        }
+    }
+
     #[test]
     fn value_gradient_is_bit_identical_to_eval() {
         for k1 in 1..=5 {
             for k2 in 1..=5 {
-                let map = test_map(k1, k2);
+                for map in [test_map(k1, k2), uniform_map(k1, k2)] {
+                    value_gradient_equals_eval(&map, k1, k2);
+                }
+            }
+        }
+    }
+
+    fn value_gradient_equals_eval(map: &RiskMap, k1: usize, k2: usize) {
+        {
+            {
                 let mut seed = 5;
                 for _ in 0..400 {
                     let p = DVec2::new(

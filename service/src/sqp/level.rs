@@ -109,6 +109,8 @@ pub(crate) struct LevelQp {
     /// a shift (`SqpSettings::qp_warm_push`, `qp_warm_push_shift`).
     push: f64,
     push_shift: f64,
+    /// `SqpSettings::qp_warm_after_shift`.
+    warm_after_shift: bool,
     next_push: f64,
     last_iterations: u32,
 }
@@ -235,6 +237,7 @@ impl LevelQp {
             warm_start: settings.qp_warm_start,
             push: settings.qp_warm_push,
             push_shift: settings.qp_warm_push_shift,
+            warm_after_shift: settings.qp_warm_after_shift,
             next_push: settings.qp_warm_push,
             last_iterations: 0,
             stage,
@@ -404,7 +407,6 @@ impl LevelQp {
     }
 
     /// Riccati refinement steps so far (diagnostics).
-    #[cfg(test)]
     pub fn refinements(&self) -> u64 {
         self.ipm.refinements
     }
@@ -430,6 +432,10 @@ impl LevelQp {
             return;
         }
         if stages >= n {
+            self.next_start = Start::Cold;
+            return;
+        }
+        if !self.warm_after_shift {
             self.next_start = Start::Cold;
             return;
         }
@@ -753,6 +759,10 @@ pub struct LevelReport {
     /// Whether a warm termination test (`SqpSettings::warm_tol_j1` / `warm_tol_j2`)
     /// ended the level (status `Converged`).
     pub warm_stop: bool,
+    /// Line-search trials (simulations of a trial point) over all iterations.
+    pub trials: usize,
+    /// Linearisations made (not reused).
+    pub linearizations: usize,
 }
 
 impl SqpState {
@@ -846,6 +856,8 @@ pub(crate) fn solve_level(
         sens_time: 0.0,
         risk_time: 0.0,
         warm_stop: false,
+        trials: 0,
+        linearizations: 0,
     };
     // the warm termination threshold on the model's predicted decrease at a point with
     // costs (j1, j2), if the warm tests apply (see `SqpSettings::warm_tol_j1`)
@@ -910,6 +922,7 @@ pub(crate) fn solve_level(
             st.lin_reuses += 1;
         } else {
             p.linearize(&st.w, map, &mut st.lin);
+            rep.linearizations += 1;
             st.lin_w.clone_from(&st.w);
             st.lin_epoch = st.epoch;
             rep.sens_time += st.lin.sens_time;
@@ -1041,7 +1054,9 @@ pub(crate) fn solve_level(
                 trial[i] = st.w[i] + alpha * dw[i];
             }
             trial_linearized = alpha == 1.0 && lin_full_step;
+            rep.trials += 1;
             let ev = if trial_linearized {
+                rep.linearizations += 1;
                 p.simulate(x0, &mut trial);
                 let lt = &mut st.lin_trial;
                 p.linearize(&trial, map, lt);

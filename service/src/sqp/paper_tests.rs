@@ -282,6 +282,7 @@ fn riccati_warm_start_diagnostic() {
             let set = SqpSettings::builder()
                 .qp_warm_start(warm)
                 .qp_warm_push(push)
+                .qp_warm_after_shift(warm)
                 .qp_warm_push_shift(push)
                 .build()
                 .unwrap();

@@ -53,6 +53,15 @@ pub struct SqpSettings {
     /// that led to it, is at most `warm_tol_j2 * max(J2, 1e-6)` (relative to J2, which
     /// has its own units). 0 = off.
     pub warm_tol_j2: f64,
+    /// Warm solves only: the largest distance (m) between the initial state's position
+    /// and the shifted plan's first node for which
+    /// [`crate::sqp::TwoLevelSolver::solve_warm`] starts from the plan. Farther (a reset
+    /// of the car, a relocalisation) it solves cold, with seeding: a plan that does not
+    /// pass near the car is no warm start, and one SQP iteration from it (real-time
+    /// iteration) leaves the next cycles far from a solution. `f64::INFINITY` = always
+    /// warm. Closed loop the gap is 0; open loop (the car not following the plan) about
+    /// 0.1 m per 0.1 s cycle.
+    pub warm_max_gap: f64,
     /// A step with `||dw||_inf <= tol_step` at a feasible point also counts as converged.
     pub tol_step: f64,
     /// Initial Levenberg-Marquardt regularisation mu (the subproblem adds `mu ||dw||^2`).
@@ -91,9 +100,16 @@ pub struct SqpSettings {
     /// Riccati warm start: slacks and multipliers are raised to at least this value
     /// (the cold start uses slacks >= 1 with multipliers 1/slack), in (0, 1].
     pub qp_warm_push: f64,
-    /// Riccati warm start of the first subproblem after `TwoLevelSolver::shift` (from the
-    /// shifted multipliers of the previous cycle's converged subproblem, which is close to
-    /// the new one): the push as in `qp_warm_push`, in (0, 1].
+    /// Riccati solver: start the first subproblem after `TwoLevelSolver::shift` from the
+    /// shifted multipliers of the previous cycle's subproblem (pushed by
+    /// `qp_warm_push_shift`) instead of cold. Off by default: on a new map the bounds that
+    /// become active carry only the push, and the first interior-point steps are blocked
+    /// there (closed loop, one SQP iteration per level: OCP1's subproblem took 10.2
+    /// interior-point iterations on average, 20 at p90 and up to 37 warm, against 9.5,
+    /// 14 and 21 cold).
+    pub qp_warm_after_shift: bool,
+    /// Riccati warm start of the first subproblem after `TwoLevelSolver::shift` if
+    /// `qp_warm_after_shift`: the push as in `qp_warm_push`, in (0, 1].
     pub qp_warm_push_shift: f64,
     /// Seed steering commands, as fractions of the steering bounds (-1 = steer_min, 1 = steer_max).
     pub seed_steering: Vec<f64>,
@@ -116,6 +132,7 @@ impl Default for SqpSettings {
             tol_j1_star: 1e-2,
             warm_tol_j1: 0.25,
             warm_tol_j2: 1e-2,
+            warm_max_gap: 1.0,
             tol_step: 1e-8,
             regularization: 1e-4,
             regularization_min: 1e-8,
@@ -132,6 +149,7 @@ impl Default for SqpSettings {
             qp_solver: QpSolverKind::default(),
             qp_warm_start: true,
             qp_warm_push: 1e-1,
+            qp_warm_after_shift: false,
             qp_warm_push_shift: 1e-4,
             seed_steering: vec![-1.0, -0.5, 0.0, 0.5, 1.0],
             seed_braking: vec![0.0, 0.5, 1.0],
@@ -200,6 +218,15 @@ impl SqpSettings {
                     reason: format!("must be finite and >= 0, got {v}"),
                 });
             }
+        }
+        if self.warm_max_gap.is_nan() || self.warm_max_gap <= 0.0 {
+            return Err(Error::InvalidSetting {
+                name: "warm_max_gap",
+                reason: format!(
+                    "must be > 0 (m; inf = always warm), got {}",
+                    self.warm_max_gap
+                ),
+            });
         }
         pos("regularization", self.regularization)?;
         pos("regularization_min", self.regularization_min)?;
@@ -312,6 +339,7 @@ setters!(
     tol_j1_star: f64,
     warm_tol_j1: f64,
     warm_tol_j2: f64,
+    warm_max_gap: f64,
     tol_step: f64,
     regularization: f64,
     regularization_min: f64,
@@ -328,6 +356,7 @@ setters!(
     qp_solver: QpSolverKind,
     qp_warm_start: bool,
     qp_warm_push: f64,
+    qp_warm_after_shift: bool,
     qp_warm_push_shift: f64,
     seed_steering: Vec<f64>,
     seed_braking: Vec<f64>,

@@ -136,6 +136,20 @@ fn settings_builder_validation_and_toml() {
             .build()
             .is_err()
     );
+    for gap in [0.0, -1.0, f64::NAN] {
+        let e = SqpSettings::builder()
+            .warm_max_gap(gap)
+            .build()
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("warm_max_gap"), "{e}");
+    }
+    assert!(
+        SqpSettings::builder()
+            .warm_max_gap(f64::INFINITY)
+            .build()
+            .is_ok()
+    );
     let p = OcpProblem::from_scenario(&case(1)).unwrap();
     let bad = SqpSettings {
         seeds_to_solve: 0,
@@ -344,4 +358,37 @@ fn inexact_subproblems_reach_the_exact_solution() {
     // (the plans themselves may differ by decimetres: J2 is flat along the budget)
     let r = &i.result;
     assert!(r.j1 <= r.j1_star + r.epsilon * (1.0 + 1e-6));
+}
+
+/// A warm solve from a state far from the shifted plan (a reset of the car) solves cold,
+/// with seeding, unless `warm_max_gap` allows it; near the plan it stays warm.
+#[test]
+fn a_far_initial_state_gets_a_cold_solve() {
+    let p = OcpProblem::from_scenario(&case(1)).unwrap();
+    let map = bump_field(17.0);
+    for (gap, far, warm) in [
+        (1.0, true, false),
+        (f64::INFINITY, true, true),
+        (1.0, false, true),
+    ] {
+        let set = SqpSettings::builder().warm_max_gap(gap).build().unwrap();
+        let mut solver = TwoLevelSolver::new(&p, set).unwrap();
+        let cold = solver.solve(&map, p.x0);
+        assert!(cold.result.status[0].is_usable());
+        let k = (0.1 / p.h()).round() as usize;
+        let mut x1 = cold.steering.states[k];
+        if far {
+            // back to the start: about 1.5 m behind the shifted plan's first node
+            x1 = p.x0;
+        }
+        solver.shift(0.1);
+        let w = &solver.state(crate::ocp::Stage::Steering).w;
+        let d = (w[0] - x1[0]).hypot(w[1] - x1[1]);
+        assert_eq!(d > 1.0, far, "gap {d}");
+        let r = solver.solve_warm(&map, x1);
+        assert_eq!(r.result.warm, warm, "gap setting {gap}, far {far}");
+        assert_eq!(r.result.seeds_solved > 0, !warm);
+        assert!(r.result.status[0].is_usable(), "{:?}", r.result.status);
+        assert_eq!(r.steering.states[0], x1);
+    }
 }

@@ -73,6 +73,13 @@ pub struct SqpResult {
     /// (`SqpSettings::warm_tol_j1` / `warm_tol_j2`) declared it converged.
     #[serde(default)]
     pub warm_stops: [bool; 2],
+    /// Line-search trials (trial points simulated and evaluated) of the whole call.
+    #[serde(default)]
+    pub trials: usize,
+    /// Linearisations (risk residuals with derivatives and sensitivities) made in the
+    /// whole call; reused ones are not counted.
+    #[serde(default)]
+    pub linearizations: usize,
 }
 
 /// The two trajectories and the report of a solve.
@@ -119,6 +126,8 @@ const _: () = {
 struct Times {
     qp: f64,
     qp_iterations: usize,
+    trials: usize,
+    linearizations: usize,
     sens: f64,
     risk: f64,
     iterations: usize,
@@ -128,6 +137,8 @@ impl Times {
     fn add(&mut self, r: &LevelReport) {
         self.qp += r.qp_time;
         self.qp_iterations += r.qp_iterations;
+        self.trials += r.trials;
+        self.linearizations += r.linearizations;
         self.sens += r.sens_time;
         self.risk += r.risk_time;
         self.iterations += r.iterations;
@@ -166,6 +177,7 @@ impl TwoLevelSolver {
             || settings.qp_solver != self.settings.qp_solver
             || settings.qp_warm_start != self.settings.qp_warm_start
             || settings.qp_warm_push != self.settings.qp_warm_push
+            || settings.qp_warm_after_shift != self.settings.qp_warm_after_shift
             || settings.qp_warm_push_shift != self.settings.qp_warm_push_shift;
         self.settings = settings;
         if rebuild {
@@ -350,6 +362,8 @@ impl TwoLevelSolver {
                 iterations: rep1.iterations + rep.iterations,
                 qp_time: rep1.qp_time + rep.qp_time,
                 qp_iterations: rep1.qp_iterations + rep.qp_iterations,
+                trials: rep1.trials + rep.trials,
+                linearizations: rep1.linearizations + rep.linearizations,
                 sens_time: rep1.sens_time + rep.sens_time,
                 risk_time: rep1.risk_time + rep.risk_time,
                 ..rep
@@ -382,6 +396,20 @@ impl TwoLevelSolver {
             return r;
         }
         let x0 = sanitize_state(x0);
+        // a plan that does not pass near the car is no warm start
+        let gap = {
+            let w = &self.steering.w;
+            (w[0] - x0[0]).hypot(w[1] - x0[1])
+        };
+        if gap.is_nan() || gap > self.settings.warm_max_gap {
+            tracing::debug!(
+                "warm start: the shifted plan starts {gap:.3} m from x0 (> warm_max_gap {}): cold solve",
+                self.settings.warm_max_gap
+            );
+            let mut r = self.solve(map, x0);
+            r.result.total_time = start.elapsed().as_secs_f64();
+            return r;
+        }
         let deadline = self.deadline(start);
         let mut times = Times::default();
         let iters = self.settings.warm_max_iterations;
@@ -405,6 +433,7 @@ impl TwoLevelSolver {
         );
         times.add(&rep1);
         if !rep1.status.is_usable() {
+            tracing::debug!("warm OCP1 {:?}: cold solve", rep1.status);
             let mut r = self.solve(map, x0);
             r.result.total_time = start.elapsed().as_secs_f64();
             r.result.total_iterations += times.iterations;
@@ -555,6 +584,28 @@ impl TwoLevelSolver {
             }
         };
         self.have_solution = true;
+        if let Some(r2) = &rep2 {
+            let l = |r: &LevelReport| {
+                format!(
+                    "{:?} its {} ipm {} trials {} lin {} qp {:.3} sens {:.3} risk {:.3}",
+                    r.status,
+                    r.iterations,
+                    r.qp_iterations,
+                    r.trials,
+                    r.linearizations,
+                    r.qp_time * 1e3,
+                    r.sens_time * 1e3,
+                    r.risk_time * 1e3
+                )
+            };
+            tracing::debug!(
+                "cycle summary: warm {warm} total {:.3} ms | OCP1 {} | OCP2 {} | refinements so far {}",
+                start.elapsed().as_secs_f64() * 1e3,
+                l(&rep1),
+                l(r2),
+                self.risk.qp.refinements() + self.steering.qp.refinements()
+            );
+        }
         let t = self.problem.node_times();
         let result = SqpResult {
             j1: ev2.j1,
@@ -577,6 +628,8 @@ impl TwoLevelSolver {
             total_time: start.elapsed().as_secs_f64(),
             qp_rebuilds: self.risk.qp.rebuilds() + self.steering.qp.rebuilds(),
             warm_stops: [rep1.warm_stop, rep2.as_ref().is_some_and(|r| r.warm_stop)],
+            trials: times.trials,
+            linearizations: times.linearizations,
         };
         TwoLevelResult {
             risk: Trajectory::from_w(Stage::Risk, t.clone(), &self.risk.w, rep1.j1, rep1.j2),
@@ -637,6 +690,8 @@ impl TwoLevelSolver {
             total_time: start.elapsed().as_secs_f64(),
             qp_rebuilds: 0,
             warm_stops: [false; 2],
+            trials: 0,
+            linearizations: 0,
         };
         self.have_solution = false;
         TwoLevelResult {
@@ -656,8 +711,9 @@ impl TwoLevelSolver {
         }
         self.risk.w = shift_w(&self.problem, &self.risk.w, dt);
         self.steering.w = shift_w(&self.problem, &self.steering.w, dt);
-        // the subproblem multipliers move with the plan if dt is a whole number of
-        // intervals; otherwise the next subproblems start cold
+        // with `qp_warm_after_shift` the subproblem multipliers move with the plan if dt
+        // is a whole number of intervals; otherwise (and by default) the next
+        // subproblems start cold
         let j = dt / self.problem.h();
         for st in [&mut self.risk, &mut self.steering] {
             if (j - j.round()).abs() <= 1e-6 {
