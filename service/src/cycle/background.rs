@@ -21,6 +21,7 @@ use riskplan_types::wire::{CloudHeader, LabeledPoint, PlanStatus};
 use super::config::{FitPriority, PlannerConfig};
 use super::map_fit::{FitOutcome, MapFitter};
 use super::validate_cloud;
+use crate::risk_map::RiskMap;
 
 /// Name of the fit thread (as in `/proc/<pid>/task/<tid>/comm`).
 pub const FIT_THREAD_NAME: &str = "riskplan-fit";
@@ -70,7 +71,7 @@ pub(super) fn process_cloud(
     header: CloudHeader,
     map_timestamp_ns: Option<u64>,
     points: &[LabeledPoint],
-    spare: Vec<f64>,
+    spare: Option<Box<RiskMap>>,
     counters: fn() -> (u64, u64),
 ) -> CloudOutcome {
     let (a0, b0) = counters();
@@ -79,7 +80,7 @@ pub(super) fn process_cloud(
     let validate_ns = start.elapsed().as_nanos() as u64;
     let (a1, b1) = counters();
     let (fit, spare) = match valid {
-        Ok(area) => (Ok(fitter.fit(area, points, spare)), Vec::new()),
+        Ok(area) => (Ok(fitter.fit(area, points, spare)), None),
         Err(status) => (Err(status), spare),
     };
     CloudOutcome {
@@ -106,7 +107,7 @@ struct Job {
     header: CloudHeader,
     map_timestamp_ns: Option<u64>,
     points: SharedPoints,
-    spare: Vec<f64>,
+    spare: Option<Box<RiskMap>>,
 }
 
 /// What the fit thread made of one cloud.
@@ -114,11 +115,11 @@ struct Job {
 pub struct CloudOutcome {
     /// The cloud's header.
     pub header: CloudHeader,
-    /// The fit, or why the cloud was rejected before one (the spare buffer comes back
+    /// The fit, or why the cloud was rejected before one (the spare map comes back
     /// in [`CloudOutcome::spare`] then).
     pub fit: std::result::Result<FitOutcome, PlanStatus>,
-    /// The coefficient buffer, when no fit took it.
-    pub spare: Vec<f64>,
+    /// The spare map, when no fit took it.
+    pub spare: Option<Box<RiskMap>>,
     /// Validation time (ns): the scan of the points.
     pub validate_ns: u64,
     /// Heap allocations and bytes made while validating (the zero-copy check).
@@ -215,7 +216,7 @@ impl<K: Deref<Target = [LabeledPoint]>> BackgroundFitter<K> {
 
     /// Starts validating and fitting the cloud `header` whose points `owner` holds,
     /// for a planner whose map in use came from a cloud stamped `map_timestamp_ns`;
-    /// `spare` is the buffer for the coefficients. Returns `owner` back if a fit is
+    /// `spare` is the map to write a refit into ([`super::Planner::take_spare`]). Returns `owner` back if a fit is
     /// still running or the fit thread is gone.
     ///
     /// # Safety
@@ -228,7 +229,7 @@ impl<K: Deref<Target = [LabeledPoint]>> BackgroundFitter<K> {
         header: CloudHeader,
         map_timestamp_ns: Option<u64>,
         owner: K,
-        spare: Vec<f64>,
+        spare: Option<Box<RiskMap>>,
     ) -> std::result::Result<(), K> {
         let Some(jobs) = self.jobs.as_ref().filter(|_| self.held.is_none()) else {
             return Err(owner);

@@ -14,11 +14,13 @@ use super::config::{PlannerConfig, RiskConfig};
 use crate::risk_map::{FitResult, FitSettings, FitStatus, RiskMap, RiskMapFitter};
 use crate::{Error, Result};
 
-/// A fitted map, as it leaves the fitter.
+/// A fitted map, as it leaves the fitter: a whole [`RiskMap`], its evaluation tables
+/// built on the fitter's thread, so installing it is a pointer swap.
 #[derive(Debug, Clone)]
 pub enum FittedMap {
-    /// New coefficients for the map of the same area (written into the caller's buffer).
-    Coefficients(Vec<f64>),
+    /// The refitted map of the same area (written into the caller's spare map when one
+    /// was given).
+    Refit(Box<RiskMap>),
     /// The first map of a new area (knots and coefficients).
     New(Box<RiskMap>),
 }
@@ -61,10 +63,16 @@ impl MapFitter {
     }
 
     /// Fits the map of a cloud already validated for `area`. A new area gets a new
-    /// fitter, which replaces the old one only if the fit succeeds. `spare` is the
-    /// buffer the coefficients are written into when the area is unchanged (no
-    /// allocation once its capacity suffices).
-    pub fn fit(&mut self, area: Area, points: &[LabeledPoint], spare: Vec<f64>) -> FitOutcome {
+    /// fitter, which replaces the old one only if the fit succeeds. `spare` is a map of
+    /// the same area the refit is written into (its coefficients and evaluation tables
+    /// refilled, no allocation); without one (or with one of another shape) a new map
+    /// is built.
+    pub fn fit(
+        &mut self,
+        area: Area,
+        points: &[LabeledPoint],
+        spare: Option<Box<RiskMap>>,
+    ) -> FitOutcome {
         let start = Instant::now();
         let (map, fit) = self.fit_inner(area, points, spare);
         FitOutcome {
@@ -79,7 +87,7 @@ impl MapFitter {
         &mut self,
         area: Area,
         points: &[LabeledPoint],
-        mut spare: Vec<f64>,
+        spare: Option<Box<RiskMap>>,
     ) -> (Result<FittedMap>, Option<FitResult>) {
         let risk = &self.risk;
         let iter = points.iter().map(|p| {
@@ -92,11 +100,9 @@ impl MapFitter {
             && let Some(fitter) = self.fitter.as_mut()
         {
             let result = fitter.fit(iter, &mut self.coeffs);
-            let map = check_fit(&result, &mut self.coeffs).map(|()| {
-                spare.clear();
-                spare.extend_from_slice(&self.coeffs);
-                FittedMap::Coefficients(spare)
-            });
+            let map = check_fit(&result, &mut self.coeffs)
+                .and_then(|()| refill(spare, fitter, &self.coeffs))
+                .map(FittedMap::Refit);
             return (map, Some(result));
         }
         let mut fitter = match RiskMapFitter::for_area(area, self.settings.clone()) {
@@ -115,6 +121,24 @@ impl MapFitter {
             });
         (map, Some(result))
     }
+}
+
+/// The refitted map: `spare` with the new coefficients (and its evaluation tables
+/// refilled), or a new map if there is no spare of this shape.
+fn refill(
+    spare: Option<Box<RiskMap>>,
+    fitter: &RiskMapFitter,
+    coeffs: &[f64],
+) -> Result<Box<RiskMap>> {
+    let (kx, ky) = fitter.knots();
+    if let Some(mut map) = spare
+        && map.knots_x() == kx
+        && map.knots_y() == ky
+        && map.set_coefficients(coeffs).is_ok()
+    {
+        return Ok(map);
+    }
+    fitter.to_map(coeffs).map(Box::new)
 }
 
 /// Ok if a fit's result can be used; else zeroes the coefficients (the next fit is cold).

@@ -119,8 +119,9 @@ pub struct Planner {
     area: Option<Area>,
     /// The inline fitter of [`Planner::on_cloud`].
     map_fitter: MapFitter,
-    /// The coefficient buffer a fit writes into (recycled).
-    spare: Vec<f64>,
+    /// The map a refit is written into (the one it replaced, recycled), so a steady
+    /// stream of clouds allocates nothing and the cycle thread only swaps maps.
+    spare: Option<Box<RiskMap>>,
     map: Option<RiskMap>,
     good: Option<GoodMap>,
     rejected: Option<Rejection>,
@@ -155,7 +156,7 @@ impl Planner {
             config,
             area: None,
             map_fitter,
-            spare: Vec::new(),
+            spare: None,
             map: None,
             good: None,
             rejected: None,
@@ -283,7 +284,7 @@ impl Planner {
         match outcome.fit {
             Ok(fit) => self.apply_fit(&outcome.header, fit),
             Err(status) => {
-                if self.spare.capacity() < outcome.spare.capacity() {
+                if outcome.spare.is_some() {
                     self.spare = outcome.spare;
                 }
                 self.reject_cloud(status, outcome.header.sequence)
@@ -305,10 +306,11 @@ impl Planner {
         }
     }
 
-    /// The coefficient buffer a background fit writes into (returned by
-    /// [`Planner::apply_fit`] for reuse, so a steady stream of clouds allocates nothing).
-    pub fn take_spare(&mut self) -> Vec<f64> {
-        std::mem::take(&mut self.spare)
+    /// The map a background fit writes its refit into (the map the last refit
+    /// replaced, kept by [`Planner::apply_fit`], so a steady stream of clouds allocates
+    /// nothing); `None` before the second fit of an area.
+    pub fn take_spare(&mut self) -> Option<Box<RiskMap>> {
+        self.spare.take()
     }
 
     /// True when `state` has no map to be planned on (none yet, or too old for it):
@@ -323,20 +325,23 @@ impl Planner {
     /// coefficients must be for the area of the map in use.
     fn install_map(&mut self, area: Area, map: FittedMap) -> Result<()> {
         match map {
-            FittedMap::Coefficients(c) => {
-                let result = match self.map.as_mut() {
-                    Some(m) if self.area == Some(area) => m.set_coefficients(&c),
-                    _ => Err(Error::InvalidInput(
-                        "new coefficients for an area without a map".into(),
-                    )),
-                };
-                self.spare = c;
-                result
-            }
+            FittedMap::Refit(mut new) => match self.map.as_mut() {
+                Some(m) if self.area == Some(area) => {
+                    // The tables were built on the fit's thread: a swap, and the map it
+                    // replaces is the next refit's spare.
+                    std::mem::swap(m, &mut *new);
+                    self.spare = Some(new);
+                    Ok(())
+                }
+                _ => Err(Error::InvalidInput(
+                    "a refit for an area without a map".into(),
+                )),
+            },
             FittedMap::New(map) => {
                 let solver = self.solver.build(area)?;
                 self.map = Some(*map);
                 self.area = Some(area);
+                self.spare = None;
                 self.solver.install(solver);
                 Ok(())
             }

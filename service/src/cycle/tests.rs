@@ -420,7 +420,7 @@ fn a_background_fit_gives_the_inline_fit_and_states_meanwhile_use_the_old_map() 
         unsafe { bg.submit(*h, p.map_timestamp(), pts.to_vec(), spare) }.expect("idle");
         assert!(bg.is_busy());
         // SAFETY: as above.
-        let refused = unsafe { bg.submit(*h, None, Vec::new(), Vec::new()) };
+        let refused = unsafe { bg.submit(*h, None, Vec::new(), None) };
         assert!(refused.is_err(), "one cloud at a time");
         let plan_meanwhile = plan(p, &state(h.sequence, 100 * h.sequence));
         let (outcome, owner) = bg
@@ -500,4 +500,43 @@ fn needs_map_until_a_fresh_map_is_in_use() {
     assert!(!p.needs_map(&state(1, 100)));
     let too_late = p.config().cycle.max_cloud_age_ms as u64 + 1;
     assert!(p.needs_map(&state(2, too_late)), "a stale map is no map");
+}
+
+#[test]
+fn a_refit_is_written_into_the_map_it_replaces_and_swapped_in() {
+    use crate::risk_map::RiskField;
+    let mut p = planner();
+    let clouds = [grid_cloud(), moved_cloud(2.0), moved_cloud(-2.0)];
+    let mut replaced = Vec::new();
+    for (i, pts) in clouds.iter().enumerate() {
+        let h = CloudHeader {
+            timestamp_ns: 50_000_000 * i as u64,
+            ..header(i as u64 + 1, pts.len())
+        };
+        if let Some(m) = p.map() {
+            replaced.push(m.coefficients().to_vec());
+        }
+        assert_eq!(p.on_cloud(&h, pts).rejected, None, "cloud {i}");
+        let map = p.map().expect("map");
+        assert!(map.has_power_form(), "the fit builds the evaluation tables");
+        // The map in use evaluates its own coefficients (its tables were refilled).
+        let fresh = RiskMap::new(
+            map.knots_x().clone(),
+            map.knots_y().clone(),
+            map.coefficients().to_vec(),
+        )
+        .expect("map");
+        for (x, y) in [(-20.0, 12.0), (5.0, 9.5), (20.0, 17.5), (33.3, 23.9)] {
+            let q = glam::DVec2::new(x, y);
+            assert!(
+                (map.risk(q) - fresh.risk(q)).abs() < 1e-12,
+                "cloud {i} at {q}"
+            );
+        }
+    }
+    // After a refit the planner keeps the map it replaced (the previous cloud's), and
+    // the next refit is written into that one.
+    let spare = p.take_spare().expect("a spare map after a refit");
+    assert_eq!(spare.coefficients(), &replaced[1][..]);
+    assert_ne!(spare.coefficients(), p.map().expect("map").coefficients());
 }
