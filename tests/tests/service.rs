@@ -582,7 +582,8 @@ fn killed_service_restarts_and_the_client_recovers() {
     let mut h = Harness::new(&[]);
     let mut c = h.client();
     h.start(&mut c);
-    c.publish_points(&case_cloud_small(&s), info(&s, 0))
+    let cloud = c
+        .publish_points(&case_cloud_small(&s), info(&s, 0))
         .expect("cloud");
     c.publish_state(&VehicleState::new(1, 0, ego(&s)))
         .expect("state");
@@ -598,6 +599,16 @@ fn killed_service_restarts_and_the_client_recovers() {
     eprintln!("not running {:?}", t0.elapsed());
     h.start(&mut c);
     eprintln!("restarted {:?}", t0.elapsed());
+    // The history's cloud is fitted on the restarted service's fit thread; a state
+    // planned before its map is ready would get NoCloud (after half the budget), so
+    // wait for it as a client that needs its cloud planned on does. Another client
+    // watches, so that `c` is the first to see the restart.
+    let mut watcher = h.client();
+    watcher
+        .wait_status(WAIT, |st| {
+            st.boot_id != first.boot_id && st.last_cloud_sequence >= cloud
+        })
+        .expect("the restarted service fits the cloud in the history");
     // The restarted service finds the last cloud and state in the topics' history and
     // answers; the client reports the restart once, then serves normally.
     c.publish_state(&VehicleState::new(2, 100 * MS, ego(&s)))
