@@ -153,6 +153,13 @@ fn bench(c: &mut Criterion) {
     if std::env::var_os("FIT_BENCH_FIRST_ONLY").is_some() {
         cases.truncate(1);
     }
+    if let Some(n) = std::env::var("FIT_BENCH_SOLVES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+    {
+        solves_only(&cases, n);
+        return;
+    }
     if std::env::var_os("FIT_BENCH_SUMMARY_ONLY").is_some() {
         fixed_point_and_summary(&cases);
         return;
@@ -195,6 +202,56 @@ fn bench(c: &mut Criterion) {
     }
     if std::env::var_os("FIT_BENCH_NO_SUMMARY").is_none() {
         fixed_point_and_summary(&cases);
+    }
+}
+
+/// `FIT_BENCH_SOLVES=n` (for `perf stat -e cycles:u`, robust on a shared machine):
+/// assemble once, then `n` solves of case `FIT_BENCH_CASE` (index, default 0), kind
+/// `FIT_BENCH_KIND` (`cold` or `warm`, default cold), variant `FIT_BENCH_METHOD`
+/// (a variant name or `fixed_point`, default `projected_newton`). Run with n = 0 too
+/// and subtract: the setup (points, assembly) is the same.
+fn solves_only(cases: &[Case], n: usize) {
+    let env = |k: &str| std::env::var(k).ok();
+    let case = &cases[env("FIT_BENCH_CASE")
+        .and_then(|v| v.parse::<usize>().ok())
+        .unwrap_or(0)
+        .min(cases.len() - 1)];
+    let warm = env("FIT_BENCH_KIND").as_deref() == Some("warm");
+    let name = env("FIT_BENCH_METHOD").unwrap_or_else(|| "projected_newton".into());
+    let v = VARIANTS
+        .into_iter()
+        .chain([FIXED_POINT])
+        .find(|v| v.name == name)
+        .expect("known variant");
+    let start = if warm {
+        base_solution(case)
+    } else {
+        vec![0.0; fitter(case, v).num_coefficients()]
+    };
+    let mut f = fitter(case, v);
+    f.assemble(
+        if warm { &case.moved } else { &case.points }
+            .iter()
+            .copied(),
+    );
+    let mut c = start.clone();
+    let mut last = None;
+    for _ in 0..n {
+        c.copy_from_slice(&start);
+        last = Some(f.solve(&mut c));
+    }
+    if let Some(r) = last {
+        println!(
+            "{} {} {} x{n}: iterations {} cg {} products {} kkt {:.2e} {:?}",
+            case.label,
+            if warm { "warm" } else { "cold" },
+            v.name,
+            r.iterations,
+            r.cg_iterations,
+            r.products,
+            r.kkt_residual,
+            r.status
+        );
     }
 }
 

@@ -429,6 +429,9 @@ struct Work {
     colbuf: Vec<f64>,
     /// Products `H x` of the current solve.
     products: usize,
+    /// Entries `(index, trial - (c + alpha d_F))` of a line-search trial point that
+    /// differ from the Newton point (see [`RiskMapFitter::sparse_trial_product`]).
+    delta: Vec<(u32, f64)>,
 }
 
 impl RiskMapFitter {
@@ -506,6 +509,7 @@ impl RiskMapFitter {
                 band_x: vec![0.0; n * k1],
                 mask: v(),
                 isd: v(),
+                delta: Vec::with_capacity((n as f64 * SPARSE_TRIAL_FRACTION) as usize + 1),
                 ..Work::default()
             },
         })
@@ -1043,6 +1047,8 @@ impl RiskMapFitter {
             // epsilon-active set: c_i <= eps and g_i > 0; the free set F is the rest
             // (where H_ii > 0), as a 0/1 mask.
             let eps = eps.min(1e-3 * (1.0 + cmax));
+            // Round-off level of the coefficients (see [`ROUND_OFF`]).
+            let tiny = ROUND_OFF * cmax;
             let mut nfree = 0usize;
             let mut changed = !factored;
             // The CG's start residual r = -g_F as well.
@@ -1086,15 +1092,25 @@ impl RiskMapFitter {
             let mut unprojected = false;
             for k in 0..40 {
                 let (decrease, exact) = if k == 0 {
-                    first_trial_point(c, &mut w.dir, &w.grad, &w.mask, &w.inv_diag, &mut w.trial)
+                    first_trial_point(
+                        c,
+                        &mut w.dir,
+                        &w.grad,
+                        &w.mask,
+                        &w.inv_diag,
+                        tiny,
+                        &mut w.trial,
+                    )
                 } else {
-                    trial_point(c, &w.dir, &w.grad, &w.mask, alpha, &mut w.trial)
+                    trial_point(c, &w.dir, &w.grad, &w.mask, alpha, tiny, &mut w.trial)
                 };
                 // The trial point is c + d exactly (no bound hit on the free set, the
                 // active entries stay at 0): then H trial = H c + H d_F, with H d_F
                 // summed by the CG, and no product is needed.
                 let f_trial = if exact {
                     objective_of_sum(&w.trial, &w.hc, &w.hd, &self.rhs, self.zz, &mut w.htrial)
+                } else if self.sparse_trial_product(&mut w, c, alpha, tiny) {
+                    objective(&w.trial, &w.htrial, &self.rhs, self.zz)
                 } else {
                     self.apply(
                         &mut w.products,
@@ -1139,6 +1155,56 @@ impl RiskMapFitter {
         }
         self.work = w;
         (status, it, cg_total)
+    }
+
+    /// `H trial` without a product when the trial point `P(c + alpha d)` differs from
+    /// `c + alpha d_F` (d_F = d on the free set) in few entries (the projected ones
+    /// and the moved active ones): `H trial = H c + alpha H d_F + H delta`, with
+    /// `H d_F` summed by the CG and `H delta` added column by column (H is stored
+    /// exactly symmetric, so column q is row q's stencil). Writes `w.htrial`; returns
+    /// false (nothing written) if more than [`SPARSE_TRIAL_FRACTION`] of the entries
+    /// differ, where a product is cheaper.
+    #[inline(always)]
+    fn sparse_trial_product(&self, w: &mut Work, c: &[f64], alpha: f64, tiny: f64) -> bool {
+        let n = c.len();
+        let limit = (n as f64 * SPARSE_TRIAL_FRACTION) as usize;
+        w.delta.clear();
+        for i in 0..n {
+            let base = if w.mask[i] > 0.0 {
+                c[i] + alpha * w.dir[i]
+            } else {
+                c[i]
+            };
+            let d = w.trial[i] - base;
+            if d.abs() > tiny {
+                if w.delta.len() >= limit {
+                    return false;
+                }
+                w.delta.push((i as u32, d));
+            }
+        }
+        for ((ht, &h), &hd) in w.htrial.iter_mut().zip(&w.hc).zip(&w.hd) {
+            *ht = h + alpha * hd;
+        }
+        let (k1, k2) = (self.knots_x.order(), self.knots_y.order());
+        let (n1, n2, sw) = (self.n1, self.n2, self.sw);
+        for &(q, d) in &w.delta {
+            let (iq, jq) = (q as usize / n2, q as usize % n2);
+            let a0 = (k1 - 1).saturating_sub(iq);
+            let a1 = (2 * k1 - 1).min(n1 + k1 - 1 - iq);
+            let b0 = (k2 - 1).saturating_sub(jq);
+            let b1 = sw.min(n2 + k2 - 1 - jq);
+            for a in a0..a1 {
+                // Row (iq + a - (k1 - 1), jq + b - (k2 - 1)), the stencil's first column
+                // at `row` (b >= b0 keeps every index in range).
+                let row = (iq + a + 1 - k1) * n2 + jq + b0 + 1 - k2;
+                for b in b0..b1 {
+                    let h = self.dia[self.dia_index(a * sw + b, iq, jq)];
+                    w.htrial[row + b - b0] += h * d;
+                }
+            }
+        }
+        true
     }
 
     /// `1 / H_ii` and `1 / sqrt(H_ii)` (0 where `H_ii <= 0`).
@@ -1405,7 +1471,7 @@ impl RiskMapFitter {
         assert!(r.len() >= (i0 + LINES) * n2 && z.len() >= (i0 + LINES) * n2);
         let (gp, sp) = (gb.as_ptr(), s.as_mut_ptr());
         for j0 in (0..jfull).step_by(4) {
-            let mut t = [[_mm256_setzero_pd(); 4]; 2];
+            let mut t = [[_mm256_setzero_pd(); 4]; LINES / 4];
             for (h, th) in t.iter_mut().enumerate() {
                 let mut rows = [_mm256_setzero_pd(); 4];
                 for (l, row) in rows.iter_mut().enumerate() {
@@ -1419,26 +1485,22 @@ impl RiskMapFitter {
                 // SAFETY: j < n2 and t <= b < k2, so every offset is inside gb and s.
                 unsafe {
                     let row = gp.add(j * k2 * LINES);
-                    let (mut va, mut vb) = (t[0][jj], t[1][jj]);
+                    let mut v: [__m256d; LINES / 4] = std::array::from_fn(|h| t[h][jj]);
                     for tt in 1..=b.min(j) {
                         let prev = sp.add((j - tt) * LINES);
-                        va = _mm256_fnmadd_pd(
-                            _mm256_loadu_pd(row.add(tt * LINES)),
-                            _mm256_loadu_pd(prev),
-                            va,
-                        );
-                        vb = _mm256_fnmadd_pd(
-                            _mm256_loadu_pd(row.add(tt * LINES + 4)),
-                            _mm256_loadu_pd(prev.add(4)),
-                            vb,
-                        );
+                        for (h, vh) in v.iter_mut().enumerate() {
+                            *vh = _mm256_fnmadd_pd(
+                                _mm256_loadu_pd(row.add(tt * LINES + 4 * h)),
+                                _mm256_loadu_pd(prev.add(4 * h)),
+                                *vh,
+                            );
+                        }
                     }
-                    va = _mm256_mul_pd(va, _mm256_loadu_pd(row));
-                    vb = _mm256_mul_pd(vb, _mm256_loadu_pd(row.add(4)));
-                    _mm256_storeu_pd(sp.add(j * LINES), va);
-                    _mm256_storeu_pd(sp.add(j * LINES + 4), vb);
-                    t[0][jj] = va;
-                    t[1][jj] = vb;
+                    for (h, vh) in v.iter_mut().enumerate() {
+                        *vh = _mm256_mul_pd(*vh, _mm256_loadu_pd(row.add(4 * h)));
+                        _mm256_storeu_pd(sp.add(j * LINES + 4 * h), *vh);
+                        t[h][jj] = *vh;
+                    }
                 }
             }
             for (h, th) in t.iter().enumerate() {
@@ -1532,7 +1594,7 @@ impl RiskMapFitter {
         assert!(z.len() >= (i0 + LINES) * n2);
         let (gp, sp) = (gb.as_ptr(), s.as_mut_ptr());
         for j0 in (0..jfull).step_by(4).rev() {
-            let mut t = [[_mm256_setzero_pd(); 4]; 2];
+            let mut t = [[_mm256_setzero_pd(); 4]; LINES / 4];
             for (h, th) in t.iter_mut().enumerate() {
                 let mut rows = [_mm256_setzero_pd(); 4];
                 for (l, row) in rows.iter_mut().enumerate() {
@@ -1545,24 +1607,24 @@ impl RiskMapFitter {
                 let j = j0 + jj;
                 // SAFETY: j + t < n2 and t < k2, so every offset is inside gb and s.
                 unsafe {
-                    let (mut va, mut vb) = (t[0][jj], t[1][jj]);
+                    let mut v: [__m256d; LINES / 4] = std::array::from_fn(|h| t[h][jj]);
                     for tt in 1..=b.min(n2 - 1 - j) {
                         let lt = gp.add(((j + tt) * k2 + tt) * LINES);
                         let next = sp.add((j + tt) * LINES);
-                        va = _mm256_fnmadd_pd(_mm256_loadu_pd(lt), _mm256_loadu_pd(next), va);
-                        vb = _mm256_fnmadd_pd(
-                            _mm256_loadu_pd(lt.add(4)),
-                            _mm256_loadu_pd(next.add(4)),
-                            vb,
-                        );
+                        for (h, vh) in v.iter_mut().enumerate() {
+                            *vh = _mm256_fnmadd_pd(
+                                _mm256_loadu_pd(lt.add(4 * h)),
+                                _mm256_loadu_pd(next.add(4 * h)),
+                                *vh,
+                            );
+                        }
                     }
                     let d = gp.add(j * k2 * LINES);
-                    va = _mm256_mul_pd(va, _mm256_loadu_pd(d));
-                    vb = _mm256_mul_pd(vb, _mm256_loadu_pd(d.add(4)));
-                    _mm256_storeu_pd(sp.add(j * LINES), va);
-                    _mm256_storeu_pd(sp.add(j * LINES + 4), vb);
-                    t[0][jj] = va;
-                    t[1][jj] = vb;
+                    for (h, vh) in v.iter_mut().enumerate() {
+                        *vh = _mm256_mul_pd(*vh, _mm256_loadu_pd(d.add(4 * h)));
+                        _mm256_storeu_pd(sp.add(j * LINES + 4 * h), *vh);
+                        t[h][jj] = *vh;
+                    }
                 }
             }
             for (h, th) in t.iter().enumerate() {
@@ -1645,45 +1707,54 @@ impl RiskMapFitter {
         let n2 = self.n2;
         #[cfg(target_arch = "x86_64")]
         if self.simd && self.knots_x.order() == 4 {
-            for j in (0..n2).step_by(8) {
-                // SAFETY: avx2 + fma present; columns j .. min(j + 8, n2) exist.
-                unsafe { self.solve_column_block_avx2(bx, z, j, (n2 - j).min(8)) };
+            const W: usize = 4 * COLUMN_VECTORS;
+            for j in (0..n2).step_by(W) {
+                let w = (n2 - j).min(W);
+                // SAFETY: avx2 + fma present; columns j .. j + w exist.
+                unsafe {
+                    match w.div_ceil(4) {
+                        1 => self.solve_column_block_avx2::<1>(bx, z, j, w),
+                        2 => self.solve_column_block_avx2::<2>(bx, z, j, w),
+                        3 => self.solve_column_block_avx2::<3>(bx, z, j, w),
+                        _ => self.solve_column_block_avx2::<COLUMN_VECTORS>(bx, z, j, w),
+                    }
+                }
             }
             return;
         }
         self.solve_column_range(bx, z, 0..n2);
     }
 
-    /// Forward and back substitution along x of the `w <= 8` columns `j .. j + w`,
-    /// cubic x (order 4): the last three lines' values stay in registers.
+    /// Forward and back substitution along x of the `w <= 4 H` columns `j .. j + w`
+    /// (`H` vectors of four, the last one masked), cubic x (order 4): the last three
+    /// lines' values stay in registers.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
-    unsafe fn solve_column_block_avx2(&self, bx: &[f64], z: &mut [f64], j: usize, w: usize) {
+    unsafe fn solve_column_block_avx2<const H: usize>(
+        &self,
+        bx: &[f64],
+        z: &mut [f64],
+        j: usize,
+        w: usize,
+    ) {
         use std::arch::x86_64::*;
         const K1: usize = 4;
         let (n1, n2) = (self.n1, self.n2);
-        assert!(self.knots_x.order() == K1 && (1..=8).contains(&w) && j + w <= n2);
+        assert!(self.knots_x.order() == K1 && w > 4 * (H - 1) && w <= 4 * H && j + w <= n2);
         assert!(bx.len() >= n1 * K1 * n2 && z.len() >= n1 * n2);
         let (bp, zp) = (bx.as_ptr(), z.as_mut_ptr());
-        // Lane k of half h is column j + 4 h + k, active if 4 h + k < w; an inactive
-        // half is never touched.
-        let lane = |h: usize| {
+        // Lane k of vector h is column j + 4 h + k, active if 4 h + k < w (every
+        // vector has at least one active lane).
+        let mask: [__m256i; H] = std::array::from_fn(|h| {
             let on = |k: usize| if 4 * h + k < w { -1_i64 } else { 0 };
             _mm256_setr_epi64x(on(0), on(1), on(2), on(3))
-        };
-        let mask = [lane(0), lane(1)];
-        let halves = if w > 4 { 2 } else { 1 };
-        let zero = [_mm256_setzero_pd(); 2];
+        });
+        let zero = [_mm256_setzero_pd(); H];
         // SAFETY (every load and store below): offsets `(i K1 + t) n2 + j + 4 h + k`
         // and `i n2 + j + 4 h + k` with i < n1, t < K1 and 4 h + k < w <= n2 - j stay
-        // inside bx and z (checked above); masked-off lanes are not accessed and an
-        // inactive half is skipped.
-        let ld = |p: *const f64| {
-            let mut v = zero;
-            for h in 0..halves {
-                v[h] = unsafe { _mm256_maskload_pd(p.add(4 * h), mask[h]) };
-            }
-            v
+        // inside bx and z (checked above); masked-off lanes are not accessed.
+        let ld = |p: *const f64| -> [__m256d; H] {
+            std::array::from_fn(|h| unsafe { _mm256_maskload_pd(p.add(4 * h), mask[h]) })
         };
         let l = |i: usize, t: usize| ld(unsafe { bp.add((i * K1 + t) * n2 + j) });
         let (mut p1, mut p2, mut p3) = (zero, zero, zero);
@@ -1691,7 +1762,7 @@ impl RiskMapFitter {
             let (l1, l2, l3, d) = (l(i, 1), l(i, 2), l(i, 3), l(i, 0));
             let v = ld(unsafe { zp.add(i * n2 + j) });
             let mut out = zero;
-            for h in 0..halves {
+            for h in 0..H {
                 let mut a = _mm256_fnmadd_pd(l3[h], p3[h], v[h]);
                 a = _mm256_fnmadd_pd(l2[h], p2[h], a);
                 a = _mm256_fnmadd_pd(l1[h], p1[h], a);
@@ -1706,7 +1777,7 @@ impl RiskMapFitter {
             let (m1, m2, m3, d) = (m(1), m(2), m(3), l(i, 0));
             let v = ld(unsafe { zp.add(i * n2 + j) });
             let mut out = zero;
-            for h in 0..halves {
+            for h in 0..H {
                 let mut a = _mm256_fnmadd_pd(m3[h], q3[h], v[h]);
                 a = _mm256_fnmadd_pd(m2[h], q2[h], a);
                 a = _mm256_fnmadd_pd(m1[h], q1[h], a);
@@ -1810,6 +1881,27 @@ impl RiskMapFitter {
     }
 }
 
+/// Vectors of four columns that the AVX2 x-column solve of the Kronecker
+/// preconditioner runs through the lines together (independent recurrences in flight).
+const COLUMN_VECTORS: usize = 2;
+
+/// Relative round-off level of the coefficients: the CG leaves directions of about
+/// 1e-16 max(c) on the degenerate zeros (c = 0, g = 0 on free road, a third of the
+/// coefficients), and their projection flips them between 0 and 1e-17 every step.
+/// A trial entry within `ROUND_OFF * max(c)` of the Newton point counts as unprojected
+/// (its change of `H trial`, below 1e-12 relative, is dropped) and as zero in the
+/// zero-pattern test, so the exact and settled paths work on these problems (measured
+/// on paper case 1: real projections move entries by more than 1e-8 max(c), round-off
+/// by less than 1e-14 max(c)).
+const ROUND_OFF: f64 = 1e-12;
+
+/// The line search updates `H trial` entry by entry (instead of a product) while at
+/// most this fraction of the coefficients differ from `c + alpha d_F`: an entry costs
+/// `(2 k1 - 1)(2 k2 - 1)` multiply-adds on as many cache lines (one per DIA plane), a
+/// product as many per coefficient but streamed and vectorised (measured at 1 m knots:
+/// about 0.8 us per entry, 37 us per product).
+const SPARSE_TRIAL_FRACTION: f64 = 0.015;
+
 /// Lines factored and solved in lockstep by the line-block preconditioners (one
 /// vector lane per line).
 const LINES: usize = 8;
@@ -1907,25 +1999,44 @@ fn first_trial_point(
     g: &[f64],
     mask: &[f64],
     inv_diag: &[f64],
+    tiny: f64,
     trial: &mut [f64],
 ) -> (f64, bool) {
-    let mut decrease = 0.0;
-    let mut inexact = 0usize;
-    for i in 0..c.len() {
+    let n = c.len();
+    let (d, g, mask, inv_diag, trial) = (
+        &mut d[..n],
+        &g[..n],
+        &mask[..n],
+        &inv_diag[..n],
+        &mut trial[..n],
+    );
+    // Eight partial sums (independent chains, vectorisable).
+    let mut decrease = [0.0; 8];
+    let mut inexact = [0usize; 8];
+    let mut one = |i: usize, l: usize| {
         let m = mask[i];
         let di = m * d[i] - (1.0 - m) * g[i] * inv_diag[i];
         d[i] = di;
         let t = (c[i] + di).max(0.0);
         let exact = if m > 0.0 {
-            t == c[i] + di
+            (t - (c[i] + di)).abs() <= tiny
         } else {
-            t == 0.0 && c[i] == 0.0
+            (t - c[i]).abs() <= tiny
         };
-        inexact += !exact as usize;
+        inexact[l] += !exact as usize;
         trial[i] = t;
-        decrease += g[i] * (t - c[i]);
+        decrease[l] += g[i] * (t - c[i]);
+    };
+    let full = n - n % 8;
+    for i0 in (0..full).step_by(8) {
+        for l in 0..8 {
+            one(i0 + l, l);
+        }
     }
-    (decrease, inexact == 0)
+    for i in full..n {
+        one(i, 0);
+    }
+    (decrease.iter().sum(), inexact.iter().sum::<usize>() == 0)
 }
 
 /// J(t) with `H t = hc + hd` (written into `ht`).
@@ -1956,8 +2067,8 @@ fn objective_of_sum(t: &[f64], hc: &[f64], hd: &[f64], b: &[f64], zz: f64, ht: &
 }
 
 /// Trial point `P(c + alpha d)` of the projection arc; returns the directional
-/// decrease `g . (trial - c)` and whether the trial is exactly `c + d` (alpha = 1, no
-/// free entry projected, every active entry at 0).
+/// decrease `g . (trial - c)` and whether the trial is `c + d` up to `tiny` per entry
+/// (alpha = 1, no free entry projected, no active entry moved; see [`ROUND_OFF`]).
 #[inline(always)]
 fn trial_point(
     c: &[f64],
@@ -1965,22 +2076,35 @@ fn trial_point(
     g: &[f64],
     mask: &[f64],
     alpha: f64,
+    tiny: f64,
     trial: &mut [f64],
 ) -> (f64, bool) {
-    let mut decrease = 0.0;
-    let mut inexact = 0usize;
-    for i in 0..c.len() {
+    let n = c.len();
+    let (d, g, mask, trial) = (&d[..n], &g[..n], &mask[..n], &mut trial[..n]);
+    let mut decrease = [0.0; 8];
+    let mut inexact = [0usize; 8];
+    let mut one = |i: usize, l: usize| {
         let t = (c[i] + alpha * d[i]).max(0.0);
         let exact = if mask[i] > 0.0 {
-            t == c[i] + d[i]
+            (t - (c[i] + d[i])).abs() <= tiny
         } else {
-            t == 0.0 && c[i] == 0.0
+            (t - c[i]).abs() <= tiny
         };
-        inexact += !exact as usize;
+        inexact[l] += !exact as usize;
         trial[i] = t;
-        decrease += g[i] * (t - c[i]);
+        decrease[l] += g[i] * (t - c[i]);
+    };
+    let full = n - n % 8;
+    for i0 in (0..full).step_by(8) {
+        for l in 0..8 {
+            one(i0 + l, l);
+        }
     }
-    (decrease, alpha == 1.0 && inexact == 0)
+    for i in full..n {
+        one(i, 0);
+    }
+    let decrease: f64 = decrease.iter().sum();
+    (decrease, alpha == 1.0 && inexact.iter().sum::<usize>() == 0)
 }
 
 /// Transpose of a 4 x 4 block of doubles held as four rows.
@@ -2400,6 +2524,68 @@ mod component_tests {
                     assert!((y[r] - want).abs() <= 1e-9 * (1.0 + want.abs()), "{r}");
                 }
             }
+        }
+    }
+
+    #[test]
+    fn sparse_trial_product_equals_the_full_product() {
+        for (seed, order) in [[4, 4], [3, 2], [2, 5], [1, 3], [5, 1]]
+            .into_iter()
+            .enumerate()
+        {
+            let (mut f, _) = assembled(order, 0.1, 40 + seed as u64);
+            let n = f.num_coefficients();
+            let mut w = std::mem::take(&mut f.work);
+            let c: Vec<f64> = (0..n)
+                .map(|i| (hash(100 + i as u64) - 0.3).max(0.0))
+                .collect();
+            for i in 0..n {
+                w.mask[i] = if hash(300 + i as u64) < 0.7 { 1.0 } else { 0.0 };
+                w.dir[i] = hash(500 + i as u64) - 0.5;
+            }
+            let alpha = 0.5;
+            let mut count = 0;
+            let mut padded = std::mem::take(&mut w.padded);
+            let mut hc = vec![0.0; n];
+            f.apply(&mut count, &mut padded, &c, None, &mut hc);
+            let dfree: Vec<f64> = (0..n).map(|i| w.dir[i] * w.mask[i]).collect();
+            let mut hd = vec![0.0; n];
+            f.apply(&mut count, &mut padded, &dfree, None, &mut hd);
+            w.hc.copy_from_slice(&hc);
+            w.hd.copy_from_slice(&hd);
+            // The Newton point c + alpha d_F, changed in the first and the last entry
+            // (corners: the stencil clipped at the borders; at most
+            // SPARSE_TRIAL_FRACTION n = 2 entries here) and by round-off (dropped).
+            for i in 0..n {
+                w.trial[i] = if w.mask[i] > 0.0 {
+                    c[i] + alpha * w.dir[i]
+                } else {
+                    c[i]
+                };
+            }
+            let tiny = ROUND_OFF;
+            w.trial[0] += 0.25;
+            w.trial[n - 1] -= 0.125;
+            w.trial[n / 3] += 0.1 * tiny;
+            assert!(f.sparse_trial_product(&mut w, &c, alpha, tiny));
+            assert_eq!(w.delta.len(), 2);
+            let mut want = vec![0.0; n];
+            let mut trial = w.trial.clone();
+            trial[n / 3] -= 0.1 * tiny;
+            f.apply(&mut count, &mut padded, &trial, None, &mut want);
+            for i in 0..n {
+                assert!(
+                    (w.htrial[i] - want[i]).abs() <= 1e-10 * (1.0 + want[i].abs()),
+                    "order {order:?} row {i}: {} vs {}",
+                    w.htrial[i],
+                    want[i]
+                );
+            }
+            // Too many changed entries: no result, a product is cheaper.
+            for i in 0..n {
+                w.trial[i] += 1.0;
+            }
+            assert!(!f.sparse_trial_product(&mut w, &c, alpha, tiny));
         }
     }
 }
