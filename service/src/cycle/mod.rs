@@ -69,7 +69,7 @@ use riskplan_types::wire::{
 
 pub use config::PlannerConfig;
 pub use map_fit::{FitOutcome, FittedMap, MapFitter};
-pub use solve::SolveReport;
+pub use solve::{CycleWork, SolveReport};
 
 use crate::risk_map::{FitResult, RiskMap};
 use crate::{Error, Result};

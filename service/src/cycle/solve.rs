@@ -25,6 +25,17 @@ pub struct SolveReport {
     pub ocp2_ns: u64,
     /// True when the solve started from the shifted previous solution.
     pub warm: bool,
+    /// The solve's work, both levels: interior-point (QP) iterations, line-search
+    /// trials and linearisations made (not reused).
+    pub work: CycleWork,
+}
+
+/// What a cycle's solve did (both levels), for benchmarks and logs.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct CycleWork {
+    pub qp_iterations: u32,
+    pub trials: u32,
+    pub linearizations: u32,
 }
 
 impl Default for SolveReport {
@@ -35,6 +46,7 @@ impl Default for SolveReport {
             ocp1_ns: 0,
             ocp2_ns: 0,
             warm: false,
+            work: CycleWork::default(),
         }
     }
 }
@@ -163,6 +175,11 @@ impl Solver {
             ocp1_ns,
             ocp2_ns: total_ns - ocp1_ns.min(total_ns),
             warm: res.warm,
+            work: CycleWork {
+                qp_iterations: res.qp_iterations as u32,
+                trials: res.trials as u32,
+                linearizations: res.linearizations as u32,
+            },
         };
         let (traj, stage_code, converged) = if ok2 {
             (

@@ -46,7 +46,9 @@
 //! of the cycle (whole cycle minus those parts), and *IPC + waiting* = latency minus
 //! the service's time (clamped at 0; the cycles where it was negative, the daemon
 //! having woken on the cloud's event just before the state was published, are
-//! counted). Also reported: statuses, SQP iterations per level (p50/p99/max), their
+//! counted). Also reported: statuses, SQP iterations per level (p50/p99/max), the
+//! in-process cycles' interior-point iterations, line-search trials and linearisations,
+//! the SQP iterations'
 //! medians by frame of the episode (how the warm start settles after the jump), and
 //! the *warm-start gap* (the state sent vs where the previous answer planned the ego
 //! to be at that time: what the shifted warm start is off by).
@@ -336,6 +338,11 @@ pub struct InProcSample {
     pub status: u32,
     pub iterations: [u32; 2],
     pub warm: bool,
+    /// Interior-point (QP) iterations, line-search trials and linearisations of both
+    /// levels.
+    pub qp_iterations: u32,
+    pub trials: u32,
+    pub linearizations: u32,
 }
 
 /// What one workload (cloud size x N) measured.
@@ -750,6 +757,9 @@ impl InProc {
             status: self.out.status,
             iterations: r.iterations,
             warm: r.warm,
+            qp_iterations: r.work.qp_iterations,
+            trials: r.work.trials,
+            linearizations: r.work.linearizations,
         }
     }
 }
@@ -1100,6 +1110,24 @@ fn inproc_status_line(r: &RunResult) -> String {
     status_counts(r.inproc.iter().map(|s| s.status))
 }
 
+/// The in-process cycles' solver work (episode starts left out): what the OCP time is
+/// made of.
+fn inproc_work_line(r: &RunResult) -> String {
+    let steady = || r.inproc.iter().filter(|s| !s.episode_start);
+    let (Some(qp), Some(tr), Some(li)) = (
+        sum_of(steady(), |s| f64::from(s.qp_iterations)),
+        sum_of(steady(), |s| f64::from(s.trials)),
+        sum_of(steady(), |s| f64::from(s.linearizations)),
+    ) else {
+        return String::new();
+    };
+    format!(
+        "in-process work per cycle (both levels): interior-point iterations p50 {:.0} p99 {:.0} \
+         max {:.0}; line-search trials p50 {:.0} p99 {:.0}; linearisations p50 {:.0} p99 {:.0}\n",
+        qp.p50, qp.p99, qp.max, tr.p50, tr.p99, li.p50, li.p99
+    )
+}
+
 /// Medians of the OCP time and SQP iterations by frame of the episode (frame 0, the
 /// jump back to the start, included): how fast the warm start settles after a jump.
 fn by_frame(r: &RunResult) -> String {
@@ -1215,6 +1243,7 @@ pub fn detail(r: &RunResult) -> String {
         it2.max,
         inproc_status_line(r)
     );
+    o += &inproc_work_line(r);
     o += &by_frame(r);
     if let Some(g) = sum_of(steady_full(r), |s| s.start_gap_m * 1e3) {
         o += &format!(
@@ -1461,6 +1490,12 @@ mod tests {
             let want = if n == 0 { 12 } else { 4 };
             assert_eq!(r.full.len(), want, "{}", r.label);
             assert_eq!(r.inproc.len(), want);
+            for s in &r.inproc {
+                // A planned answer took at least one QP, and so one linearisation.
+                if PlanStatus::from_u32(s.status).is_some_and(|st| st.is_planned()) {
+                    assert!(s.qp_iterations >= 1 && s.linearizations >= 1, "{s:?}");
+                }
+            }
             assert_eq!(r.raw_ns.len(), want * opts.pings);
             assert_eq!(r.raw_cloud_ns.len(), want * opts.pings);
             assert_eq!(r.raw_busy_ns.len(), want.div_ceil(opts.block));
