@@ -2013,7 +2013,7 @@ fn first_trial_point(
     // Eight partial sums (independent chains, vectorisable).
     let mut decrease = [0.0; 8];
     let mut inexact = [0usize; 8];
-    let mut one = |i: usize, l: usize| {
+    let one = |i: usize, l: usize| {
         let m = mask[i];
         let di = m * d[i] - (1.0 - m) * g[i] * inv_diag[i];
         d[i] = di;
@@ -2027,16 +2027,24 @@ fn first_trial_point(
         trial[i] = t;
         decrease[l] += g[i] * (t - c[i]);
     };
+    in_eight_lanes(n, one);
+    (decrease.iter().sum(), inexact.iter().sum::<usize>() == 0)
+}
+
+/// Calls `f(i, lane)` for every `i < n`: lane `i % 8` over whole groups of eight, lane
+/// 0 for the tail, so that a caller summing into eight partial sums gets independent
+/// chains the compiler vectorises.
+#[inline(always)]
+fn in_eight_lanes(n: usize, mut f: impl FnMut(usize, usize)) {
     let full = n - n % 8;
     for i0 in (0..full).step_by(8) {
         for l in 0..8 {
-            one(i0 + l, l);
+            f(i0 + l, l);
         }
     }
     for i in full..n {
-        one(i, 0);
+        f(i, 0);
     }
-    (decrease.iter().sum(), inexact.iter().sum::<usize>() == 0)
 }
 
 /// J(t) with `H t = hc + hd` (written into `ht`).
@@ -2083,7 +2091,7 @@ fn trial_point(
     let (d, g, mask, trial) = (&d[..n], &g[..n], &mask[..n], &mut trial[..n]);
     let mut decrease = [0.0; 8];
     let mut inexact = [0usize; 8];
-    let mut one = |i: usize, l: usize| {
+    let one = |i: usize, l: usize| {
         let t = (c[i] + alpha * d[i]).max(0.0);
         let exact = if mask[i] > 0.0 {
             (t - (c[i] + d[i])).abs() <= tiny
@@ -2094,15 +2102,7 @@ fn trial_point(
         trial[i] = t;
         decrease[l] += g[i] * (t - c[i]);
     };
-    let full = n - n % 8;
-    for i0 in (0..full).step_by(8) {
-        for l in 0..8 {
-            one(i0 + l, l);
-        }
-    }
-    for i in full..n {
-        one(i, 0);
-    }
+    in_eight_lanes(n, one);
     let decrease: f64 = decrease.iter().sum();
     (decrease, alpha == 1.0 && inexact.iter().sum::<usize>() == 0)
 }

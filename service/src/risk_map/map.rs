@@ -237,35 +237,33 @@ fn clamp_to(v: f64, lo: f64, hi: f64) -> (f64, bool) {
 /// `[f, f_u, f_v, f_uu, f_uv, f_vv]`.
 #[inline(always)]
 fn horner(a: &[f64], k1: usize, k2: usize, u: f64, v: f64, n: usize) -> [f64; 6] {
-    {
-        let (mut f, mut fu, mut fv, mut fuu, mut fuv, mut fvv) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
-        for p in (0..k1).rev() {
-            let row = &a[p * k2..p * k2 + k2];
-            // Horner in v: r, r', r''
-            let (mut r0, mut r1, mut r2) = (0.0, 0.0, 0.0);
-            for q in (0..k2).rev() {
-                if n >= 2 {
-                    r2 = r2 * v + 2.0 * r1;
-                }
-                if n >= 1 {
-                    r1 = r1 * v + r0;
-                }
-                r0 = r0 * v + row[q];
-            }
-            // Horner in u over the rows
+    let (mut f, mut fu, mut fv, mut fuu, mut fuv, mut fvv) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+    for p in (0..k1).rev() {
+        let row = &a[p * k2..p * k2 + k2];
+        // Horner in v: r, r', r''
+        let (mut r0, mut r1, mut r2) = (0.0, 0.0, 0.0);
+        for q in (0..k2).rev() {
             if n >= 2 {
-                fuu = fuu * u + 2.0 * fu;
-                fuv = fuv * u + fv;
-                fvv = fvv * u + r2;
+                r2 = r2 * v + 2.0 * r1;
             }
             if n >= 1 {
-                fu = fu * u + f;
-                fv = fv * u + r1;
+                r1 = r1 * v + r0;
             }
-            f = f * u + r0;
+            r0 = r0 * v + row[q];
         }
-        [f, fu, fv, fuu, fuv, fvv]
+        // Horner in u over the rows
+        if n >= 2 {
+            fuu = fuu * u + 2.0 * fu;
+            fuv = fuv * u + fv;
+            fvv = fvv * u + r2;
+        }
+        if n >= 1 {
+            fu = fu * u + f;
+            fv = fv * u + r1;
+        }
+        f = f * u + r0;
     }
+    [f, fu, fv, fuu, fuv, fvv]
 }
 
 impl RiskMap {
@@ -432,13 +430,7 @@ impl RiskMap {
     /// Clamp `v` to the knot domain; `true` if it was outside.
     fn clamp(kv: &KnotVector, v: f64) -> (f64, bool) {
         let (a, b) = kv.domain();
-        if v.is_nan() || v < a {
-            (a, true)
-        } else if v > b {
-            (b, true)
-        } else {
-            (v, false)
-        }
+        clamp_to(v, a, b)
     }
 
     /// Index of the first coefficient of the active block for spans `(sx, sy)`.
@@ -656,23 +648,19 @@ mod tests {
     }
 
     fn value_gradient_equals_eval(map: &RiskMap, k1: usize, k2: usize) {
-        {
-            {
-                let mut seed = 5;
-                for _ in 0..400 {
-                    let p = DVec2::new(
-                        -3.5 + 8.0 * pseudo_random(&mut seed),
-                        -1.5 + 4.5 * pseudo_random(&mut seed),
-                    );
-                    let e = map.eval(p);
-                    let (v, g) = map.value_gradient(p);
-                    assert_eq!(
-                        (v.to_bits(), g.x.to_bits(), g.y.to_bits()),
-                        (e.value.to_bits(), e.grad.x.to_bits(), e.grad.y.to_bits()),
-                        "order ({k1}, {k2}) at {p:?}"
-                    );
-                }
-            }
+        let mut seed = 5;
+        for _ in 0..400 {
+            let p = DVec2::new(
+                -3.5 + 8.0 * pseudo_random(&mut seed),
+                -1.5 + 4.5 * pseudo_random(&mut seed),
+            );
+            let e = map.eval(p);
+            let (v, g) = map.value_gradient(p);
+            assert_eq!(
+                (v.to_bits(), g.x.to_bits(), g.y.to_bits()),
+                (e.value.to_bits(), e.grad.x.to_bits(), e.grad.y.to_bits()),
+                "order ({k1}, {k2}) at {p:?}"
+            );
         }
     }
 
