@@ -56,7 +56,9 @@
 //! Then a sweep over cloud sizes (`--points`, clouds made by point spacing) and over
 //! the number of shooting intervals (`--intervals`), each with the same three
 //! measurements. `--pin` pins this process and the service's fit thread to CPU 0, the
-//! service's cycle thread (and the echo peer) to CPU 1.
+//! service's cycle thread (and the echo peer) to CPU 1; with `--fit-cpu cycle` the fit
+//! thread shares CPU 1 with the cycle thread instead, so (at a lower priority) it only
+//! runs while no cycle does.
 
 pub mod ego;
 pub mod stats;
@@ -165,6 +167,11 @@ pub struct Args {
     /// (nice 10, the default) or idle (SCHED_IDLE).
     #[arg(long, value_enum, default_value_t = FitPriorityArg::Low)]
     pub fit_priority: FitPriorityArg,
+    /// With `--pin`: the CPU of the service's fit thread, `client` (CPU 0, beside this
+    /// mostly waiting process) or `cycle` (CPU 1, beside the cycle thread, which then
+    /// preempts it: give the fit a lower priority, e.g. `--fit-priority idle`).
+    #[arg(long, value_enum, default_value_t = FitCpu::Client)]
+    pub fit_cpu: FitCpu,
     /// Fit inline on the service's thread (`[cycle] fit_in_background = false`): the
     /// state then waits for the fit of the cloud published with it. Default: the fit
     /// runs on the service's background thread beside the cycle (see the module docs).
@@ -200,6 +207,15 @@ impl From<FitPriorityArg> for FitPriority {
             FitPriorityArg::Idle => Self::Idle,
         }
     }
+}
+
+/// `--fit-cpu`: where `--pin` puts the service's fit thread.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
+pub enum FitCpu {
+    /// CPU 0, with the bench (client) process.
+    Client,
+    /// CPU 1, with the service's cycle thread.
+    Cycle,
 }
 
 /// Where the echo side of the raw-IPC baseline runs.
@@ -243,6 +259,8 @@ pub struct BenchOptions {
     pub realtime: u8,
     /// `[cycle] fit_priority` of the service.
     pub fit_priority: FitPriority,
+    /// With `pin`: the CPU of the service's fit thread.
+    pub fit_cpu: FitCpu,
     /// Echo peer when the service does not serve the echo: a process, or (tests) a thread.
     pub echo_fallback: EchoMode,
     /// Print progress lines.
@@ -360,6 +378,10 @@ pub struct RunResult {
     /// Raw round trips: a one-point ping, and a ping of the cloud's number of points (ns).
     pub raw_ns: Vec<u64>,
     pub raw_cloud_ns: Vec<u64>,
+    /// Where in `raw_ns` (and `raw_cloud_ns`) each block's pings begin: the first ping
+    /// after the block's full cycles, when both processes have been waiting or planning
+    /// for milliseconds (cold caches, idle CPUs), unlike the back-to-back pings after it.
+    pub raw_block_starts: Vec<usize>,
     /// Raw round trips of a one-point ping whose peer stays busy for the median service
     /// time of the block before answering, minus that busy time (one per block, ns).
     pub raw_busy_ns: Vec<u64>,
@@ -417,12 +439,16 @@ fn pin(pid: u32, cpu: usize) -> Result<()> {
 
 /// Pins the service: its cycle thread (and everything else) to CPU 1, its background
 /// fit thread to CPU 0 beside this (mostly waiting) process, as a deployment on two
-/// cores would.
-fn pin_service(pid: u32) -> Result<()> {
+/// cores would, or with [`FitCpu::Cycle`] to CPU 1 as well.
+fn pin_service(pid: u32, fit_cpu: FitCpu) -> Result<()> {
     for tid in threads(pid) {
         let comm =
             std::fs::read_to_string(format!("/proc/{pid}/task/{tid}/comm")).unwrap_or_default();
-        let cpu = if comm.trim() == FIT_THREAD_NAME { 0 } else { 1 };
+        let cpu = if comm.trim() == FIT_THREAD_NAME && fit_cpu == FitCpu::Client {
+            0
+        } else {
+            1
+        };
         pin_thread(tid, cpu)?;
     }
     Ok(())
@@ -498,7 +524,7 @@ impl Peer {
         if opts.pin
             && let Some(pid) = spawned.pid()
         {
-            pin_service(pid).context("pinning the service")?;
+            pin_service(pid, opts.fit_cpu).context("pinning the service")?;
         }
         let mut peer = Peer {
             echo_client,
@@ -790,6 +816,7 @@ fn measure(
         full: Vec::with_capacity(cycles),
         raw_ns: Vec::with_capacity(cycles),
         raw_cloud_ns: Vec::with_capacity(cycles),
+        raw_block_starts: Vec::new(),
         raw_busy_ns: Vec::new(),
         inproc: Vec::with_capacity(cycles),
         deadline_misses: None,
@@ -808,6 +835,7 @@ fn measure(
             r.full
                 .push(peer.full_cycle(w, points, &mut ego_full, i % frames)?);
         }
+        r.raw_block_starts.push(r.raw_ns.len());
         for _ in 0..(end - k) * opts.pings {
             let p = peer.echo_client.ping(1, PING_TIMEOUT)?;
             let p = p.context("the echo peer did not answer a ping")?;
@@ -988,6 +1016,10 @@ pub struct Figures {
     pub full: Summary,
     pub raw: Summary,
     pub raw_cloud: Summary,
+    /// The one-point pings split: the first of each block (right after its full cycles)
+    /// and the back-to-back rest (`None` if a part has no sample).
+    pub raw_first: Option<Summary>,
+    pub raw_rest: Option<Summary>,
     /// `None` without busy pings.
     pub raw_busy: Option<Summary>,
     pub inproc: Summary,
@@ -1015,10 +1047,23 @@ impl Figures {
     pub fn of(r: &RunResult) -> Option<Self> {
         let raw: Vec<f64> = r.raw_ns.iter().map(|&v| v as f64).collect();
         let raw_cloud: Vec<f64> = r.raw_cloud_ns.iter().map(|&v| v as f64).collect();
+        let first_of_block = |i: &usize| r.raw_block_starts.binary_search(i).is_ok();
+        let (first, rest): (Vec<f64>, Vec<f64>) = (
+            (0..raw.len())
+                .filter(first_of_block)
+                .map(|i| raw[i])
+                .collect(),
+            (0..raw.len())
+                .filter(|i| !first_of_block(i))
+                .map(|i| raw[i])
+                .collect(),
+        );
         Some(Self {
             full: sum_of(steady_full(r), |s| s.latency_ns as f64)?,
             raw: summarize(&raw)?,
             raw_cloud: summarize(&raw_cloud)?,
+            raw_first: summarize(&first),
+            raw_rest: summarize(&rest),
             raw_busy: summarize(&r.raw_busy_ns.iter().map(|&v| v as f64).collect::<Vec<_>>()),
             inproc: sum_of(steady_inproc(r), |s| s.total_ns as f64)?,
             receive: sum_of(steady_full(r), |s| s.receive_ns as f64)?,
@@ -1177,6 +1222,10 @@ pub fn detail(r: &RunResult) -> String {
     o += &row_us("IPC + waiting (lat - svc)", &f.ipc_wait);
     o += &row_us("(1) raw round trip, 1 point", &f.raw);
     o += &row_us(&format!("    raw, {} points", r.points), &f.raw_cloud);
+    if let (Some(first), Some(rest)) = (&f.raw_first, &f.raw_rest) {
+        o += &row_us("    raw, 1 pt, 1st of block", first);
+        o += &row_us("    raw, 1 pt, the others", rest);
+    }
     if let Some(b) = &f.raw_busy {
         o += &row_us("    raw, peer busy (- busy)", b);
     }
@@ -1363,6 +1412,7 @@ pub fn run(args: Args) -> Result<()> {
         fit_in_background: !args.fit_inline,
         realtime: args.realtime,
         fit_priority: args.fit_priority.into(),
+        fit_cpu: args.fit_cpu,
         echo_fallback: EchoMode::Process,
         verbose: true,
     };
@@ -1375,10 +1425,12 @@ pub fn run(args: Args) -> Result<()> {
         opts.ego,
         opts.cycles,
         opts.sweep_cycles,
-        if report.pinned {
-            "bench + service fit thread on CPU 0, service cycle thread + echo on CPU 1"
-        } else {
+        if !report.pinned {
             "not pinned"
+        } else if opts.fit_cpu == FitCpu::Cycle {
+            "bench on CPU 0, service cycle thread + fit thread + echo on CPU 1"
+        } else {
+            "bench + service fit thread on CPU 0, service cycle thread + echo on CPU 1"
         },
         opts.block,
         opts.episode_frames,
@@ -1478,6 +1530,7 @@ mod tests {
             fit_in_background: true,
             realtime: 0,
             fit_priority: FitPriority::Low,
+            fit_cpu: FitCpu::Client,
             echo_fallback: EchoMode::Thread,
             verbose: false,
         };
@@ -1499,6 +1552,14 @@ mod tests {
             assert_eq!(r.raw_ns.len(), want * opts.pings);
             assert_eq!(r.raw_cloud_ns.len(), want * opts.pings);
             assert_eq!(r.raw_busy_ns.len(), want.div_ceil(opts.block));
+            // one burst of pings per block, each starting where the last one ended
+            let bursts: Vec<usize> = (0..want.div_ceil(opts.block))
+                .map(|b| b * opts.block * opts.pings)
+                .collect();
+            assert_eq!(r.raw_block_starts, bursts, "{}", r.label);
+            let f = Figures::of(r).expect("figures");
+            let (first, rest) = (f.raw_first.expect("first"), f.raw_rest.expect("rest"));
+            assert_eq!((first.n, first.n + rest.n), (bursts.len(), r.raw_ns.len()));
             for (i, s) in r.full.iter().enumerate() {
                 assert_eq!(s.answered_sequence, s.sequence, "{} cycle {i}", r.label);
                 assert!(PlanStatus::from_u32(s.status).is_some());
