@@ -188,6 +188,9 @@ pub struct PlannerClient {
     sent_state: bool,
     sent_cloud: bool,
     cloud_sequence: u64,
+    /// How long a `wait_*` call busy-polls before it blocks on the event (see
+    /// [`PlannerClient::set_spin`]).
+    spin: Duration,
 }
 
 impl std::fmt::Debug for PlannerClient {
@@ -319,6 +322,7 @@ impl PlannerClient {
             sent_state: false,
             sent_cloud: false,
             cloud_sequence: 0,
+            spin: Duration::ZERO,
         })
     }
 
@@ -491,6 +495,15 @@ impl PlannerClient {
         self.latest.as_deref()
     }
 
+    /// Makes the `wait_*` calls busy-poll for an answer for up to `spin` before they
+    /// block on the trajectory event (default zero: block at once). For a client with a
+    /// CPU of its own that waits for answers it expects within `spin`: the answer is
+    /// taken without a wake-up from idle (on this project's VM ~40-50 µs less latency),
+    /// at the price of that CPU spinning meanwhile.
+    pub fn set_spin(&mut self, spin: Duration) {
+        self.spin = spin;
+    }
+
     /// Blocks until a trajectory with `sequence > after_seq` arrives (the planner's own
     /// counter, starting at 1), or `timeout` passes. Waits on the trajectory event, not
     /// by polling.
@@ -540,11 +553,22 @@ impl PlannerClient {
                 });
             }
             if let Some(t) = found {
+                if !self.spin.is_zero() {
+                    // The events of answers taken by polling: drained, so the next
+                    // blocking wait does not wake for them.
+                    self.trajectory_listener
+                        .try_wait(|_| {})
+                        .map_err(|e| wait_error("draining the trajectory event", e))?;
+                }
                 return Ok(*t);
             }
             let waited = start.elapsed();
             if waited >= timeout {
                 return Err(self.nothing_came(waited));
+            }
+            if waited < self.spin {
+                std::hint::spin_loop();
+                continue;
             }
             self.trajectory_listener
                 .timed_wait(|_| {}, timeout - waited)

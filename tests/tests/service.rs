@@ -302,6 +302,40 @@ fn advancing_states_are_each_answered_warm_without_deadline_misses() {
     assert_eq!(status.superseded_states + status.dropped_states, 0);
 }
 
+/// A client that busy-polls (`set_spin`) for longer than a cycle takes every answer
+/// while polling, never blocking on the event: every state is still answered, each by
+/// its own trajectory, nothing fails on the planner's side, and the client blocks on
+/// the event again once the spin is off.
+#[test]
+fn a_busy_polling_client_gets_every_answer() {
+    let _cpu = CPU.read();
+    let scenario = paper_case(1).expect("paper case 1");
+    let mut h = Harness::new(&["--intervals", "10"]);
+    let mut c = h.client();
+    h.start(&mut c);
+    c.set_spin(Duration::from_secs(5));
+    c.publish_points(&case_cloud_small(&scenario), info(&scenario, 0))
+        .expect("cloud");
+    let cycles = 100u64;
+    for seq in 1..=cycles {
+        let state = VehicleState::new(seq, seq * MS, ego(&scenario));
+        c.publish_state(&state).expect("state");
+        let t = answer(&mut c, seq);
+        assert_eq!(t.state_sequence, seq);
+        assert_eq!(t.node_states()[0], state.as_array());
+    }
+    let status = c
+        .wait_status(WAIT, |s| s.cycles_served >= cycles)
+        .expect("status");
+    assert_eq!(status.failed_cycles, 0, "{status:?}");
+    assert_eq!(status.superseded_states + status.dropped_states, 0);
+    // Blocking again (no spin): the next answer still comes by its event.
+    c.set_spin(Duration::ZERO);
+    let state = VehicleState::new(cycles + 1, (cycles + 1) * MS, ego(&scenario));
+    c.publish_state(&state).expect("state");
+    assert_eq!(answer(&mut c, cycles + 1).state_sequence, cycles + 1);
+}
+
 fn planned_again(c: &mut PlannerClient, s: &Scenario, seq: u64, ts: u64) {
     c.publish_points(&case_cloud_small(s), info(s, ts))
         .expect("good cloud");

@@ -282,7 +282,8 @@ pub fn run_until(
     Ok(server.answered())
 }
 
-/// The bench's side: sends pings, waits for the pongs on the pong event (no polling).
+/// The bench's side: sends pings, waits for the pongs on the pong event (busy-polling
+/// first only with [`EchoClient::set_spin`]).
 pub struct EchoClient {
     services: EchoServices,
     publisher: Publisher<Ipc, [LabeledPoint], CloudHeader>,
@@ -292,6 +293,8 @@ pub struct EchoClient {
     sequence: u64,
     /// The last answer, copied out of shared memory (as the planner client does).
     last: Box<Trajectory>,
+    /// Busy-polling before blocking, as `PlannerClient::set_spin`.
+    spin: Duration,
 }
 
 impl std::fmt::Debug for EchoClient {
@@ -347,7 +350,14 @@ impl EchoClient {
             listener,
             sequence: 0,
             last: Box::default(),
+            spin: Duration::ZERO,
         })
+    }
+
+    /// Busy-polls for a pong for up to `spin` before blocking on the pong event, as
+    /// `PlannerClient::set_spin` does for trajectories (the same wake-up mechanism).
+    pub fn set_spin(&mut self, spin: Duration) {
+        self.spin = spin;
     }
 
     /// True when an echo peer (a pong publisher) is up.
@@ -416,6 +426,14 @@ impl EchoClient {
                 if pong.payload().state_sequence == seq {
                     let round_trip = start.elapsed();
                     *self.last = *pong.payload();
+                    drop(pong);
+                    if !self.spin.is_zero() {
+                        // The events of answers taken by polling: drained, so the next
+                        // blocking wait does not wake for them.
+                        self.listener
+                            .try_wait(|_| {})
+                            .map_err(|e| ipc_error("draining pong event", e))?;
+                    }
                     return Ok(Some(PingResult {
                         round_trip,
                         fill,
@@ -426,6 +444,10 @@ impl EchoClient {
             let waited = start.elapsed();
             if waited >= timeout {
                 return Ok(None);
+            }
+            if waited < self.spin {
+                std::hint::spin_loop();
+                continue;
             }
             self.listener
                 .timed_wait(|_| {}, timeout - waited)

@@ -172,6 +172,11 @@ pub struct Args {
     /// preempts it: give the fit a lower priority, e.g. `--fit-priority idle`).
     #[arg(long, value_enum, default_value_t = FitCpu::Client)]
     pub fit_cpu: FitCpu,
+    /// Busy-poll up to this long (µs) for each answer and pong before blocking on its
+    /// event (`PlannerClient::set_spin`; default 0: block at once). Spends the bench's
+    /// CPU to save the wake-up from idle; pair it with `--pin --fit-cpu cycle`.
+    #[arg(long, value_name = "US", default_value_t = 0)]
+    pub client_spin: u64,
     /// Fit inline on the service's thread (`[cycle] fit_in_background = false`): the
     /// state then waits for the fit of the cloud published with it. Default: the fit
     /// runs on the service's background thread beside the cycle (see the module docs).
@@ -261,6 +266,8 @@ pub struct BenchOptions {
     pub fit_priority: FitPriority,
     /// With `pin`: the CPU of the service's fit thread.
     pub fit_cpu: FitCpu,
+    /// Busy-polling of this process's waits for answers and pongs.
+    pub client_spin: Duration,
     /// Echo peer when the service does not serve the echo: a process, or (tests) a thread.
     pub echo_fallback: EchoMode,
     /// Print progress lines.
@@ -518,7 +525,7 @@ impl Peer {
         let mut client = PlannerClient::connect_with_config(&spawned.instance, &iox)
             .context("connecting to the spawned service's namespace")?;
         let echo_node = services::create_node("riskplan-bench-echo", Some(&iox))?;
-        let echo_client = EchoClient::new(&echo_node, &spawned.instance)?;
+        let mut echo_client = EchoClient::new(&echo_node, &spawned.instance)?;
         spawned.start(bin)?;
         spawned.wait_ready(&mut client)?;
         if opts.pin
@@ -526,6 +533,8 @@ impl Peer {
         {
             pin_service(pid, opts.fit_cpu).context("pinning the service")?;
         }
+        client.set_spin(opts.client_spin);
+        echo_client.set_spin(opts.client_spin);
         let mut peer = Peer {
             echo_client,
             _echo_node: echo_node,
@@ -1413,6 +1422,7 @@ pub fn run(args: Args) -> Result<()> {
         realtime: args.realtime,
         fit_priority: args.fit_priority.into(),
         fit_cpu: args.fit_cpu,
+        client_spin: Duration::from_micros(args.client_spin),
         echo_fallback: EchoMode::Process,
         verbose: true,
     };
@@ -1452,6 +1462,12 @@ pub fn run(args: Args) -> Result<()> {
             format!("normal, fit thread {:?}", opts.fit_priority)
         }
     );
+    if !opts.client_spin.is_zero() {
+        println!(
+            "the bench busy-polls up to {} µs for each answer and pong before blocking",
+            opts.client_spin.as_micros()
+        );
+    }
     println!();
     print!("{}", detail(&report.main));
     if !report.points_sweep.is_empty() {
@@ -1531,6 +1547,7 @@ mod tests {
             realtime: 0,
             fit_priority: FitPriority::Low,
             fit_cpu: FitCpu::Client,
+            client_spin: Duration::from_micros(50),
             echo_fallback: EchoMode::Thread,
             verbose: false,
         };
