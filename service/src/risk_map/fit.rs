@@ -40,6 +40,39 @@ use super::basis::{KnotVector, MAX_ORDER};
 use super::map::RiskMap;
 use crate::error::{Error, Result};
 
+/// Runs `$body` for every entry `i < $n` in chunks of eight lanes: the inputs
+/// `$a = slice` are copied into `[f64; 8]` arrays named `$a`, the in-out arrays
+/// `$o = slice` likewise and stored back after the body; `$l` is the lane and `$v`
+/// whether it is a real entry (false in the zero-padded tail). All loads come before
+/// all stores of a chunk, so the compiler vectorises the body (no aliasing to prove).
+macro_rules! lanes8 {
+    ($n:expr, [$($a:ident = $as:expr),*], [$($o:ident = $os:expr),*], |$l:ident, $v:ident| $body:block) => {{
+        let n: usize = $n;
+        let full = n - n % 8;
+        let mut i0 = 0;
+        while i0 < full {
+            $(let $a: [f64; 8] = $as[i0..i0 + 8].try_into().expect("eight");)*
+            $(let mut $o: [f64; 8] = $os[i0..i0 + 8].try_into().expect("eight");)*
+            for $l in 0..8 {
+                let $v = true;
+                $body
+            }
+            $($os[i0..i0 + 8].copy_from_slice(&$o);)*
+            i0 += 8;
+        }
+        if full < n {
+            let len = n - full;
+            $(let mut $a = [0.0_f64; 8]; $a[..len].copy_from_slice(&$as[full..n]);)*
+            $(let mut $o = [0.0_f64; 8]; $o[..len].copy_from_slice(&$os[full..n]);)*
+            for $l in 0..8 {
+                let $v = $l < len;
+                $body
+            }
+            $($os[full..n].copy_from_slice(&$o[..len]);)*
+        }
+    }};
+}
+
 #[path = "assembly.rs"]
 mod assembly;
 use assembly::SpanPolynomials;
@@ -406,7 +439,8 @@ struct Work {
     /// The entries of H that [`RiskMapFitter::factor_lines`] factors, in the layout
     /// of `band` (gathered once per solve).
     hl: Vec<f64>,
-    /// Scratch of the line solves (`n2 x LINES`).
+    /// Scratch of the line solves (`n2 x LINES`), then two buffers of `LINES` lines
+    /// (the last, partial group of lines, padded with zero lines).
     lanes: Vec<f64>,
     /// Banded Cholesky factors along x of the Kronecker preconditioner, per y index
     /// restricted to the free set: `band_x[(i k1 + t) n2 + j]` = entry `t` of row `i`
@@ -414,6 +448,12 @@ struct Work {
     band_x: Vec<f64>,
     /// Free set as 1.0 / 0.0.
     mask: Vec<f64>,
+    /// The free set that `band` and `band_x` are the factors of.
+    fmask: Vec<f64>,
+    /// First y index to refactor per group of lines (see [`RiskMapFitter::refactor`]).
+    line_from: Vec<usize>,
+    /// Columns to refactor per x index (see [`RiskMapFitter::refactor`]).
+    col_range: Vec<(usize, usize)>,
     /// `1 / sqrt(H_ii)` (0 where H_ii = 0).
     isd: Vec<f64>,
     /// Assembly buffers (grown on demand, kept): usable points `[x, y, z]`, their knot
@@ -505,9 +545,12 @@ impl RiskMapFitter {
                 inv_diag: v(),
                 band: vec![0.0; n1.div_ceil(LINES) * LINES * n2 * k2],
                 hl: vec![0.0; n1.div_ceil(LINES) * LINES * n2 * k2],
-                lanes: vec![0.0; n2 * LINES],
+                lanes: vec![0.0; 3 * n2 * LINES],
                 band_x: vec![0.0; n * k1],
                 mask: v(),
+                fmask: v(),
+                line_from: vec![0; n1.div_ceil(LINES)],
+                col_range: vec![(0, n2); n1],
                 isd: v(),
                 delta: Vec::with_capacity((n as f64 * SPARSE_TRIAL_FRACTION) as usize + 1),
                 ..Work::default()
@@ -1017,6 +1060,8 @@ impl RiskMapFitter {
         let mut settled = false;
         // The preconditioner's factors are those of the free set in `w.mask`.
         let mut factored = false;
+        // `w.band` and `w.band_x` hold the factors of the free set `w.fmask`.
+        let mut have_factors = false;
         let cold = c.iter().all(|&v| v == 0.0);
         if cold && self.settings.lumped_start {
             self.lumped_guess(c);
@@ -1031,6 +1076,7 @@ impl RiskMapFitter {
         }
         loop {
             let (pg, eps, cmax) = gradient_pass(c, &w.hc, &self.rhs, &mut w.grad);
+
             let kkt = pg / scale;
             if !kkt.is_finite() || !f.is_finite() {
                 status = FitStatus::NumericalError;
@@ -1049,17 +1095,10 @@ impl RiskMapFitter {
             let eps = eps.min(1e-3 * (1.0 + cmax));
             // Round-off level of the coefficients (see [`ROUND_OFF`]).
             let tiny = ROUND_OFF * cmax;
-            let mut nfree = 0usize;
-            let mut changed = !factored;
             // The CG's start residual r = -g_F as well.
-            for i in 0..n {
-                let free = !(c[i] <= eps && w.grad[i] > 0.0) && w.inv_diag[i] > 0.0;
-                let m = if free { 1.0 } else { 0.0 };
-                changed |= w.mask[i] != m;
-                w.mask[i] = m;
-                w.r[i] = -w.grad[i] * m;
-                nfree += free as usize;
-            }
+            let (nfree, ndiff, r0) =
+                free_set_pass(c, &w.grad, &w.inv_diag, eps, &mut w.mask, &mut w.r);
+            let changed = !factored || ndiff > 0;
             // Newton direction on the free set: H_FF d_F = -g_F (inexact, forcing eta).
             let eta = if settled { 0.0 } else { forcing(kkt) };
             // No need to solve beyond the KKT tolerance: the free gradient after a
@@ -1068,16 +1107,12 @@ impl RiskMapFitter {
             let cg = if nfree > 0 {
                 // The factors depend on the free set only: refactor when it changed.
                 factored = true;
-                match pre {
-                    _ if !changed => {}
-                    FitPreconditioner::Jacobi => {}
-                    FitPreconditioner::LineBlock => self.factor_lines(&w.hl, &w.mask, &mut w.band),
-                    FitPreconditioner::Kronecker => {
-                        self.factor_lines(&w.hl, &w.mask, &mut w.band);
-                        self.factor_columns(&w.isd, &w.mask, &mut w.band_x);
-                    }
+                if changed && pre != FitPreconditioner::Jacobi {
+                    // Partial once factors of an earlier free set exist.
+                    self.refactor(&mut w, have_factors);
+                    have_factors = true;
                 }
-                self.pcg(&mut w, eta, floor)
+                self.pcg(&mut w, r0, eta, floor)
             } else {
                 factored = false;
                 w.dir.fill(0.0);
@@ -1091,7 +1126,9 @@ impl RiskMapFitter {
             let mut accepted = false;
             let mut unprojected = false;
             for k in 0..40 {
-                let (decrease, exact) = if k == 0 {
+                // The first trial point also sums J(trial) as if H trial = H c + H d_F
+                // (valid if it is exact).
+                let (decrease, exact, f_sum) = if k == 0 {
                     first_trial_point(
                         c,
                         &mut w.dir,
@@ -1100,14 +1137,20 @@ impl RiskMapFitter {
                         &w.inv_diag,
                         tiny,
                         &mut w.trial,
+                        [&w.hc, &w.hd, &self.rhs],
+                        &mut w.htrial,
                     )
                 } else {
-                    trial_point(c, &w.dir, &w.grad, &w.mask, alpha, tiny, &mut w.trial)
+                    let (d, e) =
+                        trial_point(c, &w.dir, &w.grad, &w.mask, alpha, tiny, &mut w.trial);
+                    (d, e, f64::NAN)
                 };
                 // The trial point is c + d exactly (no bound hit on the free set, the
                 // active entries stay at 0): then H trial = H c + H d_F, with H d_F
                 // summed by the CG, and no product is needed.
-                let f_trial = if exact {
+                let f_trial = if exact && k == 0 {
+                    f_sum + 0.5 * self.zz
+                } else if exact {
                     objective_of_sum(&w.trial, &w.hc, &w.hd, &self.rhs, self.zz, &mut w.htrial)
                 } else if self.sparse_trial_product(&mut w, c, alpha, tiny) {
                     objective(&w.trial, &w.htrial, &self.rhs, self.zz)
@@ -1144,11 +1187,7 @@ impl RiskMapFitter {
                 );
                 f = objective(&w.trial, &w.htrial, &self.rhs, self.zz);
             }
-            let mut same_pattern = true;
-            for (a, &b) in c.iter_mut().zip(&w.trial) {
-                same_pattern &= (*a > 0.0) == (b > 0.0);
-                *a = b;
-            }
+            let same_pattern = accept_trial(c, &w.trial);
             settled = accepted && unprojected && same_pattern;
             std::mem::swap(&mut w.hc, &mut w.htrial);
             it += 1;
@@ -1169,23 +1208,56 @@ impl RiskMapFitter {
         let n = c.len();
         let limit = (n as f64 * SPARSE_TRIAL_FRACTION) as usize;
         w.delta.clear();
-        for i in 0..n {
-            let base = if w.mask[i] > 0.0 {
-                c[i] + alpha * w.dir[i]
-            } else {
-                c[i]
-            };
-            let d = w.trial[i] - base;
-            if d.abs() > tiny {
-                if w.delta.len() >= limit {
-                    return false;
+        // Eight entries at a time: `H c + alpha H d_F` and the deviations, then the
+        // (rare) deviating entries one by one.
+        let (mask, dir, trial) = (&w.mask[..n], &w.dir[..n], &w.trial[..n]);
+        let (hc, hd, ht) = (&w.hc[..n], &w.hd[..n], &mut w.htrial[..n]);
+        for i0 in (0..n).step_by(8) {
+            let len = 8.min(n - i0);
+            let mut dev = [0.0; 8];
+            if len == 8 {
+                let (m, di, t, cv) = (
+                    arr(&mask[i0..]),
+                    arr(&dir[i0..]),
+                    arr(&trial[i0..]),
+                    arr(&c[i0..]),
+                );
+                let (h, hdv) = (arr(&hc[i0..]), arr(&hd[i0..]));
+                let mut o = [0.0; 8];
+                for l in 0..8 {
+                    let base = if m[l] > 0.0 {
+                        cv[l] + alpha * di[l]
+                    } else {
+                        cv[l]
+                    };
+                    dev[l] = t[l] - base;
+                    o[l] = h[l] + alpha * hdv[l];
                 }
-                w.delta.push((i as u32, d));
+                ht[i0..i0 + 8].copy_from_slice(&o);
+            } else {
+                for l in 0..len {
+                    let i = i0 + l;
+                    let base = if mask[i] > 0.0 {
+                        c[i] + alpha * dir[i]
+                    } else {
+                        c[i]
+                    };
+                    dev[l] = trial[i] - base;
+                    ht[i] = hc[i] + alpha * hd[i];
+                }
+            }
+            if dev.iter().any(|v| v.abs() > tiny) {
+                for (l, &d) in dev.iter().enumerate() {
+                    if d.abs() > tiny {
+                        if w.delta.len() >= limit {
+                            return false;
+                        }
+                        w.delta.push(((i0 + l) as u32, d));
+                    }
+                }
             }
         }
-        for ((ht, &h), &hd) in w.htrial.iter_mut().zip(&w.hc).zip(&w.hd) {
-            *ht = h + alpha * hd;
-        }
+
         let (k1, k2) = (self.knots_x.order(), self.knots_y.order());
         let (n1, n2, sw) = (self.n1, self.n2, self.sw);
         for &(q, d) in &w.delta {
@@ -1225,17 +1297,21 @@ impl RiskMapFitter {
         }
     }
 
-    /// Preconditioned CG for H_FF d_F = -g_F, from d = 0, to a relative residual of
+    /// Preconditioned CG for H_FF d_F = -g_F (`r0 = g_F . g_F`), from d = 0, to a relative residual of
     /// `eta` (2-norm) or an absolute one of `floor`. Writes d into `w.dir` (zero off
     /// the free set) and `H d` into `w.hd`. Returns the iteration count.
     #[inline(always)]
-    fn pcg(&self, w: &mut Work, eta: f64, floor: f64) -> usize {
+    fn pcg(&self, w: &mut Work, r0: f64, eta: f64, floor: f64) -> usize {
         let n = w.dir.len();
-        let r0 = dot(&w.r, &w.r);
         self.precondition(w);
-        let mut rz = dot(&w.r, &w.z);
-        w.p.copy_from_slice(&w.z);
-        self.pad(&mut w.padded, &w.p);
+        // p = z (also into the padded vector of the first product), r . z.
+        let mut rz = 0.0;
+        let n2 = self.n2;
+        for i in 0..self.n1 {
+            let line = self.padded_line(&mut w.padded, i);
+            let r = i * n2..(i + 1) * n2;
+            rz += copy_dot(&w.z[r.clone()], &w.r[r.clone()], &mut w.p[r], line);
+        }
         let target = (eta * eta * r0).max(floor * floor);
         let max_cg = 500.min(n);
         let mut k = 0;
@@ -1269,10 +1345,7 @@ impl RiskMapFitter {
             for i in 0..self.n1 {
                 let line = self.padded_line(&mut w.padded, i);
                 let r = i * n2..(i + 1) * n2;
-                for ((p, &z), pv) in w.p[r.clone()].iter_mut().zip(&w.z[r]).zip(line.iter_mut()) {
-                    *p = z + beta * *p;
-                    *pv = *p;
-                }
+                axpy_copy(beta, &w.z[r.clone()], &mut w.p[r], line);
             }
         }
         k
@@ -1300,58 +1373,132 @@ impl RiskMapFitter {
         }
     }
 
+    /// Factor the preconditioner ([`FitPreconditioner::LineBlock`] or
+    /// [`FitPreconditioner::Kronecker`]) for the free set `w.mask`. If `partial`, the
+    /// factors in `w.band` / `w.band_x` are those of the free set `w.fmask` and only
+    /// the rows from the first one whose free set changed are refactored: per group
+    /// of [`LINES`] x-lines from the first changed y index, along x from the first
+    /// changed x index (a banded Cholesky row depends on the rows before it only, so
+    /// the factors are the same as a full factorisation's, bit for bit).
+    #[inline(always)]
+    fn refactor(&self, w: &mut Work, partial: bool) {
+        let (n1, n2) = (self.n1, self.n2);
+        let groups = n1.div_ceil(LINES);
+        w.line_from.clear();
+        w.line_from.resize(groups, if partial { n2 } else { 0 });
+        w.col_range.clear();
+        w.col_range.resize(n1, (0, n2));
+        if partial {
+            // Column j is refactored from its first changed x index on: row i over
+            // the span of the columns changed in rows up to i.
+            let (mut lo, mut hi) = (n2, 0);
+            for i in 0..n1 {
+                let r = i * n2..(i + 1) * n2;
+                let (now, then) = (&w.mask[r.clone()], &w.fmask[r]);
+                if now != then {
+                    let differs = |(a, b): (&f64, &f64)| a != b;
+                    let first = now.iter().zip(then).position(differs).unwrap_or(0);
+                    let last = n2
+                        - now
+                            .iter()
+                            .rev()
+                            .zip(then.iter().rev())
+                            .position(differs)
+                            .unwrap_or(0);
+                    let g = i / LINES;
+                    w.line_from[g] = w.line_from[g].min(first);
+                    (lo, hi) = (lo.min(first), hi.max(last));
+                }
+                w.col_range[i] = (lo, hi);
+            }
+        }
+        self.factor_lines(&w.hl, &w.mask, &w.line_from, &mut w.band);
+        if self.settings.preconditioner == FitPreconditioner::Kronecker {
+            self.factor_columns(&w.isd, &w.mask, &w.col_range, &mut w.band_x);
+        }
+        w.fmask.copy_from_slice(&w.mask);
+    }
+
     /// Banded Cholesky `L L^T` of every x-line block `H_ii` (couplings `(i, j)` -
     /// `(i, j')`, `|j - j'| < k2`) restricted to the free set (`mask`); rows off the
-    /// free set are zero rows (their solution is 0). [`LINES`] lines are factored in
-    /// lockstep (one lane each); layout in `band`: see [`Work::band`]. A pivot that is
-    /// not clearly positive (only possible with lambda = 0) is replaced by the
-    /// diagonal of H, which keeps the preconditioner symmetric positive definite.
+    /// free set are zero rows (their solution is 0); group g of lines from row
+    /// `from[g]` on (the rows before are kept). [`LINES`] lines are factored in
+    /// lockstep (one lane each), all groups of lines row by row (their recurrences
+    /// are independent, so they overlap); layout in `band`: see [`Work::band`]. A
+    /// pivot that is not clearly positive (only possible with lambda = 0) is replaced
+    /// by the diagonal of H, which keeps the preconditioner symmetric positive
+    /// definite.
     #[inline(always)]
-    fn factor_lines(&self, hl: &[f64], mask: &[f64], band: &mut [f64]) {
+    fn factor_lines(&self, hl: &[f64], mask: &[f64], from: &[usize], band: &mut [f64]) {
+        match self.knots_y.order() {
+            4 => self.factor_lines_k::<4>(hl, mask, from, band),
+            3 => self.factor_lines_k::<3>(hl, mask, from, band),
+            _ => self.factor_lines_k::<MAX_ORDER>(hl, mask, from, band),
+        }
+    }
+
+    /// [`Self::factor_lines`] with at most `R >= k2` entries per row (`R = k2` lets
+    /// the compiler keep a row in registers).
+    #[inline(always)]
+    fn factor_lines_k<const R: usize>(
+        &self,
+        hl: &[f64],
+        mask: &[f64],
+        from: &[usize],
+        band: &mut [f64],
+    ) {
         let k2 = self.knots_y.order();
         let b = k2 - 1;
         let (n1, n2) = (self.n1, self.n2);
         let gsz = n2 * k2 * LINES;
-        for g in 0..n1.div_ceil(LINES) {
-            let i0 = g * LINES;
-            let lanes = LINES.min(n1 - i0);
-            let gb = &mut band[g * gsz..(g + 1) * gsz];
-            gb.copy_from_slice(&hl[g * gsz..(g + 1) * gsz]);
-            for j in 0..n2 {
-                let tmax = b.min(j);
+        let groups = n1.div_ceil(LINES);
+        let load =
+            |s: &[f64], at: usize| -> [f64; LINES] { s[at..at + LINES].try_into().expect("LINES") };
+        for j in 0..n2 {
+            // `R == k2` and the rows past the first b: a constant trip count.
+            let tmax = if R == k2 && j >= b { R - 1 } else { b.min(j) };
+            for g in 0..groups {
+                if j < from[g] {
+                    continue;
+                }
+                let i0 = g * LINES;
+                let lanes = LINES.min(n1 - i0);
                 let mut m = [0.0; LINES];
                 for l in 0..lanes {
                     m[l] = mask[(i0 + l) * n2 + j];
                 }
-                let (done, row) = gb.split_at_mut(j * k2 * LINES);
-                let row = &mut row[..k2 * LINES];
+                let at = g * gsz + j * k2 * LINES;
+                let mut row = [[0.0; LINES]; R];
+                for t in 0..=tmax {
+                    row[t] = load(hl, at + t * LINES);
+                }
                 for t in (1..=tmax).rev() {
-                    let c = &done[(j - t) * k2 * LINES..(j - t + 1) * k2 * LINES];
-                    let mut v = [0.0; LINES];
-                    v.copy_from_slice(&row[t * LINES..(t + 1) * LINES]);
+                    let prev = at - t * k2 * LINES;
+                    let c0 = load(band, prev);
+                    let mut v = row[t];
                     for u in t + 1..=tmax {
+                        let cu = load(band, prev + (u - t) * LINES);
                         for l in 0..LINES {
-                            v[l] -= row[u * LINES + l] * c[(u - t) * LINES + l];
+                            v[l] -= row[u][l] * cu[l];
                         }
                     }
                     for l in 0..LINES {
-                        row[t * LINES + l] = v[l] * c[l] * m[l];
+                        row[t][l] = v[l] * c0[l] * m[l];
                     }
                 }
-                if tmax < b {
-                    row[(tmax + 1) * LINES..].fill(0.0);
-                }
-                let mut h = [0.0; LINES];
-                h.copy_from_slice(&row[..LINES]);
+                let h = row[0];
                 let mut d = h;
                 for t in 1..=tmax {
                     for l in 0..LINES {
-                        d[l] -= row[t * LINES + l] * row[t * LINES + l];
+                        d[l] -= row[t][l] * row[t][l];
                     }
                 }
                 for l in 0..LINES {
                     let dd = if d[l] > 1e-12 * h[l] { d[l] } else { h[l] };
-                    row[l] = if m[l] > 0.0 { 1.0 / dd.sqrt() } else { 0.0 };
+                    row[0][l] = if m[l] > 0.0 { 1.0 / dd.sqrt() } else { 0.0 };
+                }
+                for t in 0..k2 {
+                    band[at + t * LINES..at + (t + 1) * LINES].copy_from_slice(&row[t]);
                 }
             }
         }
@@ -1398,10 +1545,26 @@ impl RiskMapFitter {
         let k2 = self.knots_y.order();
         let (n1, n2) = (self.n1, self.n2);
         let gsz = n2 * k2 * LINES;
+        let gl = n2 * LINES;
         for g in 0..n1.div_ceil(LINES) {
             let i0 = g * LINES;
             let lanes = LINES.min(n1 - i0);
             let gb = &band[g * gsz..(g + 1) * gsz];
+            #[cfg(target_arch = "x86_64")]
+            if self.simd && lanes < LINES && s.len() >= 3 * gl {
+                // The last, partial group: through zero-padded copies of its lines.
+                let (s, rest) = s.split_at_mut(gl);
+                let (tr, tz) = rest.split_at_mut(gl);
+                tr[..lanes * n2].copy_from_slice(&r[i0 * n2..n1 * n2]);
+                tr[lanes * n2..gl].fill(0.0);
+                // SAFETY: avx2 + fma present; tr and tz hold LINES full lines.
+                let j_start = unsafe { self.forward_blocks_avx2(gb, tr, tz, s, 0) };
+                for j in j_start..n2 {
+                    self.forward_step(gb, tr, tz, s, 0, LINES, j);
+                }
+                z[i0 * n2..n1 * n2].copy_from_slice(&tz[..lanes * n2]);
+                continue;
+            }
             #[allow(unused_mut)]
             let mut j_start = 0;
             #[cfg(target_arch = "x86_64")]
@@ -1522,10 +1685,27 @@ impl RiskMapFitter {
         let k2 = self.knots_y.order();
         let (n1, n2) = (self.n1, self.n2);
         let gsz = n2 * k2 * LINES;
+        let gl = n2 * LINES;
         for g in 0..n1.div_ceil(LINES) {
             let i0 = g * LINES;
             let lanes = LINES.min(n1 - i0);
             let gb = &band[g * gsz..(g + 1) * gsz];
+            #[cfg(target_arch = "x86_64")]
+            if self.simd && lanes < LINES && s.len() >= 2 * gl {
+                // The last, partial group: through a zero-padded copy of its lines.
+                let (s, rest) = s.split_at_mut(gl);
+                let tz = &mut rest[..gl];
+                tz[..lanes * n2].copy_from_slice(&z[i0 * n2..n1 * n2]);
+                tz[lanes * n2..].fill(0.0);
+                let jfull = n2 - n2 % 4;
+                for j in (jfull..n2).rev() {
+                    self.back_step(gb, tz, s, 0, LINES, j);
+                }
+                // SAFETY: avx2 + fma present; tz holds LINES full lines.
+                unsafe { self.back_blocks_avx2(gb, tz, s, 0, jfull) };
+                z[i0 * n2..n1 * n2].copy_from_slice(&tz[..lanes * n2]);
+                continue;
+            }
             let blocks = cfg!(target_arch = "x86_64") && self.simd && lanes == LINES;
             let jfull = if blocks { n2 - n2 % 4 } else { 0 };
             for j in (jfull..n2).rev() {
@@ -1642,52 +1822,61 @@ impl RiskMapFitter {
     /// Banded Cholesky along x of the x-coupling of the Kronecker preconditioner,
     /// `C_j(i, i') = H(i j, i' j) / sqrt(H(i j, i j) H(i' j, i' j))` (`isd` = 1 / sqrt
     /// of the diagonal) plus [`KRONECKER_SHIFT`] on the diagonal, restricted to the free
-    /// set of column j, all columns at once (vectorised over j). Rows off the free set
+    /// set of column j, all columns at once (vectorised over j); row i only in the
+    /// columns `cols[i].0 .. cols[i].1` (the others are kept). Rows off the free set
     /// are zero. Layout: see [`Work::band_x`].
     #[inline(always)]
-    fn factor_columns(&self, isd: &[f64], mask: &[f64], bx: &mut [f64]) {
+    fn factor_columns(&self, isd: &[f64], mask: &[f64], cols: &[(usize, usize)], bx: &mut [f64]) {
         let (k1, k2) = (self.knots_x.order(), self.knots_y.order());
         let (n1, n2) = (self.n1, self.n2);
         let b = k1 - 1;
         for i in 0..n1 {
+            let (j0, j1) = cols[i];
+            if j0 >= j1 {
+                continue;
+            }
+            let w = j1 - j0;
             let tmax = b.min(i);
             let (done, cur) = bx.split_at_mut(i * k1 * n2);
             let cur = &mut cur[..k1 * n2];
-            let mi = &mask[i * n2..(i + 1) * n2];
-            let si = &isd[i * n2..(i + 1) * n2];
+            let mi = &mask[i * n2 + j0..i * n2 + j1];
+            let si = &isd[i * n2 + j0..i * n2 + j1];
             for t in (1..=tmax).rev() {
                 let c = i - t;
-                let at = self.dia_index((k1 - 1 - t) * self.sw + k2 - 1, i, 0);
-                let plane = &self.dia[at..at + n2];
-                let sc = &isd[c * n2..(c + 1) * n2];
+                let at = self.dia_index((k1 - 1 - t) * self.sw + k2 - 1, i, j0);
+                let plane = &self.dia[at..at + w];
+                let sc = &isd[c * n2 + j0..c * n2 + j1];
                 let crow = &done[c * k1 * n2..(c + 1) * k1 * n2];
                 let (lo, hi) = cur.split_at_mut((t + 1) * n2);
-                let dst = &mut lo[t * n2..(t + 1) * n2];
-                for j in 0..n2 {
+                let dst = &mut lo[t * n2 + j0..t * n2 + j1];
+                for j in 0..w {
                     dst[j] = plane[j] * si[j] * sc[j];
                 }
                 for u in t + 1..=tmax {
-                    let a = &hi[(u - t - 1) * n2..(u - t) * n2];
-                    let e = &crow[(u - t) * n2..(u - t + 1) * n2];
-                    for j in 0..n2 {
+                    let a = &hi[(u - t - 1) * n2 + j0..(u - t - 1) * n2 + j1];
+                    let e = &crow[(u - t) * n2 + j0..(u - t) * n2 + j1];
+                    for j in 0..w {
                         dst[j] -= a[j] * e[j];
                     }
                 }
-                let c0 = &crow[..n2];
-                for j in 0..n2 {
+                let c0 = &crow[j0..j1];
+                for j in 0..w {
                     dst[j] *= c0[j] * mi[j];
                 }
             }
-            cur[(tmax + 1) * n2..].fill(0.0);
+            for t in tmax + 1..k1 {
+                cur[t * n2 + j0..t * n2 + j1].fill(0.0);
+            }
             let (d0, rest) = cur.split_at_mut(n2);
+            let d0 = &mut d0[j0..j1];
             d0.fill(1.0 + KRONECKER_SHIFT);
             for t in 1..=tmax {
-                let l = &rest[(t - 1) * n2..t * n2];
-                for j in 0..n2 {
+                let l = &rest[(t - 1) * n2 + j0..(t - 1) * n2 + j1];
+                for j in 0..w {
                     d0[j] -= l[j] * l[j];
                 }
             }
-            for j in 0..n2 {
+            for j in 0..w {
                 let d = if d0[j] > 1e-12 {
                     d0[j]
                 } else {
@@ -1936,63 +2125,116 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
 #[inline(always)]
 fn cg_update<const FIRST: bool>(alpha: f64, w: &mut Work) -> f64 {
     let n = w.r.len();
-    let (hd, dir, r) = (&mut w.hd[..n], &mut w.dir[..n], &mut w.r[..n]);
-    let (q, p, mask) = (&w.q[..n], &w.p[..n], &w.mask[..n]);
     let mut acc = [0.0; 8];
-    let full = n - n % 8;
-    for i0 in (0..full).step_by(8) {
-        for l in 0..8 {
-            let i = i0 + l;
+    lanes8!(
+        n,
+        [q = w.q, p = w.p, m = w.mask],
+        [hd = w.hd, dir = w.dir, r = w.r],
+        |l, _v| {
             if FIRST {
-                hd[i] = alpha * q[i];
-                dir[i] = alpha * p[i];
+                hd[l] = alpha * q[l];
+                dir[l] = alpha * p[l];
             } else {
-                hd[i] += alpha * q[i];
-                dir[i] += alpha * p[i];
+                hd[l] += alpha * q[l];
+                dir[l] += alpha * p[l];
             }
-            let v = r[i] - alpha * q[i] * mask[i];
-            r[i] = v;
-            acc[l] += v * v;
+            r[l] -= alpha * q[l] * m[l];
+            acc[l] += r[l] * r[l];
         }
-    }
-    let mut s = 0.0;
-    for i in full..n {
-        if FIRST {
-            hd[i] = alpha * q[i];
-            dir[i] = alpha * p[i];
-        } else {
-            hd[i] += alpha * q[i];
-            dir[i] += alpha * p[i];
+    );
+    acc.iter().sum()
+}
+
+/// Eight numbers from `s` (at least eight long) as an array.
+#[inline(always)]
+fn arr(s: &[f64]) -> [f64; 8] {
+    s[..8].try_into().expect("eight")
+}
+
+/// `p = z`, also written into `out`; returns `r . z`.
+#[inline(always)]
+fn copy_dot(z: &[f64], r: &[f64], p: &mut [f64], out: &mut [f64]) -> f64 {
+    let mut acc = [0.0; 8];
+    lanes8!(z.len(), [zv = z, rv = r], [pv = p, o = out], |l, _v| {
+        pv[l] = zv[l];
+        o[l] = zv[l];
+        acc[l] += rv[l] * zv[l];
+    });
+    acc.iter().sum()
+}
+
+/// `p = z + beta p`, also written into `out`.
+#[inline(always)]
+fn axpy_copy(beta: f64, z: &[f64], p: &mut [f64], out: &mut [f64]) {
+    lanes8!(z.len(), [zv = z], [pv = p, o = out], |l, _v| {
+        pv[l] = zv[l] + beta * pv[l];
+        o[l] = pv[l];
+    });
+}
+
+/// The free set of a Newton step: entry i is free unless `c_i <= eps` and `g_i > 0`
+/// (epsilon-active), and only where `H_ii > 0` (`inv_diag > 0`); written into `mask`
+/// (1.0 / 0.0) with the CG's start residual `r = -g_F`. Returns the free count, the
+/// number of entries whose mask changed and `r . r`.
+#[inline(always)]
+fn free_set_pass(
+    c: &[f64],
+    g: &[f64],
+    inv_diag: &[f64],
+    eps: f64,
+    mask: &mut [f64],
+    r: &mut [f64],
+) -> (usize, usize, f64) {
+    let (mut nf, mut nc, mut rr) = ([0.0; 8], [0.0; 8], [0.0; 8]);
+    lanes8!(
+        c.len(),
+        [cv = c, gv = g, d = inv_diag],
+        [m = mask, rv = r],
+        |l, valid| {
+            let active = cv[l] <= eps && gv[l] > 0.0;
+            let v = if !active && d[l] > 0.0 { 1.0 } else { 0.0 };
+            nc[l] += if m[l] != v { 1.0 } else { 0.0 };
+            nf[l] += v;
+            m[l] = v;
+            rv[l] = -gv[l] * v;
+            rr[l] += rv[l] * rv[l];
+            let _ = valid;
         }
-        let v = r[i] - alpha * q[i] * mask[i];
-        r[i] = v;
-        s += v * v;
-    }
-    for v in acc {
-        s += v;
-    }
-    s
+    );
+    let sum = |v: [f64; 8]| v.iter().sum::<f64>();
+    (sum(nf) as usize, sum(nc) as usize, sum(rr))
 }
 
 /// `grad = H c - A^T z`; returns the max norm of the projected gradient, the largest
 /// `|c - P(c - grad)|` and the largest coefficient.
 #[inline(always)]
 fn gradient_pass(c: &[f64], hc: &[f64], b: &[f64], grad: &mut [f64]) -> (f64, f64, f64) {
-    let mut m = [0.0_f64; 3];
-    for i in 0..c.len() {
-        let g = hc[i] - b[i];
-        grad[i] = g;
-        let pg = if c[i] > 0.0 { g } else { g.min(0.0) };
-        m[0] = m[0].max(pg.abs());
-        m[1] = m[1].max((c[i] - (c[i] - g).max(0.0)).abs());
-        m[2] = m[2].max(c[i]);
-    }
-    (m[0], m[1], m[2])
+    let mut m = [[0.0_f64; 8]; 3];
+    lanes8!(c.len(), [cv = c, h = hc, bv = b], [g = grad], |l, _v| {
+        g[l] = h[l] - bv[l];
+        let pg = if cv[l] > 0.0 || g[l] < 0.0 { g[l] } else { 0.0 };
+        let t = cv[l] - g[l];
+        let step = cv[l] - if t > 0.0 { t } else { 0.0 };
+        m[0][l] = max_of(m[0][l], pg.abs());
+        m[1][l] = max_of(m[1][l], step.abs());
+        m[2][l] = max_of(m[2][l], cv[l]);
+    });
+    let red = |v: [f64; 8]| v.iter().fold(0.0_f64, |a, &x| max_of(a, x));
+    (red(m[0]), red(m[1]), red(m[2]))
+}
+
+/// `max(a, b)` as a compare and select (vectorises to `maxpd`; a NaN `b` is ignored).
+#[inline(always)]
+fn max_of(a: f64, b: f64) -> f64 {
+    if b > a { b } else { a }
 }
 
 /// The first trial point `P(c + d)` (alpha = 1), completing the direction `d` on the
-/// active set with the scaled gradient step `-g_i / H_ii`; returns as [`trial_point`].
+/// active set with the scaled gradient step `-g_i / H_ii`; returns as [`trial_point`]
+/// and `J(trial) - z^T z / 2` with `H trial = hc + hd` (written into `ht`; that is
+/// H trial if the trial point is exact), `[hc, hd, b] = hd_b`.
 #[inline(always)]
+#[allow(clippy::too_many_arguments)]
 fn first_trial_point(
     c: &[f64],
     d: &mut [f64],
@@ -2001,77 +2243,61 @@ fn first_trial_point(
     inv_diag: &[f64],
     tiny: f64,
     trial: &mut [f64],
-) -> (f64, bool) {
-    let n = c.len();
-    let (d, g, mask, inv_diag, trial) = (
-        &mut d[..n],
-        &g[..n],
-        &mask[..n],
-        &inv_diag[..n],
-        &mut trial[..n],
-    );
-    // Eight partial sums (independent chains, vectorisable).
+    hd_b: [&[f64]; 3],
+    ht: &mut [f64],
+) -> (f64, bool, f64) {
+    let [hc, hd, b] = hd_b;
     let mut decrease = [0.0; 8];
-    let mut inexact = [0usize; 8];
-    let one = |i: usize, l: usize| {
-        let m = mask[i];
-        let di = m * d[i] - (1.0 - m) * g[i] * inv_diag[i];
-        d[i] = di;
-        let t = (c[i] + di).max(0.0);
-        let exact = if m > 0.0 {
-            (t - (c[i] + di)).abs() <= tiny
-        } else {
-            (t - c[i]).abs() <= tiny
-        };
-        inexact[l] += !exact as usize;
-        trial[i] = t;
-        decrease[l] += g[i] * (t - c[i]);
-    };
-    in_eight_lanes(n, one);
-    (decrease.iter().sum(), inexact.iter().sum::<usize>() == 0)
-}
-
-/// Calls `f(i, lane)` for every `i < n`: lane `i % 8` over whole groups of eight, lane
-/// 0 for the tail, so that a caller summing into eight partial sums gets independent
-/// chains the compiler vectorises.
-#[inline(always)]
-fn in_eight_lanes(n: usize, mut f: impl FnMut(usize, usize)) {
-    let full = n - n % 8;
-    for i0 in (0..full).step_by(8) {
-        for l in 0..8 {
-            f(i0 + l, l);
+    let mut inexact = [0.0; 8];
+    let mut obj = [0.0; 8];
+    lanes8!(
+        c.len(),
+        [
+            cv = c,
+            gv = g,
+            m = mask,
+            id = inv_diag,
+            h = hc,
+            hdv = hd,
+            bv = b
+        ],
+        [dv = d, t = trial, o = ht],
+        |l, _v| {
+            dv[l] = m[l] * dv[l] - (1.0 - m[l]) * gv[l] * id[l];
+            let step = cv[l] + dv[l];
+            t[l] = if step > 0.0 { step } else { 0.0 };
+            let dev = if m[l] > 0.0 {
+                t[l] - step
+            } else {
+                t[l] - cv[l]
+            };
+            inexact[l] += if dev.abs() <= tiny { 0.0 } else { 1.0 };
+            decrease[l] += gv[l] * (t[l] - cv[l]);
+            o[l] = h[l] + hdv[l];
+            obj[l] += t[l] * (0.5 * o[l] - bv[l]);
         }
-    }
-    for i in full..n {
-        f(i, 0);
-    }
+    );
+    (
+        decrease.iter().sum(),
+        inexact.iter().sum::<f64>() == 0.0,
+        obj.iter().sum(),
+    )
 }
 
 /// J(t) with `H t = hc + hd` (written into `ht`).
 #[inline(always)]
 fn objective_of_sum(t: &[f64], hc: &[f64], hd: &[f64], b: &[f64], zz: f64, ht: &mut [f64]) -> f64 {
-    let n = t.len();
-    let (hc, hd, b, ht) = (&hc[..n], &hd[..n], &b[..n], &mut ht[..n]);
-    let full = n - n % 8;
     let mut acc = [0.0; 8];
-    for i0 in (0..full).step_by(8) {
-        for l in 0..8 {
-            let i = i0 + l;
-            let h = hc[i] + hd[i];
-            ht[i] = h;
-            acc[l] += t[i] * (0.5 * h - b[i]);
+    lanes8!(
+        t.len(),
+        [tv = t, h = hc, d = hd, bv = b],
+        [o = ht],
+        |l, _v| {
+            o[l] = h[l] + d[l];
+            acc[l] += tv[l] * (0.5 * o[l] - bv[l]);
         }
-    }
-    let mut s = 0.0;
-    for i in full..n {
-        let h = hc[i] + hd[i];
-        ht[i] = h;
-        s += t[i] * (0.5 * h - b[i]);
-    }
-    for v in acc {
-        s += v;
-    }
-    s + 0.5 * zz
+    );
+    acc.iter().sum::<f64>() + 0.5 * zz
 }
 
 /// Trial point `P(c + alpha d)` of the projection arc; returns the directional
@@ -2087,24 +2313,41 @@ fn trial_point(
     tiny: f64,
     trial: &mut [f64],
 ) -> (f64, bool) {
-    let n = c.len();
-    let (d, g, mask, trial) = (&d[..n], &g[..n], &mask[..n], &mut trial[..n]);
     let mut decrease = [0.0; 8];
-    let mut inexact = [0usize; 8];
-    let one = |i: usize, l: usize| {
-        let t = (c[i] + alpha * d[i]).max(0.0);
-        let exact = if mask[i] > 0.0 {
-            (t - (c[i] + d[i])).abs() <= tiny
-        } else {
-            (t - c[i]).abs() <= tiny
-        };
-        inexact[l] += !exact as usize;
-        trial[i] = t;
-        decrease[l] += g[i] * (t - c[i]);
-    };
-    in_eight_lanes(n, one);
+    let mut inexact = [0.0; 8];
+    lanes8!(
+        c.len(),
+        [cv = c, dv = d, gv = g, m = mask],
+        [t = trial],
+        |l, _v| {
+            let step = cv[l] + alpha * dv[l];
+            t[l] = if step > 0.0 { step } else { 0.0 };
+            let dev = if m[l] > 0.0 {
+                t[l] - (cv[l] + dv[l])
+            } else {
+                t[l] - cv[l]
+            };
+            inexact[l] += if dev.abs() <= tiny { 0.0 } else { 1.0 };
+            decrease[l] += gv[l] * (t[l] - cv[l]);
+        }
+    );
     let decrease: f64 = decrease.iter().sum();
-    (decrease, alpha == 1.0 && inexact.iter().sum::<usize>() == 0)
+    (decrease, alpha == 1.0 && inexact.iter().sum::<f64>() == 0.0)
+}
+
+/// `c = trial`; returns whether the zero pattern (`c_i > 0`) is unchanged.
+#[inline(always)]
+fn accept_trial(c: &mut [f64], trial: &[f64]) -> bool {
+    let mut diff = [0.0; 8];
+    lanes8!(c.len(), [t = trial], [cv = c], |l, _v| {
+        diff[l] += if (cv[l] > 0.0) != (t[l] > 0.0) {
+            1.0
+        } else {
+            0.0
+        };
+        cv[l] = t[l];
+    });
+    diff.iter().sum::<f64>() == 0.0
 }
 
 /// Transpose of a 4 x 4 block of doubles held as four rows.
@@ -2292,6 +2535,48 @@ mod component_tests {
         (f, pts)
     }
 
+    #[test]
+    fn partial_refactorisation_gives_the_factors_of_a_full_one() {
+        for (seed, order) in [[4, 4], [3, 2], [2, 5], [1, 3], [5, 1]]
+            .into_iter()
+            .enumerate()
+        {
+            let seed = 700 + 100 * seed as u64;
+            let (mut f, _) = assembled(order, 1e-3, seed);
+            let n = f.num_coefficients();
+            let mut w = std::mem::take(&mut f.work);
+            f.inverse_diagonal(&mut w.inv_diag, &mut w.isd);
+            f.gather_lines(&mut w.hl);
+            let usable = |i: usize, w: &Work| w.inv_diag[i] > 0.0;
+            let base: Vec<f64> = (0..n)
+                .map(|i| (hash(seed + i as u64) < 0.7 && usable(i, &w)) as u8 as f64)
+                .collect();
+            let few: Vec<usize> = (0..n)
+                .filter(|&i| hash(seed + 5000 + i as u64) < 0.03)
+                .collect();
+            let many: Vec<usize> = (0..n)
+                .filter(|&i| hash(seed + 9000 + i as u64) < 0.3)
+                .collect();
+            for flips in [vec![0, n - 1], vec![n / 2], few, many, vec![]] {
+                let mut next = base.clone();
+                for &i in &flips {
+                    if usable(i, &w) {
+                        next[i] = 1.0 - next[i];
+                    }
+                }
+                w.mask.copy_from_slice(&base);
+                f.refactor(&mut w, false);
+                w.mask.copy_from_slice(&next);
+                f.refactor(&mut w, true);
+                let (band, band_x) = (w.band.clone(), w.band_x.clone());
+                f.refactor(&mut w, false);
+                assert_eq!(band, w.band, "order {order:?}, flips {flips:?}");
+                assert_eq!(band_x, w.band_x, "order {order:?}, flips {flips:?}");
+            }
+            f.work = w;
+        }
+    }
+
     /// H(r, r + di n2 + dj) from the row-major stencil.
     fn entry(f: &RiskMapFitter, r: usize, di: isize, dj: isize) -> f64 {
         let (k1, k2) = (f.knots_x.order() as isize, f.knots_y.order() as isize);
@@ -2324,7 +2609,7 @@ mod component_tests {
             let mut hl = std::mem::take(&mut f.work.hl);
             let mut lanes = std::mem::take(&mut f.work.lanes);
             f.gather_lines(&mut hl);
-            f.factor_lines(&hl, &mask, &mut band);
+            f.factor_lines(&hl, &mask, &vec![0; f.n1.div_ceil(LINES)], &mut band);
             let mut z = vec![f64::NAN; n];
             f.forward_lines(&band, &r, &mut z, &mut lanes);
             f.back_lines(&band, &mut z, &mut lanes);
@@ -2357,8 +2642,7 @@ mod component_tests {
         f.inverse_diagonal(&mut w.inv_diag, &mut w.isd);
         w.mask.copy_from_slice(mask);
         f.gather_lines(&mut w.hl);
-        f.factor_lines(&w.hl, &w.mask, &mut w.band);
-        f.factor_columns(&w.isd, &w.mask, &mut w.band_x);
+        f.refactor(&mut w, false);
         w.r.copy_from_slice(r);
         w.z.fill(f64::NAN);
         f.precondition(&mut w);
