@@ -54,6 +54,18 @@ fn thread_cpu() -> f64 {
         .map_or(0.0, |ns| ns * 1e-9)
 }
 
+/// This thread's CPU time (s) from `CLOCK_THREAD_CPUTIME_ID`, which includes the
+/// running slice (schedstat advances at the scheduler's accounting points only).
+fn thread_cpu_precise() -> f64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: a valid out pointer to a timespec
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
+}
+
 /// Median wall and mean thread-CPU milliseconds of `reps` runs of `f` (CPU time excludes
 /// waiting for a core, so it is the load-independent figure on a busy machine; the
 /// mean over all runs, because this kernel's schedstat advances in 4 ms ticks).
@@ -371,6 +383,11 @@ fn closed_loop_summary(cases: &[(u8, Scenario, RiskMap)]) {
             solver.set_settings(set.clone()).expect("settings");
             let snap = solver.snapshot();
             let mut walls = Vec::new();
+            // per cycle: the least wall time and QP time over the repetitions (the
+            // cycles are deterministic, so the minimum is robust against a busy machine)
+            let mut least = [f64::INFINITY; CYCLES];
+            let mut least_qp = [f64::INFINITY; CYCLES];
+            let mut least_cpu = [f64::INFINITY; CYCLES];
             let mut cpu = 0.0;
             let mut its = Vec::new();
             let mut ipm = 0;
@@ -384,7 +401,7 @@ fn closed_loop_summary(cases: &[(u8, Scenario, RiskMap)]) {
                 solver.restore(&snap);
                 let mut r = cold.clone();
                 let mut x = p.x0;
-                for m in &maps {
+                for (ci, m) in maps.iter().enumerate() {
                     let mut t = 0.0;
                     for (k, u) in r.steering.controls.iter().enumerate() {
                         let len = (r.steering.t[k + 1] - r.steering.t[k]).min(0.1 - t);
@@ -396,6 +413,7 @@ fn closed_loop_summary(cases: &[(u8, Scenario, RiskMap)]) {
                         t += len;
                     }
                     let c0 = thread_cpu();
+                    let p0 = thread_cpu_precise();
                     let t0 = std::time::Instant::now();
                     solver.shift(0.1);
                     if rep == 0 {
@@ -412,7 +430,11 @@ fn closed_loop_summary(cases: &[(u8, Scenario, RiskMap)]) {
                     } else {
                         r = solver.solve_warm(m, x);
                     }
-                    walls.push(t0.elapsed().as_secs_f64() * 1e3);
+                    let wall = t0.elapsed().as_secs_f64() * 1e3;
+                    walls.push(wall);
+                    least[ci] = least[ci].min(wall);
+                    least_qp[ci] = least_qp[ci].min(r.result.qp_time * 1e3);
+                    least_cpu[ci] = least_cpu[ci].min((thread_cpu_precise() - p0) * 1e3);
                     cpu += thread_cpu() - c0;
                     let res = &r.result;
                     if rep == 0 {
@@ -431,6 +453,12 @@ fn closed_loop_summary(cases: &[(u8, Scenario, RiskMap)]) {
             let nc = walls.len();
             walls.sort_by(f64::total_cmp);
             let q = |f: f64| walls[((nc - 1) as f64 * f).round() as usize];
+            eprintln!(
+                "closed_loop/{vname}/case{n}/N50: least over the repetitions, mean over the cycles: wall {:.3} ms, cpu {:.3} ms, qp {:.3} ms",
+                least.iter().sum::<f64>() / CYCLES as f64,
+                least_cpu.iter().sum::<f64>() / CYCLES as f64,
+                least_qp.iter().sum::<f64>() / CYCLES as f64
+            );
             eprintln!(
                 "closed_loop/{vname}/case{n}/N50: {CYCLES} cycles x {reps}: wall p50 {:.2} p90 {:.2} p99 {:.2} max {:.2} ms, mean cpu {:.2} ms; \
                  SQP its {:?}, IPM its per cycle {:.1}, line-search trials {:.2} and linearisations {:.2} per cycle, max J1 - J1* - eps {:.2e}, statuses {:?}, warm stops {}, mean J1* {:.5e} mean J2 {:.5e}; risk-map evaluations per cycle: {} value, {} with derivatives",

@@ -67,7 +67,12 @@ pub fn sens_identity() -> Sens {
 impl CarModel {
     /// Right-hand side f(x, u).
     pub fn f(&self, x: &State, u: &Control) -> State {
-        let (s, c) = x[2].sin_cos();
+        self.f_sc(x, x[2].sin_cos(), u)
+    }
+
+    /// [`CarModel::f`] with `(sin phi, cos phi)` of `x` given (bit-identical).
+    #[inline]
+    fn f_sc(&self, x: &State, (s, c): (f64, f64), u: &Control) -> State {
         [
             x[3] * c,
             x[3] * s,
@@ -84,7 +89,14 @@ impl CarModel {
 
     /// One RK4 step of length `h` without sensitivities.
     pub fn rk4_step(&self, x: &State, u: &Control, h: f64) -> State {
-        let k1 = self.f(x, u);
+        self.rk4_step_sc(x, x[2].sin_cos(), u, h)
+    }
+
+    /// [`CarModel::rk4_step`] with `(sin phi, cos phi)` of `x` given (the caller has it
+    /// already, e.g. for a running-cost sample at `x`); bit-identical.
+    #[inline]
+    pub fn rk4_step_sc(&self, x: &State, sc: (f64, f64), u: &Control, h: f64) -> State {
+        let k1 = self.f_sc(x, sc, u);
         let k2 = self.f(&axpy(x, 0.5 * h, &k1), u);
         let k3 = self.f(&axpy(x, 0.5 * h, &k2), u);
         let k4 = self.f(&axpy(x, h, &k3), u);
@@ -99,8 +111,13 @@ impl CarModel {
     /// integrators' inner kernel; its `f` equals [`CarModel::f`]).
     #[inline]
     pub fn f_jac(&self, x: &State, u: &Control) -> (State, Sens) {
+        self.f_jac_sc(x, x[2].sin_cos(), u)
+    }
+
+    /// [`CarModel::f_jac`] with `(sin phi, cos phi)` of `x` given.
+    #[inline]
+    fn f_jac_sc(&self, x: &State, (s, c): (f64, f64), u: &Control) -> (State, Sens) {
         // the same expressions as `f` (bit-identical results)
-        let (s, c) = x[2].sin_cos();
         let t = x[4].tan();
         let l = self.wheelbase;
         let it = 1.0 / self.steer_latency;
@@ -127,10 +144,23 @@ impl CarModel {
     /// One RK4 step of length `h` that also propagates the sensitivity `s`
     /// (d state / d (x_k, u_k)) exactly through the four stages.
     pub fn rk4_step_sens(&self, x: &State, s: &Sens, u: &Control, h: f64) -> (State, Sens) {
+        self.rk4_step_sens_sc(x, x[2].sin_cos(), s, u, h)
+    }
+
+    /// [`CarModel::rk4_step_sens`] with `(sin phi, cos phi)` of `x` given; bit-identical.
+    #[inline]
+    pub fn rk4_step_sens_sc(
+        &self,
+        x: &State,
+        sc: (f64, f64),
+        s: &Sens,
+        u: &Control,
+        h: f64,
+    ) -> (State, Sens) {
         // dk/dp = A ss + [0 | B], using the sparsity of A = df/dx: rows 0, 1 depend on
         // (phi, v), row 2 on (v, delta), row 3 on nothing, row 4 on delta
-        let stage = |xs: &State, ss: &Sens| -> (State, Sens) {
-            let (k, j) = self.f_jac(xs, u);
+        let stage = |xs: &State, sc: (f64, f64), ss: &Sens| -> (State, Sens) {
+            let (k, j) = self.f_jac_sc(xs, sc, u);
             let mut dk = [[0.0; NXU]; NX];
             for c in 0..NXU {
                 dk[0][c] = j[0][2] * ss[2][c] + j[0][3] * ss[3][c];
@@ -142,10 +172,13 @@ impl CarModel {
             dk[4][6] += j[4][6];
             (k, dk)
         };
-        let (k1, d1) = stage(x, s);
-        let (k2, d2) = stage(&axpy(x, 0.5 * h, &k1), &saxpy(s, 0.5 * h, &d1));
-        let (k3, d3) = stage(&axpy(x, 0.5 * h, &k2), &saxpy(s, 0.5 * h, &d2));
-        let (k4, d4) = stage(&axpy(x, h, &k3), &saxpy(s, h, &d3));
+        let (k1, d1) = stage(x, sc, s);
+        let x2 = axpy(x, 0.5 * h, &k1);
+        let (k2, d2) = stage(&x2, x2[2].sin_cos(), &saxpy(s, 0.5 * h, &d1));
+        let x3 = axpy(x, 0.5 * h, &k2);
+        let (k3, d3) = stage(&x3, x3[2].sin_cos(), &saxpy(s, 0.5 * h, &d2));
+        let x4 = axpy(x, h, &k3);
+        let (k4, d4) = stage(&x4, x4[2].sin_cos(), &saxpy(s, h, &d3));
         let mut xo = *x;
         let mut so = *s;
         let w = h / 6.0;

@@ -113,8 +113,11 @@ pub struct Linearization {
     pub sens_time: f64,
     /// Seconds spent evaluating the risk map.
     pub risk_time: f64,
-    /// Scratch: state and sensitivity at each substep point of one interval.
-    path: Vec<(State, Sens)>,
+    /// Scratch: state, sensitivity and `(sin phi, cos phi)` at each substep point of
+    /// one interval.
+    path: Vec<(State, Sens, (f64, f64))>,
+    /// Scratch of [`OcpProblem::simulate_linearize`]: the simulated node states.
+    nodes: Vec<State>,
 }
 
 /// J1, J2 and the defects' norms at a point (no derivatives).
@@ -427,7 +430,19 @@ impl OcpProblem {
 
     /// Sum over body points of `(v risk(p_b))^2 / n_b` at one state (the running cost).
     pub fn running_cost(&self, map: &impl RiskField, x: &State, offsets: &[f64]) -> f64 {
-        let (s, c) = x[2].sin_cos();
+        self.running_cost_sc(map, x, x[2].sin_cos(), offsets)
+    }
+
+    /// [`OcpProblem::running_cost`] with `(sin phi, cos phi)` of `x` given (shared with
+    /// the RK4 step that starts at `x`); bit-identical.
+    #[inline]
+    fn running_cost_sc(
+        &self,
+        map: &impl RiskField,
+        x: &State,
+        (s, c): (f64, f64),
+        offsets: &[f64],
+    ) -> f64 {
         let mut acc = 0.0;
         for &d in offsets {
             let r = map.risk(DVec2::new(x[0] + d * c, x[1] + d * s));
@@ -451,8 +466,9 @@ impl OcpProblem {
             let mut x = Self::state(w, k);
             for j in 0..s {
                 let wt = if k == 0 && j == 0 { 0.5 * hs } else { hs };
-                ev.j1 += wt * self.running_cost(map, &x, &offsets);
-                x = self.model.rk4_step(&x, &u, hs);
+                let sc = x[2].sin_cos();
+                ev.j1 += wt * self.running_cost_sc(map, &x, sc, &offsets);
+                x = self.model.rk4_step_sc(&x, sc, &u, hs);
             }
             let xn = Self::state(w, k + 1);
             for i in 0..NX {
@@ -481,8 +497,9 @@ impl OcpProblem {
             let u = Self::control(w, k);
             for j in 0..s {
                 let wt = if k == 0 && j == 0 { 0.5 * hs } else { hs };
-                j1 += wt * self.running_cost(map, &x, &offsets);
-                x = self.model.rk4_step(&x, &u, hs);
+                let sc = x[2].sin_cos();
+                j1 += wt * self.running_cost_sc(map, &x, sc, &offsets);
+                x = self.model.rk4_step_sc(&x, sc, &u, hs);
             }
         }
         let n = self.intervals;
@@ -499,6 +516,36 @@ impl OcpProblem {
     /// Defects, sensitivities, residuals and their Jacobian at `w` into `lin`
     /// (its vectors are resized on first use and reused afterwards).
     pub fn linearize(&self, w: &[f64], map: &impl RiskField, lin: &mut Linearization) {
+        self.linearize_impl(w, None, map, lin);
+    }
+
+    /// [`OcpProblem::simulate`] followed by [`OcpProblem::linearize`] in one pass: the
+    /// node states of `w` become the forward simulation of its controls from `x0` (the
+    /// RK4 substeps with sensitivities carry the state from one interval to the next),
+    /// so the defects are 0. Bit-identical to the two calls, without the separate
+    /// simulation.
+    pub fn simulate_linearize(
+        &self,
+        x0: &State,
+        w: &mut [f64],
+        map: &impl RiskField,
+        lin: &mut Linearization,
+    ) {
+        self.linearize_impl(w, Some(x0), map, lin);
+        for (k, x) in lin.nodes.iter().enumerate() {
+            w[Self::xi(k)..Self::xi(k) + NX].copy_from_slice(x);
+        }
+    }
+
+    /// [`OcpProblem::linearize`]; with `x0`, each interval starts where the previous one
+    /// ended (from `x0`) instead of at `w`'s node, and the nodes go to `lin.nodes`.
+    fn linearize_impl(
+        &self,
+        w: &[f64],
+        x0: Option<&State>,
+        map: &impl RiskField,
+        lin: &mut Linearization,
+    ) {
         let n = self.intervals;
         let s = self.substeps();
         let hs = self.h() / s as f64;
@@ -516,24 +563,32 @@ impl OcpProblem {
         // per interval: integrate with sensitivities through the substeps (kept in
         // `lin.path`), then the residuals at the substep points (two clock reads per
         // phase and interval, not per substep)
-        lin.path.resize(s, ([0.0; NX], sens_identity()));
+        lin.path.resize(s, ([0.0; NX], sens_identity(), (0.0, 1.0)));
+        lin.nodes.clear();
+        // simulating: the state carried from the previous interval's end
+        let mut carried = x0.copied();
         for k in 0..n {
             let u = Self::control(w, k);
             let t0 = std::time::Instant::now();
-            let mut x = Self::state(w, k);
+            let mut x = carried.unwrap_or_else(|| Self::state(w, k));
+            if carried.is_some() {
+                lin.nodes.push(x);
+            }
             let mut sx = sens_identity();
             for j in 0..s {
-                lin.path[j] = (x, sx);
-                (x, sx) = self.model.rk4_step_sens(&x, &sx, &u, hs);
+                let sc = x[2].sin_cos();
+                lin.path[j] = (x, sx, sc);
+                (x, sx) = self.model.rk4_step_sens_sc(&x, sc, &sx, &u, hs);
             }
             let t1 = std::time::Instant::now();
             lin.sens_time += (t1 - t0).as_secs_f64();
             for j in 0..s {
                 let wt = if k == 0 && j == 0 { 0.5 * hs } else { hs };
-                let (xj, sj) = &lin.path[j];
+                let (xj, sj, sc) = &lin.path[j];
                 j1 += self.residuals_at(
                     map,
                     xj,
+                    *sc,
                     sj,
                     wt,
                     &offsets,
@@ -543,17 +598,26 @@ impl OcpProblem {
                 ri += nb;
             }
             lin.risk_time += t1.elapsed().as_secs_f64();
-            let xn = Self::state(w, k + 1);
+            let xn = if carried.is_some() {
+                carried = Some(x);
+                x
+            } else {
+                Self::state(w, k + 1)
+            };
             for i in 0..NX {
                 lin.defects[NX * k + i] = x[i] - xn[i];
             }
             lin.sens[k] = sx;
         }
-        let xn = Self::state(w, n);
+        let xn = carried.unwrap_or_else(|| Self::state(w, n));
+        if carried.is_some() {
+            lin.nodes.push(xn);
+        }
         let t0 = std::time::Instant::now();
         j1 += self.residuals_at(
             map,
             &xn,
+            xn[2].sin_cos(),
             &sens_identity(),
             0.5 * hs,
             &offsets,
@@ -572,6 +636,7 @@ impl OcpProblem {
         &self,
         map: &impl RiskField,
         x: &State,
+        (sn, cs): (f64, f64),
         sx: &Sens,
         wt: f64,
         offsets: &[f64],
@@ -579,7 +644,6 @@ impl OcpProblem {
         jr: &mut [[f64; NXU]],
     ) -> f64 {
         let c = (wt / offsets.len() as f64).sqrt();
-        let (sn, cs) = x[2].sin_cos();
         let v = x[3];
         let mut acc = 0.0;
         for (b, &d) in offsets.iter().enumerate() {

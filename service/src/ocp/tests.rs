@@ -201,3 +201,25 @@ fn simulate_evaluate_equals_simulate_then_evaluate() {
     assert_eq!(ev.defect_inf, 0.0);
     assert_eq!(fused.defect_l1, 0.0);
 }
+
+#[test]
+fn simulate_linearize_equals_simulate_then_linearize() {
+    let p = OcpProblem::from_scenario(&case(1)).unwrap();
+    let map = field();
+    let x0 = [26.0, 17.3, 3.1, 18.0, 0.02];
+    let mut a = test_w(&p);
+    let mut b = a.clone();
+    p.simulate(&x0, &mut a);
+    let mut la = Linearization::default();
+    p.linearize(&a, &map, &mut la);
+    let mut lb = Linearization::default();
+    p.simulate_linearize(&x0, &mut b, &map, &mut lb);
+    assert_eq!(a, b, "node states");
+    assert!(la.j1 > 1e-3, "the path should see risk, J1 = {}", la.j1);
+    assert_eq!(la.defects, lb.defects);
+    assert!(lb.defects.iter().all(|&d| d == 0.0));
+    assert_eq!(la.sens, lb.sens);
+    assert_eq!(la.r, lb.r);
+    assert_eq!(la.jr, lb.jr);
+    assert_eq!((la.j1, la.j2), (lb.j1, lb.j2));
+}

@@ -324,20 +324,24 @@ impl LevelQp {
                     } else {
                         lo + self.nb
                     };
-                    for a in 0..width {
-                        for b in a..width {
-                            let mut acc = 0.0;
-                            for ri in lo..hi {
-                                acc += lin.jr[ri][a] * lin.jr[ri][b];
+                    // J_k'J_k and J_k'r_k, row by row into fixed-size accumulators (the
+                    // 28 + 7 sums are independent: no chain of dependent additions)
+                    let mut jtj = [[0.0; NXU]; NXU];
+                    let mut jtr = [0.0; NXU];
+                    for (j, &r) in lin.jr[lo..hi].iter().zip(&lin.r[lo..hi]) {
+                        for a in 0..NXU {
+                            for b in a..NXU {
+                                jtj[a][b] += j[a] * j[b];
                             }
-                            qp.p[pt] = 2.0 * acc + if a == b { 2.0 * mu } else { 0.0 };
-                            pt += 1;
+                            jtr[a] += 2.0 * j[a] * r;
                         }
                     }
-                    for ri in lo..hi {
-                        for c in 0..width {
-                            qp.q[base + c] += 2.0 * lin.jr[ri][c] * lin.r[ri];
+                    for (a, row) in jtj.iter().enumerate().take(width) {
+                        for (b, &v) in row.iter().enumerate().take(width).skip(a) {
+                            qp.p[pt] = 2.0 * v + if a == b { 2.0 * mu } else { 0.0 };
+                            pt += 1;
                         }
+                        qp.q[base + a] += jtr[a];
                     }
                 }
             }
@@ -619,6 +623,11 @@ impl LevelQp {
             .map(|((x, px), q)| q * x + 0.5 * x * px)
             .sum()
     }
+    /// The stage form of the last subproblem (the Riccati solver's input).
+    #[cfg(test)]
+    pub(crate) fn stage_qp_for_test(&self) -> &StageQp {
+        &self.stage_qp
+    }
     #[cfg(test)]
     pub(crate) fn step_for_test(&self) -> (&[f64], &[f64]) {
         (&self.qp.x, &self.qp.z)
@@ -672,16 +681,25 @@ fn compress(
         if vv == 0.0 {
             continue;
         }
-        #[allow(clippy::needless_range_loop)]
-        for cc in c..width {
-            let d: f64 = (c..m).map(|i| v[i - c] * j[i][cc]).sum::<f64>() * 2.0 / vv;
-            for i in c..m {
-                j[i][cc] -= d * v[i - c];
+        // v'J (columns c..width) and v'r in one pass over the rows: independent sums
+        let mut d = [0.0; NXU];
+        let mut dr = 0.0;
+        for ((row, &ri), &vi) in j[c..].iter().zip(&r[c..]).zip(v.iter()) {
+            for cc in c..NXU {
+                d[cc] += vi * row[cc];
             }
+            dr += vi * ri;
         }
-        let d: f64 = (c..m).map(|i| v[i - c] * r[i]).sum::<f64>() * 2.0 / vv;
-        for i in c..m {
-            r[i] -= d * v[i - c];
+        let f = 2.0 / vv;
+        for dc in d.iter_mut() {
+            *dc *= f;
+        }
+        let dr = dr * f;
+        for ((row, ri), &vi) in j[c..].iter_mut().zip(r[c..].iter_mut()).zip(v.iter()) {
+            for cc in c..width {
+                row[cc] -= d[cc] * vi;
+            }
+            *ri -= dr * vi;
         }
     }
     let mut rk = [[0.0; NXU]; NXU];
@@ -731,6 +749,10 @@ pub struct SqpState {
     /// A warm solve: the warm termination tests (`SqpSettings::warm_tol_j1`,
     /// `warm_tol_j2`) apply.
     pub(crate) warm: bool,
+    /// OCP1 of a warm solve: J1 of OCP2's own (shifted) start point. OCP2 starts from
+    /// OCP1's solution only if that J1 exceeds OCP1's new budget J1* + eps, so OCP1's
+    /// last full step is linearised for OCP2 only when that looks likely.
+    pub(crate) steering_start_j1: Option<f64>,
 }
 
 /// What one level's solve did.
@@ -784,6 +806,7 @@ impl SqpState {
             far: true,
             simulated_from: None,
             warm: false,
+            steering_start_j1: None,
         }
     }
 
@@ -796,6 +819,22 @@ impl SqpState {
             self.lin_w.clone_from(&other.lin_w);
             self.lin_epoch = other.lin_epoch;
         }
+    }
+
+    /// Simulates the iterate's controls from `x0` into its node states and linearises
+    /// there, in one pass ([`OcpProblem::simulate_linearize`]); the linearisation is
+    /// kept for this solve call, so the level's first iteration reuses it. Returns J1
+    /// and the seconds spent in sensitivities and risk evaluation.
+    pub(crate) fn simulate_linearize(
+        &mut self,
+        p: &OcpProblem,
+        x0: &State,
+        map: &impl RiskField,
+    ) -> (f64, f64, f64) {
+        p.simulate_linearize(x0, &mut self.w, map, &mut self.lin);
+        self.lin_w.clone_from(&self.w);
+        self.lin_epoch = self.epoch;
+        (self.lin.j1, self.lin.sens_time, self.lin.risk_time)
     }
 
     /// Resets penalties and regularisation (new start point).
@@ -1047,7 +1086,18 @@ pub(crate) fn solve_level(
         // will likely be used: by the next iteration, or (OCP1) by OCP2 starting from
         // OCP1's solution; not when a warm OCP2 is about to stop there
         let likely_stop = warm_threshold(cur.j1, cur.j2).is_some_and(|t| pred <= t);
-        let lin_full_step = stage == Stage::Risk || (it < max_iter && !likely_stop);
+        let next_iteration = it < max_iter && !likely_stop;
+        // OCP1's last step: OCP2 takes it (and its linearisation) only if OCP2's own start
+        // exceeds the new budget; predicted with the model's J1 after the step (a Gauss-
+        // Newton step gains at most about its prediction)
+        let ocp2_own_start = st.steering_start_j1.is_some_and(|j| {
+            let j1 = (cur.j1 - pred).max(0.0);
+            j <= j1 + p.epsilon_for(j1)
+        });
+        let lin_full_step = match stage {
+            Stage::Risk => next_iteration || !ocp2_own_start,
+            Stage::Steering => next_iteration,
+        };
         let mut trial_linearized = false;
         while alpha >= set.min_step {
             for i in 0..trial.len() {
@@ -1057,9 +1107,8 @@ pub(crate) fn solve_level(
             rep.trials += 1;
             let ev = if trial_linearized {
                 rep.linearizations += 1;
-                p.simulate(x0, &mut trial);
                 let lt = &mut st.lin_trial;
-                p.linearize(&trial, map, lt);
+                p.simulate_linearize(x0, &mut trial, map, lt);
                 rep.sens_time += lt.sens_time;
                 rep.risk_time += lt.risk_time;
                 Evaluation {

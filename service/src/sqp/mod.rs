@@ -71,4 +71,4 @@ impl SolveStatus {
 pub(crate) mod tests;
 
 #[cfg(test)]
-mod paper_tests;
+pub(crate) mod paper_tests;

@@ -276,6 +276,7 @@ impl TwoLevelSolver {
         let mut times = Times::default();
         self.new_epoch();
         self.risk.warm = false;
+        self.risk.steering_start_j1 = None;
         self.steering.warm = false;
         self.risk.simulated_from = None;
         self.steering.simulated_from = None;
@@ -419,7 +420,8 @@ impl TwoLevelSolver {
         self.steering.far = false;
         self.risk.warm = true;
         self.steering.warm = true;
-        let j1_steering_start = self.choose_warm_risk_start(map, &x0);
+        let j1_steering_start = self.choose_warm_risk_start(map, &x0, &mut times);
+        self.risk.steering_start_j1 = Some(j1_steering_start);
         self.risk.regularization = self.settings.regularization;
         let rep1 = solve_level(
             &self.problem,
@@ -489,10 +491,23 @@ impl TwoLevelSolver {
     /// tight risk valley such as paper case 3's pedestrian gap the drifted path has a
     /// J1 of 3-40 times J1* and the warm OCP1 needs 10+ iterations back. The OCP2 plan
     /// from `x0` is within eps of J1* (its budget) by construction.
-    fn choose_warm_risk_start(&mut self, map: &impl RiskField, x0: &State) -> f64 {
+    ///
+    /// The shifted OCP1 solution is linearised right away (simulated from `x0` in the
+    /// same pass): it is OCP1's start in most cycles (60 % in the latency bench's closed
+    /// loop), and OCP1's first iteration then reuses the linearisation (one pass instead
+    /// of a simulation and a linearisation); `times` counts it.
+    fn choose_warm_risk_start(
+        &mut self,
+        map: &impl RiskField,
+        x0: &State,
+        times: &mut Times,
+    ) -> f64 {
         let p = &self.problem;
         self.risk.w[..NX].copy_from_slice(x0);
-        let j_risk = p.simulate_evaluate(x0, &mut self.risk.w, map).j1;
+        let (j_risk, sens, risk) = self.risk.simulate_linearize(p, x0, map);
+        times.linearizations += 1;
+        times.sens += sens;
+        times.risk += risk;
         let mut alt = self.steering.w.clone();
         alt[..NX].copy_from_slice(x0);
         let j_steer = p.simulate_evaluate(x0, &mut alt, map).j1;

@@ -30,9 +30,10 @@
 //! side of the same factorisation), `dz = y1 - beta y2`. The equality multipliers are
 //! the Riccati costates `pi_k = -(P_k x_k + p_k)`.
 //!
-//! The recursion is kept in square-root form (`P_k = L_k L_k'`, a positive-semidefinite
-//! Cholesky of each Schur complement, pivots lost to cancellation clamped to 0), so `P_k`
-//! and `M` stay PSD however large the barrier terms `lam/s` of active state bounds grow;
+//! The recursion is kept in factored form (`P_k = L_k D_k L_k'`, a positive-semidefinite
+//! LDL' of each Schur complement, pivots lost to cancellation clamped to 0; the
+//! square-root form without its square roots), so `P_k` and `M` stay PSD however large
+//! the barrier terms `lam/s` of active state bounds grow;
 //! the corrector direction is then iteratively refined (up to 3 steps, kept only while
 //! the residual of the full Newton system falls) because those Schur complements cancel
 //! large numbers.
@@ -250,8 +251,6 @@ struct Factor {
     qm: Vec<Mat7>,
     /// `P_k`.
     pm: Vec<Mat5>,
-    /// `[A B]' P_{k+1}` (7x5).
-    atp: Vec<[[f64; NX]; NXU]>,
     /// `M_uu^-1`.
     inv: Vec<[[f64; NU]; NU]>,
     /// Feedback `K_k = -M_uu^-1 M_ux`.
@@ -266,7 +265,6 @@ impl Factor {
         Factor {
             qm: vec![[[0.0; NXU]; NXU]; n + 1],
             pm: vec![[[0.0; NX]; NX]; n + 1],
-            atp: vec![[[0.0; NX]; NXU]; n],
             inv: vec![[[0.0; NU]; NU]; n],
             gain: vec![[[0.0; NX]; NU]; n],
             p: vec![[0.0; NX]; n + 1],
@@ -274,57 +272,69 @@ impl Factor {
         }
     }
 
-    /// Backward Riccati recursion on `qm` in square-root form: `P_k = L_k L_k'` with
-    /// `L_k` from a positive-semidefinite Cholesky of the Schur complement (pivots lost
-    /// to cancellation are clamped to 0), so every `P_k` and `M` stays PSD however large
-    /// the barrier terms of active state bounds become. False if an `M_uu` is not
-    /// positive definite.
+    /// Backward Riccati recursion on `qm` in factored form: `P_k = L_k D_k L_k'` from a
+    /// positive-semidefinite LDL' of the Schur complement (pivots lost to cancellation
+    /// are clamped to 0), so every `P_k` and `M` stays PSD however large the barrier
+    /// terms of active state bounds become. False if an `M_uu` is not positive definite.
+    ///
+    /// Per stage: `L'[A B]` (L unit lower triangular), the upper triangle of
+    /// `M = Q_k + (L'[A B])' D (L'[A B])`, the 2x2 inverse of `M_uu` by its determinant,
+    /// the gain and the Schur complement; fixed-size loops (unrolled by the compiler), no
+    /// `[A B]'P` (the solve forms `[A B]'(P c + p)` itself). The recursion is one chain
+    /// of dependent operations (6 divisions per stage), so it runs at the latency of
+    /// that chain: AVX2 code measured the same.
     fn factor(&mut self, dynamics: &[Sens]) -> bool {
         let n = self.pm.len() - 1;
         let mut s = [[0.0; NX]; NX];
         for (i, row) in s.iter_mut().enumerate() {
             row.copy_from_slice(&self.qm[n][i][..NX]);
         }
-        let mut l = chol_psd(&s);
-        self.pm[n] = llt(&l);
+        let (mut l, mut dg) = ldl_psd(&s);
+        self.pm[n] = ldlt(&l, &dg);
         for k in (0..n).rev() {
             let d = &dynamics[k];
-            // L'D (5x7)
+            // L'D (5x7), L unit lower triangular: row i = D[i] + sum_{j > i} L[j][i] D[j]
             let mut ltd = [[0.0; NXU]; NX];
-            for (i, row) in ltd.iter_mut().enumerate() {
-                for (a, v) in row.iter_mut().enumerate() {
-                    *v = (i..NX).map(|j| l[j][i] * d[j][a]).sum();
+            let mut sd = [[0.0; NXU]; NX];
+            for i in 0..NX {
+                let mut row = d[i];
+                for j in i + 1..NX {
+                    let c = l[j][i];
+                    for a in 0..NXU {
+                        row[a] += c * d[j][a];
+                    }
                 }
-            }
-            let p1 = &self.pm[k + 1];
-            let mut atp = [[0.0; NX]; NXU];
-            for (a, row) in atp.iter_mut().enumerate() {
-                for (j, v) in row.iter_mut().enumerate() {
-                    *v = (0..NX).map(|i| d[i][a] * p1[i][j]).sum();
+                for a in 0..NXU {
+                    sd[i][a] = dg[i] * row[a];
                 }
+                ltd[i] = row;
             }
+            // upper triangle of M = Q + (L'D)' diag(dg) (L'D)
             let mut m = self.qm[k];
             for a in 0..NXU {
                 for b in a..NXU {
-                    let v: f64 = (0..NX).map(|i| ltd[i][a] * ltd[i][b]).sum();
+                    let mut v = 0.0;
+                    for i in 0..NX {
+                        v += sd[i][a] * ltd[i][b];
+                    }
                     m[a][b] += v;
-                    m[b][a] = m[a][b];
                 }
             }
             let (u0, u1) = (NX, NX + 1);
             let (a00, a01, a11) = (m[u0][u0], m[u0][u1], m[u1][u1]);
-            // 2x2 inverse through the Schur complement (LDL'): positive pivots only
-            let schur = a11 - a01 * a01 / a00;
-            if !(a00 > 0.0 && schur > 0.0 && schur.is_finite() && a00.is_finite()) {
+            // 2x2 inverse by its determinant: positive definite only
+            let det = a00 * a11 - a01 * a01;
+            if !(a00 > 0.0 && det > 0.0 && det.is_finite() && a00.is_finite()) {
                 return false;
             }
-            let (i11, r) = (1.0 / schur, a01 / a00);
-            let inv = [[1.0 / a00 + r * r * i11, -r * i11], [-r * i11, i11]];
+            let r = 1.0 / det;
+            let inv = [[a11 * r, -a01 * r], [-a01 * r, a00 * r]];
+            // gain K = -M_uu^-1 M_ux (M_ux[r][j] = m[j][u_r] in the upper triangle)
             let mut gain = [[0.0; NX]; NU];
-            for (r, row) in gain.iter_mut().enumerate() {
-                for (j, v) in row.iter_mut().enumerate() {
-                    *v = -(inv[r][0] * m[u0][j] + inv[r][1] * m[u1][j]);
-                }
+            for j in 0..NX {
+                let (x0, x1) = (m[j][u0], m[j][u1]);
+                gain[0][j] = -(inv[0][0] * x0 + inv[0][1] * x1);
+                gain[1][j] = -(inv[1][0] * x0 + inv[1][1] * x1);
             }
             for i in 0..NX {
                 for j in i..NX {
@@ -333,9 +343,8 @@ impl Factor {
                     s[j][i] = v;
                 }
             }
-            l = chol_psd(&s);
-            self.pm[k] = llt(&l);
-            self.atp[k] = atp;
+            (l, dg) = ldl_psd(&s);
+            self.pm[k] = ldlt(&l, &dg);
             self.inv[k] = inv;
             self.gain[k] = gain;
         }
@@ -363,17 +372,27 @@ impl Factor {
         }
         for k in (0..n).rev() {
             let d = &dynamics[k];
-            let o = NXU * k;
-            let cn = &c[NX * (k + 1)..NX * (k + 2)];
-            let p1 = self.p[k + 1];
-            let atp = &self.atp[k];
-            let mut m = [0.0; NXU];
-            for (a, v) in m.iter_mut().enumerate() {
-                let mut acc = qs * q[o + a];
+            let qk: &[f64; NXU] = q[NXU * k..].first_chunk().expect("q has 7N + 5 entries");
+            let cn: &[f64; NX] = c[NX * (k + 1)..]
+                .first_chunk()
+                .expect("c has 5N + 5 entries");
+            // t = P_{k+1} (cs c_{k+1}) + p_{k+1}; m = qs q_k + D' t
+            let (p1, pm1) = (&self.p[k + 1], &self.pm[k + 1]);
+            let mut t = [0.0; NX];
+            for i in 0..NX {
+                let mut v = p1[i];
                 for j in 0..NX {
-                    acc += atp[a][j] * cs * cn[j] + d[j][a] * p1[j];
+                    v += pm1[i][j] * (cs * cn[j]);
                 }
-                *v = acc;
+                t[i] = v;
+            }
+            let mut m = [0.0; NXU];
+            for a in 0..NXU {
+                let mut v = qs * qk[a];
+                for j in 0..NX {
+                    v += d[j][a] * t[j];
+                }
+                m[a] = v;
             }
             let inv = &self.inv[k];
             let (mu0, mu1) = (m[NX], m[NX + 1]);
@@ -382,9 +401,11 @@ impl Factor {
                 -(inv[1][0] * mu0 + inv[1][1] * mu1),
             ];
             let g = &self.gain[k];
+            let mut pk = [0.0; NX];
             for i in 0..NX {
-                self.p[k][i] = m[i] + g[0][i] * mu0 + g[1][i] * mu1;
+                pk[i] = m[i] + g[0][i] * mu0 + g[1][i] * mu1;
             }
+            self.p[k] = pk;
         }
         let mut x = [0.0; NX];
         for (i, v) in x.iter_mut().enumerate() {
@@ -393,21 +414,41 @@ impl Factor {
         for k in 0..=n {
             let o = NXU * k;
             z[o..o + NX].copy_from_slice(&x);
-            let pk = &self.pm[k];
+            let (pk, pv) = (&self.pm[k], &self.p[k]);
+            let pik: &mut [f64; NX] = pi[NX * k..]
+                .first_chunk_mut()
+                .expect("pi has 5N + 5 entries");
             for i in 0..NX {
-                pi[NX * k + i] = -((0..NX).map(|j| pk[i][j] * x[j]).sum::<f64>() + self.p[k][i]);
+                let mut v = pv[i];
+                for j in 0..NX {
+                    v += pk[i][j] * x[j];
+                }
+                pik[i] = -v;
             }
             if k == n {
                 break;
             }
             let g = &self.gain[k];
+            let kf = &self.kff[k];
+            let mut zk = [0.0; NXU];
+            zk[..NX].copy_from_slice(&x);
             for r in 0..NU {
-                z[o + NX + r] = (0..NX).map(|j| g[r][j] * x[j]).sum::<f64>() + self.kff[k][r];
+                let mut v = kf[r];
+                for j in 0..NX {
+                    v += g[r][j] * x[j];
+                }
+                zk[NX + r] = v;
             }
+            z[o + NX] = zk[NX];
+            z[o + NX + 1] = zk[NX + 1];
             let d = &dynamics[k];
             let cn = &c[NX * (k + 1)..NX * (k + 2)];
             for i in 0..NX {
-                x[i] = (0..NXU).map(|a| d[i][a] * z[o + a]).sum::<f64>() + cs * cn[i];
+                let mut v = cs * cn[i];
+                for a in 0..NXU {
+                    v += d[i][a] * zk[a];
+                }
+                x[i] = v;
             }
         }
     }
@@ -475,6 +516,14 @@ pub(crate) struct RiccatiQp {
     y2pi: Vec<f64>,
     rho: f64,
     ay2: f64,
+    /// Per iteration: `1 / s_i`, `1 / lam_i` and the barrier diagonal
+    /// `sum_i lam_i / s_i e_{var_i}` (length `7N + 5`).
+    inv_s: Vec<f64>,
+    inv_lam: Vec<f64>,
+    bdiag: Vec<f64>,
+    /// Per solve: `max(1, ||g||_inf)` and `max(1, ||b||_inf)` of the data.
+    gscale: f64,
+    bscale: f64,
     /// Refinement scratch.
     res_q: Vec<f64>,
     res_c: Vec<f64>,
@@ -548,6 +597,11 @@ impl RiccatiQp {
             y2pi: vec![0.0; npi],
             rho: 0.0,
             ay2: 0.0,
+            inv_s: vec![1.0; nb],
+            inv_lam: vec![1.0; nb],
+            bdiag: vec![0.0; nz],
+            gscale: 1.0,
+            bscale: 1.0,
             res_q: vec![0.0; nz],
             res_c: vec![0.0; npi],
             ez: vec![0.0; nz],
@@ -712,6 +766,23 @@ impl RiccatiQp {
     }
 
     fn precompute(&mut self, data: &StageQp) {
+        // the termination test's scales are fixed by the data
+        let mut gmax: f64 = 1.0;
+        for k in 0..=self.n {
+            for a in 0..self.width(k) {
+                gmax = gmax.max(data.grad[k][a].abs());
+            }
+        }
+        let mut bmax: f64 = data.bound_rhs.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+        if data.quad {
+            bmax = bmax.max(data.quad_t2.abs());
+        }
+        bmax = data.x_init.iter().fold(bmax, |m, v| m.max(v.abs()));
+        for c in &data.offset {
+            bmax = c.iter().fold(bmax, |m, v| m.max(v.abs()));
+        }
+        self.gscale = gmax;
+        self.bscale = bmax;
         if !data.quad {
             return;
         }
@@ -768,80 +839,102 @@ impl RiccatiQp {
     fn residuals(&mut self, data: &StageQp) -> Residuals {
         let n = self.n;
         let (z, pi) = (&self.z, &self.pi);
-        let mut gmax: f64 = 0.0;
         // the objective, summed in the same order as `StageQp::objective`
         let mut f = 0.0;
+        for i in 0..NX {
+            self.re[i] = z[i] - data.x_init[i];
+        }
         for k in 0..=n {
             let o = NXU * k;
-            let (fk, gk) = if k < n {
-                stage_gradient::<NXU>(&data.hess[k], &data.grad[k], &z[o..], &mut self.rd[o..])
-            } else {
-                stage_gradient::<NX>(&data.hess[k], &data.grad[k], &z[o..], &mut self.rd[o..])
-            };
-            f += fk;
-            gmax = gmax.max(gk);
-            for a in 0..NX {
-                self.rd[o + a] += pi[NX * k + a];
+            let pik: &[f64; NX] = pi[NX * k..].first_chunk().expect("5N + 5 costates");
+            if k == n {
+                let rd: &mut [f64; NX] = self.rd[o..].first_chunk_mut().expect("7N + 5");
+                let zk: &[f64; NX] = z[o..].first_chunk().expect("7N + 5");
+                f += stage_gradient(&data.hess[k], &data.grad[k], zk, rd);
+                for a in 0..NX {
+                    rd[a] += pik[a];
+                }
+                break;
             }
-            if k < n {
-                let d = &data.dynamics[k];
+            let rd: &mut [f64; NXU] = self.rd[o..].first_chunk_mut().expect("7N + 5");
+            let zk: &[f64; NXU + NX] = z[o..].first_chunk().expect("7N + 5");
+            let zs: &[f64; NXU] = zk.first_chunk().expect("7 of 12");
+            f += stage_gradient(&data.hess[k], &data.grad[k], zs, rd);
+            let pin: &[f64; NX] = pi[NX * (k + 1)..].first_chunk().expect("5N + 5");
+            let d = &data.dynamics[k];
+            // rd_k += E_k' pi: + pi_k on the states, - D_k' pi_{k+1}
+            let mut dtp = [0.0; NXU];
+            for i in 0..NX {
                 for a in 0..NXU {
-                    self.rd[o + a] -= (0..NX).map(|i| d[i][a] * pi[NX * (k + 1) + i]).sum::<f64>();
+                    dtp[a] += d[i][a] * pin[i];
                 }
             }
+            for a in 0..NX {
+                rd[a] += pik[a];
+            }
+            for a in 0..NXU {
+                rd[a] -= dtp[a];
+            }
+            // continuity: x_{k+1} - D_k z_k - c_k
+            let re: &mut [f64; NX] = self.re[NX * (k + 1)..].first_chunk_mut().expect("5N + 5");
+            for i in 0..NX {
+                let mut v = 0.0;
+                for a in 0..NXU {
+                    v += d[i][a] * zs[a];
+                }
+                re[i] = zk[NXU + i] - v - data.offset[k][i];
+            }
         }
-        let mut bmax: f64 = 0.0;
-        let mut pmax: f64 = 0.0;
-        let mut gap = 0.0;
-        for i in 0..self.s.len() {
-            let v = data.bound_var[i];
-            self.rd[v] += data.bound_sign[i] * self.lam[i];
-            self.rp[i] = data.bound_sign[i] * z[v] - data.bound_rhs[i] + self.s[i];
-            bmax = bmax.max(data.bound_rhs[i].abs());
-            pmax = pmax.max(self.rp[i].abs());
-            gap += self.s[i] * self.lam[i];
+        let rd = &mut self.rd[..];
+        for ((((rp, &v), &sg), &rhs), (&s, &l)) in self
+            .rp
+            .iter_mut()
+            .zip(&data.bound_var)
+            .zip(&data.bound_sign)
+            .zip(&data.bound_rhs)
+            .zip(self.s.iter().zip(&self.lam))
+        {
+            rd[v] += sg * l;
+            *rp = sg * z[v] - rhs + s;
         }
+        let mut pmax = max_abs(&self.rp);
+        let mut gap = dot(&self.s, &self.lam);
         if data.quad {
             let mut g = -data.quad_t2;
             for k in 0..=n {
-                let w = self.width(k);
                 let o = NXU * k;
-                let r = &data.quad_r[k];
-                for a in 0..w {
-                    let y = data.quad_d[k][a] + (0..w).map(|b| r[a][b] * z[o + b]).sum::<f64>();
-                    self.quad_y[k][a] = y;
-                    g += y * y;
-                }
-                for b in 0..w {
-                    let v = 2.0 * (0..w).map(|a| r[a][b] * self.quad_y[k][a]).sum::<f64>();
-                    self.ag[o + b] = v;
-                    self.rd[o + b] += self.lg * v;
-                }
+                g += if k < n {
+                    quad_stage::<NXU>(
+                        data,
+                        k,
+                        z,
+                        self.lg,
+                        &mut self.quad_y[k],
+                        &mut self.ag[o..],
+                        &mut self.rd[o..],
+                    )
+                } else {
+                    quad_stage::<NX>(
+                        data,
+                        k,
+                        z,
+                        self.lg,
+                        &mut self.quad_y[k],
+                        &mut self.ag[o..],
+                        &mut self.rd[o..],
+                    )
+                };
             }
             self.rpg = g + self.sg;
-            bmax = bmax.max(data.quad_t2.abs());
             pmax = pmax.max(self.rpg.abs());
             gap += self.sg * self.lg;
         }
-        for i in 0..NX {
-            self.re[i] = z[i] - data.x_init[i];
-            bmax = bmax.max(data.x_init[i].abs());
-        }
-        for k in 0..n {
-            let d = &data.dynamics[k];
-            let o = NXU * k;
-            for i in 0..NX {
-                let f: f64 = (0..NXU).map(|a| d[i][a] * z[o + a]).sum();
-                self.re[NX * (k + 1) + i] = z[o + NXU + i] - f - data.offset[k][i];
-                bmax = bmax.max(data.offset[k][i].abs());
-            }
-        }
-        pmax = self.re.iter().fold(pmax, |m, v| m.max(v.abs()));
-        let dmax = self.rd.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        pmax = pmax.max(max_abs(&self.re));
+        let dmax = max_abs(&self.rd);
         self.f_scale = f.abs().max(1.0);
         Residuals {
-            dual: dmax / gmax.max(1.0),
-            primal: pmax / bmax.max(1.0),
+            dual: dmax / self.gscale,
+            primal: pmax / self.bscale,
             gap: gap / f.abs().max(1.0),
         }
     }
@@ -850,24 +943,47 @@ impl RiccatiQp {
     /// factorisation failed.
     fn iterate(&mut self, data: &StageQp) -> Option<f64> {
         let n = self.n;
+        // reciprocals of the slacks and multipliers, the barrier diagonal lam / s
+        self.bdiag.fill(0.0);
+        for (is, &s) in self.inv_s.iter_mut().zip(&self.s) {
+            *is = 1.0 / s;
+        }
+        for (il, &l) in self.inv_lam.iter_mut().zip(&self.lam) {
+            *il = 1.0 / l;
+        }
+        let bdiag = &mut self.bdiag[..];
+        let mut bmax = [0.0f64; LANES];
+        for (i, ((&v, &is), &l)) in data
+            .bound_var
+            .iter()
+            .zip(&self.inv_s)
+            .zip(&self.lam)
+            .enumerate()
+        {
+            let b = l * is;
+            let m = &mut bmax[i % LANES];
+            if b > *m {
+                *m = b;
+            }
+            bdiag[v] += b;
+        }
+        let bmax = bmax.iter().fold(0.0f64, |a, &b| a.max(b));
         // modified Hessians
+        let lg2 = 2.0 * self.lg;
         for k in 0..=n {
-            self.fac.qm[k] = data.hess[k];
+            let mut q = data.hess[k];
             if data.quad {
-                let w = self.width(k);
-                for a in 0..w {
-                    for b in 0..w {
-                        self.fac.qm[k][a][b] += 2.0 * self.lg * self.rtr[k][a][b];
+                let rtr = &self.rtr[k];
+                for a in 0..NXU {
+                    for b in 0..NXU {
+                        q[a][b] += lg2 * rtr[a][b];
                     }
                 }
             }
-        }
-        let mut bmax: f64 = 0.0;
-        for i in 0..self.s.len() {
-            let v = data.bound_var[i];
-            let b = self.lam[i] / self.s[i];
-            bmax = bmax.max(b);
-            self.fac.qm[v / NXU][v % NXU][v % NXU] += b;
+            for a in 0..self.width(k) {
+                q[a][a] += self.bdiag[NXU * k + a];
+            }
+            self.fac.qm[k] = q;
         }
         // refinement only pays once barrier terms are large enough for the Schur
         // complements' cancellation to matter (error ~ eps max(lam/s))
@@ -892,16 +1008,19 @@ impl RiccatiQp {
         let mu = (dot(&self.s, &self.lam) + if data.quad { self.sg * self.lg } else { 0.0 })
             / m.max(1.0);
         // predictor
-        for i in 0..self.s.len() {
-            self.rc[i] = self.s[i] * self.lam[i];
+        for ((rc, &s), &l) in self.rc.iter_mut().zip(&self.s).zip(&self.lam) {
+            *rc = s * l;
         }
         self.rcg = self.sg * self.lg;
         self.direction(data, false);
         let a_aff = self.max_step(data.quad);
-        let mut mu_aff = 0.0;
-        for i in 0..self.s.len() {
-            mu_aff += (self.s[i] + a_aff * self.ds[i]) * (self.lam[i] + a_aff * self.dl[i]);
-        }
+        let mut mu_aff = lanes_sum(
+            self.s
+                .iter()
+                .zip(&self.ds)
+                .zip(self.lam.iter().zip(&self.dl))
+                .map(|((&s, &ds), (&l, &dl))| (s + a_aff * ds) * (l + a_aff * dl)),
+        );
         if data.quad {
             mu_aff += (self.sg + a_aff * self.dsg) * (self.lg + a_aff * self.dlg);
         }
@@ -919,8 +1038,14 @@ impl RiccatiQp {
         self.dsg_aff = self.dsg;
         self.dlg_aff = self.dlg;
         // corrector
-        for i in 0..self.s.len() {
-            self.rc[i] = self.s[i] * self.lam[i] + self.ds_aff[i] * self.dl_aff[i] - target;
+        for (((rc, &s), &l), (&ds, &dl)) in self
+            .rc
+            .iter_mut()
+            .zip(&self.s)
+            .zip(&self.lam)
+            .zip(self.ds_aff.iter().zip(&self.dl_aff))
+        {
+            *rc = s * l + ds * dl - target;
         }
         self.rcg = self.sg * self.lg + self.dsg_aff * self.dlg_aff - target;
         self.direction(data, self.need_refine);
@@ -957,9 +1082,11 @@ impl RiccatiQp {
         for (p, d) in self.pi.iter_mut().zip(&self.dpi) {
             *p += alpha * d;
         }
-        for i in 0..self.s.len() {
-            self.s[i] += alpha * self.ds[i];
-            self.lam[i] += alpha * self.dl[i];
+        for (s, &d) in self.s.iter_mut().zip(&self.ds) {
+            *s += alpha * d;
+        }
+        for (l, &d) in self.lam.iter_mut().zip(&self.dl) {
+            *l += alpha * d;
         }
         if data.quad {
             self.sg += alpha * self.dsg;
@@ -972,9 +1099,15 @@ impl RiccatiQp {
     /// iterative refinement if `refine`); writes `dz, dpi, ds, dl, dsg, dlg`.
     fn direction(&mut self, data: &StageQp, refine: bool) {
         self.qlin.copy_from_slice(&self.rd);
-        for i in 0..self.s.len() {
-            self.qlin[data.bound_var[i]] +=
-                data.bound_sign[i] * (self.lam[i] * self.rp[i] - self.rc[i]) / self.s[i];
+        let qlin = &mut self.qlin[..];
+        for (((&v, &sg), (&l, &rp)), (&rc, &is)) in data
+            .bound_var
+            .iter()
+            .zip(&data.bound_sign)
+            .zip(self.lam.iter().zip(&self.rp))
+            .zip(self.rc.iter().zip(&self.inv_s))
+        {
+            qlin[v] += sg * (l * rp - rc) * is;
         }
         if data.quad {
             let c = (self.lg * self.rpg - self.rcg) / self.sg;
@@ -1007,9 +1140,22 @@ impl RiccatiQp {
             self.dsg = -self.rpg - dot(&self.ag, &self.dz);
             self.dlg = (-self.rcg - self.lg * self.dsg) / self.sg;
         }
-        for i in 0..self.s.len() {
-            self.ds[i] = -self.rp[i] - data.bound_sign[i] * self.dz[data.bound_var[i]];
-            self.dl[i] = (-self.rc[i] - self.lam[i] * self.ds[i]) / self.s[i];
+        let dz = &self.dz[..];
+        for (((ds, dl), (&v, &sg)), ((&rp, &rc), (&l, &is))) in self
+            .ds
+            .iter_mut()
+            .zip(self.dl.iter_mut())
+            .zip(data.bound_var.iter().zip(&data.bound_sign))
+            .zip(
+                self.rp
+                    .iter()
+                    .zip(&self.rc)
+                    .zip(self.lam.iter().zip(&self.inv_s)),
+            )
+        {
+            let d = -rp - sg * dz[v];
+            *ds = d;
+            *dl = (-rc - l * d) * is;
         }
     }
 
@@ -1045,48 +1191,69 @@ impl RiccatiQp {
         } else {
             0.0
         };
-        let mut rmax: f64 = 0.0;
-        let mut smax: f64 = 0.0;
+        let (dz, dpi, qlin, re, ag) = (
+            &self.dz[..],
+            &self.dpi[..],
+            &self.qlin[..],
+            &self.re[..],
+            &self.ag[..],
+        );
+        let (res_q, res_c) = (&mut self.res_q[..], &mut self.res_c[..]);
+        for i in 0..NX {
+            res_c[i] = -re[i] - dz[i];
+        }
         for k in 0..=n {
-            let w = self.width(k);
             let o = NXU * k;
             let q = &self.fac.qm[k];
-            for a in 0..w {
-                let mut v: f64 = (0..w).map(|b| q[a][b] * self.dz[o + b]).sum();
-                if a < NX {
-                    v += self.dpi[NX * k + a];
+            let pik: &[f64; NX] = dpi[NX * k..].first_chunk().expect("5N + 5");
+            if k == n {
+                let zk: &[f64; NX] = dz[o..].first_chunk().expect("7N + 5");
+                for a in 0..NX {
+                    let mut v = 0.0;
+                    for b in 0..NX {
+                        v += q[a][b] * zk[b];
+                    }
+                    v += pik[a];
+                    if data.quad {
+                        v += adz * ag[o + a];
+                    }
+                    res_q[o + a] = -qlin[o + a] - v;
                 }
-                if k < n {
-                    v -= (0..NX)
-                        .map(|i| data.dynamics[k][i][a] * self.dpi[NX * (k + 1) + i])
-                        .sum::<f64>();
-                }
-                if data.quad {
-                    v += adz * self.ag[o + a];
-                }
-                let r = -self.qlin[o + a] - v;
-                self.res_q[o + a] = r;
-                rmax = rmax.max(r.abs());
-                smax = smax.max(self.qlin[o + a].abs());
+                break;
             }
-        }
-        for i in 0..NX {
-            let r = -self.re[i] - self.dz[i];
-            self.res_c[i] = r;
-            rmax = rmax.max(r.abs());
-        }
-        for k in 0..n {
-            let o = NXU * k;
+            let zk: &[f64; NXU + NX] = dz[o..].first_chunk().expect("7N + 5");
+            let pin: &[f64; NX] = dpi[NX * (k + 1)..].first_chunk().expect("5N + 5");
+            let d = &data.dynamics[k];
+            let mut dtp = [0.0; NXU];
             for i in 0..NX {
-                let f: f64 = (0..NXU)
-                    .map(|a| data.dynamics[k][i][a] * self.dz[o + a])
-                    .sum();
-                let r = -self.re[NX * (k + 1) + i] - (self.dz[o + NXU + i] - f);
-                self.res_c[NX * (k + 1) + i] = r;
-                rmax = rmax.max(r.abs());
+                for a in 0..NXU {
+                    dtp[a] += d[i][a] * pin[i];
+                }
+            }
+            for a in 0..NXU {
+                let mut v = 0.0;
+                for b in 0..NXU {
+                    v += q[a][b] * zk[b];
+                }
+                if a < NX {
+                    v += pik[a];
+                }
+                v -= dtp[a];
+                if data.quad {
+                    v += adz * ag[o + a];
+                }
+                res_q[o + a] = -qlin[o + a] - v;
+            }
+            for i in 0..NX {
+                let mut f = 0.0;
+                for a in 0..NXU {
+                    f += d[i][a] * zk[a];
+                }
+                res_c[NX * (k + 1) + i] = -re[NX * (k + 1) + i] - (zk[NXU + i] - f);
             }
         }
-        smax = self.re.iter().fold(smax, |m, v| m.max(v.abs()));
+        let rmax = max_abs(res_q).max(max_abs(res_c));
+        let smax = max_abs(qlin).max(max_abs(re));
         self.rhs_scale = smax.max(1e-300);
         rmax
     }
@@ -1109,75 +1276,140 @@ impl RiccatiQp {
         }
     }
 
-    /// Largest step in (0, 1] keeping slacks and multipliers nonnegative.
+    /// Largest step in (0, 1] keeping slacks and multipliers nonnegative:
+    /// `1 / max(1, max_i -ds_i / s_i, max_i -dl_i / lam_i)` by the iteration's
+    /// reciprocals (no division per row; `LANES` independent maxima).
     fn max_step(&self, quad: bool) -> f64 {
-        let mut a: f64 = 1.0;
-        let mut upd = |v: f64, d: f64| {
-            if d < 0.0 {
-                a = a.min(-v / d);
+        let mut r = [1.0f64; LANES];
+        let rows = self
+            .ds
+            .iter()
+            .zip(&self.inv_s)
+            .zip(self.dl.iter().zip(&self.inv_lam));
+        for (i, ((&ds, &is), (&dl, &il))) in rows.enumerate() {
+            let m = &mut r[i % LANES];
+            let (a, b) = (-ds * is, -dl * il);
+            if a > *m {
+                *m = a;
             }
-        };
-        for i in 0..self.s.len() {
-            upd(self.s[i], self.ds[i]);
-            upd(self.lam[i], self.dl[i]);
+            if b > *m {
+                *m = b;
+            }
         }
+        let mut r = r.iter().fold(1.0f64, |a, &b| a.max(b));
         if quad {
-            upd(self.sg, self.dsg);
-            upd(self.lg, self.dlg);
+            r = r.max(-self.dsg / self.sg).max(-self.dlg / self.lg);
         }
-        a
+        1.0 / r
     }
 }
 
 /// One stage of the QP's gradient at `z` (its first `W` entries, the stage's variables):
 /// writes `rd[a] = (H z)[a] + g[a]` and returns the stage's objective
-/// `z'(H z / 2 + g)` and `max |g_a|`. Fixed width, so the loops unroll.
+/// `z'(H z / 2 + g)`. Fixed width, so the loops unroll.
 #[inline(always)]
 fn stage_gradient<const W: usize>(
     h: &Mat7,
     g: &[f64; NXU],
-    z: &[f64],
-    rd: &mut [f64],
-) -> (f64, f64) {
-    let (z, rd) = (&z[..W], &mut rd[..W]);
+    z: &[f64; W],
+    rd: &mut [f64; W],
+) -> f64 {
     let mut f = 0.0;
-    let mut gmax: f64 = 0.0;
     for a in 0..W {
         let mut hz = 0.0;
         for b in 0..W {
             hz += h[a][b] * z[b];
         }
-        gmax = gmax.max(g[a].abs());
         rd[a] = hz + g[a];
         f += z[a] * (0.5 * hz + g[a]);
     }
-    (f, gmax)
+    f
 }
 
-/// Lower Cholesky factor of a symmetric positive-semidefinite 5x5 matrix; a pivot
-/// that is not clearly positive (cancellation) gives a zero column.
-fn chol_psd(s: &Mat5) -> Mat5 {
-    let mut l = [[0.0; NX]; NX];
-    for j in 0..NX {
-        let d = s[j][j] - (0..j).map(|m| l[j][m] * l[j][m]).sum::<f64>();
-        if d.is_nan() || d <= 1e-13 * s[j][j].abs() || !d.is_finite() {
-            continue;
+/// The quadratic constraint's terms of stage `k` (width `W`): `y = d_k + R_k z_k` into
+/// `y`, `grad g = 2 R_k' y` into `ag`, `lg grad g` added to `rd`; returns `||y||^2`.
+#[inline(always)]
+fn quad_stage<const W: usize>(
+    data: &StageQp,
+    k: usize,
+    z: &[f64],
+    lg: f64,
+    y: &mut [f64; NXU],
+    ag: &mut [f64],
+    rd: &mut [f64],
+) -> f64 {
+    let r = &data.quad_r[k];
+    let zk: &[f64; W] = z[NXU * k..].first_chunk().expect("7N + 5");
+    let (ag, rd): (&mut [f64; W], &mut [f64; W]) = (
+        ag.first_chunk_mut().expect("7N + 5"),
+        rd.first_chunk_mut().expect("7N + 5"),
+    );
+    let mut g = 0.0;
+    for a in 0..W {
+        let mut v = data.quad_d[k][a];
+        for b in 0..W {
+            v += r[a][b] * zk[b];
         }
-        let ljj = d.sqrt();
-        l[j][j] = ljj;
-        for i in j + 1..NX {
-            l[i][j] = (s[i][j] - (0..j).map(|m| l[i][m] * l[j][m]).sum::<f64>()) / ljj;
+        y[a] = v;
+        g += v * v;
+    }
+    let mut rty = [0.0; W];
+    for a in 0..W {
+        for b in 0..W {
+            rty[b] += r[a][b] * y[a];
         }
     }
-    l
+    for b in 0..W {
+        let v = 2.0 * rty[b];
+        ag[b] = v;
+        rd[b] += lg * v;
+    }
+    g
 }
 
-/// `L L'` (symmetric by construction).
-fn llt(l: &Mat5) -> Mat5 {
+/// `L D L'` factors of a symmetric positive-semidefinite 5x5 matrix (`L` unit lower
+/// triangular, `d >= 0`); a pivot that is not clearly positive (cancellation) gives
+/// `d_j = 0` and a zero column below it. No square roots: one division per column.
+#[inline]
+fn ldl_psd(s: &Mat5) -> (Mat5, [f64; NX]) {
+    let mut l = [[0.0; NX]; NX];
+    let mut d = [0.0; NX];
+    // w[i][m] = L[i][m] d[m]
+    let mut w = [[0.0; NX]; NX];
+    for j in 0..NX {
+        let mut dj = s[j][j];
+        for m in 0..j {
+            dj -= w[j][m] * l[j][m];
+        }
+        l[j][j] = 1.0;
+        if !(dj > 1e-13 * s[j][j].abs() && dj.is_finite()) {
+            continue;
+        }
+        d[j] = dj;
+        w[j][j] = dj;
+        let r = 1.0 / dj;
+        for i in j + 1..NX {
+            let mut v = s[i][j];
+            for m in 0..j {
+                v -= w[i][m] * l[j][m];
+            }
+            w[i][j] = v;
+            l[i][j] = v * r;
+        }
+    }
+    (l, d)
+}
+
+/// `L diag(d) L'` (symmetric by construction).
+#[inline]
+fn ldlt(l: &Mat5, d: &[f64; NX]) -> Mat5 {
     let mut p = [[0.0; NX]; NX];
     for i in 0..NX {
         for j in 0..=i {
-            let v: f64 = (0..=j).map(|m| l[i][m] * l[j][m]).sum();
+            let mut v = 0.0;
+            for m in 0..=j {
+                v += l[i][m] * d[m] * l[j][m];
+            }
             p[i][j] = v;
             p[j][i] = v;
         }
@@ -1185,6 +1417,34 @@ fn llt(l: &Mat5) -> Mat5 {
     p
 }
 
+/// Independent accumulators of the vector reductions: a sum or maximum over a long
+/// vector is otherwise one chain of dependent additions (4 cycles each).
+const LANES: usize = 4;
+
+/// `a . b` with `LANES` partial sums.
 fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
+    lanes_sum(a.iter().zip(b).map(|(x, y)| x * y))
+}
+
+/// The sum of `it` with `LANES` partial sums.
+#[inline]
+fn lanes_sum(it: impl Iterator<Item = f64>) -> f64 {
+    let mut acc = [0.0; LANES];
+    for (i, v) in it.enumerate() {
+        acc[i % LANES] += v;
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3])
+}
+
+/// `max_i |v_i|` (0 for an empty slice; NaN entries are ignored, as by `f64::max`).
+fn max_abs(v: &[f64]) -> f64 {
+    let mut acc = [0.0f64; LANES];
+    for (i, x) in v.iter().enumerate() {
+        let a = x.abs();
+        let m = &mut acc[i % LANES];
+        if a > *m {
+            *m = a;
+        }
+    }
+    acc.iter().fold(0.0f64, |a, &b| a.max(b))
 }

@@ -681,3 +681,76 @@ fn warm_restart_from_a_blocked_start_still_solves() {
     );
     assert!(restarts > 0, "no warm start was blocked");
 }
+
+/// The two subproblems (OCP1, OCP2) of a real-time-iteration cycle of paper case 1 on a
+/// map refitted after the objects moved (the closed-loop bench's second cycle).
+fn paper_cycle_qps() -> Vec<StageQp> {
+    use crate::ocp::{OcpProblem, Stage};
+    use crate::sqp::paper_tests::{fit_map, moved_map};
+    use crate::sqp::{SqpSettings, TwoLevelSolver};
+    let s = riskplan_types::scenario::paper_case(1).expect("case");
+    let map = fit_map(&s);
+    let p = OcpProblem::from_scenario(&s).expect("problem");
+    let mut solver = TwoLevelSolver::new(&p, SqpSettings::default()).expect("solver");
+    let cold = solver.solve(&map, p.x0);
+    let set = SqpSettings::builder()
+        .warm_max_iterations(1)
+        .build()
+        .expect("settings");
+    solver.set_settings(set).expect("settings");
+    solver.shift(0.1);
+    let moved = moved_map(&s, 1, 0.1);
+    solver.solve_warm(&moved, cold.steering.states[2]);
+    [Stage::Risk, Stage::Steering]
+        .map(|st| solver.state(st).qp.stage_qp_for_test().clone())
+        .to_vec()
+}
+
+#[test]
+#[ignore = "diagnostic: prints the time of the interior-point kernels on paper subproblems"]
+fn riccati_kernel_timing_diagnostic() {
+    let least = |reps: usize, f: &mut dyn FnMut()| {
+        let mut best = f64::INFINITY;
+        for _ in 0..reps {
+            let t = std::time::Instant::now();
+            f();
+            best = best.min(t.elapsed().as_secs_f64() * 1e6);
+        }
+        best
+    };
+    for (name, d) in ["OCP1", "OCP2"].iter().zip(paper_cycle_qps()) {
+        let mut ipm = RiccatiQp::new(&d, settings(1e-6));
+        assert_eq!(ipm.solve(&d, Start::Cold), IpmStatus::Solved);
+        let its = ipm.iterations;
+        let solve = least(300, &mut || {
+            ipm.solve(&d, Start::Cold);
+        });
+        // the kernels at the solution's last iterate
+        ipm.residuals(&d);
+        let res = least(2000, &mut || {
+            ipm.residuals(&d);
+        });
+        let it = least(2000, &mut || {
+            let mut w = ipm.clone();
+            w.iterate(&d);
+        });
+        let clone = least(2000, &mut || {
+            let w = ipm.clone();
+            std::hint::black_box(&w);
+        });
+        let fac = least(2000, &mut || {
+            ipm.fac.factor(&d.dynamics);
+        });
+        let sol = least(2000, &mut || {
+            ipm.full_solve(&d, 1.0, -1.0);
+        });
+        let dir = least(2000, &mut || {
+            ipm.direction(&d, false);
+        });
+        eprintln!(
+            "{name}: solve {solve:.1} us ({its} iterations, {:.1} us each); per iteration: residuals {res:.2}, iterate {:.2}, factor {fac:.2}, full_solve {sol:.2}, direction {dir:.2} us",
+            solve / its as f64,
+            it - clone
+        );
+    }
+}
