@@ -472,6 +472,10 @@ struct Work {
     /// Entries `(index, trial - (c + alpha d_F))` of a line-search trial point that
     /// differ from the Newton point (see [`RiskMapFitter::sparse_trial_product`]).
     delta: Vec<(u32, f64)>,
+    /// `(J(c), relative KKT residual)` at the c that projected Newton returned (its
+    /// last objective and gradient pass), so that [`RiskMapFitter::solve`] need not
+    /// recompute them; `None` after any other method.
+    last: Option<(f64, f64)>,
 }
 
 impl RiskMapFitter {
@@ -655,6 +659,7 @@ impl RiskMapFitter {
             tol: self.settings.kkt_tolerance,
         };
         self.work.products = 0;
+        self.work.last = None;
         let (status, iters, cg) = match self.settings.method {
             FitMethod::ProjectedNewton => self.projected_newton(coeffs, &limit),
             FitMethod::AcceleratedGradient => self.accelerated_gradient(coeffs, &limit),
@@ -666,7 +671,13 @@ impl RiskMapFitter {
             FitMethod::FixedPoint | FitMethod::ProjectedNewton => true,
             FitMethod::AcceleratedGradient => status == FitStatus::Converged,
         };
-        let (f, kkt) = if hc_valid {
+        let last = self
+            .work
+            .last
+            .filter(|(f, k)| f.is_finite() && k.is_finite());
+        let (f, kkt) = if let Some(fk) = last {
+            fk
+        } else if hc_valid {
             let hc = &self.work.hc;
             (
                 objective(coeffs, hc, &self.rhs, self.zz),
@@ -733,6 +744,29 @@ impl RiskMapFitter {
         for i in 0..self.n1 {
             self.padded_line(padded, i)
                 .copy_from_slice(&x[i * n2..(i + 1) * n2]);
+        }
+    }
+
+    /// [`Self::pad`] in chunks of eight numbers (the last chunk of a line overlapping
+    /// the one before), copied inline instead of one `memcpy` call per line (the CG
+    /// pads its search direction once per iteration).
+    #[inline(always)]
+    fn pad_lines(&self, padded: &mut [f64], x: &[f64]) {
+        let n2 = self.n2;
+        if n2 < 8 {
+            return self.pad(padded, x);
+        }
+        for i in 0..self.n1 {
+            let line = self.padded_line(padded, i);
+            let src = &x[i * n2..(i + 1) * n2];
+            let mut j = 0;
+            while j + 8 <= n2 {
+                line[j..j + 8].copy_from_slice(&src[j..j + 8]);
+                j += 8;
+            }
+            if j < n2 {
+                line[n2 - 8..].copy_from_slice(&src[n2 - 8..]);
+            }
         }
     }
 
@@ -874,8 +908,13 @@ impl RiskMapFitter {
     }
 
     /// Scale of the KKT residual.
+    #[inline(always)]
     fn kkt_scale(&self) -> f64 {
-        let b = self.rhs.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+        let mut m = [0.0_f64; 8];
+        lanes8!(self.rhs.len(), [b = self.rhs], [], |l, _v| {
+            m[l] = max_of(m[l], b[l].abs());
+        });
+        let b = m.iter().fold(0.0_f64, |a, &x| max_of(a, x));
         b.max(self.settings.lambda).max(f64::MIN_POSITIVE)
     }
 
@@ -1078,6 +1117,7 @@ impl RiskMapFitter {
             let (pg, eps, cmax) = gradient_pass(c, &w.hc, &self.rhs, &mut w.grad);
 
             let kkt = pg / scale;
+            w.last = Some((f, kkt));
             if !kkt.is_finite() || !f.is_finite() {
                 status = FitStatus::NumericalError;
                 break;
@@ -1305,13 +1345,9 @@ impl RiskMapFitter {
         let n = w.dir.len();
         self.precondition(w);
         // p = z (also into the padded vector of the first product), r . z.
-        let mut rz = 0.0;
-        let n2 = self.n2;
-        for i in 0..self.n1 {
-            let line = self.padded_line(&mut w.padded, i);
-            let r = i * n2..(i + 1) * n2;
-            rz += copy_dot(&w.z[r.clone()], &w.r[r.clone()], &mut w.p[r], line);
-        }
+        w.p.copy_from_slice(&w.z);
+        let mut rz = dot(&w.r, &w.z);
+        self.pad_lines(&mut w.padded, &w.p);
         let target = (eta * eta * r0).max(floor * floor);
         let max_cg = 500.min(n);
         let mut k = 0;
@@ -1340,13 +1376,11 @@ impl RiskMapFitter {
             let rz_new = dot(&w.r, &w.z);
             let beta = rz_new / rz;
             rz = rz_new;
-            // p = z + beta p, written into the padded vector of the next product too.
-            let n2 = self.n2;
-            for i in 0..self.n1 {
-                let line = self.padded_line(&mut w.padded, i);
-                let r = i * n2..(i + 1) * n2;
-                axpy_copy(beta, &w.z[r.clone()], &mut w.p[r], line);
-            }
+            // p = z + beta p in one pass over all entries (one zero-padded tail, not
+            // one per line), then copied line by line into the padded vector of the
+            // next product.
+            axpy_p(beta, &w.z, &mut w.p);
+            self.pad_lines(&mut w.padded, &w.p);
         }
         k
     }
@@ -2151,24 +2185,11 @@ fn arr(s: &[f64]) -> [f64; 8] {
     s[..8].try_into().expect("eight")
 }
 
-/// `p = z`, also written into `out`; returns `r . z`.
+/// `p = z + beta p` (the CG's search direction update).
 #[inline(always)]
-fn copy_dot(z: &[f64], r: &[f64], p: &mut [f64], out: &mut [f64]) -> f64 {
-    let mut acc = [0.0; 8];
-    lanes8!(z.len(), [zv = z, rv = r], [pv = p, o = out], |l, _v| {
-        pv[l] = zv[l];
-        o[l] = zv[l];
-        acc[l] += rv[l] * zv[l];
-    });
-    acc.iter().sum()
-}
-
-/// `p = z + beta p`, also written into `out`.
-#[inline(always)]
-fn axpy_copy(beta: f64, z: &[f64], p: &mut [f64], out: &mut [f64]) {
-    lanes8!(z.len(), [zv = z], [pv = p, o = out], |l, _v| {
+fn axpy_p(beta: f64, z: &[f64], p: &mut [f64]) {
+    lanes8!(z.len(), [zv = z], [pv = p], |l, _v| {
         pv[l] = zv[l] + beta * pv[l];
-        o[l] = pv[l];
     });
 }
 
@@ -2807,6 +2828,57 @@ mod component_tests {
                         .sum();
                     assert!((y[r] - want).abs() <= 1e-9 * (1.0 + want.abs()), "{r}");
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn pad_lines_writes_what_pad_writes() {
+        for (seed, order) in [[4, 4], [3, 2], [2, 5], [1, 3], [5, 1]]
+            .into_iter()
+            .enumerate()
+        {
+            let (f, _) = assembled(order, 0.1, 70 + seed as u64);
+            let n = f.num_coefficients();
+            let x: Vec<f64> = (0..n).map(|i| hash(900 + i as u64) - 0.5).collect();
+            let len = f.work.padded.len();
+            let (mut a, mut b) = (vec![0.0; len], vec![0.0; len]);
+            f.pad(&mut a, &x);
+            f.pad_lines(&mut b, &x);
+            assert!(a.iter().zip(&b).all(|(u, v)| u.to_bits() == v.to_bits()));
+            assert!(a.iter().filter(|v| **v != 0.0).count() > n / 2);
+        }
+    }
+
+    #[test]
+    fn projected_newton_reports_the_objective_and_kkt_of_its_solution() {
+        for (seed, order) in [[4, 4], [3, 2], [2, 5], [1, 3], [5, 1]]
+            .into_iter()
+            .enumerate()
+        {
+            let (mut f, _) = assembled(order, 0.1, 80 + seed as u64);
+            let n = f.num_coefficients();
+            let mut c = vec![0.0; n];
+            for kind in ["cold", "warm"] {
+                if kind == "warm" {
+                    for (i, v) in c.iter_mut().enumerate() {
+                        *v *= 0.9 + 0.2 * hash(1000 + i as u64);
+                    }
+                }
+                let res = f.solve(&mut c);
+                assert_eq!(res.status, FitStatus::Converged, "{order:?} {kind}");
+                let (obj, kkt) = f.objective_and_kkt(&c);
+                assert!(
+                    (res.objective - obj).abs() <= 1e-10 * (1.0 + obj.abs()),
+                    "{order:?} {kind}: J {} vs {obj}",
+                    res.objective
+                );
+                assert!(
+                    (res.kkt_residual - kkt).abs() <= 1e-9,
+                    "{order:?} {kind}: KKT {} vs {kkt}",
+                    res.kkt_residual
+                );
+                assert!(kkt <= f.settings.kkt_tolerance * 1.001, "{order:?} {kind}");
             }
         }
     }
