@@ -96,10 +96,14 @@ impl CarModel {
     /// already, e.g. for a running-cost sample at `x`); bit-identical.
     #[inline]
     pub fn rk4_step_sc(&self, x: &State, sc: (f64, f64), u: &Control, h: f64) -> State {
+        let phi = x[2];
         let k1 = self.f_sc(x, sc, u);
-        let k2 = self.f(&axpy(x, 0.5 * h, &k1), u);
-        let k3 = self.f(&axpy(x, 0.5 * h, &k2), u);
-        let k4 = self.f(&axpy(x, h, &k3), u);
+        let x2 = axpy(x, 0.5 * h, &k1);
+        let k2 = self.f_sc(&x2, sin_cos_near(sc, phi, x2[2]), u);
+        let x3 = axpy(x, 0.5 * h, &k2);
+        let k3 = self.f_sc(&x3, sin_cos_near(sc, phi, x3[2]), u);
+        let x4 = axpy(x, h, &k3);
+        let k4 = self.f_sc(&x4, sin_cos_near(sc, phi, x4[2]), u);
         let mut out = *x;
         for i in 0..NX {
             out[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
@@ -172,13 +176,17 @@ impl CarModel {
             dk[4][6] += j[4][6];
             (k, dk)
         };
+        let phi = x[2];
         let (k1, d1) = stage(x, sc, s);
         let x2 = axpy(x, 0.5 * h, &k1);
-        let (k2, d2) = stage(&x2, x2[2].sin_cos(), &saxpy(s, 0.5 * h, &d1));
+        let sc2 = sin_cos_near(sc, phi, x2[2]);
+        let (k2, d2) = stage(&x2, sc2, &saxpy(s, 0.5 * h, &d1));
         let x3 = axpy(x, 0.5 * h, &k2);
-        let (k3, d3) = stage(&x3, x3[2].sin_cos(), &saxpy(s, 0.5 * h, &d2));
+        let sc3 = sin_cos_near(sc, phi, x3[2]);
+        let (k3, d3) = stage(&x3, sc3, &saxpy(s, 0.5 * h, &d2));
         let x4 = axpy(x, h, &k3);
-        let (k4, d4) = stage(&x4, x4[2].sin_cos(), &saxpy(s, h, &d3));
+        let sc4 = sin_cos_near(sc, phi, x4[2]);
+        let (k4, d4) = stage(&x4, sc4, &saxpy(s, h, &d3));
         let mut xo = *x;
         let mut so = *s;
         let w = h / 6.0;
@@ -202,6 +210,36 @@ impl CarModel {
         }
         s
     }
+}
+
+/// Largest `|a - phi|` (rad) for which [`sin_cos_near`] uses its polynomials.
+///
+/// The truncation errors of the polynomials below are at most `|d|^10 / 11!` (sine,
+/// relative) and `|d|^12 / 12!` (cosine minus one, absolute), i.e. below 3e-20 at
+/// `|d| = 1/16`: far below one ulp of the result.
+pub(crate) const SIN_COS_NEAR_BOUND: f64 = 0.0625;
+
+/// `(sin a, cos a)` from `(s, c) = (sin phi, cos phi)` of a nearby angle `phi`, by the
+/// addition theorem with Taylor polynomials of `d = a - phi` (an RK4 stage heading is
+/// the step's start heading plus a small increment). Within a few ulps of
+/// `a.sin_cos()`; falls back to it for `|d| >` [`SIN_COS_NEAR_BOUND`].
+#[inline]
+pub(crate) fn sin_cos_near((s, c): (f64, f64), phi: f64, a: f64) -> (f64, f64) {
+    let d = a - phi;
+    if d.abs() > SIN_COS_NEAR_BOUND {
+        return a.sin_cos();
+    }
+    let d2 = d * d;
+    let d4 = d2 * d2;
+    // sin d = d (1 - d^2/3! + d^4/5! - d^6/7! + d^8/9!), Estrin's scheme in d^2
+    let sp = (1.0 - d2 * (1.0 / 6.0))
+        + d4 * ((1.0 / 120.0 - d2 * (1.0 / 5040.0)) + d4 * (1.0 / 362_880.0));
+    let sd = d * sp;
+    // cos d - 1 = -d^2/2! + d^4/4! - d^6/6! + d^8/8! - d^10/10!
+    let cp = (-0.5 + d2 * (1.0 / 24.0))
+        + d4 * ((-1.0 / 720.0 + d2 * (1.0 / 40_320.0)) - d4 * (1.0 / 3_628_800.0));
+    let cm1 = d2 * cp;
+    (s + (c * sd + s * cm1), c + (c * cm1 - s * sd))
 }
 
 fn axpy(x: &State, a: f64, y: &State) -> State {
@@ -340,6 +378,117 @@ mod tests {
         let p2 = (e2 / e3).log2();
         assert!(p1 > 3.7 && p1 < 4.3, "observed order {p1}");
         assert!(p2 > 3.7 && p2 < 4.3, "observed order {p2}");
+    }
+
+    /// Deterministic uniform numbers in [0, 1) (xorshift64*).
+    fn uniform(state: &mut u64) -> f64 {
+        *state ^= *state >> 12;
+        *state ^= *state << 25;
+        *state ^= *state >> 27;
+        (state.wrapping_mul(0x2545_f491_4f6c_dd1d) >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    #[test]
+    fn sin_cos_near_is_within_few_ulps() {
+        let mut rng = 0x9e37_79b9_7f4a_7c15u64;
+        let (mut worst_rel, mut worst_abs) = (0.0f64, 0.0f64);
+        for i in 0..400_000 {
+            let phi = 20.0 * uniform(&mut rng) - 10.0;
+            // |d| up to twice the bound (the fallback), mostly small
+            let scale = [
+                1e-6,
+                1e-3,
+                0.03,
+                SIN_COS_NEAR_BOUND,
+                2.0 * SIN_COS_NEAR_BOUND,
+            ][i % 5];
+            let a = phi + scale * (2.0 * uniform(&mut rng) - 1.0);
+            let (s, c) = sin_cos_near(phi.sin_cos(), phi, a);
+            let (s0, c0) = a.sin_cos();
+            for (v, v0) in [(s, s0), (c, c0)] {
+                let e = (v - v0).abs();
+                worst_abs = worst_abs.max(e);
+                // relative to the result away from its zeros; near them the absolute
+                // error counts (below the effect of one ulp of the angle a)
+                if v0.abs() > 0.1 {
+                    worst_rel = worst_rel.max(e / v0.abs());
+                }
+            }
+        }
+        eprintln!("sin_cos_near: max rel error {worst_rel:e}, max abs error {worst_abs:e}");
+        assert!(worst_rel <= 4e-16, "max relative error {worst_rel:e}");
+        assert!(worst_abs <= 4e-16, "max absolute error {worst_abs:e}");
+    }
+
+    /// RK4 step with `sin_cos` at every stage, the reference for the fast step.
+    fn rk4_step_sens_reference(
+        m: &CarModel,
+        x: &State,
+        s: &Sens,
+        u: &Control,
+        h: f64,
+    ) -> (State, Sens) {
+        let stage = |xs: &State, ss: &Sens| -> (State, Sens) {
+            let (k, j) = m.f_jac(xs, u);
+            let mut dk = [[0.0; NXU]; NX];
+            for i in 0..NX {
+                for c in 0..NXU {
+                    let mut v = if c >= NX { j[i][c] } else { 0.0 };
+                    for r in 0..NX {
+                        v += j[i][r] * ss[r][c];
+                    }
+                    dk[i][c] = v;
+                }
+            }
+            (k, dk)
+        };
+        let (k1, d1) = stage(x, s);
+        let (k2, d2) = stage(&axpy(x, 0.5 * h, &k1), &saxpy(s, 0.5 * h, &d1));
+        let (k3, d3) = stage(&axpy(x, 0.5 * h, &k2), &saxpy(s, 0.5 * h, &d2));
+        let (k4, d4) = stage(&axpy(x, h, &k3), &saxpy(s, h, &d3));
+        let (mut xo, mut so) = (*x, *s);
+        for i in 0..NX {
+            xo[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+            for c in 0..NXU {
+                so[i][c] += h / 6.0 * (d1[i][c] + 2.0 * d2[i][c] + 2.0 * d3[i][c] + d4[i][c]);
+            }
+        }
+        (xo, so)
+    }
+
+    #[test]
+    fn rk4_step_matches_sin_cos_reference() {
+        let m = car();
+        let mut rng = 0x1234_5678_9abc_def1u64;
+        let mut worst = 0.0f64;
+        for _ in 0..20_000 {
+            let mut r = || uniform(&mut rng);
+            let x = [
+                100.0 * r() - 50.0,
+                100.0 * r() - 50.0,
+                20.0 * r() - 10.0,
+                30.0 * r(),
+                1.0 * r() - 0.5,
+            ];
+            let u = [10.0 * r() - 5.0, 1.0 * r() - 0.5];
+            // steps up to 0.1 s: heading increments beyond the bound occur too
+            let h = 0.1 * r();
+            let s0 = sens_identity();
+            let (xr, sr) = rk4_step_sens_reference(&m, &x, &s0, &u, h);
+            let (xf, sf) = m.rk4_step_sens(&x, &s0, &u, h);
+            let xp = m.rk4_step(&x, &u, h);
+            for i in 0..NX {
+                assert_eq!(xf[i], xp[i], "state of rk4_step and rk4_step_sens differ");
+                let scale = x.iter().map(|v| v.abs()).fold(1.0, f64::max);
+                worst = worst.max((xf[i] - xr[i]).abs() / scale);
+                let sscale = sr.iter().flatten().map(|v| v.abs()).fold(1.0, f64::max);
+                for c in 0..NXU {
+                    worst = worst.max((sf[i][c] - sr[i][c]).abs() / sscale);
+                }
+            }
+        }
+        eprintln!("rk4 fast vs reference: max relative difference {worst:e}");
+        assert!(worst <= 1e-14, "max relative difference {worst:e}");
     }
 
     #[test]
