@@ -737,24 +737,19 @@ impl RiskMapFitter {
         &mut padded[at..at + self.n2]
     }
 
-    /// Copy `x` into the interior of the padded vector (its border stays 0).
+    /// Copy `x` into the interior of the padded vector (its border stays 0), in
+    /// chunks of eight numbers copied inline (a line's last chunk overlapping the one
+    /// before) rather than one `memcpy` call per line: every product of the CG and of
+    /// the fixed point pads its vector first.
     #[inline(always)]
     fn pad(&self, padded: &mut [f64], x: &[f64]) {
         let n2 = self.n2;
-        for i in 0..self.n1 {
-            self.padded_line(padded, i)
-                .copy_from_slice(&x[i * n2..(i + 1) * n2]);
-        }
-    }
-
-    /// [`Self::pad`] in chunks of eight numbers (the last chunk of a line overlapping
-    /// the one before), copied inline instead of one `memcpy` call per line (the CG
-    /// pads its search direction once per iteration).
-    #[inline(always)]
-    fn pad_lines(&self, padded: &mut [f64], x: &[f64]) {
-        let n2 = self.n2;
         if n2 < 8 {
-            return self.pad(padded, x);
+            for i in 0..self.n1 {
+                self.padded_line(padded, i)
+                    .copy_from_slice(&x[i * n2..(i + 1) * n2]);
+            }
+            return;
         }
         for i in 0..self.n1 {
             let line = self.padded_line(padded, i);
@@ -1347,7 +1342,7 @@ impl RiskMapFitter {
         // p = z (also into the padded vector of the first product), r . z.
         w.p.copy_from_slice(&w.z);
         let mut rz = dot(&w.r, &w.z);
-        self.pad_lines(&mut w.padded, &w.p);
+        self.pad(&mut w.padded, &w.p);
         let target = (eta * eta * r0).max(floor * floor);
         let max_cg = 500.min(n);
         let mut k = 0;
@@ -1380,7 +1375,7 @@ impl RiskMapFitter {
             // one per line), then copied line by line into the padded vector of the
             // next product.
             axpy_p(beta, &w.z, &mut w.p);
-            self.pad_lines(&mut w.padded, &w.p);
+            self.pad(&mut w.padded, &w.p);
         }
         k
     }
@@ -2833,7 +2828,7 @@ mod component_tests {
     }
 
     #[test]
-    fn pad_lines_writes_what_pad_writes() {
+    fn pad_writes_each_line_into_its_padded_place() {
         for (seed, order) in [[4, 4], [3, 2], [2, 5], [1, 3], [5, 1]]
             .into_iter()
             .enumerate()
@@ -2843,8 +2838,13 @@ mod component_tests {
             let x: Vec<f64> = (0..n).map(|i| hash(900 + i as u64) - 0.5).collect();
             let len = f.work.padded.len();
             let (mut a, mut b) = (vec![0.0; len], vec![0.0; len]);
-            f.pad(&mut a, &x);
-            f.pad_lines(&mut b, &x);
+            // the reference: one plain copy per line
+            let n2 = f.n2;
+            for i in 0..f.n1 {
+                f.padded_line(&mut a, i)
+                    .copy_from_slice(&x[i * n2..(i + 1) * n2]);
+            }
+            f.pad(&mut b, &x);
             assert!(a.iter().zip(&b).all(|(u, v)| u.to_bits() == v.to_bits()));
             assert!(a.iter().filter(|v| **v != 0.0).count() > n / 2);
         }
