@@ -508,9 +508,9 @@ impl TwoLevelSolver {
         times.linearizations += 1;
         times.sens += sens;
         times.risk += risk;
-        let mut alt = self.steering.w.clone();
-        alt[..NX].copy_from_slice(x0);
-        let j_steer = p.simulate_evaluate(x0, &mut alt, map).j1;
+        // The shifted OCP2 plan, simulated from x0 in place (it is OCP2's start either way).
+        self.steering.w[..NX].copy_from_slice(x0);
+        let j_steer = p.simulate_evaluate(x0, &mut self.steering.w, map).j1;
         let tol = self.settings.tol_feas;
         let score = |j: f64, w: &[f64]| {
             if p.position_excess(w) <= tol && j.is_finite() {
@@ -519,18 +519,20 @@ impl TwoLevelSolver {
                 f64::INFINITY
             }
         };
-        let (s_risk, s_steer) = (score(j_risk, &self.risk.w), score(j_steer, &alt));
+        let (s_risk, s_steer) = (
+            score(j_risk, &self.risk.w),
+            score(j_steer, &self.steering.w),
+        );
         let use_steering = s_steer < s_risk;
         tracing::debug!(
             "warm OCP1 start: shifted OCP1 J1 {j_risk:.4e}, shifted OCP2 J1 {j_steer:.4e} -> {}",
             if use_steering { "OCP2" } else { "OCP1" }
         );
         if use_steering {
-            self.risk.w.clone_from(&alt);
+            self.risk.w.clone_from(&self.steering.w);
         }
-        // both start points are now simulations from x0 (OCP2 may start from `alt`)
+        // both start points are now simulations from x0
         self.risk.simulated_from = Some(*x0);
-        self.steering.w = alt;
         s_steer
     }
 
