@@ -49,6 +49,11 @@ struct Args {
     /// (`[cycle] realtime_priority`).
     #[arg(long)]
     realtime_priority: Option<u8>,
+    /// Hold a CPU latency bound of US µs while running (Linux PM QoS; 0 = idle CPUs poll
+    /// instead of halting, for the lowest wake-up latency; needs root)
+    /// (`[cycle] cpu_latency_us`).
+    #[arg(long, value_name = "US")]
+    cpu_latency_us: Option<u32>,
     /// Largest cloud accepted (`[map] max_points`).
     #[arg(long)]
     max_points: Option<usize>,
@@ -105,6 +110,9 @@ fn load(args: &Args) -> anyhow::Result<PlannerConfig> {
     }
     if let Some(p) = args.realtime_priority {
         config.cycle.realtime_priority = p;
+    }
+    if args.cpu_latency_us.is_some() {
+        config.cycle.cpu_latency_us = args.cpu_latency_us;
     }
     if args.fit_inline {
         config.cycle.fit_in_background = false;

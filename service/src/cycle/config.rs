@@ -238,6 +238,13 @@ pub struct CycleConfig {
     pub realtime_priority: u8,
     /// Scheduling of the background fit thread (see [`FitPriority`]).
     pub fit_priority: FitPriority,
+    /// A CPU latency bound (µs) the daemon holds for its life (Linux PM QoS,
+    /// `/dev/cpu_dma_latency`, see [`crate::daemon::cpu_latency`]): no idle CPU enters
+    /// an idle state slower to leave than this; 0 = idle CPUs poll instead of halting,
+    /// which saves the wake-up from a halted CPU (tens of µs on a virtual machine) at the
+    /// price of busy idle CPUs, machine-wide. Needs write access to the device (root);
+    /// the planner refuses to start without it. Default: none (the kernel's idle states).
+    pub cpu_latency_us: Option<u32>,
 }
 
 /// How the background fit thread is scheduled against the cycle thread and the rest of
@@ -267,6 +274,7 @@ impl Default for CycleConfig {
             fit_in_background: true,
             realtime_priority: 0,
             fit_priority: FitPriority::Low,
+            cpu_latency_us: None,
         }
     }
 }
@@ -355,6 +363,9 @@ impl PlannerConfig {
                     c.realtime_priority
                 ),
             ));
+        }
+        if let Some(us) = c.cpu_latency_us {
+            crate::daemon::cpu_latency::validate(us)?;
         }
         self.sqp.validate()?;
         let v = &self.vehicle;
@@ -498,5 +509,15 @@ mod tests {
             .expect_err("priority above 99");
         assert!(err.to_string().contains("cycle.realtime_priority"), "{err}");
         assert!(PlannerConfig::from_toml("[cycle]\nfit_priority = \"high\"\n").is_err());
+        assert_eq!(c.cycle.cpu_latency_us, None);
+        let c = PlannerConfig::from_toml("[cycle]\ncpu_latency_us = 0\n").expect("a bound");
+        assert_eq!(c.cycle.cpu_latency_us, Some(0));
+        assert_eq!(
+            PlannerConfig::from_toml(&c.to_toml()).expect("round trip"),
+            c
+        );
+        let err = PlannerConfig::from_toml("[cycle]\ncpu_latency_us = 1000001\n")
+            .expect_err("bound above 1 s");
+        assert!(err.to_string().contains("cycle.cpu_latency_us"), "{err}");
     }
 }

@@ -30,6 +30,7 @@
 //!   timestamp (the others are superseded).
 
 pub mod alloc;
+pub mod cpu_latency;
 pub mod echo;
 pub mod fit_wake;
 
@@ -185,6 +186,8 @@ struct Daemon {
     status_due: bool,
     /// The fit thread's wake-up (attached to the WaitSet by [`run`]).
     fit_wake: Arc<FitWake>,
+    /// `cycle.cpu_latency_us`: the CPU latency request held for the daemon's life.
+    _cpu_latency: Option<cpu_latency::CpuLatencyRequest>,
 }
 
 fn boot_id() -> u64 {
@@ -266,6 +269,11 @@ impl Daemon {
         };
         // After the fit thread is spawned: only the cycle thread runs in real time.
         set_realtime(config.cycle.realtime_priority)?;
+        let cpu_latency = config
+            .cycle
+            .cpu_latency_us
+            .map(cpu_latency::CpuLatencyRequest::hold)
+            .transpose()?;
         let planner = Planner::new(config)?;
         Ok(Self {
             planner,
@@ -289,6 +297,7 @@ impl Daemon {
             next_cloud: None,
             status_due: false,
             fit_wake,
+            _cpu_latency: cpu_latency,
         })
     }
 

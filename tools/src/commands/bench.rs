@@ -177,6 +177,12 @@ pub struct Args {
     /// CPU to save the wake-up from idle; pair it with `--pin --fit-cpu cycle`.
     #[arg(long, value_name = "US", default_value_t = 0)]
     pub client_spin: u64,
+    /// The service holds a CPU latency bound of US µs (`[cycle] cpu_latency_us`, Linux
+    /// PM QoS, machine-wide while it runs; 0 = idle CPUs poll instead of halting, which
+    /// saves the wake-up of a halted CPU on both sides of every round trip; needs root).
+    /// Default: none.
+    #[arg(long, value_name = "US")]
+    pub cpu_latency: Option<u32>,
     /// Fit inline on the service's thread (`[cycle] fit_in_background = false`): the
     /// state then waits for the fit of the cloud published with it. Default: the fit
     /// runs on the service's background thread beside the cycle (see the module docs).
@@ -268,6 +274,8 @@ pub struct BenchOptions {
     pub fit_cpu: FitCpu,
     /// Busy-polling of this process's waits for answers and pongs.
     pub client_spin: Duration,
+    /// `[cycle] cpu_latency_us` of the service.
+    pub cpu_latency_us: Option<u32>,
     /// Echo peer when the service does not serve the echo: a process, or (tests) a thread.
     pub echo_fallback: EchoMode,
     /// Print progress lines.
@@ -406,6 +414,9 @@ pub struct RunResult {
 pub struct BenchReport {
     pub case: u8,
     pub pinned: bool,
+    /// The machine's CPU latency bound (µs) while the main run's service was up (`None`:
+    /// the device could not be read).
+    pub cpu_latency_in_force_us: Option<u32>,
     pub ego: EgoMode,
     /// Object wobble between clouds (m).
     pub wobble: f64,
@@ -905,10 +916,28 @@ fn bench_config(
     c.cycle.fit_in_background = opts.fit_in_background;
     c.cycle.realtime_priority = opts.realtime;
     c.cycle.fit_priority = opts.fit_priority;
+    c.cycle.cpu_latency_us = opts.cpu_latency_us;
     let largest = opts.points.iter().copied().max().unwrap_or(0);
     c.map.max_points = c.map.max_points.max(2 * largest);
     c.validate().context("bench configuration")?;
     Ok(c)
+}
+
+/// What the report says about the CPU latency bound asked for and the one in force.
+fn cpu_latency_line(asked: Option<u32>, in_force: Option<u32>) -> String {
+    let force = match in_force {
+        // the kernel's "no request" value is 2,000,000,000 µs
+        Some(us) if us >= 1_000_000_000 => "none in force".to_string(),
+        Some(us) => format!("{us} µs in force"),
+        None => format!(
+            "{} unreadable",
+            riskplan_service::daemon::cpu_latency::DEVICE
+        ),
+    };
+    match asked {
+        Some(us) => format!("CPU latency bound: {us} µs held by the service ({force})"),
+        None => format!("CPU latency bound: none asked ({force}; the kernel's idle states)"),
+    }
 }
 
 /// Runs the whole bench as `opts` says.
@@ -952,6 +981,7 @@ pub fn run_bench(opts: &BenchOptions) -> Result<BenchReport> {
         "main run: N = {MAIN_INTERVALS}, {} points, {} cycles, {:?}-loop ego",
         main_w.points, opts.cycles, opts.ego
     ));
+    let cpu_latency_in_force_us = riskplan_service::daemon::cpu_latency::current_us();
     let main = measure(&mut peer, &config, &scenario, &main_w, opts.cycles, opts)?;
 
     let mut points_sweep = Vec::new();
@@ -993,6 +1023,7 @@ pub fn run_bench(opts: &BenchOptions) -> Result<BenchReport> {
     Ok(BenchReport {
         case: opts.case,
         pinned: opts.pin,
+        cpu_latency_in_force_us,
         ego: opts.ego,
         wobble: opts.wobble,
         main,
@@ -1423,6 +1454,7 @@ pub fn run(args: Args) -> Result<()> {
         fit_priority: args.fit_priority.into(),
         fit_cpu: args.fit_cpu,
         client_spin: Duration::from_micros(args.client_spin),
+        cpu_latency_us: args.cpu_latency,
         echo_fallback: EchoMode::Process,
         verbose: true,
     };
@@ -1468,6 +1500,10 @@ pub fn run(args: Args) -> Result<()> {
             opts.client_spin.as_micros()
         );
     }
+    println!(
+        "{}",
+        cpu_latency_line(opts.cpu_latency_us, report.cpu_latency_in_force_us)
+    );
     println!();
     print!("{}", detail(&report.main));
     if !report.points_sweep.is_empty() {
@@ -1548,10 +1584,23 @@ mod tests {
             fit_priority: FitPriority::Low,
             fit_cpu: FitCpu::Client,
             client_spin: Duration::from_micros(50),
+            // where the device is writable (root), the service holds a 0 µs bound
+            cpu_latency_us: std::fs::OpenOptions::new()
+                .write(true)
+                .open(riskplan_service::daemon::cpu_latency::DEVICE)
+                .ok()
+                .map(|_| 0),
             echo_fallback: EchoMode::Thread,
             verbose: false,
         };
         let report = run_bench(&opts).expect("bench");
+        if opts.cpu_latency_us.is_some() {
+            assert_eq!(
+                report.cpu_latency_in_force_us,
+                Some(0),
+                "held by the service"
+            );
+        }
         let runs = std::iter::once(&report.main)
             .chain(&report.points_sweep)
             .chain(&report.intervals_sweep);
