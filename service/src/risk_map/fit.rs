@@ -1654,14 +1654,45 @@ impl RiskMapFitter {
         s: &mut [f64],
         i0: usize,
     ) -> usize {
+        // SAFETY (all arms): avx2 + fma present (this function's contract).
+        unsafe {
+            match self.knots_y.order() - 1 {
+                0 => self.forward_blocks_b::<0>(gb, r, z, s, i0),
+                1 => self.forward_blocks_b::<1>(gb, r, z, s, i0),
+                2 => self.forward_blocks_b::<2>(gb, r, z, s, i0),
+                3 => self.forward_blocks_b::<3>(gb, r, z, s, i0),
+                4 => self.forward_blocks_b::<4>(gb, r, z, s, i0),
+                5 => self.forward_blocks_b::<5>(gb, r, z, s, i0),
+                6 => self.forward_blocks_b::<6>(gb, r, z, s, i0),
+                _ => self.forward_blocks_b::<{ MAX_ORDER - 1 }>(gb, r, z, s, i0),
+            }
+        }
+    }
+
+    /// [`Self::forward_blocks_avx2`] for the bandwidth `B = k2 - 1`: the last `B` rows'
+    /// values stay in registers and the oldest coupling is subtracted first, so the
+    /// recurrence from one row to the next is one multiply-add and one multiply (the
+    /// couplings before row `B` are zero in the factors, so the first rows need no
+    /// special case).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn forward_blocks_b<const B: usize>(
+        &self,
+        gb: &[f64],
+        r: &[f64],
+        z: &mut [f64],
+        s: &mut [f64],
+        i0: usize,
+    ) -> usize {
         use std::arch::x86_64::*;
         let k2 = self.knots_y.order();
-        let b = k2 - 1;
         let n2 = self.n2;
         let jfull = n2 - n2 % 4;
-        assert!(gb.len() >= n2 * k2 * LINES && s.len() >= n2 * LINES);
+        assert!(B + 1 == k2 && gb.len() >= n2 * k2 * LINES && s.len() >= n2 * LINES);
         assert!(r.len() >= (i0 + LINES) * n2 && z.len() >= (i0 + LINES) * n2);
         let (gp, sp) = (gb.as_ptr(), s.as_mut_ptr());
+        // win[t - 1] = the values of row j - t (zero before row 0).
+        let mut win = [[_mm256_setzero_pd(); LINES / 4]; B];
         for j0 in (0..jfull).step_by(4) {
             let mut t = [[_mm256_setzero_pd(); 4]; LINES / 4];
             for (h, th) in t.iter_mut().enumerate() {
@@ -1674,16 +1705,15 @@ impl RiskMapFitter {
             }
             for jj in 0..4 {
                 let j = j0 + jj;
-                // SAFETY: j < n2 and t <= b < k2, so every offset is inside gb and s.
+                // SAFETY: j < n2 and t <= B < k2, so every offset is inside gb and s.
                 unsafe {
                     let row = gp.add(j * k2 * LINES);
                     let mut v: [__m256d; LINES / 4] = std::array::from_fn(|h| t[h][jj]);
-                    for tt in 1..=b.min(j) {
-                        let prev = sp.add((j - tt) * LINES);
+                    for tt in (1..=B).rev() {
                         for (h, vh) in v.iter_mut().enumerate() {
                             *vh = _mm256_fnmadd_pd(
                                 _mm256_loadu_pd(row.add(tt * LINES + 4 * h)),
-                                _mm256_loadu_pd(prev.add(4 * h)),
+                                win[tt - 1][h],
                                 *vh,
                             );
                         }
@@ -1692,6 +1722,12 @@ impl RiskMapFitter {
                         *vh = _mm256_mul_pd(*vh, _mm256_loadu_pd(row.add(4 * h)));
                         _mm256_storeu_pd(sp.add(j * LINES + 4 * h), *vh);
                         t[h][jj] = *vh;
+                    }
+                    for tt in (1..B).rev() {
+                        win[tt] = win[tt - 1];
+                    }
+                    if B > 0 {
+                        win[0] = v;
                     }
                 }
             }
@@ -1794,14 +1830,52 @@ impl RiskMapFitter {
         i0: usize,
         jfull: usize,
     ) {
+        // SAFETY (all arms): avx2 + fma present (this function's contract).
+        unsafe {
+            match self.knots_y.order() - 1 {
+                0 => self.back_blocks_b::<0>(gb, z, s, i0, jfull),
+                1 => self.back_blocks_b::<1>(gb, z, s, i0, jfull),
+                2 => self.back_blocks_b::<2>(gb, z, s, i0, jfull),
+                3 => self.back_blocks_b::<3>(gb, z, s, i0, jfull),
+                4 => self.back_blocks_b::<4>(gb, z, s, i0, jfull),
+                5 => self.back_blocks_b::<5>(gb, z, s, i0, jfull),
+                6 => self.back_blocks_b::<6>(gb, z, s, i0, jfull),
+                _ => self.back_blocks_b::<{ MAX_ORDER - 1 }>(gb, z, s, i0, jfull),
+            }
+        }
+    }
+
+    /// [`Self::back_blocks_avx2`] for the bandwidth `B = k2 - 1`, the next `B` rows'
+    /// values in registers (as [`Self::forward_blocks_b`]).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn back_blocks_b<const B: usize>(
+        &self,
+        gb: &[f64],
+        z: &mut [f64],
+        s: &[f64],
+        i0: usize,
+        jfull: usize,
+    ) {
         use std::arch::x86_64::*;
         let k2 = self.knots_y.order();
-        let b = k2 - 1;
         let n2 = self.n2;
-        assert!(jfull.is_multiple_of(4) && jfull <= n2);
+        assert!(B + 1 == k2 && jfull.is_multiple_of(4) && jfull <= n2);
         assert!(gb.len() >= n2 * k2 * LINES && s.len() >= n2 * LINES);
         assert!(z.len() >= (i0 + LINES) * n2);
-        let (gp, sp) = (gb.as_ptr(), s.as_mut_ptr());
+        let gp = gb.as_ptr();
+        // win[t - 1] = the values of row j + t (zero past the last row): rows from
+        // `jfull` on were solved by [`Self::back_step`] into `s`.
+        let mut win = [[_mm256_setzero_pd(); LINES / 4]; B];
+        for (t, wt) in win.iter_mut().enumerate() {
+            let row = jfull + t;
+            if row < n2 {
+                // SAFETY: row < n2, so the LINES values of row `row` are inside s.
+                *wt = std::array::from_fn(|h| unsafe {
+                    _mm256_loadu_pd(s.as_ptr().add(row * LINES + 4 * h))
+                });
+            }
+        }
         for j0 in (0..jfull).step_by(4).rev() {
             let mut t = [[_mm256_setzero_pd(); 4]; LINES / 4];
             for (h, th) in t.iter_mut().enumerate() {
@@ -1814,16 +1888,18 @@ impl RiskMapFitter {
             }
             for jj in (0..4).rev() {
                 let j = j0 + jj;
-                // SAFETY: j + t < n2 and t < k2, so every offset is inside gb and s.
+                // SAFETY: j + t < n2 (checked) and t < k2, so every offset is inside gb.
                 unsafe {
                     let mut v: [__m256d; LINES / 4] = std::array::from_fn(|h| t[h][jj]);
-                    for tt in 1..=b.min(n2 - 1 - j) {
+                    for tt in (1..=B).rev() {
+                        if j + tt >= n2 {
+                            continue;
+                        }
                         let lt = gp.add(((j + tt) * k2 + tt) * LINES);
-                        let next = sp.add((j + tt) * LINES);
                         for (h, vh) in v.iter_mut().enumerate() {
                             *vh = _mm256_fnmadd_pd(
                                 _mm256_loadu_pd(lt.add(4 * h)),
-                                _mm256_loadu_pd(next.add(4 * h)),
+                                win[tt - 1][h],
                                 *vh,
                             );
                         }
@@ -1831,8 +1907,13 @@ impl RiskMapFitter {
                     let d = gp.add(j * k2 * LINES);
                     for (h, vh) in v.iter_mut().enumerate() {
                         *vh = _mm256_mul_pd(*vh, _mm256_loadu_pd(d.add(4 * h)));
-                        _mm256_storeu_pd(sp.add(j * LINES + 4 * h), *vh);
                         t[h][jj] = *vh;
+                    }
+                    for tt in (1..B).rev() {
+                        win[tt] = win[tt - 1];
+                    }
+                    if B > 0 {
+                        win[0] = v;
                     }
                 }
             }
@@ -1933,7 +2014,6 @@ impl RiskMapFitter {
                     match w.div_ceil(4) {
                         1 => self.solve_column_block_avx2::<1>(bx, z, j, w),
                         2 => self.solve_column_block_avx2::<2>(bx, z, j, w),
-                        3 => self.solve_column_block_avx2::<3>(bx, z, j, w),
                         _ => self.solve_column_block_avx2::<COLUMN_VECTORS>(bx, z, j, w),
                     }
                 }
@@ -1971,8 +2051,23 @@ impl RiskMapFitter {
         // SAFETY (every load and store below): offsets `(i K1 + t) n2 + j + 4 h + k`
         // and `i n2 + j + 4 h + k` with i < n1, t < K1 and 4 h + k < w <= n2 - j stay
         // inside bx and z (checked above); masked-off lanes are not accessed.
+        // Only the last vector can be partial: the others load and store plainly.
+        let full: [bool; H] = std::array::from_fn(|h| 4 * h + 4 <= w);
         let ld = |p: *const f64| -> [__m256d; H] {
-            std::array::from_fn(|h| unsafe { _mm256_maskload_pd(p.add(4 * h), mask[h]) })
+            std::array::from_fn(|h| unsafe {
+                if full[h] {
+                    _mm256_loadu_pd(p.add(4 * h))
+                } else {
+                    _mm256_maskload_pd(p.add(4 * h), mask[h])
+                }
+            })
+        };
+        let st = |p: *mut f64, h: usize, v: __m256d| unsafe {
+            if full[h] {
+                _mm256_storeu_pd(p.add(4 * h), v)
+            } else {
+                _mm256_maskstore_pd(p.add(4 * h), mask[h], v)
+            }
         };
         let l = |i: usize, t: usize| ld(unsafe { bp.add((i * K1 + t) * n2 + j) });
         let (mut p1, mut p2, mut p3) = (zero, zero, zero);
@@ -1985,7 +2080,7 @@ impl RiskMapFitter {
                 a = _mm256_fnmadd_pd(l2[h], p2[h], a);
                 a = _mm256_fnmadd_pd(l1[h], p1[h], a);
                 out[h] = _mm256_mul_pd(a, d[h]);
-                unsafe { _mm256_maskstore_pd(zp.add(i * n2 + j + 4 * h), mask[h], out[h]) };
+                st(unsafe { zp.add(i * n2 + j) }, h, out[h]);
             }
             (p3, p2, p1) = (p2, p1, out);
         }
@@ -2000,7 +2095,7 @@ impl RiskMapFitter {
                 a = _mm256_fnmadd_pd(m2[h], q2[h], a);
                 a = _mm256_fnmadd_pd(m1[h], q1[h], a);
                 out[h] = _mm256_mul_pd(a, d[h]);
-                unsafe { _mm256_maskstore_pd(zp.add(i * n2 + j + 4 * h), mask[h], out[h]) };
+                st(unsafe { zp.add(i * n2 + j) }, h, out[h]);
             }
             (q3, q2, q1) = (q2, q1, out);
         }
@@ -2100,8 +2195,9 @@ impl RiskMapFitter {
 }
 
 /// Vectors of four columns that the AVX2 x-column solve of the Kronecker
-/// preconditioner runs through the lines together (independent recurrences in flight).
-const COLUMN_VECTORS: usize = 2;
+/// preconditioner runs through the lines together (independent recurrences in flight;
+/// at 1 m knots 3 was about 10 % faster than 2 in that solve, 4 spills registers).
+const COLUMN_VECTORS: usize = 3;
 
 /// Relative round-off level of the coefficients: the CG leaves directions of about
 /// 1e-16 max(c) on the degenerate zeros (c = 0, g = 0 on free road, a third of the
@@ -2649,6 +2745,59 @@ mod component_tests {
                     r[row]
                 );
             }
+        }
+    }
+
+    #[test]
+    fn avx2_sweeps_match_the_scalar_sweeps() {
+        // The AVX2 line sweeps (previous rows in registers, any bandwidth, n2 with and
+        // without a tail of rows) and column blocks against the plain row-by-row code.
+        if !simd_available() {
+            return;
+        }
+        for (seed, order) in [[4, 4], [3, 2], [2, 5], [1, 3], [5, 1], [4, 4]]
+            .into_iter()
+            .enumerate()
+        {
+            let (mut f, _) = assembled(order, 0.05, 900 + seed as u64);
+            let n = f.num_coefficients();
+            let mut w = std::mem::take(&mut f.work);
+            f.inverse_diagonal(&mut w.inv_diag, &mut w.isd);
+            let all = seed == 5;
+            for i in 0..n {
+                let free = (all || hash(2000 + i as u64) < 0.7) && w.inv_diag[i] > 0.0;
+                w.mask[i] = if free { 1.0 } else { 0.0 };
+            }
+            f.gather_lines(&mut w.hl);
+            f.refactor(&mut w, false);
+            let r: Vec<f64> = (0..n)
+                .map(|i| (hash(3000 + i as u64) - 0.5) * w.mask[i])
+                .collect();
+            let sweeps = |f: &RiskMapFitter, w: &mut Work| -> [Vec<f64>; 3] {
+                let mut z = vec![f64::NAN; n];
+                f.forward_lines(&w.band, &r, &mut z, &mut w.lanes);
+                let lines = z.clone();
+                f.solve_columns(&w.band_x, &mut z);
+                let columns = z.clone();
+                f.back_lines(&w.band, &mut z, &mut w.lanes);
+                [lines, columns, z]
+            };
+            let fast = sweeps(&f, &mut w);
+            f.simd = false;
+            let plain = sweeps(&f, &mut w);
+            for (stage, (a, b)) in fast.iter().zip(&plain).enumerate() {
+                let size = b.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+                assert!(size > 0.0, "{order:?} stage {stage}");
+                for i in 0..n {
+                    assert!(
+                        (a[i] - b[i]).abs() <= 1e-12 * size,
+                        "{order:?} stage {stage} entry {i}: {} vs {}",
+                        a[i],
+                        b[i]
+                    );
+                }
+            }
+            f.work = w;
         }
     }
 
