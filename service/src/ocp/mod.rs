@@ -516,7 +516,7 @@ impl OcpProblem {
     /// Defects, sensitivities, residuals and their Jacobian at `w` into `lin`
     /// (its vectors are resized on first use and reused afterwards).
     pub fn linearize(&self, w: &[f64], map: &impl RiskField, lin: &mut Linearization) {
-        self.linearize_impl(w, None, map, lin);
+        self.linearize_impl(w, None, map, lin, f64::INFINITY);
     }
 
     /// [`OcpProblem::simulate`] followed by [`OcpProblem::linearize`] in one pass: the
@@ -531,21 +531,42 @@ impl OcpProblem {
         map: &impl RiskField,
         lin: &mut Linearization,
     ) {
-        self.linearize_impl(w, Some(x0), map, lin);
+        self.simulate_linearize_below(x0, w, map, lin, f64::INFINITY);
+    }
+
+    /// [`OcpProblem::simulate_linearize`] that gives up as soon as the J1 summed so far
+    /// exceeds `limit` (J1 is a sum of non-negative terms, so the whole J1 would too):
+    /// returns false then, with `w` unchanged and `lin` partly written (not usable).
+    /// Otherwise true, with the results of `simulate_linearize`, bit for bit.
+    pub fn simulate_linearize_below(
+        &self,
+        x0: &State,
+        w: &mut [f64],
+        map: &impl RiskField,
+        lin: &mut Linearization,
+        limit: f64,
+    ) -> bool {
+        if !self.linearize_impl(w, Some(x0), map, lin, limit) {
+            return false;
+        }
         for (k, x) in lin.nodes.iter().enumerate() {
             w[Self::xi(k)..Self::xi(k) + NX].copy_from_slice(x);
         }
+        true
     }
 
     /// [`OcpProblem::linearize`]; with `x0`, each interval starts where the previous one
     /// ended (from `x0`) instead of at `w`'s node, and the nodes go to `lin.nodes`.
+    /// Stops and returns false once the partial J1 exceeds `limit` (after an interval),
+    /// else true.
     fn linearize_impl(
         &self,
         w: &[f64],
         x0: Option<&State>,
         map: &impl RiskField,
         lin: &mut Linearization,
-    ) {
+        limit: f64,
+    ) -> bool {
         let n = self.intervals;
         let s = self.substeps();
         let hs = self.h() / s as f64;
@@ -608,6 +629,9 @@ impl OcpProblem {
                 lin.defects[NX * k + i] = x[i] - xn[i];
             }
             lin.sens[k] = sx;
+            if j1 > limit {
+                return false;
+            }
         }
         let xn = carried.unwrap_or_else(|| Self::state(w, n));
         if carried.is_some() {
@@ -627,6 +651,7 @@ impl OcpProblem {
         lin.risk_time += t0.elapsed().as_secs_f64();
         lin.j1 = j1;
         lin.j2 = self.j2(w);
+        true
     }
 
     /// Residuals `sqrt(wt / nb) v risk(p_b)` at state `x` (with sensitivity `sx`) and

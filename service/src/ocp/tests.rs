@@ -223,3 +223,37 @@ fn simulate_linearize_equals_simulate_then_linearize() {
     assert_eq!(la.jr, lb.jr);
     assert_eq!((la.j1, la.j2), (lb.j1, lb.j2));
 }
+
+/// Below its limit `simulate_linearize_below` is `simulate_linearize`, bit for bit; a
+/// limit under J1 (the whole J1, or a J1 only reached late in the horizon) makes it give
+/// up and leave `w` as it was.
+#[test]
+fn simulate_linearize_below_gives_up_above_the_limit() {
+    let p = OcpProblem::from_scenario(&case(1)).unwrap();
+    let map = field();
+    let x0 = [26.0, 17.3, 3.1, 18.0, 0.02];
+    let w = test_w(&p);
+    let (mut a, mut b) = (w.clone(), w.clone());
+    let (mut la, mut lb) = (Linearization::default(), Linearization::default());
+    p.simulate_linearize(&x0, &mut a, &map, &mut la);
+    assert!(la.j1 > 1e-3, "the path should see risk, J1 = {}", la.j1);
+    for limit in [f64::INFINITY, la.j1, 2.0 * la.j1] {
+        b.clone_from(&w);
+        assert!(p.simulate_linearize_below(&x0, &mut b, &map, &mut lb, limit));
+        assert_eq!(a, b, "node states, limit {limit}");
+        assert_eq!(la.defects, lb.defects);
+        assert_eq!(la.sens, lb.sens);
+        assert_eq!(la.r, lb.r);
+        assert_eq!(la.jr, lb.jr);
+        assert_eq!((la.j1, la.j2), (lb.j1, lb.j2));
+    }
+    for limit in [0.0, 0.5 * la.j1, la.j1 * (1.0 - 1e-9)] {
+        b.clone_from(&w);
+        assert!(
+            !p.simulate_linearize_below(&x0, &mut b, &map, &mut lb, limit),
+            "limit {limit} < J1 {}",
+            la.j1
+        );
+        assert_eq!(b, w, "w untouched, limit {limit}");
+    }
+}

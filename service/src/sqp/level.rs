@@ -68,7 +68,9 @@ use std::time::Instant;
 use clarabel::solver::SupportedConeT;
 
 use super::qp::{Pattern, Qp, QpStatus, QpTolerances};
-use super::riccati::{IpmSettings, IpmStatus, RiccatiQp, StageQp, Start, WarmState};
+use super::riccati::{
+    IpmSettings, IpmStatus, RiccatiQp, SHIFTED_MAX_ITER, StageQp, Start, WarmState,
+};
 use super::settings::QpSolverKind;
 use super::{SolveStatus, SqpSettings};
 use crate::model::{NX, NXU, State};
@@ -227,6 +229,7 @@ impl LevelQp {
                 warm_push: settings.qp_warm_push,
                 // off: see `riccati::WARM_RESTART_BELOW` for what it did
                 restart_below: 0.0,
+                shifted_max_iter: SHIFTED_MAX_ITER,
             },
         );
         let mut lq = LevelQp {
@@ -410,6 +413,13 @@ impl LevelQp {
         self.next_start = Start::Cold;
     }
 
+    /// The next Riccati solve starts cold with the smaller barrier parameter of
+    /// [`Start::Shifted`] (a start point near a solution: a shifted plan, or OCP1's new
+    /// solution as OCP2's warm-cycle start).
+    pub(crate) fn shifted_next(&mut self) {
+        self.next_start = Start::Shifted;
+    }
+
     /// Riccati refinement steps so far (diagnostics).
     pub fn refinements(&self) -> u64 {
         self.ipm.refinements
@@ -429,7 +439,9 @@ impl LevelQp {
     /// Shifts the Riccati multipliers by `stages` shooting intervals (the SQP's
     /// [`crate::sqp::TwoLevelSolver::shift`] by a whole number of intervals): interval /
     /// node `k` takes the old `k + stages`, the tail repeats the last one. The next
-    /// subproblem then starts from them (its slacks come from the new iterate).
+    /// subproblem then starts from them (its slacks come from the new iterate) if
+    /// `qp_warm_after_shift`, else from [`Start::Shifted`]; a shift by the whole horizon
+    /// or more starts cold.
     pub(crate) fn shift_warm(&mut self, stages: usize) {
         let n = self.n;
         if stages == 0 {
@@ -440,7 +452,7 @@ impl LevelQp {
             return;
         }
         if !self.warm_after_shift {
-            self.next_start = Start::Cold;
+            self.next_start = Start::Shifted;
             return;
         }
         self.next_push = self.push_shift;
@@ -822,19 +834,44 @@ impl SqpState {
     }
 
     /// Simulates the iterate's controls from `x0` into its node states and linearises
-    /// there, in one pass ([`OcpProblem::simulate_linearize`]); the linearisation is
-    /// kept for this solve call, so the level's first iteration reuses it. Returns J1
-    /// and the seconds spent in sensitivities and risk evaluation.
-    pub(crate) fn simulate_linearize(
+    /// there, in one pass ([`OcpProblem::simulate_linearize_below`]); the linearisation
+    /// is kept for this solve call, so the level's first iteration reuses it. Gives up
+    /// once the partial J1 exceeds `limit` (J1 `None`; the iterate is then not
+    /// simulated and no linearisation is kept). Returns J1 and the seconds spent in
+    /// sensitivities and risk evaluation.
+    pub(crate) fn simulate_linearize_below(
         &mut self,
         p: &OcpProblem,
         x0: &State,
         map: &impl RiskField,
-    ) -> (f64, f64, f64) {
-        p.simulate_linearize(x0, &mut self.w, map, &mut self.lin);
+        limit: f64,
+    ) -> (Option<f64>, f64, f64) {
+        let done = p.simulate_linearize_below(x0, &mut self.w, map, &mut self.lin, limit);
+        if done {
+            self.lin_w.clone_from(&self.w);
+            self.lin_epoch = self.epoch;
+        } else {
+            self.lin_w.clear();
+        }
+        let j1 = done.then_some(self.lin.j1);
+        (j1, self.lin.sens_time, self.lin.risk_time)
+    }
+
+    /// Linearises at the iterate ([`OcpProblem::linearize`]) and keeps it for this
+    /// solve call (a level starting here, or taking this iterate with
+    /// [`SqpState::start_from`], reuses it). Returns the seconds spent in
+    /// sensitivities and risk evaluation.
+    pub(crate) fn linearize(&mut self, p: &OcpProblem, map: &impl RiskField) -> (f64, f64) {
+        p.linearize(&self.w, map, &mut self.lin);
         self.lin_w.clone_from(&self.w);
         self.lin_epoch = self.epoch;
-        (self.lin.j1, self.lin.sens_time, self.lin.risk_time)
+        (self.lin.sens_time, self.lin.risk_time)
+    }
+
+    /// The linearisation kept for the current iterate in this solve call, if any.
+    #[cfg(test)]
+    pub(crate) fn kept_linearization(&self) -> Option<&Linearization> {
+        (self.lin_epoch == self.epoch && self.lin_w == self.w).then_some(&self.lin)
     }
 
     /// Resets penalties and regularisation (new start point).

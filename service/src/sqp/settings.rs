@@ -106,7 +106,8 @@ pub struct SqpSettings {
     /// become active carry only the push, and the first interior-point steps are blocked
     /// there (closed loop, one SQP iteration per level: OCP1's subproblem took 10.2
     /// interior-point iterations on average, 20 at p90 and up to 37 warm, against 9.5,
-    /// 14 and 21 cold).
+    /// 14 and 21 cold). Off, the first subproblems after a shift start cold with the
+    /// smaller barrier parameter of a start near a solution (`riccati::Start::Shifted`).
     pub qp_warm_after_shift: bool,
     /// Riccati warm start of the first subproblem after `TwoLevelSolver::shift` if
     /// `qp_warm_after_shift`: the push as in `qp_warm_push`, in (0, 1].

@@ -454,6 +454,8 @@ impl TwoLevelSolver {
             self.steering.start_from(&self.risk);
             self.steering.reset(&self.settings);
             self.steering.far = false;
+            // a warm cycle's OCP1 solution is near OCP2's solution too
+            self.steering.qp.shifted_next();
         }
         // the shifted OCP2 plan simulated from x0, or the OCP1 solution (whose iterates
         // are all simulations from x0)
@@ -492,10 +494,13 @@ impl TwoLevelSolver {
     /// J1 of 3-40 times J1* and the warm OCP1 needs 10+ iterations back. The OCP2 plan
     /// from `x0` is within eps of J1* (its budget) by construction.
     ///
-    /// The shifted OCP1 solution is linearised right away (simulated from `x0` in the
-    /// same pass): it is OCP1's start in most cycles (60 % in the latency bench's closed
-    /// loop), and OCP1's first iteration then reuses the linearisation (one pass instead
-    /// of a simulation and a linearisation); `times` counts it.
+    /// Work: the OCP2 plan is simulated and evaluated first; the OCP1 plan is simulated
+    /// and linearised in one pass (it is OCP1's start in most cycles, 60 % in the
+    /// latency bench's closed loop, and OCP1's first iteration reuses the
+    /// linearisation), abandoned as soon as its partial J1 exceeds the OCP2 plan's. If
+    /// the OCP2 plan wins, it is linearised once for both levels: OCP1 starts there, and
+    /// OCP2 reuses it if it keeps its own start. `times` counts every linearisation,
+    /// abandoned ones included.
     fn choose_warm_risk_start(
         &mut self,
         map: &impl RiskField,
@@ -503,11 +508,6 @@ impl TwoLevelSolver {
         times: &mut Times,
     ) -> f64 {
         let p = &self.problem;
-        self.risk.w[..NX].copy_from_slice(x0);
-        let (j_risk, sens, risk) = self.risk.simulate_linearize(p, x0, map);
-        times.linearizations += 1;
-        times.sens += sens;
-        times.risk += risk;
         // The shifted OCP2 plan, simulated from x0 in place (it is OCP2's start either way).
         self.steering.w[..NX].copy_from_slice(x0);
         let j_steer = p.simulate_evaluate(x0, &mut self.steering.w, map).j1;
@@ -519,17 +519,25 @@ impl TwoLevelSolver {
                 f64::INFINITY
             }
         };
-        let (s_risk, s_steer) = (
-            score(j_risk, &self.risk.w),
-            score(j_steer, &self.steering.w),
-        );
-        let use_steering = s_steer < s_risk;
+        let s_steer = score(j_steer, &self.steering.w);
+        // The shifted OCP1 plan: a partial J1 above s_steer loses whatever follows
+        self.risk.w[..NX].copy_from_slice(x0);
+        let (j_risk, sens, risk) = self.risk.simulate_linearize_below(p, x0, map, s_steer);
+        times.linearizations += 1;
+        times.sens += sens;
+        times.risk += risk;
+        let use_steering = j_risk.is_none_or(|j| s_steer < score(j, &self.risk.w));
         tracing::debug!(
-            "warm OCP1 start: shifted OCP1 J1 {j_risk:.4e}, shifted OCP2 J1 {j_steer:.4e} -> {}",
+            "warm OCP1 start: shifted OCP1 J1 {}, shifted OCP2 J1 {j_steer:.4e} -> {}",
+            j_risk.map_or_else(|| format!("> {s_steer:.4e}"), |j| format!("{j:.4e}")),
             if use_steering { "OCP2" } else { "OCP1" }
         );
         if use_steering {
-            self.risk.w.clone_from(&self.steering.w);
+            let (sens, risk) = self.steering.linearize(p, map);
+            times.linearizations += 1;
+            times.sens += sens;
+            times.risk += risk;
+            self.risk.start_from(&self.steering);
         }
         // both start points are now simulations from x0
         self.risk.simulated_from = Some(*x0);
@@ -730,11 +738,14 @@ impl TwoLevelSolver {
         self.steering.w = shift_w(&self.problem, &self.steering.w, dt);
         // with `qp_warm_after_shift` the subproblem multipliers move with the plan if dt
         // is a whole number of intervals; otherwise (and by default) the next
-        // subproblems start cold
+        // subproblems start cold with the smaller barrier parameter for a point near a
+        // solution (`riccati::Start::Shifted`)
         let j = dt / self.problem.h();
         for st in [&mut self.risk, &mut self.steering] {
             if (j - j.round()).abs() <= 1e-6 {
                 st.qp.shift_warm(j.round() as usize);
+            } else if j < self.problem.intervals() as f64 {
+                st.qp.shifted_next();
             } else {
                 st.qp.cold_next();
             }
@@ -872,4 +883,114 @@ fn shift_w(p: &OcpProblem, w: &[f64], dt: f64) -> Vec<f64> {
         out[OcpProblem::ui(k)..OcpProblem::ui(k) + NU].copy_from_slice(&u);
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ocp::Linearization;
+    use crate::sqp::tests::{bump_field, case};
+
+    /// After a shift within the horizon both levels' next subproblems start from
+    /// `Start::Shifted`; after a shift by the whole horizon or more, cold.
+    #[test]
+    fn a_shift_within_the_horizon_starts_the_subproblems_shifted() {
+        let p = OcpProblem::from_scenario(&case(1)).unwrap();
+        let map = bump_field(17.0);
+        let mut solver = TwoLevelSolver::new(&p, SqpSettings::default()).unwrap();
+        let cold = solver.solve(&map, p.x0);
+        assert_eq!(cold.result.status, [SolveStatus::Converged; 2]);
+        let snap = solver.snapshot();
+        let tf = p.t_final();
+        for (dt, want) in [
+            (0.1, Start::Shifted),
+            (0.5 * p.h(), Start::Shifted),
+            (tf, Start::Cold),
+            (1.5 * tf, Start::Cold),
+        ] {
+            solver.restore(&snap);
+            solver.shift(dt);
+            for st in [&solver.risk, &solver.steering] {
+                assert_eq!(st.qp.warm_state().1, want, "dt {dt}");
+            }
+        }
+    }
+
+    /// The warm OCP1 start: the shifted plan with the lower J1 from x0 (the rule checked
+    /// against plain simulations of both plans), its linearisation kept for OCP1's first
+    /// iteration (equal to a fresh one), and, when the OCP2 plan wins, one linearisation
+    /// shared with OCP2 (the OCP1 plan's given up early).
+    #[test]
+    fn warm_risk_start_takes_the_lower_j1_and_shares_its_linearisation() {
+        let p = OcpProblem::from_scenario(&case(1)).unwrap();
+        let map = bump_field(17.0);
+        let mut solver = TwoLevelSolver::new(&p, SqpSettings::default()).unwrap();
+        let cold = solver.solve(&map, p.x0);
+        assert_eq!(cold.result.status, [SolveStatus::Converged; 2]);
+        solver.shift(0.1);
+        let x0 = cold.steering.states[(0.1 / p.h()).round() as usize];
+        let snap = solver.snapshot();
+        // a plan with a constant steering command: the one (inside the area) with the
+        // highest J1 from x0
+        let steer = |w: &[f64], d: f64| {
+            let mut w = w.to_vec();
+            for k in 0..p.intervals() {
+                w[OcpProblem::ui(k) + 1] = d;
+            }
+            p.simulate_evaluate(&x0, &mut w, &map);
+            w
+        };
+        let j1_of = |d: f64| {
+            let mut w = steer(&solver.steering.w, d);
+            let ev = p.simulate_evaluate(&x0, &mut w, &map);
+            if p.position_excess(&w) == 0.0 {
+                ev.j1
+            } else {
+                -1.0
+            }
+        };
+        let worst = [-0.3, -0.2, -0.1, -0.05, 0.05, 0.1, 0.2, 0.3]
+            .into_iter()
+            .max_by(|a, b| j1_of(*a).total_cmp(&j1_of(*b)))
+            .unwrap();
+        let bad = |w: &[f64]| steer(w, worst);
+        for spoil in ["risk", "steering"] {
+            solver.restore(&snap);
+            if spoil == "risk" {
+                solver.risk.w = bad(&solver.risk.w);
+            } else {
+                solver.steering.w = bad(&solver.steering.w);
+            }
+            let (mut wr, mut ws) = (solver.risk.w.clone(), solver.steering.w.clone());
+            let jr = p.simulate_evaluate(&x0, &mut wr, &map).j1;
+            let js = p.simulate_evaluate(&x0, &mut ws, &map).j1;
+            assert!(
+                p.position_excess(&wr) == 0.0 && p.position_excess(&ws) == 0.0,
+                "{spoil}"
+            );
+            let ocp2_wins = js < jr;
+            assert_eq!(ocp2_wins, spoil == "risk", "J1 risk {jr} steering {js}");
+            solver.new_epoch();
+            let mut times = Times::default();
+            let j = solver.choose_warm_risk_start(&map, &x0, &mut times);
+            assert_eq!(j, js, "{spoil}");
+            assert_eq!(solver.steering.w, ws, "{spoil}");
+            let start = if ocp2_wins { &ws } else { &wr };
+            assert_eq!(&solver.risk.w, start, "{spoil}");
+            let mut fresh = Linearization::default();
+            p.linearize(start, &map, &mut fresh);
+            let mut states = vec![&solver.risk];
+            if ocp2_wins {
+                states.push(&solver.steering);
+            }
+            for st in states {
+                let l = st.kept_linearization().expect("a kept linearisation");
+                assert_eq!(l.sens, fresh.sens, "{spoil}");
+                assert_eq!(l.r, fresh.r, "{spoil}");
+                assert_eq!(l.jr, fresh.jr, "{spoil}");
+                assert_eq!((l.j1, l.j2), (fresh.j1, fresh.j2), "{spoil}");
+            }
+            assert_eq!(times.linearizations, 1 + usize::from(ocp2_wins), "{spoil}");
+        }
+    }
 }

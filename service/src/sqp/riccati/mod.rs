@@ -59,7 +59,9 @@
 //! (the SQP's next step) with the previous multipliers, raised to at least
 //! `IpmSettings::warm_push`, and the new data's slacks at `z = 0`, raised likewise;
 //! [`Start::Primal`] also keeps the previous `z` (a re-solve of a perturbed QP). The
-//! cold start is `z = 0`, slacks `max(slack, 1)`, multipliers `1 / slack`.
+//! cold start is `z = 0`, slacks `max(slack, 1)`, multipliers `1 / slack`;
+//! [`Start::Shifted`] is a cold start with ten times smaller slack floor and
+//! complementarity on the box rows, for a subproblem near a solution.
 //!
 //! Units are those of the SQP variables (m, rad, m/s, m/s^2, rad/s); no scaling is
 //! applied.
@@ -207,6 +209,12 @@ pub(crate) enum IpmStatus {
 pub(crate) enum Start {
     /// `z = 0`, slacks and multipliers from a fixed heuristic.
     Cold,
+    /// `z = 0` with a smaller barrier parameter on the box rows than `Cold`: slacks
+    /// `max(slack, SHIFTED_SLACK_MIN)`, multipliers `SHIFTED_MU0 / slack` (the
+    /// quadratic constraint as `Cold`). For a subproblem at a point near a solution
+    /// (the first one after a shift), whose step is small and whose box multipliers
+    /// are mostly 0: see [`SHIFTED_MU0`]. Needs no previous solve.
+    Shifted,
     /// `z = 0`, the previous solve's multipliers (pushed away from 0), slacks from the
     /// data at `z = 0` (pushed likewise).
     Dual,
@@ -230,6 +238,9 @@ pub(crate) struct IpmSettings {
     /// is below this, the solve starts again from the same warm point with the push
     /// raised by [`WARM_RESTART_FACTOR`] (0 = never).
     pub restart_below: f64,
+    /// [`Start::Shifted`]: iterations after which a solve that has not converged
+    /// starts again from `Cold` (the SQP uses [`SHIFTED_MAX_ITER`]).
+    pub shifted_max_iter: u32,
 }
 
 /// The push factor of a warm restart (see `IpmSettings::restart_below`).
@@ -243,6 +254,29 @@ pub(crate) const WARM_RESTART_FACTOR: f64 = 100.0;
 /// (7 -> 9) and was neutral on the other paths.
 #[cfg_attr(not(test), allow(dead_code))]
 pub(crate) const WARM_RESTART_BELOW: f64 = 0.05;
+
+/// [`Start::Shifted`]: the least initial slack of a box row (in the units of its
+/// variable: m, m/s, rad, m/s^2).
+pub(crate) const SHIFTED_SLACK_MIN: f64 = 0.1;
+
+/// [`Start::Shifted`]: the initial complementarity `s_i lam_i` of every box row
+/// (`Cold` has 1). Closed loop with one SQP iteration per level (paper cases 1-3, 20
+/// cycles each, a refitted map every cycle) the two subproblems of a cycle took 16.9
+/// interior-point iterations together from `Cold` and 13.8 from this start (37.9 and
+/// 34.4 with up to 10 SQP iterations per level); with every cold start changed, slack
+/// floors of 0.05-0.3 and values of 0.01-0.3 gave 12.4-14.5, while a slack floor of
+/// 0.01 let the two rows of one steering command trade the step limit back and forth
+/// for 100 iterations. Cold solves (seeding, far from a solution) took about 4 % more
+/// iterations from it, so they keep `Cold`.
+pub(crate) const SHIFTED_MU0: f64 = 0.1;
+
+/// [`Start::Shifted`]: iterations after which the SQP's subproblem solves that have not
+/// converged start again from `Cold` (`IpmSettings::shifted_max_iter`). From a point
+/// near a solution the subproblems converge in 5-15 iterations; a steering command at
+/// one bound can make the predictor-corrector swap the step limit between its two box
+/// rows for up to `qp_max_iter` iterations (closed loop, a real-time-iteration cycle of
+/// the latency bench: 116 interior-point iterations, against 33 at most from `Cold`).
+pub(crate) const SHIFTED_MAX_ITER: u32 = 20;
 
 /// The Riccati factorisation and its solve scratch.
 #[derive(Debug, Clone)]
@@ -553,6 +587,10 @@ pub(crate) struct RiccatiQp {
     pub refinements: u64,
     /// Warm restarts taken (all solves; diagnostics, see `IpmSettings::restart_below`).
     pub restarts: u64,
+    /// [`Start::Shifted`] solves that did not converge within
+    /// `IpmSettings::shifted_max_iter` and were solved again from `Cold` (all solves;
+    /// diagnostics).
+    pub shifted_fallbacks: u64,
     /// Residuals at the end of the last solve.
     pub residuals: Residuals,
     /// Whether the workspace holds a solution (a warm start is possible).
@@ -622,6 +660,7 @@ impl RiccatiQp {
             iterations: 0,
             refinements: 0,
             restarts: 0,
+            shifted_fallbacks: 0,
             residuals: Residuals::default(),
             has_solution: false,
         }
@@ -659,15 +698,39 @@ impl RiccatiQp {
         if k < self.n { NXU } else { NX }
     }
 
-    /// Solves `data` from `start`; the solution lands in `z`, `pi`, `lam`, `lg`.
+    /// Solves `data` from `start`; the solution lands in `z`, `pi`, `lam`, `lg`. A
+    /// [`Start::Shifted`] solve that has not converged to the full tolerance within
+    /// `IpmSettings::shifted_max_iter` iterations is solved again from `Cold`
+    /// (`iterations` counts both).
     pub fn solve(&mut self, data: &StageQp, start: Start) -> IpmStatus {
+        if start != Start::Shifted {
+            return self.solve_from(data, start);
+        }
+        let limit = self.settings.max_iter;
+        self.settings.max_iter = limit.min(self.settings.shifted_max_iter);
+        let st = self.solve_from(data, start);
+        self.settings.max_iter = limit;
+        let tol = self.settings.tol;
+        let r = self.residuals;
+        if st == IpmStatus::Solved && r.dual <= tol && r.primal <= tol && r.gap <= tol {
+            return st;
+        }
+        self.shifted_fallbacks += 1;
+        let first = self.iterations;
+        let st = self.solve_from(data, Start::Cold);
+        self.iterations += first;
+        st
+    }
+
+    /// [`RiccatiQp::solve`] without the fallback.
+    fn solve_from(&mut self, data: &StageQp, start: Start) -> IpmStatus {
         if !self.fits(data) {
             return IpmStatus::Failed;
         }
-        let start = if self.has_solution {
-            start
-        } else {
-            Start::Cold
+        // a warm start needs a previous solution
+        let start = match start {
+            Start::Dual | Start::Primal if !self.has_solution => Start::Cold,
+            s => s,
         };
         self.has_solution = false;
         self.precompute(data);
@@ -702,7 +765,9 @@ impl RiccatiQp {
             it += 1;
             match self.iterate(data) {
                 Some(alpha)
-                    if it == 1 && start != Start::Cold && alpha < self.settings.restart_below =>
+                    if it == 1
+                        && matches!(start, Start::Dual | Start::Primal)
+                        && alpha < self.settings.restart_below =>
                 {
                     // a warm start too close to the boundary: start again from the warm
                     // multipliers (barely moved by the short step) with a larger push
@@ -804,13 +869,18 @@ impl RiccatiQp {
 
     fn initialize(&mut self, data: &StageQp, start: Start) {
         match start {
-            Start::Cold => {
+            Start::Cold | Start::Shifted => {
+                let (s_min, mu0) = if start == Start::Cold {
+                    (1.0, 1.0)
+                } else {
+                    (SHIFTED_SLACK_MIN, SHIFTED_MU0)
+                };
                 self.z.iter_mut().for_each(|v| *v = 0.0);
                 self.pi.iter_mut().for_each(|v| *v = 0.0);
                 for i in 0..self.s.len() {
-                    let s = Self::slack(data, &self.z, i).max(1.0);
+                    let s = Self::slack(data, &self.z, i).max(s_min);
                     self.s[i] = s;
-                    self.lam[i] = 1.0 / s;
+                    self.lam[i] = mu0 / s;
                 }
                 if data.quad {
                     let sg = (-data.quad_value(&self.z)).max(1.0);

@@ -209,6 +209,7 @@ fn settings(tol: f64) -> IpmSettings {
         max_iter: 100,
         warm_push: 1e-2,
         restart_below: 0.0,
+        shifted_max_iter: SHIFTED_MAX_ITER,
     }
 }
 
@@ -753,4 +754,113 @@ fn riccati_kernel_timing_diagnostic() {
             it - clone
         );
     }
+}
+
+/// `Start::Shifted` (a cold start with the smaller box barrier parameter, no previous
+/// solution needed): every box row starts at slack >= `SHIFTED_SLACK_MIN` with
+/// `s lam = SHIFTED_MU0`; it solves random stage QPs (with and without the quadratic
+/// constraint) to the KKT conditions, and a real-time-iteration cycle's two paper
+/// subproblems in fewer iterations than `Start::Cold`.
+#[test]
+fn shifted_start_solves_and_saves_iterations_near_a_solution() {
+    let mut rng = Rng::new(11);
+    for case in 0..12 {
+        let n = 3 + case % 9;
+        let quad = case % 2 == 1;
+        let mut d = random_qp(&mut rng, n, quad);
+        if quad {
+            // active (0.3) or inactive (3) budget, as in the cone test
+            with_budget(&mut d, if case % 4 == 1 { 0.3 } else { 3.0 });
+        }
+        let mut ipm = RiccatiQp::new(&d, settings(1e-8));
+        ipm.initialize(&d, Start::Shifted);
+        for i in 0..d.bound_var.len() {
+            assert!(ipm.s[i] >= SHIFTED_SLACK_MIN, "case {case} row {i}");
+            let c = ipm.s[i] * ipm.lam[i];
+            assert!((c - SHIFTED_MU0).abs() <= 1e-15, "case {case} row {i}: {c}");
+        }
+        let st = ipm.solve(&d, Start::Shifted);
+        assert_eq!(st, IpmStatus::Solved, "case {case}: {:?}", ipm.residuals);
+        check_kkt(&d, &ipm, 1e-6);
+    }
+    let (mut cold, mut shifted) = (0, 0);
+    for d in paper_closed_loop_qps(8) {
+        for (start, its) in [(Start::Cold, &mut cold), (Start::Shifted, &mut shifted)] {
+            let mut ipm = RiccatiQp::new(&d, settings(1e-6));
+            assert_eq!(ipm.solve(&d, start), IpmStatus::Solved, "{start:?}");
+            check_kkt(&d, &ipm, 1e-4);
+            *its += ipm.iterations;
+        }
+    }
+    eprintln!("closed-loop subproblems: {cold} iterations cold, {shifted} shifted");
+    assert!(shifted < cold, "{shifted} vs {cold}");
+}
+
+/// A `Start::Shifted` solve not converged within `shifted_max_iter` is solved again from
+/// `Cold`: the result is a cold solve's, bit for bit, and the iterations count both.
+#[test]
+fn shifted_start_falls_back_to_cold_when_slow() {
+    let mut rng = Rng::new(3);
+    for case in 0..4 {
+        let mut d = random_qp(&mut rng, 6 + case, case % 2 == 1);
+        if case % 2 == 1 {
+            with_budget(&mut d, 0.3);
+        }
+        let mut cold = RiccatiQp::new(&d, settings(1e-8));
+        assert_eq!(cold.solve(&d, Start::Cold), IpmStatus::Solved);
+        let mut set = settings(1e-8);
+        set.shifted_max_iter = 2;
+        let mut ipm = RiccatiQp::new(&d, set);
+        assert_eq!(ipm.solve(&d, Start::Shifted), IpmStatus::Solved);
+        assert_eq!(ipm.shifted_fallbacks, 1, "case {case}");
+        assert_eq!(ipm.iterations, cold.iterations + 2, "case {case}");
+        assert_eq!(ipm.z, cold.z, "case {case}");
+        assert_eq!((&ipm.lam, ipm.lg), (&cold.lam, cold.lg), "case {case}");
+        // within the limit: no fallback
+        let mut ipm = RiccatiQp::new(&d, settings(1e-8));
+        assert_eq!(ipm.solve(&d, Start::Shifted), IpmStatus::Solved);
+        assert_eq!(
+            ipm.shifted_fallbacks, 0,
+            "case {case}: {} its",
+            ipm.iterations
+        );
+    }
+}
+
+/// The subproblems (OCP1, OCP2) of the first `cycles` real-time-iteration cycles of
+/// paper case 1 in closed loop (the car drives 0.1 s of the steering plan, the map is
+/// refitted after the objects moved, as in the closed-loop bench).
+fn paper_closed_loop_qps(cycles: usize) -> Vec<StageQp> {
+    use crate::ocp::{OcpProblem, Stage};
+    use crate::sqp::paper_tests::{fit_map, moved_map};
+    use crate::sqp::{SqpSettings, TwoLevelSolver};
+    let s = riskplan_types::scenario::paper_case(1).expect("case");
+    let p = OcpProblem::from_scenario(&s).expect("problem");
+    let mut solver = TwoLevelSolver::new(&p, SqpSettings::default()).expect("solver");
+    let mut r = solver.solve(&fit_map(&s), p.x0);
+    let set = SqpSettings::builder()
+        .warm_max_iterations(1)
+        .build()
+        .expect("settings");
+    solver.set_settings(set).expect("settings");
+    let mut out = Vec::new();
+    let mut x = p.x0;
+    for k in 1..=cycles {
+        let mut t = 0.0;
+        for (i, u) in r.steering.controls.iter().enumerate() {
+            let len = (r.steering.t[i + 1] - r.steering.t[i]).min(0.1 - t);
+            if len <= 1e-12 {
+                break;
+            }
+            x = p.model.integrate(&x, u, len, 20);
+            x[3] = x[3].max(0.0);
+            t += len;
+        }
+        solver.shift(0.1);
+        r = solver.solve_warm(&moved_map(&s, k, 0.1 * k as f64), x);
+        for st in [Stage::Risk, Stage::Steering] {
+            out.push(solver.state(st).qp.stage_qp_for_test().clone());
+        }
+    }
+    out
 }
