@@ -402,16 +402,7 @@ fn closed_loop_summary(cases: &[(u8, Scenario, RiskMap)]) {
                 let mut r = cold.clone();
                 let mut x = p.x0;
                 for (ci, m) in maps.iter().enumerate() {
-                    let mut t = 0.0;
-                    for (k, u) in r.steering.controls.iter().enumerate() {
-                        let len = (r.steering.t[k + 1] - r.steering.t[k]).min(0.1 - t);
-                        if len <= 1e-12 {
-                            break;
-                        }
-                        x = p.model.integrate(&x, u, len, 20);
-                        x[3] = x[3].max(0.0);
-                        t += len;
-                    }
+                    x = r.steering.drive(&p.model, &x, 0.1);
                     let c0 = thread_cpu();
                     let p0 = thread_cpu_precise();
                     let t0 = std::time::Instant::now();

@@ -1,6 +1,6 @@
 //! A planned trajectory: node times, states, controls and its costs.
 
-use crate::model::{Control, State};
+use crate::model::{CarModel, Control, State};
 
 pub use riskplan_types::formats::Stage;
 use riskplan_types::formats::{TRAJECTORY_FORMAT, TrajectoryFile};
@@ -42,6 +42,24 @@ impl Trajectory {
     /// Number of shooting intervals.
     pub fn intervals(&self) -> usize {
         self.controls.len()
+    }
+
+    /// The state after driving this trajectory's controls from `x` for `dt` s (or to
+    /// its end, if shorter) with `model`, 20 RK4 steps per interval, the speed kept
+    /// >= 0: where a car that follows the plan for one cycle ends up.
+    pub fn drive(&self, model: &CarModel, x: &State, dt: f64) -> State {
+        let mut x = *x;
+        let mut t = 0.0;
+        for (k, u) in self.controls.iter().enumerate() {
+            let len = (self.t[k + 1] - self.t[k]).min(dt - t);
+            if len <= 1e-12 {
+                break;
+            }
+            x = model.integrate(&x, u, len, 20);
+            x[3] = x[3].max(0.0);
+            t += len;
+        }
+        x
     }
 }
 

@@ -40,6 +40,23 @@ use super::basis::{KnotVector, MAX_ORDER};
 use super::map::RiskMap;
 use crate::error::{Error, Result};
 
+/// Calls the const-generic method `$this.$f::<B>(args)` with `B = $b` (a preconditioner
+/// bandwidth `k2 - 1`, at most `MAX_ORDER - 1`), so that its row loops are unrolled.
+macro_rules! by_bandwidth {
+    ($b:expr, $this:ident . $f:ident ( $($arg:expr),* )) => {
+        match $b {
+            0 => $this.$f::<0>($($arg),*),
+            1 => $this.$f::<1>($($arg),*),
+            2 => $this.$f::<2>($($arg),*),
+            3 => $this.$f::<3>($($arg),*),
+            4 => $this.$f::<4>($($arg),*),
+            5 => $this.$f::<5>($($arg),*),
+            6 => $this.$f::<6>($($arg),*),
+            _ => $this.$f::<{ MAX_ORDER - 1 }>($($arg),*),
+        }
+    };
+}
+
 /// Runs `$body` for every entry `i < $n` in chunks of eight lanes: the inputs
 /// `$a = slice` are copied into `[f64; 8]` arrays named `$a`, the in-out arrays
 /// `$o = slice` likewise and stored back after the body; `$l` is the lane and `$v`
@@ -1654,18 +1671,12 @@ impl RiskMapFitter {
         s: &mut [f64],
         i0: usize,
     ) -> usize {
-        // SAFETY (all arms): avx2 + fma present (this function's contract).
+        // SAFETY: avx2 + fma present (this function's contract).
         unsafe {
-            match self.knots_y.order() - 1 {
-                0 => self.forward_blocks_b::<0>(gb, r, z, s, i0),
-                1 => self.forward_blocks_b::<1>(gb, r, z, s, i0),
-                2 => self.forward_blocks_b::<2>(gb, r, z, s, i0),
-                3 => self.forward_blocks_b::<3>(gb, r, z, s, i0),
-                4 => self.forward_blocks_b::<4>(gb, r, z, s, i0),
-                5 => self.forward_blocks_b::<5>(gb, r, z, s, i0),
-                6 => self.forward_blocks_b::<6>(gb, r, z, s, i0),
-                _ => self.forward_blocks_b::<{ MAX_ORDER - 1 }>(gb, r, z, s, i0),
-            }
+            by_bandwidth!(
+                self.knots_y.order() - 1,
+                self.forward_blocks_b(gb, r, z, s, i0)
+            )
         }
     }
 
@@ -1830,18 +1841,12 @@ impl RiskMapFitter {
         i0: usize,
         jfull: usize,
     ) {
-        // SAFETY (all arms): avx2 + fma present (this function's contract).
+        // SAFETY: avx2 + fma present (this function's contract).
         unsafe {
-            match self.knots_y.order() - 1 {
-                0 => self.back_blocks_b::<0>(gb, z, s, i0, jfull),
-                1 => self.back_blocks_b::<1>(gb, z, s, i0, jfull),
-                2 => self.back_blocks_b::<2>(gb, z, s, i0, jfull),
-                3 => self.back_blocks_b::<3>(gb, z, s, i0, jfull),
-                4 => self.back_blocks_b::<4>(gb, z, s, i0, jfull),
-                5 => self.back_blocks_b::<5>(gb, z, s, i0, jfull),
-                6 => self.back_blocks_b::<6>(gb, z, s, i0, jfull),
-                _ => self.back_blocks_b::<{ MAX_ORDER - 1 }>(gb, z, s, i0, jfull),
-            }
+            by_bandwidth!(
+                self.knots_y.order() - 1,
+                self.back_blocks_b(gb, z, s, i0, jfull)
+            )
         }
     }
 

@@ -498,16 +498,7 @@ fn closed_loop_maps(
     for cycle in 1..=cycles {
         let fitted = map_of(cycle);
         let map = fitted.as_ref().unwrap_or(map);
-        let mut t = 0.0;
-        for (k, u) in r.steering.controls.iter().enumerate() {
-            let len = (r.steering.t[k + 1] - r.steering.t[k]).min(dt - t);
-            if len <= 1e-12 {
-                break;
-            }
-            x = p.model.integrate(&x, u, len, 20);
-            x[3] = x[3].max(0.0);
-            t += len;
-        }
+        x = r.steering.drive(&p.model, &x, dt);
         solver.shift(dt);
         r = solver.solve_warm(map, x);
         out.push((r.clone(), x));

@@ -846,16 +846,7 @@ fn paper_closed_loop_qps(cycles: usize) -> Vec<StageQp> {
     let mut out = Vec::new();
     let mut x = p.x0;
     for k in 1..=cycles {
-        let mut t = 0.0;
-        for (i, u) in r.steering.controls.iter().enumerate() {
-            let len = (r.steering.t[i + 1] - r.steering.t[i]).min(0.1 - t);
-            if len <= 1e-12 {
-                break;
-            }
-            x = p.model.integrate(&x, u, len, 20);
-            x[3] = x[3].max(0.0);
-            t += len;
-        }
+        x = r.steering.drive(&p.model, &x, 0.1);
         solver.shift(0.1);
         r = solver.solve_warm(&moved_map(&s, k, 0.1 * k as f64), x);
         for st in [Stage::Risk, Stage::Steering] {
