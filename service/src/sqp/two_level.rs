@@ -891,15 +891,21 @@ mod tests {
     use crate::ocp::Linearization;
     use crate::sqp::tests::{bump_field, case};
 
-    /// After a shift within the horizon both levels' next subproblems start from
-    /// `Start::Shifted`; after a shift by the whole horizon or more, cold.
-    #[test]
-    fn a_shift_within_the_horizon_starts_the_subproblems_shifted() {
+    /// Paper case 1 on a bump field, solved cold (both levels converged).
+    fn solved_case1() -> (OcpProblem, impl RiskField, TwoLevelSolver, TwoLevelResult) {
         let p = OcpProblem::from_scenario(&case(1)).unwrap();
         let map = bump_field(17.0);
         let mut solver = TwoLevelSolver::new(&p, SqpSettings::default()).unwrap();
         let cold = solver.solve(&map, p.x0);
         assert_eq!(cold.result.status, [SolveStatus::Converged; 2]);
+        (p, map, solver, cold)
+    }
+
+    /// After a shift within the horizon both levels' next subproblems start from
+    /// `Start::Shifted`; after a shift by the whole horizon or more, cold.
+    #[test]
+    fn a_shift_within_the_horizon_starts_the_subproblems_shifted() {
+        let (p, _, mut solver, _) = solved_case1();
         let snap = solver.snapshot();
         let tf = p.t_final();
         for (dt, want) in [
@@ -922,11 +928,7 @@ mod tests {
     /// shared with OCP2 (the OCP1 plan's given up early).
     #[test]
     fn warm_risk_start_takes_the_lower_j1_and_shares_its_linearisation() {
-        let p = OcpProblem::from_scenario(&case(1)).unwrap();
-        let map = bump_field(17.0);
-        let mut solver = TwoLevelSolver::new(&p, SqpSettings::default()).unwrap();
-        let cold = solver.solve(&map, p.x0);
-        assert_eq!(cold.result.status, [SolveStatus::Converged; 2]);
+        let (p, map, mut solver, cold) = solved_case1();
         solver.shift(0.1);
         let x0 = cold.steering.states[(0.1 / p.h()).round() as usize];
         let snap = solver.snapshot();

@@ -703,13 +703,11 @@ impl RiccatiQp {
     /// `IpmSettings::shifted_max_iter` iterations is solved again from `Cold`
     /// (`iterations` counts both).
     pub fn solve(&mut self, data: &StageQp, start: Start) -> IpmStatus {
+        let max_iter = self.settings.max_iter;
         if start != Start::Shifted {
-            return self.solve_from(data, start);
+            return self.solve_from(data, start, max_iter);
         }
-        let limit = self.settings.max_iter;
-        self.settings.max_iter = limit.min(self.settings.shifted_max_iter);
-        let st = self.solve_from(data, start);
-        self.settings.max_iter = limit;
+        let st = self.solve_from(data, start, max_iter.min(self.settings.shifted_max_iter));
         let tol = self.settings.tol;
         let r = self.residuals;
         if st == IpmStatus::Solved && r.dual <= tol && r.primal <= tol && r.gap <= tol {
@@ -717,13 +715,13 @@ impl RiccatiQp {
         }
         self.shifted_fallbacks += 1;
         let first = self.iterations;
-        let st = self.solve_from(data, Start::Cold);
+        let st = self.solve_from(data, Start::Cold, max_iter);
         self.iterations += first;
         st
     }
 
-    /// [`RiccatiQp::solve`] without the fallback.
-    fn solve_from(&mut self, data: &StageQp, start: Start) -> IpmStatus {
+    /// [`RiccatiQp::solve`] without the fallback, stopping after `max_iter` iterations.
+    fn solve_from(&mut self, data: &StageQp, start: Start, max_iter: u32) -> IpmStatus {
         if !self.fits(data) {
             return IpmStatus::Failed;
         }
@@ -758,7 +756,7 @@ impl RiccatiQp {
             if merit < self.best_merit {
                 self.save_best(merit, res);
             }
-            if it >= self.settings.max_iter || stalled {
+            if it >= max_iter || stalled {
                 self.iterations = it;
                 return self.finish_best();
             }
