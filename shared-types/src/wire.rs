@@ -466,6 +466,10 @@ pub struct PlannerStatus {
     /// `clouds_received - clouds_finished` clouds are being fitted or held for the next
     /// fit (at most 2).
     pub clouds_finished: u64,
+    /// Inputs (states, clouds, pings, finished fits) the cycle thread took while it
+    /// busy-polled (`cycle.spin_us`), without a wake-up from its `WaitSet` (a wake-up
+    /// that finds several counts as one).
+    pub wakeups_polled: u64,
 }
 
 #[cfg(test)]

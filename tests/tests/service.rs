@@ -15,11 +15,12 @@ use std::time::{Duration, Instant};
 
 use riskplan_client::{ClientError, PlannerClient};
 use riskplan_service::cycle::{Planner, PlannerConfig};
+use riskplan_service::daemon::echo::EchoClient;
 use riskplan_tests::{ego, info, service_bin, unique};
 use riskplan_types::cloud::{PointSettings, generate_points};
 use riskplan_types::geometry::ego_footprint;
 use riskplan_types::scenario::{Scenario, paper_case};
-use riskplan_types::services::config_with_prefix;
+use riskplan_types::services::{config_with_prefix, create_node};
 use riskplan_types::wire::{
     LabeledPoint, PlanStatus, PlannerStatus, Trajectory, VehicleState, WIRE_VERSION,
 };
@@ -329,11 +330,90 @@ fn a_busy_polling_client_gets_every_answer() {
         .expect("status");
     assert_eq!(status.failed_cycles, 0, "{status:?}");
     assert_eq!(status.superseded_states + status.dropped_states, 0);
+    // The service does not spin by default: every input came by a wake-up.
+    assert_eq!(status.wakeups_polled, 0);
     // Blocking again (no spin): the next answer still comes by its event.
     c.set_spin(Duration::ZERO);
     let state = VehicleState::new(cycles + 1, (cycles + 1) * MS, ego(&scenario));
     c.publish_state(&state).expect("state");
     assert_eq!(answer(&mut c, cycles + 1).state_sequence, cycles + 1);
+}
+
+/// A service that busy-polls its inputs (`--spin-us`) for longer than the client takes
+/// to send the next one takes the states and clouds by polling, not by wake-ups, and
+/// answers each intact; a SIGTERM during a spin still ends it cleanly.
+#[test]
+fn a_busy_polling_service_answers_every_state_and_stops_on_sigterm() {
+    let _cpu = CPU.read();
+    let scenario = paper_case(1).expect("paper case 1");
+    let mut h = Harness::new(&["--intervals", "10", "--spin-us", "500000"]);
+    let mut c = h.client();
+    let pid = h.start(&mut c);
+    c.publish_points(&case_cloud_small(&scenario), info(&scenario, 0))
+        .expect("cloud");
+    let cycles = 20u64;
+    for seq in 1..=cycles {
+        let state = VehicleState::new(seq, seq * MS, ego(&scenario));
+        c.publish_state(&state).expect("state");
+        let t = answer(&mut c, seq);
+        assert_eq!(t.state_sequence, seq);
+        assert_eq!(t.node_states()[0], state.as_array());
+        assert!(t.is_finite());
+    }
+    let status = c
+        .wait_status(WAIT, |s| s.cycles_served >= cycles)
+        .expect("status");
+    assert_eq!(status.failed_cycles, 0, "{status:?}");
+    assert_eq!(status.superseded_states + status.dropped_states, 0);
+    // Each state comes well within the spin after the answer before it (a stall of
+    // the test beyond 0.5 s would let the service sleep, so not all are asserted).
+    assert!(
+        status.wakeups_polled > cycles / 2,
+        "polled {} of {cycles} states",
+        status.wakeups_polled
+    );
+    sigterm_ends_it_cleanly(&mut h, pid);
+}
+
+/// The daemon answers the bench's raw-IPC pings (`daemon::echo`) intact, both when it
+/// sleeps on their event and when it busy-polls for them (`--spin-us`, where they are
+/// counted as polled); small and cloud-sized pings alternate.
+#[test]
+fn pings_are_answered_intact_by_a_sleeping_and_a_busy_polling_service() {
+    let _cpu = CPU.read();
+    let pings = 40u64;
+    for spin in [None, Some("1000000")] {
+        let args: Vec<&str> = spin.map_or_else(Vec::new, |us| vec!["--spin-us", us]);
+        let mut h = Harness::new(&args);
+        let mut c = h.client();
+        h.start(&mut c);
+        let node =
+            create_node(&format!("echo-test-{}", unique()), Some(&h.config())).expect("node");
+        let mut echo = EchoClient::new(&node, &h.instance).expect("echo client");
+        for (seq, points) in (1..=pings).zip([1usize, 1000, 1, 40_000].into_iter().cycle()) {
+            let p = echo.ping(points, WAIT).expect("ping").expect("a pong");
+            assert_eq!(echo.last().state_sequence, seq, "{spin:?}");
+            assert_eq!(echo.last().cloud_sequence, points as u64, "{spin:?}");
+            assert_eq!(echo.last().version, WIRE_VERSION);
+            assert!(p.round_trip > Duration::ZERO);
+        }
+        // A state (answered without a map) makes the daemon publish its counters.
+        c.publish_state(&VehicleState::new(
+            1,
+            MS,
+            ego(&paper_case(1).expect("case")),
+        ))
+        .expect("state");
+        c.wait_answer(1, WAIT).expect("an answer");
+        let status = c
+            .wait_status(WAIT, |s| s.cycles_served >= 1)
+            .expect("status");
+        match spin {
+            // back to back, each ping comes well within the spin after the one before
+            Some(_) => assert!(status.wakeups_polled >= pings / 2, "{status:?}"),
+            None => assert_eq!(status.wakeups_polled, 0, "{status:?}"),
+        }
+    }
 }
 
 fn planned_again(c: &mut PlannerClient, s: &Scenario, seq: u64, ts: u64) {
@@ -753,6 +833,12 @@ fn sigterm_ends_the_service_cleanly() {
     let mut h = Harness::new(&[]);
     let mut c = h.client();
     let pid = h.start(&mut c);
+    sigterm_ends_it_cleanly(&mut h, pid);
+    assert!(!c.is_service_running());
+}
+
+/// Sends SIGTERM to the harness's service and asserts it exits with success.
+fn sigterm_ends_it_cleanly(h: &mut Harness, pid: u32) {
     let st = Command::new("kill")
         .args(["-TERM", &pid.to_string()])
         .status()
@@ -764,11 +850,13 @@ fn sigterm_ends_the_service_cleanly() {
         if let Some(code) = child.try_wait().expect("wait") {
             break code;
         }
-        assert!(start.elapsed() < WAIT, "the service did not stop");
+        assert!(
+            start.elapsed() < WAIT,
+            "the service did not stop after SIGTERM"
+        );
         std::thread::sleep(Duration::from_millis(20));
     };
     assert!(code.success(), "exit status {code:?}");
-    assert!(!c.is_service_running());
 }
 
 #[test]

@@ -54,6 +54,11 @@ struct Args {
     /// (`[cycle] cpu_latency_us`).
     #[arg(long, value_name = "US")]
     cpu_latency_us: Option<u32>,
+    /// Busy-poll the inputs for up to US µs before each sleep, so an input that comes
+    /// meanwhile needs no wake-up (the CPU stays busy meanwhile; 0 = off)
+    /// (`[cycle] spin_us`).
+    #[arg(long, value_name = "US")]
+    spin_us: Option<u32>,
     /// Largest cloud accepted (`[map] max_points`).
     #[arg(long)]
     max_points: Option<usize>,
@@ -113,6 +118,9 @@ fn load(args: &Args) -> anyhow::Result<PlannerConfig> {
     }
     if args.cpu_latency_us.is_some() {
         config.cycle.cpu_latency_us = args.cpu_latency_us;
+    }
+    if let Some(us) = args.spin_us {
+        config.cycle.spin_us = us;
     }
     if args.fit_inline {
         config.cycle.fit_in_background = false;

@@ -245,7 +245,17 @@ pub struct CycleConfig {
     /// price of busy idle CPUs, machine-wide. Needs write access to the device (root);
     /// the planner refuses to start without it. Default: none (the kernel's idle states).
     pub cpu_latency_us: Option<u32>,
+    /// Busy-poll window of the cycle thread (µs): before it sleeps in its `WaitSet`,
+    /// it polls its inputs (states, clouds, the bench's pings, a finished fit) for up to
+    /// this long after its last input, so an input that comes meanwhile is taken
+    /// without a wake-up through the kernel (which, on a virtual machine, costs tens of
+    /// µs at the tail). The CPU stays busy meanwhile: a fit thread that shares it waits
+    /// up to this long after each input. 0 = off (default); at most [`MAX_SPIN_US`].
+    pub spin_us: u32,
 }
+
+/// Largest `cycle.spin_us` (µs): one second.
+pub const MAX_SPIN_US: u32 = 1_000_000;
 
 /// How the background fit thread is scheduled against the cycle thread and the rest of
 /// the machine.
@@ -275,6 +285,7 @@ impl Default for CycleConfig {
             realtime_priority: 0,
             fit_priority: FitPriority::Low,
             cpu_latency_us: None,
+            spin_us: 0,
         }
     }
 }
@@ -366,6 +377,12 @@ impl PlannerConfig {
         }
         if let Some(us) = c.cpu_latency_us {
             crate::daemon::cpu_latency::validate(us)?;
+        }
+        if c.spin_us > MAX_SPIN_US {
+            return Err(setting(
+                "cycle.spin_us",
+                format!("must be 0 (off) to {MAX_SPIN_US} µs, got {}", c.spin_us),
+            ));
         }
         self.sqp.validate()?;
         let v = &self.vehicle;
@@ -519,5 +536,11 @@ mod tests {
         let err = PlannerConfig::from_toml("[cycle]\ncpu_latency_us = 1000001\n")
             .expect_err("bound above 1 s");
         assert!(err.to_string().contains("cycle.cpu_latency_us"), "{err}");
+        assert_eq!(c.cycle.spin_us, 0);
+        let c = PlannerConfig::from_toml("[cycle]\nspin_us = 200\n").expect("a spin");
+        assert_eq!(c.cycle.spin_us, 200);
+        let err =
+            PlannerConfig::from_toml("[cycle]\nspin_us = 1000001\n").expect_err("spin above 1 s");
+        assert!(err.to_string().contains("cycle.spin_us"), "{err}");
     }
 }

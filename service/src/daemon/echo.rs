@@ -188,11 +188,31 @@ impl EchoServer {
         self.answered.get()
     }
 
-    /// Drains the ping event and answers every ping that arrived; returns how many.
+    /// True when a ping waits (polled, without draining its event).
+    pub fn has_pings(&self) -> Result<bool, TypesError> {
+        self.subscriber
+            .has_samples()
+            .map_err(|e| ipc_error("polling pings", e))
+    }
+
+    /// Answers every ping that arrived, then drains the ping event (after the answers,
+    /// so the drain is not on the round trip) and answers the pings that came before
+    /// the drain; returns how many it answered.
     pub fn serve(&self) -> Result<u64, TypesError> {
-        self.listener
-            .try_wait(|_| {})
-            .map_err(|e| ipc_error("draining ping event", e))?;
+        let mut n = self.answer_all()?;
+        loop {
+            self.listener
+                .try_wait(|_| {})
+                .map_err(|e| ipc_error("draining ping event", e))?;
+            if !self.has_pings()? {
+                return Ok(n);
+            }
+            n += self.answer_all()?;
+        }
+    }
+
+    /// Answers every ping waiting in the subscriber; returns how many.
+    fn answer_all(&self) -> Result<u64, TypesError> {
         let mut n = 0;
         while let Some(ping) = self
             .subscriber

@@ -15,6 +15,11 @@
 //! took them are counted as superseded; sequence gaps (samples lost in a full buffer)
 //! as dropped. SIGINT/SIGTERM make the wait return and the daemon exit cleanly.
 //!
+//! With `cycle.spin_us` > 0 the cycle thread busy-polls its subscribers (and the fit
+//! thread's outcome, and the bench's pings) for that long after each input before it
+//! sleeps: an input that comes meanwhile is taken without a wake-up through the kernel
+//! (counted in `wakeups_polled`), at the price of a busy CPU.
+//!
 //! Faults (see tests/tests/faults.rs):
 //! - One planner per instance: at start the daemon takes the single publisher slot of
 //!   `riskplan/<instance>/planner` ([`services::open_owner_service`]). A second planner
@@ -188,6 +193,8 @@ struct Daemon {
     fit_wake: Arc<FitWake>,
     /// `cycle.cpu_latency_us`: the CPU latency request held for the daemon's life.
     _cpu_latency: Option<cpu_latency::CpuLatencyRequest>,
+    /// `cycle.spin_us`: how long to poll the inputs before sleeping (zero: never).
+    spin: Duration,
 }
 
 fn boot_id() -> u64 {
@@ -254,6 +261,7 @@ impl Daemon {
             ..PlannerStatus::default()
         };
         let budget = Duration::from_nanos(config.budget_ns());
+        let spin = Duration::from_micros(config.cycle.spin_us.into());
         let mut out = Box::<Trajectory>::default();
         out.boot_id = status.boot_id;
         let fit_wake = FitWake::new()?;
@@ -298,6 +306,7 @@ impl Daemon {
             status_due: false,
             fit_wake,
             _cpu_latency: cpu_latency,
+            spin,
         })
     }
 
@@ -567,6 +576,50 @@ impl Daemon {
         self.publish_status()
     }
 
+    /// True when a state or a cloud waits in its subscriber.
+    fn input_waiting(&self) -> Result<bool> {
+        let state = self.state_sub.has_samples();
+        let state = state.map_err(|e| ipc("polling states", e))?;
+        let cloud = self.cloud_sub.has_samples();
+        Ok(state || cloud.map_err(|e| ipc("polling clouds", e))?)
+    }
+
+    /// Busy-polls the inputs for up to `self.spin` after the last one (see
+    /// `cycle.spin_us`): answers pings and installs a finished fit as they come (each
+    /// restarts the window), and looks for a termination request every
+    /// [`SPIN_SIGNAL_CHECK`].
+    fn spin_for_input(&mut self, echo: Option<&echo::EchoServer>) -> Result<Spin> {
+        let mut since = Instant::now();
+        let mut checked = since;
+        while since.elapsed() < self.spin {
+            if self.input_waiting()? {
+                self.status.wakeups_polled += 1;
+                return Ok(Spin::Input);
+            }
+            if checked.elapsed() >= SPIN_SIGNAL_CHECK {
+                if self.node.wait(Duration::ZERO).is_err() {
+                    return Ok(Spin::Terminate);
+                }
+                checked = Instant::now();
+            }
+            let mut found = u64::from(self.poll_fit(Duration::ZERO)?);
+            if found > 0 && self.status_due {
+                self.publish_status()?;
+            }
+            if let Some(e) = echo
+                && e.has_pings()?
+            {
+                found += e.serve()?;
+            }
+            if found > 0 {
+                self.status.wakeups_polled += found;
+                since = Instant::now();
+            }
+            std::hint::spin_loop();
+        }
+        Ok(Spin::Idle)
+    }
+
     fn publish_status(&mut self) -> Result<()> {
         self.status_due = false;
         self.status.sequence += 1;
@@ -579,6 +632,19 @@ impl Daemon {
             .map_err(|e| ipc("notifying status", e))?;
         Ok(())
     }
+}
+
+/// How often a spin of the cycle thread looks for SIGINT/SIGTERM.
+const SPIN_SIGNAL_CHECK: Duration = Duration::from_millis(1);
+
+/// How [`Daemon::spin_for_input`] ended.
+enum Spin {
+    /// A state or a cloud waits: serve it.
+    Input,
+    /// The window ran out: sleep in the WaitSet.
+    Idle,
+    /// SIGINT or SIGTERM came.
+    Terminate,
 }
 
 fn drain(listener: &Listener<Ipc>) {
@@ -654,6 +720,25 @@ pub fn run(config: PlannerConfig, iox: Option<&Config>) -> Result<RunSummary> {
         let mut woke = None;
         let mut timer = false;
         let mut failure = None;
+        let polled = match daemon.spin_for_input(echo.as_ref()) {
+            Ok(Spin::Input) => true,
+            Ok(Spin::Idle) => false,
+            Ok(Spin::Terminate) => {
+                info!("termination requested");
+                break;
+            }
+            Err(e @ Error::FitThread(_)) => {
+                error!(error = %e, "stopping");
+                return Err(e);
+            }
+            Err(e) => {
+                warn!(error = %e, "polling the inputs");
+                false
+            }
+        };
+        if polled {
+            woke = Some(Instant::now());
+        }
         let on_event = |id: iceoryx2::waitset::WaitSetAttachmentId<Ipc>| {
             if let (Some(g), Some(e)) = (&echo_guard, &echo)
                 && id.has_event_from(g)
@@ -678,7 +763,12 @@ pub fn run(config: PlannerConfig, iox: Option<&Config>) -> Result<RunSummary> {
             }
             CallbackProgression::Continue
         };
-        let result = waitset.wait_and_process_once(on_event);
+        let result = if polled {
+            // Taken by polling: no sleep (a termination request is checked below).
+            Ok(WaitSetRunResult::AllEventsHandled)
+        } else {
+            waitset.wait_and_process_once(on_event)
+        };
         match result {
             Ok(WaitSetRunResult::Interrupt) | Ok(WaitSetRunResult::TerminationRequest) => {
                 info!("termination requested");
@@ -706,6 +796,16 @@ pub fn run(config: PlannerConfig, iox: Option<&Config>) -> Result<RunSummary> {
                 return Err(e);
             }
             warn!(error = %e, "cycle failed");
+        }
+        if polled {
+            // The events of inputs taken by polling, drained once the answer is out (the
+            // next spin polls the subscribers before any sleep, so nothing is missed).
+            drain(&state_listener);
+            drain(&cloud_listener);
+            if daemon.node.wait(Duration::ZERO).is_err() {
+                info!("termination requested");
+                break;
+            }
         }
         if let Err(e) = daemon.cleanup_if_due() {
             warn!(error = %e, "dead-node cleanup");

@@ -177,6 +177,13 @@ pub struct Args {
     /// CPU to save the wake-up from idle; pair it with `--pin --fit-cpu cycle`.
     #[arg(long, value_name = "US", default_value_t = 0)]
     pub client_spin: u64,
+    /// The service busy-polls its inputs up to this long (µs) after each one before it
+    /// sleeps (`[cycle] spin_us`; default 0: it sleeps at once). With `--client-spin`
+    /// neither side of a round trip waits for a wake-up through the kernel; spends the
+    /// service's CPU (and, with `--fit-cpu cycle`, delays its fit by up to this long
+    /// after each input).
+    #[arg(long, value_name = "US", default_value_t = 0)]
+    pub service_spin: u32,
     /// The service holds a CPU latency bound of US µs (`[cycle] cpu_latency_us`, Linux
     /// PM QoS, machine-wide while it runs; 0 = idle CPUs poll instead of halting, which
     /// saves the wake-up of a halted CPU on both sides of every round trip; needs root).
@@ -274,6 +281,8 @@ pub struct BenchOptions {
     pub fit_cpu: FitCpu,
     /// Busy-polling of this process's waits for answers and pongs.
     pub client_spin: Duration,
+    /// `[cycle] spin_us` of the service.
+    pub service_spin_us: u32,
     /// `[cycle] cpu_latency_us` of the service.
     pub cpu_latency_us: Option<u32>,
     /// Echo peer when the service does not serve the echo: a process, or (tests) a thread.
@@ -403,6 +412,8 @@ pub struct RunResult {
     pub inproc: Vec<InProcSample>,
     /// Deadline misses the service counted during this workload.
     pub deadline_misses: Option<u64>,
+    /// Inputs the service took by busy-polling (`--service-spin`) during this workload.
+    pub wakeups_polled: Option<u64>,
     /// Zero-copy evidence from the service's status: allocations and bytes while
     /// receiving and validating the last cloud.
     pub receive_allocations: Option<u64>,
@@ -840,6 +851,7 @@ fn measure(
         raw_busy_ns: Vec::new(),
         inproc: Vec::with_capacity(cycles),
         deadline_misses: None,
+        wakeups_polled: None,
         receive_allocations: None,
         receive_bytes: None,
     };
@@ -892,6 +904,7 @@ fn measure(
         .ok();
     if let (Some(b), Some(a)) = (before, after) {
         r.deadline_misses = Some(a.deadline_misses.saturating_sub(b.deadline_misses));
+        r.wakeups_polled = Some(a.wakeups_polled.saturating_sub(b.wakeups_polled));
     }
     if let Some(a) = after {
         r.receive_allocations = Some(a.last_receive_allocations);
@@ -917,6 +930,7 @@ fn bench_config(
     c.cycle.realtime_priority = opts.realtime;
     c.cycle.fit_priority = opts.fit_priority;
     c.cycle.cpu_latency_us = opts.cpu_latency_us;
+    c.cycle.spin_us = opts.service_spin_us;
     let largest = opts.points.iter().copied().max().unwrap_or(0);
     c.map.max_points = c.map.max_points.max(2 * largest);
     c.validate().context("bench configuration")?;
@@ -1344,6 +1358,9 @@ pub fn detail(r: &RunResult) -> String {
     if let Some(d) = r.deadline_misses {
         o += &format!("service deadline misses: {d}");
     }
+    if let Some(p) = r.wakeups_polled.filter(|&p| p > 0) {
+        o += &format!("; inputs taken by the service's busy-polling: {p}");
+    }
     if let (Some(a), Some(b)) = (r.receive_allocations, r.receive_bytes) {
         o += &format!("; receive+validate of the last cloud: {a} allocations, {b} bytes");
     }
@@ -1454,6 +1471,7 @@ pub fn run(args: Args) -> Result<()> {
         fit_priority: args.fit_priority.into(),
         fit_cpu: args.fit_cpu,
         client_spin: Duration::from_micros(args.client_spin),
+        service_spin_us: args.service_spin,
         cpu_latency_us: args.cpu_latency,
         echo_fallback: EchoMode::Process,
         verbose: true,
@@ -1498,6 +1516,12 @@ pub fn run(args: Args) -> Result<()> {
         println!(
             "the bench busy-polls up to {} µs for each answer and pong before blocking",
             opts.client_spin.as_micros()
+        );
+    }
+    if opts.service_spin_us > 0 {
+        println!(
+            "the service busy-polls up to {} µs after each input before it sleeps",
+            opts.service_spin_us
         );
     }
     println!(
@@ -1584,6 +1608,9 @@ mod tests {
             fit_priority: FitPriority::Low,
             fit_cpu: FitCpu::Client,
             client_spin: Duration::from_micros(50),
+            // long enough that back-to-back pings are taken by polling even on a busy
+            // machine (asserted below)
+            service_spin_us: 2000,
             // where the device is writable (root), the service holds a 0 µs bound
             cpu_latency_us: std::fs::OpenOptions::new()
                 .write(true)
@@ -1623,6 +1650,8 @@ mod tests {
                 .map(|b| b * opts.block * opts.pings)
                 .collect();
             assert_eq!(r.raw_block_starts, bursts, "{}", r.label);
+            // the service's spin took inputs (pings at least) without a wake-up
+            assert!(r.wakeups_polled.is_some_and(|p| p > 0), "{}", r.label);
             let f = Figures::of(r).expect("figures");
             let (first, rest) = (f.raw_first.expect("first"), f.raw_rest.expect("rest"));
             assert_eq!((first.n, first.n + rest.n), (bursts.len(), r.raw_ns.len()));
