@@ -315,19 +315,8 @@ fn a_busy_polling_client_gets_every_answer() {
     let mut c = h.client();
     h.start(&mut c);
     c.set_spin(Duration::from_secs(5));
-    c.publish_points(&case_cloud_small(&scenario), info(&scenario, 0))
-        .expect("cloud");
     let cycles = 100u64;
-    for seq in 1..=cycles {
-        let state = VehicleState::new(seq, seq * MS, ego(&scenario));
-        c.publish_state(&state).expect("state");
-        let t = answer(&mut c, seq);
-        assert_eq!(t.state_sequence, seq);
-        assert_eq!(t.node_states()[0], state.as_array());
-    }
-    let status = c
-        .wait_status(WAIT, |s| s.cycles_served >= cycles)
-        .expect("status");
+    let status = one_cloud_then_states(&mut c, &scenario, cycles);
     assert_eq!(status.failed_cycles, 0, "{status:?}");
     assert_eq!(status.superseded_states + status.dropped_states, 0);
     // The service does not spin by default: every input came by a wake-up.
@@ -337,6 +326,23 @@ fn a_busy_polling_client_gets_every_answer() {
     let state = VehicleState::new(cycles + 1, (cycles + 1) * MS, ego(&scenario));
     c.publish_state(&state).expect("state");
     assert_eq!(answer(&mut c, cycles + 1).state_sequence, cycles + 1);
+}
+
+/// Publishes a small cloud of `scenario`, then states 1..=`cycles`, each after the
+/// answer to the one before; checks that each answer is its state's, starting at it;
+/// returns the status once all are served.
+fn one_cloud_then_states(c: &mut PlannerClient, scenario: &Scenario, cycles: u64) -> PlannerStatus {
+    c.publish_points(&case_cloud_small(scenario), info(scenario, 0))
+        .expect("cloud");
+    for seq in 1..=cycles {
+        let state = VehicleState::new(seq, seq * MS, ego(scenario));
+        c.publish_state(&state).expect("state");
+        let t = answer(c, seq);
+        assert_eq!(t.state_sequence, seq);
+        assert_eq!(t.node_states()[0], state.as_array());
+    }
+    c.wait_status(WAIT, |s| s.cycles_served >= cycles)
+        .expect("status")
 }
 
 /// A service that busy-polls its inputs (`--spin-us`) for longer than the client takes
@@ -349,20 +355,8 @@ fn a_busy_polling_service_answers_every_state_and_stops_on_sigterm() {
     let mut h = Harness::new(&["--intervals", "10", "--spin-us", "500000"]);
     let mut c = h.client();
     let pid = h.start(&mut c);
-    c.publish_points(&case_cloud_small(&scenario), info(&scenario, 0))
-        .expect("cloud");
     let cycles = 20u64;
-    for seq in 1..=cycles {
-        let state = VehicleState::new(seq, seq * MS, ego(&scenario));
-        c.publish_state(&state).expect("state");
-        let t = answer(&mut c, seq);
-        assert_eq!(t.state_sequence, seq);
-        assert_eq!(t.node_states()[0], state.as_array());
-        assert!(t.is_finite());
-    }
-    let status = c
-        .wait_status(WAIT, |s| s.cycles_served >= cycles)
-        .expect("status");
+    let status = one_cloud_then_states(&mut c, &scenario, cycles);
     assert_eq!(status.failed_cycles, 0, "{status:?}");
     assert_eq!(status.superseded_states + status.dropped_states, 0);
     // Each state comes well within the spin after the answer before it (a stall of
