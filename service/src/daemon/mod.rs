@@ -55,6 +55,7 @@ use iceoryx2::prelude::PortFactory;
 use iceoryx2::prelude::{CallbackProgression, WaitSetBuilder};
 use iceoryx2::sample::Sample;
 use iceoryx2::waitset::WaitSetRunResult;
+use iceoryx2_bb_posix::signal::SignalHandler;
 use riskplan_types::services::{self, Ipc, PlannerServices};
 use riskplan_types::wire::{
     CloudHeader, CycleTiming, LabeledPoint, PlanStatus, PlannerStatus, Trajectory, VehicleState,
@@ -586,21 +587,18 @@ impl Daemon {
 
     /// Busy-polls the inputs for up to `self.spin` after the last one (see
     /// `cycle.spin_us`): answers pings and installs a finished fit as they come (each
-    /// restarts the window), and looks for a termination request every
-    /// [`SPIN_SIGNAL_CHECK`].
+    /// restarts the window), and looks for a termination request (a flag the signal
+    /// handler sets: no syscall, unlike `Node::wait`, whose `nanosleep(0)` costs tens
+    /// of µs here).
     fn spin_for_input(&mut self, echo: Option<&echo::EchoServer>) -> Result<Spin> {
         let mut since = Instant::now();
-        let mut checked = since;
         while since.elapsed() < self.spin {
             if self.input_waiting()? {
                 self.status.wakeups_polled += 1;
                 return Ok(Spin::Input);
             }
-            if checked.elapsed() >= SPIN_SIGNAL_CHECK {
-                if self.node.wait(Duration::ZERO).is_err() {
-                    return Ok(Spin::Terminate);
-                }
-                checked = Instant::now();
+            if SignalHandler::termination_requested() {
+                return Ok(Spin::Terminate);
             }
             let mut found = u64::from(self.poll_fit(Duration::ZERO)?);
             if found > 0 && self.status_due {
@@ -633,9 +631,6 @@ impl Daemon {
         Ok(())
     }
 }
-
-/// How often a spin of the cycle thread looks for SIGINT/SIGTERM.
-const SPIN_SIGNAL_CHECK: Duration = Duration::from_millis(1);
 
 /// How [`Daemon::spin_for_input`] ended.
 enum Spin {
@@ -802,7 +797,8 @@ pub fn run(config: PlannerConfig, iox: Option<&Config>) -> Result<RunSummary> {
             // next spin polls the subscribers before any sleep, so nothing is missed).
             drain(&state_listener);
             drain(&cloud_listener);
-            if daemon.node.wait(Duration::ZERO).is_err() {
+            // No wait came to see a termination request: look for it here.
+            if SignalHandler::termination_requested() {
                 info!("termination requested");
                 break;
             }
