@@ -340,6 +340,8 @@ pub struct FullSample {
     pub latency_ns: u64,
     /// Publishing the cloud (copy into shared memory + send + notify), before the state (ns).
     pub cloud_publish_ns: u64,
+    /// Publishing the state (send + notify), the first part of the latency (ns).
+    pub state_publish_ns: u64,
     /// The service's own timing fields (ns).
     pub receive_ns: u64,
     pub fit_ns: u64,
@@ -676,6 +678,7 @@ impl Peer {
         self.client
             .publish_state(&state)
             .context("publishing a state")?;
+        let state_publish_ns = t0.elapsed().as_nanos() as u64;
         let answer = self.client.wait_answer(seq, ANSWER_TIMEOUT);
         let latency_ns = t0.elapsed().as_nanos() as u64;
         let t = answer.with_context(|| {
@@ -686,6 +689,7 @@ impl Peer {
         })?;
         ego.follow(x, &t);
         let mut s = full_sample(&t, seq, frame == 0, x, latency_ns, cloud_publish_ns);
+        s.state_publish_ns = state_publish_ns;
         s.start_gap_m = gap;
         s.map_lag = cloud_seq.saturating_sub(t.cloud_sequence);
         if self.fit_in_background {
@@ -728,6 +732,7 @@ fn full_sample(
         start_gap_m: f64::NAN,
         latency_ns,
         cloud_publish_ns,
+        state_publish_ns: 0,
         receive_ns: tm.receive_ns,
         fit_ns: tm.fit_ns,
         ocp1_ns: tm.ocp1_ns,
@@ -1090,6 +1095,8 @@ pub struct Figures {
     /// SQP iterations of OCP1 and OCP2.
     pub iterations: [Summary; 2],
     pub ipc_wait: Summary,
+    /// Publishing the state (part of `ipc_wait`).
+    pub state_publish: Summary,
     pub inproc_fit: Summary,
     pub inproc_ocp: Summary,
     /// (OCP1 + OCP2 time) / (OCP1 + OCP2 SQP iterations) of the full cycles.
@@ -1136,6 +1143,7 @@ impl Figures {
                 sum_of(steady_full(r), |s| f64::from(s.iterations[1]))?,
             ],
             ipc_wait: sum_of(steady_full(r), |s| s.ipc_wait_ns.max(0) as f64)?,
+            state_publish: sum_of(steady_full(r), |s| s.state_publish_ns as f64)?,
             inproc_fit: sum_of(steady_inproc(r), |s| s.fit_ns as f64)?,
             inproc_ocp: sum_of(steady_inproc(r), |s| (s.ocp1_ns + s.ocp2_ns) as f64)?,
             per_iteration: sum_of(steady_full(r), |s| {
@@ -1274,6 +1282,7 @@ pub fn detail(r: &RunResult) -> String {
     o += &row_ms("    in-process: OCP1+OCP2", &f.inproc_ocp);
     o += &format!("IPC (µs):\n{head}");
     o += &row_us("IPC + waiting (lat - svc)", &f.ipc_wait);
+    o += &row_us("    of which: publish state", &f.state_publish);
     o += &row_us("(1) raw round trip, 1 point", &f.raw);
     o += &row_us(&format!("    raw, {} points", r.points), &f.raw_cloud);
     if let (Some(first), Some(rest)) = (&f.raw_first, &f.raw_rest) {
