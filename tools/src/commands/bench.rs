@@ -342,6 +342,9 @@ pub struct FullSample {
     pub cloud_publish_ns: u64,
     /// Publishing the state (send + notify), the first part of the latency (ns).
     pub state_publish_ns: u64,
+    /// The first full cycle of its block (after the block before's pings and
+    /// in-process cycles: the service has been idle for a while).
+    pub block_start: bool,
     /// The service's own timing fields (ns).
     pub receive_ns: u64,
     pub fit_ns: u64,
@@ -733,6 +736,7 @@ fn full_sample(
         latency_ns,
         cloud_publish_ns,
         state_publish_ns: 0,
+        block_start: false,
         receive_ns: tm.receive_ns,
         fit_ns: tm.fit_ns,
         ocp1_ns: tm.ocp1_ns,
@@ -869,8 +873,9 @@ fn measure(
             .map(|i| w.cloud(i, (i % frames) as f64 * period))
             .collect::<Result<Vec<_>>>()?;
         for (i, points) in (k..end).zip(&clouds) {
-            r.full
-                .push(peer.full_cycle(w, points, &mut ego_full, i % frames)?);
+            let mut s = peer.full_cycle(w, points, &mut ego_full, i % frames)?;
+            s.block_start = i == k;
+            r.full.push(s);
         }
         r.raw_block_starts.push(r.raw_ns.len());
         for _ in 0..(end - k) * opts.pings {
@@ -1097,6 +1102,9 @@ pub struct Figures {
     pub ipc_wait: Summary,
     /// Publishing the state (part of `ipc_wait`).
     pub state_publish: Summary,
+    /// `ipc_wait` of the first cycle of each block, and of the others.
+    pub ipc_wait_first: Option<Summary>,
+    pub ipc_wait_rest: Option<Summary>,
     pub inproc_fit: Summary,
     pub inproc_ocp: Summary,
     /// (OCP1 + OCP2 time) / (OCP1 + OCP2 SQP iterations) of the full cycles.
@@ -1144,6 +1152,12 @@ impl Figures {
             ],
             ipc_wait: sum_of(steady_full(r), |s| s.ipc_wait_ns.max(0) as f64)?,
             state_publish: sum_of(steady_full(r), |s| s.state_publish_ns as f64)?,
+            ipc_wait_first: sum_of(steady_full(r).filter(|s| s.block_start), |s| {
+                s.ipc_wait_ns.max(0) as f64
+            }),
+            ipc_wait_rest: sum_of(steady_full(r).filter(|s| !s.block_start), |s| {
+                s.ipc_wait_ns.max(0) as f64
+            }),
             inproc_fit: sum_of(steady_inproc(r), |s| s.fit_ns as f64)?,
             inproc_ocp: sum_of(steady_inproc(r), |s| (s.ocp1_ns + s.ocp2_ns) as f64)?,
             per_iteration: sum_of(steady_full(r), |s| {
@@ -1283,6 +1297,10 @@ pub fn detail(r: &RunResult) -> String {
     o += &format!("IPC (µs):\n{head}");
     o += &row_us("IPC + waiting (lat - svc)", &f.ipc_wait);
     o += &row_us("    of which: publish state", &f.state_publish);
+    if let (Some(first), Some(rest)) = (&f.ipc_wait_first, &f.ipc_wait_rest) {
+        o += &row_us("    1st cycle of block", first);
+        o += &row_us("    the other cycles", rest);
+    }
     o += &row_us("(1) raw round trip, 1 point", &f.raw);
     o += &row_us(&format!("    raw, {} points", r.points), &f.raw_cloud);
     if let (Some(first), Some(rest)) = (&f.raw_first, &f.raw_rest) {
