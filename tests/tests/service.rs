@@ -350,7 +350,8 @@ fn one_cloud_then_states(c: &mut PlannerClient, scenario: &Scenario, cycles: u64
 /// answers each intact; a SIGTERM during a spin still ends it cleanly.
 #[test]
 fn a_busy_polling_service_answers_every_state_and_stops_on_sigterm() {
-    let _cpu = CPU.read();
+    // A spinning daemon keeps a CPU busy: no other daemon of these tests beside it.
+    let _cpu = CPU.write();
     let scenario = paper_case(1).expect("paper case 1");
     let mut h = Harness::new(&["--intervals", "10", "--spin-us", "500000"]);
     let mut c = h.client();
@@ -374,7 +375,8 @@ fn a_busy_polling_service_answers_every_state_and_stops_on_sigterm() {
 /// counted as polled); small and cloud-sized pings alternate.
 #[test]
 fn pings_are_answered_intact_by_a_sleeping_and_a_busy_polling_service() {
-    let _cpu = CPU.read();
+    // A spinning daemon keeps a CPU busy: no other daemon of these tests beside it.
+    let _cpu = CPU.write();
     let pings = 40u64;
     for spin in [None, Some("1000000")] {
         let args: Vec<&str> = spin.map_or_else(Vec::new, |us| vec!["--spin-us", us]);
@@ -408,6 +410,52 @@ fn pings_are_answered_intact_by_a_sleeping_and_a_busy_polling_service() {
             None => assert_eq!(status.wakeups_polled, 0, "{status:?}"),
         }
     }
+}
+
+/// A spinning service still serves its timer while inputs keep it busy: with a cloud
+/// every 20 ms for 1.5 s (well within a 1 s spin, so it never sleeps on its own) and no
+/// new state, the 100 ms timer keeps re-planning the last state.
+#[test]
+fn the_timer_replans_while_a_busy_polling_service_takes_clouds() {
+    // A spinning daemon keeps a CPU busy: no other daemon of these tests beside it.
+    let _cpu = CPU.write();
+    let s = paper_case(1).expect("case");
+    let args = [
+        "--timer-period-ms",
+        "100",
+        "--intervals",
+        "10",
+        "--spin-us",
+        "1000000",
+    ];
+    let mut h = Harness::new(&args);
+    let mut c = h.client();
+    h.start(&mut c);
+    let cloud = case_cloud_small(&s);
+    c.publish_points(&cloud, info(&s, 0)).expect("cloud");
+    c.publish_state(&VehicleState::new(1, 0, ego(&s)))
+        .expect("state");
+    let first = answer(&mut c, 1);
+    let start = Instant::now();
+    let mut clouds = 1;
+    while start.elapsed() < Duration::from_millis(1500) {
+        let ts = start.elapsed().as_nanos() as u64;
+        c.publish_points(&cloud, info(&s, ts)).expect("cloud");
+        clouds += 1;
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let again = c
+        .wait_trajectory(first.sequence, WAIT)
+        .expect("a timer cycle");
+    assert_eq!(again.state_sequence, 1);
+    assert!(again.is_finite());
+    let status = c
+        .wait_status(WAIT, |st| st.clouds_received >= clouds)
+        .expect("status");
+    // About 15 timer cycles came while the clouds did; without the spin giving way to
+    // the timer there would be at most the one due when the clouds began.
+    assert!(status.timer_cycles >= 3, "{status:?}");
+    assert!(status.wakeups_polled >= clouds / 2, "{status:?}");
 }
 
 fn planned_again(c: &mut PlannerClient, s: &Scenario, seq: u64, ts: u64) {

@@ -196,6 +196,11 @@ struct Daemon {
     _cpu_latency: Option<cpu_latency::CpuLatencyRequest>,
     /// `cycle.spin_us`: how long to poll the inputs before sleeping (zero: never).
     spin: Duration,
+    /// `cycle.timer_period_ms` (`None`: no timer) and when the timer last fired (it is
+    /// served by the WaitSet: a spin that keeps taking inputs gives way to the WaitSet
+    /// once a period has passed since).
+    timer_period: Option<Duration>,
+    last_timer: Instant,
 }
 
 fn boot_id() -> u64 {
@@ -263,6 +268,8 @@ impl Daemon {
         };
         let budget = Duration::from_nanos(config.budget_ns());
         let spin = Duration::from_micros(config.cycle.spin_us.into());
+        let timer_period = (config.cycle.timer_period_ms > 0.0)
+            .then(|| Duration::from_secs_f64(config.cycle.timer_period_ms * 1e-3));
         let mut out = Box::<Trajectory>::default();
         out.boot_id = status.boot_id;
         let fit_wake = FitWake::new()?;
@@ -308,6 +315,8 @@ impl Daemon {
             fit_wake,
             _cpu_latency: cpu_latency,
             spin,
+            timer_period,
+            last_timer: Instant::now(),
         })
     }
 
@@ -589,10 +598,17 @@ impl Daemon {
     /// `cycle.spin_us`): answers pings and installs a finished fit as they come (each
     /// restarts the window), and looks for a termination request (a flag the signal
     /// handler sets: no syscall, unlike `Node::wait`, whose `nanosleep(0)` costs tens
-    /// of µs here).
+    /// of µs here). Ends early (`Idle`) when the timer is due, so that the WaitSet
+    /// serves it.
     fn spin_for_input(&mut self, echo: Option<&echo::EchoServer>) -> Result<Spin> {
         let mut since = Instant::now();
         while since.elapsed() < self.spin {
+            if self
+                .timer_period
+                .is_some_and(|p| self.last_timer.elapsed() >= p)
+            {
+                return Ok(Spin::Idle);
+            }
             if self.input_waiting()? {
                 self.status.wakeups_polled += 1;
                 return Ok(Spin::Input);
@@ -776,6 +792,9 @@ pub fn run(config: PlannerConfig, iox: Option<&Config>) -> Result<RunSummary> {
         }
         if let Some(e) = failure {
             return Err(e);
+        }
+        if timer {
+            daemon.last_timer = Instant::now();
         }
         let mut served = match woke {
             Some(woke) => daemon.serve(woke, timer),
