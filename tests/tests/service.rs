@@ -433,6 +433,8 @@ fn the_timer_replans_while_a_busy_polling_service_takes_clouds() {
     h.start(&mut c);
     let cloud = case_cloud_small(&s);
     c.publish_points(&cloud, info(&s, 0)).expect("cloud");
+    c.wait_status(WAIT, |st| st.map_cloud_sequence >= 1)
+        .expect("the map");
     c.publish_state(&VehicleState::new(1, 0, ego(&s)))
         .expect("state");
     let first = answer(&mut c, 1);
@@ -858,6 +860,10 @@ fn the_timer_replans_without_new_states_and_status_reports_the_config() {
     assert_eq!(st.config.class_risks[2], 40.0);
     c.publish_points(&case_cloud_small(&s), info(&s, 0))
         .expect("cloud");
+    // The timer re-plans the last *planned* state: the state comes once the map is in
+    // use (on a loaded machine the fit can outlast the state's wait for it).
+    c.wait_status(WAIT, |st| st.map_cloud_sequence >= 1)
+        .expect("the map");
     c.publish_state(&VehicleState::new(1, 0, ego(&s)))
         .expect("state");
     let first = answer(&mut c, 1);
