@@ -860,8 +860,8 @@ fn the_timer_replans_without_new_states_and_status_reports_the_config() {
     assert_eq!(st.config.class_risks[2], 40.0);
     c.publish_points(&case_cloud_small(&s), info(&s, 0))
         .expect("cloud");
-    // The timer re-plans the last *planned* state: the state comes once the map is in
-    // use (on a loaded machine the fit can outlast the state's wait for it).
+    // The state comes once the map is in use, so that the first answer is planned (on
+    // a loaded machine the fit can outlast the state's wait for it).
     c.wait_status(WAIT, |st| st.map_cloud_sequence >= 1)
         .expect("the map");
     c.publish_state(&VehicleState::new(1, 0, ego(&s)))

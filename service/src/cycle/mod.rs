@@ -128,6 +128,9 @@ pub struct Planner {
     solver: solve::Solver,
     /// The last planned state (the reference for order, warm shift and the timer).
     last_state: Option<VehicleState>,
+    /// The newest good state answered `NoCloud` (no map yet): the timer plans it once a
+    /// map is in use (cleared when a state is planned).
+    waiting_state: Option<VehicleState>,
     fits: u64,
 }
 
@@ -162,6 +165,7 @@ impl Planner {
             rejected: None,
             solver,
             last_state: None,
+            waiting_state: None,
             fits: 0,
         })
     }
@@ -361,10 +365,10 @@ impl Planner {
         self.plan_inner(state, budget, out, true)
     }
 
-    /// Plans again from the last planned state (the fixed-rate timer); `None` if there
-    /// is none yet.
+    /// Plans again from the last planned state (the fixed-rate timer), or from the
+    /// newest state that came before the first map; `None` if there is neither.
     pub fn replan(&mut self, budget: Duration, out: &mut Trajectory) -> Option<SolveReport> {
-        let state = self.last_state?;
+        let state = self.last_state.or(self.waiting_state)?;
         Some(self.plan_inner(&state, budget, out, false))
     }
 
@@ -399,6 +403,7 @@ impl Planner {
             return self.fallback(status, &x0, out);
         }
         let Some(good) = self.good else {
+            self.waiting_state = Some(*state);
             return self.fallback(PlanStatus::NoCloud, &x0, out);
         };
         if state.timestamp_ns.abs_diff(good.timestamp_ns) > self.config.max_cloud_age_ns() {
@@ -408,9 +413,11 @@ impl Planner {
             return self.fallback(PlanStatus::InvalidState, &x0, out);
         }
         let Some(map) = self.map.as_ref() else {
+            self.waiting_state = Some(*state);
             return self.fallback(PlanStatus::NoCloud, &x0, out);
         };
         // The state is planned on: it becomes the reference.
+        self.waiting_state = None;
         let previous = self.last_state.replace(*state);
         let dt = previous
             .map(|p| state.timestamp_ns.saturating_sub(p.timestamp_ns) as f64 * 1e-9)

@@ -231,6 +231,23 @@ fn p_last(p: &mut Planner) -> Trajectory {
 }
 
 #[test]
+fn the_timer_plans_a_state_that_came_before_the_first_map() {
+    let mut p = planner();
+    let budget = Duration::from_millis(500);
+    let mut out = Trajectory::default();
+    assert!(p.replan(budget, &mut out).is_none(), "nothing to plan yet");
+    let t = plan(&mut p, &state(1, 0));
+    assert_eq!(t.plan_status(), Some(PlanStatus::NoCloud));
+    let good = grid_cloud();
+    assert_eq!(p.on_cloud(&header(1, good.len()), &good).rejected, None);
+    let r = p.replan(budget, &mut out).expect("the state that waited");
+    assert!(r.status.is_planned(), "{r:?}");
+    assert_eq!(out.state_sequence, 1);
+    assert!(out.is_finite());
+    assert_eq!(p.last_planned_state().map(|s| s.sequence), Some(1));
+}
+
+#[test]
 fn a_rejected_cloud_is_reported_once_and_keeps_the_map() {
     let mut p = planner();
     let good = grid_cloud();
