@@ -128,8 +128,9 @@ pub struct Planner {
     solver: solve::Solver,
     /// The last planned state (the reference for order, warm shift and the timer).
     last_state: Option<VehicleState>,
-    /// The newest good state answered `NoCloud` (no map yet): the timer plans it once a
-    /// map is in use (cleared when a state is planned).
+    /// The newest good state answered while there was no map yet (`NoCloud`, or a
+    /// rejected first cloud's status): the timer plans it once a map is in use (cleared
+    /// when a state is planned).
     waiting_state: Option<VehicleState>,
     fits: u64,
 }
@@ -398,6 +399,10 @@ impl Planner {
             && (!r.reported || self.good.is_none())
         {
             r.reported = true;
+            if self.good.is_none() {
+                // No map at all yet: the state waits for one, as with `NoCloud`.
+                self.waiting_state = Some(*state);
+            }
             out.cloud_sequence = r.sequence;
             let status = r.status;
             return self.fallback(status, &x0, out);

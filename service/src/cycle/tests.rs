@@ -238,13 +238,17 @@ fn the_timer_plans_a_state_that_came_before_the_first_map() {
     assert!(p.replan(budget, &mut out).is_none(), "nothing to plan yet");
     let t = plan(&mut p, &state(1, 0));
     assert_eq!(t.plan_status(), Some(PlanStatus::NoCloud));
+    // A rejected first cloud: the next state gets its status, and waits too.
+    assert!(p.on_cloud(&header(1, 0), &[]).rejected.is_some());
+    let t = plan(&mut p, &state(2, 100));
+    assert_eq!(t.plan_status(), Some(PlanStatus::EmptyCloud));
     let good = grid_cloud();
-    assert_eq!(p.on_cloud(&header(1, good.len()), &good).rejected, None);
+    assert_eq!(p.on_cloud(&header(2, good.len()), &good).rejected, None);
     let r = p.replan(budget, &mut out).expect("the state that waited");
     assert!(r.status.is_planned(), "{r:?}");
-    assert_eq!(out.state_sequence, 1);
+    assert_eq!(out.state_sequence, 2);
     assert!(out.is_finite());
-    assert_eq!(p.last_planned_state().map(|s| s.sequence), Some(1));
+    assert_eq!(p.last_planned_state().map(|s| s.sequence), Some(2));
 }
 
 #[test]
