@@ -83,35 +83,48 @@ struct Variant {
     method: FitMethod,
     preconditioner: FitPreconditioner,
     lumped_start: bool,
+    single_precision_cg: bool,
 }
 
-/// The default (projected Newton, Kronecker preconditioner), the previous default
-/// (x-line block Jacobi), helper A's first projected Newton (Jacobi, cold start at 0),
+/// The default (projected Newton, Kronecker preconditioner, f32 matrix in the CG), the
+/// same with the f64 matrix in the CG (the default until session 8), the x-line block
+/// Jacobi preconditioner, helper A's first projected Newton (Jacobi, cold start at 0),
 /// FISTA.
-const VARIANTS: [Variant; 4] = [
+const VARIANTS: [Variant; 5] = [
     Variant {
         name: "projected_newton",
         method: FitMethod::ProjectedNewton,
         preconditioner: FitPreconditioner::Kronecker,
         lumped_start: true,
+        single_precision_cg: true,
+    },
+    Variant {
+        name: "newton_f64_cg",
+        method: FitMethod::ProjectedNewton,
+        preconditioner: FitPreconditioner::Kronecker,
+        lumped_start: true,
+        single_precision_cg: false,
     },
     Variant {
         name: "newton_line_block",
         method: FitMethod::ProjectedNewton,
         preconditioner: FitPreconditioner::LineBlock,
         lumped_start: true,
+        single_precision_cg: true,
     },
     Variant {
         name: "newton_jacobi_zero",
         method: FitMethod::ProjectedNewton,
         preconditioner: FitPreconditioner::Jacobi,
         lumped_start: false,
+        single_precision_cg: true,
     },
     Variant {
         name: "accelerated_gradient",
         method: FitMethod::AcceleratedGradient,
         preconditioner: FitPreconditioner::LineBlock,
         lumped_start: true,
+        single_precision_cg: true,
     },
 ];
 
@@ -120,6 +133,7 @@ const FIXED_POINT: Variant = Variant {
     method: FitMethod::FixedPoint,
     preconditioner: FitPreconditioner::LineBlock,
     lumped_start: true,
+    single_precision_cg: false,
 };
 
 fn settings(knots: f64, v: Variant) -> FitSettings {
@@ -128,6 +142,7 @@ fn settings(knots: f64, v: Variant) -> FitSettings {
         .method(v.method)
         .preconditioner(v.preconditioner)
         .lumped_start(v.lumped_start)
+        .single_precision_cg(v.single_precision_cg)
         .kkt_tolerance(tol())
         .max_iterations(10_000_000)
         .max_time(120.0)
@@ -236,9 +251,25 @@ fn solves_only(cases: &[Case], n: usize) {
     );
     let mut c = start.clone();
     let mut last = None;
+    let mut times = Vec::with_capacity(n);
     for _ in 0..n {
         c.copy_from_slice(&start);
-        last = Some(f.solve(&mut c));
+        let r = f.solve(&mut c);
+        times.push(r.solve_time * 1e3);
+        last = Some(r);
+    }
+    // The first solves pay the work buffers' page faults: the later ones are the
+    // steady state of a long-running fitter.
+    if n > 5 {
+        let mut later = times[5..].to_vec();
+        later.sort_by(f64::total_cmp);
+        println!(
+            "first solves ms {:.3?}; later: min {:.3} median {:.3} p90 {:.3}",
+            &times[..5],
+            later[0],
+            later[later.len() / 2],
+            later[later.len() * 9 / 10]
+        );
     }
     if let Some(r) = last {
         println!(

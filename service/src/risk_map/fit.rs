@@ -222,6 +222,11 @@ pub struct FitSettings {
     /// quasi-interpolant `c = max(0, A^T z / rowsum(H))` when that lowers J (default
     /// true). The other methods always start at the given coefficients.
     pub lumped_start: bool,
+    /// Projected Newton only: the CG's products `H p` are computed in f32 (H and p
+    /// rounded to f32, eight lanes per vector: the products dominate the solve). The
+    /// gradient, the line search and the returned KKT residual use the f64 H: the solve
+    /// ends only once an f64 product confirms the KKT tolerance (default true).
+    pub single_precision_cg: bool,
 }
 
 impl Default for FitSettings {
@@ -237,6 +242,7 @@ impl Default for FitSettings {
             step_factor: 1.0,
             preconditioner: FitPreconditioner::default(),
             lumped_start: true,
+            single_precision_cg: true,
         }
     }
 }
@@ -343,6 +349,12 @@ impl FitSettingsBuilder {
     /// Lumped cold start of projected Newton.
     pub fn lumped_start(mut self, on: bool) -> Self {
         self.0.lumped_start = on;
+        self
+    }
+    /// f32 products in the projected Newton CG (see
+    /// [`FitSettings::single_precision_cg`]).
+    pub fn single_precision_cg(mut self, on: bool) -> Self {
+        self.0.single_precision_cg = on;
         self
     }
     /// Validate and return the settings.
@@ -463,6 +475,13 @@ struct Work {
     /// restricted to the free set: `band_x[(i k1 + t) n2 + j]` = entry `t` of row `i`
     /// of column `j` (`[1 / L_ii, L_{i,i-1}, ..]`).
     band_x: Vec<f64>,
+    /// H rounded to f32 for the CG's products (see
+    /// [`FitSettings::single_precision_cg`]), by x-line and block of eight y indices:
+    /// entry `e` of rows `(i, 8 jb .. 8 jb + 8)` at `h32[((i nb + jb) ss + e) 8 ..]`,
+    /// `nb = ceil(n2 / 8)`, zero past `n2` (empty until first used).
+    h32: Vec<f32>,
+    /// Padded f32 vector of the f32 products, rows of `8 nb + 2 (k2 - 1)` numbers.
+    padded32: Vec<f32>,
     /// Free set as 1.0 / 0.0.
     mask: Vec<f64>,
     /// The free set that `band` and `band_x` are the factors of.
@@ -1099,7 +1118,11 @@ impl RiskMapFitter {
         let n = c.len();
         let scale = self.kkt_scale();
         let pre = self.settings.preconditioner;
+        let single = self.single_precision();
         let mut w = std::mem::take(&mut self.work);
+        if single {
+            self.round_normal_matrix(&mut w);
+        }
         self.inverse_diagonal(&mut w.inv_diag, &mut w.isd);
         if pre != FitPreconditioner::Jacobi {
             self.gather_lines(&mut w.hl);
@@ -1118,6 +1141,8 @@ impl RiskMapFitter {
             self.lumped_guess(c);
         }
         self.apply(&mut w.products, &mut w.padded, c, None, &mut w.hc);
+        // `w.hc` is H c by an f64 product (not summed from the CG's f32 products).
+        let mut hc_exact = true;
         let mut f = objective(c, &w.hc, &self.rhs, self.zz);
         if cold && !(f < 0.5 * self.zz) {
             // The guess did not lower J(0) = z^T z / 2: start from 0 after all.
@@ -1133,6 +1158,13 @@ impl RiskMapFitter {
             if !kkt.is_finite() || !f.is_finite() {
                 status = FitStatus::NumericalError;
                 break;
+            }
+            if kkt <= lim.tol && !hc_exact {
+                // H c was summed from f32 products: confirm with an f64 one.
+                self.apply(&mut w.products, &mut w.padded, c, None, &mut w.hc);
+                f = objective(c, &w.hc, &self.rhs, self.zz);
+                hc_exact = true;
+                continue;
             }
             if kkt <= lim.tol {
                 status = FitStatus::Converged;
@@ -1177,6 +1209,8 @@ impl RiskMapFitter {
             let mut alpha = 1.0;
             let mut accepted = false;
             let mut unprojected = false;
+            // The accepted trial's H trial came from an f64 product.
+            let mut by_product = false;
             for k in 0..40 {
                 // The first trial point also sums J(trial) as if H trial = H c + H d_F
                 // (valid if it is exact).
@@ -1214,6 +1248,7 @@ impl RiskMapFitter {
                         None,
                         &mut w.htrial,
                     );
+                    by_product = true;
                     objective(&w.trial, &w.htrial, &self.rhs, self.zz)
                 };
                 unprojected = exact;
@@ -1238,7 +1273,10 @@ impl RiskMapFitter {
                     &mut w.htrial,
                 );
                 f = objective(&w.trial, &w.htrial, &self.rhs, self.zz);
+                by_product = true;
             }
+            // H trial is exact if it is an f64 product or summed from f64 CG products.
+            hc_exact = by_product || (hc_exact && !single);
             let same_pattern = accept_trial(c, &w.trial);
             settled = accepted && unprojected && same_pattern;
             std::mem::swap(&mut w.hc, &mut w.htrial);
@@ -1331,6 +1369,132 @@ impl RiskMapFitter {
         true
     }
 
+    /// Whether this solve's CG products are f32 ([`FitSettings::single_precision_cg`],
+    /// for stencils up to [`MAX_SINGLE_STENCIL`] wide in y; wider ones stay f64).
+    fn single_precision(&self) -> bool {
+        self.settings.single_precision_cg && self.sw <= MAX_SINGLE_STENCIL
+    }
+
+    /// `w.h32` = H rounded to f32 in its blocked layout (and the f32 padded vector
+    /// allocated on first use, its border zero).
+    #[inline(always)]
+    fn round_normal_matrix(&self, w: &mut Work) {
+        let (n1, n2, ss) = (self.n1, self.n2, self.ss);
+        let nb = n2.div_ceil(8);
+        let len = n1 * nb * ss * 8;
+        if w.h32.len() != len {
+            w.h32 = vec![0.0; len];
+        }
+        let rows = n1 + 2 * (self.knots_x.order() - 1);
+        let padded_len = rows * (8 * nb + self.sw - 1);
+        if w.padded32.len() != padded_len {
+            w.padded32 = vec![0.0; padded_len];
+        }
+        for i in 0..n1 {
+            let planes = &self.dia[i * ss * n2..(i + 1) * ss * n2];
+            let line = &mut w.h32[i * nb * ss * 8..(i + 1) * nb * ss * 8];
+            for (jb, block) in line.chunks_exact_mut(ss * 8).enumerate() {
+                let j0 = 8 * jb;
+                if j0 + 8 <= n2 {
+                    for (dst, plane) in block.chunks_exact_mut(8).zip(planes.chunks_exact(n2)) {
+                        let src: [f64; 8] = plane[j0..j0 + 8].try_into().expect("eight");
+                        dst.copy_from_slice(&src.map(|v| v as f32));
+                    }
+                } else {
+                    for (dst, plane) in block.chunks_exact_mut(8).zip(planes.chunks_exact(n2)) {
+                        for (d, &v) in dst.iter_mut().zip(&plane[j0..]) {
+                            *d = v as f32;
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// `x` rounded to f32 into the interior of the f32 padded vector.
+    #[inline(always)]
+    fn pad32(&self, padded32: &mut [f32], x: &[f64]) {
+        let (k1, k2, n2) = (self.knots_x.order(), self.knots_y.order(), self.n2);
+        let p2 = 8 * n2.div_ceil(8) + self.sw - 1;
+        for (i, src) in x.chunks_exact(n2).enumerate() {
+            let at = (i + k1 - 1) * p2 + k2 - 1;
+            for (d, &v) in padded32[at..at + n2].iter_mut().zip(src) {
+                *d = v as f32;
+            }
+        }
+    }
+
+    /// `y = H x` in f32 (`w.h32`, x in `w.padded32`), widened to f64 into `y`.
+    #[inline(always)]
+    fn product32_padded(&self, count: &mut usize, h32: &[f32], x32: &[f32], y: &mut [f64]) {
+        *count += 1;
+        #[cfg(target_arch = "x86_64")]
+        if self.simd {
+            // SAFETY: `simd` is true only if the CPU reported avx2 and fma.
+            return unsafe { self.product32_avx2(h32, x32, y) };
+        }
+        self.product32::<false>(h32, x32, y)
+    }
+
+    /// [`Self::product32`] compiled for AVX2 + FMA.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn product32_avx2(&self, h32: &[f32], x32: &[f32], y: &mut [f64]) {
+        self.product32::<true>(h32, x32, y)
+    }
+
+    #[inline(always)]
+    fn product32<const FMA: bool>(&self, h32: &[f32], x32: &[f32], y: &mut [f64]) {
+        match self.sw {
+            1 => self.product32_blocks::<1, FMA>(h32, x32, y),
+            3 => self.product32_blocks::<3, FMA>(h32, x32, y),
+            5 => self.product32_blocks::<5, FMA>(h32, x32, y),
+            7 => self.product32_blocks::<7, FMA>(h32, x32, y),
+            _ => self.product32_blocks::<MAX_SINGLE_STENCIL, FMA>(h32, x32, y),
+        }
+    }
+
+    /// The f32 product for stencil width `SW` in y: per x-line and block of eight y
+    /// indices, the block's `(2 k1 - 1) SW` stencil entries are contiguous (one pointer,
+    /// fixed offsets), summed into `SW` independent accumulators of eight lanes.
+    #[inline(always)]
+    fn product32_blocks<const SW: usize, const FMA: bool>(
+        &self,
+        h32: &[f32],
+        x32: &[f32],
+        y: &mut [f64],
+    ) {
+        let (n1, n2) = (self.n1, self.n2);
+        let rows = 2 * self.knots_x.order() - 1;
+        let nb = n2.div_ceil(8);
+        let p2 = 8 * nb + SW - 1;
+        let blk = rows * SW * 8;
+        for (i, yl) in y.chunks_exact_mut(n2).enumerate().take(n1) {
+            for (jb, yb) in yl.chunks_mut(8).enumerate() {
+                let h = &h32[(i * nb + jb) * blk..(i * nb + jb + 1) * blk];
+                let mut acc = [[0.0_f32; 8]; SW];
+                for (a, ha) in h.chunks_exact(SW * 8).enumerate() {
+                    let at = (i + a) * p2 + 8 * jb;
+                    let x = &x32[at..at + 8 + SW - 1];
+                    for b in 0..SW {
+                        for l in 0..8 {
+                            acc[b][l] = madd32::<FMA>(ha[b * 8 + l], x[b + l], acc[b][l]);
+                        }
+                    }
+                }
+                let mut sum = [0.0_f32; 8];
+                for ab in &acc {
+                    for l in 0..8 {
+                        sum[l] += ab[l];
+                    }
+                }
+                for (o, &v) in yb.iter_mut().zip(&sum) {
+                    *o = f64::from(v);
+                }
+            }
+        }
+    }
+
     /// `1 / H_ii` and `1 / sqrt(H_ii)` (0 where `H_ii <= 0`).
     #[inline(always)]
     fn inverse_diagonal(&self, inv_diag: &mut [f64], isd: &mut [f64]) {
@@ -1355,18 +1519,24 @@ impl RiskMapFitter {
     #[inline(always)]
     fn pcg(&self, w: &mut Work, r0: f64, eta: f64, floor: f64) -> usize {
         let n = w.dir.len();
+        let single = self.single_precision();
         self.precondition(w);
         // p = z (also into the padded vector of the first product), r . z.
         w.p.copy_from_slice(&w.z);
         let mut rz = dot(&w.r, &w.z);
-        self.pad(&mut w.padded, &w.p);
+        self.pad_direction(w, single);
         let target = (eta * eta * r0).max(floor * floor);
         let max_cg = 500.min(n);
         let mut k = 0;
         while k < max_cg {
             // p is zero off the free set (so is the preconditioned residual): q = H p
             // needs no mask, and it is the full column product, summed into H d.
-            let pq = self.product_padded::<true>(&mut w.products, &w.padded, &mut w.q);
+            let pq = if single {
+                self.product32_padded(&mut w.products, &w.h32, &w.padded32, &mut w.q);
+                dot(&w.p, &w.q)
+            } else {
+                self.product_padded::<true>(&mut w.products, &w.padded, &mut w.q)
+            };
             if !(pq > 0.0) {
                 if k == 0 {
                     w.dir.fill(0.0);
@@ -1392,9 +1562,20 @@ impl RiskMapFitter {
             // one per line), then copied line by line into the padded vector of the
             // next product.
             axpy_p(beta, &w.z, &mut w.p);
-            self.pad(&mut w.padded, &w.p);
+            self.pad_direction(w, single);
         }
         k
+    }
+
+    /// The CG's direction `w.p` into the padded vector of its next product (the f32
+    /// one if `single`).
+    #[inline(always)]
+    fn pad_direction(&self, w: &mut Work, single: bool) {
+        if single {
+            self.pad32(&mut w.padded32, &w.p);
+        } else {
+            self.pad(&mut w.padded, &w.p);
+        }
     }
 
     /// `w.z = M^-1 w.r` on the free set (zero elsewhere), `M` the chosen
@@ -2225,6 +2406,10 @@ const SPARSE_TRIAL_FRACTION: f64 = 0.015;
 /// vector lane per line).
 const LINES: usize = 8;
 
+/// Widest stencil in y (`2 k2 - 1`) whose CG products can be f32
+/// ([`FitSettings::single_precision_cg`]); wider ones (order > 5) stay f64.
+const MAX_SINGLE_STENCIL: usize = 9;
+
 /// Diagonal shift of the normalised x-coupling of the Kronecker preconditioner.
 const KRONECKER_SHIFT: f64 = 0.0;
 
@@ -2488,6 +2673,12 @@ fn transpose4(r: [std::arch::x86_64::__m256d; 4]) -> [std::arch::x86_64::__m256d
 /// `a * b + c`, fused when `FMA` (only in code compiled with the fma feature).
 #[inline(always)]
 fn madd<const FMA: bool>(a: f64, b: f64, c: f64) -> f64 {
+    if FMA { a.mul_add(b, c) } else { a * b + c }
+}
+
+/// [`madd`] in f32.
+#[inline(always)]
+fn madd32<const FMA: bool>(a: f32, b: f32, c: f32) -> f32 {
     if FMA { a.mul_add(b, c) } else { a * b + c }
 }
 
@@ -3006,7 +3197,8 @@ mod component_tests {
 
     #[test]
     fn projected_newton_reports_the_objective_and_kkt_of_its_solution() {
-        for (seed, order) in [[4, 4], [3, 2], [2, 5], [1, 3], [5, 1]]
+        // [6, 6]: a stencil too wide for the f32 CG products (f64 ones instead).
+        for (seed, order) in [[4, 4], [3, 2], [2, 5], [1, 3], [5, 1], [6, 6]]
             .into_iter()
             .enumerate()
         {
@@ -3033,6 +3225,67 @@ mod component_tests {
                     res.kkt_residual
                 );
                 assert!(kkt <= f.settings.kkt_tolerance * 1.001, "{order:?} {kind}");
+            }
+        }
+    }
+
+    #[test]
+    fn f32_product_matches_the_f64_product_to_its_rounding() {
+        // y widths 12-16 (a partial block of eight) and 5 (one partial block only).
+        let narrow = |order: [usize; 2]| {
+            let area = Area {
+                x_min: 0.0,
+                x_max: 3.0,
+                y_min: 0.0,
+                y_max: 1.0,
+            };
+            let s = FitSettings::builder()
+                .order(order)
+                .knot_spacing(0.5)
+                .build()
+                .unwrap();
+            let mut f = RiskMapFitter::for_area(area, s).unwrap();
+            let pts = (0..200u64).map(|k| {
+                let p = DVec2::new(3.0 * hash(3 * k), hash(3 * k + 1));
+                (p, 10.0 * hash(3 * k + 2))
+            });
+            f.assemble(pts);
+            f
+        };
+        let cases = [[4, 4], [3, 3], [2, 2], [3, 5], [1, 1], [5, 2]]
+            .into_iter()
+            .enumerate()
+            .map(|(seed, order)| (order, assembled(order, 0.05, 60 + seed as u64).0))
+            .chain([([4, 4], narrow([4, 4])), ([2, 3], narrow([2, 3]))]);
+        for (order, mut f) in cases {
+            assert!(f.single_precision(), "{order:?}");
+            let n = f.num_coefficients();
+            let mut w = std::mem::take(&mut f.work);
+            f.round_normal_matrix(&mut w);
+            let x: Vec<f64> = (0..n).map(|i| hash(900 + i as u64) - 0.4).collect();
+            let ax: Vec<f64> = x.iter().map(|v| v.abs()).collect();
+            let (mut y, mut y32, mut bound) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+            let mut count = 0;
+            f.apply(&mut count, &mut w.padded, &x, None, &mut y);
+            // H >= 0 entrywise, so H |x| bounds the sums' magnitudes.
+            f.apply(&mut count, &mut w.padded, &ax, None, &mut bound);
+            f.pad32(&mut w.padded32, &x);
+            f.product32_padded(&mut count, &w.h32, &w.padded32, &mut y32);
+            for r in 0..n {
+                let err = (y32[r] - y[r]).abs();
+                assert!(
+                    err <= 4e-6 * bound[r] && bound[r] > 0.0,
+                    "{order:?} row {r}: {} vs {} (bound {})",
+                    y32[r],
+                    y[r],
+                    bound[r]
+                );
+            }
+            // The scalar kernel gives the same sums (up to the fused rounding).
+            let mut ys = vec![0.0; n];
+            f.product32::<false>(&w.h32, &w.padded32, &mut ys);
+            for r in 0..n {
+                assert!((ys[r] - y32[r]).abs() <= 1e-6 * bound[r], "{order:?} {r}");
             }
         }
     }

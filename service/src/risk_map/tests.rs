@@ -545,18 +545,23 @@ fn every_preconditioner_and_start_satisfies_kkt_on_random_problems() {
             FitPreconditioner::LineBlock,
             FitPreconditioner::Jacobi,
         ] {
-            for lumped in [true, false] {
+            for (lumped, single) in [(true, true), (false, true), (true, false)] {
                 let s = FitSettings::builder()
                     .order(order)
                     .knot_spacing(0.5)
                     .lambda(lambda)
                     .preconditioner(pre)
                     .lumped_start(lumped)
+                    .single_precision_cg(single)
                     .kkt_tolerance(1e-8)
                     .build()
                     .unwrap();
                 let (map, r) = fit_risk_map(area, pts.iter().copied(), &s).unwrap();
-                assert_eq!(r.status, FitStatus::Converged, "seed {seed} {pre}: {r:?}");
+                assert_eq!(
+                    r.status,
+                    FitStatus::Converged,
+                    "seed {seed} {pre} single {single}: {r:?}"
+                );
                 check_kkt(&map, &pts, lambda, 1e-7);
                 objectives.push(r.objective);
             }
