@@ -1120,9 +1120,6 @@ impl RiskMapFitter {
         let pre = self.settings.preconditioner;
         let single = self.single_precision();
         let mut w = std::mem::take(&mut self.work);
-        if single {
-            self.round_normal_matrix(&mut w);
-        }
         self.inverse_diagonal(&mut w.inv_diag, &mut w.isd);
         if pre != FitPreconditioner::Jacobi {
             self.gather_lines(&mut w.hl);
@@ -1140,7 +1137,12 @@ impl RiskMapFitter {
         if cold && self.settings.lumped_start {
             self.lumped_guess(c);
         }
-        self.apply(&mut w.products, &mut w.padded, c, None, &mut w.hc);
+        if single {
+            // H c, and H rounded to f32 for the CG, in one pass over H.
+            self.product_rounding(&mut w, c);
+        } else {
+            self.apply(&mut w.products, &mut w.padded, c, None, &mut w.hc);
+        }
         // `w.hc` is H c by an f64 product (not summed from the CG's f32 products).
         let mut hc_exact = true;
         let mut f = objective(c, &w.hc, &self.rhs, self.zz);
@@ -1375,39 +1377,147 @@ impl RiskMapFitter {
         self.settings.single_precision_cg && self.sw <= MAX_SINGLE_STENCIL
     }
 
-    /// `w.h32` = H rounded to f32 in its blocked layout (and the f32 padded vector
-    /// allocated on first use, its border zero).
-    #[inline(always)]
-    fn round_normal_matrix(&self, w: &mut Work) {
-        let (n1, n2, ss) = (self.n1, self.n2, self.ss);
-        let nb = n2.div_ceil(8);
-        let len = n1 * nb * ss * 8;
+    /// The f32 work buffers ([`Work::h32`], [`Work::padded32`]) in their sizes,
+    /// allocated on first use (the padded vector's border stays zero).
+    fn allocate_single(&self, w: &mut Work) {
+        let nb = self.n2.div_ceil(8);
+        let len = self.n1 * nb * self.ss * 8;
         if w.h32.len() != len {
             w.h32 = vec![0.0; len];
         }
-        let rows = n1 + 2 * (self.knots_x.order() - 1);
+        let rows = self.n1 + 2 * (self.knots_x.order() - 1);
         let padded_len = rows * (8 * nb + self.sw - 1);
         if w.padded32.len() != padded_len {
             w.padded32 = vec![0.0; padded_len];
         }
+    }
+
+    /// `w.hc = H c` in f64 (as [`Self::apply`]) that also writes H rounded to f32 into
+    /// `w.h32`, in one pass over H.
+    #[inline(always)]
+    fn product_rounding(&self, w: &mut Work, c: &[f64]) {
+        self.allocate_single(w);
+        self.pad(&mut w.padded, c);
+        w.products += 1;
+        #[cfg(target_arch = "x86_64")]
+        if self.simd {
+            // SAFETY: `simd` is true only if the CPU reported avx2 and fma.
+            unsafe {
+                match self.sw {
+                    1 => self.product_rounding_avx2::<1>(&w.padded, &mut w.hc, &mut w.h32),
+                    3 => self.product_rounding_avx2::<3>(&w.padded, &mut w.hc, &mut w.h32),
+                    5 => self.product_rounding_avx2::<5>(&w.padded, &mut w.hc, &mut w.h32),
+                    7 => self.product_rounding_avx2::<7>(&w.padded, &mut w.hc, &mut w.h32),
+                    _ => self.product_rounding_avx2::<9>(&w.padded, &mut w.hc, &mut w.h32),
+                }
+            }
+            return;
+        }
+        self.product_rounding_blocks(&w.padded, &mut w.hc, &mut w.h32, 0);
+    }
+
+    /// [`Self::product_rounding`] by x-line and block of eight y indices, from block
+    /// `first_block` of each line on (the blocks before are done by the caller).
+    fn product_rounding_blocks(
+        &self,
+        padded: &[f64],
+        y: &mut [f64],
+        h32: &mut [f32],
+        first_block: usize,
+    ) {
+        let (n1, n2, ss, sw) = (self.n1, self.n2, self.ss, self.sw);
+        let nb = n2.div_ceil(8);
+        let p2 = n2 + sw - 1;
         for i in 0..n1 {
             let planes = &self.dia[i * ss * n2..(i + 1) * ss * n2];
-            let line = &mut w.h32[i * nb * ss * 8..(i + 1) * nb * ss * 8];
-            for (jb, block) in line.chunks_exact_mut(ss * 8).enumerate() {
+            let line32 = &mut h32[i * nb * ss * 8..(i + 1) * nb * ss * 8];
+            let yl = &mut y[i * n2..(i + 1) * n2];
+            for (jb, block) in line32
+                .chunks_exact_mut(ss * 8)
+                .enumerate()
+                .skip(first_block)
+            {
                 let j0 = 8 * jb;
-                if j0 + 8 <= n2 {
-                    for (dst, plane) in block.chunks_exact_mut(8).zip(planes.chunks_exact(n2)) {
-                        let src: [f64; 8] = plane[j0..j0 + 8].try_into().expect("eight");
-                        dst.copy_from_slice(&src.map(|v| v as f32));
-                    }
-                } else {
-                    for (dst, plane) in block.chunks_exact_mut(8).zip(planes.chunks_exact(n2)) {
-                        for (d, &v) in dst.iter_mut().zip(&plane[j0..]) {
-                            *d = v as f32;
+                let len = 8.min(n2 - j0);
+                let mut acc = [0.0_f64; 8];
+                for (a, out) in block.chunks_exact_mut(sw * 8).enumerate() {
+                    let at = (i + a) * p2 + j0;
+                    for b in 0..sw {
+                        let from = (a * sw + b) * n2 + j0;
+                        let h = &planes[from..from + len];
+                        for l in 0..len {
+                            acc[l] += h[l] * padded[at + b + l];
+                            out[b * 8 + l] = h[l] as f32;
                         }
                     }
                 }
+                yl[j0..j0 + len].copy_from_slice(&acc[..len]);
             }
+        }
+    }
+
+    /// [`Self::product_rounding`] with AVX2 + FMA for stencil width `SW` in y (at most
+    /// [`MAX_SINGLE_STENCIL`]), in the order of [`Self::product_fused`] (H read plane
+    /// row by plane row, so the same sums): each vector of four entries is also stored
+    /// rounded into its place in the blocked layout; the last, partial block of eight
+    /// of each line by [`Self::product_rounding_blocks`].
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn product_rounding_avx2<const SW: usize>(
+        &self,
+        padded: &[f64],
+        y: &mut [f64],
+        h32: &mut [f32],
+    ) {
+        use std::arch::x86_64::*;
+        let (n1, n2, ss) = (self.n1, self.n2, self.ss);
+        let rows = 2 * self.knots_x.order() - 1;
+        let nb = n2.div_ceil(8);
+        let p2 = n2 + SW - 1;
+        let full = n2 / 8;
+        // Every access below is within these lengths (see the SAFETY comment).
+        assert!(
+            SW == self.sw
+                && self.dia.len() >= n1 * ss * n2
+                && h32.len() >= n1 * nb * ss * 8
+                && padded.len() >= (n1 + rows - 1) * p2
+                && y.len() >= n1 * n2
+        );
+        let (dia, hp, xp, yp) = (
+            self.dia.as_ptr(),
+            h32.as_mut_ptr(),
+            padded.as_ptr(),
+            y.as_mut_ptr(),
+        );
+        for i in 0..n1 {
+            // SAFETY: j + 4 <= 8 full <= n2; H entry e of row (i, j + l) at
+            // (i ss + e) n2 + j + l < n1 ss n2; its f32 place
+            // ((i nb + j / 8) ss + e) 8 + j % 8 + l < n1 nb ss 8; x at
+            // (i + a) p2 + j + b + l < (i + a) p2 + n2 + SW - 1 <= (n1 + rows - 1) p2;
+            // y at i n2 + j + l < n1 n2.
+            unsafe {
+                let yl = yp.add(i * n2);
+                for a in 0..rows {
+                    let x = xp.add((i + a) * p2);
+                    for j in (0..8 * full).step_by(4) {
+                        let mut acc = if a == 0 {
+                            _mm256_setzero_pd()
+                        } else {
+                            _mm256_loadu_pd(yl.add(j))
+                        };
+                        let o = hp.add(((i * nb + j / 8) * ss + a * SW) * 8 + j % 8);
+                        for b in 0..SW {
+                            let h = _mm256_loadu_pd(dia.add((i * ss + a * SW + b) * n2 + j));
+                            acc = _mm256_fmadd_pd(h, _mm256_loadu_pd(x.add(j + b)), acc);
+                            _mm_storeu_ps(o.add(8 * b), _mm256_cvtpd_ps(h));
+                        }
+                        _mm256_storeu_pd(yl.add(j), acc);
+                    }
+                }
+            }
+        }
+        if full < nb {
+            self.product_rounding_blocks(padded, y, h32, full);
         }
     }
 
@@ -3261,7 +3371,7 @@ mod component_tests {
             assert!(f.single_precision(), "{order:?}");
             let n = f.num_coefficients();
             let mut w = std::mem::take(&mut f.work);
-            f.round_normal_matrix(&mut w);
+            f.allocate_single(&mut w);
             let x: Vec<f64> = (0..n).map(|i| hash(900 + i as u64) - 0.4).collect();
             let ax: Vec<f64> = x.iter().map(|v| v.abs()).collect();
             let (mut y, mut y32, mut bound) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
@@ -3269,6 +3379,28 @@ mod component_tests {
             f.apply(&mut count, &mut w.padded, &x, None, &mut y);
             // H >= 0 entrywise, so H |x| bounds the sums' magnitudes.
             f.apply(&mut count, &mut w.padded, &ax, None, &mut bound);
+            // The f64 product that rounds H on the way: the same sums as the DIA
+            // product, and every stencil entry rounded into its place.
+            f.product_rounding(&mut w, &x);
+            for r in 0..n {
+                assert!((w.hc[r] - y[r]).abs() <= 1e-12 * bound[r], "{order:?} {r}");
+            }
+            let nb = f.n2.div_ceil(8);
+            let check_h32 = |h32: &[f32]| {
+                for (k, &v) in f.dia.iter().enumerate() {
+                    let (i, e, j) = (k / (f.ss * f.n2), k / f.n2 % f.ss, k % f.n2);
+                    let at = ((i * nb + j / 8) * f.ss + e) * 8 + j % 8;
+                    assert_eq!(h32[at], v as f32, "{order:?} entry {k}");
+                }
+            };
+            check_h32(&w.h32);
+            // The portable blocks (all of them) give the same.
+            let (mut hc, mut h32) = (vec![0.0; n], vec![0.0; w.h32.len()]);
+            f.product_rounding_blocks(&w.padded, &mut hc, &mut h32, 0);
+            check_h32(&h32);
+            for r in 0..n {
+                assert!((hc[r] - y[r]).abs() <= 1e-12 * bound[r], "{order:?} {r}");
+            }
             f.pad32(&mut w.padded32, &x);
             f.product32_padded(&mut count, &w.h32, &w.padded32, &mut y32);
             for r in 0..n {
