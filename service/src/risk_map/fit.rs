@@ -1641,12 +1641,18 @@ impl RiskMapFitter {
         while k < max_cg {
             // p is zero off the free set (so is the preconditioned residual): q = H p
             // needs no mask, and it is the full column product, summed into H d.
-            let pq = if single {
+            let mut pq = f64::NAN;
+            if single {
                 self.product32_padded(&mut w.products, &w.h32, &w.padded32, &mut w.q);
-                dot(&w.p, &w.q)
-            } else {
-                self.product_padded::<true>(&mut w.products, &w.padded, &mut w.q)
-            };
+                pq = dot(&w.p, &w.q);
+            }
+            if !pq.is_finite() {
+                // f64 products, or the f32 one overflowed (numbers beyond f32's range).
+                if single {
+                    self.pad(&mut w.padded, &w.p);
+                }
+                pq = self.product_padded::<true>(&mut w.products, &w.padded, &mut w.q);
+            }
             if !(pq > 0.0) {
                 if k == 0 {
                     w.dir.fill(0.0);
@@ -3420,6 +3426,23 @@ mod component_tests {
                 assert!((ys[r] - y32[r]).abs() <= 1e-6 * bound[r], "{order:?} {r}");
             }
         }
+    }
+
+    #[test]
+    fn risk_values_beyond_f32_range_are_fitted_with_f64_products() {
+        let (mut f, pts) = assembled([4, 4], 0.1, 90);
+        // Risk values ~1e40: H p overflows f32, so the CG takes f64 products.
+        f.assemble(pts.iter().map(|&(p, z)| (p, 1e40 * z.abs())));
+        let n = f.num_coefficients();
+        let mut c = vec![0.0; n];
+        let res = f.solve(&mut c);
+        assert_eq!(res.status, FitStatus::Converged, "{res:?}");
+        let (obj, kkt) = f.objective_and_kkt(&c);
+        assert!(
+            obj.is_finite() && kkt <= f.settings.kkt_tolerance * 1.001,
+            "{kkt}"
+        );
+        assert!(c.iter().all(|v| v.is_finite() && *v >= 0.0));
     }
 
     #[test]
