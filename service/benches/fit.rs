@@ -86,8 +86,8 @@ struct Variant {
     single_precision_cg: bool,
 }
 
-/// The default (projected Newton, Kronecker preconditioner, f32 matrix in the CG), the
-/// same with the f64 matrix in the CG (the default until session 8), the x-line block
+/// The default (projected Newton, Kronecker preconditioner, f32 products in the CG), the
+/// same with f64 products in the CG (the default until session 8), the x-line block
 /// Jacobi preconditioner, helper A's first projected Newton (Jacobi, cold start at 0),
 /// FISTA.
 const VARIANTS: [Variant; 5] = [
