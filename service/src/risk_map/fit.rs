@@ -1641,18 +1641,7 @@ impl RiskMapFitter {
         while k < max_cg {
             // p is zero off the free set (so is the preconditioned residual): q = H p
             // needs no mask, and it is the full column product, summed into H d.
-            let mut pq = f64::NAN;
-            if single {
-                self.product32_padded(&mut w.products, &w.h32, &w.padded32, &mut w.q);
-                pq = dot(&w.p, &w.q);
-            }
-            if !pq.is_finite() {
-                // f64 products, or the f32 one overflowed (numbers beyond f32's range).
-                if single {
-                    self.pad(&mut w.padded, &w.p);
-                }
-                pq = self.product_padded::<true>(&mut w.products, &w.padded, &mut w.q);
-            }
+            let pq = self.cg_product(w, single);
             if !(pq > 0.0) {
                 if k == 0 {
                     w.dir.fill(0.0);
@@ -1681,6 +1670,22 @@ impl RiskMapFitter {
             self.pad_direction(w, single);
         }
         k
+    }
+
+    /// `w.q = H w.p` (`w.p` already padded by [`Self::pad_direction`]); returns
+    /// `p . q`. In f32 if `single`, unless that overflows (numbers beyond f32's range):
+    /// then, as without `single`, in f64.
+    #[inline(always)]
+    fn cg_product(&self, w: &mut Work, single: bool) -> f64 {
+        if single {
+            self.product32_padded(&mut w.products, &w.h32, &w.padded32, &mut w.q);
+            let pq = dot(&w.p, &w.q);
+            if pq.is_finite() {
+                return pq;
+            }
+            self.pad(&mut w.padded, &w.p);
+        }
+        self.product_padded::<true>(&mut w.products, &w.padded, &mut w.q)
     }
 
     /// The CG's direction `w.p` into the padded vector of its next product (the f32
