@@ -64,6 +64,8 @@
 //! }
 //! ```
 
+mod unanswered;
+
 use std::time::{Duration, Instant};
 
 use iceoryx2::config::Config;
@@ -73,7 +75,7 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
-use iceoryx2::prelude::PortFactory;
+use iceoryx2::prelude::{EventId, PortFactory};
 use iceoryx2::sample_mut::SampleMut;
 use riskplan_types::error::TypesError;
 use riskplan_types::services::{self, Ipc, PlannerServices};
@@ -142,6 +144,9 @@ fn wait_error(context: &str, e: ListenerWaitError) -> ClientError {
     }
 }
 
+/// How often [`PlannerClient::wait_for_service`] repeats its hello.
+const HELLO_PERIOD: Duration = Duration::from_millis(50);
+
 fn ipc(context: &str, e: impl std::fmt::Debug) -> ClientError {
     ClientError::Ipc {
         context: context.to_string(),
@@ -191,6 +196,8 @@ pub struct PlannerClient {
     /// How long a `wait_*` call busy-polls before it blocks on the event (see
     /// [`PlannerClient::set_spin`]).
     spin: Duration,
+    /// This client's states not yet answered, and those lost at planner restarts.
+    unanswered: unanswered::Unanswered,
 }
 
 impl std::fmt::Debug for PlannerClient {
@@ -301,7 +308,7 @@ impl PlannerClient {
             .listener_builder()
             .create()
             .map_err(|e| ipc("creating status listener", e))?;
-        Ok(Self {
+        let client = Self {
             instance: instance.to_string(),
             node,
             services,
@@ -323,7 +330,20 @@ impl PlannerClient {
             sent_cloud: false,
             cloud_sequence: 0,
             spin: Duration::ZERO,
-        })
+            unanswered: unanswered::Unanswered::new(),
+        };
+        client.hello()?;
+        Ok(client)
+    }
+
+    /// Tells a running planner that this client connected, so that it delivers its
+    /// last trajectory and status at once (see [`services::event_id::HELLO`]); without
+    /// a planner it reaches nobody, and a planner that starts later announces itself.
+    fn hello(&self) -> Result<(), ClientError> {
+        self.state_notifier
+            .notify_with_custom_event_id(EventId::new(services::event_id::HELLO))
+            .map(|_| ())
+            .map_err(|e| ipc("notifying the planner of a new client", e))
     }
 
     /// Makes SIGINT and SIGTERM end a blocking `wait_*` call with
@@ -360,6 +380,7 @@ impl PlannerClient {
             .send_copy(*state)
             .map_err(|e| ipc("sending state", e))?;
         self.sent_state = true;
+        self.unanswered.published(state.sequence);
         self.state_notifier
             .notify()
             .map_err(|e| ipc("notifying state", e))?;
@@ -433,6 +454,7 @@ impl PlannerClient {
             self.old_boots.push(old);
             let first = self.restart.map_or(old, |(first, _)| first);
             self.restart = Some((first, boot));
+            self.unanswered.restarted();
         }
         self.resync()
     }
@@ -477,6 +499,9 @@ impl PlannerClient {
                 continue;
             }
             self.note_boot(t.boot_id)?;
+            if Some(t.boot_id) == self.boot_id {
+                self.unanswered.answered(t.state_sequence);
+            }
             let boxed = Box::new(*t);
             if accept(&boxed) {
                 found = Some(boxed.clone());
@@ -627,6 +652,7 @@ impl PlannerClient {
     pub fn wait_for_service(&mut self, timeout: Duration) -> Result<PlannerStatus, ClientError> {
         let start = Instant::now();
         let mut dead = None;
+        let mut asked = start;
         loop {
             let status = self.status()?;
             if self.is_service_running() {
@@ -643,8 +669,13 @@ impl PlannerClient {
             if waited >= timeout {
                 return Err(self.nothing_came(waited));
             }
+            if asked.elapsed() >= HELLO_PERIOD {
+                // A planner that was starting when the last hello went out.
+                self.hello()?;
+                asked = Instant::now();
+            }
             self.status_listener
-                .timed_wait(|_| {}, timeout - waited)
+                .timed_wait(|_| {}, (timeout - waited).min(HELLO_PERIOD))
                 .map_err(|e| wait_error("waiting on status event", e))?;
         }
     }
@@ -687,6 +718,16 @@ impl PlannerClient {
         timeout: Duration,
     ) -> Result<PlannerStatus, ClientError> {
         self.wait_status(timeout, |s| s.last_cloud_sequence >= sequence)
+    }
+
+    /// States this client published that no planner will answer: those that reached
+    /// a planner process which exited (or was killed) before it answered them, or were
+    /// published while none ran, counted when the next planner is noticed. The newest
+    /// of them is not among them: it is re-offered to the new planner. The planners'
+    /// own counters cannot see these (the README's "every input is answered or
+    /// counted" relies on this count across restarts).
+    pub fn states_unanswered_at_restart(&self) -> u64 {
+        self.unanswered.lost()
     }
 
     /// Boot id of the planner seen last (`None` before its first status or trajectory).

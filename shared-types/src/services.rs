@@ -76,6 +76,21 @@ pub mod qos {
     pub const SAFE_OVERFLOW_TRAJECTORY: bool = false;
 }
 
+/// Event ids on the state event service `riskplan/<instance>/state/event`.
+pub mod event_id {
+    /// A state was sent (the default id of every notifier).
+    pub const INPUT: usize = 0;
+    /// A client connected: the planner delivers its last trajectory and status to new
+    /// subscribers (iceoryx2 delivers a publisher's history only when it updates its
+    /// connections, which an idle planner would not do) and publishes a fresh status.
+    /// A subscriber that does not send it gets the same within
+    /// [`super::CONNECTIONS_PERIOD`].
+    pub const HELLO: usize = 1;
+}
+
+/// How often, at most, an idle planner looks for new subscribers on its own.
+pub const CONNECTIONS_PERIOD: std::time::Duration = std::time::Duration::from_secs(1);
+
 /// Longest accepted instance name.
 pub const MAX_INSTANCE_LEN: usize = 64;
 

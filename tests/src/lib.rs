@@ -1,6 +1,8 @@
 //! Shared harness of the end-to-end tests in `tests/tests/` (the real daemon binary over
 //! real iceoryx2 shared memory), and the fault-injection client in `src/bin/`.
 
+pub mod harness;
+
 use std::path::PathBuf;
 use std::process::Command;
 use std::sync::OnceLock;

@@ -147,6 +147,8 @@ struct Drive {
     clouds_sent: u64,
     clouds_accepted: u64,
     counts: [u64; 16],
+    /// The loss and supersede counters of the last answer.
+    counters: [u64; 4],
     /// The case table with outcomes, printed at the end (`--nocapture`).
     log: Vec<String>,
 }
@@ -169,6 +171,7 @@ impl Drive {
             clouds_sent: 0,
             clouds_accepted: 0,
             counts: [0; 16],
+            counters: [0; 4],
             log: Vec::new(),
         }
     }
@@ -225,6 +228,8 @@ impl Drive {
         assert_eq!(t.state_timestamp_ns, s.timestamp_ns);
         assert!(t.is_finite(), "no NaN out: {s:?}");
         assert!(t.num_nodes > 1, "a trajectory");
+        assert_within_bounds(&t);
+        self.counters = counters(&t);
         if let Some(c) = self.counts.get_mut(t.status as usize) {
             *c += 1;
         }
@@ -323,6 +328,52 @@ impl Drive {
     }
 }
 
+/// The loss and supersede counters an answer carries.
+fn counters(t: &Trajectory) -> [u64; 4] {
+    [
+        t.dropped_states,
+        t.dropped_clouds,
+        t.superseded_states,
+        t.superseded_clouds,
+    ]
+}
+
+/// A rejected input moved no counter but the rejections' (`status_counts`): the
+/// answers after it carry the loss and supersede counters of the one before it.
+fn assert_moved_nothing(case: &str, before: [u64; 4], t: &Trajectory) {
+    assert_eq!(
+        counters(t),
+        before,
+        "`{case}`: [dropped states, dropped clouds, superseded states, superseded clouds]"
+    );
+}
+
+/// What leaves the planner keeps the bounds it claims exactly: speeds >= 0, controls
+/// and steering angles within the vehicle's limits.
+fn assert_within_bounds(t: &Trajectory) {
+    let v = PlannerConfig::default().vehicle;
+    for x in t.node_states() {
+        assert!(x[3] >= 0.0, "node speed {} < 0", x[3]);
+        assert!(
+            (v.steer_min..=v.steer_max).contains(&x[4]),
+            "steering {}",
+            x[4]
+        );
+    }
+    for u in t.node_controls() {
+        assert!(
+            (v.accel_min..=v.accel_max).contains(&u[0]),
+            "acceleration {}",
+            u[0]
+        );
+        assert!(
+            (v.steer_min..=v.steer_max).contains(&u[1]),
+            "steering command {}",
+            u[1]
+        );
+    }
+}
+
 type StateEdit = fn(&mut VehicleState, &Drive);
 
 /// The state table: (case, edit of a good state, documented status; `None` = planned).
@@ -338,6 +389,23 @@ fn state_cases() -> Vec<(&'static str, StateEdit, Option<PlanStatus>)> {
         ),
         ("reserved != 0 (ignored)", |s, _| s.reserved = 7, None),
         ("x NaN", |s, _| s.x = f64::NAN, Some(NonFinite)),
+        (
+            "all NaN, sequence 2^62",
+            |s, _| {
+                (s.x, s.y, s.phi, s.v, s.delta) =
+                    (f64::NAN, f64::NAN, f64::NAN, f64::NAN, f64::NAN);
+                s.sequence = 1 << 62
+            },
+            Some(NonFinite),
+        ),
+        (
+            "x outside the area, sequence 2^62",
+            |s, _| {
+                s.x = 1000.0;
+                s.sequence = 1 << 62
+            },
+            Some(InvalidState),
+        ),
         ("x +inf", |s, _| s.x = f64::INFINITY, Some(NonFinite)),
         ("y -inf", |s, _| s.y = f64::NEG_INFINITY, Some(NonFinite)),
         ("phi NaN", |s, _| s.phi = f64::NAN, Some(NonFinite)),
@@ -402,6 +470,14 @@ fn state_cases() -> Vec<(&'static str, StateEdit, Option<PlanStatus>)> {
             Some(StaleCloud),
         ),
         (
+            "timestamp 10 s ahead, sequence 2^62",
+            |s, d| {
+                s.timestamp_ns = d.now() + 10_000 * MS;
+                s.sequence = 1 << 62
+            },
+            Some(StaleCloud),
+        ),
+        (
             "sequence duplicate (newer time)",
             |s, _| s.sequence -= 1,
             None,
@@ -423,27 +499,51 @@ fn every_bad_state_field_gets_its_status_and_changes_nothing() {
     d.record("state", "no cloud yet", "NoCloud", t.plan_status());
     d.good_cloud();
     d.good_state("start");
+    // A rejected state numbered 2^62 does not hide a real gap of 5 right after it.
+    let before = d.counters;
+    let mut s = d.probe_state();
+    (s.x, s.sequence) = (f64::NAN, 1 << 62);
+    assert_eq!(d.send_state(&s).plan_status(), Some(PlanStatus::NonFinite));
+    d.state_seq += 5;
+    d.good_state("a gap of 5 after sequence 2^62");
+    assert_eq!(d.counters[0], before[0] + 5, "the gap of 5 is counted");
+    d.record(
+        "state",
+        "NaN, sequence 2^62, then a gap of 5",
+        "dropped_states +5",
+        None,
+    );
     for (case, edit, expected) in state_cases() {
+        let before = d.counters;
         let mut s = d.probe_state();
         edit(&mut s, &d);
         let t = d.send_state(&s);
         match expected {
             Some(status) => {
                 assert_eq!(t.plan_status(), Some(status), "state case `{case}`");
+                assert_moved_nothing(case, before, &t);
                 assert_eq!(t.stage, riskplan_types::wire::stage::FALLBACK);
                 assert!(
                     t.node_states().iter().all(|x| x[3] >= 0.0),
                     "`{case}`: the fallback never reverses"
                 );
                 d.record("state", case, &format!("{status:?}"), t.plan_status());
+                let t = d.good_state(case);
+                assert_moved_nothing(case, before, &t);
             }
             None => {
                 d.check_served(case, &s, &t);
                 d.record("state", case, "planned", t.plan_status());
+                d.good_state(case);
             }
         }
-        d.good_state(case);
     }
+    d.record(
+        "state",
+        "5 sequence numbers skipped",
+        "dropped_states 5",
+        None,
+    );
     d.check_counters();
     assert!(h.alive(), "the service survived every bad state");
     eprintln!("{}", d.log.join("\n"));
@@ -598,6 +698,24 @@ fn cloud_cases() -> Vec<(&'static str, CloudEdit, Option<PlanStatus>)> {
             Some(StaleCloud),
         ),
         (
+            "timestamp 3 s older than the map's (beyond max_cloud_age)",
+            |h, _, d| h.timestamp_ns = d.map.expect("a map").1 - 3 * MAX_AGE_NS / 2,
+            Some(StaleCloud),
+        ),
+        (
+            "timestamp 0",
+            |h, _, _| h.timestamp_ns = 0,
+            Some(StaleCloud),
+        ),
+        (
+            "a point outside, sequence 2^62",
+            |h, p, _| {
+                p[0].x = (h.x_max + 1.0) as f32;
+                h.sequence = 1 << 62
+            },
+            Some(PointsOutsideArea),
+        ),
+        (
             "sequence duplicate (newer time)",
             |h, _, d| h.sequence = d.map.expect("a map").0,
             None,
@@ -653,6 +771,7 @@ fn every_bad_cloud_field_gets_its_status_and_keeps_the_last_good_map() {
     );
 
     for (case, edit, expected) in cloud_cases() {
+        let before = d.counters;
         let mut pts = d.points.clone();
         let mut head = d.probe_header(pts.len());
         edit(&mut head, &mut pts, &d);
@@ -665,15 +784,18 @@ fn every_bad_cloud_field_gets_its_status_and_keeps_the_last_good_map() {
                 assert_eq!(t.plan_status(), Some(status), "cloud case `{case}`");
                 assert_eq!(t.cloud_sequence, head.sequence, "`{case}`: names the cloud");
                 assert_eq!(t.stage, riskplan_types::wire::stage::FALLBACK);
+                assert_moved_nothing(case, before, &t);
                 d.record("cloud", case, &format!("{status:?}"), t.plan_status());
+                // ... and the one after it is planned on the last good map, warm.
+                let t = d.good_state(case);
+                assert_moved_nothing(case, before, &t);
             }
             None => {
                 d.accepted(&head);
                 d.record("cloud", case, "accepted", None);
+                d.good_state(case);
             }
         }
-        // ... and the one after it is planned on the last good map, warm.
-        d.good_state(case);
     }
     // A cloud from the future (a corrupt timestamp, or the clock jumped) is taken: the
     // planner cannot tell the two apart. States are answered StaleCloud until a cloud

@@ -14,294 +14,43 @@
 //! directory (built by `cargo test --workspace`), else built once with
 //! `$CARGO build --release -p riskplan-service --bin riskplan-service`.
 
-use std::io::{BufRead, BufReader, Read};
 use std::os::unix::fs::PermissionsExt;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::sync::Mutex;
-use std::sync::mpsc::{Receiver, channel};
+use std::sync::mpsc::Receiver;
 use std::time::{Duration, Instant};
 
-use iceoryx2::node::{Node, NodeState, NodeView};
-use iceoryx2::prelude::{CallbackProgression, PortFactory};
-use riskplan_client::{ClientError, PlannerClient};
-use riskplan_tests::{ego, info, service_bin, unique};
-use riskplan_types::cloud::{PointSettings, generate_points};
-use riskplan_types::scenario::{Scenario, paper_case};
-use riskplan_types::services::{
-    Ipc, config_with_prefix, create_node, open_or_create_services, qos,
+use iceoryx2::prelude::PortFactory;
+use riskplan_client::ClientError;
+use riskplan_tests::harness::{
+    Harness, MS, WAIT, assert_accounted, lines_of, numbers, served, shm_files, small_cloud,
+    wait_line,
 };
-use riskplan_types::wire::{
-    LabeledPoint, PlannerStatus, Trajectory, VehicleState, WIRE_VERSION, default_class_id,
-};
+use riskplan_tests::{ego, info};
+use riskplan_types::scenario::paper_case;
+use riskplan_types::services::{create_node, open_or_create_services, qos};
+use riskplan_types::wire::VehicleState;
 
-const WAIT: Duration = Duration::from_secs(60);
-const MS: u64 = 1_000_000;
-
-/// Lines a child writes, read by a thread (so a full pipe never blocks the child).
-fn lines_of(pipe: impl Read + Send + 'static, echo: &'static str) -> Receiver<String> {
-    let (tx, rx) = channel();
-    std::thread::spawn(move || {
-        for line in BufReader::new(pipe).lines() {
-            let Ok(line) = line else { break };
-            let line = strip_ansi(&line);
-            eprintln!("[{echo}] {line}");
-            if tx.send(line).is_err() {
-                break;
-            }
-        }
-    });
-    rx
-}
-
-/// `tracing`'s terminal colours removed.
-fn strip_ansi(s: &str) -> String {
-    let mut out = String::with_capacity(s.len());
-    let mut chars = s.chars();
-    while let Some(c) = chars.next() {
-        if c == '\u{1b}' {
-            for d in chars.by_ref() {
-                if d.is_ascii_alphabetic() {
-                    break;
-                }
-            }
-        } else {
-            out.push(c);
-        }
-    }
-    out
-}
-
-/// Waits for a line matching `pred` (lines before it are kept in `seen`).
-fn wait_line(
-    rx: &Receiver<String>,
-    seen: &mut Vec<String>,
-    mut pred: impl FnMut(&str) -> bool,
-) -> Option<String> {
-    let start = Instant::now();
-    while start.elapsed() < WAIT {
-        match rx.recv_timeout(WAIT - start.elapsed()) {
-            Ok(line) => {
-                seen.push(line.clone());
-                if pred(&line) {
-                    return Some(line);
-                }
-            }
-            Err(_) => return None,
-        }
-    }
-    None
-}
-
-/// One test's private iceoryx2 namespace, its daemon and other children.
-struct Harness {
-    instance: String,
-    prefix: String,
-    root: String,
-    child: Option<Child>,
-    log: Option<Receiver<String>>,
-    others: Vec<Child>,
-}
-
-impl Harness {
-    fn new() -> Self {
-        let id = unique();
-        Self {
-            instance: format!("f{id}"),
-            prefix: format!("rpf{id}_"),
-            root: format!("/tmp/riskplan-faults/{id}/"),
-            child: None,
-            log: None,
-            others: Vec::new(),
-        }
-    }
-
-    fn config(&self) -> iceoryx2::config::Config {
-        config_with_prefix(&self.prefix, Some(&self.root)).expect("iceoryx2 config")
-    }
-
-    fn client(&self) -> PlannerClient {
-        PlannerClient::connect_with_config(&self.instance, &self.config()).expect("client")
-    }
-
-    fn service_command(&self, args: &[&str]) -> Command {
-        let mut cmd = Command::new(service_bin());
-        cmd.args(["--instance", &self.instance])
-            .args(["--iceoryx-prefix", &self.prefix])
-            .args(["--iceoryx-root", &self.root])
-            .args(args)
-            .env("RUST_LOG", "warn")
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped());
-        cmd
-    }
-
-    /// Starts the daemon (its stderr log is collected) without waiting for it.
-    fn spawn(&mut self, args: &[&str]) -> u32 {
-        let mut child = self
-            .service_command(args)
-            .spawn()
-            .expect("spawning service");
-        self.log = Some(lines_of(child.stderr.take().expect("stderr"), "service"));
-        let pid = child.id();
-        self.child = Some(child);
-        pid
-    }
-
-    /// Starts the daemon and waits for its first status message.
-    fn start(&mut self, client: &mut PlannerClient, args: &[&str]) -> (u32, PlannerStatus) {
-        let pid = self.spawn(args);
-        let status = client
-            .wait_status(WAIT, |s| s.pid == pid as u64)
-            .expect("the service comes up");
-        (pid, status)
-    }
-
-    /// SIGKILL.
-    fn kill(&mut self) {
-        if let Some(mut c) = self.child.take() {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-    }
-
-    fn alive(&mut self) -> bool {
-        self.child
-            .as_mut()
-            .is_some_and(|c| matches!(c.try_wait(), Ok(None)))
-    }
-
-    /// Starts `riskplan-fault-client`; returns its index in `others` and its stdout.
-    fn fault_client(&mut self, first_seq: u64, hold_loan_after: u64) -> (usize, Receiver<String>) {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_riskplan-fault-client"))
-            .args(["--instance", &self.instance])
-            .args(["--prefix", &self.prefix])
-            .args(["--root", &self.root])
-            .args(["--first-seq", &first_seq.to_string()])
-            .args(["--hold-loan-after", &hold_loan_after.to_string()])
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .spawn()
-            .expect("spawning riskplan-fault-client");
-        let out = lines_of(child.stdout.take().expect("stdout"), "fault-client");
-        self.others.push(child);
-        (self.others.len() - 1, out)
-    }
-
-    /// SIGKILLs `others[i]`; returns what it printed until then.
-    fn kill_other(&mut self, i: usize, out: &Receiver<String>, seen: &mut Vec<String>) {
-        let child = &mut self.others[i];
-        child.kill().expect("SIGKILL");
-        let _ = child.wait();
-        // The pipe is closed now: collect the rest.
-        while let Ok(line) = out.recv_timeout(Duration::from_secs(5)) {
-            seen.push(line);
-        }
-    }
-
-    /// iceoryx2's nodes of this namespace: (alive node names, number of dead nodes).
-    fn nodes(&self) -> (Vec<String>, usize) {
-        let mut alive = Vec::new();
-        let mut dead = 0;
-        Node::<Ipc>::list(&self.config(), |state| {
-            match state {
-                NodeState::Alive(view) => alive.push(
-                    view.details()
-                        .as_ref()
-                        .map(|d| d.name().to_string())
-                        .unwrap_or_default(),
-                ),
-                NodeState::Dead(_) => dead += 1,
-                _ => {}
-            }
-            CallbackProgression::Continue
-        })
-        .expect("listing nodes");
-        (alive, dead)
-    }
-}
-
-impl Drop for Harness {
-    fn drop(&mut self) {
-        self.kill();
-        for c in &mut self.others {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-        let _ = std::fs::remove_dir_all(&self.root);
-        let _ = std::fs::remove_dir("/tmp/riskplan-faults");
-        for path in shm_files(&self.prefix) {
-            let _ = std::fs::remove_file(path);
-        }
-    }
-}
-
-fn shm_files(prefix: &str) -> Vec<PathBuf> {
-    std::fs::read_dir("/dev/shm")
-        .map(|dir| {
-            dir.flatten()
-                .filter(|e| e.file_name().to_string_lossy().starts_with(prefix))
-                .map(|e| e.path())
-                .collect()
-        })
-        .unwrap_or_default()
-}
-
-/// Paper case 1's objects on a 1 m grid (a valid map, quickly fitted).
-fn small_cloud(s: &Scenario) -> Vec<LabeledPoint> {
-    let cloud =
-        generate_points(s, &PointSettings::default().spacing(1.0).inflate(0.9)).expect("points");
-    cloud
-        .points
-        .iter()
-        .map(|p| LabeledPoint {
-            x: p.pos.x as f32,
-            y: p.pos.y as f32,
-            class: cloud.class_name(p).and_then(default_class_id).unwrap_or(0),
-        })
-        .collect()
-}
-
-/// A cloud and state `seq` (timestamp `seq * 10 ms`, as the fault client's), answered.
-fn served(c: &mut PlannerClient, s: &Scenario, seq: u64) -> Trajectory {
-    let ts = seq * 10 * MS;
-    c.publish_points(&small_cloud(s), info(s, ts))
-        .expect("cloud");
-    c.publish_state(&VehicleState::new(seq, ts, ego(s)))
-        .expect("state");
-    let t = c.wait_answer(seq, WAIT).expect("an answer");
-    assert_eq!(t.version, WIRE_VERSION);
-    assert!(t.is_finite(), "finite trajectory");
-    assert!(
-        t.plan_status().is_some_and(|st| st.is_planned()),
-        "state {seq}: {:?}",
-        t.plan_status()
-    );
-    t
-}
-
-/// Every state that reached the planner was answered or counted.
-fn assert_accounted(st: &PlannerStatus) {
-    assert_eq!(st.failed_cycles, 0, "{st:?}");
-    assert_eq!(
-        st.states_received,
-        st.cycles_served - st.timer_cycles + st.superseded_states + st.failed_cycles,
-        "received {} = answered {} + superseded {} + failed {}",
-        st.states_received,
-        st.cycles_served - st.timer_cycles,
-        st.superseded_states,
-        st.failed_cycles
-    );
-}
-
-/// The numbers after `tag` in lines `"<tag> <n> ..."`.
-fn numbers(lines: &[String], tag: &str) -> Vec<u64> {
-    lines
-        .iter()
-        .filter_map(|l| l.strip_prefix(tag))
-        .filter_map(|rest| rest.split_whitespace().next()?.parse().ok())
-        .collect()
+/// Starts `riskplan-fault-client` in `h`'s namespace; returns its index in `others` and its stdout.
+fn fault_client(
+    h: &mut Harness,
+    first_seq: u64,
+    hold_loan_after: u64,
+) -> (usize, Receiver<String>) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_riskplan-fault-client"))
+        .args(["--instance", &h.instance])
+        .args(["--prefix", &h.prefix])
+        .args(["--root", &h.root])
+        .args(["--first-seq", &first_seq.to_string()])
+        .args(["--hold-loan-after", &hold_loan_after.to_string()])
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("spawning riskplan-fault-client");
+    let out = lines_of(child.stdout.take().expect("stdout"), "fault-client");
+    h.others.push(child);
+    (h.others.len() - 1, out)
 }
 
 /// The two tests with the most processes (and a long cold solve) take turns, so that
@@ -318,7 +67,7 @@ fn killed_clients_mid_publish_are_cleaned_up_and_a_new_client_is_served() {
 
     // 1: a client streaming clouds (loaned and copied) and states, killed right after
     // a send, i.e. in the middle of its publish loop.
-    let (i1, out1) = h.fault_client(1, 0);
+    let (i1, out1) = fault_client(&mut h, 1, 0);
     let mut seen1 = Vec::new();
     wait_line(&out1, &mut seen1, |l| l.starts_with("ANSWERED 3")).expect("fault client 1 streams");
     wait_line(&out1, &mut seen1, |l| l.starts_with("SENT-STATE")).expect("a send");
@@ -330,7 +79,7 @@ fn killed_clients_mid_publish_are_cleaned_up_and_a_new_client_is_served() {
     // 2: a client that is killed while it holds a loaned, half-written cloud sample
     // (and another client of the same process keeps streaming).
     let first2 = last1 + 100;
-    let (i2, out2) = h.fault_client(first2, 2);
+    let (i2, out2) = fault_client(&mut h, first2, 2);
     let mut seen2 = Vec::new();
     wait_line(&out2, &mut seen2, |l| l.starts_with("HOLDING-LOAN")).expect("holding a loan");
     wait_line(&out2, &mut seen2, |l| l.starts_with("SENT-STATE")).expect("a send");

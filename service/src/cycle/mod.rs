@@ -37,16 +37,18 @@
 //! - A map is usable for a state if `|state ts - cloud ts| <= max_cloud_age` (else
 //!   [`PlanStatus::StaleCloud`]): a cloud from the future is as suspect as an old one.
 //! - A cloud whose timestamp is not newer than the map's cloud is rejected with
-//!   [`PlanStatus::StaleCloud`] (reordered or duplicate delivery), unless it is more
-//!   than `max_cloud_age` older: then the map's own timestamp is the suspect one, and
-//!   the cloud is taken, so a cloud with a corrupt future timestamp cannot lock the
-//!   map.
+//!   [`PlanStatus::StaleCloud`] (reordered, duplicate or replayed delivery, a stamp
+//!   of 0), however old it is, and the map stays in use.
 //! - A cloud from the future (a corrupt timestamp, or the vehicle's clock jumped) is
 //!   taken: the planner cannot tell the two apart before the next state. States
 //!   more than `max_cloud_age` older than it are answered with
-//!   [`PlanStatus::StaleCloud`] until a cloud with a sane time replaces it (taken by
-//!   the rule above). A cloud taken that is more than `max_cloud_age` older than the last planned
-//!   state resets the reference state (and the warm start) for the same reason.
+//!   [`PlanStatus::StaleCloud`]. Once a state that passed its checks was more than
+//!   `max_cloud_age` older than the map, the vehicle's clock says the map's stamp is
+//!   the corrupt one: the next cloud is no longer ordered against it
+//!   ([`Planner::order_timestamp`]), so a cloud with a sane time replaces it and a
+//!   corrupt stamp cannot lock the map. A cloud taken that is more than
+//!   `max_cloud_age` older than the last planned state resets the reference state
+//!   (and the warm start) for the same reason.
 //!
 //! # State bounds ([`PlanStatus::InvalidState`])
 //! Position inside the map area shrunk by the body length, steering angle inside the
@@ -132,6 +134,10 @@ pub struct Planner {
     /// rejected first cloud's status): the timer plans it once a map is in use (cleared
     /// when a state is planned).
     waiting_state: Option<VehicleState>,
+    /// A state that passed its checks was more than `max_cloud_age` older than the map
+    /// in use: the vehicle's clock says the map's stamp is from the future (cleared
+    /// when a map is installed).
+    map_ahead: bool,
     fits: u64,
 }
 
@@ -167,6 +173,7 @@ impl Planner {
             solver,
             last_state: None,
             waiting_state: None,
+            map_ahead: false,
             fits: 0,
         })
     }
@@ -211,12 +218,20 @@ impl Planner {
         header: &CloudHeader,
         points: &[LabeledPoint],
     ) -> std::result::Result<Area, PlanStatus> {
-        validate_cloud(&self.config, self.map_timestamp(), header, points)
+        validate_cloud(&self.config, self.order_timestamp(), header, points)
     }
 
     /// Timestamp (ns) of the cloud the map in use was fitted from.
     pub fn map_timestamp(&self) -> Option<u64> {
         self.good.map(|g| g.timestamp_ns)
+    }
+
+    /// The timestamp a new cloud must be newer than: the map's, unless a state said
+    /// it is from the future (a state that passed its checks was more than
+    /// `max_cloud_age` older than it), i.e. the map's own stamp is corrupt; then
+    /// `None`, so that a cloud with a sane stamp replaces it. See the module docs.
+    pub fn order_timestamp(&self) -> Option<u64> {
+        self.map_timestamp().filter(|_| !self.map_ahead)
     }
 
     /// Takes a new cloud: validates it ([`Planner::validate_cloud`]) and refits the map
@@ -239,7 +254,7 @@ impl Planner {
         counters: fn() -> (u64, u64),
     ) -> background::CloudOutcome {
         let spare = std::mem::take(&mut self.spare);
-        let map_timestamp = self.map_timestamp();
+        let map_timestamp = self.order_timestamp();
         background::process_cloud(
             &self.config,
             &mut self.map_fitter,
@@ -268,6 +283,7 @@ impl Planner {
             timestamp_ns: header.timestamp_ns,
         });
         self.rejected = None;
+        self.map_ahead = false;
         let max_age = self.config.max_cloud_age_ns();
         if self
             .last_state
@@ -392,6 +408,11 @@ impl Planner {
             };
             return self.fallback(status, &from, out);
         }
+        if self.good.is_some_and(|g| {
+            g.timestamp_ns.saturating_sub(state.timestamp_ns) > self.config.max_cloud_age_ns()
+        }) {
+            self.map_ahead = true;
+        }
         let mut x0 = state.as_array();
         x0[3] = x0[3].max(0.0);
         // A cloud rejected since the map's: answered once (always, if there is no map).
@@ -434,6 +455,13 @@ impl Planner {
             } else {
                 report.status
             };
+            tracing::warn!(
+                state = ?state.as_array(),
+                sequence = state.sequence,
+                ?status,
+                iterations = ?report.iterations,
+                "solve failed: answered with the fallback"
+            );
             self.solver.forget();
             let mut r = self.fallback(status, &x0, out);
             r.ocp1_ns = report.ocp1_ns;
@@ -481,9 +509,9 @@ impl Planner {
     }
 }
 
-/// [`Planner::validate_cloud`] for a planner whose map came from a cloud stamped
-/// `map_timestamp_ns` (what the background fit thread runs, with the stamp of the map
-/// in use when the cloud was submitted).
+/// [`Planner::validate_cloud`] for a planner whose clouds must be newer than
+/// `map_timestamp_ns` ([`Planner::order_timestamp`]; what the background fit thread
+/// runs, with the stamp taken when the cloud was submitted).
 pub fn validate_cloud(
     config: &PlannerConfig,
     map_timestamp_ns: Option<u64>,
@@ -493,11 +521,7 @@ pub fn validate_cloud(
     if header.version != WIRE_VERSION {
         return Err(PlanStatus::VersionMismatch);
     }
-    let max_age = config.max_cloud_age_ns();
-    if let Some(g) = map_timestamp_ns
-        && header.timestamp_ns <= g
-        && g - header.timestamp_ns <= max_age
-    {
+    if map_timestamp_ns.is_some_and(|g| header.timestamp_ns <= g) {
         return Err(PlanStatus::StaleCloud);
     }
     let a = [header.x_min, header.x_max, header.y_min, header.y_max];

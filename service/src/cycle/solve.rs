@@ -9,7 +9,8 @@ use riskplan_types::wire::{MAX_NODES, PlanStatus, Trajectory, stage};
 
 use super::config::PlannerConfig;
 use crate::Result;
-use crate::ocp::{OcpProblem, Trajectory as OcpTrajectory};
+use crate::model::idx;
+use crate::ocp::{Bounds, OcpProblem, Trajectory as OcpTrajectory};
 use crate::risk_map::RiskMap;
 use crate::sqp::TwoLevelSolver;
 
@@ -100,7 +101,7 @@ impl Solver {
         Ok(Self {
             config: config.clone(),
             solver: None,
-            feasibility: 1e-3,
+            feasibility: crate::sqp::USABLE_VIOLATION,
         })
     }
 
@@ -145,6 +146,7 @@ impl Solver {
         let Some(solver) = self.solver.as_mut() else {
             return SolveReport::default();
         };
+        let bounds = solver.problem().bounds();
         let mut settings = solver.settings().clone();
         settings.max_duration = Some(budget.as_secs_f64().max(1e-4));
         if solver.set_settings(settings).is_err() {
@@ -192,7 +194,7 @@ impl Solver {
         } else {
             return report;
         };
-        if !write_trajectory(traj, out) {
+        if !write_trajectory(traj, &bounds, out) {
             return report;
         }
         out.stage = stage_code;
@@ -214,9 +216,11 @@ impl Solver {
     }
 }
 
-/// Copies an OCP trajectory into the wire type; false if it does not fit or holds a
-/// non-finite number.
-fn write_trajectory(t: &OcpTrajectory, out: &mut Trajectory) -> bool {
+/// Copies an OCP trajectory into the wire type, projected onto the OCP's bounds (a
+/// solution accepted as feasible may violate them by up to the feasibility tolerance,
+/// 1e-3; what leaves the planner keeps them exactly); false if it does not fit or
+/// holds a non-finite number.
+fn write_trajectory(t: &OcpTrajectory, bounds: &Bounds, out: &mut Trajectory) -> bool {
     let n = t.states.len();
     if n == 0 || n > MAX_NODES || t.t.len() != n || t.controls.len() + 1 != n {
         return false;
@@ -224,7 +228,63 @@ fn write_trajectory(t: &OcpTrajectory, out: &mut Trajectory) -> bool {
     out.t[..n].copy_from_slice(&t.t);
     out.states[..n].copy_from_slice(&t.states);
     out.controls[..n - 1].copy_from_slice(&t.controls);
+    project(bounds, &mut out.states[..n], &mut out.controls[..n - 1]);
     out.num_nodes = n as u32;
     let scalars = [t.j1, t.j2];
     scalars.iter().all(|v| v.is_finite()) && out.is_finite()
+}
+
+/// Clamps node states (position, speed, steering angle) and controls onto `bounds`.
+/// NaN stays NaN (the finiteness check after it rejects the trajectory).
+fn project(bounds: &Bounds, states: &mut [[f64; 5]], controls: &mut [[f64; 2]]) {
+    let clamp = |v: f64, [lo, hi]: [f64; 2]| {
+        if v < lo {
+            lo
+        } else if v > hi {
+            hi
+        } else {
+            v
+        }
+    };
+    for x in states {
+        x[idx::X] = clamp(x[idx::X], bounds.x);
+        x[idx::Y] = clamp(x[idx::Y], bounds.y);
+        x[idx::V] = clamp(x[idx::V], [bounds.v_min, f64::INFINITY]);
+        x[idx::DELTA] = clamp(x[idx::DELTA], bounds.steer);
+    }
+    for u in controls {
+        u[0] = clamp(u[0], bounds.accel);
+        u[1] = clamp(u[1], bounds.steer);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn published_plans_are_projected_onto_the_bounds() {
+        let b = Bounds {
+            accel: [-8.0, 4.0],
+            steer: [-0.4, 0.4],
+            x: [0.0, 10.0],
+            y: [-5.0, 5.0],
+            v_min: 0.0,
+        };
+        // What six BudgetExhausted and one Ok answer carried: a node speed of -3.1e-4
+        // and a steering command of -0.4000032.
+        let mut states = [
+            [1.0, 0.0, 0.0, 2.0, 0.1],
+            [2.0, 5.0 + 1e-4, 0.0, -3.1e-4, -0.4000032],
+        ];
+        let mut controls = [[-8.0 - 1e-5, -0.4000032], [f64::NAN, 0.1]];
+        project(&b, &mut states, &mut controls);
+        assert_eq!(states[0], [1.0, 0.0, 0.0, 2.0, 0.1], "inside: unchanged");
+        assert_eq!(states[1], [2.0, 5.0, 0.0, 0.0, -0.4]);
+        assert_eq!(controls[0], [-8.0, -0.4]);
+        assert!(
+            controls[1][0].is_nan(),
+            "NaN is not hidden by the projection"
+        );
+    }
 }

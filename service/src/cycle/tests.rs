@@ -313,6 +313,37 @@ fn corrupt_future_timestamps_cannot_lock_the_planner() {
 }
 
 #[test]
+fn a_cloud_stamped_long_before_the_map_is_rejected_and_the_map_kept() {
+    let mut p = planner();
+    let good = grid_cloud();
+    let mut h = header(10, good.len());
+    h.timestamp_ns = 10_000_000_000;
+    assert_eq!(p.on_cloud(&h, &good).rejected, None);
+    let t = plan(&mut p, &state(1, 10_050));
+    assert!(planned(&t), "{:?}", t.plan_status());
+    let fits = p.fits();
+    // Stamped at 0, and 3 s before the map (more than max_cloud_age, 2 s): both are
+    // rejected, each answered once, and the map stays.
+    for (seq, ts, state_seq, state_ms) in [(11, 0, 2, 10_100), (12, 7_000_000_000, 4, 10_200)] {
+        let mut old = h;
+        old.sequence = seq;
+        old.timestamp_ns = ts;
+        assert_eq!(
+            p.on_cloud(&old, &good).rejected,
+            Some(PlanStatus::StaleCloud)
+        );
+        assert_eq!(p.map_sequence(), Some(10));
+        assert_eq!(p.fits(), fits);
+        let r = plan(&mut p, &state(state_seq, state_ms));
+        assert_eq!(r.plan_status(), Some(PlanStatus::StaleCloud));
+        assert_eq!(r.cloud_sequence, seq);
+        let t = plan(&mut p, &state(state_seq + 1, state_ms + 50));
+        assert!(planned(&t), "{:?}", t.plan_status());
+        assert_eq!(t.cloud_sequence, 10, "planned on the map kept");
+    }
+}
+
+#[test]
 fn slightly_negative_speed_is_standstill_and_sequences_may_restart() {
     let mut p = planner();
     let good = grid_cloud();
@@ -560,4 +591,75 @@ fn a_refit_is_written_into_the_map_it_replaces_and_swapped_in() {
     let spare = p.take_spare().expect("a spare map after a refit");
     assert_eq!(spare.coefficients(), &replaced[1][..]);
     assert_ne!(spare.coefficients(), p.map().expect("map").coefficients());
+}
+
+/// Paper case 1's cloud at spacing `spacing` (m), labelled by the default risk table.
+fn case1_cloud(spacing: f64) -> (CloudHeader, Vec<LabeledPoint>) {
+    use riskplan_types::cloud::{PointSettings, generate_points};
+    let s = riskplan_types::scenario::paper_case(1).expect("case 1");
+    let table = PlannerConfig::default().risk;
+    let settings = PointSettings::default()
+        .spacing(spacing)
+        .inflate(0.5 * s.vehicle.width);
+    let cloud = generate_points(&s, &settings).expect("points");
+    let points: Vec<LabeledPoint> = cloud
+        .points
+        .iter()
+        .map(|p| LabeledPoint {
+            x: p.pos.x as f32,
+            y: p.pos.y as f32,
+            class: table
+                .id_of(cloud.class_name(p).expect("class"))
+                .expect("class in the table"),
+        })
+        .collect();
+    let h = CloudHeader {
+        version: WIRE_VERSION,
+        reserved: 0,
+        sequence: 1,
+        timestamp_ns: 0,
+        x_min: s.area.x_min,
+        x_max: s.area.x_max,
+        y_min: s.area.y_min,
+        y_max: s.area.y_max,
+        num_points: points.len() as u64,
+    };
+    (h, points)
+}
+
+/// Issue #18: on paper case 1's cloud, this valid state (near the area's east edge,
+/// heading towards it, steering hard left) was answered `SolverFailed` 3 times out of
+/// 3. Every seed but full braking on full lock leaves the area; the infeasible seeds
+/// read a risk of ~0 outside the map, and the seed comparison preferred that J1 to the
+/// feasible seed. The state and its neighbours are planned wherever braking at the
+/// limit on full lock stays inside the bounds.
+#[test]
+fn states_heading_for_the_area_edge_are_planned_when_a_braking_plan_exists() {
+    let (h, pts) = case1_cloud(0.5);
+    let mut p = planner();
+    assert_eq!(p.on_cloud(&h, &pts).rejected, None);
+    let problem = solve::problem_for(p.config(), p.area.expect("area")).expect("problem");
+    let b = problem.bounds();
+    let (mut checked, mut seq) = (0, 0);
+    for dx in [-0.5, 0.0, 0.5] {
+        for dphi in [-0.1, 0.0, 0.1] {
+            for dv in [-1.0, 0.0, 1.0] {
+                for delta in [0.3, 0.39, 0.4] {
+                    let x = [28.159 + dx, 18.699, 0.633 + dphi, 8.678 + dv, delta];
+                    let lock = problem.rollout(&x, [b.accel[0], b.steer[1]]);
+                    if problem.position_excess(&lock) > 0.0 {
+                        continue; // no plan inside the bounds is known
+                    }
+                    checked += 1;
+                    seq += 1;
+                    // A fresh planner per state: the report was on a fresh one.
+                    let mut p = planner();
+                    assert_eq!(p.on_cloud(&h, &pts).rejected, None);
+                    let t = plan(&mut p, &VehicleState::new(seq, 1_000_000, x));
+                    assert!(planned(&t), "{x:?}: {:?}", t.plan_status());
+                }
+            }
+        }
+    }
+    assert!(checked >= 40, "only {checked} of 81 neighbours checked");
 }

@@ -38,6 +38,7 @@ pub mod alloc;
 pub mod cpu_latency;
 pub mod echo;
 pub mod fit_wake;
+mod sequences;
 
 use std::hash::{BuildHasher, Hasher};
 use std::sync::Arc;
@@ -51,12 +52,13 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::publisher::PublisherCreateError;
 use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::PortFactory;
 use iceoryx2::prelude::{CallbackProgression, WaitSetBuilder};
 use iceoryx2::sample::Sample;
 use iceoryx2::waitset::WaitSetRunResult;
 use iceoryx2_bb_posix::signal::SignalHandler;
-use riskplan_types::services::{self, Ipc, PlannerServices};
+use riskplan_types::services::{self, Ipc, PlannerServices, event_id};
 use riskplan_types::wire::{
     CloudHeader, CycleTiming, LabeledPoint, PlanStatus, PlannerStatus, Trajectory, VehicleState,
     WIRE_VERSION,
@@ -67,6 +69,7 @@ use crate::cycle::background::{BackgroundFitter, CloudOutcome};
 use crate::cycle::{Planner, PlannerConfig};
 use crate::{Error, Result};
 use fit_wake::FitWake;
+use sequences::Sequences;
 
 fn ipc(context: &str, e: impl std::fmt::Debug) -> Error {
     Error::Ipc {
@@ -113,42 +116,6 @@ pub fn iceoryx_config(config: &PlannerConfig) -> Result<Option<Config>> {
 
 /// How often (at most) the daemon removes what crashed processes left, after a cycle.
 pub const CLEANUP_PERIOD: Duration = Duration::from_secs(1);
-
-/// Last sequence number seen per publisher, for counting gaps (lost samples) per
-/// publisher. Bounded: the least recently seen publisher is forgotten first. Never
-/// allocates after construction.
-struct Sequences {
-    last: Vec<(u128, u64)>,
-}
-
-impl Sequences {
-    const CAPACITY: usize = 16;
-
-    fn new() -> Self {
-        Self {
-            last: Vec::with_capacity(Self::CAPACITY + 1),
-        }
-    }
-
-    /// Records `seq` from `publisher`; returns how many numbers it skipped above the
-    /// highest one seen from it. A sequence that goes back (a restarted publisher, a
-    /// duplicate) counts no loss and does not lower the mark, so `10, 3, 11` counts 0.
-    fn gap(&mut self, publisher: u128, seq: u64) -> u64 {
-        let (lost, highest) = match self.last.iter().position(|(p, _)| *p == publisher) {
-            Some(i) => {
-                let (_, high) = self.last.remove(i);
-                let lost = seq.saturating_sub(high).saturating_sub(1);
-                (lost, high.max(seq))
-            }
-            None => (0, seq),
-        };
-        if self.last.len() >= Self::CAPACITY {
-            self.last.remove(0);
-        }
-        self.last.push((publisher, highest));
-        lost
-    }
-}
 
 /// True when a sample from `publisher` stamped `timestamp_ns` replaces the candidate
 /// `(candidate_publisher, candidate_timestamp_ns)`: a later sample of the same
@@ -201,6 +168,8 @@ struct Daemon {
     /// once a period has passed since).
     timer_period: Option<Duration>,
     last_timer: Instant,
+    /// Subscribers of the trajectory and the status at the last [`Daemon::greet`].
+    subscribers: (usize, usize),
 }
 
 fn boot_id() -> u64 {
@@ -317,6 +286,7 @@ impl Daemon {
             spin,
             timer_period,
             last_timer: Instant::now(),
+            subscribers: (0, 0),
         })
     }
 
@@ -356,18 +326,14 @@ impl Daemon {
         {
             self.status.clouds_received += 1;
             let publisher = sample.header().publisher_id().value();
-            let head = sample.user_header();
-            let (seq, ts) = (head.sequence, head.timestamp_ns);
-            self.status.dropped_clouds += self.cloud_seen.gap(publisher, seq);
+            let ts = sample.user_header().timestamp_ns;
             if replaces(candidate, publisher, ts) {
                 candidate = Some((publisher, ts));
-                let superseded = u64::from(newest.is_some());
-                self.status.superseded_clouds += superseded;
-                self.status.clouds_finished += superseded;
-                newest = Some(sample);
+                if let Some(old) = newest.replace(sample) {
+                    self.supersede_cloud(&old);
+                }
             } else {
-                self.status.superseded_clouds += 1;
-                self.status.clouds_finished += 1;
+                self.supersede_cloud(&sample);
             }
         }
         let Some(sample) = newest else {
@@ -380,6 +346,14 @@ impl Daemon {
         self.start_cloud(sample, start).map(Some)
     }
 
+    /// Accounts for a cloud that a newer one replaced before a fit took it.
+    fn supersede_cloud(&mut self, sample: &CloudSample) {
+        self.status.superseded_clouds += 1;
+        self.status.clouds_finished += 1;
+        self.cloud_seen
+            .passed_over(sample.header().publisher_id().value());
+    }
+
     /// Starts on a cloud: hands it to the background fit thread (which validates it in
     /// place and fits it), or validates and fits it here (inline); returns the time
     /// spent on this thread (ns).
@@ -389,11 +363,11 @@ impl Daemon {
         let Some(fitter) = self.fitter.as_mut() else {
             let outcome = self.planner.take_cloud(&header, &sample, alloc::counters);
             let receive_ns = start.elapsed().as_nanos() as u64 - outcome.fit_ns();
-            self.finish_cloud(outcome, sample.len());
+            self.finish_cloud(outcome, &sample);
             return Ok(receive_ns);
         };
         let spare = self.planner.take_spare();
-        let map_ts = self.planner.map_timestamp();
+        let map_ts = self.planner.order_timestamp();
         // SAFETY: the sample's payload is in shared memory that stays mapped and
         // unwritten while the sample is held (by the fitter, until the outcome is taken).
         if unsafe { fitter.submit(header, map_ts, sample, spare) }.is_err() {
@@ -418,9 +392,8 @@ impl Daemon {
             return Ok(false);
         };
         self.status.fit_in_flight = 0;
-        let points = sample.len();
+        self.finish_cloud(outcome, &sample);
         drop(sample);
-        self.finish_cloud(outcome, points);
         if let Some(next) = self.next_cloud.take() {
             self.start_cloud(next, Instant::now())?;
         }
@@ -428,8 +401,10 @@ impl Daemon {
     }
 
     /// Applies what the fit made of a cloud and accounts for it (fitted or rejected).
-    fn finish_cloud(&mut self, outcome: CloudOutcome, points: usize) {
+    fn finish_cloud(&mut self, outcome: CloudOutcome, sample: &CloudSample) {
         let header = outcome.header;
+        let points = sample.len();
+        let publisher = sample.header().publisher_id().value();
         (
             self.status.last_receive_allocations,
             self.status.last_receive_bytes,
@@ -443,6 +418,12 @@ impl Daemon {
         self.status.clouds_finished += 1;
         self.status_due = true;
         self.status.map_cloud_sequence = self.planner.map_sequence().unwrap_or(0);
+        match report.rejected {
+            Some(_) => self.cloud_seen.passed_over(publisher),
+            None => {
+                self.status.dropped_clouds += self.cloud_seen.accepted(publisher, header.sequence);
+            }
+        }
         match report.rejected {
             Some(status) => warn!(
                 sequence = header.sequence,
@@ -459,10 +440,10 @@ impl Daemon {
         }
     }
 
-    /// Takes every state that arrived; returns the newest.
-    fn take_states(&mut self) -> Result<Option<VehicleState>> {
-        let mut newest = None;
-        let mut candidate = None;
+    /// Takes every state that arrived; returns the newest and its publisher (the
+    /// others are superseded).
+    fn take_states(&mut self) -> Result<Option<(u128, VehicleState)>> {
+        let mut newest: Option<(u128, VehicleState)> = None;
         let mut received = 0u64;
         while let Some(sample) = self
             .state_sub
@@ -472,10 +453,13 @@ impl Daemon {
             received += 1;
             let publisher = sample.header().publisher_id().value();
             let s = *sample.payload();
-            self.status.dropped_states += self.state_seen.gap(publisher, s.sequence);
+            let candidate = newest.map(|(p, n)| (p, n.timestamp_ns));
             if replaces(candidate, publisher, s.timestamp_ns) {
-                candidate = Some((publisher, s.timestamp_ns));
-                newest = Some(s);
+                if let Some((old, _)) = newest.replace((publisher, s)) {
+                    self.state_seen.passed_over(old);
+                }
+            } else {
+                self.state_seen.passed_over(publisher);
             }
         }
         self.status.states_received += received;
@@ -490,7 +474,8 @@ impl Daemon {
     fn serve(&mut self, woke: Instant, timer: bool) -> Result<()> {
         self.poll_fit(Duration::ZERO)?;
         let receive_ns = self.take_clouds()?.unwrap_or(0);
-        let state = self.take_states()?;
+        let taken = self.take_states()?;
+        let state = taken.map(|(_, s)| s);
         if state.is_some_and(|s| self.planner.needs_map(&s)) {
             // No usable map: the fit in flight (if any) is worth waiting for.
             let left = self.budget.saturating_sub(woke.elapsed()).mul_f64(0.5);
@@ -508,6 +493,14 @@ impl Daemon {
             },
             None => return Ok(()),
         };
+        if let Some((publisher, s)) = taken {
+            // Only a state planned on (the new reference) moves the loss count's mark.
+            if self.planner.last_planned_state() == Some(&s) {
+                self.status.dropped_states += self.state_seen.accepted(publisher, s.sequence);
+            } else {
+                self.state_seen.passed_over(publisher);
+            }
+        }
         let served = self.status.cycles_served;
         let result = self.publish(woke, receive_ns, &report);
         if self.status.cycles_served > served {
@@ -634,6 +627,40 @@ impl Daemon {
         Ok(Spin::Idle)
     }
 
+    /// Hands the last trajectory and status to subscribers that connected since the
+    /// last send (iceoryx2 delivers a publisher's history only when it updates its
+    /// connections, which an idle planner would not do) and wakes them with a fresh
+    /// status. On a client's hello always; on the periodic check only when the number
+    /// of subscribers changed.
+    fn greet(&mut self, hello: bool) -> Result<()> {
+        let subscribers = (
+            self.services
+                .trajectory
+                .data
+                .dynamic_config()
+                .number_of_subscribers(),
+            self.services
+                .status
+                .data
+                .dynamic_config()
+                .number_of_subscribers(),
+        );
+        if !hello && subscribers == self.subscribers {
+            return Ok(());
+        }
+        self.subscribers = subscribers;
+        self.traj_pub
+            .update_connections()
+            .map_err(|e| ipc("updating trajectory connections", e))?;
+        self.publish_status()?;
+        if self.status.cycles_served > 0 {
+            self.traj_notifier
+                .notify()
+                .map_err(|e| ipc("notifying trajectory", e))?;
+        }
+        Ok(())
+    }
+
     fn publish_status(&mut self) -> Result<()> {
         self.status_due = false;
         self.status.sequence += 1;
@@ -658,10 +685,13 @@ enum Spin {
     Terminate,
 }
 
-fn drain(listener: &Listener<Ipc>) {
-    if let Err(e) = listener.try_wait(|_| {}) {
+/// Takes a listener's pending events; true if a client's hello was among them.
+fn drain(listener: &Listener<Ipc>) -> bool {
+    let mut hello = false;
+    if let Err(e) = listener.try_wait(|a| hello |= a.id.as_value() == event_id::HELLO) {
         warn!(error = ?e, "listener");
     }
+    hello
 }
 
 /// Runs the daemon until SIGINT or SIGTERM.
@@ -696,6 +726,9 @@ pub fn run(config: PlannerConfig, iox: Option<&Config>) -> Result<RunSummary> {
     let fit_guard = waitset
         .attach_notification(&*fit_wake)
         .map_err(|e| ipc("attaching the fit thread's wake-up", e))?;
+    let connections_guard = waitset
+        .attach_interval(services::CONNECTIONS_PERIOD)
+        .map_err(|e| ipc("attaching the connections check", e))?;
     let timer_guard = if timer_period > 0.0 {
         Some(
             waitset
@@ -730,6 +763,8 @@ pub fn run(config: PlannerConfig, iox: Option<&Config>) -> Result<RunSummary> {
     loop {
         let mut woke = None;
         let mut timer = false;
+        let mut hello = false;
+        let mut connections_due = false;
         let mut failure = None;
         let polled = match daemon.spin_for_input(echo.as_ref()) {
             Ok(Spin::Input) => true,
@@ -764,11 +799,15 @@ pub fn run(config: PlannerConfig, iox: Option<&Config>) -> Result<RunSummary> {
                 fit_wake.drain();
                 return CallbackProgression::Continue;
             }
+            if id.has_event_from(&connections_guard) {
+                connections_due = true;
+                return CallbackProgression::Continue;
+            }
             woke.get_or_insert_with(Instant::now);
             if id.has_event_from(&state_guard) {
-                drain(&state_listener);
+                hello |= drain(&state_listener);
             } else if id.has_event_from(&cloud_guard) {
-                drain(&cloud_listener);
+                hello |= drain(&cloud_listener);
             } else if timer_guard.as_ref().is_some_and(|g| id.has_event_from(g)) {
                 timer = true;
             }
@@ -814,13 +853,18 @@ pub fn run(config: PlannerConfig, iox: Option<&Config>) -> Result<RunSummary> {
         if polled {
             // The events of inputs taken by polling, drained once the answer is out (the
             // next spin polls the subscribers before any sleep, so nothing is missed).
-            drain(&state_listener);
-            drain(&cloud_listener);
+            hello |= drain(&state_listener);
+            hello |= drain(&cloud_listener);
             // No wait came to see a termination request: look for it here.
             if SignalHandler::termination_requested() {
                 info!("termination requested");
                 break;
             }
+        }
+        if (hello || connections_due)
+            && let Err(e) = daemon.greet(hello)
+        {
+            warn!(error = %e, "greeting new subscribers");
         }
         if let Err(e) = daemon.cleanup_if_due() {
             warn!(error = %e, "dead-node cleanup");
@@ -915,30 +959,6 @@ fn claim_instance(node: &Node<Ipc>, instance: &str) -> Result<(Publisher<Ipc, u6
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn gaps_are_counted_per_publisher() {
-        let mut s = Sequences::new();
-        assert_eq!(s.gap(1, 1), 0);
-        assert_eq!(s.gap(2, 100), 0);
-        assert_eq!(s.gap(1, 2), 0);
-        assert_eq!(s.gap(1, 5), 2);
-        assert_eq!(s.gap(2, 101), 0);
-        // Going back is not a gap, and does not make the next number look like one.
-        assert_eq!(s.gap(2, 50), 0);
-        assert_eq!(s.gap(2, 102), 0);
-        assert_eq!(s.gap(2, 104), 1);
-        // The largest sequence number does not overflow.
-        assert_eq!(s.gap(3, u64::MAX - 1), 0);
-        assert_eq!(s.gap(3, u64::MAX), 0);
-        assert_eq!(s.gap(3, u64::MAX), 0);
-        assert_eq!(s.gap(3, 0), 0);
-        for p in 10..40 {
-            s.gap(p, 1);
-        }
-        assert!(s.last.len() <= Sequences::CAPACITY);
-        assert_eq!(s.last.capacity(), Sequences::CAPACITY + 1);
-    }
 
     #[test]
     fn newest_state_across_publishers() {

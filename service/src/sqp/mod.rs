@@ -10,8 +10,8 @@
 //!
 //! - [`TwoLevelSolver::solve`] (cold): scores rollouts of constant steering x braking
 //!   profiles by their J1 on the map, runs `seed_max_iterations` OCP1 iterations from each
-//!   of the best `seeds_to_solve`, continues the best (converged first, then lowest J1,
-//!   ties broken by J2) to convergence, then solves OCP2 from it. The result names the
+//!   of the best `seeds_to_solve`, continues the best (converged first, then feasible, then
+//!   lowest J1, ties broken by J2) to convergence, then solves OCP2 from it. The result names the
 //!   winning seed.
 //! - [`TwoLevelSolver::shift`] moves both stored solutions forward by `dt`;
 //!   [`TwoLevelSolver::solve_warm`] starts OCP1 and OCP2 from them (no seeding unless
@@ -31,6 +31,11 @@ mod two_level;
 pub use level::{LevelReport, SqpState};
 pub use settings::{QpSolverKind, SqpSettings, SqpSettingsBuilder};
 pub use two_level::{SeedInfo, SolverSnapshot, SqpResult, TwoLevelResult, TwoLevelSolver};
+
+/// Largest constraint violation (m, m/s, rad) of an iterate that counts as feasible
+/// when seeds are compared and when a plan is published (the cycle projects what it
+/// publishes onto the bounds).
+pub const USABLE_VIOLATION: f64 = 1e-3;
 
 /// How the solve of one level ended. A failed solve is a status, not an error.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]

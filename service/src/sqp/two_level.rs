@@ -829,10 +829,18 @@ fn sanitize_state(mut x: State) -> State {
 }
 
 /// OCP1 run `a` beats `b`: converged first, then lower J1, ties (1e-9 + 1e-6 J1) by J2.
+/// True if `a` is the better OCP1 run: converged first, then feasible (an iterate
+/// outside the area reads a risk of about 0 there, so its J1 says nothing), then the
+/// lower J1, ties broken by J2.
 fn better(a: &LevelReport, b: &LevelReport) -> bool {
     let (ca, cb) = (a.status.is_converged(), b.status.is_converged());
     if ca != cb {
         return ca;
+    }
+    let feasible = |r: &LevelReport| (0.0..=super::USABLE_VIOLATION).contains(&r.violation);
+    let (fa, fb) = (feasible(a), feasible(b));
+    if fa != fb {
+        return fa;
     }
     let tol = 1e-9 + 1e-6 * a.j1.abs().max(b.j1.abs());
     if (a.j1 - b.j1).abs() <= tol {
