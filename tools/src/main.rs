@@ -2,6 +2,7 @@
 //! same library code as the service; see `riskplan --help`.
 
 mod commands;
+mod harness;
 mod plot;
 mod scenario_arg;
 

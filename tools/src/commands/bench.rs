@@ -1,7 +1,7 @@
 //! `riskplan bench`: the latency of a planning cycle over iceoryx2, with its two
 //! baselines measured in the same run.
 //!
-//! A private `riskplan-service` is started (E's [`SpawnedService`]: its own instance,
+//! A private `riskplan-service` is started ([`SpawnedService`]: its own instance,
 //! iceoryx2 prefix and root); this process is the client. A paper case is replayed as
 //! a stream of *episodes*: `--episode-frames` frames at 10 Hz, each with a freshly
 //! generated labelled cloud ([`workload`]: objects wobbling by a few cm, a new jitter
@@ -61,7 +61,6 @@
 //! runs while no cycle does.
 
 pub mod ego;
-pub mod stats;
 pub mod workload;
 
 pub use riskplan_service::daemon::echo;
@@ -89,9 +88,9 @@ use serde::Serialize;
 
 use self::echo::EchoClient;
 use self::ego::{Ego, EgoMode};
-use self::stats::{Histogram, Summary, summarize};
 use self::workload::{DEFAULT_WOBBLE, Workload};
-use super::replay::spawn::{SpawnedService, service_binary, service_config, unique};
+use crate::harness::spawn::{SpawnedService, service_binary, service_config, unique};
+use crate::harness::stats::{self, Histogram, Summary, summarize};
 
 /// Cycles of the main run by default (a few minutes for the whole bench here).
 pub const DEFAULT_CYCLES: usize = 100;
@@ -1694,7 +1693,7 @@ mod tests {
             assert!(r.full.iter().filter(|s| s.episode_start).count() >= 1);
             // Closed loop: episodes start at the case's start; in between, the ego
             // moves on by about v * period along the plan it was sent.
-            let start = crate::commands::replay::sim::ego_array(&paper_case(1).expect("case").ego);
+            let start = crate::harness::sim::ego_array(&paper_case(1).expect("case").ego);
             for (i, w) in r.full.windows(2).enumerate() {
                 if w[1].episode_start {
                     assert_eq!(w[1].ego, start, "{} cycle {}", r.label, i + 1);

@@ -11,7 +11,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use riskplan_types::stream::{RECORD_MAGIC, RecordingReader, STREAM_MAGIC, StreamReader};
 
-use super::replay::report::{Percentiles, status_name};
+use super::replay::report::status_name;
+use crate::harness::stats::summarize;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -201,7 +202,7 @@ fn inspect_recording(path: &Path, size: u64, each: bool) -> Result<()> {
         ("SQP iterations OCP1", &it1),
         ("SQP iterations OCP2", &it2),
     ] {
-        if let Some(p) = Percentiles::of(v.iter().copied()) {
+        if let Some(p) = summarize(v) {
             println!(
                 "{name:<30} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>8.2}",
                 p.p50, p.p90, p.p99, p.max, p.mean

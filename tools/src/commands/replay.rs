@@ -12,14 +12,12 @@
 //! receiving the trajectory that answers it, the frame latency from publishing the
 //! cloud (fit included).
 //! In closed loop the ego between two frames follows the received plan (see
-//! [`sim`]); the replay is then a simulation of the planner driving.
+//! [`crate::harness::sim`]); the replay is then a simulation of the planner driving.
 //!
 //! [`replay`] is the library entry point (used by `demo`).
 
 pub mod figures;
 pub mod report;
-pub mod sim;
-pub mod spawn;
 
 use std::fs::File;
 use std::io::{BufReader, BufWriter, IsTerminal};
@@ -37,9 +35,9 @@ use riskplan_types::stream::{
 };
 use riskplan_types::wire::{PlannerStatus, VehicleState};
 
+use crate::harness::sim::{DrivenSample, Driver, clearance, ego_array, objects_at, plan_clearance};
+use crate::harness::spawn::{SpawnedService, service_binary, service_config};
 pub use report::{FrameResult, ReplayReport};
-use sim::{DrivenSample, Driver, clearance, ego_array, objects_at, plan_clearance};
-use spawn::{SpawnedService, service_binary, service_config};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {

@@ -43,10 +43,11 @@ use riskplan_types::stream::{Frame, StreamHeader, TrajectorySummary};
 use riskplan_types::wire::{LabeledPoint, MAX_INTERVALS, PlanStatus, PlannerStatus, VehicleState};
 use serde::Serialize;
 
-pub use memory::{LogHistogram, Percentiles, Rss, read_rss};
+pub use memory::{Percentiles, Rss, read_rss};
 
-use super::replay::sim::{Driver, ego_array};
-use super::replay::spawn::{SpawnedService, service_binary, service_config, unique};
+use crate::harness::sim::{Driver, ego_array};
+use crate::harness::spawn::{SpawnedService, service_binary, service_config, unique};
+use crate::harness::stats::LogHistogram;
 
 /// Simulated time per cycle (s): state timestamps advance by 100 ms.
 pub const CYCLE_DT: f64 = 0.1;
@@ -671,8 +672,8 @@ pub fn run_soak(args: &Args) -> Result<SoakReport> {
         statuses: status_map,
         deadline_misses,
         deadline_misses_measured,
-        latency: latency.percentiles(),
-        service_cycle: service_cycle.percentiles(),
+        latency: latency.summary().map(|s| Percentiles::from_ns(&s)),
+        service_cycle: service_cycle.summary().map(|s| Percentiles::from_ns(&s)),
         cloud_accounting,
         max_growth_kib: max,
         service_pid,

@@ -22,7 +22,7 @@ use riskplan_types::scenario::Scenario;
 use riskplan_types::stream::{Frame, StreamHeader, StreamWriter};
 
 use super::points::CloudArgs;
-use super::replay::sim::open_loop_ego;
+use crate::harness::sim::open_loop_ego;
 use crate::scenario_arg::ScenarioArg;
 
 /// Most frames one stream may have.

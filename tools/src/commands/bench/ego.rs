@@ -19,7 +19,7 @@ use riskplan_types::stream::TrajectorySummary;
 use riskplan_types::wire::Trajectory;
 use serde::Serialize;
 
-use super::super::replay::sim::{Driver, ego_array, open_loop_ego};
+use crate::harness::sim::{Driver, ego_array, open_loop_ego};
 
 /// Where the ego states of the bench come from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, clap::ValueEnum)]

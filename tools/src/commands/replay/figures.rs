@@ -9,7 +9,7 @@ use plotters::style::RGBColor;
 use riskplan_service::risk_map::{RiskField, RiskMap, fit_risk_map};
 
 use super::report::ReplayReport;
-use super::sim::objects_at;
+use crate::harness::sim::objects_at;
 use crate::plot::{
     MapFigure, PathSeries, RiskGrid, STAGE_COLORS, TimePanel, TimeSeries, write_map_figure,
     write_time_figure,
@@ -128,8 +128,9 @@ fn series(label: &str, t: Vec<f64>, values: Vec<f64>, color: RGBColor) -> TimeSe
 
 fn write_time(r: &ReplayReport, map: Option<&RiskMap>, path: &Path) -> Result<()> {
     let t: Vec<f64> = r.driven.iter().map(|s| s.t).collect();
-    let col =
-        |f: &dyn Fn(&super::sim::DrivenSample) -> f64| r.driven.iter().map(f).collect::<Vec<f64>>();
+    let col = |f: &dyn Fn(&crate::harness::sim::DrivenSample) -> f64| {
+        r.driven.iter().map(f).collect::<Vec<f64>>()
+    };
     let label = if r.closed_loop {
         "driven"
     } else {

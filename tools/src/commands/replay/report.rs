@@ -7,38 +7,13 @@ use riskplan_types::scenario::Scenario;
 use riskplan_types::stream::{Frame, StreamHeader, TrajectorySummary};
 use riskplan_types::wire::PlanStatus;
 
-use super::sim::DrivenSample;
+use crate::harness::sim::DrivenSample;
+use crate::harness::stats::{Summary, summarize};
 
-/// Nearest-rank percentiles of a sample.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Percentiles {
-    pub count: usize,
-    pub mean: f64,
-    pub p50: f64,
-    pub p90: f64,
-    pub p99: f64,
-    pub max: f64,
-}
-
-impl Percentiles {
-    /// The percentiles of the finite values; `None` if there are none.
-    pub fn of(values: impl IntoIterator<Item = f64>) -> Option<Self> {
-        let mut v: Vec<f64> = values.into_iter().filter(|x| x.is_finite()).collect();
-        if v.is_empty() {
-            return None;
-        }
-        v.sort_by(f64::total_cmp);
-        let n = v.len();
-        let rank = |p: f64| v[((p / 100.0 * n as f64).ceil() as usize).clamp(1, n) - 1];
-        Some(Self {
-            count: n,
-            mean: v.iter().sum::<f64>() / n as f64,
-            p50: rank(50.0),
-            p90: rank(90.0),
-            p99: rank(99.0),
-            max: v[n - 1],
-        })
-    }
+/// The summary of the finite values (the tools' one percentile definition,
+/// [`crate::harness::stats`]); `None` if there are none.
+fn percentiles(values: impl IntoIterator<Item = f64>) -> Option<Summary> {
+    summarize(&values.into_iter().collect::<Vec<f64>>())
 }
 
 /// The name of a status code (`unknown(N)` for a code this build does not know).
@@ -110,13 +85,13 @@ impl ReplayReport {
     }
 
     /// Latency state published -> trajectory received (ms).
-    pub fn latency_ms(&self) -> Option<Percentiles> {
-        Percentiles::of(self.frames.iter().filter_map(FrameResult::latency_ms))
+    pub fn latency_ms(&self) -> Option<Summary> {
+        percentiles(self.frames.iter().filter_map(FrameResult::latency_ms))
     }
 
     /// The planner's own cycle time (ms).
-    pub fn cycle_ms(&self) -> Option<Percentiles> {
-        Percentiles::of(self.answers().map(|a| a.timing.cycle_ns as f64 * 1e-6))
+    pub fn cycle_ms(&self) -> Option<Summary> {
+        percentiles(self.answers().map(|a| a.timing.cycle_ns as f64 * 1e-6))
     }
 
     fn answers(&self) -> impl Iterator<Item = &TrajectorySummary> {
@@ -213,11 +188,11 @@ pub fn frame_line(f: &FrameResult) -> String {
     }
 }
 
-fn percentile_row(name: &str, p: Option<Percentiles>) -> String {
+fn percentile_row(name: &str, p: Option<Summary>) -> String {
     match p {
         Some(p) => format!(
             "{name:<34} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>6}",
-            p.p50, p.p90, p.p99, p.max, p.mean, p.count
+            p.p50, p.p90, p.p99, p.max, p.mean, p.n
         ),
         None => format!("{name:<34} {:>8}", "-"),
     }
@@ -255,7 +230,7 @@ pub fn summary_table(r: &ReplayReport) -> String {
     out.push('\n');
     out.push_str(&percentile_row(
         "latency cloud -> trajectory",
-        Percentiles::of(r.frames.iter().filter_map(|f| f.frame_latency_ms)),
+        percentiles(r.frames.iter().filter_map(|f| f.frame_latency_ms)),
     ));
     out.push('\n');
     out.push_str(&percentile_row("planner cycle time", r.cycle_ms()));
@@ -294,13 +269,13 @@ mod tests {
     use super::*;
 
     #[test]
-    fn nearest_rank_percentiles() {
-        let p = Percentiles::of((1..=100).map(f64::from)).expect("values");
-        assert_eq!((p.p50, p.p90, p.p99, p.max), (50.0, 90.0, 99.0, 100.0));
-        assert_eq!(p.count, 100);
-        let one = Percentiles::of([f64::NAN, 3.0]).expect("one finite value");
-        assert_eq!((one.p50, one.p99, one.count), (3.0, 3.0, 1));
-        assert!(Percentiles::of([f64::NAN]).is_none());
+    fn percentiles_interpolate_between_ranks() {
+        let p = percentiles((1..=100).map(f64::from)).expect("values");
+        assert!((p.p50 - 50.5).abs() < 1e-12 && (p.p99 - 99.01).abs() < 1e-9);
+        assert_eq!((p.max, p.n), (100.0, 100));
+        let one = percentiles([f64::NAN, 3.0]).expect("one finite value");
+        assert_eq!((one.p50, one.p99, one.n), (3.0, 3.0, 1));
+        assert!(percentiles([f64::NAN]).is_none());
     }
 
     #[test]

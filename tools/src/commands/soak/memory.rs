@@ -1,6 +1,5 @@
 //! Resident memory of a process (`/proc/<pid>/status`), a least-squares growth rate,
-//! and a constant-memory latency histogram: the soak's own bookkeeping must not grow
-//! with the number of cycles, or it would hide (or fake) a leak in the client.
+//! and the report's latency percentiles.
 
 use serde::Serialize;
 
@@ -60,37 +59,8 @@ pub fn slope(points: &[(f64, f64)]) -> Option<f64> {
     (sxx > 0.0).then(|| sxy / sxx)
 }
 
-/// Relative width of a [`LogHistogram`] bucket: values are kept to 0.5 %.
-const RATIO: f64 = 1.005;
-/// Smallest value told apart (ns): 1 µs; everything below lands in bucket 0.
-const FLOOR_NS: f64 = 1e3;
-/// Buckets: 1 µs * 1.005^4200 ~ 1300 s, far beyond any answer timeout.
-const BUCKETS: usize = 4200;
-
-/// A histogram of durations with logarithmic buckets (0.5 % wide): percentiles to
-/// 0.5 % in constant memory, whatever the number of samples. Min, max and mean exact.
-#[derive(Debug, Clone)]
-pub struct LogHistogram {
-    counts: Vec<u64>,
-    n: u64,
-    sum_ns: f64,
-    min_ns: u64,
-    max_ns: u64,
-}
-
-impl Default for LogHistogram {
-    fn default() -> Self {
-        Self {
-            counts: vec![0; BUCKETS],
-            n: 0,
-            sum_ns: 0.0,
-            min_ns: u64::MAX,
-            max_ns: 0,
-        }
-    }
-}
-
-/// Percentiles of a [`LogHistogram`] (ms).
+/// Latency percentiles in the report (ms), from the tools' one definition
+/// ([`crate::harness::stats::LogHistogram`] follows it to its bucket width).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Percentiles {
     pub n: u64,
@@ -103,56 +73,19 @@ pub struct Percentiles {
     pub mean_ms: f64,
 }
 
-impl LogHistogram {
-    fn bucket(ns: u64) -> usize {
-        let v = ns as f64;
-        if v <= FLOOR_NS {
-            return 0;
+impl Percentiles {
+    /// A summary in ns, in ms.
+    pub fn from_ns(s: &crate::harness::stats::Summary) -> Self {
+        Self {
+            n: s.n as u64,
+            min_ms: s.min * 1e-6,
+            p50_ms: s.p50 * 1e-6,
+            p90_ms: s.p90 * 1e-6,
+            p99_ms: s.p99 * 1e-6,
+            p999_ms: s.p999 * 1e-6,
+            max_ms: s.max * 1e-6,
+            mean_ms: s.mean * 1e-6,
         }
-        let k = ((v / FLOOR_NS).ln() / RATIO.ln()).floor();
-        (k.max(0.0) as usize).min(BUCKETS - 1)
-    }
-
-    /// Counts one duration (ns).
-    pub fn add(&mut self, ns: u64) {
-        self.counts[Self::bucket(ns)] += 1;
-        self.n += 1;
-        self.sum_ns += ns as f64;
-        self.min_ns = self.min_ns.min(ns);
-        self.max_ns = self.max_ns.max(ns);
-    }
-
-    /// The `q`-quantile (ns, nearest rank, the geometric middle of its bucket clamped
-    /// to the exact min/max); `None` when empty.
-    pub fn quantile_ns(&self, q: f64) -> Option<f64> {
-        if self.n == 0 {
-            return None;
-        }
-        let rank = ((q.clamp(0.0, 1.0) * self.n as f64).ceil() as u64).max(1);
-        let mut seen = 0u64;
-        for (k, &c) in self.counts.iter().enumerate() {
-            seen += c;
-            if seen >= rank {
-                let mid = FLOOR_NS * RATIO.powf(k as f64 + 0.5);
-                return Some(mid.clamp(self.min_ns as f64, self.max_ns as f64));
-            }
-        }
-        Some(self.max_ns as f64)
-    }
-
-    /// The percentiles (ms); `None` when empty.
-    pub fn percentiles(&self) -> Option<Percentiles> {
-        let q = |p| self.quantile_ns(p).map(|v| v * 1e-6);
-        Some(Percentiles {
-            n: self.n,
-            min_ms: self.min_ns as f64 * 1e-6,
-            p50_ms: q(0.5)?,
-            p90_ms: q(0.9)?,
-            p99_ms: q(0.99)?,
-            p999_ms: q(0.999)?,
-            max_ms: self.max_ns as f64 * 1e-6,
-            mean_ms: self.sum_ns / self.n as f64 * 1e-6,
-        })
     }
 }
 
@@ -186,27 +119,5 @@ mod tests {
         assert_eq!(slope(&flat), Some(0.0));
         assert_eq!(slope(&[(1.0, 2.0)]), None);
         assert_eq!(slope(&[(1.0, 2.0), (1.0, 3.0)]), None);
-    }
-
-    #[test]
-    fn histogram_percentiles_within_half_a_percent() {
-        let mut h = LogHistogram::default();
-        // 1..=1000 ms, uniformly.
-        for i in 1..=1000u64 {
-            h.add(i * 1_000_000);
-        }
-        let p = h.percentiles().expect("percentiles");
-        assert_eq!(p.n, 1000);
-        for (got, want) in [(p.p50_ms, 500.0), (p.p90_ms, 900.0), (p.p99_ms, 990.0)] {
-            assert!((got / want - 1.0).abs() < 0.006, "{got} vs {want}");
-        }
-        assert_eq!(p.min_ms, 1.0);
-        assert_eq!(p.max_ms, 1000.0);
-        assert!((p.mean_ms - 500.5).abs() < 1e-9);
-        assert!(LogHistogram::default().percentiles().is_none());
-        // Tiny and huge values land in the end buckets without panicking.
-        h.add(0);
-        h.add(u64::MAX);
-        assert!(h.percentiles().is_some());
     }
 }

@@ -1,13 +1,13 @@
-//! A private planning service for `replay --spawn` (a `riskplan-service` child
-//! process) or `replay --in-process` (the same daemon, `riskplan_service::daemon::run`,
-//! in a thread of this process, over the same iceoryx2 path): its own instance name,
-//! iceoryx2 file prefix and root directory, a configuration made from the stream
-//! (risk table, vehicle, horizon), and clean-up of its shared-memory files when it is
-//! dropped.
+//! A private planning service for `replay --spawn`, `bench` and `soak` (a
+//! `riskplan-service` child process), or for `--in-process` (the same daemon,
+//! `riskplan_service::daemon::run`, in a thread of this process, over the same
+//! iceoryx2 path): its own instance name, iceoryx2 file prefix and root directory
+//! (never iceoryx2's defaults), a configuration made from a stream (risk table,
+//! vehicle, horizon), and clean-up of its shared-memory files when it is dropped.
 //!
 //! The in-process daemon cannot be stopped before the process exits (it ends on
 //! SIGINT/SIGTERM only): dropping it removes its files and leaves the idle thread
-//! to end with the process. Use it for one replay per process (the demo).
+//! to end with the process. Use it for one run per process.
 
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
