@@ -1,5 +1,5 @@
-//! Resident memory of a process (`/proc/<pid>/status`), a least-squares growth rate,
-//! and the report's latency percentiles.
+//! Resident memory of a process (`/proc/<pid>/status`), its samples over a soak and
+//! their least-squares growth rate.
 
 use serde::Serialize;
 
@@ -59,33 +59,71 @@ pub fn slope(points: &[(f64, f64)]) -> Option<f64> {
     (sxx > 0.0).then(|| sxy / sxx)
 }
 
-/// Latency percentiles in the report (ms), from the tools' one definition
-/// ([`crate::harness::stats::LogHistogram`] follows it to its bucket width).
+/// Memory of both processes at one cycle count.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Percentiles {
-    pub n: u64,
-    pub min_ms: f64,
-    pub p50_ms: f64,
-    pub p90_ms: f64,
-    pub p99_ms: f64,
-    pub p999_ms: f64,
-    pub max_ms: f64,
-    pub mean_ms: f64,
+pub struct MemorySample {
+    /// Cycles done when the sample was taken.
+    pub cycle: usize,
+    /// Seconds since the start of the loop.
+    pub elapsed_s: f64,
+    pub service: Rss,
+    pub client: Rss,
 }
 
-impl Percentiles {
-    /// A summary in ns, in ms.
-    pub fn from_ns(s: &crate::harness::stats::Summary) -> Self {
-        Self {
-            n: s.n as u64,
-            min_ms: s.min * 1e-6,
-            p50_ms: s.p50 * 1e-6,
-            p90_ms: s.p90 * 1e-6,
-            p99_ms: s.p99 * 1e-6,
-            p999_ms: s.p999 * 1e-6,
-            max_ms: s.max * 1e-6,
-            mean_ms: s.mean * 1e-6,
-        }
+/// How one process's memory developed after the warm-up (KiB).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Growth {
+    pub start_kib: u64,
+    pub end_kib: u64,
+    pub max_kib: u64,
+    /// `end - start` of `VmRSS`.
+    pub end_minus_start_kib: i64,
+    /// Least-squares slope of `VmRSS` over the samples (KiB per 1000 cycles).
+    pub slope_kib_per_1000: f64,
+    /// The slope times the measured cycles: the fitted growth over the run (KiB).
+    pub fitted_growth_kib: f64,
+    /// The same two for `RssAnon` (heap: where a leak shows first).
+    pub anon_end_minus_start_kib: i64,
+    pub anon_slope_kib_per_1000: f64,
+    /// Within the threshold on both measures.
+    pub flat: bool,
+}
+
+pub(super) fn growth(
+    samples: &[MemorySample],
+    pick: impl Fn(&MemorySample) -> Rss,
+    max: f64,
+) -> Growth {
+    let first = samples.first().map(&pick).unwrap_or_default();
+    let last = samples.last().map(&pick).unwrap_or_default();
+    let span = match (samples.first(), samples.last()) {
+        (Some(a), Some(b)) => (b.cycle - a.cycle) as f64,
+        _ => 0.0,
+    };
+    let fit = |f: &dyn Fn(&Rss) -> u64| {
+        let pts: Vec<(f64, f64)> = samples
+            .iter()
+            .map(|s| (s.cycle as f64 / 1000.0, f(&pick(s)) as f64))
+            .collect();
+        slope(&pts).unwrap_or(0.0)
+    };
+    let slope = fit(&|r| r.vm_rss_kib);
+    let end_minus_start = last.vm_rss_kib as i64 - first.vm_rss_kib as i64;
+    let fitted = slope * span / 1000.0;
+    Growth {
+        start_kib: first.vm_rss_kib,
+        end_kib: last.vm_rss_kib,
+        max_kib: samples
+            .iter()
+            .map(|s| pick(s).vm_rss_kib)
+            .max()
+            .unwrap_or(0),
+        end_minus_start_kib: end_minus_start,
+        slope_kib_per_1000: slope,
+        fitted_growth_kib: fitted,
+        anon_end_minus_start_kib: last.anon_kib as i64 - first.anon_kib as i64,
+        anon_slope_kib_per_1000: fit(&|r| r.anon_kib),
+        flat: (end_minus_start as f64) <= max && fitted <= max,
     }
 }
 
@@ -119,5 +157,33 @@ mod tests {
         assert_eq!(slope(&flat), Some(0.0));
         assert_eq!(slope(&[(1.0, 2.0)]), None);
         assert_eq!(slope(&[(1.0, 2.0), (1.0, 3.0)]), None);
+    }
+
+    #[test]
+    fn growth_flags_a_leak_and_passes_flat_memory() {
+        let sample = |cycle: usize, kib: u64| MemorySample {
+            cycle,
+            elapsed_s: 0.0,
+            service: Rss {
+                vm_rss_kib: kib,
+                anon_kib: kib / 2,
+                shmem_kib: 0,
+                hwm_kib: kib,
+            },
+            client: Rss::default(),
+        };
+        let flat: Vec<_> = (0..20).map(|i| sample(100 + 100 * i, 50_000)).collect();
+        let g = growth(&flat, |s| s.service, 1024.0);
+        assert!(g.flat);
+        assert_eq!(g.end_minus_start_kib, 0);
+        assert_eq!(g.slope_kib_per_1000, 0.0);
+        // 10 KiB per cycle: 10_000 KiB per 1000 cycles, ~19 MiB over the run.
+        let leak: Vec<_> = (0..20)
+            .map(|i| sample(100 + 100 * i, 50_000 + 1000 * i as u64))
+            .collect();
+        let g = growth(&leak, |s| s.service, 1024.0);
+        assert!(!g.flat);
+        assert!((g.slope_kib_per_1000 - 10_000.0).abs() < 1e-6);
+        assert!((g.fitted_growth_kib - 19_000.0).abs() < 1e-6);
     }
 }

@@ -347,32 +347,7 @@ pub fn replay(stream: &Path, opts: &ReplayOptions) -> Result<ReplayReport> {
     let scenario = header.scenario().map_err(|e| e.in_file(stream))?;
     let closed_loop = header.closed_loop || opts.closed_loop;
     let mut conn = connect(&header, &scenario, opts)?;
-    let mut recorder = match &opts.record {
-        Some(path) => {
-            let f = File::create(path).with_context(|| format!("creating {}", path.display()))?;
-            let h = RecordingHeader {
-                scenario_name: header.scenario_name.clone(),
-                stream_note: header.note.clone(),
-                note: format!(
-                    "riskplan replay {}: instance {}, {}, {}",
-                    env!("CARGO_PKG_VERSION"),
-                    conn.instance,
-                    if closed_loop {
-                        "closed loop"
-                    } else {
-                        "open loop"
-                    },
-                    if opts.realtime {
-                        "real time"
-                    } else {
-                        "as fast as possible"
-                    }
-                ),
-            };
-            Some(RecordingWriter::new(BufWriter::new(f), h)?)
-        }
-        None => None,
-    };
+    let mut recorder = open_recorder(&header, &conn.instance, closed_loop, opts)?;
     let clock = Clock::new(conn.spawned.is_some());
     let mut start_status = conn.status.map(|s| Baseline::of(&s, 0, 0));
     let pb = progress_bar(count, opts.quiet);
@@ -398,19 +373,7 @@ pub fn replay(stream: &Path, opts: &ReplayOptions) -> Result<ReplayReport> {
         let fr = replay_frame(&mut conn, &clock, &scenario, &frame, k, state, opts)?;
         if let Some(a) = &fr.answer {
             if start_status.is_none() {
-                // A running service publishes its status only after a cycle: take the
-                // one after this first answer, less this cycle.
-                start_status = conn
-                    .client
-                    .wait_status(Duration::from_secs(1), |s| s.cycles_served > 0)
-                    .ok()
-                    .map(|s| {
-                        Baseline::of(
-                            &s,
-                            1,
-                            u64::from(a.timing.cycle_ns > s.config.cycle_budget_ns),
-                        )
-                    });
+                start_status = first_baseline(&mut conn.client, a);
             }
             if let Some(d) = driver.as_mut() {
                 d.follow(frame.time, a);
@@ -448,27 +411,16 @@ pub fn replay(stream: &Path, opts: &ReplayOptions) -> Result<ReplayReport> {
         std::io::Write::flush(&mut w).context("writing the recording")?;
     }
     let wall_time = wall.elapsed().as_secs_f64();
-    let answered = frames
-        .iter()
-        .filter(|f: &&FrameResult| f.answer.is_some())
-        .count() as u64;
-    let end_status = start_status.as_ref().and_then(|s0| {
-        let want = s0.cycles + answered;
-        conn.client
-            .wait_status(Duration::from_secs(2), |s| {
-                s.boot_id == s0.boot_id && s.cycles_served >= want
-            })
-            .ok()
-    });
+    let answered = frames.iter().filter(|f| f.answer.is_some()).count() as u64;
+    let service_deadline_misses = start_status
+        .as_ref()
+        .and_then(|s0| misses_since(&mut conn.client, s0, answered));
     let driven = match &driver {
         Some(d) => d.samples(),
         None => driven_open,
     };
     let (min_clearance, min_clearance_time) = driven_clearance(&scenario, &driven);
     let budget_ms = start_status.as_ref().map(|s| s.budget_ms);
-    let service_deadline_misses = start_status
-        .zip(end_status)
-        .map(|(a, b)| b.deadline_misses.saturating_sub(a.misses));
     let report = ReplayReport {
         scenario,
         header,
@@ -487,6 +439,65 @@ pub fn replay(stream: &Path, opts: &ReplayOptions) -> Result<ReplayReport> {
     };
     drop(conn);
     Ok(report)
+}
+
+/// The recording writer of `--record`, its header naming the replay's mode.
+fn open_recorder(
+    header: &StreamHeader,
+    instance: &str,
+    closed_loop: bool,
+    opts: &ReplayOptions,
+) -> Result<Option<RecordingWriter<BufWriter<File>>>> {
+    let Some(path) = &opts.record else {
+        return Ok(None);
+    };
+    let f = File::create(path).with_context(|| format!("creating {}", path.display()))?;
+    let h = RecordingHeader {
+        scenario_name: header.scenario_name.clone(),
+        stream_note: header.note.clone(),
+        note: format!(
+            "riskplan replay {}: instance {instance}, {}, {}",
+            env!("CARGO_PKG_VERSION"),
+            if closed_loop {
+                "closed loop"
+            } else {
+                "open loop"
+            },
+            if opts.realtime {
+                "real time"
+            } else {
+                "as fast as possible"
+            }
+        ),
+    };
+    Ok(Some(RecordingWriter::new(BufWriter::new(f), h)?))
+}
+
+/// The baseline of a running service, which publishes its status only after a cycle:
+/// the status after the first answer `a`, less that cycle.
+fn first_baseline(client: &mut PlannerClient, a: &TrajectorySummary) -> Option<Baseline> {
+    client
+        .wait_status(Duration::from_secs(1), |s| s.cycles_served > 0)
+        .ok()
+        .map(|s| {
+            Baseline::of(
+                &s,
+                1,
+                u64::from(a.timing.cycle_ns > s.config.cycle_budget_ns),
+            )
+        })
+}
+
+/// Deadline misses the service counted since `s0`, once its status counts the
+/// replay's `answered` cycles (`None` if that status does not come).
+fn misses_since(client: &mut PlannerClient, s0: &Baseline, answered: u64) -> Option<u64> {
+    let want = s0.cycles + answered;
+    client
+        .wait_status(Duration::from_secs(2), |s| {
+            s.boot_id == s0.boot_id && s.cycles_served >= want
+        })
+        .ok()
+        .map(|b| b.deadline_misses.saturating_sub(s0.misses))
 }
 
 /// The ego state of frame `k`: the stream's (open loop), or the simulated one
