@@ -23,7 +23,12 @@
 //! (exit 1) if memory grew by more than `--max-growth-kib`, if a state went unanswered
 //! without a reason the service counted, or if an answer was unusable (unknown status,
 //! non-finite numbers, no nodes).
+//!
+//! `--garbage` runs the garbage soak instead ([`garbage`]): random bit patterns in
+//! every field of states and clouds, each followed by valid states that must be
+//! planned as without it, and the service's counters checked after every input.
 
+mod garbage;
 mod memory;
 mod report;
 mod run;
@@ -39,7 +44,8 @@ pub const CYCLE_DT: f64 = 0.1;
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct Args {
-    /// Planning cycles (states published and answered), warm-up included.
+    /// Planning cycles (states published and answered), warm-up included; with
+    /// `--garbage`, the number of garbage inputs.
     #[arg(long, default_value_t = 100_000)]
     pub cycles: usize,
     /// Paper case (1, 2 or 3) whose objects move.
@@ -107,6 +113,14 @@ pub struct Args {
     /// No progress bar and no progress lines (the report only).
     #[arg(long)]
     pub quiet: bool,
+    /// The garbage soak: `--cycles` garbage inputs (states and clouds with random bit
+    /// patterns in their fields), each followed by valid states that must be planned
+    /// as without it; the service's counters are checked after every input.
+    #[arg(long)]
+    pub garbage: bool,
+    /// Seed of the garbage soak's inputs (the same seed sends the same inputs).
+    #[arg(long, requires = "garbage", default_value_t = 1)]
+    pub seed: u64,
 }
 
 impl Args {
@@ -172,6 +186,9 @@ impl Args {
 }
 
 pub fn run(args: Args) -> Result<()> {
+    if args.garbage {
+        return garbage::run(&args);
+    }
     let report = run::run_soak(&args)?;
     print!("{}", report::summary(&report));
     if let Some(path) = &args.json {
