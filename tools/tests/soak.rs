@@ -273,3 +273,105 @@ fn sigint_ends_the_soak_with_a_partial_report() {
     assert_eq!(u(&v["unanswered"], "without_reason"), 0);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Settings of the garbage soaks: the fast ones, a few hundred garbage inputs (each with
+/// one or two valid states after it), a fixed seed.
+const GARBAGE: [&str; 5] = ["--garbage", "--seed", "7", "--cycles", "300"];
+
+/// The garbage soak's report: every kind sent and answered with its status, the
+/// valid states served, the counters balanced at the end, no NaN anywhere.
+fn check_garbage_report(v: &Value, out: &Output) {
+    let ctx = show(out);
+    assert_no_null(v, "report");
+    assert_eq!(u(v, "garbage_inputs"), 300, "{ctx}");
+    let kinds = v["kinds"].as_object().expect("kinds");
+    assert_eq!(kinds.len(), 14, "every kind sent: {kinds:?}");
+    let known: Vec<String> = PlanStatus::ALL.iter().map(|s| format!("{s:?}")).collect();
+    for (kind, k) in kinds {
+        let sent = u(k, "sent");
+        assert!(sent > 0, "{kind}");
+        let statuses = k["statuses"].as_object().expect("statuses");
+        if kind.starts_with("state-") {
+            let answered: u64 = statuses.values().map(|n| n.as_u64().expect("count")).sum();
+            assert_eq!(answered, sent, "{kind}: {statuses:?}");
+            assert!(
+                statuses.keys().all(|s| known.contains(s) && s != "Ok"),
+                "{kind}"
+            );
+        }
+    }
+    let valid: u64 = v["valid_statuses"]
+        .as_object()
+        .expect("valid statuses")
+        .values()
+        .map(|n| n.as_u64().expect("count"))
+        .sum();
+    assert_eq!(valid, u(v, "valid_states"));
+    let c = &v["end_status"];
+    assert_eq!(
+        u(c, "states_received"),
+        u(c, "cycles_served") - u(c, "timer_cycles")
+            + u(c, "superseded_states")
+            + u(c, "failed_cycles"),
+        "{c}"
+    );
+    assert_eq!(
+        u(c, "fits"),
+        u(v, "valid_clouds"),
+        "only valid clouds refit the map"
+    );
+}
+
+fn garbage_failures(v: &Value) -> Vec<String> {
+    v["failures"]
+        .as_array()
+        .expect("failures")
+        .iter()
+        .map(|f| f.as_str().expect("text").to_string())
+        .collect()
+}
+
+/// The garbage soak against the real daemon: garbage in every field of states and
+/// clouds, each rejected with its status, the valid states after it served as without
+/// it, and no counter moved but the ones the input should move.
+#[test]
+#[ignore = "needs the service fix for dropped_states (issue #18)"]
+fn garbage_soak_rejects_every_garbage_input_and_serves_the_valid_ones() {
+    let _g = serial();
+    let bin = service_bin().display().to_string();
+    let (out, v) = run_soak(
+        "garbage",
+        &[&GARBAGE[..], &["--service-bin", &bin]].concat(),
+    );
+    check_garbage_report(&v, &out);
+    assert_eq!(garbage_failures(&v), Vec::<String>::new(), "{}", show(&out));
+    assert!(out.status.success(), "{}", show(&out));
+    assert_eq!(u(&v["end_status"], "dropped_states"), 0);
+    assert_eq!(u(&v["end_status"], "dropped_clouds"), 0);
+    assert!(String::from_utf8_lossy(&out.stdout).contains("verdict: PASS"));
+}
+
+/// Until the service's fix for garbage sequence numbers (issue #18): the same garbage
+/// soak finds nothing else, and names the counter and the input kind of what it finds.
+/// Remove it when the test above runs.
+#[test]
+fn garbage_soak_finds_nothing_but_the_known_sequence_counter_bug() {
+    let _g = serial();
+    let bin = service_bin().display().to_string();
+    let (out, v) = run_soak(
+        "garbage-known",
+        &[&GARBAGE[..], &["--service-bin", &bin]].concat(),
+    );
+    check_garbage_report(&v, &out);
+    let failures = garbage_failures(&v);
+    assert_eq!(out.status.success(), failures.is_empty(), "{}", show(&out));
+    for f in &failures {
+        let known = ["dropped_states moved by", "dropped_clouds moved by"];
+        assert!(
+            known.iter().any(|k| f.starts_with(k)),
+            "{f}\n{}",
+            show(&out)
+        );
+        assert!(f.contains("after garbage "), "names the input kind: {f}");
+    }
+}
