@@ -1,6 +1,5 @@
-//! Resident memory of a process (`/proc/<pid>/status`), a least-squares growth rate,
-//! and a constant-memory latency histogram: the soak's own bookkeeping must not grow
-//! with the number of cycles, or it would hide (or fake) a leak in the client.
+//! Resident memory of a process (`/proc/<pid>/status`), its samples over a soak and
+//! their least-squares growth rate.
 
 use serde::Serialize;
 
@@ -60,99 +59,71 @@ pub fn slope(points: &[(f64, f64)]) -> Option<f64> {
     (sxx > 0.0).then(|| sxy / sxx)
 }
 
-/// Relative width of a [`LogHistogram`] bucket: values are kept to 0.5 %.
-const RATIO: f64 = 1.005;
-/// Smallest value told apart (ns): 1 µs; everything below lands in bucket 0.
-const FLOOR_NS: f64 = 1e3;
-/// Buckets: 1 µs * 1.005^4200 ~ 1300 s, far beyond any answer timeout.
-const BUCKETS: usize = 4200;
-
-/// A histogram of durations with logarithmic buckets (0.5 % wide): percentiles to
-/// 0.5 % in constant memory, whatever the number of samples. Min, max and mean exact.
-#[derive(Debug, Clone)]
-pub struct LogHistogram {
-    counts: Vec<u64>,
-    n: u64,
-    sum_ns: f64,
-    min_ns: u64,
-    max_ns: u64,
-}
-
-impl Default for LogHistogram {
-    fn default() -> Self {
-        Self {
-            counts: vec![0; BUCKETS],
-            n: 0,
-            sum_ns: 0.0,
-            min_ns: u64::MAX,
-            max_ns: 0,
-        }
-    }
-}
-
-/// Percentiles of a [`LogHistogram`] (ms).
+/// Memory of both processes at one cycle count.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Percentiles {
-    pub n: u64,
-    pub min_ms: f64,
-    pub p50_ms: f64,
-    pub p90_ms: f64,
-    pub p99_ms: f64,
-    pub p999_ms: f64,
-    pub max_ms: f64,
-    pub mean_ms: f64,
+pub struct MemorySample {
+    /// Cycles done when the sample was taken.
+    pub cycle: usize,
+    /// Seconds since the start of the loop.
+    pub elapsed_s: f64,
+    pub service: Rss,
+    pub client: Rss,
 }
 
-impl LogHistogram {
-    fn bucket(ns: u64) -> usize {
-        let v = ns as f64;
-        if v <= FLOOR_NS {
-            return 0;
-        }
-        let k = ((v / FLOOR_NS).ln() / RATIO.ln()).floor();
-        (k.max(0.0) as usize).min(BUCKETS - 1)
-    }
+/// How one process's memory developed after the warm-up (KiB).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Growth {
+    pub start_kib: u64,
+    pub end_kib: u64,
+    pub max_kib: u64,
+    /// `end - start` of `VmRSS`.
+    pub end_minus_start_kib: i64,
+    /// Least-squares slope of `VmRSS` over the samples (KiB per 1000 cycles).
+    pub slope_kib_per_1000: f64,
+    /// The slope times the measured cycles: the fitted growth over the run (KiB).
+    pub fitted_growth_kib: f64,
+    /// The same two for `RssAnon` (heap: where a leak shows first).
+    pub anon_end_minus_start_kib: i64,
+    pub anon_slope_kib_per_1000: f64,
+    /// Within the threshold on both measures.
+    pub flat: bool,
+}
 
-    /// Counts one duration (ns).
-    pub fn add(&mut self, ns: u64) {
-        self.counts[Self::bucket(ns)] += 1;
-        self.n += 1;
-        self.sum_ns += ns as f64;
-        self.min_ns = self.min_ns.min(ns);
-        self.max_ns = self.max_ns.max(ns);
-    }
-
-    /// The `q`-quantile (ns, nearest rank, the geometric middle of its bucket clamped
-    /// to the exact min/max); `None` when empty.
-    pub fn quantile_ns(&self, q: f64) -> Option<f64> {
-        if self.n == 0 {
-            return None;
-        }
-        let rank = ((q.clamp(0.0, 1.0) * self.n as f64).ceil() as u64).max(1);
-        let mut seen = 0u64;
-        for (k, &c) in self.counts.iter().enumerate() {
-            seen += c;
-            if seen >= rank {
-                let mid = FLOOR_NS * RATIO.powf(k as f64 + 0.5);
-                return Some(mid.clamp(self.min_ns as f64, self.max_ns as f64));
-            }
-        }
-        Some(self.max_ns as f64)
-    }
-
-    /// The percentiles (ms); `None` when empty.
-    pub fn percentiles(&self) -> Option<Percentiles> {
-        let q = |p| self.quantile_ns(p).map(|v| v * 1e-6);
-        Some(Percentiles {
-            n: self.n,
-            min_ms: self.min_ns as f64 * 1e-6,
-            p50_ms: q(0.5)?,
-            p90_ms: q(0.9)?,
-            p99_ms: q(0.99)?,
-            p999_ms: q(0.999)?,
-            max_ms: self.max_ns as f64 * 1e-6,
-            mean_ms: self.sum_ns / self.n as f64 * 1e-6,
-        })
+pub(super) fn growth(
+    samples: &[MemorySample],
+    pick: impl Fn(&MemorySample) -> Rss,
+    max: f64,
+) -> Growth {
+    let first = samples.first().map(&pick).unwrap_or_default();
+    let last = samples.last().map(&pick).unwrap_or_default();
+    let span = match (samples.first(), samples.last()) {
+        (Some(a), Some(b)) => (b.cycle - a.cycle) as f64,
+        _ => 0.0,
+    };
+    let fit = |f: &dyn Fn(&Rss) -> u64| {
+        let pts: Vec<(f64, f64)> = samples
+            .iter()
+            .map(|s| (s.cycle as f64 / 1000.0, f(&pick(s)) as f64))
+            .collect();
+        slope(&pts).unwrap_or(0.0)
+    };
+    let slope = fit(&|r| r.vm_rss_kib);
+    let end_minus_start = last.vm_rss_kib as i64 - first.vm_rss_kib as i64;
+    let fitted = slope * span / 1000.0;
+    Growth {
+        start_kib: first.vm_rss_kib,
+        end_kib: last.vm_rss_kib,
+        max_kib: samples
+            .iter()
+            .map(|s| pick(s).vm_rss_kib)
+            .max()
+            .unwrap_or(0),
+        end_minus_start_kib: end_minus_start,
+        slope_kib_per_1000: slope,
+        fitted_growth_kib: fitted,
+        anon_end_minus_start_kib: last.anon_kib as i64 - first.anon_kib as i64,
+        anon_slope_kib_per_1000: fit(&|r| r.anon_kib),
+        flat: (end_minus_start as f64) <= max && fitted <= max,
     }
 }
 
@@ -189,24 +160,30 @@ mod tests {
     }
 
     #[test]
-    fn histogram_percentiles_within_half_a_percent() {
-        let mut h = LogHistogram::default();
-        // 1..=1000 ms, uniformly.
-        for i in 1..=1000u64 {
-            h.add(i * 1_000_000);
-        }
-        let p = h.percentiles().expect("percentiles");
-        assert_eq!(p.n, 1000);
-        for (got, want) in [(p.p50_ms, 500.0), (p.p90_ms, 900.0), (p.p99_ms, 990.0)] {
-            assert!((got / want - 1.0).abs() < 0.006, "{got} vs {want}");
-        }
-        assert_eq!(p.min_ms, 1.0);
-        assert_eq!(p.max_ms, 1000.0);
-        assert!((p.mean_ms - 500.5).abs() < 1e-9);
-        assert!(LogHistogram::default().percentiles().is_none());
-        // Tiny and huge values land in the end buckets without panicking.
-        h.add(0);
-        h.add(u64::MAX);
-        assert!(h.percentiles().is_some());
+    fn growth_flags_a_leak_and_passes_flat_memory() {
+        let sample = |cycle: usize, kib: u64| MemorySample {
+            cycle,
+            elapsed_s: 0.0,
+            service: Rss {
+                vm_rss_kib: kib,
+                anon_kib: kib / 2,
+                shmem_kib: 0,
+                hwm_kib: kib,
+            },
+            client: Rss::default(),
+        };
+        let flat: Vec<_> = (0..20).map(|i| sample(100 + 100 * i, 50_000)).collect();
+        let g = growth(&flat, |s| s.service, 1024.0);
+        assert!(g.flat);
+        assert_eq!(g.end_minus_start_kib, 0);
+        assert_eq!(g.slope_kib_per_1000, 0.0);
+        // 10 KiB per cycle: 10_000 KiB per 1000 cycles, ~19 MiB over the run.
+        let leak: Vec<_> = (0..20)
+            .map(|i| sample(100 + 100 * i, 50_000 + 1000 * i as u64))
+            .collect();
+        let g = growth(&leak, |s| s.service, 1024.0);
+        assert!(!g.flat);
+        assert!((g.slope_kib_per_1000 - 10_000.0).abs() < 1e-6);
+        assert!((g.fitted_growth_kib - 19_000.0).abs() < 1e-6);
     }
 }
