@@ -335,7 +335,6 @@ fn garbage_failures(v: &Value) -> Vec<String> {
 /// clouds, each rejected with its status, the valid states after it served as without
 /// it, and no counter moved but the ones the input should move.
 #[test]
-#[ignore = "needs the service fix for dropped_states (issue #18)"]
 fn garbage_soak_rejects_every_garbage_input_and_serves_the_valid_ones() {
     let _g = serial();
     let bin = service_bin().display().to_string();
@@ -349,29 +348,4 @@ fn garbage_soak_rejects_every_garbage_input_and_serves_the_valid_ones() {
     assert_eq!(u(&v["end_status"], "dropped_states"), 0);
     assert_eq!(u(&v["end_status"], "dropped_clouds"), 0);
     assert!(String::from_utf8_lossy(&out.stdout).contains("verdict: PASS"));
-}
-
-/// Until the service's fix for garbage sequence numbers (issue #18): the same garbage
-/// soak finds nothing else, and names the counter and the input kind of what it finds.
-/// Remove it when the test above runs.
-#[test]
-fn garbage_soak_finds_nothing_but_the_known_sequence_counter_bug() {
-    let _g = serial();
-    let bin = service_bin().display().to_string();
-    let (out, v) = run_soak(
-        "garbage-known",
-        &[&GARBAGE[..], &["--service-bin", &bin]].concat(),
-    );
-    check_garbage_report(&v, &out);
-    let failures = garbage_failures(&v);
-    assert_eq!(out.status.success(), failures.is_empty(), "{}", show(&out));
-    for f in &failures {
-        let known = ["dropped_states moved by", "dropped_clouds moved by"];
-        assert!(
-            known.iter().any(|k| f.starts_with(k)),
-            "{f}\n{}",
-            show(&out)
-        );
-        assert!(f.contains("after garbage "), "names the input kind: {f}");
-    }
 }

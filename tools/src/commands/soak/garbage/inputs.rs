@@ -168,7 +168,8 @@ pub(super) enum Kind {
     StateFuture,
     /// `version` wrong, every other field (and the points) garbage.
     CloudVersion,
-    /// A timestamp not newer than the map's (within `max_cloud_age`), the rest garbage.
+    /// A timestamp not newer than the map's (within `max_cloud_age`, or anywhere
+    /// before it), the rest garbage.
     CloudStale,
     /// A non-finite area bound, the rest garbage.
     CloudAreaNonFinite,
@@ -435,7 +436,7 @@ impl Garbage {
             version: WIRE_VERSION,
             reserved: r.any_u32(),
             sequence: r.any_u64(),
-            timestamp_ns: fresh_cloud_ns(r, at.map_ns, self.limits.max_age_ns),
+            timestamp_ns: fresh_cloud_ns(r, at.map_ns),
             x_min: a.x_min,
             x_max: a.x_max,
             y_min: a.y_min,
@@ -449,7 +450,12 @@ impl Garbage {
                 self.garbage_area(&mut h);
             }
             Kind::CloudStale => {
-                let back = r.below(at.map_ns.min(self.limits.max_age_ns) + 1);
+                // Within max_cloud_age of the map (a reordered delivery) or anywhere
+                // before it, 0 included (a replay, a reset clock).
+                let back = match r.below(2) {
+                    0 => r.below(at.map_ns.min(self.limits.max_age_ns) + 1),
+                    _ => r.below(at.map_ns + 1),
+                };
                 h.timestamp_ns = at.map_ns - back;
                 self.garbage_area(&mut h);
             }
@@ -593,13 +599,13 @@ impl Garbage {
     }
 }
 
-/// A cloud timestamp the stale check lets through: newer than the map's, or older
-/// than it by more than `max_age` (then the map's own stamp is the suspect one).
-fn fresh_cloud_ns(r: &mut Rng, map_ns: u64, max_age: u64) -> u64 {
-    match r.below(4) {
-        0 if map_ns > max_age + 1 => r.below(map_ns - max_age - 1),
-        1 => u64::MAX,
-        2 => map_ns + 1 + r.below(u64::MAX - map_ns - 1),
+/// A cloud timestamp the stale check lets through: newer than the map's (a cloud
+/// older than the map is stale however old it is, while the states agree with the
+/// map's stamp, as they do here).
+fn fresh_cloud_ns(r: &mut Rng, map_ns: u64) -> u64 {
+    match r.below(3) {
+        0 => u64::MAX,
+        1 => map_ns + 1 + r.below(u64::MAX - map_ns - 1),
         _ => map_ns + 1 + r.below(100_000_000),
     }
 }
