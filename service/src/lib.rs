@@ -9,5 +9,6 @@ pub mod model;
 pub mod ocp;
 pub mod risk_map;
 pub mod sqp;
+pub mod sys;
 
 pub use error::{Error, Result};

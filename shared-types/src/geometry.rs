@@ -9,7 +9,6 @@ use glam::DVec2;
 use serde::{Deserialize, Serialize};
 
 use crate::error::TypesError;
-use crate::scenario::Vehicle;
 
 /// Tolerance (m) of the on-edge test: a point this close to a shape's boundary
 /// counts as inside.
@@ -220,7 +219,7 @@ impl Shape {
     }
 
     /// Whether the shape and the convex polygon `poly` (either orientation, e.g.
-    /// an [`ego_footprint`]) overlap; touching counts as overlapping. Exact
+    /// a [`body_footprint`]) overlap; touching counts as overlapping. Exact
     /// geometry: segment intersections plus containment tests.
     pub fn intersects_convex(&self, poly: &[DVec2]) -> bool {
         if poly.is_empty() {
@@ -336,17 +335,17 @@ impl Shape {
     }
 }
 
-/// The ego's footprint at rear-axle position `(x, y)` and yaw `phi`: the
-/// `length` x `width` rectangle starting `rear_overhang` behind the rear axle,
-/// aligned with `phi`. Corners counter-clockwise: rear right, front right,
-/// front left, rear left.
-pub fn ego_footprint(x: f64, y: f64, phi: f64, vehicle: &Vehicle) -> [DVec2; 4] {
+/// A body's footprint at reference point `(x, y)` and yaw `phi`: the `length` x
+/// `width` rectangle starting `overhang` behind the reference point, aligned with
+/// `phi` (the ego's: [`crate::scenario::Vehicle::footprint`]). Corners
+/// counter-clockwise: rear right, front right, front left, rear left.
+pub fn body_footprint([x, y, phi]: [f64; 3], overhang: f64, length: f64, width: f64) -> [DVec2; 4] {
     let p = DVec2::new(x, y);
     let f = dir(phi);
     let l = f.perp();
-    let rear = -vehicle.rear_overhang();
-    let front = vehicle.length - vehicle.rear_overhang();
-    let hw = 0.5 * vehicle.width;
+    let rear = -overhang;
+    let front = length - overhang;
+    let hw = 0.5 * width;
     [
         p + rear * f - hw * l,
         p + front * f - hw * l,
@@ -584,18 +583,9 @@ mod tests {
         ]
     }
 
-    fn vehicle() -> Vehicle {
-        Vehicle {
-            wheelbase: 2.7,
-            steer_latency: 0.1,
-            length: 4.5,
-            width: 1.8,
-            rear_overhang: Some(0.9),
-            accel_min: -10.0,
-            accel_max: 2.0,
-            steer_min: -0.4,
-            steer_max: 0.4,
-        }
+    /// The paper's car (4.5 m x 1.8 m, 0.9 m behind the rear axle) at `(x, y, phi)`.
+    fn ego_footprint(x: f64, y: f64, phi: f64) -> [DVec2; 4] {
+        body_footprint([x, y, phi], 0.9, 4.5, 1.8)
     }
 
     #[test]
@@ -778,11 +768,10 @@ mod tests {
 
     #[test]
     fn footprint_geometry() {
-        let v = vehicle();
-        let f = ego_footprint(0.0, 0.0, 0.0, &v);
+        let f = ego_footprint(0.0, 0.0, 0.0);
         assert_eq!(f[0], DVec2::new(-0.9, -0.9));
         assert_eq!(f[2], DVec2::new(3.6, 0.9));
-        let f = ego_footprint(1.0, 2.0, std::f64::consts::FRAC_PI_2, &v);
+        let f = ego_footprint(1.0, 2.0, std::f64::consts::FRAC_PI_2);
         assert!(f[0].distance(DVec2::new(1.9, 1.1)) < 1e-12);
         assert!(f[2].distance(DVec2::new(0.1, 5.6)) < 1e-12);
         // Area and convexity.
@@ -792,8 +781,7 @@ mod tests {
 
     #[test]
     fn footprint_collisions() {
-        let v = vehicle();
-        let f = ego_footprint(0.0, 0.0, 0.0, &v); // [-0.9, 3.6] x [-0.9, 0.9]
+        let f = ego_footprint(0.0, 0.0, 0.0); // [-0.9, 3.6] x [-0.9, 0.9]
         // Circle: separated, touching, overlapping, and containing the footprint.
         let circle = |x: f64, y: f64, r: f64| Shape::Circle {
             center: [x, y],
@@ -825,7 +813,7 @@ mod tests {
         let r = rect([3.6 - 0.1 + h, 0.0], 2.0, 2.0, d45);
         assert!(r.intersects_convex(&f));
         // Rotated footprint against a rect.
-        let fr = ego_footprint(0.0, 0.0, d45, &v);
+        let fr = ego_footprint(0.0, 0.0, d45);
         let r = rect([2.0, 2.0], 1.0, 1.0, 0.0);
         assert!(r.intersects_convex(&fr));
         let r = rect([3.0, 0.0], 1.0, 1.0, 0.0);
@@ -932,18 +920,7 @@ mod tests {
             /// a circle the distance from its centre to the footprint minus r.
             #[test]
             fn footprint_distance_consistent(r in arb_rect(), x in -8.0..8.0f64, y in -8.0..8.0f64, phi in -4.0..4.0f64, cr in 0.1..3.0f64) {
-                let v = Vehicle {
-                    wheelbase: 2.7,
-                    steer_latency: 0.1,
-                    length: 4.5,
-                    width: 1.8,
-                    rear_overhang: None,
-                    accel_min: -10.0,
-                    accel_max: 2.0,
-                    steer_min: -0.4,
-                    steer_max: 0.4,
-                };
-                let f = ego_footprint(x, y, phi, &v);
+                let f = ego_footprint(x, y, phi);
                 let d = r.distance_to_convex(&f);
                 prop_assert!(d >= 0.0 && d.is_finite());
                 prop_assert_eq!(r.intersects_convex(&f), d == 0.0);

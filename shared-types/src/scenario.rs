@@ -93,6 +93,13 @@ impl Vehicle {
         self.rear_overhang
             .unwrap_or((self.length - self.wheelbase) / 2.0)
     }
+
+    /// The car's footprint at rear-axle position `(x, y)` and yaw `phi`: the
+    /// `length` x `width` rectangle starting `rear_overhang` behind the rear axle.
+    /// Corners counter-clockwise: rear right, front right, front left, rear left.
+    pub fn footprint(&self, x: f64, y: f64, phi: f64) -> [DVec2; 4] {
+        crate::geometry::body_footprint([x, y, phi], self.rear_overhang(), self.length, self.width)
+    }
 }
 
 /// The planning horizon: `[0, t_final]` (s) in `intervals` shooting intervals N.

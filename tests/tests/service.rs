@@ -18,7 +18,6 @@ use riskplan_service::cycle::{Planner, PlannerConfig};
 use riskplan_service::daemon::echo::EchoClient;
 use riskplan_tests::{ego, info, service_bin, unique};
 use riskplan_types::cloud::{PointSettings, generate_points};
-use riskplan_types::geometry::ego_footprint;
 use riskplan_types::scenario::{Scenario, paper_case};
 use riskplan_types::services::{config_with_prefix, create_node};
 use riskplan_types::wire::{
@@ -148,7 +147,7 @@ fn collision_free(s: &Scenario, t: &Trajectory) -> Result<(), String> {
             let x = w[0][0] + f * (w[1][0] - w[0][0]);
             let y = w[0][1] + f * (w[1][1] - w[0][1]);
             let phi = w[0][2] + f * (w[1][2] - w[0][2]);
-            let foot = ego_footprint(x, y, phi, &s.vehicle);
+            let foot = s.vehicle.footprint(x, y, phi);
             for (i, o) in s.objects.iter().enumerate() {
                 if o.shape.intersects_convex(&foot) {
                     return Err(format!(

@@ -14,7 +14,6 @@ use std::process::{Command, Output};
 use std::sync::atomic::{AtomicU32, Ordering};
 
 use glam::DVec2;
-use riskplan_types::geometry::ego_footprint;
 use riskplan_types::scenario::{Scenario, paper_case};
 use riskplan_types::stream::{Answer, Frame, StreamHeader, decode_recording, decode_stream};
 use riskplan_types::wire::PlanStatus;
@@ -291,7 +290,7 @@ fn closed_loop_replay(
 
 /// Clearance (m) of the ego's footprint to the scenario's objects (moved to time t).
 fn clearance(s: &Scenario, state: [f64; 5], t: f64) -> f64 {
-    let fp = ego_footprint(state[0], state[1], state[2], &s.vehicle);
+    let fp = s.vehicle.footprint(state[0], state[1], state[2]);
     s.at_time(t)
         .objects
         .iter()

@@ -22,6 +22,7 @@ use super::config::{FitPriority, PlannerConfig};
 use super::map_fit::{FitOutcome, MapFitter};
 use super::validate_cloud;
 use crate::risk_map::RiskMap;
+use crate::sys::{self, ThreadPriority};
 
 /// Name of the fit thread (as in `/proc/<pid>/task/<tid>/comm`).
 pub const FIT_THREAD_NAME: &str = "riskplan-fit";
@@ -32,27 +33,13 @@ pub const FIT_THREAD_NICE: i32 = 10;
 /// Applies `priority` to the calling thread (lowering a priority needs no privilege);
 /// a failure is logged and the fit runs at the process's priority.
 fn set_fit_priority(priority: FitPriority) {
-    // SAFETY: gettid has no preconditions; setpriority and sched_setscheduler only
-    // change the scheduling of the given thread (Linux: per thread for a thread id).
-    let rc = unsafe {
-        let tid = libc::gettid();
-        match priority {
-            FitPriority::Normal => 0,
-            FitPriority::Low => {
-                libc::setpriority(libc::PRIO_PROCESS, tid as libc::id_t, FIT_THREAD_NICE)
-            }
-            FitPriority::Idle => {
-                let param = libc::sched_param { sched_priority: 0 };
-                libc::sched_setscheduler(tid, libc::SCHED_IDLE, &param)
-            }
-        }
+    let os = match priority {
+        FitPriority::Normal => ThreadPriority::Normal,
+        FitPriority::Low => ThreadPriority::Nice(FIT_THREAD_NICE),
+        FitPriority::Idle => ThreadPriority::Idle,
     };
-    if rc != 0 {
-        tracing::warn!(
-            error = %std::io::Error::last_os_error(),
-            ?priority,
-            "could not set the fit thread's priority"
-        );
+    if let Err(error) = sys::set_thread_priority(os) {
+        tracing::warn!(%error, ?priority, "could not set the fit thread's priority");
     }
 }
 

@@ -239,7 +239,7 @@ pub struct CycleConfig {
     /// Scheduling of the background fit thread (see [`FitPriority`]).
     pub fit_priority: FitPriority,
     /// A CPU latency bound (µs) the daemon holds for its life (Linux PM QoS,
-    /// `/dev/cpu_dma_latency`, see [`crate::daemon::cpu_latency`]): no idle CPU enters
+    /// `/dev/cpu_dma_latency`, see [`crate::sys::cpu_latency`]): no idle CPU enters
     /// an idle state slower to leave than this; 0 = idle CPUs poll instead of halting,
     /// which saves the wake-up from a halted CPU (tens of µs on a virtual machine) at the
     /// price of busy idle CPUs, machine-wide. Needs write access to the device (root);
@@ -376,7 +376,7 @@ impl PlannerConfig {
             ));
         }
         if let Some(us) = c.cpu_latency_us {
-            crate::daemon::cpu_latency::validate(us)?;
+            crate::sys::cpu_latency::validate(us)?;
         }
         if c.spin_us > MAX_SPIN_US {
             return Err(setting(

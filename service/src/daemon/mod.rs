@@ -35,7 +35,6 @@
 //!   timestamp (the others are superseded).
 
 pub mod alloc;
-pub mod cpu_latency;
 pub mod echo;
 pub mod fit_wake;
 mod sequences;
@@ -67,7 +66,7 @@ use tracing::{debug, error, info, warn};
 
 use crate::cycle::background::{BackgroundFitter, CloudOutcome};
 use crate::cycle::{Planner, PlannerConfig};
-use crate::{Error, Result};
+use crate::{Error, Result, sys};
 use fit_wake::FitWake;
 use sequences::Sequences;
 
@@ -160,7 +159,7 @@ struct Daemon {
     /// The fit thread's wake-up (attached to the WaitSet by [`run`]).
     fit_wake: Arc<FitWake>,
     /// `cycle.cpu_latency_us`: the CPU latency request held for the daemon's life.
-    _cpu_latency: Option<cpu_latency::CpuLatencyRequest>,
+    _cpu_latency: Option<sys::cpu_latency::CpuLatencyRequest>,
     /// `cycle.spin_us`: how long to poll the inputs before sleeping (zero: never).
     spin: Duration,
     /// `cycle.timer_period_ms` (`None`: no timer) and when the timer last fired (it is
@@ -253,11 +252,11 @@ impl Daemon {
             None
         };
         // After the fit thread is spawned: only the cycle thread runs in real time.
-        set_realtime(config.cycle.realtime_priority)?;
+        sys::set_realtime(config.cycle.realtime_priority)?;
         let cpu_latency = config
             .cycle
             .cpu_latency_us
-            .map(cpu_latency::CpuLatencyRequest::hold)
+            .map(sys::cpu_latency::CpuLatencyRequest::hold)
             .transpose()?;
         let planner = Planner::new(config)?;
         Ok(Self {
@@ -877,31 +876,6 @@ pub fn run(config: PlannerConfig, iox: Option<&Config>) -> Result<RunSummary> {
     };
     info!(?summary, "riskplan-service stopped");
     Ok(summary)
-}
-
-/// Puts the calling thread under `SCHED_FIFO` at `priority` (0: leaves it alone);
-/// the error names `cycle.realtime_priority` and what is missing.
-pub fn set_realtime(priority: u8) -> Result<()> {
-    if priority == 0 {
-        return Ok(());
-    }
-    let param = libc::sched_param {
-        sched_priority: i32::from(priority),
-    };
-    // SAFETY: `param` is a valid sched_param; pid 0 is the calling thread.
-    let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
-    if rc != 0 {
-        return Err(Error::InvalidSetting {
-            name: "cycle.realtime_priority",
-            reason: format!(
-                "SCHED_FIFO at {priority}: {} (needs CAP_SYS_NICE or `ulimit -r {priority}`; \
-                 0 = normal scheduling)",
-                std::io::Error::last_os_error()
-            ),
-        });
-    }
-    info!(priority, "cycle thread runs SCHED_FIFO");
-    Ok(())
 }
 
 /// How many times a start retries the ownership marker after removing a dead owner.

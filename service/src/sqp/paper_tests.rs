@@ -1,11 +1,10 @@
 //! The three paper cases on the real fitted risk map (points from B's generator with
 //! objects inflated by half the ego's width, fitted by A's default fit), judged with
-//! exact geometry (B's `ego_footprint` and `Shape::intersects_convex`), not the map.
+//! exact geometry (B's `Vehicle::footprint` and `Shape::intersects_convex`), not the map.
 
 use std::sync::OnceLock;
 
 use riskplan_types::cloud::{PointSettings, generate_points};
-use riskplan_types::geometry::ego_footprint;
 use riskplan_types::scenario::{Scenario, paper_case};
 
 use super::tests::check_trajectory;
@@ -62,7 +61,7 @@ fn dense_states(model: &CarModel, tr: &Trajectory, step: f64) -> Vec<[f64; NX]> 
 fn clearance(s: &Scenario, model: &CarModel, tr: &Trajectory) -> f64 {
     let mut min = f64::INFINITY;
     for x in dense_states(model, tr, 0.01) {
-        let fp = ego_footprint(x[0], x[1], x[2], &s.vehicle);
+        let fp = s.vehicle.footprint(x[0], x[1], x[2]);
         for o in &s.objects {
             let d = if o.shape.intersects_convex(&fp) {
                 -1.0

@@ -8,7 +8,6 @@ use riskplan_service::ocp::{OcpProblem, Stage, Trajectory};
 use riskplan_service::risk_map::{FitResult, FitSettings, RiskField, RiskMap};
 use riskplan_service::sqp::{QpSolverKind, SqpResult, SqpSettings, TwoLevelResult, TwoLevelSolver};
 use riskplan_types::cloud::generate_points;
-use riskplan_types::geometry::ego_footprint;
 use riskplan_types::scenario::Scenario;
 
 use super::fit::{FitArgs, read_points};
@@ -239,7 +238,7 @@ pub fn min_clearance(scenario: &Scenario, traj: &Trajectory) -> f64 {
     traj.states
         .iter()
         .flat_map(|s| {
-            let fp = ego_footprint(s[0], s[1], s[2], &scenario.vehicle);
+            let fp = scenario.vehicle.footprint(s[0], s[1], s[2]);
             scenario
                 .objects
                 .iter()

@@ -15,7 +15,7 @@
 
 use glam::DVec2;
 use riskplan_service::model::CarModel;
-use riskplan_types::geometry::{Shape, ego_footprint};
+use riskplan_types::geometry::Shape;
 use riskplan_types::scenario::{EgoState, Scenario, Vehicle};
 use riskplan_types::stream::TrajectorySummary;
 
@@ -178,7 +178,7 @@ pub fn objects_at(scenario: &Scenario, t: f64) -> Vec<Shape> {
 /// Smallest distance (m) between the ego's footprint in `state` and `objects`
 /// (0 when they touch or overlap; infinite without objects).
 pub fn clearance(objects: &[Shape], vehicle: &Vehicle, state: &[f64; 5]) -> f64 {
-    let fp = ego_footprint(state[0], state[1], state[2], vehicle);
+    let fp = vehicle.footprint(state[0], state[1], state[2]);
     objects
         .iter()
         .map(|o| o.distance_to_convex(&fp))

@@ -115,7 +115,7 @@ pub fn run_bench(opts: &BenchOptions) -> Result<BenchReport> {
         }
         pin(0, 0).context("pinning the bench process")?;
     }
-    riskplan_service::daemon::set_realtime(opts.realtime).context("--realtime")?;
+    riskplan_service::sys::set_realtime(opts.realtime).context("--realtime")?;
     let bench = Bench {
         opts,
         scenario: &scenario,
@@ -135,7 +135,7 @@ pub fn run_bench(opts: &BenchOptions) -> Result<BenchReport> {
         "main run: N = {MAIN_INTERVALS}, {} points, {} cycles, {:?}-loop ego",
         main_w.points, opts.cycles, opts.ego
     ));
-    let cpu_latency_in_force_us = riskplan_service::daemon::cpu_latency::current_us();
+    let cpu_latency_in_force_us = riskplan_service::sys::cpu_latency::current_us();
     let main = measure(&mut peer, &config, &scenario, &main_w, opts.cycles, opts)?;
     let (mut points_sweep, mut intervals_sweep) = (Vec::new(), Vec::new());
     if opts.sweep {

@@ -15,10 +15,7 @@ fn cpu_latency_line(asked: Option<u32>, in_force: Option<u32>) -> String {
         // the kernel's "no request" value is 2,000,000,000 µs
         Some(us) if us >= 1_000_000_000 => "none in force".to_string(),
         Some(us) => format!("{us} µs in force"),
-        None => format!(
-            "{} unreadable",
-            riskplan_service::daemon::cpu_latency::DEVICE
-        ),
+        None => format!("{} unreadable", riskplan_service::sys::cpu_latency::DEVICE),
     };
     match asked {
         Some(us) => format!("CPU latency bound: {us} µs held by the service ({force})"),

@@ -70,7 +70,7 @@ fn every_cycle_is_answered_with_its_own_sequence_number() {
         // where the device is writable (root), the service holds a 0 µs bound
         cpu_latency_us: std::fs::OpenOptions::new()
             .write(true)
-            .open(riskplan_service::daemon::cpu_latency::DEVICE)
+            .open(riskplan_service::sys::cpu_latency::DEVICE)
             .ok()
             .map(|_| 0),
         echo_fallback: EchoMode::Thread,
