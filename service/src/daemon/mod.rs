@@ -35,6 +35,7 @@
 //!   timestamp (the others are superseded).
 
 pub mod alloc;
+#[cfg(feature = "bench")]
 pub mod echo;
 pub mod fit_wake;
 mod sequences;
@@ -592,7 +593,7 @@ impl Daemon {
     /// handler sets: no syscall, unlike `Node::wait`, whose `nanosleep(0)` costs tens
     /// of µs here). Ends early (`Idle`) when the timer is due, so that the WaitSet
     /// serves it.
-    fn spin_for_input(&mut self, echo: Option<&echo::EchoServer>) -> Result<Spin> {
+    fn spin_for_input(&mut self, mut serve_pings: impl FnMut() -> Result<u64>) -> Result<Spin> {
         let mut since = Instant::now();
         while since.elapsed() < self.spin {
             if self
@@ -612,11 +613,7 @@ impl Daemon {
             if found > 0 && self.status_due {
                 self.publish_status()?;
             }
-            if let Some(e) = echo
-                && e.has_pings()?
-            {
-                found += e.serve()?;
-            }
+            found += serve_pings()?;
             if found > 0 {
                 self.status.wakeups_polled += found;
                 since = Instant::now();
@@ -737,14 +734,25 @@ pub fn run(config: PlannerConfig, iox: Option<&Config>) -> Result<RunSummary> {
     } else {
         None
     };
-    // `riskplan bench`'s raw-IPC baseline: answer pings in this WaitSet (see echo.rs).
-    // Optional: the planner runs without it if it cannot be set up.
+    // `riskplan bench`'s raw-IPC baseline (feature `bench`): answer pings in this
+    // WaitSet (see echo.rs). Optional: the planner runs without it if it cannot be set up.
+    #[cfg(feature = "bench")]
     let echo = echo::EchoServer::new(&daemon.node, &instance)
         .inspect_err(|e| warn!(error = %e, "no echo service"))
         .ok();
+    #[cfg(feature = "bench")]
     let echo_guard = echo
         .as_ref()
         .and_then(|e| waitset.attach_notification(e.listener()).ok());
+    #[cfg(feature = "bench")]
+    let serve_pings = || -> Result<u64> {
+        match &echo {
+            Some(e) if e.has_pings()? => Ok(e.serve()?),
+            _ => Ok(0),
+        }
+    };
+    #[cfg(not(feature = "bench"))]
+    let serve_pings = || -> Result<u64> { Ok(0) };
     daemon.publish_status()?;
     // Wake clients blocked on the trajectory event too: they read the new status and
     // re-offer their last inputs to this planner (see `PlannerClient`).
@@ -765,7 +773,7 @@ pub fn run(config: PlannerConfig, iox: Option<&Config>) -> Result<RunSummary> {
         let mut hello = false;
         let mut connections_due = false;
         let mut failure = None;
-        let polled = match daemon.spin_for_input(echo.as_ref()) {
+        let polled = match daemon.spin_for_input(serve_pings) {
             Ok(Spin::Input) => true,
             Ok(Spin::Idle) => false,
             Ok(Spin::Terminate) => {
@@ -785,6 +793,7 @@ pub fn run(config: PlannerConfig, iox: Option<&Config>) -> Result<RunSummary> {
             woke = Some(Instant::now());
         }
         let on_event = |id: iceoryx2::waitset::WaitSetAttachmentId<Ipc>| {
+            #[cfg(feature = "bench")]
             if let (Some(g), Some(e)) = (&echo_guard, &echo)
                 && id.has_event_from(g)
             {
