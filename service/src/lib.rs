@@ -10,5 +10,6 @@ pub mod ocp;
 pub mod risk_map;
 pub mod sqp;
 pub mod sys;
+mod validate;
 
 pub use error::{Error, Result};

@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::risk_map::FitSettings;
 use crate::sqp::SqpSettings;
-use crate::{Error, Result};
+use crate::{Error, Result, validate};
 
 /// The whole configuration of one planner instance.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
@@ -318,12 +318,7 @@ impl PlannerConfig {
         self.validate_risk()?;
         self.fit.validate()?;
         let h = &self.horizon;
-        if !(h.t_final.is_finite() && h.t_final > 0.0) {
-            return Err(setting(
-                "horizon.t_final",
-                format!("must be > 0, got {}", h.t_final),
-            ));
-        }
+        validate::positive("horizon.t_final", h.t_final)?;
         if h.intervals == 0 || h.intervals > riskplan_types::wire::MAX_INTERVALS {
             return Err(setting(
                 "horizon.intervals",
@@ -334,13 +329,9 @@ impl PlannerConfig {
                 ),
             ));
         }
-        if !(h.design_speed.is_finite() && h.design_speed > 0.0) {
-            return Err(setting("horizon.design_speed", "must be > 0"));
-        }
-        if let Some(e) = h.epsilon
-            && !(e.is_finite() && e >= 0.0)
-        {
-            return Err(setting("horizon.epsilon", format!("must be >= 0, got {e}")));
+        validate::positive("horizon.design_speed", h.design_speed)?;
+        if let Some(e) = h.epsilon {
+            validate::non_negative("horizon.epsilon", e)?;
         }
         if let Some(a) = self.map.area
             && !(a.iter().all(|v| v.is_finite()) && a[0] < a[1] && a[2] < a[3])
@@ -354,18 +345,10 @@ impl PlannerConfig {
             return Err(setting("map.max_points", "must be >= 1"));
         }
         let c = &self.cycle;
-        for (name, v) in [
-            ("cycle.budget_ms", c.budget_ms),
-            ("cycle.max_cloud_age_ms", c.max_cloud_age_ms),
-            ("cycle.max_speed", c.max_speed),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(setting(name, format!("must be > 0, got {v}")));
-            }
-        }
-        if !(c.timer_period_ms.is_finite() && c.timer_period_ms >= 0.0) {
-            return Err(setting("cycle.timer_period_ms", "must be >= 0"));
-        }
+        validate::positive("cycle.budget_ms", c.budget_ms)?;
+        validate::positive("cycle.max_cloud_age_ms", c.max_cloud_age_ms)?;
+        validate::positive("cycle.max_speed", c.max_speed)?;
+        validate::non_negative("cycle.timer_period_ms", c.timer_period_ms)?;
         if c.realtime_priority > 99 {
             return Err(setting(
                 "cycle.realtime_priority",
