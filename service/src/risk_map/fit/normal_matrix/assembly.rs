@@ -1,5 +1,5 @@
 //! Assembly of `H = A^T A + lambda I`, `A^T z` and `z^T z` straight into the diagonal
-//! (DIA) layout that the products `H x` read (see [`RiskMapFitter::dia`]).
+//! (DIA) layout that the products `H x` read (see [`NormalMatrix::dia`]).
 //!
 //! The basis is evaluated in polynomial form: on knot span `s` each of the `k` non-zero
 //! basis functions is a polynomial of degree `k - 1` in the local coordinate
@@ -15,14 +15,16 @@
 //! adds the upper half of its block into the DIA planes once. The lower half is a
 //! shifted copy of the upper planes (symmetry), the diagonal gets lambda.
 
-use super::{MAX_ORDER, RiskMapFitter, madd};
-use crate::risk_map::basis::KnotVector;
 use glam::DVec2;
+
+use super::NormalMatrix;
+use crate::risk_map::basis::{KnotVector, MAX_ORDER};
+use crate::risk_map::fit::simd::{Kernel, dispatch, madd};
 
 /// Polynomial coefficients of the non-zero basis functions on every knot span of one
 /// direction.
 #[derive(Debug, Clone)]
-pub(super) struct SpanPolynomials {
+pub(crate) struct SpanPolynomials {
     k: usize,
     /// `coef[(cell * k + p) * k + a]`: coefficient of `u^p` of `B_{cell + a}` on
     /// span `cell + k - 1` (zero on empty spans).
@@ -137,85 +139,142 @@ fn mul_linear(poly: &[f64; MAX_ORDER], a0: f64, a1: f64, out: &mut [f64; MAX_ORD
     }
 }
 
-impl RiskMapFitter {
-    /// Offset of DIA entry `e` of row `(i, j)`.
-    #[inline(always)]
-    pub(super) fn dia_index(&self, e: usize, i: usize, j: usize) -> usize {
-        (i * self.ss + e) * self.n2 + j
+/// The assembly's basis polynomials and buffers (grown on demand, kept by the fitter).
+#[derive(Debug, Clone)]
+pub(crate) struct Assembly {
+    /// Polynomial form of the basis on each knot span, x and y.
+    poly_x: SpanPolynomials,
+    poly_y: SpanPolynomials,
+    /// Usable points `[x, y, z]`, their knot cell, the cell offsets of the counting
+    /// sort, its cursors, the sorted points.
+    raw: Vec<[f64; 3]>,
+    cell: Vec<u32>,
+    start: Vec<u32>,
+    cursor: Vec<u32>,
+    sorted: Vec<[f64; 3]>,
+    /// DIA offsets of the entries of one cell's block and their index in its sums.
+    flush: Vec<(usize, usize)>,
+    /// One column of cells' sums during the assembly, `[sum][cy]`.
+    colbuf: Vec<f64>,
+}
+
+/// What an assembly counted.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Assembled {
+    /// Points used and skipped (non-finite, or outside the area).
+    pub(crate) used: usize,
+    pub(crate) skipped: usize,
+    /// `z^T z` of the used points.
+    pub(crate) zz: f64,
+}
+
+/// The knots of the fit, x and y.
+pub(crate) type Knots<'a> = [&'a KnotVector; 2];
+
+/// Whether `p` lies in the area (closed) and `z` is finite.
+fn usable([kx, ky]: Knots<'_>, p: DVec2, z: f64) -> bool {
+    let (xa, xb) = kx.domain();
+    let (ya, yb) = ky.domain();
+    p.x >= xa && p.x <= xb && p.y >= ya && p.y <= yb && z.is_finite()
+}
+
+impl Assembly {
+    /// The polynomials of `knots` and empty buffers.
+    pub(crate) fn new([kx, ky]: Knots<'_>) -> Self {
+        Self {
+            poly_x: SpanPolynomials::new(kx),
+            poly_y: SpanPolynomials::new(ky),
+            raw: Vec::new(),
+            cell: Vec::new(),
+            start: Vec::new(),
+            cursor: Vec::new(),
+            sorted: Vec::new(),
+            flush: Vec::new(),
+            colbuf: Vec::new(),
+        }
     }
 
-    /// Assemble from `points` into `dia`, `rhs`, `zz` (all zeroed here); returns
-    /// (used, skipped).
-    pub(super) fn assemble_dia(
+    /// Assemble `H = A^T A + lambda I` into `h` and `A^T z` into `rhs` (both zeroed
+    /// here) from `points`.
+    pub(crate) fn run(
         &mut self,
+        knots: Knots<'_>,
+        lambda: f64,
         points: impl IntoIterator<Item = (DVec2, f64)>,
-    ) -> (usize, usize) {
-        self.dia.fill(0.0);
-        self.rhs.fill(0.0);
-        self.zz = 0.0;
-        let (k1, k2) = (self.knots_x.order(), self.knots_y.order());
-        let counts = match (k1, k2) {
-            (4, 4) => self.bucketed::<4, 4, 10, 10>(points),
-            (3, 3) => self.bucketed::<3, 3, 6, 6>(points),
-            (2, 2) => self.bucketed::<2, 2, 3, 3>(points),
-            _ => self.per_point_any(points),
+        h: &mut NormalMatrix,
+        rhs: &mut [f64],
+    ) -> Assembled {
+        h.dia.fill(0.0);
+        rhs.fill(0.0);
+        let mut zz = 0.0;
+        let (k1, k2) = (h.k1, h.k2);
+        let mut out = Sums {
+            h: &mut *h,
+            rhs: &mut *rhs,
+            zz: &mut zz,
         };
-        self.mirror_dia();
-        let centre = (k1 - 1) * self.sw + (k2 - 1);
-        let lambda = self.settings.lambda;
-        for i in 0..self.n1 {
-            let at = self.dia_index(centre, i, 0);
-            for v in &mut self.dia[at..at + self.n2] {
+        let (used, skipped) = match (k1, k2) {
+            (4, 4) => self.bucketed::<4, 4, 10, 10>(knots, points, &mut out),
+            (3, 3) => self.bucketed::<3, 3, 6, 6>(knots, points, &mut out),
+            (2, 2) => self.bucketed::<2, 2, 3, 3>(knots, points, &mut out),
+            _ => self.per_point_any(knots, points, &mut out),
+        };
+        h.mirror_dia();
+        let centre = (k1 - 1) * h.sw + (k2 - 1);
+        for i in 0..h.n1 {
+            let at = h.dia_index(centre, i, 0);
+            for v in &mut h.dia[at..at + h.n2] {
                 *v += lambda;
             }
         }
-        counts
+        Assembled { used, skipped, zz }
     }
 
-    /// Bucket the usable points by knot cell (counting sort into `work.sorted` as
-    /// `[u, v, z]`, offsets in `work.start`), then run the cell kernel.
+    /// Bucket the usable points by knot cell (counting sort into `sorted` as
+    /// `[u, v, z]`, offsets in `start`), then run the cell kernel.
     fn bucketed<const K1: usize, const K2: usize, const P1: usize, const P2: usize>(
         &mut self,
+        knots: Knots<'_>,
         points: impl IntoIterator<Item = (DVec2, f64)>,
+        out: &mut Sums<'_>,
     ) -> (usize, usize) {
-        let (ncx, ncy) = (self.n1 + 1 - K1, self.n2 + 1 - K2);
+        let (ncx, ncy) = (out.h.n1 + 1 - K1, out.h.n2 + 1 - K2);
         let cells = ncx * ncy;
-        let mut w = std::mem::take(&mut self.work);
-        w.raw.clear();
-        w.cell.clear();
+        self.raw.clear();
+        self.cell.clear();
         let mut skipped = 0;
         for (p, z) in points {
-            if !self.usable(p, z) {
+            if !usable(knots, p, z) {
                 skipped += 1;
                 continue;
             }
-            let (cx, u) = self.poly_x.locate(&self.knots_x, p.x);
-            let (cy, v) = self.poly_y.locate(&self.knots_y, p.y);
-            w.raw.push([u, v, z]);
-            w.cell.push((cx * ncy + cy) as u32);
+            let (cx, u) = self.poly_x.locate(knots[0], p.x);
+            let (cy, v) = self.poly_y.locate(knots[1], p.y);
+            self.raw.push([u, v, z]);
+            self.cell.push((cx * ncy + cy) as u32);
         }
-        let used = w.raw.len();
-        w.start.clear();
-        w.start.resize(cells + 1, 0);
-        for &c in &w.cell {
-            w.start[c as usize + 1] += 1;
+        let used = self.raw.len();
+        self.start.clear();
+        self.start.resize(cells + 1, 0);
+        for &c in &self.cell {
+            self.start[c as usize + 1] += 1;
         }
         for k in 1..=cells {
-            w.start[k] += w.start[k - 1];
+            self.start[k] += self.start[k - 1];
         }
-        w.cursor.clear();
-        w.cursor.extend_from_slice(&w.start[..cells]);
-        w.sorted.clear();
-        w.sorted.resize(used, [0.0; 3]);
-        for (k, &c) in w.cell.iter().enumerate() {
-            let d = &mut w.cursor[c as usize];
-            w.sorted[*d as usize] = w.raw[k];
+        self.cursor.clear();
+        self.cursor.extend_from_slice(&self.start[..cells]);
+        self.sorted.clear();
+        self.sorted.resize(used, [0.0; 3]);
+        for (k, &c) in self.cell.iter().enumerate() {
+            let d = &mut self.cursor[c as usize];
+            self.sorted[*d as usize] = self.raw[k];
             *d += 1;
         }
         // Where each of the cell's P1 x P2 sums goes: (DIA offset from the cell's base,
         // index into the sums), the upper half of the block in row order.
-        w.flush.clear();
-        let (sw, ss, n2) = (self.sw, self.ss, self.n2);
+        self.flush.clear();
+        let (sw, ss, n2) = (out.h.sw, out.h.ss, out.h.n2);
         for ai in 0..K1 {
             for aj in 0..K2 {
                 for bi in ai..K1 {
@@ -223,35 +282,18 @@ impl RiskMapFitter {
                     for bj in first..K2 {
                         let e = (bi + K1 - 1 - ai) * sw + (bj + K2 - 1 - aj);
                         let m = pair(K1, ai, bi) * P2 + pair(K2, aj, bj);
-                        w.flush.push(((ai * ss + e) * n2 + aj, m));
+                        self.flush.push(((ai * ss + e) * n2 + aj, m));
                     }
                 }
             }
         }
-        #[cfg(target_arch = "x86_64")]
-        if self.simd {
-            // SAFETY: `simd` is true only if the CPU reported avx2 and fma.
-            unsafe { self.cells_avx2::<K1, K2, P1, P2>(&mut w) };
-            self.work = w;
-            return (used, skipped);
-        }
-        self.cells::<K1, K2, P1, P2, false>(&mut w);
-        self.work = w;
+        let simd = out.h.simd;
+        dispatch(simd, Cells::<K1, K2, P1, P2> { a: self, out });
         (used, skipped)
     }
 
-    /// [`Self::cells`] compiled for AVX2 + FMA.
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,fma")]
-    unsafe fn cells_avx2<const K1: usize, const K2: usize, const P1: usize, const P2: usize>(
-        &mut self,
-        w: &mut super::Work,
-    ) {
-        self.cells::<K1, K2, P1, P2, true>(w)
-    }
-
     /// Per cell: sum `px py^T` and `bx by^T z` over its points into a column buffer
-    /// (`work.colbuf[m * ncy + cy]`, one column of cells `cx` at a time), then add the
+    /// (`colbuf[m * ncy + cy]`, one column of cells `cx` at a time), then add the
     /// column to the DIA planes and `rhs` with contiguous (vectorised) adds along y.
     #[inline(always)]
     fn cells<
@@ -262,22 +304,22 @@ impl RiskMapFitter {
         const FMA: bool,
     >(
         &mut self,
-        w: &mut super::Work,
+        out: &mut Sums<'_>,
     ) {
-        let (ncx, ncy) = (self.n1 + 1 - K1, self.n2 + 1 - K2);
-        let (ss, n2) = (self.ss, self.n2);
+        let (ncx, ncy) = (out.h.n1 + 1 - K1, out.h.n2 + 1 - K2);
+        let (ss, n2) = (out.h.ss, out.h.n2);
         let nm = P1 * P2;
-        w.colbuf.clear();
-        w.colbuf.resize((nm + K1 * K2) * ncy, 0.0);
-        let (mbuf, rbuf) = w.colbuf.split_at_mut(nm * ncy);
+        self.colbuf.clear();
+        self.colbuf.resize((nm + K1 * K2) * ncy, 0.0);
+        let (mbuf, rbuf) = self.colbuf.split_at_mut(nm * ncy);
         let mut zz = 0.0;
         for cx in 0..ncx {
             for cy in 0..ncy {
                 let cell = cx * ncy + cy;
-                let (a, b) = (w.start[cell] as usize, w.start[cell + 1] as usize);
+                let (a, b) = (self.start[cell] as usize, self.start[cell + 1] as usize);
                 let mut m = [[0.0; P2]; P1];
                 let mut rz = [[0.0; K2]; K1];
-                for &[u, v, z] in &w.sorted[a..b] {
+                for &[u, v, z] in &self.sorted[a..b] {
                     let bx = self.poly_x.eval::<K1, FMA>(cx, u);
                     let by = self.poly_y.eval::<K2, FMA>(cy, v);
                     let px = pair_products::<K1, P1>(&bx);
@@ -303,8 +345,8 @@ impl RiskMapFitter {
                 }
             }
             let base = cx * ss * n2;
-            for &(off, mi) in &w.flush {
-                let dst = &mut self.dia[base + off..base + off + ncy];
+            for &(off, mi) in &self.flush {
+                let dst = &mut out.h.dia[base + off..base + off + ncy];
                 for (d, &v) in dst.iter_mut().zip(&mbuf[mi * ncy..(mi + 1) * ncy]) {
                     *d += v;
                 }
@@ -313,57 +355,87 @@ impl RiskMapFitter {
                 for aj in 0..K2 {
                     let row = (cx + ai) * n2 + aj;
                     let src = &rbuf[(ai * K2 + aj) * ncy..(ai * K2 + aj + 1) * ncy];
-                    for (d, &v) in self.rhs[row..row + ncy].iter_mut().zip(src) {
+                    for (d, &v) in out.rhs[row..row + ncy].iter_mut().zip(src) {
                         *d += v;
                     }
                 }
             }
         }
-        self.zz += zz;
+        *out.zz += zz;
     }
 
     /// Any orders: each point adds the upper half of its outer product to the DIA
     /// planes directly (no bucketing).
-    fn per_point_any(&mut self, points: impl IntoIterator<Item = (DVec2, f64)>) -> (usize, usize) {
-        let (k1, k2) = (self.knots_x.order(), self.knots_y.order());
-        let (sw, ss, n2) = (self.sw, self.ss, self.n2);
+    fn per_point_any(
+        &mut self,
+        knots: Knots<'_>,
+        points: impl IntoIterator<Item = (DVec2, f64)>,
+        out: &mut Sums<'_>,
+    ) -> (usize, usize) {
+        let (k1, k2) = (out.h.k1, out.h.k2);
+        let (sw, ss, n2) = (out.h.sw, out.h.ss, out.h.n2);
         let (mut used, mut skipped) = (0, 0);
         let mut bx = [0.0; MAX_ORDER];
         let mut by = [0.0; MAX_ORDER];
         for (p, z) in points {
-            if !self.usable(p, z) {
+            if !usable(knots, p, z) {
                 skipped += 1;
                 continue;
             }
             used += 1;
-            let (cx, u) = self.poly_x.locate(&self.knots_x, p.x);
-            let (cy, v) = self.poly_y.locate(&self.knots_y, p.y);
+            let (cx, u) = self.poly_x.locate(knots[0], p.x);
+            let (cy, v) = self.poly_y.locate(knots[1], p.y);
             self.poly_x.eval_any(cx, u, &mut bx);
             self.poly_y.eval_any(cy, v, &mut by);
             for ai in 0..k1 {
                 for aj in 0..k2 {
                     let wa = bx[ai] * by[aj];
-                    self.rhs[(cx + ai) * n2 + cy + aj] += wa * z;
+                    out.rhs[(cx + ai) * n2 + cy + aj] += wa * z;
                     let base = ((cx + ai) * ss) * n2 + cy + aj;
                     for bi in ai..k1 {
                         let s = wa * bx[bi];
                         let first = if bi == ai { aj } else { 0 };
                         for bj in first..k2 {
                             let e = (bi + k1 - 1 - ai) * sw + (bj + k2 - 1 - aj);
-                            self.dia[base + e * n2] += s * by[bj];
+                            out.h.dia[base + e * n2] += s * by[bj];
                         }
                     }
                 }
             }
-            self.zz += z * z;
+            *out.zz += z * z;
         }
         (used, skipped)
     }
+}
 
+/// Where the assembly sums: H, `A^T z` and `z^T z`.
+struct Sums<'a> {
+    h: &'a mut NormalMatrix,
+    rhs: &'a mut [f64],
+    zz: &'a mut f64,
+}
+
+/// [`Assembly::cells`], for [`dispatch`].
+struct Cells<'a, 'b, const K1: usize, const K2: usize, const P1: usize, const P2: usize> {
+    a: &'a mut Assembly,
+    out: &'a mut Sums<'b>,
+}
+
+impl<const K1: usize, const K2: usize, const P1: usize, const P2: usize> Kernel
+    for Cells<'_, '_, K1, K2, P1, P2>
+{
+    type Output = ();
+    #[inline(always)]
+    fn run<const FMA: bool>(self) {
+        self.a.cells::<K1, K2, P1, P2, FMA>(self.out)
+    }
+}
+
+impl NormalMatrix {
     /// Fill the lower DIA planes from the upper ones: `H((i,j), (i+di, j+dj)) =
     /// H((i+di, j+dj), (i,j))`.
     fn mirror_dia(&mut self) {
-        let (k1, k2) = (self.knots_x.order(), self.knots_y.order());
+        let (k1, k2) = (self.k1, self.k2);
         let (n1, n2, sw) = (self.n1, self.n2 as isize, self.sw);
         for di in 0..k1 {
             for dj in -(k2 as isize - 1)..k2 as isize {
@@ -408,8 +480,8 @@ fn pair_products<const K: usize, const P: usize>(b: &[f64; K]) -> [f64; P] {
 
 #[cfg(test)]
 mod tests {
-    use super::super::{FitSettings, RiskMapFitter};
     use super::*;
+    use crate::risk_map::fit::{FitSettings, RiskMapFitter};
 
     fn hash(mut x: u64) -> f64 {
         x ^= x >> 33;
@@ -544,7 +616,7 @@ mod tests {
                         } else {
                             0.0
                         };
-                        let got = f.dia[f.dia_index(e, i, j)];
+                        let got = f.h.dia[f.h.dia_index(e, i, j)];
                         assert!(
                             (got - want).abs() <= 1e-12 * hmax,
                             "orders ({k1},{k2}) row {r} entry ({di},{dj}): {got} vs {want}"
