@@ -1,6 +1,9 @@
 //! The preconditioned conjugate gradients of the projected Newton step on the free
 //! set, with f32 products `H p` when [`FitSettings::single_precision_cg`] is on.
 
+// `!(a > b)` deliberately treats NaN as invalid.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use super::problem::Problem;
 #[cfg(doc)]
 use super::settings::FitSettings;

@@ -2,8 +2,8 @@
 //! preconditioned CG, a scaled gradient step on the epsilon-active set, and an Armijo
 //! search along the projection arc (see [`super::line_search`]).
 
-// `!(a > b)` deliberately treats NaN as invalid.
-#![allow(clippy::neg_cmp_op_on_partial_ord)]
+// Index loops mirror the formulas; `!(a > b)` deliberately treats NaN as invalid.
+#![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
 
 use super::FitStatus;
 use super::line_search::accept_trial;

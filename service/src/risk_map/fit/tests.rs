@@ -205,7 +205,7 @@ fn avx2_sweeps_match_the_scalar_sweeps() {
 }
 
 /// `z = M^-1 r` of the fitter's preconditioner on the free set `mask`.
-fn preconditioned(f: &mut RiskMapFitter, mask: &[f64], r: &[f64]) -> Vec<f64> {
+fn preconditioned(f: &RiskMapFitter, mask: &[f64], r: &[f64]) -> Vec<f64> {
     let mut w = f.work.clone();
     f.h.inverse_diagonal(&mut w.inv_diag, &mut w.isd);
     w.mask.copy_from_slice(mask);
@@ -214,8 +214,7 @@ fn preconditioned(f: &mut RiskMapFitter, mask: &[f64], r: &[f64]) -> Vec<f64> {
     w.r.copy_from_slice(r);
     w.z.fill(f64::NAN);
     f.problem().precondition(&mut w);
-    let z = w.z.clone();
-    z
+    w.z
 }
 
 #[test]
@@ -264,7 +263,7 @@ fn kronecker_preconditioner_is_exact_for_a_kronecker_matrix_and_spd_on_a_free_se
             }
         }
         let r: Vec<f64> = (0..n).map(|i| hash(5000 + i as u64) - 0.5).collect();
-        let z = preconditioned(&mut f, &vec![1.0; n], &r);
+        let z = preconditioned(&f, &vec![1.0; n], &r);
         let mut hz = vec![0.0; n];
         let mut padded = f.work.padded.clone();
         f.h.apply(&mut 0, &mut padded, &z, None, &mut hz);
@@ -278,7 +277,7 @@ fn kronecker_preconditioner_is_exact_for_a_kronecker_matrix_and_spd_on_a_free_se
         }
         // On a random free set of the assembled (non-Kronecker) H: zero off the
         // free set, symmetric, positive definite.
-        let (mut f, _) = assembled(order, [0.1, 1e-3, 0.0, 1.0, 0.01][seed], seed as u64);
+        let (f, _) = assembled(order, [0.1, 1e-3, 0.0, 1.0, 0.01][seed], seed as u64);
         let mask: Vec<f64> = (0..n)
             .map(|i| {
                 if hash(1000 + i as u64) < 0.7 && f.h.diag(i) > 0.0 {
@@ -292,8 +291,8 @@ fn kronecker_preconditioner_is_exact_for_a_kronecker_matrix_and_spd_on_a_free_se
         let r1 = on((0..n).map(|i| hash(6000 + i as u64) - 0.5).collect());
         let r2 = on((0..n).map(|i| hash(8000 + i as u64) - 0.5).collect());
         let (z1, z2) = (
-            preconditioned(&mut f, &mask, &r1),
-            preconditioned(&mut f, &mask, &r2),
+            preconditioned(&f, &mask, &r1),
+            preconditioned(&f, &mask, &r2),
         );
         for i in 0..n {
             if mask[i] == 0.0 {

@@ -15,6 +15,9 @@
 //! adds the upper half of its block into the DIA planes once. The lower half is a
 //! shifted copy of the upper planes (symmetry), the diagonal gets lambda.
 
+// `!(a > b)` deliberately treats NaN as invalid.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use glam::DVec2;
 
 use super::NormalMatrix;
