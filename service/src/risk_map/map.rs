@@ -8,7 +8,6 @@ use riskplan_types::formats::RiskMapFile;
 use riskplan_types::scenario::Area;
 
 use super::basis::{BasisDerivatives, BasisValues, KnotVector, MAX_ORDER};
-use super::fit::FitResult;
 use super::{RiskEval, RiskField};
 use crate::error::{Error, Result};
 
@@ -377,12 +376,10 @@ impl RiskMap {
         Ok(())
     }
 
-    /// The `risk-map/1` file of this map: `lambda` of the fit and, if given, the fit's
-    /// result in `fit`; `area` is the knot domain.
-    pub fn to_file(&self, lambda: f64, fit: Option<&FitResult>) -> RiskMapFile {
-        let fit = fit
-            .and_then(|r| serde_json::to_value(r).ok())
-            .unwrap_or(serde_json::Value::Null);
+    /// The `risk-map/1` file of this map: `lambda` of the fit and `fit`, the free-form
+    /// record of the fit (`null` if none; [`RiskMap::to_file`] writes a
+    /// [`FitResult`](super::FitResult)); `area` is the knot domain.
+    pub(crate) fn to_file_with(&self, lambda: f64, fit: serde_json::Value) -> RiskMapFile {
         RiskMapFile::from_flat(
             self.order(),
             self.knots_x.knots().to_vec(),

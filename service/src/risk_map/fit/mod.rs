@@ -36,6 +36,7 @@
 use std::time::{Duration, Instant};
 
 use glam::DVec2;
+use riskplan_types::formats::RiskMapFile;
 use riskplan_types::scenario::Area;
 use serde::{Deserialize, Serialize};
 
@@ -379,4 +380,15 @@ pub fn fit_risk_map(
     let result = fitter.fit(points, &mut coeffs);
     let map = fitter.to_map(&coeffs)?;
     Ok((map, result))
+}
+
+impl RiskMap {
+    /// The `risk-map/1` file of this map: `lambda` of the fit and, if given, the fit's
+    /// result in `fit`; `area` is the knot domain.
+    pub fn to_file(&self, lambda: f64, fit: Option<&FitResult>) -> RiskMapFile {
+        let fit = fit
+            .and_then(|r| serde_json::to_value(r).ok())
+            .unwrap_or(serde_json::Value::Null);
+        self.to_file_with(lambda, fit)
+    }
 }
