@@ -4,14 +4,19 @@
 
 use super::FitStatus;
 use super::problem::{Limits, Outcome, Problem};
-use super::simd::{Kernel, dispatch};
+use super::simd::simd_pair;
 use super::vector::projected_gradient_norm;
 use super::work::Work;
 
 impl Problem<'_> {
-    /// The paper's eq. (11) from `c` (the solution out); ends with `w.hc = H c`.
-    pub(crate) fn fixed_point(&self, w: &mut Work, c: &mut [f64], lim: &Limits) -> Outcome {
-        dispatch(self.h.simd, FixedPoint { p: self, w, c, lim })
+    simd_pair! {
+        /// The paper's eq. (11) from `c` (the solution out); ends with `w.hc = H c`.
+        pub(crate) fn fixed_point / fixed_point_avx2(
+            &self,
+            w: &mut Work,
+            c: &mut [f64],
+            lim: &Limits,
+        ) -> Outcome = plain fixed_point_body if h.simd
     }
 
     #[inline(always)]
@@ -55,21 +60,5 @@ impl Problem<'_> {
             it += 1;
         }
         Outcome::new(status, it, true)
-    }
-}
-
-/// [`Problem::fixed_point`]'s body, for [`dispatch`].
-struct FixedPoint<'a, 'p> {
-    p: &'a Problem<'p>,
-    w: &'a mut Work,
-    c: &'a mut [f64],
-    lim: &'a Limits,
-}
-
-impl Kernel for FixedPoint<'_, '_> {
-    type Output = Outcome;
-    #[inline(always)]
-    fn run<const FMA: bool>(self) -> Outcome {
-        self.p.fixed_point_body(self.w, self.c, self.lim)
     }
 }

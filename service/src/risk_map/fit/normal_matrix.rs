@@ -7,7 +7,7 @@
 
 pub(crate) mod assembly;
 
-use super::simd::{Kernel, dispatch, madd, madd32, simd_available};
+use super::simd::{madd, madd32, simd_available, simd_pair};
 use super::vector::dot;
 use super::work::Work;
 use crate::risk_map::basis::KnotVector;
@@ -136,7 +136,13 @@ impl NormalMatrix {
         y: &mut [f64],
     ) -> f64 {
         *count += 1;
-        dispatch(self.simd, Product::<DOT> { h: self, padded, y })
+        self.product_simd::<DOT>(padded, y)
+    }
+
+    simd_pair! {
+        /// `y = H x` with `x` in `padded`, by [`Self::product`].
+        fn product_simd / product_avx2 <DOT: bool>(&self, padded: &[f64], y: &mut [f64]) -> f64
+            = product if simd
     }
 
     /// `x . y` of line `i` (x from `padded`), if `DOT`.
@@ -404,15 +410,13 @@ impl NormalMatrix {
         y: &mut [f64],
     ) {
         *count += 1;
-        dispatch(
-            self.simd,
-            Product32 {
-                h: self,
-                h32,
-                x32,
-                y,
-            },
-        )
+        self.product32_simd(h32, x32, y)
+    }
+
+    simd_pair! {
+        /// `y = H x` in f32, by [`Self::product32`].
+        fn product32_simd / product32_avx2 <>(&self, h32: &[f32], x32: &[f32], y: &mut [f64]) -> ()
+            = product32 if simd
     }
 
     /// The f32 product, by stencil width.
@@ -466,36 +470,5 @@ impl NormalMatrix {
                 }
             }
         }
-    }
-}
-
-/// [`NormalMatrix::product`] with `x` padded, for [`dispatch`].
-struct Product<'a, const DOT: bool> {
-    h: &'a NormalMatrix,
-    padded: &'a [f64],
-    y: &'a mut [f64],
-}
-
-impl<const DOT: bool> Kernel for Product<'_, DOT> {
-    type Output = f64;
-    #[inline(always)]
-    fn run<const FMA: bool>(self) -> f64 {
-        self.h.product::<FMA, DOT>(self.padded, self.y)
-    }
-}
-
-/// [`NormalMatrix::product32`], for [`dispatch`].
-struct Product32<'a> {
-    h: &'a NormalMatrix,
-    h32: &'a [f32],
-    x32: &'a [f32],
-    y: &'a mut [f64],
-}
-
-impl Kernel for Product32<'_> {
-    type Output = ();
-    #[inline(always)]
-    fn run<const FMA: bool>(self) {
-        self.h.product32::<FMA>(self.h32, self.x32, self.y)
     }
 }

@@ -9,7 +9,7 @@ use super::FitStatus;
 use super::line_search::accept_trial;
 use super::problem::{Limits, Outcome, Problem};
 use super::settings::FitPreconditioner;
-use super::simd::{Kernel, dispatch};
+use super::simd::simd_pair;
 use super::vector::{lanes8, max_of, objective};
 use super::work::Work;
 
@@ -41,9 +41,14 @@ struct Steps {
 }
 
 impl Problem<'_> {
-    /// Projected Newton from `c` (the solution out).
-    pub(crate) fn projected_newton(&self, w: &mut Work, c: &mut [f64], lim: &Limits) -> Outcome {
-        dispatch(self.h.simd, Newton { p: self, w, c, lim })
+    simd_pair! {
+        /// Projected Newton from `c` (the solution out).
+        pub(crate) fn projected_newton / projected_newton_avx2(
+            &self,
+            w: &mut Work,
+            c: &mut [f64],
+            lim: &Limits,
+        ) -> Outcome = plain projected_newton_body if h.simd
     }
 
     #[inline(always)]
@@ -222,22 +227,6 @@ impl Problem<'_> {
         for (ci, b) in c.iter_mut().zip(self.rhs) {
             *ci = if *ci > 0.0 { (b / *ci).max(0.0) } else { 0.0 };
         }
-    }
-}
-
-/// [`Problem::projected_newton`]'s body, for [`dispatch`].
-struct Newton<'a, 'p> {
-    p: &'a Problem<'p>,
-    w: &'a mut Work,
-    c: &'a mut [f64],
-    lim: &'a Limits,
-}
-
-impl Kernel for Newton<'_, '_> {
-    type Output = Outcome;
-    #[inline(always)]
-    fn run<const FMA: bool>(self) -> Outcome {
-        self.p.projected_newton_body(self.w, self.c, self.lim)
     }
 }
 

@@ -1,34 +1,86 @@
-//! The one AVX2 + FMA / portable dispatch: a kernel generic in `FMA` runs with
-//! `FMA = true` inside a function compiled for AVX2 + FMA when the CPU has them, and
-//! with `FMA = false` otherwise.
+//! The AVX2 + FMA / portable pairs of the kernels written once for both: [`simd_pair`]
+//! defines a method that runs its kernel compiled for AVX2 + FMA (with `FMA = true`)
+//! when the CPU has them, else portable (`FMA = false`). The hand-written intrinsics
+//! kernels (e.g. the preconditioner sweeps) check `simd` themselves.
 
-/// A kernel with its arguments, generic in whether its multiply-adds are fused.
-pub(crate) trait Kernel {
-    type Output;
-    /// The kernel; implementations are `#[inline(always)]` so that they are compiled
-    /// with the target features of [`dispatch`]'s AVX2 function.
-    fn run<const FMA: bool>(self) -> Self::Output;
-}
+/// Defines `$name`, which calls its twin `$avx` (compiled for AVX2 + FMA, running
+/// `$kernel::<true, ..>`) if `self.$simd`, else `$kernel::<false, ..>`, with the same
+/// arguments; `plain` kernels take no `FMA` parameter. The twin takes the arguments
+/// as its own (not in a struct), so they keep their no-alias guarantees.
+macro_rules! simd_pair {
+    (
+        $(#[$attr:meta])*
+        $vis:vis fn $name:ident / $avx:ident <$($g:ident: $gt:ty),*>
+        (&self $(, $arg:ident: $ty:ty)* $(,)?) -> $ret:ty
+        = $kernel:ident if $($simd:ident).+
+    ) => {
+        $(#[$attr])*
+        #[inline(always)]
+        $vis fn $name<$(const $g: $gt),*>(&self $(, $arg: $ty)*) -> $ret {
+            #[cfg(target_arch = "x86_64")]
+            if self.$($simd).+ {
+                // SAFETY: `simd` is true only if the CPU reported avx2 and fma.
+                return unsafe { self.$avx::<$($g),*>($($arg),*) };
+            }
+            self.$kernel::<false $(, $g)*>($($arg),*)
+        }
 
-/// Runs `kernel` compiled for AVX2 + FMA (fused) if `simd`, else portable (unfused).
-/// `simd` must come from [`simd_available`].
-#[inline(always)]
-pub(crate) fn dispatch<K: Kernel>(simd: bool, kernel: K) -> K::Output {
-    #[cfg(target_arch = "x86_64")]
-    if simd {
-        // SAFETY: `simd` is true only if the CPU reported avx2 and fma.
-        return unsafe { run_avx2(kernel) };
-    }
-    let _ = simd;
-    kernel.run::<false>()
-}
+        /// The kernel compiled for AVX2 + FMA.
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2,fma")]
+        unsafe fn $avx<$(const $g: $gt),*>(&self $(, $arg: $ty)*) -> $ret {
+            self.$kernel::<true $(, $g)*>($($arg),*)
+        }
+    };
+    (
+        $(#[$attr:meta])*
+        $vis:vis fn $name:ident / $avx:ident <$($g:ident: $gt:ty),*>
+        (&mut self $(, $arg:ident: $ty:ty)* $(,)?) -> $ret:ty
+        = $kernel:ident if $($simd:ident).+
+    ) => {
+        $(#[$attr])*
+        #[inline(always)]
+        $vis fn $name<$(const $g: $gt),*>(&mut self $(, $arg: $ty)*) -> $ret {
+            #[cfg(target_arch = "x86_64")]
+            if self.$($simd).+ {
+                // SAFETY: `simd` is true only if the CPU reported avx2 and fma.
+                return unsafe { self.$avx::<$($g),*>($($arg),*) };
+            }
+            self.$kernel::<false $(, $g)*>($($arg),*)
+        }
 
-/// [`Kernel::run`] compiled for AVX2 + FMA.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn run_avx2<K: Kernel>(kernel: K) -> K::Output {
-    kernel.run::<true>()
+        /// The kernel compiled for AVX2 + FMA.
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2,fma")]
+        unsafe fn $avx<$(const $g: $gt),*>(&mut self $(, $arg: $ty)*) -> $ret {
+            self.$kernel::<true $(, $g)*>($($arg),*)
+        }
+    };
+    (
+        $(#[$attr:meta])*
+        $vis:vis fn $name:ident / $avx:ident
+        (&self $(, $arg:ident: $ty:ty)* $(,)?) -> $ret:ty
+        = plain $kernel:ident if $($simd:ident).+
+    ) => {
+        $(#[$attr])*
+        $vis fn $name(&self $(, $arg: $ty)*) -> $ret {
+            #[cfg(target_arch = "x86_64")]
+            if self.$($simd).+ {
+                // SAFETY: `simd` is true only if the CPU reported avx2 and fma.
+                return unsafe { self.$avx($($arg),*) };
+            }
+            self.$kernel($($arg),*)
+        }
+
+        /// The kernel compiled for AVX2 + FMA (its vector loops).
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2,fma")]
+        unsafe fn $avx(&self $(, $arg: $ty)*) -> $ret {
+            self.$kernel($($arg),*)
+        }
+    };
 }
+pub(crate) use simd_pair;
 
 /// `a * b + c`, fused when `FMA` (only in code compiled with the fma feature).
 #[inline(always)]

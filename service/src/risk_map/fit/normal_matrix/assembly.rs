@@ -22,7 +22,7 @@ use glam::DVec2;
 
 use super::NormalMatrix;
 use crate::risk_map::basis::{KnotVector, MAX_ORDER};
-use crate::risk_map::fit::simd::{Kernel, dispatch, madd};
+use crate::risk_map::fit::simd::{madd, simd_available, simd_pair};
 
 /// Polynomial coefficients of the non-zero basis functions on every knot span of one
 /// direction.
@@ -145,9 +145,23 @@ fn mul_linear(poly: &[f64; MAX_ORDER], a0: f64, a1: f64, out: &mut [f64; MAX_ORD
 /// The assembly's basis polynomials and buffers (grown on demand, kept by the fitter).
 #[derive(Debug, Clone)]
 pub(crate) struct Assembly {
-    /// Polynomial form of the basis on each knot span, x and y.
+    polys: Polys,
+    buf: Buffers,
+}
+
+/// The basis in polynomial form on each knot span, x and y.
+#[derive(Debug, Clone)]
+struct Polys {
     poly_x: SpanPolynomials,
     poly_y: SpanPolynomials,
+    /// AVX2 + FMA kernels available (checked once at construction).
+    simd: bool,
+}
+
+/// The bucketing buffers (apart from [`Polys`], so the cell kernel gets both as
+/// arguments that cannot alias).
+#[derive(Debug, Clone, Default)]
+struct Buffers {
     /// Usable points `[x, y, z]`, their knot cell, the cell offsets of the counting
     /// sort, its cursors, the sorted points.
     raw: Vec<[f64; 3]>,
@@ -185,15 +199,12 @@ impl Assembly {
     /// The polynomials of `knots` and empty buffers.
     pub(crate) fn new([kx, ky]: Knots<'_>) -> Self {
         Self {
-            poly_x: SpanPolynomials::new(kx),
-            poly_y: SpanPolynomials::new(ky),
-            raw: Vec::new(),
-            cell: Vec::new(),
-            start: Vec::new(),
-            cursor: Vec::new(),
-            sorted: Vec::new(),
-            flush: Vec::new(),
-            colbuf: Vec::new(),
+            polys: Polys {
+                poly_x: SpanPolynomials::new(kx),
+                poly_y: SpanPolynomials::new(ky),
+                simd: simd_available(),
+            },
+            buf: Buffers::default(),
         }
     }
 
@@ -243,40 +254,40 @@ impl Assembly {
     ) -> (usize, usize) {
         let (ncx, ncy) = (out.h.n1 + 1 - K1, out.h.n2 + 1 - K2);
         let cells = ncx * ncy;
-        self.raw.clear();
-        self.cell.clear();
+        self.buf.raw.clear();
+        self.buf.cell.clear();
         let mut skipped = 0;
         for (p, z) in points {
             if !usable(knots, p, z) {
                 skipped += 1;
                 continue;
             }
-            let (cx, u) = self.poly_x.locate(knots[0], p.x);
-            let (cy, v) = self.poly_y.locate(knots[1], p.y);
-            self.raw.push([u, v, z]);
-            self.cell.push((cx * ncy + cy) as u32);
+            let (cx, u) = self.polys.poly_x.locate(knots[0], p.x);
+            let (cy, v) = self.polys.poly_y.locate(knots[1], p.y);
+            self.buf.raw.push([u, v, z]);
+            self.buf.cell.push((cx * ncy + cy) as u32);
         }
-        let used = self.raw.len();
-        self.start.clear();
-        self.start.resize(cells + 1, 0);
-        for &c in &self.cell {
-            self.start[c as usize + 1] += 1;
+        let used = self.buf.raw.len();
+        self.buf.start.clear();
+        self.buf.start.resize(cells + 1, 0);
+        for &c in &self.buf.cell {
+            self.buf.start[c as usize + 1] += 1;
         }
         for k in 1..=cells {
-            self.start[k] += self.start[k - 1];
+            self.buf.start[k] += self.buf.start[k - 1];
         }
-        self.cursor.clear();
-        self.cursor.extend_from_slice(&self.start[..cells]);
-        self.sorted.clear();
-        self.sorted.resize(used, [0.0; 3]);
-        for (k, &c) in self.cell.iter().enumerate() {
-            let d = &mut self.cursor[c as usize];
-            self.sorted[*d as usize] = self.raw[k];
+        self.buf.cursor.clear();
+        self.buf.cursor.extend_from_slice(&self.buf.start[..cells]);
+        self.buf.sorted.clear();
+        self.buf.sorted.resize(used, [0.0; 3]);
+        for (k, &c) in self.buf.cell.iter().enumerate() {
+            let d = &mut self.buf.cursor[c as usize];
+            self.buf.sorted[*d as usize] = self.buf.raw[k];
             *d += 1;
         }
         // Where each of the cell's P1 x P2 sums goes: (DIA offset from the cell's base,
         // index into the sums), the upper half of the block in row order.
-        self.flush.clear();
+        self.buf.flush.clear();
         let (sw, ss, n2) = (out.h.sw, out.h.ss, out.h.n2);
         for ai in 0..K1 {
             for aj in 0..K2 {
@@ -285,14 +296,67 @@ impl Assembly {
                     for bj in first..K2 {
                         let e = (bi + K1 - 1 - ai) * sw + (bj + K2 - 1 - aj);
                         let m = pair(K1, ai, bi) * P2 + pair(K2, aj, bj);
-                        self.flush.push(((ai * ss + e) * n2 + aj, m));
+                        self.buf.flush.push(((ai * ss + e) * n2 + aj, m));
                     }
                 }
             }
         }
-        let simd = out.h.simd;
-        dispatch(simd, Cells::<K1, K2, P1, P2> { a: self, out });
+        self.polys.cells_simd::<K1, K2, P1, P2>(&mut self.buf, out);
         (used, skipped)
+    }
+
+    /// Any orders: each point adds the upper half of its outer product to the DIA
+    /// planes directly (no bucketing).
+    fn per_point_any(
+        &mut self,
+        knots: Knots<'_>,
+        points: impl IntoIterator<Item = (DVec2, f64)>,
+        out: &mut Sums<'_>,
+    ) -> (usize, usize) {
+        let (k1, k2) = (out.h.k1, out.h.k2);
+        let (sw, ss, n2) = (out.h.sw, out.h.ss, out.h.n2);
+        let (mut used, mut skipped) = (0, 0);
+        let mut bx = [0.0; MAX_ORDER];
+        let mut by = [0.0; MAX_ORDER];
+        for (p, z) in points {
+            if !usable(knots, p, z) {
+                skipped += 1;
+                continue;
+            }
+            used += 1;
+            let (cx, u) = self.polys.poly_x.locate(knots[0], p.x);
+            let (cy, v) = self.polys.poly_y.locate(knots[1], p.y);
+            self.polys.poly_x.eval_any(cx, u, &mut bx);
+            self.polys.poly_y.eval_any(cy, v, &mut by);
+            for ai in 0..k1 {
+                for aj in 0..k2 {
+                    let wa = bx[ai] * by[aj];
+                    out.rhs[(cx + ai) * n2 + cy + aj] += wa * z;
+                    let base = ((cx + ai) * ss) * n2 + cy + aj;
+                    for bi in ai..k1 {
+                        let s = wa * bx[bi];
+                        let first = if bi == ai { aj } else { 0 };
+                        for bj in first..k2 {
+                            let e = (bi + k1 - 1 - ai) * sw + (bj + k2 - 1 - aj);
+                            out.h.dia[base + e * n2] += s * by[bj];
+                        }
+                    }
+                }
+            }
+            *out.zz += z * z;
+        }
+        (used, skipped)
+    }
+}
+
+impl Polys {
+    simd_pair! {
+        /// [`Self::cells`] for this CPU.
+        fn cells_simd / cells_avx2 <K1: usize, K2: usize, P1: usize, P2: usize>(
+            &self,
+            buf: &mut Buffers,
+            out: &mut Sums<'_>,
+        ) -> () = cells if simd
     }
 
     /// Per cell: sum `px py^T` and `bx by^T z` over its points into a column buffer
@@ -300,29 +364,30 @@ impl Assembly {
     /// column to the DIA planes and `rhs` with contiguous (vectorised) adds along y.
     #[inline(always)]
     fn cells<
+        const FMA: bool,
         const K1: usize,
         const K2: usize,
         const P1: usize,
         const P2: usize,
-        const FMA: bool,
     >(
-        &mut self,
+        &self,
+        buf: &mut Buffers,
         out: &mut Sums<'_>,
     ) {
         let (ncx, ncy) = (out.h.n1 + 1 - K1, out.h.n2 + 1 - K2);
         let (ss, n2) = (out.h.ss, out.h.n2);
         let nm = P1 * P2;
-        self.colbuf.clear();
-        self.colbuf.resize((nm + K1 * K2) * ncy, 0.0);
-        let (mbuf, rbuf) = self.colbuf.split_at_mut(nm * ncy);
+        buf.colbuf.clear();
+        buf.colbuf.resize((nm + K1 * K2) * ncy, 0.0);
+        let (mbuf, rbuf) = buf.colbuf.split_at_mut(nm * ncy);
         let mut zz = 0.0;
         for cx in 0..ncx {
             for cy in 0..ncy {
                 let cell = cx * ncy + cy;
-                let (a, b) = (self.start[cell] as usize, self.start[cell + 1] as usize);
+                let (a, b) = (buf.start[cell] as usize, buf.start[cell + 1] as usize);
                 let mut m = [[0.0; P2]; P1];
                 let mut rz = [[0.0; K2]; K1];
-                for &[u, v, z] in &self.sorted[a..b] {
+                for &[u, v, z] in &buf.sorted[a..b] {
                     let bx = self.poly_x.eval::<K1, FMA>(cx, u);
                     let by = self.poly_y.eval::<K2, FMA>(cy, v);
                     let px = pair_products::<K1, P1>(&bx);
@@ -348,7 +413,7 @@ impl Assembly {
                 }
             }
             let base = cx * ss * n2;
-            for &(off, mi) in &self.flush {
+            for &(off, mi) in &buf.flush {
                 let dst = &mut out.h.dia[base + off..base + off + ncy];
                 for (d, &v) in dst.iter_mut().zip(&mbuf[mi * ncy..(mi + 1) * ncy]) {
                     *d += v;
@@ -366,49 +431,6 @@ impl Assembly {
         }
         *out.zz += zz;
     }
-
-    /// Any orders: each point adds the upper half of its outer product to the DIA
-    /// planes directly (no bucketing).
-    fn per_point_any(
-        &mut self,
-        knots: Knots<'_>,
-        points: impl IntoIterator<Item = (DVec2, f64)>,
-        out: &mut Sums<'_>,
-    ) -> (usize, usize) {
-        let (k1, k2) = (out.h.k1, out.h.k2);
-        let (sw, ss, n2) = (out.h.sw, out.h.ss, out.h.n2);
-        let (mut used, mut skipped) = (0, 0);
-        let mut bx = [0.0; MAX_ORDER];
-        let mut by = [0.0; MAX_ORDER];
-        for (p, z) in points {
-            if !usable(knots, p, z) {
-                skipped += 1;
-                continue;
-            }
-            used += 1;
-            let (cx, u) = self.poly_x.locate(knots[0], p.x);
-            let (cy, v) = self.poly_y.locate(knots[1], p.y);
-            self.poly_x.eval_any(cx, u, &mut bx);
-            self.poly_y.eval_any(cy, v, &mut by);
-            for ai in 0..k1 {
-                for aj in 0..k2 {
-                    let wa = bx[ai] * by[aj];
-                    out.rhs[(cx + ai) * n2 + cy + aj] += wa * z;
-                    let base = ((cx + ai) * ss) * n2 + cy + aj;
-                    for bi in ai..k1 {
-                        let s = wa * bx[bi];
-                        let first = if bi == ai { aj } else { 0 };
-                        for bj in first..k2 {
-                            let e = (bi + k1 - 1 - ai) * sw + (bj + k2 - 1 - aj);
-                            out.h.dia[base + e * n2] += s * by[bj];
-                        }
-                    }
-                }
-            }
-            *out.zz += z * z;
-        }
-        (used, skipped)
-    }
 }
 
 /// Where the assembly sums: H, `A^T z` and `z^T z`.
@@ -416,22 +438,6 @@ struct Sums<'a> {
     h: &'a mut NormalMatrix,
     rhs: &'a mut [f64],
     zz: &'a mut f64,
-}
-
-/// [`Assembly::cells`], for [`dispatch`].
-struct Cells<'a, 'b, const K1: usize, const K2: usize, const P1: usize, const P2: usize> {
-    a: &'a mut Assembly,
-    out: &'a mut Sums<'b>,
-}
-
-impl<const K1: usize, const K2: usize, const P1: usize, const P2: usize> Kernel
-    for Cells<'_, '_, K1, K2, P1, P2>
-{
-    type Output = ();
-    #[inline(always)]
-    fn run<const FMA: bool>(self) {
-        self.a.cells::<K1, K2, P1, P2, FMA>(self.out)
-    }
 }
 
 impl NormalMatrix {
