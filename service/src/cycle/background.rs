@@ -141,6 +141,7 @@ impl<K> std::fmt::Debug for BackgroundFitter<K> {
     }
 }
 
+#[cfg(test)]
 impl<K: Deref<Target = [LabeledPoint]>> BackgroundFitter<K> {
     /// Starts the fit thread (`riskplan-fit`) with the configuration's validation rules
     /// and fit settings. `counters` reads the calling thread's allocation counters

@@ -56,10 +56,10 @@
 //! `[-SPEED_TOLERANCE, 0)` (estimator noise at standstill) is planned from `v = 0`;
 //! a more negative speed is invalid (the car model drives forwards only).
 
-pub mod background;
-pub mod config;
+pub(crate) mod background;
+mod config;
 mod fallback;
-pub mod map_fit;
+mod map_fit;
 mod solve;
 
 use std::time::Duration;
@@ -69,8 +69,12 @@ use riskplan_types::wire::{
     CloudHeader, LabeledPoint, PlanStatus, Trajectory, VehicleState, WIRE_VERSION, stage,
 };
 
-pub use config::PlannerConfig;
-pub use map_fit::{FitOutcome, FittedMap, MapFitter};
+pub use background::{FIT_THREAD_NAME, FIT_THREAD_NICE};
+pub use config::{
+    CycleConfig, FitPriority, HorizonConfig, MAX_SPIN_US, MapConfig, PlannerConfig, RiskClass,
+    RiskConfig, ServiceConfig, VehicleConfig,
+};
+pub(crate) use map_fit::{FitOutcome, FittedMap, MapFitter};
 pub use solve::{CycleWork, SolveReport};
 
 use crate::risk_map::{FitResult, RiskMap};

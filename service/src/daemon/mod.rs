@@ -37,7 +37,7 @@
 pub mod alloc;
 #[cfg(feature = "bench")]
 pub mod echo;
-pub mod fit_wake;
+mod fit_wake;
 mod sequences;
 
 use std::hash::{BuildHasher, Hasher};

@@ -33,14 +33,15 @@ pub trait RiskField {
     }
 }
 
-pub mod basis;
+mod basis;
 
 pub use basis::{KnotVector, MAX_ORDER};
-pub mod fit;
-pub mod map;
+mod fit;
+mod map;
 
 pub use fit::{
-    DEFAULT_KNOT_SPACING, DEFAULT_LAMBDA, FitMethod, FitPreconditioner, FitResult, FitSettings,
+    DEFAULT_KKT_TOLERANCE, DEFAULT_KNOT_SPACING, DEFAULT_LAMBDA, DEFAULT_MAX_ITERATIONS,
+    DEFAULT_MAX_TIME, DEFAULT_ORDER, FitMethod, FitPreconditioner, FitResult, FitSettings,
     FitSettingsBuilder, FitStatus, RECOMMENDED_INFLATE_PER_EGO_WIDTH, RiskMapFitter, fit_risk_map,
 };
 pub use map::RiskMap;

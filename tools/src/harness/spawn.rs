@@ -18,7 +18,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use riskplan_client::{ClientError, PlannerClient};
 use riskplan_service::cycle::PlannerConfig;
-use riskplan_service::cycle::config::{RiskClass, VehicleConfig};
+use riskplan_service::cycle::{RiskClass, VehicleConfig};
 use riskplan_types::scenario::Scenario;
 use riskplan_types::stream::StreamHeader;
 use riskplan_types::wire::{MAX_INTERVALS, PlannerStatus};

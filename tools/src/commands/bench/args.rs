@@ -4,7 +4,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::{Result, bail};
-use riskplan_service::cycle::config::FitPriority;
+use riskplan_service::cycle::FitPriority;
 use riskplan_types::wire::MAX_INTERVALS;
 use serde::Serialize;
 

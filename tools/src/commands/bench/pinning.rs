@@ -2,7 +2,7 @@
 //! echo peer) on CPU 1, the service's fit thread where `--fit-cpu` says.
 
 use anyhow::{Result, bail};
-use riskplan_service::cycle::background::FIT_THREAD_NAME;
+use riskplan_service::cycle::FIT_THREAD_NAME;
 
 use super::args::FitCpu;
 

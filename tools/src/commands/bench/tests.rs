@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use std::process::Command;
 use std::time::Duration;
 
-use riskplan_service::cycle::config::FitPriority;
+use riskplan_service::cycle::FitPriority;
 use riskplan_types::scenario::paper_case;
 use riskplan_types::wire::PlanStatus;
 
