@@ -67,11 +67,10 @@ use std::time::Instant;
 
 use clarabel::solver::SupportedConeT;
 
-use super::qp::{Pattern, Qp, QpStatus, QpTolerances};
-use super::riccati::{
-    IpmSettings, IpmStatus, RiccatiQp, SHIFTED_MAX_ITER, StageQp, Start, WarmState,
-};
+use super::qp::{Pattern, Qp, QpTolerances};
+use super::riccati::{IpmSettings, RiccatiQp, SHIFTED_MAX_ITER, StageQp, Start, WarmState};
 use super::settings::QpSolverKind;
+use super::subproblem::SubproblemStatus;
 use super::{SolveStatus, SqpSettings};
 use crate::model::{NX, NXU, State};
 use crate::ocp::{Evaluation, Linearization, OcpProblem, Stage};
@@ -487,7 +486,7 @@ impl LevelQp {
 
     /// Solves the filled subproblem with the selected solver; the step lands in
     /// `qp.x`, the multipliers in `qp.z` (clarabel's layout for both solvers).
-    pub fn solve(&mut self) -> QpStatus {
+    pub fn solve(&mut self) -> SubproblemStatus {
         match self.kind {
             QpSolverKind::Clarabel => {
                 let st = self.qp.solve();
@@ -498,7 +497,7 @@ impl LevelQp {
         }
     }
 
-    fn solve_riccati(&mut self) -> QpStatus {
+    fn solve_riccati(&mut self) -> SubproblemStatus {
         self.fill_stage();
         let start = if self.warm_start {
             self.next_start
@@ -510,22 +509,22 @@ impl LevelQp {
         let st = self.ipm.solve(&self.stage_qp, start);
         self.last_iterations = self.ipm.iterations;
         match st {
-            IpmStatus::Solved => {
+            SubproblemStatus::Solved => {
                 if self.ipm.z.iter().any(|v| !v.is_finite()) {
                     self.next_start = Start::Cold;
-                    return QpStatus::Failed;
+                    return SubproblemStatus::Failed;
                 }
                 self.write_back();
                 self.next_start = Start::Dual;
-                QpStatus::Solved
+                SubproblemStatus::Solved
             }
-            IpmStatus::Infeasible => {
+            SubproblemStatus::Infeasible => {
                 self.next_start = Start::Cold;
-                QpStatus::Infeasible
+                SubproblemStatus::Infeasible
             }
-            IpmStatus::Failed => {
+            SubproblemStatus::Failed => {
                 self.next_start = Start::Cold;
-                QpStatus::Failed
+                SubproblemStatus::Failed
             }
         }
     }
@@ -645,7 +644,7 @@ impl LevelQp {
         (&self.qp.x, &self.qp.z)
     }
     #[cfg(test)]
-    pub(crate) fn solve_for_test(&mut self) -> QpStatus {
+    pub(crate) fn solve_for_test(&mut self) -> SubproblemStatus {
         self.solve()
     }
     #[cfg(test)]
@@ -1021,7 +1020,7 @@ pub(crate) fn solve_level(
         rep.violation = cur.viol;
         // elastic budget: if the iterate exceeds the risk budget and the cone model
         // cannot reach it, aim halfway, then at the current J1 (dw = 0 is feasible)
-        let mut qs = QpStatus::Infeasible;
+        let mut qs = SubproblemStatus::Infeasible;
         let mut tq = 0.0;
         for relax in [0.0, 0.5, 1.0] {
             if relax > 0.0 && !(stage == Stage::Steering && cur.excess > 0.0) {
@@ -1036,7 +1035,7 @@ pub(crate) fn solve_level(
             qs = st.qp.solve();
             tq += t0.elapsed().as_secs_f64();
             rep.qp_iterations += st.qp.last_iterations() as usize;
-            if qs != QpStatus::Infeasible {
+            if qs != SubproblemStatus::Infeasible {
                 break;
             }
         }
@@ -1044,12 +1043,12 @@ pub(crate) fn solve_level(
         it += 1;
         rep.iterations = it;
         match qs {
-            QpStatus::Solved => {}
-            QpStatus::Infeasible => {
+            SubproblemStatus::Solved => {}
+            SubproblemStatus::Infeasible => {
                 rep.status = SolveStatus::InfeasibleSubproblem;
                 break;
             }
-            QpStatus::Failed => {
+            SubproblemStatus::Failed => {
                 rep.status = SolveStatus::NumericalFailure;
                 break;
             }

@@ -26,6 +26,7 @@ mod level;
 mod qp;
 mod riccati;
 mod settings;
+mod subproblem;
 mod two_level;
 
 pub use level::{LevelReport, SqpState};

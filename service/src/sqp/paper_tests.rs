@@ -190,7 +190,7 @@ fn paper_case_warm_start() {
 #[test]
 fn riccati_and_clarabel_agree_on_paper_subproblems() {
     use super::level::LevelQp;
-    use super::qp::QpStatus;
+    use super::subproblem::SubproblemStatus;
     let (s, map, r) = cached(1);
     let p = OcpProblem::from_scenario(s).unwrap();
     let solved = r.risk.clone();
@@ -229,7 +229,7 @@ fn riccati_and_clarabel_agree_on_paper_subproblems() {
                 out[0].0, out[1].0,
                 "{stage:?} budget {budget}: statuses differ"
             );
-            if out[0].0 != QpStatus::Solved {
+            if out[0].0 != SubproblemStatus::Solved {
                 continue;
             }
             // the objective is flat along the Levenberg-Marquardt-only directions (curvature

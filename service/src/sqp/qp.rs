@@ -12,6 +12,8 @@ use clarabel::solver::{
     DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
 };
 
+use super::subproblem::SubproblemStatus;
+
 /// A CSC pattern built from a fixed triplet order.
 #[derive(Debug, Clone)]
 pub(crate) struct Pattern {
@@ -74,17 +76,6 @@ impl Pattern {
 pub(crate) struct QpTolerances {
     pub tol: f64,
     pub max_iter: u32,
-}
-
-/// How a subproblem ended.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(crate) enum QpStatus {
-    /// Solved or almost solved: usable.
-    Solved,
-    /// Primal or dual infeasible.
-    Infeasible,
-    /// Anything else (numerical error, iterations, lack of progress).
-    Failed,
 }
 
 /// A conic QP `min 1/2 z'Pz + q'z  s.t.  b - Az in K` with a fixed pattern.
@@ -220,7 +211,7 @@ impl Qp {
     }
 
     /// Solves with the current `p, a, q, b`; the solution lands in `x`, `z`.
-    pub fn solve(&mut self) -> QpStatus {
+    pub fn solve(&mut self) -> SubproblemStatus {
         self.p_pat.scatter(&self.p, &mut self.p_nz);
         self.a_pat.scatter(&self.a, &mut self.a_nz);
         let updated = match self.solver.as_mut() {
@@ -237,11 +228,11 @@ impl Qp {
                 self.rebuilds += 1;
             }
             if !self.build() {
-                return QpStatus::Failed;
+                return SubproblemStatus::Failed;
             }
         }
         let Some(s) = self.solver.as_mut() else {
-            return QpStatus::Failed;
+            return SubproblemStatus::Failed;
         };
         s.solve();
         let sol = &s.solution;
@@ -249,17 +240,17 @@ impl Qp {
         match sol.status {
             SolverStatus::Solved | SolverStatus::AlmostSolved => {
                 if sol.x.iter().chain(sol.z.iter()).any(|v| !v.is_finite()) {
-                    return QpStatus::Failed;
+                    return SubproblemStatus::Failed;
                 }
                 self.x.copy_from_slice(&sol.x);
                 self.z.copy_from_slice(&sol.z);
-                QpStatus::Solved
+                SubproblemStatus::Solved
             }
             SolverStatus::PrimalInfeasible
             | SolverStatus::AlmostPrimalInfeasible
             | SolverStatus::DualInfeasible
-            | SolverStatus::AlmostDualInfeasible => QpStatus::Infeasible,
-            _ => QpStatus::Failed,
+            | SolverStatus::AlmostDualInfeasible => SubproblemStatus::Infeasible,
+            _ => SubproblemStatus::Failed,
         }
     }
 
@@ -312,7 +303,7 @@ mod tests {
         qp.a = vec![1.0, 1.0, -1.0];
         qp.q = vec![-1.0, 0.0];
         qp.b = vec![1.0, -0.2];
-        assert_eq!(qp.solve(), QpStatus::Solved);
+        assert_eq!(qp.solve(), SubproblemStatus::Solved);
         assert!(
             (qp.x[0] - 0.8).abs() < 1e-6 && (qp.x[1] - 0.2).abs() < 1e-6,
             "{:?}",
@@ -321,13 +312,13 @@ mod tests {
         // change the data, same pattern; an explicit zero in A
         qp.a = vec![1.0, 0.0, -1.0];
         qp.b = vec![0.5, -0.2];
-        assert_eq!(qp.solve(), QpStatus::Solved);
+        assert_eq!(qp.solve(), SubproblemStatus::Solved);
         assert!((qp.x[0] - 0.5).abs() < 1e-6, "{:?}", qp.x);
         assert_eq!(qp.builds, 1);
         assert_eq!(qp.rebuilds, 0);
         // infeasible: z1 >= 2 and z1 <= ... via z0 + 0 z1 = 0.5 is fine; make b inconsistent
         qp.a = vec![0.0, 0.0, -1.0];
         qp.b = vec![1.0, -0.2];
-        assert_eq!(qp.solve(), QpStatus::Infeasible);
+        assert_eq!(qp.solve(), SubproblemStatus::Infeasible);
     }
 }

@@ -7,8 +7,10 @@
 
 use clarabel::solver::SupportedConeT;
 
+use super::factor::Factor;
 use super::*;
-use crate::sqp::qp::{Pattern, Qp, QpStatus, QpTolerances};
+use crate::model::NU;
+use crate::sqp::qp::{Pattern, Qp, QpTolerances};
 
 /// xorshift64*: deterministic test randomness without a crate.
 pub(crate) struct Rng(u64);
@@ -304,12 +306,17 @@ fn random_stage_qps_satisfy_kkt_and_agree_with_clarabel() {
         let d = random_qp(&mut rng, n, false);
         let mut ipm = RiccatiQp::new(&d, settings(1e-8));
         let st = ipm.solve(&d, Start::Cold);
-        assert_eq!(st, IpmStatus::Solved, "case {case}: {:?}", ipm.residuals);
+        assert_eq!(
+            st,
+            SubproblemStatus::Solved,
+            "case {case}: {:?}",
+            ipm.residuals
+        );
         let active = check_kkt(&d, &ipm, 1e-6);
         active_total += active;
         inactive_total += d.bound_var.len() - active;
         let mut cl = clarabel_of(&d, 1e-9);
-        assert_eq!(cl.solve(), QpStatus::Solved);
+        assert_eq!(cl.solve(), SubproblemStatus::Solved);
         let diff = ipm
             .z
             .iter()
@@ -351,7 +358,7 @@ fn with_budget(d: &mut StageQp, frac: f64) -> (f64, f64) {
     let mut free = d.clone();
     free.quad = false;
     let mut ipm = RiccatiQp::new(&free, settings(1e-8));
-    assert_eq!(ipm.solve(&free, Start::Cold), IpmStatus::Solved);
+    assert_eq!(ipm.solve(&free, Start::Cold), SubproblemStatus::Solved);
     d.quad_t2 = 0.0;
     let g_free = d.quad_value(&ipm.z);
     // the smallest reachable value: minimise the quadratic itself
@@ -374,7 +381,7 @@ fn with_budget(d: &mut StageQp, frac: f64) -> (f64, f64) {
         }
     }
     let mut ipm = RiccatiQp::new(&minq, settings(1e-8));
-    assert_eq!(ipm.solve(&minq, Start::Cold), IpmStatus::Solved);
+    assert_eq!(ipm.solve(&minq, Start::Cold), SubproblemStatus::Solved);
     let g_min = d.quad_value(&ipm.z);
     d.quad_t2 = g_min + frac * (g_free - g_min);
     (g_min, g_free)
@@ -392,7 +399,12 @@ fn cone_form_satisfies_kkt_and_agrees_with_clarabel() {
         assert!(g_free > g_min + 1e-6, "case {case}: budget range empty");
         let mut ipm = RiccatiQp::new(&d, settings(1e-8));
         let st = ipm.solve(&d, Start::Cold);
-        assert_eq!(st, IpmStatus::Solved, "case {case}: {:?}", ipm.residuals);
+        assert_eq!(
+            st,
+            SubproblemStatus::Solved,
+            "case {case}: {:?}",
+            ipm.residuals
+        );
         check_kkt(&d, &ipm, 1e-6);
         let g = d.quad_value(&ipm.z);
         if frac < 1.0 {
@@ -409,7 +421,7 @@ fn cone_form_satisfies_kkt_and_agrees_with_clarabel() {
             );
         }
         let mut cl = clarabel_of(&d, 1e-9);
-        assert_eq!(cl.solve(), QpStatus::Solved, "case {case}");
+        assert_eq!(cl.solve(), SubproblemStatus::Solved, "case {case}");
         let diff = ipm
             .z
             .iter()
@@ -435,7 +447,7 @@ fn unreachable_budget_is_reported_infeasible() {
     let (g_min, _) = with_budget(&mut d, 0.0);
     d.quad_t2 = g_min - 0.05 * g_min.abs().max(1e-2);
     let mut ipm = RiccatiQp::new(&d, settings(1e-8));
-    assert_eq!(ipm.solve(&d, Start::Cold), IpmStatus::Infeasible);
+    assert_eq!(ipm.solve(&d, Start::Cold), SubproblemStatus::Infeasible);
     assert!(ipm.z.iter().all(|v| v.is_finite()));
 }
 
@@ -451,18 +463,18 @@ fn warm_started_resolve_takes_fewer_iterations() {
             with_budget(&mut d, 0.5);
         }
         let mut ipm = RiccatiQp::new(&d, settings(1e-8));
-        assert_eq!(ipm.solve(&d, Start::Cold), IpmStatus::Solved);
+        assert_eq!(ipm.solve(&d, Start::Cold), SubproblemStatus::Solved);
         // perturb the linear cost slightly, re-solve warm and cold
         for k in 0..=n {
             for a in 0..width(n, k) {
                 d.grad[k][a] *= 1.0 + rng.range(-0.01, 0.01);
             }
         }
-        assert_eq!(ipm.solve(&d, Start::Primal), IpmStatus::Solved);
+        assert_eq!(ipm.solve(&d, Start::Primal), SubproblemStatus::Solved);
         let warm = ipm.iterations;
         check_kkt(&d, &ipm, 1e-5);
         let mut fresh = RiccatiQp::new(&d, settings(1e-8));
-        assert_eq!(fresh.solve(&d, Start::Cold), IpmStatus::Solved);
+        assert_eq!(fresh.solve(&d, Start::Cold), SubproblemStatus::Solved);
         let cold = fresh.iterations;
         eprintln!("case {case}: cold {cold} warm {warm}");
         cold_total += cold;
@@ -586,7 +598,7 @@ fn solve_allocates_nothing_and_keeps_the_shape() {
         ipm.y2z.as_ptr(),
     );
     for start in [Start::Cold, Start::Dual, Start::Primal] {
-        assert_eq!(ipm.solve(&d, start), IpmStatus::Solved);
+        assert_eq!(ipm.solve(&d, start), SubproblemStatus::Solved);
     }
     assert_eq!(
         ptrs,
@@ -648,7 +660,7 @@ fn warm_restart_from_a_blocked_start_still_solves() {
             with_budget(&mut d, 0.5);
         }
         let mut on = RiccatiQp::new(&d, settings(1e-8));
-        assert_eq!(on.solve(&d, Start::Cold), IpmStatus::Solved);
+        assert_eq!(on.solve(&d, Start::Cold), SubproblemStatus::Solved);
         let mut off = on.clone();
         for k in 0..=n {
             for a in 0..width(n, k) {
@@ -659,12 +671,16 @@ fn warm_restart_from_a_blocked_start_still_solves() {
         on.settings.restart_below = WARM_RESTART_BELOW;
         off.settings.warm_push = 1e-6;
         let before = on.restarts;
-        assert_eq!(on.solve(&d, Start::Dual), IpmStatus::Solved, "case {case}");
+        assert_eq!(
+            on.solve(&d, Start::Dual),
+            SubproblemStatus::Solved,
+            "case {case}"
+        );
         check_kkt(&d, &on, 1e-5);
         restarts += on.restarts - before;
         its_on += on.iterations;
         // without the restart the same start may not even get there in 100 iterations
-        if off.solve(&d, Start::Dual) == IpmStatus::Solved {
+        if off.solve(&d, Start::Dual) == SubproblemStatus::Solved {
             check_kkt(&d, &off, 1e-5);
             for (a, b) in on.z.iter().zip(&off.z) {
                 assert!(
@@ -721,7 +737,7 @@ fn riccati_kernel_timing_diagnostic() {
     };
     for (name, d) in ["OCP1", "OCP2"].iter().zip(paper_cycle_qps()) {
         let mut ipm = RiccatiQp::new(&d, settings(1e-6));
-        assert_eq!(ipm.solve(&d, Start::Cold), IpmStatus::Solved);
+        assert_eq!(ipm.solve(&d, Start::Cold), SubproblemStatus::Solved);
         let its = ipm.iterations;
         let solve = least(300, &mut || {
             ipm.solve(&d, Start::Cold);
@@ -780,14 +796,19 @@ fn shifted_start_solves_and_saves_iterations_near_a_solution() {
             assert!((c - SHIFTED_MU0).abs() <= 1e-15, "case {case} row {i}: {c}");
         }
         let st = ipm.solve(&d, Start::Shifted);
-        assert_eq!(st, IpmStatus::Solved, "case {case}: {:?}", ipm.residuals);
+        assert_eq!(
+            st,
+            SubproblemStatus::Solved,
+            "case {case}: {:?}",
+            ipm.residuals
+        );
         check_kkt(&d, &ipm, 1e-6);
     }
     let (mut cold, mut shifted) = (0, 0);
     for d in paper_closed_loop_qps(8) {
         for (start, its) in [(Start::Cold, &mut cold), (Start::Shifted, &mut shifted)] {
             let mut ipm = RiccatiQp::new(&d, settings(1e-6));
-            assert_eq!(ipm.solve(&d, start), IpmStatus::Solved, "{start:?}");
+            assert_eq!(ipm.solve(&d, start), SubproblemStatus::Solved, "{start:?}");
             check_kkt(&d, &ipm, 1e-4);
             *its += ipm.iterations;
         }
@@ -807,18 +828,18 @@ fn shifted_start_falls_back_to_cold_when_slow() {
             with_budget(&mut d, 0.3);
         }
         let mut cold = RiccatiQp::new(&d, settings(1e-8));
-        assert_eq!(cold.solve(&d, Start::Cold), IpmStatus::Solved);
+        assert_eq!(cold.solve(&d, Start::Cold), SubproblemStatus::Solved);
         let mut set = settings(1e-8);
         set.shifted_max_iter = 2;
         let mut ipm = RiccatiQp::new(&d, set);
-        assert_eq!(ipm.solve(&d, Start::Shifted), IpmStatus::Solved);
+        assert_eq!(ipm.solve(&d, Start::Shifted), SubproblemStatus::Solved);
         assert_eq!(ipm.shifted_fallbacks, 1, "case {case}");
         assert_eq!(ipm.iterations, cold.iterations + 2, "case {case}");
         assert_eq!(ipm.z, cold.z, "case {case}");
         assert_eq!((&ipm.lam, ipm.lg), (&cold.lam, cold.lg), "case {case}");
         // within the limit: no fallback
         let mut ipm = RiccatiQp::new(&d, settings(1e-8));
-        assert_eq!(ipm.solve(&d, Start::Shifted), IpmStatus::Solved);
+        assert_eq!(ipm.solve(&d, Start::Shifted), SubproblemStatus::Solved);
         assert_eq!(
             ipm.shifted_fallbacks, 0,
             "case {case}: {} its",

@@ -1,0 +1,265 @@
+//! The Riccati recursion of the Newton systems, kept in factored form (`P_k = L_k D_k
+//! L_k'`), and its solve.
+
+use super::{Mat5, Mat7};
+use crate::model::{NU, NX, NXU, Sens};
+
+/// The Riccati factorisation and its solve scratch.
+#[derive(Debug, Clone)]
+pub(super) struct Factor {
+    /// Modified Hessians `Q_k`.
+    pub(super) qm: Vec<Mat7>,
+    /// `P_k`.
+    pub(super) pm: Vec<Mat5>,
+    /// `M_uu^-1`.
+    pub(super) inv: Vec<[[f64; NU]; NU]>,
+    /// Feedback `K_k = -M_uu^-1 M_ux`.
+    pub(super) gain: Vec<[[f64; NX]; NU]>,
+    /// Solve scratch: `p_k`, feed-forward `k_k`.
+    pub(super) p: Vec<[f64; NX]>,
+    pub(super) kff: Vec<[f64; NU]>,
+}
+
+impl Factor {
+    pub(super) fn new(n: usize) -> Self {
+        Factor {
+            qm: vec![[[0.0; NXU]; NXU]; n + 1],
+            pm: vec![[[0.0; NX]; NX]; n + 1],
+            inv: vec![[[0.0; NU]; NU]; n],
+            gain: vec![[[0.0; NX]; NU]; n],
+            p: vec![[0.0; NX]; n + 1],
+            kff: vec![[0.0; NU]; n],
+        }
+    }
+
+    /// Backward Riccati recursion on `qm` in factored form: `P_k = L_k D_k L_k'` from a
+    /// positive-semidefinite LDL' of the Schur complement (pivots lost to cancellation
+    /// are clamped to 0), so every `P_k` and `M` stays PSD however large the barrier
+    /// terms of active state bounds become. False if an `M_uu` is not positive definite.
+    ///
+    /// Per stage: `L'[A B]` (L unit lower triangular), the upper triangle of
+    /// `M = Q_k + (L'[A B])' D (L'[A B])`, the 2x2 inverse of `M_uu` by its determinant,
+    /// the gain and the Schur complement; fixed-size loops (unrolled by the compiler), no
+    /// `[A B]'P` (the solve forms `[A B]'(P c + p)` itself). The recursion is one chain
+    /// of dependent operations (6 divisions per stage), so it runs at the latency of
+    /// that chain: AVX2 code measured the same.
+    pub(super) fn factor(&mut self, dynamics: &[Sens]) -> bool {
+        let n = self.pm.len() - 1;
+        let mut s = [[0.0; NX]; NX];
+        for (i, row) in s.iter_mut().enumerate() {
+            row.copy_from_slice(&self.qm[n][i][..NX]);
+        }
+        let (mut l, mut dg) = ldl_psd(&s);
+        self.pm[n] = ldlt(&l, &dg);
+        for k in (0..n).rev() {
+            let d = &dynamics[k];
+            // L'D (5x7), L unit lower triangular: row i = D[i] + sum_{j > i} L[j][i] D[j]
+            let mut ltd = [[0.0; NXU]; NX];
+            let mut sd = [[0.0; NXU]; NX];
+            for i in 0..NX {
+                let mut row = d[i];
+                for j in i + 1..NX {
+                    let c = l[j][i];
+                    for a in 0..NXU {
+                        row[a] += c * d[j][a];
+                    }
+                }
+                for a in 0..NXU {
+                    sd[i][a] = dg[i] * row[a];
+                }
+                ltd[i] = row;
+            }
+            // upper triangle of M = Q + (L'D)' diag(dg) (L'D)
+            let mut m = self.qm[k];
+            for a in 0..NXU {
+                for b in a..NXU {
+                    let mut v = 0.0;
+                    for i in 0..NX {
+                        v += sd[i][a] * ltd[i][b];
+                    }
+                    m[a][b] += v;
+                }
+            }
+            let (u0, u1) = (NX, NX + 1);
+            let (a00, a01, a11) = (m[u0][u0], m[u0][u1], m[u1][u1]);
+            // 2x2 inverse by its determinant: positive definite only
+            let det = a00 * a11 - a01 * a01;
+            if !(a00 > 0.0 && det > 0.0 && det.is_finite() && a00.is_finite()) {
+                return false;
+            }
+            let r = 1.0 / det;
+            let inv = [[a11 * r, -a01 * r], [-a01 * r, a00 * r]];
+            // gain K = -M_uu^-1 M_ux (M_ux[r][j] = m[j][u_r] in the upper triangle)
+            let mut gain = [[0.0; NX]; NU];
+            for j in 0..NX {
+                let (x0, x1) = (m[j][u0], m[j][u1]);
+                gain[0][j] = -(inv[0][0] * x0 + inv[0][1] * x1);
+                gain[1][j] = -(inv[1][0] * x0 + inv[1][1] * x1);
+            }
+            for i in 0..NX {
+                for j in i..NX {
+                    let v = m[i][j] + m[i][u0] * gain[0][j] + m[i][u1] * gain[1][j];
+                    s[i][j] = v;
+                    s[j][i] = v;
+                }
+            }
+            (l, dg) = ldl_psd(&s);
+            self.pm[k] = ldlt(&l, &dg);
+            self.inv[k] = inv;
+            self.gain[k] = gain;
+        }
+        true
+    }
+
+    /// Solves the equality-constrained QP `min 1/2 z'Qz + (qs q)'z` s.t.
+    /// `x_0 = cs c_0`, `x_{k+1} = [A B] z_k + cs c_{k+1}` (`c` flat, 5 per node),
+    /// i.e. the KKT system `[Q E'; E 0] (z, pi) = (-qs q, cs c)`. Writes `z`, `pi`.
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn solve(
+        &mut self,
+        dynamics: &[Sens],
+        q: &[f64],
+        qs: f64,
+        c: &[f64],
+        cs: f64,
+        z: &mut [f64],
+        pi: &mut [f64],
+    ) {
+        let n = self.pm.len() - 1;
+        let on = NXU * n;
+        for i in 0..NX {
+            self.p[n][i] = qs * q[on + i];
+        }
+        for k in (0..n).rev() {
+            let d = &dynamics[k];
+            let qk: &[f64; NXU] = q[NXU * k..].first_chunk().expect("q has 7N + 5 entries");
+            let cn: &[f64; NX] = c[NX * (k + 1)..]
+                .first_chunk()
+                .expect("c has 5N + 5 entries");
+            // t = P_{k+1} (cs c_{k+1}) + p_{k+1}; m = qs q_k + D' t
+            let (p1, pm1) = (&self.p[k + 1], &self.pm[k + 1]);
+            let mut t = [0.0; NX];
+            for i in 0..NX {
+                let mut v = p1[i];
+                for j in 0..NX {
+                    v += pm1[i][j] * (cs * cn[j]);
+                }
+                t[i] = v;
+            }
+            let mut m = [0.0; NXU];
+            for a in 0..NXU {
+                let mut v = qs * qk[a];
+                for j in 0..NX {
+                    v += d[j][a] * t[j];
+                }
+                m[a] = v;
+            }
+            let inv = &self.inv[k];
+            let (mu0, mu1) = (m[NX], m[NX + 1]);
+            self.kff[k] = [
+                -(inv[0][0] * mu0 + inv[0][1] * mu1),
+                -(inv[1][0] * mu0 + inv[1][1] * mu1),
+            ];
+            let g = &self.gain[k];
+            let mut pk = [0.0; NX];
+            for i in 0..NX {
+                pk[i] = m[i] + g[0][i] * mu0 + g[1][i] * mu1;
+            }
+            self.p[k] = pk;
+        }
+        let mut x = [0.0; NX];
+        for (i, v) in x.iter_mut().enumerate() {
+            *v = cs * c[i];
+        }
+        for k in 0..=n {
+            let o = NXU * k;
+            z[o..o + NX].copy_from_slice(&x);
+            let (pk, pv) = (&self.pm[k], &self.p[k]);
+            let pik: &mut [f64; NX] = pi[NX * k..]
+                .first_chunk_mut()
+                .expect("pi has 5N + 5 entries");
+            for i in 0..NX {
+                let mut v = pv[i];
+                for j in 0..NX {
+                    v += pk[i][j] * x[j];
+                }
+                pik[i] = -v;
+            }
+            if k == n {
+                break;
+            }
+            let g = &self.gain[k];
+            let kf = &self.kff[k];
+            let mut zk = [0.0; NXU];
+            zk[..NX].copy_from_slice(&x);
+            for r in 0..NU {
+                let mut v = kf[r];
+                for j in 0..NX {
+                    v += g[r][j] * x[j];
+                }
+                zk[NX + r] = v;
+            }
+            z[o + NX] = zk[NX];
+            z[o + NX + 1] = zk[NX + 1];
+            let d = &dynamics[k];
+            let cn = &c[NX * (k + 1)..NX * (k + 2)];
+            for i in 0..NX {
+                let mut v = cs * cn[i];
+                for a in 0..NXU {
+                    v += d[i][a] * zk[a];
+                }
+                x[i] = v;
+            }
+        }
+    }
+}
+
+/// `L D L'` factors of a symmetric positive-semidefinite 5x5 matrix (`L` unit lower
+/// triangular, `d >= 0`); a pivot that is not clearly positive (cancellation) gives
+/// `d_j = 0` and a zero column below it. No square roots: one division per column.
+#[inline]
+fn ldl_psd(s: &Mat5) -> (Mat5, [f64; NX]) {
+    let mut l = [[0.0; NX]; NX];
+    let mut d = [0.0; NX];
+    // w[i][m] = L[i][m] d[m]
+    let mut w = [[0.0; NX]; NX];
+    for j in 0..NX {
+        let mut dj = s[j][j];
+        for m in 0..j {
+            dj -= w[j][m] * l[j][m];
+        }
+        l[j][j] = 1.0;
+        if !(dj > 1e-13 * s[j][j].abs() && dj.is_finite()) {
+            continue;
+        }
+        d[j] = dj;
+        w[j][j] = dj;
+        let r = 1.0 / dj;
+        for i in j + 1..NX {
+            let mut v = s[i][j];
+            for m in 0..j {
+                v -= w[i][m] * l[j][m];
+            }
+            w[i][j] = v;
+            l[i][j] = v * r;
+        }
+    }
+    (l, d)
+}
+
+/// `L diag(d) L'` (symmetric by construction).
+#[inline]
+fn ldlt(l: &Mat5, d: &[f64; NX]) -> Mat5 {
+    let mut p = [[0.0; NX]; NX];
+    for i in 0..NX {
+        for j in 0..=i {
+            let mut v = 0.0;
+            for m in 0..=j {
+                v += l[i][m] * d[m] * l[j][m];
+            }
+            p[i][j] = v;
+            p[j][i] = v;
+        }
+    }
+    p
+}

@@ -1,0 +1,174 @@
+//! The stage-structured QP of the Riccati solver and its per-stage kernels.
+
+use super::Mat7;
+use crate::model::{NX, NXU, Sens};
+
+/// The stage-structured QP (see the module docs). Filled by the caller; all vectors
+/// sized by [`StageQp::new`].
+#[derive(Debug, Clone)]
+pub(crate) struct StageQp {
+    pub(super) n: usize,
+    /// Hessian blocks `H_k` (full symmetric storage), `N + 1` of them.
+    pub hess: Vec<Mat7>,
+    /// Linear cost per stage.
+    pub grad: Vec<[f64; NXU]>,
+    /// `[A_k B_k]` per interval.
+    pub dynamics: Vec<Sens>,
+    /// `c_k` per interval.
+    pub offset: Vec<[f64; NX]>,
+    /// The fixed `x_0`.
+    pub x_init: [f64; NX],
+    /// Box rows: variable index (in `z`), sign (+1 upper, -1 lower) and right-hand side
+    /// (`sign z[var] <= rhs`).
+    pub bound_var: Vec<usize>,
+    /// See `bound_var`.
+    pub bound_sign: Vec<f64>,
+    /// See `bound_var`.
+    pub bound_rhs: Vec<f64>,
+    /// Whether the quadratic constraint is present.
+    pub quad: bool,
+    /// `R_k` per stage (quadratic constraint).
+    pub quad_r: Vec<Mat7>,
+    /// `d_k` per stage (quadratic constraint).
+    pub quad_d: Vec<[f64; NXU]>,
+    /// Right-hand side `t2` of the quadratic constraint.
+    pub quad_t2: f64,
+}
+
+impl StageQp {
+    /// Zero data for `n` intervals with the given box rows (variable, sign).
+    pub fn new(n: usize, bounds: &[(usize, f64)], quad: bool) -> Self {
+        StageQp {
+            n,
+            hess: vec![[[0.0; NXU]; NXU]; n + 1],
+            grad: vec![[0.0; NXU]; n + 1],
+            dynamics: vec![[[0.0; NXU]; NX]; n],
+            offset: vec![[0.0; NX]; n],
+            x_init: [0.0; NX],
+            bound_var: bounds.iter().map(|b| b.0).collect(),
+            bound_sign: bounds.iter().map(|b| b.1).collect(),
+            bound_rhs: vec![0.0; bounds.len()],
+            quad,
+            quad_r: vec![[[0.0; NXU]; NXU]; if quad { n + 1 } else { 0 }],
+            quad_d: vec![[0.0; NXU]; if quad { n + 1 } else { 0 }],
+            quad_t2: 0.0,
+        }
+    }
+    /// Intervals N.
+    #[cfg(test)]
+    pub fn intervals(&self) -> usize {
+        self.n
+    }
+    /// Number of variables `7N + 5`.
+    pub fn nz(&self) -> usize {
+        NXU * self.n + NX
+    }
+    pub(super) fn width(&self, k: usize) -> usize {
+        if k < self.n { NXU } else { NX }
+    }
+    /// `H z` (the QP's Hessian times `z`, no barrier terms).
+    #[cfg(test)]
+    pub fn hess_times(&self, z: &[f64], out: &mut [f64]) {
+        for k in 0..=self.n {
+            let w = self.width(k);
+            let o = NXU * k;
+            for a in 0..w {
+                out[o + a] = (0..w).map(|b| self.hess[k][a][b] * z[o + b]).sum();
+            }
+        }
+    }
+    /// The objective `1/2 z'Hz + g'z` (the solver sums it inside `residuals`).
+    #[cfg(test)]
+    pub fn objective(&self, z: &[f64]) -> f64 {
+        let mut f = 0.0;
+        for k in 0..=self.n {
+            let w = self.width(k);
+            let o = NXU * k;
+            for a in 0..w {
+                let hz: f64 = (0..w).map(|b| self.hess[k][a][b] * z[o + b]).sum();
+                f += z[o + a] * (0.5 * hz + self.grad[k][a]);
+            }
+        }
+        f
+    }
+    /// `sum_k ||d_k + R_k z_k||^2 - t2` (0 without the constraint).
+    pub fn quad_value(&self, z: &[f64]) -> f64 {
+        if !self.quad {
+            return 0.0;
+        }
+        let mut g = -self.quad_t2;
+        for k in 0..=self.n {
+            let w = self.width(k);
+            let o = NXU * k;
+            for a in 0..w {
+                let y = self.quad_d[k][a]
+                    + (0..w).map(|b| self.quad_r[k][a][b] * z[o + b]).sum::<f64>();
+                g += y * y;
+            }
+        }
+        g
+    }
+}
+
+/// One stage of the QP's gradient at `z` (its first `W` entries, the stage's variables):
+/// writes `rd[a] = (H z)[a] + g[a]` and returns the stage's objective
+/// `z'(H z / 2 + g)`. Fixed width, so the loops unroll.
+#[inline(always)]
+pub(super) fn stage_gradient<const W: usize>(
+    h: &Mat7,
+    g: &[f64; NXU],
+    z: &[f64; W],
+    rd: &mut [f64; W],
+) -> f64 {
+    let mut f = 0.0;
+    for a in 0..W {
+        let mut hz = 0.0;
+        for b in 0..W {
+            hz += h[a][b] * z[b];
+        }
+        rd[a] = hz + g[a];
+        f += z[a] * (0.5 * hz + g[a]);
+    }
+    f
+}
+
+/// The quadratic constraint's terms of stage `k` (width `W`): `y = d_k + R_k z_k` into
+/// `y`, `grad g = 2 R_k' y` into `ag`, `lg grad g` added to `rd`; returns `||y||^2`.
+#[inline(always)]
+pub(super) fn quad_stage<const W: usize>(
+    data: &StageQp,
+    k: usize,
+    z: &[f64],
+    lg: f64,
+    y: &mut [f64; NXU],
+    ag: &mut [f64],
+    rd: &mut [f64],
+) -> f64 {
+    let r = &data.quad_r[k];
+    let zk: &[f64; W] = z[NXU * k..].first_chunk().expect("7N + 5");
+    let (ag, rd): (&mut [f64; W], &mut [f64; W]) = (
+        ag.first_chunk_mut().expect("7N + 5"),
+        rd.first_chunk_mut().expect("7N + 5"),
+    );
+    let mut g = 0.0;
+    for a in 0..W {
+        let mut v = data.quad_d[k][a];
+        for b in 0..W {
+            v += r[a][b] * zk[b];
+        }
+        y[a] = v;
+        g += v * v;
+    }
+    let mut rty = [0.0; W];
+    for a in 0..W {
+        for b in 0..W {
+            rty[b] += r[a][b] * y[a];
+        }
+    }
+    for b in 0..W {
+        let v = 2.0 * rty[b];
+        ag[b] = v;
+        rd[b] += lg * v;
+    }
+    g
+}
