@@ -65,665 +65,11 @@
 
 use std::time::Instant;
 
-use clarabel::solver::SupportedConeT;
-
-use super::qp::{Pattern, Qp, QpTolerances};
-use super::riccati::{IpmSettings, RiccatiQp, SHIFTED_MAX_ITER, StageQp, Start, WarmState};
-use super::settings::QpSolverKind;
-use super::subproblem::SubproblemStatus;
+use super::subproblem::{self, Linearised, Subproblem, SubproblemStatus};
 use super::{SolveStatus, SqpSettings};
-use crate::model::{NX, NXU, State};
+use crate::model::{NX, State};
 use crate::ocp::{Evaluation, Linearization, OcpProblem, Stage};
 use crate::risk_map::RiskField;
-
-/// The subproblem's fixed structure for one level and problem shape.
-#[derive(Debug)]
-pub(crate) struct LevelQp {
-    stage: Stage,
-    qp: Qp,
-    p_rows: Vec<usize>,
-    p_cols: Vec<usize>,
-    /// (variable, +1 upper / -1 lower, bound)
-    boxes: Vec<(usize, f64, f64)>,
-    neq: usize,
-    soc_row: usize,
-    nw: usize,
-    n: usize,
-    s: usize,
-    nb: usize,
-    pdw: Vec<f64>,
-    jbuf: Vec<[f64; NXU]>,
-    rbuf: Vec<f64>,
-    vbuf: Vec<f64>,
-    /// Which solver runs the subproblems.
-    kind: QpSolverKind,
-    /// The Riccati interior-point solver's data and workspace (used if `kind` is
-    /// `Riccati`; the clarabel arrays are still filled and converted, so both solvers
-    /// see the same subproblem).
-    stage_qp: StageQp,
-    ipm: RiccatiQp,
-    /// How the next Riccati solve starts (cold after a new SQP start point, else from
-    /// the previous subproblem's multipliers and slacks if `qp_warm_start`).
-    next_start: Start,
-    warm_start: bool,
-    /// Warm-start pushes: within an SQP start point, and for the first subproblem after
-    /// a shift (`SqpSettings::qp_warm_push`, `qp_warm_push_shift`).
-    push: f64,
-    push_shift: f64,
-    /// `SqpSettings::qp_warm_after_shift`.
-    warm_after_shift: bool,
-    next_push: f64,
-    last_iterations: u32,
-}
-
-fn box_rows(p: &OcpProblem) -> Vec<(usize, f64, f64)> {
-    let b = p.bounds();
-    let n = p.intervals();
-    let mut out = Vec::with_capacity(9 * n);
-    for k in 0..n {
-        let u = OcpProblem::ui(k);
-        out.push((u, 1.0, b.accel[1]));
-        out.push((u, -1.0, b.accel[0]));
-        out.push((u + 1, 1.0, b.steer[1]));
-        out.push((u + 1, -1.0, b.steer[0]));
-    }
-    for k in 1..=n {
-        let x = OcpProblem::xi(k);
-        out.push((x, 1.0, b.x[1]));
-        out.push((x, -1.0, b.x[0]));
-        out.push((x + 1, 1.0, b.y[1]));
-        out.push((x + 1, -1.0, b.y[0]));
-        out.push((x + 3, -1.0, b.v_min));
-    }
-    out
-}
-
-impl LevelQp {
-    /// Builds the pattern and the (not yet factored) clarabel problem.
-    pub fn new(p: &OcpProblem, stage: Stage, settings: &SqpSettings) -> Self {
-        let n = p.intervals();
-        let nw = p.nw();
-        let s = p.substeps();
-        let nb = p.body_points();
-        let neq = NX * (n + 1);
-        let boxes = box_rows(p);
-        let (mut ar, mut ac) = (Vec::new(), Vec::new());
-        for i in 0..NX {
-            ar.push(i);
-            ac.push(i);
-        }
-        for k in 0..n {
-            for r in 0..NX {
-                let row = NX + NX * k + r;
-                for c in 0..NXU {
-                    ar.push(row);
-                    ac.push(OcpProblem::xi(k) + c);
-                }
-                ar.push(row);
-                ac.push(OcpProblem::xi(k + 1) + r);
-            }
-        }
-        for (i, &(var, _, _)) in boxes.iter().enumerate() {
-            ar.push(neq + i);
-            ac.push(var);
-        }
-        let soc_row = neq + boxes.len();
-        let mut cones = vec![
-            SupportedConeT::ZeroConeT(neq),
-            SupportedConeT::NonnegativeConeT(boxes.len()),
-        ];
-        let mut m = soc_row;
-        let (mut pr, mut pc) = (Vec::new(), Vec::new());
-        match stage {
-            Stage::Risk => {
-                for k in 0..=n {
-                    let width = if k < n { NXU } else { NX };
-                    let base = OcpProblem::xi(k);
-                    for a in 0..width {
-                        for b in a..width {
-                            pr.push(base + a);
-                            pc.push(base + b);
-                        }
-                    }
-                }
-            }
-            Stage::Steering => {
-                for i in 0..nw {
-                    pr.push(i);
-                    pc.push(i);
-                }
-                // the cone holds R_k dw_k + Q_k' r_k per block (see `compress`)
-                let mut row = soc_row + 1;
-                for k in 0..=n {
-                    let width = if k < n { NXU } else { NX };
-                    let base = OcpProblem::xi(k);
-                    for i in 0..width {
-                        for c in i..width {
-                            ar.push(row + i);
-                            ac.push(base + c);
-                        }
-                    }
-                    row += width;
-                }
-                cones.push(SupportedConeT::SecondOrderConeT(row - soc_row));
-                m = row;
-            }
-        }
-        let qp = Qp::new(
-            Pattern::new(nw, nw, &pr, &pc),
-            Pattern::new(m, nw, &ar, &ac),
-            cones,
-            QpTolerances {
-                tol: settings.qp_tol,
-                max_iter: settings.qp_max_iter,
-            },
-        );
-        let bounds: Vec<(usize, f64)> = boxes.iter().map(|&(v, sg, _)| (v, sg)).collect();
-        let stage_qp = StageQp::new(n, &bounds, stage == Stage::Steering);
-        let ipm = RiccatiQp::new(
-            &stage_qp,
-            IpmSettings {
-                tol: settings.qp_tol,
-                max_iter: settings.qp_max_iter,
-                warm_push: settings.qp_warm_push,
-                // off: see `riccati::WARM_RESTART_BELOW` for what it did
-                restart_below: 0.0,
-                shifted_max_iter: SHIFTED_MAX_ITER,
-            },
-        );
-        let mut lq = LevelQp {
-            kind: settings.qp_solver,
-            stage_qp,
-            ipm,
-            next_start: Start::Cold,
-            warm_start: settings.qp_warm_start,
-            push: settings.qp_warm_push,
-            push_shift: settings.qp_warm_push_shift,
-            warm_after_shift: settings.qp_warm_after_shift,
-            next_push: settings.qp_warm_push,
-            last_iterations: 0,
-            stage,
-            qp,
-            p_rows: pr,
-            p_cols: pc,
-            boxes,
-            neq,
-            soc_row,
-            nw,
-            n,
-            s,
-            nb,
-            pdw: vec![0.0; nw],
-            jbuf: Vec::new(),
-            rbuf: Vec::new(),
-            vbuf: Vec::new(),
-        };
-        lq.fill_constant_a();
-        lq
-    }
-
-    fn fill_constant_a(&mut self) {
-        let a = &mut self.qp.a;
-        for v in a.iter_mut().take(NX) {
-            *v = 1.0;
-        }
-        let box0 = NX + self.n * NX * (NXU + 1);
-        for (i, &(_, sign, _)) in self.boxes.iter().enumerate() {
-            a[box0 + i] = sign;
-        }
-    }
-
-    /// Writes the subproblem at `w` (linearisation `lin`) with regularisation `mu` and,
-    /// for OCP2, budget `budget = J1* + eps`.
-    #[allow(clippy::too_many_arguments)]
-    fn fill(
-        &mut self,
-        p: &OcpProblem,
-        w: &[f64],
-        x0: &State,
-        lin: &Linearization,
-        mu: f64,
-        budget: f64,
-        tol_feas: f64,
-    ) {
-        let n = self.n;
-        let qp = &mut self.qp;
-        // A: continuity blocks
-        let mut t = NX;
-        for k in 0..n {
-            let sk = &lin.sens[k];
-            for row in sk.iter() {
-                for &v in row.iter() {
-                    qp.a[t] = -v;
-                    t += 1;
-                }
-                qp.a[t] = 1.0;
-                t += 1;
-            }
-        }
-        // b: initial state, defects, boxes
-        for i in 0..NX {
-            qp.b[i] = x0[i] - w[i];
-        }
-        qp.b[NX..NX * (n + 1)].copy_from_slice(&lin.defects);
-        for (i, &(var, sign, bound)) in self.boxes.iter().enumerate() {
-            qp.b[self.neq + i] = if sign > 0.0 {
-                bound - w[var]
-            } else {
-                w[var] - bound
-            };
-        }
-        qp.q.iter_mut().for_each(|v| *v = 0.0);
-        match self.stage {
-            Stage::Risk => {
-                let mut pt = 0;
-                for k in 0..=n {
-                    let width = if k < n { NXU } else { NX };
-                    let base = OcpProblem::xi(k);
-                    let lo = k * self.s * self.nb;
-                    let hi = if k < n {
-                        lo + self.s * self.nb
-                    } else {
-                        lo + self.nb
-                    };
-                    // J_k'J_k and J_k'r_k, row by row into fixed-size accumulators (the
-                    // 28 + 7 sums are independent: no chain of dependent additions)
-                    let mut jtj = [[0.0; NXU]; NXU];
-                    let mut jtr = [0.0; NXU];
-                    for (j, &r) in lin.jr[lo..hi].iter().zip(&lin.r[lo..hi]) {
-                        for a in 0..NXU {
-                            for b in a..NXU {
-                                jtj[a][b] += j[a] * j[b];
-                            }
-                            jtr[a] += 2.0 * j[a] * r;
-                        }
-                    }
-                    for (a, row) in jtj.iter().enumerate().take(width) {
-                        for (b, &v) in row.iter().enumerate().take(width).skip(a) {
-                            qp.p[pt] = 2.0 * v + if a == b { 2.0 * mu } else { 0.0 };
-                            pt += 1;
-                        }
-                        qp.q[base + a] += jtr[a];
-                    }
-                }
-            }
-            Stage::Steering => {
-                let h = p.h();
-                for i in 0..self.nw {
-                    qp.p[i] = 2.0 * mu;
-                }
-                for k in 0..n {
-                    let i = OcpProblem::ui(k) + 1;
-                    qp.p[i] += 2.0 * h;
-                    qp.q[i] = 2.0 * h * w[i];
-                }
-                let mut at = NX + n * NX * (NXU + 1) + self.boxes.len();
-                let mut row = self.soc_row + 1;
-                let mut perp2 = 0.0;
-                for k in 0..=n {
-                    let width = if k < n { NXU } else { NX };
-                    let lo = k * self.s * self.nb;
-                    let hi = if k < n {
-                        lo + self.s * self.nb
-                    } else {
-                        lo + self.nb
-                    };
-                    self.jbuf.clear();
-                    self.jbuf.extend_from_slice(&lin.jr[lo..hi]);
-                    self.rbuf.clear();
-                    self.rbuf.extend_from_slice(&lin.r[lo..hi]);
-                    let (rk, qtr, pp) =
-                        compress(&mut self.jbuf, &mut self.rbuf, width, &mut self.vbuf);
-                    perp2 += pp;
-                    for i in 0..width {
-                        qp.b[row + i] = qtr[i];
-                        for &v in &rk[i][i..width] {
-                            qp.a[at] = -v;
-                            at += 1;
-                        }
-                    }
-                    row += width;
-                }
-                // tightened by tol_feas so that the converged J1 is <= J1* + eps itself
-                let tight = (budget - tol_feas).max(0.5 * budget);
-                qp.b[self.soc_row] = (tight - perp2).max(0.0).sqrt();
-            }
-        }
-    }
-
-    /// The subproblem tolerance in use.
-    pub fn tolerance(&self) -> f64 {
-        match self.kind {
-            QpSolverKind::Clarabel => self.qp.tolerance(),
-            QpSolverKind::Riccati => self.ipm.settings.tol,
-        }
-    }
-
-    /// Sets the subproblem tolerance (both solvers; no rebuild).
-    pub fn set_tolerance(&mut self, tol: f64) {
-        self.qp.set_tolerance(tol);
-        if tol.is_finite() && tol > 0.0 {
-            self.ipm.settings.tol = tol;
-        }
-    }
-
-    /// The next Riccati solve starts cold (a new SQP start point).
-    pub fn cold_next(&mut self) {
-        self.next_start = Start::Cold;
-    }
-
-    /// The next Riccati solve starts cold with the smaller barrier parameter of
-    /// [`Start::Shifted`] (a start point near a solution: a shifted plan, or OCP1's new
-    /// solution as OCP2's warm-cycle start).
-    pub(crate) fn shifted_next(&mut self) {
-        self.next_start = Start::Shifted;
-    }
-
-    /// Riccati refinement steps so far (diagnostics).
-    pub fn refinements(&self) -> u64 {
-        self.ipm.refinements
-    }
-
-    /// The Riccati solver's warm-start state (multipliers and how the next solve starts).
-    pub(crate) fn warm_state(&self) -> (WarmState, Start) {
-        (self.ipm.warm_state(), self.next_start)
-    }
-
-    /// Returns to a [`LevelQp::warm_state`].
-    pub(crate) fn set_warm_state(&mut self, w: &(WarmState, Start)) {
-        self.ipm.set_warm_state(&w.0);
-        self.next_start = w.1;
-    }
-
-    /// Shifts the Riccati multipliers by `stages` shooting intervals (the SQP's
-    /// [`crate::sqp::TwoLevelSolver::shift`] by a whole number of intervals): interval /
-    /// node `k` takes the old `k + stages`, the tail repeats the last one. The next
-    /// subproblem then starts from them (its slacks come from the new iterate) if
-    /// `qp_warm_after_shift`, else from [`Start::Shifted`]; a shift by the whole horizon
-    /// or more starts cold.
-    pub(crate) fn shift_warm(&mut self, stages: usize) {
-        let n = self.n;
-        if stages == 0 {
-            return;
-        }
-        if stages >= n {
-            self.next_start = Start::Cold;
-            return;
-        }
-        if !self.warm_after_shift {
-            self.next_start = Start::Shifted;
-            return;
-        }
-        self.next_push = self.push_shift;
-        let pi = &mut self.ipm.pi;
-        for k in 0..=n {
-            let src = (k + stages).min(n);
-            for i in 0..NX {
-                pi[NX * k + i] = pi[NX * src + i];
-            }
-        }
-        // box rows: 4 per interval (controls), then 5 per node k = 1..N (see `box_rows`)
-        let lam = &mut self.ipm.lam;
-        for k in 0..n {
-            let src = (k + stages).min(n - 1);
-            for i in 0..4 {
-                lam[4 * k + i] = lam[4 * src + i];
-            }
-        }
-        let base = 4 * n;
-        for k in 1..=n {
-            let src = (k + stages).min(n);
-            for i in 0..5 {
-                lam[base + 5 * (k - 1) + i] = lam[base + 5 * (src - 1) + i];
-            }
-        }
-    }
-
-    /// Interior-point iterations of the last subproblem.
-    pub fn last_iterations(&self) -> u32 {
-        self.last_iterations
-    }
-
-    /// Solves the filled subproblem with the selected solver; the step lands in
-    /// `qp.x`, the multipliers in `qp.z` (clarabel's layout for both solvers).
-    pub fn solve(&mut self) -> SubproblemStatus {
-        match self.kind {
-            QpSolverKind::Clarabel => {
-                let st = self.qp.solve();
-                self.last_iterations = self.qp.last_iterations;
-                st
-            }
-            QpSolverKind::Riccati => self.solve_riccati(),
-        }
-    }
-
-    fn solve_riccati(&mut self) -> SubproblemStatus {
-        self.fill_stage();
-        let start = if self.warm_start {
-            self.next_start
-        } else {
-            Start::Cold
-        };
-        self.ipm.settings.warm_push = self.next_push;
-        self.next_push = self.push;
-        let st = self.ipm.solve(&self.stage_qp, start);
-        self.last_iterations = self.ipm.iterations;
-        match st {
-            SubproblemStatus::Solved => {
-                if self.ipm.z.iter().any(|v| !v.is_finite()) {
-                    self.next_start = Start::Cold;
-                    return SubproblemStatus::Failed;
-                }
-                self.write_back();
-                self.next_start = Start::Dual;
-                SubproblemStatus::Solved
-            }
-            SubproblemStatus::Infeasible => {
-                self.next_start = Start::Cold;
-                SubproblemStatus::Infeasible
-            }
-            SubproblemStatus::Failed => {
-                self.next_start = Start::Cold;
-                SubproblemStatus::Failed
-            }
-        }
-    }
-
-    /// Converts the filled clarabel arrays into the stage form (same subproblem).
-    fn fill_stage(&mut self) {
-        let n = self.n;
-        let qp = &self.qp;
-        let d = &mut self.stage_qp;
-        for k in 0..=n {
-            d.hess[k] = [[0.0; NXU]; NXU];
-            let width = if k < n { NXU } else { NX };
-            d.grad[k] = [0.0; NXU];
-            d.grad[k][..width].copy_from_slice(&qp.q[OcpProblem::xi(k)..OcpProblem::xi(k) + width]);
-        }
-        for t in 0..qp.p.len() {
-            let (i, j) = (self.p_rows[t], self.p_cols[t]);
-            let k = i / NXU;
-            let (a, b) = (i % NXU, j - NXU * k);
-            d.hess[k][a][b] = qp.p[t];
-            d.hess[k][b][a] = qp.p[t];
-        }
-        d.x_init.copy_from_slice(&qp.b[..NX]);
-        let mut t = NX;
-        for k in 0..n {
-            for r in 0..NX {
-                for c in 0..NXU {
-                    d.dynamics[k][r][c] = -qp.a[t];
-                    t += 1;
-                }
-                t += 1;
-                d.offset[k][r] = qp.b[NX + NX * k + r];
-            }
-        }
-        for i in 0..self.boxes.len() {
-            d.bound_rhs[i] = qp.b[self.neq + i];
-        }
-        if self.stage == Stage::Steering {
-            let mut at = t + self.boxes.len();
-            let mut row = self.soc_row + 1;
-            for k in 0..=n {
-                let width = if k < n { NXU } else { NX };
-                d.quad_r[k] = [[0.0; NXU]; NXU];
-                d.quad_d[k] = [0.0; NXU];
-                for i in 0..width {
-                    d.quad_d[k][i] = qp.b[row + i];
-                    for c in i..width {
-                        d.quad_r[k][i][c] = -qp.a[at];
-                        at += 1;
-                    }
-                }
-                row += width;
-            }
-            d.quad_t2 = qp.b[self.soc_row].powi(2);
-        }
-    }
-
-    /// Writes the Riccati solution into clarabel's `x`, `z` layout: equality duals =
-    /// costates, box duals, and the cone dual `(2 lam_g t, -2 lam_g (d + R dz))` of the
-    /// squared constraint's multiplier `lam_g`.
-    fn write_back(&mut self) {
-        let ipm = &self.ipm;
-        let qp = &mut self.qp;
-        qp.x.copy_from_slice(&ipm.z);
-        qp.z[..self.neq].copy_from_slice(&ipm.pi);
-        qp.z[self.neq..self.neq + self.boxes.len()].copy_from_slice(&ipm.lam);
-        if self.stage == Stage::Steering {
-            let d = &self.stage_qp;
-            let lg = ipm.lg;
-            qp.z[self.soc_row] = 2.0 * lg * d.quad_t2.sqrt();
-            let mut row = self.soc_row + 1;
-            for k in 0..=self.n {
-                let width = if k < self.n { NXU } else { NX };
-                let o = OcpProblem::xi(k);
-                for i in 0..width {
-                    let y = d.quad_d[k][i]
-                        + (i..width)
-                            .map(|c| d.quad_r[k][i][c] * ipm.z[o + c])
-                            .sum::<f64>();
-                    qp.z[row + i] = -2.0 * lg * y;
-                }
-                row += width;
-            }
-        }
-    }
-
-    #[cfg(test)]
-    pub(crate) fn fill_for_test(
-        &mut self,
-        p: &OcpProblem,
-        w: &[f64],
-        x0: &State,
-        lin: &Linearization,
-        mu: f64,
-        budget: f64,
-    ) {
-        self.fill(p, w, x0, lin, mu, budget, 1e-6);
-    }
-    /// The subproblem objective `q'x + x'Px / 2` at `x`.
-    #[cfg(test)]
-    pub(crate) fn objective_for_test(&self, x: &[f64]) -> f64 {
-        let mut px = vec![0.0; x.len()];
-        self.qp.p_times(&self.p_rows, &self.p_cols, x, &mut px);
-        x.iter()
-            .zip(&px)
-            .zip(&self.qp.q)
-            .map(|((x, px), q)| q * x + 0.5 * x * px)
-            .sum()
-    }
-    /// The stage form of the last subproblem (the Riccati solver's input).
-    #[cfg(test)]
-    pub(crate) fn stage_qp_for_test(&self) -> &StageQp {
-        &self.stage_qp
-    }
-    #[cfg(test)]
-    pub(crate) fn step_for_test(&self) -> (&[f64], &[f64]) {
-        (&self.qp.x, &self.qp.z)
-    }
-    #[cfg(test)]
-    pub(crate) fn solve_for_test(&mut self) -> SubproblemStatus {
-        self.solve()
-    }
-    #[cfg(test)]
-    pub(crate) fn describe(&self) -> String {
-        format!(
-            "n {} m {} nnz(P) {} nnz(A) {} {}",
-            self.qp.q.len(),
-            self.qp.b.len(),
-            self.qp.p.len(),
-            self.qp.a.len(),
-            self.qp.linsolver()
-        )
-    }
-    /// Rebuild count of the clarabel object.
-    pub fn rebuilds(&self) -> usize {
-        self.qp.rebuilds
-    }
-}
-
-/// Householder QR of one block's residual Jacobian `J_k` (rows `j`, first `width`
-/// columns): returns `R_k` (upper triangular, rows beyond the row count are 0), `Q_k' r_k`
-/// (first `width` entries) and `||(I - Q_k Q_k') r_k||^2`, so that
-/// `||r_k + J_k d||^2 = ||Q_k' r_k + R_k d||^2 + perp`. This shrinks OCP2's cone from one
-/// row per residual to `7N + 5` rows; J is overwritten.
-fn compress(
-    j: &mut [[f64; NXU]],
-    r: &mut [f64],
-    width: usize,
-    v: &mut Vec<f64>,
-) -> ([[f64; NXU]; NXU], [f64; NXU], f64) {
-    let m = j.len();
-    let steps = width.min(m);
-    for c in 0..steps {
-        let norm = (c..m).map(|i| j[i][c] * j[i][c]).sum::<f64>().sqrt();
-        if norm == 0.0 {
-            continue;
-        }
-        let alpha = if j[c][c] > 0.0 { -norm } else { norm };
-        // v = x - alpha e1, stored in a scratch column (caller-owned: no allocation
-        // once it has grown to the block's row count)
-        v.clear();
-        v.extend((c..m).map(|i| j[i][c]));
-        v[0] -= alpha;
-        let vv: f64 = v.iter().map(|x| x * x).sum();
-        if vv == 0.0 {
-            continue;
-        }
-        // v'J (columns c..width) and v'r in one pass over the rows: independent sums
-        let mut d = [0.0; NXU];
-        let mut dr = 0.0;
-        for ((row, &ri), &vi) in j[c..].iter().zip(&r[c..]).zip(v.iter()) {
-            for cc in c..NXU {
-                d[cc] += vi * row[cc];
-            }
-            dr += vi * ri;
-        }
-        let f = 2.0 / vv;
-        for dc in d.iter_mut() {
-            *dc *= f;
-        }
-        let dr = dr * f;
-        for ((row, ri), &vi) in j[c..].iter_mut().zip(r[c..].iter_mut()).zip(v.iter()) {
-            for cc in c..width {
-                row[cc] -= d[cc] * vi;
-            }
-            *ri -= dr * vi;
-        }
-    }
-    let mut rk = [[0.0; NXU]; NXU];
-    let mut qtr = [0.0; NXU];
-    for i in 0..steps {
-        for c in i..width {
-            rk[i][c] = j[i][c];
-        }
-        qtr[i] = r[i];
-    }
-    let perp = r[steps..].iter().map(|x| x * x).sum();
-    (rk, qtr, perp)
-}
 
 /// Caller-owned state of one level: iterate, multipliers, penalties, regularisation and
 /// the clarabel object (OpEn-style cache).
@@ -739,7 +85,7 @@ pub struct SqpState {
     pub risk_penalty: f64,
     /// Current Levenberg-Marquardt mu.
     pub regularization: f64,
-    pub(crate) qp: LevelQp,
+    pub(crate) qp: Box<dyn Subproblem>,
     lin: Linearization,
     /// The point `lin` was made at and the solve call (`epoch`) it belongs to: within
     /// one call the map is fixed, so a linearisation at the same `w` is reused.
@@ -807,7 +153,7 @@ impl SqpState {
             penalty: settings.penalty_init,
             risk_penalty: settings.risk_penalty_init,
             regularization: settings.regularization,
-            qp: LevelQp::new(p, stage, settings),
+            qp: subproblem::for_level(p, stage, settings),
             lin: Linearization::default(),
             lin_w: Vec::new(),
             lin_epoch: u64::MAX,
@@ -917,7 +263,7 @@ pub(crate) fn solve_level(
     deadline: Option<Instant>,
     set: &SqpSettings,
 ) -> LevelReport {
-    let stage = st.qp.stage;
+    let stage = st.qp.layout().stage;
     let st_warm = st.warm;
     let mut rep = LevelReport {
         status: SolveStatus::MaxIterations,
@@ -1027,8 +373,15 @@ pub(crate) fn solve_level(
                 break;
             }
             let b = budget + relax * cur.excess + if relax >= 1.0 { set.tol_feas } else { 0.0 };
-            st.qp
-                .fill(p, &st.w, x0, &st.lin, st.regularization, b, set.tol_feas);
+            st.qp.fill(&Linearised {
+                problem: p,
+                w: &st.w,
+                x0,
+                lin: &st.lin,
+                regularization: st.regularization,
+                budget: b,
+                tol_feas: set.tol_feas,
+            });
             st.qp
                 .set_tolerance(if st.far { set.qp_tol_loose } else { set.qp_tol });
             let t0 = Instant::now();
@@ -1053,25 +406,18 @@ pub(crate) fn solve_level(
                 break;
             }
         }
-        let lq = &mut st.qp;
-        let dw = &lq.qp.x;
-        lq.qp.p_times(&lq.p_rows, &lq.p_cols, dw, &mut lq.pdw);
-        let stat = lq.pdw.iter().fold(0.0f64, |a, v| a.max(v.abs()));
-        let gscale = lq.qp.q.iter().fold(1.0f64, |a, v| a.max(v.abs()));
-        let step = dw.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        let model = st.qp.model();
+        let dw = st.qp.step();
+        let (stat, gscale, step) = (model.stationarity, model.gradient_scale, model.step);
         rep.kkt = stat;
-        st.z.clone_from(&lq.qp.z);
-        let loose = lq.tolerance() > set.qp_tol;
+        st.qp.multipliers(&mut st.z);
+        let loose = st.qp.tolerance() > set.qp_tol;
         // once near a solution, stay exact (a loose subproblem's step and predicted
         // decrease are too inaccurate there; see `SqpSettings::qp_tol_loose`)
         st.far = st.far && stat > set.qp_loose_above * set.tol_kkt * gscale && step > set.tol_step;
         // OCP1: J1* is only needed to within a small fraction of eps (see tol_j1_star);
         // the Gauss-Newton model's predicted decrease is -(q'dw + dw'P dw / 2)
-        let pred = {
-            let qdw: f64 = lq.qp.q.iter().zip(dw).map(|(a, b)| a * b).sum();
-            let dpd: f64 = lq.pdw.iter().zip(dw).map(|(a, b)| a * b).sum();
-            -(qdw + 0.5 * dpd)
-        };
+        let pred = model.predicted_decrease();
         let j1_known = stage == Stage::Risk && pred <= set.tol_j1_star * p.epsilon_for(cur.j1);
         // warm solves: the predicted decrease is small against eps (OCP1) or J2 (OCP2)
         let warm_known = !loose && warm_threshold(cur.j1, cur.j2).is_some_and(|t| pred <= t);
@@ -1091,11 +437,12 @@ pub(crate) fn solve_level(
             break;
         }
         // penalty update
-        let zeq = lq.qp.z[..lq.neq].iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        let rows = st.qp.layout();
+        let zeq = st.z[..rows.neq].iter().fold(0.0f64, |a, v| a.max(v.abs()));
         st.penalty = st.penalty.max(1.1 * zeq + 1e-4);
         if stage == Stage::Steering {
             let t = budget.max(1e-12).sqrt();
-            let lam = lq.qp.z[lq.soc_row].abs() / (2.0 * t);
+            let lam = st.z[rows.soc_row].abs() / (2.0 * t);
             st.risk_penalty = st.risk_penalty.max(1.1 * lam + 1e-4);
         }
         let cur = point(
@@ -1107,7 +454,7 @@ pub(crate) fn solve_level(
             st.penalty,
             st.risk_penalty,
         );
-        let gdw: f64 = lq.qp.q.iter().zip(dw).map(|(a, b)| a * b).sum();
+        let gdw = model.q_dw;
         let (m_l1, _) = init_mismatch(&st.w, x0);
         let excess = if stage == Stage::Steering {
             (cur.j1 - budget).max(0.0)
@@ -1289,40 +636,5 @@ mod tests {
             checked > 0 && reuses > 0,
             "checked {checked} reuses {reuses}"
         );
-    }
-
-    #[test]
-    fn compress_preserves_the_gauss_newton_model() {
-        let mut j = vec![[0.0; NXU]; 20];
-        let mut r = vec![0.0; 20];
-        for (i, row) in j.iter_mut().enumerate() {
-            for (c, v) in row.iter_mut().enumerate() {
-                *v = ((i * 7 + c) as f64 * 0.37).sin() * if c == 3 { 0.0 } else { 1.0 };
-            }
-            r[i] = (i as f64 * 0.91).cos();
-        }
-        let (j0, r0) = (j.clone(), r.clone());
-        let (rk, qtr, perp) = compress(&mut j, &mut r, NXU, &mut Vec::new());
-        let d = [0.3, -1.0, 0.5, 2.0, 0.1, -0.7, 0.2];
-        let full: f64 = (0..20)
-            .map(|i| (r0[i] + (0..NXU).map(|c| j0[i][c] * d[c]).sum::<f64>()).powi(2))
-            .sum();
-        let comp: f64 = (0..NXU)
-            .map(|i| (qtr[i] + (0..NXU).map(|c| rk[i][c] * d[c]).sum::<f64>()).powi(2))
-            .sum::<f64>()
-            + perp;
-        assert!((full - comp).abs() < 1e-10 * full, "{full} vs {comp}");
-        // fewer rows than columns (the final node block)
-        let mut j = j0[..4].to_vec();
-        let mut r = r0[..4].to_vec();
-        let (rk, qtr, perp) = compress(&mut j, &mut r, NX, &mut Vec::new());
-        let full: f64 = (0..4)
-            .map(|i| (r0[i] + (0..NX).map(|c| j0[i][c] * d[c]).sum::<f64>()).powi(2))
-            .sum();
-        let comp: f64 = (0..NX)
-            .map(|i| (qtr[i] + (0..NX).map(|c| rk[i][c] * d[c]).sum::<f64>()).powi(2))
-            .sum::<f64>()
-            + perp;
-        assert!((full - comp).abs() < 1e-10 * full, "{full} vs {comp}");
     }
 }

@@ -184,12 +184,33 @@ fn paper_case_warm_start() {
     check_trajectory(&p, &warm.steering, &x1);
 }
 
+/// The subproblem of `stage` at `w` (mu 1e-4, tol_feas 1e-6) for `set`'s solver.
+fn filled_subproblem(
+    p: &OcpProblem,
+    stage: crate::ocp::Stage,
+    set: &SqpSettings,
+    w: &[f64],
+    lin: &crate::ocp::Linearization,
+    budget: f64,
+) -> Box<dyn super::subproblem::Subproblem> {
+    let mut sub = super::subproblem::for_level(p, stage, set);
+    sub.fill(&super::subproblem::Linearised {
+        problem: p,
+        w,
+        x0: &p.x0,
+        lin,
+        regularization: 1e-4,
+        budget,
+        tol_feas: 1e-6,
+    });
+    sub
+}
+
 /// The SQP's real subproblems (paper case 1, both levels; OCP2 with an inactive and an
 /// active risk budget) solved by the Riccati interior-point method and by clarabel:
 /// same status, same step, same equality multipliers.
 #[test]
 fn riccati_and_clarabel_agree_on_paper_subproblems() {
-    use super::level::LevelQp;
     use super::subproblem::SubproblemStatus;
     let (s, map, r) = cached(1);
     let p = OcpProblem::from_scenario(s).unwrap();
@@ -218,11 +239,12 @@ fn riccati_and_clarabel_agree_on_paper_subproblems() {
                     .qp_tol(1e-8)
                     .build()
                     .unwrap();
-                let mut lq = LevelQp::new(&p, stage, &set);
-                lq.fill_for_test(&p, &w, &p.x0, &lin, 1e-4, budget);
-                let st = lq.solve_for_test();
-                let (x, z) = lq.step_for_test();
-                let f = lq.objective_for_test(x);
+                let mut sub = filled_subproblem(&p, stage, &set, &w, &lin, budget);
+                let st = sub.solve();
+                let mut z = Vec::new();
+                sub.multipliers(&mut z);
+                let f = -sub.model().predicted_decrease();
+                let x = sub.step();
                 out.push((st, x.to_vec(), z[..NX * (p.intervals() + 1)].to_vec(), f));
             }
             assert_eq!(
@@ -322,17 +344,18 @@ fn riccati_warm_start_diagnostic() {
 #[test]
 #[ignore = "diagnostic: prints clarabel timing of one subproblem"]
 fn qp_timing_diagnostic() {
-    use super::level::LevelQp;
     let s = paper_case(1).unwrap();
     let map = fit_map(&s);
     let p = OcpProblem::from_scenario(&s).unwrap();
     for stage in [crate::ocp::Stage::Risk, crate::ocp::Stage::Steering] {
-        let set = SqpSettings::default();
-        let mut lq = LevelQp::new(&p, stage, &set);
+        let set = SqpSettings::builder()
+            .qp_solver(QpSolverKind::Clarabel)
+            .build()
+            .unwrap();
         let w = p.rollout(&p.x0, [-5.0, 0.1]);
         let mut lin = crate::ocp::Linearization::default();
         p.linearize(&w, &map, &mut lin);
-        lq.fill_for_test(&p, &w, &p.x0, &lin, 1e-4, lin.j1 * 2.0 + 1.0);
+        let mut lq = filled_subproblem(&p, stage, &set, &w, &lin, lin.j1 * 2.0 + 1.0);
         let cpu = || {
             let st = std::fs::read_to_string("/proc/thread-self/stat").unwrap_or_default();
             let f: Vec<String> = st
@@ -349,7 +372,7 @@ fn qp_timing_diagnostic() {
         let c0 = cpu();
         let n = 200;
         for _ in 0..n {
-            lq.solve_for_test();
+            lq.solve();
         }
         eprintln!(
             "{stage:?}: cpu {:.3} ms per QP",

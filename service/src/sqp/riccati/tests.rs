@@ -719,7 +719,14 @@ fn paper_cycle_qps() -> Vec<StageQp> {
     let moved = moved_map(&s, 1, 0.1);
     solver.solve_warm(&moved, cold.steering.states[2]);
     [Stage::Risk, Stage::Steering]
-        .map(|st| solver.state(st).qp.stage_qp_for_test().clone())
+        .map(|st| {
+            solver
+                .state(st)
+                .qp
+                .stage_qp()
+                .expect("the Riccati backend")
+                .clone()
+        })
         .to_vec()
 }
 
@@ -871,7 +878,14 @@ fn paper_closed_loop_qps(cycles: usize) -> Vec<StageQp> {
         solver.shift(0.1);
         r = solver.solve_warm(&moved_map(&s, k, 0.1 * k as f64), x);
         for st in [Stage::Risk, Stage::Steering] {
-            out.push(solver.state(st).qp.stage_qp_for_test().clone());
+            out.push(
+                solver
+                    .state(st)
+                    .qp
+                    .stage_qp()
+                    .expect("the Riccati backend")
+                    .clone(),
+            );
         }
     }
     out

@@ -1,0 +1,114 @@
+//! Tests of the subproblems: the compression of OCP2's cone and the two backends'
+//! agreement on the data they are filled with.
+
+use super::*;
+use crate::ocp::Linearization;
+
+#[test]
+fn compress_preserves_the_gauss_newton_model() {
+    let mut j = vec![[0.0; NXU]; 20];
+    let mut r = vec![0.0; 20];
+    for (i, row) in j.iter_mut().enumerate() {
+        for (c, v) in row.iter_mut().enumerate() {
+            *v = ((i * 7 + c) as f64 * 0.37).sin() * if c == 3 { 0.0 } else { 1.0 };
+        }
+        r[i] = (i as f64 * 0.91).cos();
+    }
+    let (j0, r0) = (j.clone(), r.clone());
+    let (rk, qtr, perp) = compress(&mut j, &mut r, NXU, &mut Vec::new());
+    let d = [0.3, -1.0, 0.5, 2.0, 0.1, -0.7, 0.2];
+    let full: f64 = (0..20)
+        .map(|i| (r0[i] + (0..NXU).map(|c| j0[i][c] * d[c]).sum::<f64>()).powi(2))
+        .sum();
+    let comp: f64 = (0..NXU)
+        .map(|i| (qtr[i] + (0..NXU).map(|c| rk[i][c] * d[c]).sum::<f64>()).powi(2))
+        .sum::<f64>()
+        + perp;
+    assert!((full - comp).abs() < 1e-10 * full, "{full} vs {comp}");
+    // fewer rows than columns (the final node block)
+    let mut j = j0[..4].to_vec();
+    let mut r = r0[..4].to_vec();
+    let (rk, qtr, perp) = compress(&mut j, &mut r, NX, &mut Vec::new());
+    let full: f64 = (0..4)
+        .map(|i| (r0[i] + (0..NX).map(|c| j0[i][c] * d[c]).sum::<f64>()).powi(2))
+        .sum();
+    let comp: f64 = (0..NX)
+        .map(|i| (qtr[i] + (0..NX).map(|c| rk[i][c] * d[c]).sum::<f64>()).powi(2))
+        .sum::<f64>()
+        + perp;
+    assert!((full - comp).abs() < 1e-10 * full, "{full} vs {comp}");
+}
+
+/// Every f64 of a stage form, in a fixed order (for bitwise comparisons).
+fn stage_bits(d: &crate::sqp::riccati::StageQp) -> Vec<u64> {
+    let mut out = Vec::new();
+    let mut put = |v: &f64| out.push(v.to_bits());
+    d.hess.iter().flatten().flatten().for_each(&mut put);
+    d.grad.iter().flatten().for_each(&mut put);
+    d.dynamics.iter().flatten().flatten().for_each(&mut put);
+    d.offset.iter().flatten().for_each(&mut put);
+    d.x_init.iter().for_each(&mut put);
+    d.bound_rhs.iter().for_each(&mut put);
+    d.quad_r.iter().flatten().flatten().for_each(&mut put);
+    d.quad_d.iter().flatten().for_each(&mut put);
+    put(&d.quad_t2);
+    out
+}
+
+/// The Riccati backend, filled in stage form from the linearisation, gets the same f64
+/// values as the clarabel backend's arrays converted to the stage form; both give the
+/// same quadratic model of a step, bit for bit (OCP1, OCP2 with a loose and a tight
+/// budget, a rollout and a shifted iterate).
+#[test]
+fn both_backends_get_the_same_numbers() {
+    use crate::sqp::tests::{bump_field, case};
+    let p = OcpProblem::from_scenario(&case(1)).unwrap();
+    let map = bump_field(17.0);
+    let set = SqpSettings::default();
+    let mut checked = 0;
+    for w in [
+        p.rollout(&p.x0, [-3.0, 0.1]),
+        p.rollout(&[0.1, -0.2, 1.6, 9.0, 0.05], [0.5, -0.2]),
+    ] {
+        let mut lin = Linearization::default();
+        p.linearize(&w, &map, &mut lin);
+        for (stage, budget) in [
+            (Stage::Risk, 0.0),
+            (Stage::Steering, 2.0 * lin.j1 + 1.0),
+            (Stage::Steering, 0.5 * lin.j1),
+        ] {
+            let x0 = [0.01, -0.02, 1.5, 9.5, 0.0];
+            let at = Linearised {
+                problem: &p,
+                w: &w,
+                x0: &x0,
+                lin: &lin,
+                regularization: 1.7e-3,
+                budget,
+                tol_feas: 1e-6,
+            };
+            let mut cl = clarabel::ClarabelSubproblem::new(Layout::new(&p, stage), &set);
+            let mut ri = riccati::RiccatiSubproblem::new(Layout::new(&p, stage), &set);
+            cl.fill(&at);
+            ri.fill(&at);
+            let direct = ri.stage_qp().unwrap();
+            assert_eq!(
+                stage_bits(direct),
+                stage_bits(&cl.stage_form()),
+                "{stage:?}"
+            );
+            let dw: Vec<f64> = (0..p.nw())
+                .map(|i| (i as f64 * 0.37).sin() * 1e-2)
+                .collect();
+            cl.set_step(&dw);
+            ri.set_step(&dw);
+            let (a, b) = (cl.model(), ri.model());
+            let bits = |m: StepModel| {
+                [m.stationarity, m.gradient_scale, m.step, m.q_dw, m.dw_p_dw].map(f64::to_bits)
+            };
+            assert_eq!(bits(a), bits(b), "{stage:?}");
+            checked += 1;
+        }
+    }
+    assert_eq!(checked, 6);
+}
