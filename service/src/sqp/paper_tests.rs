@@ -322,8 +322,14 @@ fn riccati_warm_start_diagnostic() {
             solver.restore(&snap);
             solver.shift(0.1);
             let rw = solver.solve_warm(map, x1).result;
-            let refs = solver.state(crate::ocp::Stage::Risk).qp.refinements()
-                + solver.state(crate::ocp::Stage::Steering).qp.refinements();
+            let refs = solver
+                .state(crate::ocp::Stage::Risk)
+                .subproblem
+                .refinements()
+                + solver
+                    .state(crate::ocp::Stage::Steering)
+                    .subproblem
+                    .refinements();
             eprintln!("refinements {refs}");
             eprintln!(
                 "case {n} warm {warm} push {push:.0e}: cold {:?} its {:?} total {} ipm {} qp {:.1} ms total {:.1} ms | warm cycle {:?} ipm {} qp {:.2} ms",

@@ -2,7 +2,7 @@
 
 use std::time::Instant;
 
-use super::level::{LevelReport, SqpState, solve_level};
+use super::level::{LevelCall, LevelReport, SqpState};
 use super::riccati::{Start, WarmState};
 use super::{SolveStatus, SqpSettings};
 use crate::Result;
@@ -307,16 +307,15 @@ impl TwoLevelSolver {
             }
             self.risk.reset(&self.settings);
             self.risk.w = w;
-            let rep = solve_level(
-                &self.problem,
+            let rep = self.risk.solve(&LevelCall {
+                problem: &self.problem,
                 map,
-                &mut self.risk,
-                &x0,
-                0.0,
-                phase1,
+                x0: &x0,
+                budget: 0.0,
+                max_iter: phase1,
                 deadline,
-                &self.settings,
-            );
+                settings: &self.settings,
+            });
             seeds_solved += 1;
             times.add(&rep);
             let rep = with_costs(&self.problem, rep, &self.risk.w, map);
@@ -345,30 +344,18 @@ impl TwoLevelSolver {
         if rep1.status == SolveStatus::MaxIterations
             && rep1.iterations < self.settings.max_iterations
         {
-            let rep = solve_level(
-                &self.problem,
+            let rep = self.risk.solve(&LevelCall {
+                problem: &self.problem,
                 map,
-                &mut self.risk,
-                &x0,
-                0.0,
-                self.settings.max_iterations - rep1.iterations,
+                x0: &x0,
+                budget: 0.0,
+                max_iter: self.settings.max_iterations - rep1.iterations,
                 deadline,
-                &self.settings,
-            );
+                settings: &self.settings,
+            });
             times.add(&rep);
             let ev = with_costs(&self.problem, rep, &self.risk.w, map);
-            rep1 = LevelReport {
-                j1: ev.j1,
-                j2: ev.j2,
-                iterations: rep1.iterations + rep.iterations,
-                qp_time: rep1.qp_time + rep.qp_time,
-                qp_iterations: rep1.qp_iterations + rep.qp_iterations,
-                trials: rep1.trials + rep.trials,
-                linearizations: rep1.linearizations + rep.linearizations,
-                sens_time: rep1.sens_time + rep.sens_time,
-                risk_time: rep1.risk_time + rep.risk_time,
-                ..rep
-            };
+            rep1 = rep1.continued_by(&ev);
         }
         self.steering.start_from(&self.risk);
         self.steering.reset(&self.settings);
@@ -423,16 +410,15 @@ impl TwoLevelSolver {
         let j1_steering_start = self.choose_warm_risk_start(map, &x0, &mut times);
         self.risk.steering_start_j1 = Some(j1_steering_start);
         self.risk.regularization = self.settings.regularization;
-        let rep1 = solve_level(
-            &self.problem,
+        let rep1 = self.risk.solve(&LevelCall {
+            problem: &self.problem,
             map,
-            &mut self.risk,
-            &x0,
-            0.0,
-            iters,
+            x0: &x0,
+            budget: 0.0,
+            max_iter: iters,
             deadline,
-            &self.settings,
-        );
+            settings: &self.settings,
+        });
         times.add(&rep1);
         if !rep1.status.is_usable() {
             tracing::debug!("warm OCP1 {:?}: cold solve", rep1.status);
@@ -455,7 +441,7 @@ impl TwoLevelSolver {
             self.steering.reset(&self.settings);
             self.steering.far = false;
             // a warm cycle's OCP1 solution is near OCP2's solution too
-            self.steering.qp.shifted_next();
+            self.steering.subproblem.shifted_next();
         }
         // the shifted OCP2 plan simulated from x0, or the OCP1 solution (whose iterates
         // are all simulations from x0)
@@ -565,16 +551,15 @@ impl TwoLevelSolver {
         let rep2 = if deadline.is_some_and(|d| Instant::now() >= d) {
             None
         } else {
-            Some(solve_level(
-                &self.problem,
+            Some(self.steering.solve(&LevelCall {
+                problem: &self.problem,
                 map,
-                &mut self.steering,
                 x0,
-                budget,
-                iters,
+                budget: budget,
+                max_iter: iters,
                 deadline,
-                &self.settings,
-            ))
+                settings: &self.settings,
+            }))
         };
         // a warm OCP2 that failed restarts from the OCP1 solution (feasible for the budget)
         let rep2 = match rep2 {
@@ -584,16 +569,15 @@ impl TwoLevelSolver {
                 times.add(&r);
                 self.steering.start_from(&self.risk);
                 self.steering.reset(&self.settings);
-                Some(solve_level(
-                    &self.problem,
+                Some(self.steering.solve(&LevelCall {
+                    problem: &self.problem,
                     map,
-                    &mut self.steering,
                     x0,
-                    budget,
-                    iters,
+                    budget: budget,
+                    max_iter: iters,
                     deadline,
-                    &self.settings,
-                ))
+                    settings: &self.settings,
+                }))
             }
             r => r,
         };
@@ -628,7 +612,7 @@ impl TwoLevelSolver {
                 start.elapsed().as_secs_f64() * 1e3,
                 l(&rep1),
                 l(r2),
-                self.risk.qp.refinements() + self.steering.qp.refinements()
+                self.risk.subproblem.refinements() + self.steering.subproblem.refinements()
             );
         }
         let t = self.problem.node_times();
@@ -651,7 +635,7 @@ impl TwoLevelSolver {
             sens_time: times.sens,
             risk_time: times.risk,
             total_time: start.elapsed().as_secs_f64(),
-            qp_rebuilds: self.risk.qp.rebuilds() + self.steering.qp.rebuilds(),
+            qp_rebuilds: self.risk.subproblem.rebuilds() + self.steering.subproblem.rebuilds(),
             warm_stops: [rep1.warm_stop, rep2.as_ref().is_some_and(|r| r.warm_stop)],
             trials: times.trials,
             linearizations: times.linearizations,
@@ -743,11 +727,11 @@ impl TwoLevelSolver {
         let j = dt / self.problem.h();
         for st in [&mut self.risk, &mut self.steering] {
             if (j - j.round()).abs() <= 1e-6 {
-                st.qp.shift_warm(j.round() as usize);
+                st.subproblem.shift_warm(j.round() as usize);
             } else if j < self.problem.intervals() as f64 {
-                st.qp.shifted_next();
+                st.subproblem.shifted_next();
             } else {
-                st.qp.cold_next();
+                st.subproblem.cold_next();
             }
         }
     }
@@ -786,7 +770,7 @@ impl Saved {
             penalty: s.penalty,
             risk_penalty: s.risk_penalty,
             regularization: s.regularization,
-            ipm: s.qp.warm_state(),
+            ipm: s.subproblem.warm_state(),
         }
     }
     fn restore(self, s: &mut SqpState) {
@@ -795,7 +779,7 @@ impl Saved {
         s.penalty = self.penalty;
         s.risk_penalty = self.risk_penalty;
         s.regularization = self.regularization;
-        s.qp.set_warm_state(&self.ipm);
+        s.subproblem.set_warm_state(&self.ipm);
     }
 }
 
@@ -917,7 +901,7 @@ mod tests {
             solver.restore(&snap);
             solver.shift(dt);
             for st in [&solver.risk, &solver.steering] {
-                assert_eq!(st.qp.warm_state().1, want, "dt {dt}");
+                assert_eq!(st.subproblem.warm_state().1, want, "dt {dt}");
             }
         }
     }

@@ -722,7 +722,7 @@ fn paper_cycle_qps() -> Vec<StageQp> {
         .map(|st| {
             solver
                 .state(st)
-                .qp
+                .subproblem
                 .stage_qp()
                 .expect("the Riccati backend")
                 .clone()
@@ -881,7 +881,7 @@ fn paper_closed_loop_qps(cycles: usize) -> Vec<StageQp> {
             out.push(
                 solver
                     .state(st)
-                    .qp
+                    .subproblem
                     .stage_qp()
                     .expect("the Riccati backend")
                     .clone(),
