@@ -142,7 +142,7 @@ pub(crate) struct IpmSettings {
 pub(crate) const WARM_RESTART_FACTOR: f64 = 100.0;
 
 /// `IpmSettings::restart_below` that was tried for the SQP's subproblems (not used:
-/// `LevelQp` runs with 0). After a shift, a bound that became active on the new map but
+/// the SQP runs with 0). After a shift, a bound that became active on the new map but
 /// carries only the pushed multiplier can block the first steps (lengths 0.003-0.17 for
 /// 4 iterations on paper case 1 with a 5 cm object move); restarting at 0.05 saved 3.8
 /// IPM iterations per real-time-iteration cycle there, but cost 2 on an unchanged map

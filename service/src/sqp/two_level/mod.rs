@@ -122,26 +122,94 @@ const _: () = {
     assert_send::<TwoLevelSolver>();
 };
 
+/// What one solve call fixes for both levels.
+struct Call<'a, M> {
+    map: &'a M,
+    x0: State,
+    start: Instant,
+    deadline: Option<Instant>,
+    /// A warm solve (`solve_warm` that did not fall back to seeding).
+    warm: bool,
+    /// OCP2's iteration budget (and a warm OCP1's).
+    iters: usize,
+}
+
+impl<M: RiskField> Call<'_, M> {
+    /// The inputs of one level solve in this call.
+    fn level<'c>(
+        &'c self,
+        problem: &'c OcpProblem,
+        settings: &'c SqpSettings,
+        budget: f64,
+        max_iter: usize,
+    ) -> LevelCall<'c, M> {
+        LevelCall {
+            problem,
+            map: self.map,
+            x0: &self.x0,
+            budget,
+            max_iter,
+            deadline: self.deadline,
+            settings,
+        }
+    }
+
+    fn out_of_time(&self) -> bool {
+        self.deadline.is_some_and(|d| Instant::now() >= d)
+    }
+}
+
+/// OCP1's outcome: its report (with J1 and J2), the start point that won, and how many
+/// seeds were solved.
+struct Ocp1 {
+    report: LevelReport,
+    seed: Option<SeedInfo>,
+    seeds_solved: usize,
+}
+
+/// Seconds in each part of a call, summed over its level solves.
 #[derive(Default)]
 struct Times {
     qp: f64,
-    qp_iterations: usize,
-    trials: usize,
-    linearizations: usize,
     sens: f64,
     risk: f64,
-    iterations: usize,
 }
 
-impl Times {
+/// Work counted over a call's level solves.
+#[derive(Default)]
+struct Counts {
+    /// SQP iterations.
+    iterations: usize,
+    /// Interior-point iterations.
+    qp_iterations: usize,
+    /// Line-search trials.
+    trials: usize,
+    linearizations: usize,
+}
+
+/// Times and counts of a call.
+#[derive(Default)]
+struct Work {
+    times: Times,
+    counts: Counts,
+}
+
+impl Work {
     fn add(&mut self, r: &LevelReport) {
-        self.qp += r.qp_time;
-        self.qp_iterations += r.qp_iterations;
-        self.trials += r.trials;
-        self.linearizations += r.linearizations;
-        self.sens += r.sens_time;
-        self.risk += r.risk_time;
-        self.iterations += r.iterations;
+        self.times.qp += r.qp_time;
+        self.counts.qp_iterations += r.qp_iterations;
+        self.counts.trials += r.trials;
+        self.counts.linearizations += r.linearizations;
+        self.times.sens += r.sens_time;
+        self.times.risk += r.risk_time;
+        self.counts.iterations += r.iterations;
+    }
+
+    /// A linearisation made outside the levels (choosing a warm start).
+    fn add_linearization(&mut self, sens: f64, risk: f64) {
+        self.counts.linearizations += 1;
+        self.times.sens += sens;
+        self.times.risk += risk;
     }
 }
 
@@ -271,22 +339,38 @@ impl TwoLevelSolver {
         if let Some(r) = self.reject_input(map, &x0, start) {
             return r;
         }
-        let x0 = sanitize_state(x0);
-        let deadline = self.deadline(start);
-        let mut times = Times::default();
+        let call = Call {
+            map,
+            x0: sanitize_state(x0),
+            start,
+            deadline: self.deadline(start),
+            warm: false,
+            iters: self.settings.max_iterations,
+        };
+        let mut work = Work::default();
         self.new_epoch();
         self.risk.warm = false;
         self.risk.steering_start_j1 = None;
         self.steering.warm = false;
         self.risk.simulated_from = None;
         self.steering.simulated_from = None;
-        let p = &self.problem;
-        // score the rollouts
+        let Some(ocp1) = self.seeded_ocp1(&call, &mut work) else {
+            return self.fallback(map, &call.x0, start, SolveStatus::NumericalFailure);
+        };
+        self.steering.start_from(&self.risk);
+        self.steering.reset(&self.settings);
+        self.finish(&call, ocp1, work)
+    }
+
+    /// Cold OCP1: scores the rollouts, runs a few iterations from each promising seed,
+    /// continues the best to convergence (None if no seed was solved).
+    fn seeded_ocp1<M: RiskField>(&mut self, call: &Call<'_, M>, work: &mut Work) -> Option<Ocp1> {
+        let (p, map, x0) = (&self.problem, call.map, &call.x0);
         let mut scored: Vec<(f64, usize, f64, f64, Vec<f64>)> = self
             .seed_grid()
             .into_iter()
             .map(|(i, ds, a)| {
-                let w = p.rollout(&x0, [a, ds]);
+                let w = p.rollout(x0, [a, ds]);
                 let j1 = p.evaluate(&w, map).j1;
                 let score = if self.inside(&w) { j1 } else { f64::INFINITY };
                 (score, i, ds, a, w)
@@ -297,27 +381,19 @@ impl TwoLevelSolver {
         // phase 1: a few iterations from each promising seed
         let mut best: Option<(LevelReport, Saved, SeedInfo)> = None;
         let mut seeds_solved = 0;
-        let phase1 = self
-            .settings
-            .seed_max_iterations
-            .min(self.settings.max_iterations);
+        let max_iter = self.settings.max_iterations;
+        let phase1 = self.settings.seed_max_iterations.min(max_iter);
         for (score, i, ds, a, w) in scored.into_iter().take(keep) {
-            if seeds_solved > 0 && deadline.is_some_and(|d| Instant::now() >= d) {
+            if seeds_solved > 0 && call.out_of_time() {
                 break;
             }
             self.risk.reset(&self.settings);
             self.risk.w = w;
-            let rep = self.risk.solve(&LevelCall {
-                problem: &self.problem,
-                map,
-                x0: &x0,
-                budget: 0.0,
-                max_iter: phase1,
-                deadline,
-                settings: &self.settings,
-            });
+            let rep = self
+                .risk
+                .solve(&call.level(&self.problem, &self.settings, 0.0, phase1));
             seeds_solved += 1;
-            times.add(&rep);
+            work.add(&rep);
             let rep = with_costs(&self.problem, rep, &self.risk.w, map);
             let seed = SeedInfo {
                 index: i,
@@ -336,41 +412,23 @@ impl TwoLevelSolver {
                 break; // a zero-risk path cannot be beaten in J1
             }
         }
-        let Some((mut rep1, saved, seed)) = best else {
-            return self.fallback(map, &x0, start, SolveStatus::NumericalFailure);
-        };
+        let (mut rep1, saved, seed) = best?;
         saved.restore(&mut self.risk);
         // phase 2: continue the winner to convergence
-        if rep1.status == SolveStatus::MaxIterations
-            && rep1.iterations < self.settings.max_iterations
-        {
-            let rep = self.risk.solve(&LevelCall {
-                problem: &self.problem,
-                map,
-                x0: &x0,
-                budget: 0.0,
-                max_iter: self.settings.max_iterations - rep1.iterations,
-                deadline,
-                settings: &self.settings,
-            });
-            times.add(&rep);
+        if rep1.status == SolveStatus::MaxIterations && rep1.iterations < max_iter {
+            let more = max_iter - rep1.iterations;
+            let rep = self
+                .risk
+                .solve(&call.level(&self.problem, &self.settings, 0.0, more));
+            work.add(&rep);
             let ev = with_costs(&self.problem, rep, &self.risk.w, map);
             rep1 = rep1.continued_by(&ev);
         }
-        self.steering.start_from(&self.risk);
-        self.steering.reset(&self.settings);
-        self.finish(
-            map,
-            &x0,
-            rep1,
-            Some(seed),
+        Some(Ocp1 {
+            report: rep1,
+            seed: Some(seed),
             seeds_solved,
-            times,
-            deadline,
-            start,
-            false,
-            self.settings.max_iterations,
-        )
+        })
     }
 
     /// Warm two-level solve from the stored (shifted) solution; falls back to a cold
@@ -398,34 +456,44 @@ impl TwoLevelSolver {
             r.result.total_time = start.elapsed().as_secs_f64();
             return r;
         }
-        let deadline = self.deadline(start);
-        let mut times = Times::default();
-        let iters = self.settings.warm_max_iterations;
+        let call = Call {
+            map,
+            x0,
+            start,
+            deadline: self.deadline(start),
+            warm: true,
+            iters: self.settings.warm_max_iterations,
+        };
+        let mut work = Work::default();
+        let Some(ocp1) = self.warm_ocp1(&call, &mut work) else {
+            let mut r = self.solve(map, x0);
+            r.result.total_time = start.elapsed().as_secs_f64();
+            r.result.total_iterations += work.counts.iterations;
+            return r;
+        };
+        self.finish(&call, ocp1, work)
+    }
+
+    /// Warm OCP1 from the better shifted plan, and OCP2's start point; None if OCP1
+    /// ended unusably (the caller solves cold).
+    fn warm_ocp1<M: RiskField>(&mut self, call: &Call<'_, M>, work: &mut Work) -> Option<Ocp1> {
+        let (map, x0) = (call.map, call.x0);
         // a warm start is near a solution: exact subproblems from the first one
         self.new_epoch();
         self.risk.far = false;
         self.steering.far = false;
         self.risk.warm = true;
         self.steering.warm = true;
-        let j1_steering_start = self.choose_warm_risk_start(map, &x0, &mut times);
+        let j1_steering_start = self.choose_warm_risk_start(map, &x0, work);
         self.risk.steering_start_j1 = Some(j1_steering_start);
         self.risk.regularization = self.settings.regularization;
-        let rep1 = self.risk.solve(&LevelCall {
-            problem: &self.problem,
-            map,
-            x0: &x0,
-            budget: 0.0,
-            max_iter: iters,
-            deadline,
-            settings: &self.settings,
-        });
-        times.add(&rep1);
+        let rep1 = self
+            .risk
+            .solve(&call.level(&self.problem, &self.settings, 0.0, call.iters));
+        work.add(&rep1);
         if !rep1.status.is_usable() {
             tracing::debug!("warm OCP1 {:?}: cold solve", rep1.status);
-            let mut r = self.solve(map, x0);
-            r.result.total_time = start.elapsed().as_secs_f64();
-            r.result.total_iterations += times.iterations;
-            return r;
+            return None;
         }
         let rep1 = with_costs(&self.problem, rep1, &self.risk.w, map);
         // OCP2 starts from the shifted OCP2 plan if it meets the new risk budget; if the
@@ -454,18 +522,11 @@ impl TwoLevelSolver {
             rollout_j1: f64::NAN,
             warm: true,
         };
-        self.finish(
-            map,
-            &x0,
-            rep1,
-            Some(seed),
-            0,
-            times,
-            deadline,
-            start,
-            true,
-            iters,
-        )
+        Some(Ocp1 {
+            report: rep1,
+            seed: Some(seed),
+            seeds_solved: 0,
+        })
     }
 
     /// Sets OCP1's warm start: the shifted OCP1 solution or the shifted OCP2 solution,
@@ -485,14 +546,9 @@ impl TwoLevelSolver {
     /// latency bench's closed loop, and OCP1's first iteration reuses the
     /// linearisation), abandoned as soon as its partial J1 exceeds the OCP2 plan's. If
     /// the OCP2 plan wins, it is linearised once for both levels: OCP1 starts there, and
-    /// OCP2 reuses it if it keeps its own start. `times` counts every linearisation,
+    /// OCP2 reuses it if it keeps its own start. `work` counts every linearisation,
     /// abandoned ones included.
-    fn choose_warm_risk_start(
-        &mut self,
-        map: &impl RiskField,
-        x0: &State,
-        times: &mut Times,
-    ) -> f64 {
+    fn choose_warm_risk_start(&mut self, map: &impl RiskField, x0: &State, work: &mut Work) -> f64 {
         let p = &self.problem;
         // The shifted OCP2 plan, simulated from x0 in place (it is OCP2's start either way).
         self.steering.w[..NX].copy_from_slice(x0);
@@ -509,9 +565,7 @@ impl TwoLevelSolver {
         // The shifted OCP1 plan: a partial J1 above s_steer loses whatever follows
         self.risk.w[..NX].copy_from_slice(x0);
         let (j_risk, sens, risk) = self.risk.simulate_linearize_below(p, x0, map, s_steer);
-        times.linearizations += 1;
-        times.sens += sens;
-        times.risk += risk;
+        work.add_linearization(sens, risk);
         let use_steering = j_risk.is_none_or(|j| s_steer < score(j, &self.risk.w));
         tracing::debug!(
             "warm OCP1 start: shifted OCP1 J1 {}, shifted OCP2 J1 {j_steer:.4e} -> {}",
@@ -520,9 +574,7 @@ impl TwoLevelSolver {
         );
         if use_steering {
             let (sens, risk) = self.steering.linearize(p, map);
-            times.linearizations += 1;
-            times.sens += sens;
-            times.risk += risk;
+            work.add_linearization(sens, risk);
             self.risk.start_from(&self.steering);
         }
         // both start points are now simulations from x0
@@ -530,92 +582,70 @@ impl TwoLevelSolver {
         s_steer
     }
 
-    /// OCP2 after OCP1 and the assembly of the result.
-    #[allow(clippy::too_many_arguments)]
-    fn finish(
+    /// OCP2 after OCP1, then the result of the call.
+    fn finish<M: RiskField>(
         &mut self,
-        map: &impl RiskField,
-        x0: &State,
-        rep1: LevelReport,
-        seed: Option<SeedInfo>,
-        seeds_solved: usize,
-        mut times: Times,
-        deadline: Option<Instant>,
-        start: Instant,
-        warm: bool,
-        iters: usize,
+        call: &Call<'_, M>,
+        ocp1: Ocp1,
+        mut work: Work,
     ) -> TwoLevelResult {
+        let rep2 = self.solve_ocp2(call, &ocp1.report, &mut work);
+        self.result(call, &ocp1, rep2, work)
+    }
+
+    /// OCP2 from the steering state's start point, to the budget J1* + eps of OCP1's
+    /// report (None if the time is up). A warm OCP2 that failed restarts from the OCP1
+    /// solution, which meets the budget.
+    fn solve_ocp2<M: RiskField>(
+        &mut self,
+        call: &Call<'_, M>,
+        rep1: &LevelReport,
+        work: &mut Work,
+    ) -> Option<LevelReport> {
+        let budget = rep1.j1 + self.problem.epsilon_for(rep1.j1);
+        if call.out_of_time() {
+            return None;
+        }
+        let level = call.level(&self.problem, &self.settings, budget, call.iters);
+        let rep = self.steering.solve(&level);
+        if !call.warm || rep.status.is_usable() || call.out_of_time() {
+            return Some(rep);
+        }
+        work.add(&rep);
+        self.steering.start_from(&self.risk);
+        self.steering.reset(&self.settings);
+        Some(self.steering.solve(&level))
+    }
+
+    /// The trajectories and report of a call from both levels' reports (`rep2` None:
+    /// OCP2 did not run and returns OCP1's plan).
+    fn result<M: RiskField>(
+        &mut self,
+        call: &Call<'_, M>,
+        ocp1: &Ocp1,
+        rep2: Option<LevelReport>,
+        mut work: Work,
+    ) -> TwoLevelResult {
+        let rep1 = &ocp1.report;
         let j1_star = rep1.j1;
         let epsilon = self.problem.epsilon_for(j1_star);
-        let budget = j1_star + epsilon;
-        let rep2 = if deadline.is_some_and(|d| Instant::now() >= d) {
-            None
-        } else {
-            Some(self.steering.solve(&LevelCall {
-                problem: &self.problem,
-                map,
-                x0,
-                budget: budget,
-                max_iter: iters,
-                deadline,
-                settings: &self.settings,
-            }))
-        };
-        // a warm OCP2 that failed restarts from the OCP1 solution (feasible for the budget)
-        let rep2 = match rep2 {
-            Some(r)
-                if warm && !r.status.is_usable() && deadline.is_none_or(|d| Instant::now() < d) =>
-            {
-                times.add(&r);
-                self.steering.start_from(&self.risk);
-                self.steering.reset(&self.settings);
-                Some(self.steering.solve(&LevelCall {
-                    problem: &self.problem,
-                    map,
-                    x0,
-                    budget: budget,
-                    max_iter: iters,
-                    deadline,
-                    settings: &self.settings,
-                }))
-            }
-            r => r,
-        };
         let (status2, it2, kkt2, viol2, ev2) = match &rep2 {
             Some(r) => {
-                times.add(r);
-                let c = with_costs(&self.problem, *r, &self.steering.w, map);
+                work.add(r);
+                let c = with_costs(&self.problem, *r, &self.steering.w, call.map);
                 (r.status, r.iterations, r.kkt, r.violation, c)
             }
             None => {
                 self.steering.w.clone_from(&self.risk.w);
-                (SolveStatus::NotRun, 0, f64::NAN, rep1.violation, rep1)
+                (SolveStatus::NotRun, 0, f64::NAN, rep1.violation, *rep1)
             }
         };
         self.have_solution = true;
         if let Some(r2) = &rep2 {
-            let l = |r: &LevelReport| {
-                format!(
-                    "{:?} its {} ipm {} trials {} lin {} qp {:.3} sens {:.3} risk {:.3}",
-                    r.status,
-                    r.iterations,
-                    r.qp_iterations,
-                    r.trials,
-                    r.linearizations,
-                    r.qp_time * 1e3,
-                    r.sens_time * 1e3,
-                    r.risk_time * 1e3
-                )
-            };
-            tracing::debug!(
-                "cycle summary: warm {warm} total {:.3} ms | OCP1 {} | OCP2 {} | refinements so far {}",
-                start.elapsed().as_secs_f64() * 1e3,
-                l(&rep1),
-                l(r2),
-                self.risk.subproblem.refinements() + self.steering.subproblem.refinements()
-            );
+            self.log_summary(call, rep1, r2);
         }
         let t = self.problem.node_times();
+        let (times, counts) = (&work.times, &work.counts);
         let result = SqpResult {
             j1: ev2.j1,
             j2: ev2.j2,
@@ -623,28 +653,52 @@ impl TwoLevelSolver {
             j2_risk: rep1.j2,
             epsilon,
             iterations: [rep1.iterations, it2],
-            total_iterations: times.iterations,
-            seeds_solved,
+            total_iterations: counts.iterations,
+            seeds_solved: ocp1.seeds_solved,
             kkt: [finite_or(rep1.kkt, -1.0), finite_or(kkt2, -1.0)],
             violation: [finite_or(rep1.violation, -1.0), finite_or(viol2, -1.0)],
             status: [rep1.status, status2],
-            seed,
-            warm,
+            seed: ocp1.seed,
+            warm: call.warm,
             qp_time: times.qp,
-            qp_iterations: times.qp_iterations,
+            qp_iterations: counts.qp_iterations,
             sens_time: times.sens,
             risk_time: times.risk,
-            total_time: start.elapsed().as_secs_f64(),
+            total_time: call.start.elapsed().as_secs_f64(),
             qp_rebuilds: self.risk.subproblem.rebuilds() + self.steering.subproblem.rebuilds(),
             warm_stops: [rep1.warm_stop, rep2.as_ref().is_some_and(|r| r.warm_stop)],
-            trials: times.trials,
-            linearizations: times.linearizations,
+            trials: counts.trials,
+            linearizations: counts.linearizations,
         };
         TwoLevelResult {
             risk: Trajectory::from_w(Stage::Risk, t.clone(), &self.risk.w, rep1.j1, rep1.j2),
             steering: Trajectory::from_w(Stage::Steering, t, &self.steering.w, ev2.j1, ev2.j2),
             result,
         }
+    }
+
+    fn log_summary<M>(&self, call: &Call<'_, M>, rep1: &LevelReport, rep2: &LevelReport) {
+        let l = |r: &LevelReport| {
+            format!(
+                "{:?} its {} ipm {} trials {} lin {} qp {:.3} sens {:.3} risk {:.3}",
+                r.status,
+                r.iterations,
+                r.qp_iterations,
+                r.trials,
+                r.linearizations,
+                r.qp_time * 1e3,
+                r.sens_time * 1e3,
+                r.risk_time * 1e3
+            )
+        };
+        tracing::debug!(
+            "cycle summary: warm {} total {:.3} ms | OCP1 {} | OCP2 {} | refinements so far {}",
+            call.warm,
+            call.start.elapsed().as_secs_f64() * 1e3,
+            l(rep1),
+            l(rep2),
+            self.risk.subproblem.refinements() + self.steering.subproblem.refinements()
+        );
     }
 
     /// A non-finite initial state gets the fallback plan and status `InvalidInput`.
@@ -783,7 +837,7 @@ impl Saved {
     }
 }
 
-/// `rep` with J1 and J2 of the iterate `w` it returned: `solve_level` reports them
+/// `rep` with J1 and J2 of the iterate `w` it returned: a level solve reports them
 /// (from the linearisation or the accepted line-search trial at `w`); only a level that
 /// ended before its first evaluation needs them evaluated here.
 fn with_costs(p: &OcpProblem, rep: LevelReport, w: &[f64], map: &impl RiskField) -> LevelReport {
@@ -870,113 +924,4 @@ fn shift_w(p: &OcpProblem, w: &[f64], dt: f64) -> Vec<f64> {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::ocp::Linearization;
-    use crate::sqp::tests::{bump_field, case};
-
-    /// Paper case 1 on a bump field, solved cold (both levels converged).
-    fn solved_case1() -> (OcpProblem, impl RiskField, TwoLevelSolver, TwoLevelResult) {
-        let p = OcpProblem::from_scenario(&case(1)).unwrap();
-        let map = bump_field(17.0);
-        let mut solver = TwoLevelSolver::new(&p, SqpSettings::default()).unwrap();
-        let cold = solver.solve(&map, p.x0);
-        assert_eq!(cold.result.status, [SolveStatus::Converged; 2]);
-        (p, map, solver, cold)
-    }
-
-    /// After a shift within the horizon both levels' next subproblems start from
-    /// `Start::Shifted`; after a shift by the whole horizon or more, cold.
-    #[test]
-    fn a_shift_within_the_horizon_starts_the_subproblems_shifted() {
-        let (p, _, mut solver, _) = solved_case1();
-        let snap = solver.snapshot();
-        let tf = p.t_final();
-        for (dt, want) in [
-            (0.1, Start::Shifted),
-            (0.5 * p.h(), Start::Shifted),
-            (tf, Start::Cold),
-            (1.5 * tf, Start::Cold),
-        ] {
-            solver.restore(&snap);
-            solver.shift(dt);
-            for st in [&solver.risk, &solver.steering] {
-                assert_eq!(st.subproblem.warm_state().1, want, "dt {dt}");
-            }
-        }
-    }
-
-    /// The warm OCP1 start: the shifted plan with the lower J1 from x0 (the rule checked
-    /// against plain simulations of both plans), its linearisation kept for OCP1's first
-    /// iteration (equal to a fresh one), and, when the OCP2 plan wins, one linearisation
-    /// shared with OCP2 (the OCP1 plan's given up early).
-    #[test]
-    fn warm_risk_start_takes_the_lower_j1_and_shares_its_linearisation() {
-        let (p, map, mut solver, cold) = solved_case1();
-        solver.shift(0.1);
-        let x0 = cold.steering.states[(0.1 / p.h()).round() as usize];
-        let snap = solver.snapshot();
-        // a plan with a constant steering command: the one (inside the area) with the
-        // highest J1 from x0
-        let steer = |w: &[f64], d: f64| {
-            let mut w = w.to_vec();
-            for k in 0..p.intervals() {
-                w[OcpProblem::ui(k) + 1] = d;
-            }
-            p.simulate_evaluate(&x0, &mut w, &map);
-            w
-        };
-        let j1_of = |d: f64| {
-            let mut w = steer(&solver.steering.w, d);
-            let ev = p.simulate_evaluate(&x0, &mut w, &map);
-            if p.position_excess(&w) == 0.0 {
-                ev.j1
-            } else {
-                -1.0
-            }
-        };
-        let worst = [-0.3, -0.2, -0.1, -0.05, 0.05, 0.1, 0.2, 0.3]
-            .into_iter()
-            .max_by(|a, b| j1_of(*a).total_cmp(&j1_of(*b)))
-            .unwrap();
-        let bad = |w: &[f64]| steer(w, worst);
-        for spoil in ["risk", "steering"] {
-            solver.restore(&snap);
-            if spoil == "risk" {
-                solver.risk.w = bad(&solver.risk.w);
-            } else {
-                solver.steering.w = bad(&solver.steering.w);
-            }
-            let (mut wr, mut ws) = (solver.risk.w.clone(), solver.steering.w.clone());
-            let jr = p.simulate_evaluate(&x0, &mut wr, &map).j1;
-            let js = p.simulate_evaluate(&x0, &mut ws, &map).j1;
-            assert!(
-                p.position_excess(&wr) == 0.0 && p.position_excess(&ws) == 0.0,
-                "{spoil}"
-            );
-            let ocp2_wins = js < jr;
-            assert_eq!(ocp2_wins, spoil == "risk", "J1 risk {jr} steering {js}");
-            solver.new_epoch();
-            let mut times = Times::default();
-            let j = solver.choose_warm_risk_start(&map, &x0, &mut times);
-            assert_eq!(j, js, "{spoil}");
-            assert_eq!(solver.steering.w, ws, "{spoil}");
-            let start = if ocp2_wins { &ws } else { &wr };
-            assert_eq!(&solver.risk.w, start, "{spoil}");
-            let mut fresh = Linearization::default();
-            p.linearize(start, &map, &mut fresh);
-            let mut states = vec![&solver.risk];
-            if ocp2_wins {
-                states.push(&solver.steering);
-            }
-            for st in states {
-                let l = st.kept_linearization().expect("a kept linearisation");
-                assert_eq!(l.sens, fresh.sens, "{spoil}");
-                assert_eq!(l.r, fresh.r, "{spoil}");
-                assert_eq!(l.jr, fresh.jr, "{spoil}");
-                assert_eq!((l.j1, l.j2), (fresh.j1, fresh.j2), "{spoil}");
-            }
-            assert_eq!(times.linearizations, 1 + usize::from(ocp2_wins), "{spoil}");
-        }
-    }
-}
+mod tests;
