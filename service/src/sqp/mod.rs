@@ -19,8 +19,9 @@
 //!   the new x0 (the car drives the OCP2 plan, so x0 lies on it); OCP2 from the shifted
 //!   OCP2 plan if it meets the new budget J1* + eps, else from the new OCP1 solution.
 //!
-//! See [`level`] for the subproblems, the regularisation, the merit function and the
-//! termination test.
+//! See [`level`] for the SQP iteration (its steps, the regularisation, the merit function
+//! and the termination test) and [`subproblem`] for the subproblems and the solvers
+//! behind the [`subproblem::Subproblem`] trait.
 
 mod level;
 mod qp;

@@ -302,8 +302,8 @@ impl<'s, 'c, M: RiskField> Level<'s, 'c, M> {
             self.call.x0,
         );
         let dw = st.subproblem.step();
-        for i in 0..st.trial.len() {
-            st.trial[i] = st.w[i] + alpha * dw[i];
+        for ((t, &w), &d) in st.trial.iter_mut().zip(&st.w).zip(dw) {
+            *t = w + alpha * d;
         }
         self.rep.trials += 1;
         let ev = if linearize {

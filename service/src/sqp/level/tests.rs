@@ -188,10 +188,11 @@ fn the_steps_of_one_iteration() {
     assert_eq!(level.accept(&tp, &search, &model), None);
     let rep = level.report();
     assert_eq!((rep.j1, rep.violation), (tp.j1, tp.viol));
-    drop(level);
     assert_eq!(st.lin_reuses, 1);
-    assert!(!st.z.is_empty());
-    assert!(st.penalty > set.penalty_init || st.z[..NX].iter().all(|z| z.abs() < 1.0));
+    let zeq = st.z[..NX * (p.intervals() + 1)]
+        .iter()
+        .fold(0.0f64, |a, v| a.max(v.abs()));
+    assert!(st.penalty >= 1.1 * zeq + 1e-4 && st.penalty >= set.penalty_init);
 }
 
 /// A level that runs out of iterations returns its best iterate, which is the last

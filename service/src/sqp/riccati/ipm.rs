@@ -529,9 +529,9 @@ impl RiccatiQp {
         }
     }
 
-    /// One Mehrotra predictor-corrector iteration; the step length, or None if the
-    /// factorisation failed.
-    pub(super) fn iterate(&mut self, data: &StageQp) -> Option<f64> {
+    /// The reciprocals `1 / s`, `1 / lam`, the barrier diagonal `lam / s` and the
+    /// modified Hessians `Q_k` of this iteration; returns the largest `lam_i / s_i`.
+    fn modify_hessians(&mut self, data: &StageQp) -> f64 {
         let n = self.n;
         // reciprocals of the slacks and multipliers, the barrier diagonal lam / s
         self.bdiag.fill(0.0);
@@ -575,6 +575,13 @@ impl RiccatiQp {
             }
             self.fac.qm[k] = q;
         }
+        bmax
+    }
+
+    /// One Mehrotra predictor-corrector iteration; the step length, or None if the
+    /// factorisation failed.
+    pub(super) fn iterate(&mut self, data: &StageQp) -> Option<f64> {
+        let bmax = self.modify_hessians(data);
         // refinement only pays once barrier terms are large enough for the Schur
         // complements' cancellation to matter (error ~ eps max(lam/s))
         self.need_refine = bmax > 1e6 || (data.quad && self.lg / self.sg > 1e6);
@@ -641,30 +648,7 @@ impl RiccatiQp {
         self.direction(data, self.need_refine);
         let alpha = (TAU * self.max_step(data.quad)).min(1.0);
         if tracing::enabled!(tracing::Level::TRACE) {
-            // which slack or multiplier limits the step
-            let (mut worst, mut wi, mut kind) = (f64::INFINITY, usize::MAX, "");
-            for i in 0..self.s.len() {
-                if self.ds[i] < 0.0 && -self.s[i] / self.ds[i] < worst {
-                    (worst, wi, kind) = (-self.s[i] / self.ds[i], i, "s");
-                }
-                if self.dl[i] < 0.0 && -self.lam[i] / self.dl[i] < worst {
-                    (worst, wi, kind) = (-self.lam[i] / self.dl[i], i, "lam");
-                }
-            }
-            let (s, l) = if wi < self.s.len() {
-                (self.s[wi], self.lam[wi])
-            } else {
-                (0.0, 0.0)
-            };
-            tracing::trace!(
-                "riccati ipm step: a_aff {a_aff:.3e} sigma {sigma:.3e} alpha {alpha:.3e} limited by {kind} of box row {wi} (var {}, s {s:.3e}, lam {l:.3e}, rp {:.3e})",
-                if wi < self.s.len() {
-                    data.bound_var[wi]
-                } else {
-                    0
-                },
-                if wi < self.s.len() { self.rp[wi] } else { 0.0 }
-            );
+            self.trace_step(data, a_aff, sigma, alpha);
         }
         for (z, d) in self.z.iter_mut().zip(&self.dz) {
             *z += alpha * d;
@@ -683,6 +667,34 @@ impl RiccatiQp {
             self.lg += alpha * self.dlg;
         }
         Some(alpha)
+    }
+
+    /// Traces which slack or multiplier limits the step.
+    fn trace_step(&self, data: &StageQp, a_aff: f64, sigma: f64, alpha: f64) {
+        // which slack or multiplier limits the step
+        let (mut worst, mut wi, mut kind) = (f64::INFINITY, usize::MAX, "");
+        for i in 0..self.s.len() {
+            if self.ds[i] < 0.0 && -self.s[i] / self.ds[i] < worst {
+                (worst, wi, kind) = (-self.s[i] / self.ds[i], i, "s");
+            }
+            if self.dl[i] < 0.0 && -self.lam[i] / self.dl[i] < worst {
+                (worst, wi, kind) = (-self.lam[i] / self.dl[i], i, "lam");
+            }
+        }
+        let (s, l) = if wi < self.s.len() {
+            (self.s[wi], self.lam[wi])
+        } else {
+            (0.0, 0.0)
+        };
+        tracing::trace!(
+            "riccati ipm step: a_aff {a_aff:.3e} sigma {sigma:.3e} alpha {alpha:.3e} limited by {kind} of box row {wi} (var {}, s {s:.3e}, lam {l:.3e}, rp {:.3e})",
+            if wi < self.s.len() {
+                data.bound_var[wi]
+            } else {
+                0
+            },
+            if wi < self.s.len() { self.rp[wi] } else { 0.0 }
+        );
     }
 
     /// The Newton direction for the complementarity residual `rc`, `rcg` (with
