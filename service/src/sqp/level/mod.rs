@@ -396,7 +396,6 @@ impl Convergence {
     /// The termination tests (module docs) at `cur` with the step's model: stationarity
     /// `stat <= tol_kkt gscale`, `step <= tol_step`, (OCP1) the predicted decrease within
     /// `tol_j1_star eps`, or (warm, exact) within `warm_threshold`.
-    #[allow(clippy::too_many_arguments)]
     fn judge(
         set: &SqpSettings,
         stage: Stage,

@@ -259,3 +259,35 @@ fn reused_linearisations_equal_fresh_ones() {
         "checked {checked} reuses {reuses}"
     );
 }
+
+/// The level's buffers (iterate, trial, best iterate) are allocated once, with the
+/// state: solve calls only swap them.
+#[test]
+fn solves_reuse_the_level_buffers() {
+    let p = OcpProblem::from_scenario(&case(1)).unwrap();
+    let map = bump_field(17.0);
+    let set = SqpSettings::default();
+    let mut st = SqpState::new(&p, Stage::Risk, &set);
+    st.w = p.rollout(&p.x0, [-2.0, 0.1]);
+    st.w.reserve_exact(0);
+    let buffers = |st: &SqpState| {
+        let mut b = [st.w.as_ptr(), st.trial.as_ptr(), st.best.w.as_ptr()];
+        b.sort();
+        b
+    };
+    let call = LevelCall {
+        problem: &p,
+        map: &map,
+        x0: &p.x0,
+        budget: 0.0,
+        max_iter: 3,
+        deadline: None,
+        settings: &set,
+    };
+    st.solve(&call);
+    let before = buffers(&st);
+    for max_iter in [1, 4] {
+        st.solve(&LevelCall { max_iter, ..call });
+        assert_eq!(buffers(&st), before);
+    }
+}

@@ -65,7 +65,6 @@
 //!
 //! Units are those of the SQP variables (m, rad, m/s, m/s^2, rad/s); no scaling is
 //! applied.
-
 //!
 //! # Files
 //! [`stage`]: the problem data and its per-stage kernels; [`factor`]: the Riccati
@@ -90,14 +89,14 @@ pub(crate) use stage::StageQp;
 
 /// A 7x7 stage block (the last stage uses its top-left 5x5).
 pub(crate) type Mat7 = [[f64; NXU]; NXU];
-pub(super) type Mat5 = [[f64; NX]; NX];
+type Mat5 = [[f64; NX]; NX];
 
 /// Fraction to the boundary.
-pub(super) const TAU: f64 = 0.995;
+const TAU: f64 = 0.995;
 
 /// Iterative refinement of a Newton direction stops once the residual of its linear
 /// system is below this fraction of the right-hand side's largest entry.
-pub(super) const REFINE_TOL: f64 = 1e-15;
+const REFINE_TOL: f64 = 1e-15;
 
 /// Where an interior-point solve starts.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -175,16 +174,16 @@ pub(crate) const SHIFTED_MAX_ITER: u32 = 20;
 
 /// Independent accumulators of the vector reductions: a sum or maximum over a long
 /// vector is otherwise one chain of dependent additions (4 cycles each).
-pub(super) const LANES: usize = 4;
+const LANES: usize = 4;
 
 /// `a . b` with `LANES` partial sums.
-pub(super) fn dot(a: &[f64], b: &[f64]) -> f64 {
+fn dot(a: &[f64], b: &[f64]) -> f64 {
     lanes_sum(a.iter().zip(b).map(|(x, y)| x * y))
 }
 
 /// The sum of `it` with `LANES` partial sums.
 #[inline]
-pub(super) fn lanes_sum(it: impl Iterator<Item = f64>) -> f64 {
+fn lanes_sum(it: impl Iterator<Item = f64>) -> f64 {
     let mut acc = [0.0; LANES];
     for (i, v) in it.enumerate() {
         acc[i % LANES] += v;
@@ -193,7 +192,7 @@ pub(super) fn lanes_sum(it: impl Iterator<Item = f64>) -> f64 {
 }
 
 /// `max_i |v_i|` (0 for an empty slice; NaN entries are ignored, as by `f64::max`).
-pub(super) fn max_abs(v: &[f64]) -> f64 {
+fn max_abs(v: &[f64]) -> f64 {
     let mut acc = [0.0f64; LANES];
     for (i, x) in v.iter().enumerate() {
         let a = x.abs();
