@@ -141,11 +141,11 @@ impl<K> std::fmt::Debug for BackgroundFitter<K> {
     }
 }
 
-#[cfg(test)]
 impl<K: Deref<Target = [LabeledPoint]>> BackgroundFitter<K> {
     /// Starts the fit thread (`riskplan-fit`) with the configuration's validation rules
     /// and fit settings. `counters` reads the calling thread's allocation counters
     /// (`(allocations, bytes)`, for the zero-copy check; `|| (0, 0)` if none).
+    #[cfg(test)]
     pub fn spawn(config: &PlannerConfig, counters: fn() -> (u64, u64)) -> Result<Self> {
         Self::spawn_with_wake(config, counters, || {})
     }

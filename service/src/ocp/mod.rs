@@ -133,16 +133,7 @@ pub struct Evaluation {
     pub defect_inf: f64,
 }
 
-fn finite_pos(name: &'static str, v: f64) -> Result<()> {
-    if v.is_finite() && v > 0.0 {
-        Ok(())
-    } else {
-        Err(Error::InvalidSetting {
-            name,
-            reason: format!("must be finite and > 0, got {v}"),
-        })
-    }
-}
+use crate::validate::positive as finite_pos;
 
 impl OcpProblem {
     /// The OCP of a scenario: its vehicle, area, ego state and horizon. Fails with a

@@ -160,27 +160,7 @@ impl Default for SqpSettings {
     }
 }
 
-fn pos(name: &'static str, v: f64) -> Result<()> {
-    if v.is_finite() && v > 0.0 {
-        Ok(())
-    } else {
-        Err(Error::InvalidSetting {
-            name,
-            reason: format!("must be finite and > 0, got {v}"),
-        })
-    }
-}
-
-fn frac(name: &'static str, v: f64) -> Result<()> {
-    if v.is_finite() && v > 0.0 && v < 1.0 {
-        Ok(())
-    } else {
-        Err(Error::InvalidSetting {
-            name,
-            reason: format!("must be in (0, 1), got {v}"),
-        })
-    }
-}
+use crate::validate::{fraction as frac, positive as pos};
 
 impl SqpSettings {
     /// A builder starting from the defaults.

@@ -8,6 +8,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::risk_map::basis::MAX_ORDER;
+use crate::validate;
 
 /// Default orders `[k1, k2]`: cubic, so the map is C2.
 pub const DEFAULT_ORDER: [usize; 2] = [4, 4];
@@ -170,21 +171,9 @@ impl FitSettings {
                 ),
             );
         }
-        if !(self.knot_spacing.is_finite() && self.knot_spacing > 0.0) {
-            return bad(
-                "knot_spacing",
-                format!("must be > 0 m, got {}", self.knot_spacing),
-            );
-        }
-        if !(self.lambda.is_finite() && self.lambda >= 0.0) {
-            return bad("lambda", format!("must be >= 0, got {}", self.lambda));
-        }
-        if !(self.kkt_tolerance.is_finite() && self.kkt_tolerance > 0.0) {
-            return bad(
-                "kkt_tolerance",
-                format!("must be > 0, got {}", self.kkt_tolerance),
-            );
-        }
+        validate::positive("knot_spacing", self.knot_spacing)?;
+        validate::non_negative("lambda", self.lambda)?;
+        validate::positive("kkt_tolerance", self.kkt_tolerance)?;
         if self.max_iterations == 0 {
             return bad("max_iterations", "must be >= 1".into());
         }
