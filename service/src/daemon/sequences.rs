@@ -4,8 +4,13 @@
 //! the mark a gap is measured from, because the sequence number of a rejected input is
 //! as untrustworthy as its other fields: one corrupt state numbered 2^62 must not count
 //! 2^62 lost states. Inputs that arrived but were not accepted (superseded, rejected,
-//! or not planned) are counted per publisher and subtracted from the next gap, so they
-//! are never counted as lost either.
+//! or not planned) are remembered by number above the mark, and a gap counts only the
+//! numbers between two accepted inputs that never arrived. Clouds are accepted out of
+//! arrival order (one is fitted while newer ones arrive and supersede each other), so
+//! the numbers, not a count, are what is remembered.
+
+/// Numbers above the mark remembered per publisher (inputs in flight at once: a few).
+const REMEMBERED: usize = 8;
 
 /// What is known of one publisher.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -13,8 +18,60 @@ struct Mark {
     publisher: u128,
     /// The highest sequence number of an input accepted from it.
     highest: Option<u64>,
-    /// Inputs from it that arrived since that one and were not accepted.
-    passed_over: u64,
+    /// Numbers above `highest` of inputs from it that arrived and were not accepted
+    /// (the first `len`).
+    passed: [u64; REMEMBERED],
+    len: usize,
+}
+
+impl Mark {
+    fn new(publisher: u128) -> Self {
+        Self {
+            publisher,
+            highest: None,
+            passed: [0; REMEMBERED],
+            len: 0,
+        }
+    }
+
+    fn remember(&mut self, seq: u64) {
+        if self.highest.is_some_and(|h| seq <= h) || self.passed[..self.len].contains(&seq) {
+            return;
+        }
+        if self.len < REMEMBERED {
+            self.passed[self.len] = seq;
+            self.len += 1;
+        } else if let Some(i) = (0..self.len).max_by_key(|&i| self.passed[i])
+            && seq < self.passed[i]
+        {
+            // Full: forget the highest number (the least likely to lie in a real gap).
+            self.passed[i] = seq;
+        }
+    }
+
+    /// Accepts `seq`: the numbers between the mark and it that never arrived.
+    fn accept(&mut self, seq: u64) -> u64 {
+        let lost = self.highest.map_or(0, |high| {
+            let arrived = self.passed[..self.len]
+                .iter()
+                .filter(|&&p| p > high && p < seq)
+                .count() as u64;
+            seq.saturating_sub(high)
+                .saturating_sub(1)
+                .saturating_sub(arrived)
+        });
+        let high = self.highest.map_or(seq, |h| h.max(seq));
+        self.highest = Some(high);
+        let mut kept = 0;
+        for i in 0..self.len {
+            if self.passed[i] > high {
+                self.passed[kept] = self.passed[i];
+                kept += 1;
+            }
+        }
+        self.len = kept;
+        lost
+    }
 }
 
 /// Per-publisher marks. Bounded: the least recently seen publisher is forgotten first.
@@ -36,11 +93,7 @@ impl Sequences {
     fn mark(&mut self, publisher: u128) -> &mut Mark {
         let mark = match self.marks.iter().position(|m| m.publisher == publisher) {
             Some(i) => self.marks.remove(i),
-            None => Mark {
-                publisher,
-                highest: None,
-                passed_over: 0,
-            },
+            None => Mark::new(publisher),
         };
         if self.marks.len() >= Self::CAPACITY {
             self.marks.remove(0);
@@ -49,11 +102,11 @@ impl Sequences {
         self.marks.last_mut().expect("just pushed")
     }
 
-    /// An input from `publisher` arrived and was not accepted (superseded, rejected or
-    /// not planned): it is not lost, and its sequence number is not trusted.
-    pub(super) fn passed_over(&mut self, publisher: u128) {
-        let m = self.mark(publisher);
-        m.passed_over = m.passed_over.saturating_add(1);
+    /// The input numbered `seq` from `publisher` arrived and was not accepted
+    /// (superseded, rejected or not planned): it is not lost, and its number moves no
+    /// mark.
+    pub(super) fn passed_over(&mut self, publisher: u128, seq: u64) {
+        self.mark(publisher).remember(seq);
     }
 
     /// An input numbered `seq` from `publisher` was accepted; returns how many numbers
@@ -61,15 +114,7 @@ impl Sequences {
     /// (a restarted publisher, a duplicate) counts no loss and does not lower the mark,
     /// so `10, 3, 11` counts 0.
     pub(super) fn accepted(&mut self, publisher: u128, seq: u64) -> u64 {
-        let m = self.mark(publisher);
-        let lost = m.highest.map_or(0, |high| {
-            seq.saturating_sub(high)
-                .saturating_sub(1)
-                .saturating_sub(m.passed_over)
-        });
-        m.highest = Some(m.highest.map_or(seq, |high| high.max(seq)));
-        m.passed_over = 0;
-        lost
+        self.mark(publisher).accept(seq)
     }
 
     #[cfg(test)]
@@ -116,21 +161,38 @@ mod tests {
         let mut s = Sequences::new();
         assert_eq!(s.accepted(1, 1), 0);
         // A corrupt input numbered 2^62, rejected: no loss, now or at the next one.
-        s.passed_over(1);
+        s.passed_over(1, 1 << 62);
         assert_eq!(s.accepted(1, 2), 0);
         // A real gap of 5 right after is counted.
         assert_eq!(s.accepted(1, 8), 5);
         // 9 and 10 superseded, 11 rejected, 12 accepted: nothing lost.
-        s.passed_over(1);
-        s.passed_over(1);
-        s.passed_over(1);
+        for seq in [9, 10, 11] {
+            s.passed_over(1, seq);
+        }
         assert_eq!(s.accepted(1, 12), 0);
         // 13 passed over, 14-15 lost, 16 accepted.
-        s.passed_over(1);
+        s.passed_over(1, 13);
         assert_eq!(s.accepted(1, 16), 2);
         // Inputs before the first accepted one count nothing.
-        s.passed_over(2);
+        s.passed_over(2, 7);
         assert_eq!(s.accepted(2, 1 << 62), 0);
         assert_eq!(s.accepted(2, (1 << 62) + 3), 2);
+    }
+
+    #[test]
+    fn clouds_accepted_out_of_arrival_order_lose_nothing() {
+        // Cloud 2 is fitted while 3 and 4 arrive; 4 supersedes 3 before 2's fit ends.
+        let mut s = Sequences::new();
+        assert_eq!(s.accepted(1, 1), 0);
+        s.passed_over(1, 3);
+        assert_eq!(s.accepted(1, 2), 0);
+        assert_eq!(s.accepted(1, 4), 0, "3 arrived (superseded), none lost");
+        // More remembered numbers than fit: the highest are forgotten first.
+        for seq in 5..5 + 2 * REMEMBERED as u64 {
+            s.passed_over(1, seq);
+        }
+        let top = 5 + 2 * REMEMBERED as u64;
+        assert_eq!(s.accepted(1, 5 + REMEMBERED as u64), 0);
+        assert_eq!(s.accepted(1, top), REMEMBERED as u64 - 1);
     }
 }
