@@ -350,7 +350,7 @@ impl Daemon {
     fn supersede_cloud(&mut self, sample: &CloudSample) {
         self.status.superseded_clouds += 1;
         self.status.clouds_finished += 1;
-        self.cloud_seen.passed_over(
+        self.cloud_seen.superseded(
             sample.header().publisher_id().value(),
             sample.user_header().sequence,
         );
@@ -421,7 +421,7 @@ impl Daemon {
         self.status_due = true;
         self.status.map_cloud_sequence = self.planner.map_sequence().unwrap_or(0);
         match report.rejected {
-            Some(_) => self.cloud_seen.passed_over(publisher, header.sequence),
+            Some(_) => self.cloud_seen.rejected(publisher),
             None => {
                 self.status.dropped_clouds += self.cloud_seen.accepted(publisher, header.sequence);
             }
@@ -458,10 +458,10 @@ impl Daemon {
             let candidate = newest.map(|(p, n)| (p, n.timestamp_ns));
             if replaces(candidate, publisher, s.timestamp_ns) {
                 if let Some((old, o)) = newest.replace((publisher, s)) {
-                    self.state_seen.passed_over(old, o.sequence);
+                    self.state_seen.superseded(old, o.sequence);
                 }
             } else {
-                self.state_seen.passed_over(publisher, s.sequence);
+                self.state_seen.superseded(publisher, s.sequence);
             }
         }
         self.status.states_received += received;
@@ -500,7 +500,7 @@ impl Daemon {
             if self.planner.last_planned_state() == Some(&s) {
                 self.status.dropped_states += self.state_seen.accepted(publisher, s.sequence);
             } else {
-                self.state_seen.passed_over(publisher, s.sequence);
+                self.state_seen.rejected(publisher);
             }
         }
         let served = self.status.cycles_served;

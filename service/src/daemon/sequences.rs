@@ -3,11 +3,14 @@
 //! Only an *accepted* input (a state planned on, a cloud whose map was installed) moves
 //! the mark a gap is measured from, because the sequence number of a rejected input is
 //! as untrustworthy as its other fields: one corrupt state numbered 2^62 must not count
-//! 2^62 lost states. Inputs that arrived but were not accepted (superseded, rejected,
-//! or not planned) are remembered by number above the mark, and a gap counts only the
-//! numbers between two accepted inputs that never arrived. Clouds are accepted out of
-//! arrival order (one is fitted while newer ones arrive and supersede each other), so
-//! the numbers, not a count, are what is remembered.
+//! 2^62 lost states. Inputs that arrived but were not accepted are never counted as
+//! lost:
+//! - a *rejected* input (examined and refused, or not planned) is counted, and the
+//!   count is taken off the next gap, whatever its number says;
+//! - a *superseded* input (never examined) is remembered by its number above the mark,
+//!   because clouds are accepted out of arrival order: one is fitted while newer ones
+//!   arrive and supersede each other, so a superseded cloud can belong to the gap after
+//!   the next accepted one.
 
 /// Numbers above the mark remembered per publisher (inputs in flight at once: a few).
 const REMEMBERED: usize = 8;
@@ -18,10 +21,11 @@ struct Mark {
     publisher: u128,
     /// The highest sequence number of an input accepted from it.
     highest: Option<u64>,
-    /// Numbers above `highest` of inputs from it that arrived and were not accepted
-    /// (the first `len`).
+    /// Numbers above `highest` of superseded inputs from it (the first `len`).
     passed: [u64; REMEMBERED],
     len: usize,
+    /// Inputs from it rejected since the last accepted one.
+    rejected: u64,
 }
 
 impl Mark {
@@ -31,6 +35,7 @@ impl Mark {
             highest: None,
             passed: [0; REMEMBERED],
             len: 0,
+            rejected: 0,
         }
     }
 
@@ -59,7 +64,9 @@ impl Mark {
             seq.saturating_sub(high)
                 .saturating_sub(1)
                 .saturating_sub(arrived)
+                .saturating_sub(self.rejected)
         });
+        self.rejected = 0;
         let high = self.highest.map_or(seq, |h| h.max(seq));
         self.highest = Some(high);
         let mut kept = 0;
@@ -102,11 +109,17 @@ impl Sequences {
         self.marks.last_mut().expect("just pushed")
     }
 
-    /// The input numbered `seq` from `publisher` arrived and was not accepted
-    /// (superseded, rejected or not planned): it is not lost, and its number moves no
-    /// mark.
-    pub(super) fn passed_over(&mut self, publisher: u128, seq: u64) {
+    /// The input numbered `seq` from `publisher` arrived and a newer one replaced it
+    /// before it was examined: it is not lost, and its number moves no mark.
+    pub(super) fn superseded(&mut self, publisher: u128, seq: u64) {
         self.mark(publisher).remember(seq);
+    }
+
+    /// An input from `publisher` arrived and was rejected (or not planned): it is not
+    /// lost, and its number (as untrusted as the rest of it) is not used.
+    pub(super) fn rejected(&mut self, publisher: u128) {
+        let m = self.mark(publisher);
+        m.rejected = m.rejected.saturating_add(1);
     }
 
     /// An input numbered `seq` from `publisher` was accepted; returns how many numbers
@@ -161,20 +174,30 @@ mod tests {
         let mut s = Sequences::new();
         assert_eq!(s.accepted(1, 1), 0);
         // A corrupt input numbered 2^62, rejected: no loss, now or at the next one.
-        s.passed_over(1, 1 << 62);
-        assert_eq!(s.accepted(1, 2), 0);
+        s.rejected(1);
+        assert_eq!(s.accepted(1, 3), 0, "2 arrived (with a corrupt number)");
         // A real gap of 5 right after is counted.
-        assert_eq!(s.accepted(1, 8), 5);
-        // 9 and 10 superseded, 11 rejected, 12 accepted: nothing lost.
-        for seq in [9, 10, 11] {
-            s.passed_over(1, seq);
+        assert_eq!(s.accepted(1, 9), 5);
+        // A corrupt number, then a gap of 5: the corrupt one arrived, 5 did not.
+        s.rejected(1);
+        assert_eq!(s.accepted(1, 16), 5);
+        // 17 and 18 superseded, 19 rejected, 20 accepted: nothing lost.
+        s.superseded(1, 17);
+        s.superseded(1, 18);
+        s.rejected(1);
+        assert_eq!(s.accepted(1, 20), 0);
+        // 21 superseded, 22-23 lost, 24 accepted; twelve rejected in a row lose nothing.
+        s.superseded(1, 21);
+        assert_eq!(s.accepted(1, 24), 2);
+        for _ in 0..12 {
+            s.rejected(1);
         }
-        assert_eq!(s.accepted(1, 12), 0);
-        // 13 passed over, 14-15 lost, 16 accepted.
-        s.passed_over(1, 13);
-        assert_eq!(s.accepted(1, 16), 2);
+        assert_eq!(s.accepted(1, 37), 0);
+        // A superseded input numbered 2^62 hides no later gap.
+        s.superseded(1, 1 << 62);
+        assert_eq!(s.accepted(1, 40), 2);
         // Inputs before the first accepted one count nothing.
-        s.passed_over(2, 7);
+        s.superseded(2, 7);
         assert_eq!(s.accepted(2, 1 << 62), 0);
         assert_eq!(s.accepted(2, (1 << 62) + 3), 2);
     }
@@ -184,12 +207,12 @@ mod tests {
         // Cloud 2 is fitted while 3 and 4 arrive; 4 supersedes 3 before 2's fit ends.
         let mut s = Sequences::new();
         assert_eq!(s.accepted(1, 1), 0);
-        s.passed_over(1, 3);
+        s.superseded(1, 3);
         assert_eq!(s.accepted(1, 2), 0);
         assert_eq!(s.accepted(1, 4), 0, "3 arrived (superseded), none lost");
         // More remembered numbers than fit: the highest are forgotten first.
         for seq in 5..5 + 2 * REMEMBERED as u64 {
-            s.passed_over(1, seq);
+            s.superseded(1, seq);
         }
         let top = 5 + 2 * REMEMBERED as u64;
         assert_eq!(s.accepted(1, 5 + REMEMBERED as u64), 0);
