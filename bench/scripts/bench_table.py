@@ -10,8 +10,11 @@ load average, the main run's p50 / p99 of the full-cycle latency, of the service
 OCP1+OCP2, of the in-process planning and the in-process fit, the raw one-point round
 trip's p50 / p99, the statuses and the SQP / interior-point iterations per cycle), then
 the median over the runs of each build and the ratio B / A of those medians.
-A_NAME and B_NAME label the builds (default "before" and "after").
-Standard library only.
+A_NAME and B_NAME label the builds (default "before" and "after"). If the runs wrote
+`--json {run}.json` (see ab.sh), it also prints each run's means over the steady cycles
+(episode starts left out) and their per-round ratios, and the total SQP and
+interior-point iterations of the runs (the work, which should not differ between
+builds that compute the same thing). Standard library only.
 """
 import re
 import statistics
@@ -91,6 +94,63 @@ def main():
             cells.append((ma, mb, mb / ma if ma else float("nan")))
         unit = "µs" if key in ("ipc_wait", "raw1") else "ms"
         print(f"| {label} ({unit}) | {cells[0][0]:.3f} | {cells[0][1]:.3f} | {cells[0][2]:.3f} | {cells[1][0]:.3f} | {cells[1][1]:.3f} | {cells[1][2]:.3f} |")
+    # the rounds' own ratios (ab.sh runs A-i and B-i next to each other)
+    a_by, b_by = dict(runs["A"]), dict(runs["B"])
+    rounds = sorted({s.split("-")[1] for s in a_by if "B-" + s.split("-")[1] in b_by}, key=int)
+    if rounds:
+        print()
+        print(f"Per round (A-i and B-i ran next to each other): {names['B']} / {names['A']} p50, median [min-max] over {len(rounds)} rounds:")
+        print()
+        print("| figure | p50 ratio | p99 ratio |")
+        print("|---|---|---|")
+        for key, label in ROWS:
+            rs = [[b_by["B-" + i][key][j] / a_by["A-" + i][key][j] for i in rounds
+                   if key in a_by["A-" + i] and key in b_by["B-" + i] and a_by["A-" + i][key][j]] for j in (0, 1)]
+            if rs[0]:
+                print(f"| {label} | {statistics.median(rs[0]):.3f} [{min(rs[0]):.2f}-{max(rs[0]):.2f}] | {statistics.median(rs[1]):.3f} [{min(rs[1]):.2f}-{max(rs[1]):.2f}] |")
+
+    means(out, names)
+
+
+def means(out, names):
+    import json
+    stats = {}
+    for path in sorted(out.glob("[AB]-*.json")):
+        d = json.load(open(path))["main"]
+        full = [c for c in d["full"] if not c["episode_start"]]
+        inproc = [c for c in d["inproc"] if not c["episode_start"]]
+        m = lambda xs: statistics.mean(xs) / 1e6 if xs else float("nan")
+        stats[path.stem] = {
+            "latency (ms)": m([c["latency_ns"] for c in full]),
+            "service OCP1+OCP2 (ms)": m([c["ocp1_ns"] + c["ocp2_ns"] for c in full]),
+            "service fit (ms)": m([c["fit_ns"] for c in full if c["fit_ns"]]),
+            "IPC + waiting (µs)": 1e3 * m([c["ipc_wait_ns"] for c in full]),
+            "in-process planning (ms)": m([c["total_ns"] for c in inproc]),
+            "in-process fit (ms)": m([c["fit_ns"] for c in inproc]),
+            "work": (sum(sum(c["iterations"]) for c in full),
+                     sum(sum(c["iterations"]) for c in inproc),
+                     sum(c["qp_iterations"] for c in inproc)),
+        }
+    if not stats:
+        return
+    print()
+    print("Means over the steady cycles (from the runs' JSON); work = SQP iterations of the service's answers, of the in-process cycles, and the in-process interior-point iterations, summed over the run:")
+    print()
+    keys = [k for k in next(iter(stats.values())) if k != "work"]
+    print("| run | " + " | ".join(keys) + " | work |")
+    print("|---" * (len(keys) + 2) + "|")
+    for stem, r in sorted(stats.items(), key=lambda x: (x[0].split("-")[1].zfill(4), x[0])):
+        label = f"{names[stem[0]]}-{stem.split('-')[1]}"
+        print(f"| {label} | " + " | ".join(f"{r[k]:.3f}" for k in keys) + f" | {' / '.join(map(str, r['work']))} |")
+    rounds = sorted({s.split("-")[1] for s in stats if "A-" + s.split("-")[1] in stats and "B-" + s.split("-")[1] in stats}, key=int)
+    if rounds:
+        print()
+        print(f"| mean, {names['B']} / {names['A']} | per round, median [min-max] | medians of the runs |")
+        print("|---|---|---|")
+        for k in keys:
+            rs = [stats["B-" + i][k] / stats["A-" + i][k] for i in rounds]
+            pooled = statistics.median(stats["B-" + i][k] for i in rounds) / statistics.median(stats["A-" + i][k] for i in rounds)
+            print(f"| {k} | {statistics.median(rs):.3f} [{min(rs):.2f}-{max(rs):.2f}] | {pooled:.3f} |")
 
 
 if __name__ == "__main__":
