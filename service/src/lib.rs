@@ -1,7 +1,27 @@
-//! riskplan's planner library. The numerics (`risk_map`, `model`, `ocp`, `sqp`)
-//! know nothing about IPC; `cycle` glues them into one planning cycle; only the
-//! `daemon` module touches iceoryx2.
+//! riskplan's planner library: Wang & Gerdts' risk-based path planning as numerics, one
+//! planning cycle, and the daemon around it.
+//!
+//! The layers, each using only those above it:
+//! 1. [`sys`], `validate`, `builder`: the operating system (thread scheduling, the CPU
+//!    latency request), range checks and the one builder style of the settings.
+//! 2. The numerics, which know nothing about IPC: [`risk_map`] (the B-spline basis, the
+//!    risk map, and its non-negative least-squares fit), [`model`] (the kinematic
+//!    single-track car), [`ocp`] (the discretised two-level OCP, J1 and J2) and [`sqp`]
+//!    (the Gauss-Newton SQP of both levels, its QP subproblems, seeding and warm start).
+//! 3. [`cycle`]: one planning cycle without IPC ([`cycle::Planner`]: validate the inputs,
+//!    refit the map, shift and solve, answer every state).
+//! 4. [`daemon`]: the only module that touches iceoryx2 (the `riskplan-service` binary).
+//!
+//! Where to extend it:
+//! - a new QP backend for the SQP's subproblems: a file in `sqp/subproblem/` that
+//!   implements its `Subproblem` trait (the Riccati and clarabel adapters are the
+//!   examples), selected by [`sqp::SqpSettings::qp_solver`];
+//! - a new fit method: a file in `risk_map/fit/` beside `fixed_point.rs`, `fista.rs` and
+//!   `projected_newton.rs`, selected by [`risk_map::FitSettings::method`];
+//! - a new risk term in J1: the OCP evaluates the risk through [`risk_map::RiskField`]
+//!   (which [`risk_map::RiskMap`] implements), in [`ocp`]'s running cost.
 
+mod builder;
 pub mod cycle;
 pub mod daemon;
 pub mod error;

@@ -297,21 +297,7 @@ impl SqpSettings {
 #[derive(Debug, Clone)]
 pub struct SqpSettingsBuilder(SqpSettings);
 
-macro_rules! setters {
-    ($($name:ident : $ty:ty),* $(,)?) => {
-        impl SqpSettingsBuilder {
-            $(
-                #[doc = concat!("Sets `", stringify!($name), "`.")]
-                pub fn $name(mut self, v: $ty) -> Self {
-                    self.0.$name = v;
-                    self
-                }
-            )*
-        }
-    };
-}
-
-setters!(
+crate::builder::setters!(SqpSettingsBuilder, SqpSettings {
     max_iterations: usize,
     warm_max_iterations: usize,
     max_duration: Option<f64>,
@@ -343,7 +329,7 @@ setters!(
     seed_braking: Vec<f64>,
     seeds_to_solve: usize,
     seed_max_iterations: usize,
-);
+});
 
 impl SqpSettingsBuilder {
     /// Validated settings.

@@ -194,63 +194,24 @@ impl FitSettings {
 #[derive(Debug, Clone)]
 pub struct FitSettingsBuilder(FitSettings);
 
+crate::builder::setters!(
+    FitSettingsBuilder,
+    FitSettings {
+        order: [usize; 2],
+        knot_spacing: f64,
+        lambda: f64,
+        method: FitMethod,
+        kkt_tolerance: f64,
+        max_iterations: usize,
+        max_time: f64,
+        step_factor: f64,
+        preconditioner: FitPreconditioner,
+        lumped_start: bool,
+        single_precision_cg: bool,
+    }
+);
+
 impl FitSettingsBuilder {
-    /// Orders `[k1, k2]`.
-    pub fn order(mut self, order: [usize; 2]) -> Self {
-        self.0.order = order;
-        self
-    }
-    /// Knot spacing (m).
-    pub fn knot_spacing(mut self, spacing: f64) -> Self {
-        self.0.knot_spacing = spacing;
-        self
-    }
-    /// Regularisation lambda.
-    pub fn lambda(mut self, lambda: f64) -> Self {
-        self.0.lambda = lambda;
-        self
-    }
-    /// Method.
-    pub fn method(mut self, method: FitMethod) -> Self {
-        self.0.method = method;
-        self
-    }
-    /// Relative KKT tolerance.
-    pub fn kkt_tolerance(mut self, tol: f64) -> Self {
-        self.0.kkt_tolerance = tol;
-        self
-    }
-    /// Iteration limit.
-    pub fn max_iterations(mut self, n: usize) -> Self {
-        self.0.max_iterations = n;
-        self
-    }
-    /// Time limit (s).
-    pub fn max_time(mut self, seconds: f64) -> Self {
-        self.0.max_time = seconds;
-        self
-    }
-    /// Fixed-point step factor.
-    pub fn step_factor(mut self, f: f64) -> Self {
-        self.0.step_factor = f;
-        self
-    }
-    /// Preconditioner of the projected Newton CG.
-    pub fn preconditioner(mut self, p: FitPreconditioner) -> Self {
-        self.0.preconditioner = p;
-        self
-    }
-    /// Lumped cold start of projected Newton.
-    pub fn lumped_start(mut self, on: bool) -> Self {
-        self.0.lumped_start = on;
-        self
-    }
-    /// f32 products in the projected Newton CG (see
-    /// [`FitSettings::single_precision_cg`]).
-    pub fn single_precision_cg(mut self, on: bool) -> Self {
-        self.0.single_precision_cg = on;
-        self
-    }
     /// Validate and return the settings.
     pub fn build(self) -> Result<FitSettings> {
         self.0.validate()?;
