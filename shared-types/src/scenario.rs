@@ -116,6 +116,102 @@ pub struct Object {
         deserialize_with = "pair::optional"
     )]
     pub velocity: Option<[f64; 2]>,
+    /// Recorded (ground-truth) motion: poses at increasing times, the first at the
+    /// pose where `shape` is given (see [`Object::shape_at`]). Absent for objects
+    /// without a recording; files without it load and save unchanged.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub trajectory: Option<Vec<ObjectState>>,
+}
+
+/// One recorded state of a moving object: time (s from the scenario's t = 0),
+/// reference-point position (m), orientation (rad) and speed (m/s).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObjectState {
+    pub t: f64,
+    pub x: f64,
+    pub y: f64,
+    pub phi: f64,
+    pub v: f64,
+}
+
+impl Object {
+    /// The pose `(position, orientation)` at time `t` (s) along the recorded
+    /// trajectory, linearly interpolated between states (the orientation along the
+    /// shorter arc); `None` without a trajectory or outside its time span, where the
+    /// recording says nothing about the object.
+    pub fn pose_at(&self, t: f64) -> Option<(DVec2, f64)> {
+        let tr = self.trajectory.as_deref()?;
+        let first = tr.first()?;
+        let last = tr.last()?;
+        // A small tolerance so the end states themselves are inside the span
+        // despite rounding of `step * dt`.
+        const EPS: f64 = 1e-9;
+        if !(t >= first.t - EPS && t <= last.t + EPS) {
+            return None;
+        }
+        let i = tr.partition_point(|s| s.t <= t).clamp(1, tr.len().max(1)) - 1;
+        let a = tr[i];
+        let Some(b) = tr.get(i + 1) else {
+            return Some((DVec2::new(a.x, a.y), a.phi));
+        };
+        let dt = b.t - a.t;
+        let s = if dt > 0.0 {
+            ((t - a.t) / dt).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        let pa = DVec2::new(a.x, a.y);
+        let pb = DVec2::new(b.x, b.y);
+        let dphi = (b.phi - a.phi + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+            - std::f64::consts::PI;
+        Some((pa.lerp(pb, s), a.phi + s * dphi))
+    }
+
+    /// The shape at time `t` (s) along the recorded trajectory: `shape` moved
+    /// rigidly from the first state's pose to the pose at `t`. Without a trajectory
+    /// the shape itself (a static object); `None` outside the recording's span.
+    pub fn shape_at(&self, t: f64) -> Option<Shape> {
+        let Some(tr) = self.trajectory.as_deref() else {
+            return Some(self.shape.clone());
+        };
+        let first = tr.first()?;
+        let (p, phi) = self.pose_at(t)?;
+        Some(rigid_move(
+            &self.shape,
+            DVec2::new(first.x, first.y),
+            first.phi,
+            p,
+            phi,
+        ))
+    }
+}
+
+/// `shape` moved by the rigid motion that takes pose `(p0, phi0)` to `(p1, phi1)`.
+pub fn rigid_move(shape: &Shape, p0: DVec2, phi0: f64, p1: DVec2, phi1: f64) -> Shape {
+    let rot = DVec2::from_angle(phi1 - phi0);
+    let map = |q: [f64; 2]| -> [f64; 2] {
+        let r = p1 + rot.rotate(DVec2::new(q[0], q[1]) - p0);
+        [r.x, r.y]
+    };
+    match shape {
+        Shape::Circle { center, radius } => Shape::Circle {
+            center: map(*center),
+            radius: *radius,
+        },
+        Shape::Rect {
+            center,
+            size,
+            heading,
+        } => Shape::Rect {
+            center: map(*center),
+            size: *size,
+            heading: heading + (phi1 - phi0),
+        },
+        Shape::Polygon { points } => Shape::Polygon {
+            points: points.iter().map(|q| map(*q)).collect(),
+        },
+    }
 }
 
 /// Deserialisers of fixed pairs `[a, b]` whose errors say "invalid length 3" for
@@ -147,6 +243,26 @@ pub(crate) mod pair {
             .map(exact::<D, T>)
             .transpose()
     }
+}
+
+/// Table I of the paper extended for traffic scenes: `cyclist` (35) between
+/// pedestrian (40) and truck (30), and `static_obstacle` (10, buildings, pillars,
+/// construction zones) beside `tree`. The values are configuration; these are the
+/// defaults an import writes into a scenario, to be edited there.
+pub fn traffic_risk_values() -> BTreeMap<String, f64> {
+    [
+        ("pedestrian", 40.0),
+        ("cyclist", 35.0),
+        ("truck", 30.0),
+        ("car", 20.0),
+        ("tree", 10.0),
+        ("static_obstacle", 10.0),
+        ("road_shoulder", 10.0),
+        ("free", 0.0),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_string(), v))
+    .collect()
 }
 
 /// The three paper cases (Wang & Gerdts, Sec. IV), embedded in the binary.
@@ -253,6 +369,39 @@ impl Area {
     }
 }
 
+/// A recorded trajectory needs at least one state, finite values and strictly
+/// increasing times (so [`Object::pose_at`] can search it).
+fn validate_trajectory(i: usize, tr: &[ObjectState]) -> Result<(), TypesError> {
+    if tr.is_empty() {
+        return Err(field_err(
+            format!("objects[{i}].trajectory"),
+            "must hold at least one state (omit the key for none)",
+        ));
+    }
+    for (k, s) in tr.iter().enumerate() {
+        for (name, x) in [
+            ("t", s.t),
+            ("x", s.x),
+            ("y", s.y),
+            ("phi", s.phi),
+            ("v", s.v),
+        ] {
+            check_finite(&format!("objects[{i}].trajectory[{k}].{name}"), x)?;
+        }
+        if k > 0 && s.t <= tr[k - 1].t {
+            return Err(field_err(
+                format!("objects[{i}].trajectory[{k}].t"),
+                format!(
+                    "times must increase strictly, got {} after {}",
+                    s.t,
+                    tr[k - 1].t
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
 impl Scenario {
     /// Parses a scenario from JSON and [validates](Scenario::validate) it.
     /// An unknown shape `type` or key gives serde's message, which names it.
@@ -330,6 +479,9 @@ impl Scenario {
                     format!("objects[{i}].velocity"),
                     format!("must be finite, got [{}, {}]", v[0], v[1]),
                 ));
+            }
+            if let Some(tr) = &o.trajectory {
+                validate_trajectory(i, tr)?;
             }
         }
         self.validate_horizon()?;
@@ -633,6 +785,51 @@ mod tests {
             }
         );
         assert_eq!(later.objects[1], s.objects[1]);
+    }
+
+    #[test]
+    fn trajectories_are_optional_and_move_the_shape_rigidly() {
+        let mut s = case1();
+        let plain = s.to_json_string_pretty().unwrap();
+        assert!(!plain.contains("trajectory"), "no key without a trajectory");
+        s.objects[1].shape = Shape::Rect {
+            center: [2.0, 0.0],
+            size: [4.0, 2.0],
+            heading: 0.0,
+        };
+        s.objects[1].trajectory = Some(vec![
+            ObjectState {
+                t: 0.0,
+                x: 0.0,
+                y: 0.0,
+                phi: 0.0,
+                v: 1.0,
+            },
+            ObjectState {
+                t: 1.0,
+                x: 0.0,
+                y: 2.0,
+                phi: std::f64::consts::FRAC_PI_2,
+                v: 1.0,
+            },
+        ]);
+        let back = Scenario::from_json_str(&s.to_json_string_pretty().unwrap()).unwrap();
+        assert_eq!(back, s);
+        let Some(Shape::Rect {
+            center, heading, ..
+        }) = s.objects[1].shape_at(1.0)
+        else {
+            panic!("a rect at t = 1");
+        };
+        assert!((center[0] - 0.0).abs() < 1e-12 && (center[1] - 4.0).abs() < 1e-12);
+        assert!((heading - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+        assert!(s.objects[1].shape_at(1.5).is_none(), "after the recording");
+        assert_eq!(s.objects[0].shape_at(7.0), Some(s.objects[0].shape.clone()));
+        let mut bad = s.clone();
+        bad.objects[1].trajectory.as_mut().unwrap()[1].t = 0.0;
+        assert!(err_of(&bad).contains("`objects[1].trajectory[1].t`"));
+        bad.objects[1].trajectory = Some(vec![]);
+        assert!(err_of(&bad).contains("`objects[1].trajectory`"));
     }
 
     #[test]

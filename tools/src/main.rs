@@ -2,6 +2,7 @@
 //! same library code as the service; see `riskplan --help`.
 
 mod commands;
+mod commonroad;
 mod harness;
 mod plot;
 mod scenario_arg;
@@ -33,6 +34,8 @@ enum Command {
     Plan(commands::plan::Args),
     /// Run the offline pipeline on an embedded paper case and write its figures.
     Demo(commands::demo::Args),
+    /// Import a CommonRoad XML scene as a `risk-scenario/1` file.
+    Import(commands::import::Args),
     /// Make a stream file (.rps) of frames (time, ego state, labelled cloud) from a scenario.
     Stream(commands::stream::Args),
     /// Show what a stream (.rps) or recording (.rpr) file holds.
@@ -54,6 +57,7 @@ fn main() -> Result<()> {
         Command::Map(a) => commands::map::run(a),
         Command::Plan(a) => commands::plan::run(a),
         Command::Demo(a) => commands::demo::run(a),
+        Command::Import(a) => commands::import::run(a),
         Command::Stream(a) => commands::stream::run(a),
         Command::Inspect(a) => commands::inspect::run(a),
         Command::Replay(a) => commands::replay::run(a),

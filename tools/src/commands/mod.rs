@@ -3,6 +3,7 @@
 pub mod bench;
 pub mod demo;
 pub mod fit;
+pub mod import;
 pub mod inspect;
 pub mod map;
 pub mod plan;
