@@ -3,6 +3,7 @@
 
 mod commands;
 mod commonroad;
+mod eval;
 mod harness;
 mod plot;
 mod scenario_arg;
@@ -36,6 +37,9 @@ enum Command {
     Demo(commands::demo::Args),
     /// Import a CommonRoad XML scene as a `risk-scenario/1` file.
     Import(commands::import::Args),
+    /// Evaluate the planner on scenes (CommonRoad XML or scenario JSON) beside two
+    /// baselines, judged by an independent validator; results.jsonl + summary.md.
+    Eval(eval::Args),
     /// Make a stream file (.rps) of frames (time, ego state, labelled cloud) from a scenario.
     Stream(commands::stream::Args),
     /// Show what a stream (.rps) or recording (.rpr) file holds.
@@ -58,6 +62,7 @@ fn main() -> Result<()> {
         Command::Plan(a) => commands::plan::run(a),
         Command::Demo(a) => commands::demo::run(a),
         Command::Import(a) => commands::import::run(a),
+        Command::Eval(a) => eval::run(a),
         Command::Stream(a) => commands::stream::run(a),
         Command::Inspect(a) => commands::inspect::run(a),
         Command::Replay(a) => commands::replay::run(a),

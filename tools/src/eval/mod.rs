@@ -1,0 +1,315 @@
+//! `riskplan eval`: plan every scene in-process (the library code `riskplan plan`
+//! runs), judge the plan and two baselines with the independent [`validate`] module,
+//! write `results.jsonl` (one line per scene, sorted by scene name), `times.jsonl`
+//! (wall and solve times, which differ between runs) and `summary.md`.
+//!
+//! `--shard I/N` (I in 0..N) takes the I-th of N contiguous slices of the scene list
+//! sorted by file name; `--merge DIR...` joins shard outputs. Everything but the
+//! times is deterministic, so the merged `results.jsonl` and `summary.md` are
+//! byte-identical to those of one unsharded run.
+
+pub mod baselines;
+mod report;
+pub mod validate;
+
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use glam::DVec2;
+use riskplan_types::scenario::Scenario;
+use serde::{Deserialize, Serialize};
+
+use crate::commands::import::ImportArgs;
+use crate::commands::plan::{PlanOptions, plan};
+use crate::commonroad::import_file;
+use validate::{Plan, Verdict, judge};
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Scenes: CommonRoad XML or `risk-scenario/1` JSON files, or directories of them.
+    #[arg(value_name = "SCENES", required_unless_present = "merge")]
+    pub scenes: Vec<PathBuf>,
+    /// Output directory (created if missing).
+    #[arg(long, short)]
+    pub out: PathBuf,
+    /// Scenes planned in parallel.
+    #[arg(long, default_value_t = 1)]
+    pub jobs: usize,
+    /// Only the I-th (0-based) of N deterministic slices of the sorted scene list.
+    #[arg(long, value_name = "I/N", value_parser = parse_shard)]
+    pub shard: Option<(usize, usize)>,
+    /// Join the outputs of these eval directories (e.g. shards) into --out.
+    #[arg(long, value_name = "DIR", num_args = 1.., conflicts_with_all = ["scenes", "shard"])]
+    pub merge: Vec<PathBuf>,
+    /// Also draw each scene's map with the three paths (`NAME.png`).
+    #[arg(long)]
+    pub png: bool,
+    #[command(flatten)]
+    pub import: ImportArgs,
+    #[command(flatten)]
+    pub options: PlanOptions,
+}
+
+fn parse_shard(s: &str) -> Result<(usize, usize), String> {
+    let bad = || format!("expected I/N with 0 <= I < N, got \"{s}\"");
+    let (i, n) = s.split_once('/').ok_or_else(bad)?;
+    let (i, n) = (
+        i.trim().parse::<usize>().map_err(|_| bad())?,
+        n.trim().parse::<usize>().map_err(|_| bad())?,
+    );
+    if n == 0 || i >= n {
+        return Err(bad());
+    }
+    Ok((i, n))
+}
+
+/// The planner's part of a scene's result.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlannerRun {
+    /// Solve status of OCP1 and OCP2.
+    pub status: [String; 2],
+    pub iterations: [usize; 2],
+    pub j1_star: f64,
+    pub j1: f64,
+    pub j2: f64,
+    /// The two-level (OCP2) trajectory, judged.
+    pub verdict: Verdict,
+}
+
+/// One line of `results.jsonl`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SceneResult {
+    pub scene: String,
+    /// File name of the scene.
+    pub source: String,
+    pub objects: usize,
+    /// Objects with a recorded trajectory.
+    pub moving_objects: usize,
+    /// Obstacles the import dropped (outside the window, absent at t0, the ego).
+    pub dropped: usize,
+    /// Why the scene could not be planned (None if it was).
+    pub error: Option<String>,
+    pub planner: Option<PlannerRun>,
+    pub brake: Option<Verdict>,
+    pub constant: Option<Verdict>,
+    /// A baseline is collision-free and the planner is not.
+    pub flag: bool,
+}
+
+/// One line of `times.jsonl` (s).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SceneTimes {
+    pub scene: String,
+    pub wall: f64,
+    pub fit: f64,
+    pub solve: f64,
+}
+
+/// The scene files named by `paths` (directories expanded to their `.xml` and
+/// `.json` files), sorted by file name, then path.
+pub fn scene_list(paths: &[PathBuf]) -> Result<Vec<PathBuf>> {
+    let mut out = Vec::new();
+    for p in paths {
+        if p.is_dir() {
+            for e in std::fs::read_dir(p).with_context(|| format!("listing {}", p.display()))? {
+                let f = e?.path();
+                if f.extension().is_some_and(|x| x == "xml" || x == "json") {
+                    out.push(f);
+                }
+            }
+        } else {
+            out.push(p.clone());
+        }
+    }
+    out.sort_by(|a, b| a.file_name().cmp(&b.file_name()).then_with(|| a.cmp(b)));
+    out.dedup();
+    Ok(out)
+}
+
+/// The `i`-th of `n` contiguous, balanced slices of `list`.
+pub fn shard<T: Clone>(list: &[T], (i, n): (usize, usize)) -> Vec<T> {
+    let len = list.len();
+    list[i * len / n..(i + 1) * len / n].to_vec()
+}
+
+/// A scene and what its import dropped.
+fn load(path: &Path, args: &Args) -> Result<(Scenario, usize)> {
+    if path.extension().is_some_and(|x| x == "xml") {
+        let im = import_file(path, &args.import.options())?;
+        let c = im.info.counts;
+        Ok((
+            im.scenario,
+            c.obstacles_outside + c.obstacles_absent + c.obstacles_ego,
+        ))
+    } else {
+        Ok((Scenario::from_path(path)?, 0))
+    }
+}
+
+/// Plans and judges one scene; errors become the result's `error`.
+fn evaluate(path: &Path, args: &Args) -> (SceneResult, SceneTimes) {
+    let start = Instant::now();
+    let stem = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let source = path
+        .file_name()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let mut r = SceneResult {
+        scene: stem.clone(),
+        source,
+        objects: 0,
+        moving_objects: 0,
+        dropped: 0,
+        error: None,
+        planner: None,
+        brake: None,
+        constant: None,
+        flag: false,
+    };
+    let mut times = SceneTimes {
+        scene: stem,
+        wall: 0.0,
+        fit: 0.0,
+        solve: 0.0,
+    };
+    match load(path, args) {
+        Ok((s, dropped)) => {
+            r.scene = s.name.clone();
+            times.scene = s.name.clone();
+            r.objects = s.objects.len();
+            r.moving_objects = s.objects.iter().filter(|o| o.trajectory.is_some()).count();
+            r.dropped = dropped;
+            r.brake = Some(judge(&s, &baselines::braking(&s)));
+            r.constant = Some(judge(&s, &baselines::constant(&s)));
+            match plan_scene(&s, args, &mut times) {
+                Ok(p) => r.planner = Some(p),
+                Err(e) => r.error = Some(format!("{e:#}")),
+            }
+        }
+        Err(e) => r.error = Some(format!("{e:#}")),
+    }
+    let planner_free = r.planner.as_ref().is_some_and(|p| p.verdict.collision_free);
+    let baseline_free = [&r.brake, &r.constant]
+        .iter()
+        .any(|v| v.as_ref().is_some_and(|v| v.collision_free));
+    r.flag = baseline_free && !planner_free;
+    times.wall = start.elapsed().as_secs_f64();
+    (r, times)
+}
+
+fn plan_scene(s: &Scenario, args: &Args, times: &mut SceneTimes) -> Result<PlannerRun> {
+    let out = plan(s.clone(), &args.options, None, None)?;
+    times.fit = out
+        .fit_result
+        .as_ref()
+        .map_or(0.0, |f| f.assembly_time + f.solve_time);
+    let r = &out.result.result;
+    times.solve = r.total_time;
+    let t = &out.result.steering;
+    let p = Plan {
+        t: t.t.clone(),
+        states: t.states.clone(),
+        controls: t.controls.clone(),
+    };
+    let verdict = judge(&out.scenario, &p);
+    if args.png {
+        write_png(&out, s, &p, &args.out)?;
+    }
+    Ok(PlannerRun {
+        status: r.status.map(|st| format!("{st:?}")),
+        iterations: r.iterations,
+        j1_star: r.j1_star,
+        j1: r.j1,
+        j2: r.j2,
+        verdict,
+    })
+}
+
+fn write_png(
+    out: &crate::commands::plan::PlanOutput,
+    s: &Scenario,
+    p: &Plan,
+    dir: &Path,
+) -> Result<()> {
+    use crate::plot::{MAP_PATH_COLORS, PathSeries};
+    let pts = |pl: &Plan| pl.states.iter().map(|x| DVec2::new(x[0], x[1])).collect();
+    let paths = vec![
+        PathSeries {
+            label: "planner (OCP2)".into(),
+            points: pts(p),
+            color: MAP_PATH_COLORS[0],
+        },
+        PathSeries {
+            label: "brake".into(),
+            points: pts(&baselines::braking(s)),
+            color: MAP_PATH_COLORS[1],
+        },
+        PathSeries {
+            label: "constant".into(),
+            points: pts(&baselines::constant(s)),
+            color: MAP_PATH_COLORS[3],
+        },
+    ];
+    crate::commands::map::write_map_image(
+        &dir.join(format!("{}.png", s.name)),
+        &format!("{}: planner and baselines", s.name),
+        &out.map,
+        Some(s),
+        &paths,
+    )
+}
+
+/// Runs `evaluate` on every scene with `jobs` threads; results in list order.
+fn run_all(list: &[PathBuf], args: &Args) -> Vec<(SceneResult, SceneTimes)> {
+    let next = AtomicUsize::new(0);
+    let slots: Mutex<Vec<Option<(SceneResult, SceneTimes)>>> = Mutex::new(vec![None; list.len()]);
+    std::thread::scope(|sc| {
+        for _ in 0..args.jobs.clamp(1, list.len().max(1)) {
+            sc.spawn(|| {
+                loop {
+                    let i = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(path) = list.get(i) else { break };
+                    let res = evaluate(path, args);
+                    eprintln!("{}", report::progress_line(&res.0, &res.1));
+                    if let Ok(mut s) = slots.lock() {
+                        s[i] = Some(res);
+                    }
+                }
+            });
+        }
+    });
+    slots
+        .into_inner()
+        .unwrap_or_default()
+        .into_iter()
+        .flatten()
+        .collect()
+}
+
+pub fn run(args: Args) -> Result<()> {
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let (results, times) = if args.merge.is_empty() {
+        let mut list = scene_list(&args.scenes)?;
+        if list.is_empty() {
+            bail!("no scenes (give .xml / .json files or directories holding them)");
+        }
+        if let Some(sh) = args.shard {
+            list = shard(&list, sh);
+        }
+        let all = run_all(&list, &args);
+        all.into_iter().unzip()
+    } else {
+        report::read_dirs(&args.merge)?
+    };
+    report::write_all(&args.out, results, times)
+}
+
+#[cfg(test)]
+mod tests;
