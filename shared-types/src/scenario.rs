@@ -425,13 +425,22 @@ impl Scenario {
         serde_json::to_string_pretty(self).map_err(|source| TypesError::Json { what: WHAT, source })
     }
 
-    /// The scenario at time `t` (s): every object with a `velocity` moved by
-    /// `velocity * t` (constant-velocity motion, the paper's future work on
-    /// dynamic obstacles). Everything else is unchanged.
+    /// The scenario at time `t` (s): every object with a recorded `trajectory` at
+    /// its recorded pose (before the recording's start its first pose, after its end
+    /// its last: a perception simulation keeps seeing it where it was last), every
+    /// other object with a `velocity` moved by `velocity * t` (constant-velocity
+    /// motion, the paper's future work on dynamic obstacles). Everything else is
+    /// unchanged.
     pub fn at_time(&self, t: f64) -> Scenario {
         let mut s = self.clone();
         for o in &mut s.objects {
-            if let Some(v) = o.velocity {
+            if let Some(tr) = o.trajectory.as_deref()
+                && let (Some(first), Some(last)) = (tr.first(), tr.last())
+            {
+                if let Some(shape) = o.shape_at(t.clamp(first.t, last.t)) {
+                    o.shape = shape;
+                }
+            } else if let Some(v) = o.velocity {
                 o.shape = o.shape.translated(t * DVec2::new(v[0], v[1]));
             }
         }
@@ -824,6 +833,16 @@ mod tests {
         assert!((center[0] - 0.0).abs() < 1e-12 && (center[1] - 4.0).abs() < 1e-12);
         assert!((heading - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
         assert!(s.objects[1].shape_at(1.5).is_none(), "after the recording");
+        // A stream sees the recorded pose, and the last one after the recording.
+        s.objects[1].velocity = Some([100.0, 0.0]);
+        assert_eq!(
+            Some(s.at_time(1.0).objects[1].shape.clone()),
+            s.objects[1].shape_at(1.0)
+        );
+        assert_eq!(
+            Some(s.at_time(9.0).objects[1].shape.clone()),
+            s.objects[1].shape_at(1.0)
+        );
         assert_eq!(s.objects[0].shape_at(7.0), Some(s.objects[0].shape.clone()));
         let mut bad = s.clone();
         bad.objects[1].trajectory.as_mut().unwrap()[1].t = 0.0;

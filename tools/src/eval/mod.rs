@@ -9,6 +9,7 @@
 //! byte-identical to those of one unsharded run.
 
 pub mod baselines;
+pub mod closed;
 mod report;
 pub mod validate;
 
@@ -47,6 +48,13 @@ pub struct Args {
     /// Also draw each scene's map with the three paths (`NAME.png`).
     #[arg(long)]
     pub png: bool,
+    /// Also drive each scene in closed loop through a private in-process planning
+    /// service (objects moving along their recordings), judged the same way.
+    #[arg(long)]
+    pub closed_loop: bool,
+    /// Duration of the closed-loop drive (s).
+    #[arg(long, default_value_t = 3.0, requires = "closed_loop")]
+    pub duration: f64,
     #[command(flatten)]
     pub import: ImportArgs,
     #[command(flatten)]
@@ -97,6 +105,12 @@ pub struct SceneResult {
     pub constant: Option<Verdict>,
     /// A baseline is collision-free and the planner is not.
     pub flag: bool,
+    /// The closed-loop drive (with `--closed-loop`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub closed: Option<closed::ClosedRun>,
+    /// Why the closed-loop drive failed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub closed_error: Option<String>,
 }
 
 /// One line of `times.jsonl` (s).
@@ -171,6 +185,8 @@ fn evaluate(path: &Path, args: &Args) -> (SceneResult, SceneTimes) {
         brake: None,
         constant: None,
         flag: false,
+        closed: None,
+        closed_error: None,
     };
     let mut times = SceneTimes {
         scene: stem,
@@ -190,6 +206,13 @@ fn evaluate(path: &Path, args: &Args) -> (SceneResult, SceneTimes) {
             match plan_scene(&s, args, &mut times) {
                 Ok(p) => r.planner = Some(p),
                 Err(e) => r.error = Some(format!("{e:#}")),
+            }
+            if args.closed_loop {
+                let work = args.out.join("streams");
+                match closed::run_scene(&s, args.duration, &args.options.cloud, &work) {
+                    Ok(c) => r.closed = Some(c),
+                    Err(e) => r.closed_error = Some(format!("{e:#}")),
+                }
             }
         }
         Err(e) => r.error = Some(format!("{e:#}")),

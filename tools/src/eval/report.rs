@@ -112,6 +112,12 @@ fn contact(c: &Option<Contact>) -> String {
     }
 }
 
+/// `answered/frames` and the statuses of a closed-loop drive.
+fn closed_status(c: &super::closed::ClosedRun) -> String {
+    let st: Vec<String> = c.statuses.iter().map(|(k, n)| format!("{k} {n}")).collect();
+    format!("{}/{} answered: {}", c.answered, c.frames, st.join(", "))
+}
+
 /// `x` with 2 decimals, never `-0.00`.
 fn f2(x: f64) -> String {
     if x.abs() < 0.005 {
@@ -167,7 +173,12 @@ pub fn summary(results: &[SceneResult]) -> String {
         .filter(|r| r.flag)
         .map(|r| r.scene.as_str())
         .collect();
-    let _ = writeln!(s, "# riskplan eval (open loop)\n");
+    let mode = if results.iter().any(|r| r.closed.is_some()) {
+        "open and closed loop"
+    } else {
+        "open loop"
+    };
+    let _ = writeln!(s, "# riskplan eval ({mode})\n");
     let _ = writeln!(
         s,
         "{} scenes, {planned} planned, {} failed; flagged (a baseline collision-free, the planner not): {}\n",
@@ -184,7 +195,8 @@ pub fn summary(results: &[SceneResult]) -> String {
         "| run | judged | valid | no collision (frozen) | no collision (moving) | drove into (moving) | hit from behind (moving) | on road |"
     );
     let _ = writeln!(s, "|---|---|---|---|---|---|---|---|");
-    let runs: [(&str, Tally); 3] = [
+    let closed: Vec<_> = results.iter().filter_map(|r| r.closed.as_ref()).collect();
+    let mut runs: Vec<(&str, Tally)> = vec![
         (
             "planner",
             tally(
@@ -202,6 +214,17 @@ pub fn summary(results: &[SceneResult]) -> String {
             tally(results.iter().filter_map(|r| r.constant.as_ref())),
         ),
     ];
+    if !closed.is_empty() {
+        runs.push((
+            "closed loop: planner",
+            tally(closed.iter().map(|c| &c.verdict)),
+        ));
+        runs.push(("closed loop: brake", tally(closed.iter().map(|c| &c.brake))));
+        runs.push((
+            "closed loop: constant",
+            tally(closed.iter().map(|c| &c.constant)),
+        ));
+    }
     for (name, t) in runs {
         let _ = writeln!(
             s,
@@ -231,6 +254,16 @@ pub fn summary(results: &[SceneResult]) -> String {
                 e.replace('|', "/")
             );
         }
+        if let Some(e) = &r.closed_error {
+            let _ = writeln!(
+                s,
+                "| {head} | {} ({}) | closed loop | error: {} | | | | | | | |",
+                r.objects,
+                r.moving_objects,
+                e.replace('|', "/")
+            );
+        }
+        let c = r.closed.as_ref();
         let rows = [
             (
                 "planner",
@@ -242,6 +275,15 @@ pub fn summary(results: &[SceneResult]) -> String {
             (
                 "constant",
                 r.constant.as_ref().map(|v| ("-".to_string(), v)),
+            ),
+            (
+                "closed loop: planner",
+                c.map(|c| (closed_status(c), &c.verdict)),
+            ),
+            ("closed loop: brake", c.map(|c| ("-".to_string(), &c.brake))),
+            (
+                "closed loop: constant",
+                c.map(|c| ("-".to_string(), &c.constant)),
             ),
         ];
         for (name, row) in rows {

@@ -285,3 +285,55 @@ fn eval_on_the_shared_scenes_plans_every_scene_validly_and_shards_merge_exactly(
     }
     std::fs::remove_dir_all(&tmp).ok();
 }
+
+#[test]
+fn closed_loop_drives_a_scene_through_a_private_service() {
+    let Some(files) = crate::commonroad::tests::shared_scenes() else {
+        eprintln!(
+            "SKIPPED: no CommonRoad scenes (../shared/commonroad beside the workspace, or $RISKPLAN_COMMONROAD_DIR)"
+        );
+        return;
+    };
+    let Some(zip) = files
+        .iter()
+        .find(|f| f.to_string_lossy().contains("ZAM_Zip"))
+    else {
+        eprintln!("SKIPPED: ZAM_Zip-1_56_T-1.xml is not among the shared scenes");
+        return;
+    };
+    let tmp = std::env::temp_dir().join(format!("riskplan-eval-closed-{}", std::process::id()));
+    let out = tmp.to_str().unwrap();
+    eval_cli(&[
+        zip.to_str().unwrap(),
+        "--out",
+        out,
+        "--closed-loop",
+        "--duration",
+        "1.5",
+    ])
+    .unwrap();
+    let text = std::fs::read_to_string(tmp.join(report::RESULTS)).unwrap();
+    let r: SceneResult = serde_json::from_str(text.lines().next().unwrap()).unwrap();
+    assert!(r.closed_error.is_none(), "{:?}", r.closed_error);
+    let c = r.closed.expect("a closed-loop drive");
+    assert_eq!(c.frames, 16, "1.5 s at 10 Hz");
+    assert_eq!(c.answered, c.frames);
+    assert!(
+        c.verdict.valid,
+        "the driven path re-simulates: {:?}",
+        c.verdict
+    );
+    assert!((c.duration - 1.5).abs() < 1e-9);
+    let summary = std::fs::read_to_string(tmp.join(report::SUMMARY)).unwrap();
+    assert!(
+        summary.contains("| closed loop: planner | 1 | 1 |"),
+        "{summary}"
+    );
+    assert!(
+        !tmp.join("streams")
+            .join(format!("{}.rps", r.scene))
+            .exists(),
+        "stream removed"
+    );
+    std::fs::remove_dir_all(&tmp).ok();
+}

@@ -110,6 +110,13 @@ pub fn service_config(
     if let Some(b) = budget_ms {
         c.cycle.budget_ms = b;
     }
+    // A private service is sized to its stream: a larger area than the default
+    // coefficient cap allows (e.g. an imported 100 m x 100 m window) would otherwise
+    // have every cloud refused as InvalidArea.
+    let a = scenario.area;
+    let count = |w: f64, k: usize| (w / c.fit.knot_spacing).ceil() as usize + k;
+    let needed = count(a.width(), c.fit.order[0]) * count(a.height(), c.fit.order[1]);
+    c.map.max_coefficients = c.map.max_coefficients.max(needed);
     c.validate()
         .context("planner configuration for the stream")?;
     Ok(c)
