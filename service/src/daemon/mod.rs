@@ -475,10 +475,13 @@ impl Daemon {
     /// again), plan and publish.
     fn serve(&mut self, woke: Instant, timer: bool) -> Result<()> {
         self.poll_fit(Duration::ZERO)?;
-        let receive_ns = self.take_clouds()?.unwrap_or(0);
+        let mut receive_ns = self.take_clouds()?.unwrap_or(0);
         let taken = self.take_states()?;
         let state = taken.map(|(_, s)| s);
         if state.is_some_and(|s| self.planner.needs_map(&s)) {
+            // A client delivers its cloud before its state (`PlannerClient::resync`): one
+            // that arrived while the states were taken is this state's map.
+            receive_ns += self.take_clouds()?.unwrap_or(0);
             // No usable map: the fit in flight (if any) is worth waiting for.
             let left = self.budget.saturating_sub(woke.elapsed()).mul_f64(0.5);
             self.poll_fit(left)?;
