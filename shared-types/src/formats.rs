@@ -89,6 +89,25 @@ pub struct TrajectoryFile {
     /// Free-form solver report: status, iterations, residuals, times.
     #[serde(default)]
     pub solver: serde_json::Value,
+    /// How `j1` was computed, so that an outside checker can recompute it (absent in
+    /// files written before it was recorded).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub j1_quadrature: Option<J1Quadrature>,
+}
+
+/// The quadrature of J1 (see docs/FORMAT.md): on each shooting interval, `samples_per_interval`
+/// equal RK4 substeps; the samples are the substep ends plus `t = 0`, weighted by the
+/// composite trapezoidal rule over `[0, t_final]`; at each sample the running cost is the
+/// mean of `(v risk(p_b))^2` over the body points `p_b = (x, y) + s_b (cos phi, sin phi)`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct J1Quadrature {
+    /// Always `"trapezoid"`.
+    pub rule: String,
+    /// Substeps (and samples) per shooting interval.
+    pub samples_per_interval: usize,
+    /// The body points' distances `s_b` ahead of the rear axle (m).
+    pub body_offsets: Vec<f64>,
 }
 
 fn parse<T: DeserializeOwned>(what: &'static str, text: &str) -> Result<T, TypesError> {
@@ -428,6 +447,7 @@ mod tests {
             j1_star: 1.4,
             epsilon: 0.1,
             solver: serde_json::json!({"status": "solved"}),
+            j1_quadrature: None,
         }
     }
 

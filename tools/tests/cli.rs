@@ -492,12 +492,71 @@ fn the_demo_runs_end_to_end_and_writes_its_figures() {
     for (name, size) in expected {
         assert_eq!(png_size(&out.join(name)), size, "{name}");
     }
+    let map_file =
+        riskplan_types::formats::RiskMapFile::from_path(out.join("paper-case-1.map.json"))
+            .expect("map file");
+    let map = riskplan_service::risk_map::RiskMap::from_file(&map_file).expect("map");
+    let vehicle = riskplan_types::scenario::paper_case(1)
+        .expect("case")
+        .vehicle;
     for stage in ["risk", "steering"] {
-        riskplan_types::formats::TrajectoryFile::from_path(
+        let f = riskplan_types::formats::TrajectoryFile::from_path(
             out.join(format!("paper-case-1.{stage}.json")),
         )
-        .unwrap()
-        .validate()
         .unwrap();
+        f.validate().unwrap();
+        let j1 = recomputed_j1(&f, &map, &vehicle);
+        assert!(
+            (j1 - f.j1).abs() <= 1e-9 * f.j1.abs().max(1e-12),
+            "{stage}: J1 recomputed from the file {j1:e}, recorded {:e}",
+            f.j1
+        );
     }
+}
+
+/// J1 recomputed as an outside checker would, from a trajectory file's nodes, controls
+/// and `j1_quadrature`, and the map file: each interval re-simulated by RK4 substeps,
+/// the trapezoidal rule over the samples, the mean over the body points.
+fn recomputed_j1(
+    f: &riskplan_types::formats::TrajectoryFile,
+    map: &riskplan_service::risk_map::RiskMap,
+    vehicle: &riskplan_types::scenario::Vehicle,
+) -> f64 {
+    use riskplan_service::risk_map::RiskField;
+    let q = f
+        .j1_quadrature
+        .as_ref()
+        .expect("the file records its J1 quadrature");
+    assert_eq!(q.rule, "trapezoid");
+    let model = riskplan_service::model::CarModel {
+        wheelbase: vehicle.wheelbase,
+        steer_latency: vehicle.steer_latency,
+    };
+    let cost = |x: &[f64; 5]| {
+        let sum: f64 = q
+            .body_offsets
+            .iter()
+            .map(|s| {
+                let p = glam::DVec2::new(x[0] + s * x[2].cos(), x[1] + s * x[2].sin());
+                (x[3] * map.value_gradient(p).0).powi(2)
+            })
+            .sum();
+        sum / q.body_offsets.len() as f64
+    };
+    let n = f.a.len();
+    let mut samples = Vec::new();
+    let mut x = [f.x[0], f.y[0], f.phi[0], f.v[0], f.delta[0]];
+    samples.push((0.0, cost(&x)));
+    for k in 0..n {
+        x = [f.x[k], f.y[k], f.phi[k], f.v[k], f.delta[k]];
+        let h = (f.t[k + 1] - f.t[k]) / q.samples_per_interval as f64;
+        for j in 1..=q.samples_per_interval {
+            x = model.integrate(&x, &[f.a[k], f.delta_s[k]], h, 1);
+            samples.push((f.t[k] + j as f64 * h, cost(&x)));
+        }
+    }
+    samples
+        .windows(2)
+        .map(|w| 0.5 * (w[1].0 - w[0].0) * (w[0].1 + w[1].1))
+        .sum()
 }

@@ -90,6 +90,7 @@ impl Trajectory {
             j1_star,
             epsilon,
             solver: Default::default(),
+            j1_quadrature: None,
         }
     }
 }

@@ -150,6 +150,11 @@ pub fn write_outputs(out: &PlanOutput, dir: &Path, png: bool) -> Result<()> {
     for traj in [&out.result.risk, &out.result.steering] {
         let mut tf = traj.to_file(name, r.j1_star, r.epsilon);
         tf.solver = solver_info(r, out.qp_solver);
+        tf.j1_quadrature = Some(riskplan_types::formats::J1Quadrature {
+            rule: "trapezoid".into(),
+            samples_per_interval: out.problem.substeps(),
+            body_offsets: out.problem.body_offsets(),
+        });
         let path = file(&format!("{}.json", stage_name(traj.stage)));
         std::fs::write(&path, serde_json::to_string_pretty(&tf)?)
             .with_context(|| format!("writing {}", path.display()))?;
