@@ -12,7 +12,7 @@ use clarabel::solver::{
     DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
 };
 
-use super::subproblem::SubproblemStatus;
+use super::subproblem::status::SubproblemStatus;
 
 /// A CSC pattern built from a fixed triplet order.
 #[derive(Debug, Clone)]

@@ -7,12 +7,7 @@
 use super::normal_matrix::NormalMatrix;
 use super::problem::Problem;
 use super::vector::{arr, lanes8, objective};
-use super::work::Work;
-
-/// The line search updates `H trial` entry by entry (instead of a product) while at
-/// most this fraction of the coefficients differ from `c + alpha d_F` (measured
-/// break-even; BENCHMARKS.md).
-pub(crate) const SPARSE_TRIAL_FRACTION: f64 = 0.015;
+use super::work::{SPARSE_TRIAL_FRACTION, Work};
 
 /// How an Armijo search ended.
 #[derive(Debug, Clone, Copy)]

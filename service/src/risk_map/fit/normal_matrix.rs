@@ -9,12 +9,14 @@ pub(crate) mod assembly;
 
 use super::simd::{madd, madd32, simd_available, simd_pair};
 use super::vector::dot;
-use super::work::Work;
 use crate::risk_map::basis::KnotVector;
 
 /// Widest stencil in y (`2 k2 - 1`) whose CG products can be f32
 /// ([`super::FitSettings::single_precision_cg`]); wider ones (order > 5) stay f64.
 pub(crate) const MAX_SINGLE_STENCIL: usize = 9;
+/// Lines factored and solved in lockstep by the line-block preconditioners (one
+/// vector lane per line).
+pub(crate) const LINES: usize = 8;
 
 /// `H` for one knot layout: coefficient `(i, j)` couples only to `(i + di, j + dj)`
 /// with `|di| < k1`, `|dj| < k2`, so H is `(2 k1 - 1) (2 k2 - 1)` planes of `n1 n2`.
@@ -258,31 +260,7 @@ impl NormalMatrix {
         best
     }
 
-    /// `w.hc = H c` in f64 (as [`Self::apply`]) that also writes H rounded to f32 into
-    /// `w.h32`, in one pass over H.
-    #[inline(always)]
-    pub(crate) fn product_rounding(&self, w: &mut Work, c: &[f64]) {
-        w.allocate_single(self);
-        self.pad(&mut w.padded, c);
-        w.products += 1;
-        #[cfg(target_arch = "x86_64")]
-        if self.simd {
-            // SAFETY: `simd` is true only if the CPU reported avx2 and fma.
-            unsafe {
-                match self.sw {
-                    1 => self.product_rounding_avx2::<1>(&w.padded, &mut w.hc, &mut w.h32),
-                    3 => self.product_rounding_avx2::<3>(&w.padded, &mut w.hc, &mut w.h32),
-                    5 => self.product_rounding_avx2::<5>(&w.padded, &mut w.hc, &mut w.h32),
-                    7 => self.product_rounding_avx2::<7>(&w.padded, &mut w.hc, &mut w.h32),
-                    _ => self.product_rounding_avx2::<9>(&w.padded, &mut w.hc, &mut w.h32),
-                }
-            }
-            return;
-        }
-        self.product_rounding_blocks(&w.padded, &mut w.hc, &mut w.h32, 0);
-    }
-
-    /// [`Self::product_rounding`] by x-line and block of eight y indices, from block
+    /// [`super::work::Work::product_rounding`] by x-line and block of eight y indices, from block
     /// `first_block` of each line on (the blocks before are done by the caller).
     pub(crate) fn product_rounding_blocks(
         &self,
@@ -322,14 +300,14 @@ impl NormalMatrix {
         }
     }
 
-    /// [`Self::product_rounding`] with AVX2 + FMA for stencil width `SW` in y (at most
+    /// [`super::work::Work::product_rounding`] with AVX2 + FMA for stencil width `SW` in y (at most
     /// [`MAX_SINGLE_STENCIL`]), in the order of [`Self::product_fused`] (H read plane
     /// row by plane row, so the same sums): each vector of four entries is also stored
     /// rounded into its place in the blocked layout; the last, partial block of eight
     /// of each line by [`Self::product_rounding_blocks`].
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
-    unsafe fn product_rounding_avx2<const SW: usize>(
+    pub(crate) unsafe fn product_rounding_avx2<const SW: usize>(
         &self,
         padded: &[f64],
         y: &mut [f64],

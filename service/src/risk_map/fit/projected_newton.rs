@@ -134,7 +134,7 @@ impl Problem<'_> {
         }
         if single {
             // H c, and H rounded to f32 for the CG, in one pass over H.
-            self.h.product_rounding(w, c);
+            w.product_rounding(self.h, c);
         } else {
             self.h
                 .apply(&mut w.products, &mut w.padded, c, None, &mut w.hc);

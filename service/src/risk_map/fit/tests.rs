@@ -473,7 +473,7 @@ fn f32_product_matches_the_f64_product_to_its_rounding() {
         f.h.apply(&mut count, &mut w.padded, &ax, None, &mut bound);
         // The f64 product that rounds H on the way: the same sums as the DIA
         // product, and every stencil entry rounded into its place.
-        f.h.product_rounding(&mut w, &x);
+        w.product_rounding(&f.h, &x);
         for r in 0..n {
             assert!((w.hc[r] - y[r]).abs() <= 1e-12 * bound[r], "{order:?} {r}");
         }

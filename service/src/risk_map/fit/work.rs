@@ -1,9 +1,13 @@
 //! The solvers' work vectors: allocated once per fitter, owned by it and lent to each
 //! solve (`&mut Work`), so a solve allocates nothing (the f32 copy of H on first use).
 
-use super::line_search::SPARSE_TRIAL_FRACTION;
+use super::normal_matrix::LINES;
 use super::normal_matrix::NormalMatrix;
-use super::precond::LINES;
+
+/// The line search updates `H trial` entry by entry (instead of a product) while at
+/// most this fraction of the coefficients differ from `c + alpha d_F` (measured
+/// break-even; BENCHMARKS.md).
+pub(crate) const SPARSE_TRIAL_FRACTION: f64 = 0.015;
 
 /// Work vectors of the methods, the CG and the preconditioners.
 #[derive(Debug, Clone, Default)]
@@ -108,5 +112,30 @@ impl Work {
         if self.padded32.len() != padded_len {
             self.padded32 = vec![0.0; padded_len];
         }
+    }
+
+    /// `self.hc = H c` in f64 (as [`NormalMatrix::apply`]) that also writes H rounded to
+    /// f32 into `self.h32`, in one pass over H.
+    #[inline(always)]
+    pub(crate) fn product_rounding(&mut self, h: &NormalMatrix, c: &[f64]) {
+        let w = self;
+        w.allocate_single(h);
+        h.pad(&mut w.padded, c);
+        w.products += 1;
+        #[cfg(target_arch = "x86_64")]
+        if h.simd {
+            // SAFETY: `simd` is true only if the CPU reported avx2 and fma.
+            unsafe {
+                match h.sw {
+                    1 => h.product_rounding_avx2::<1>(&w.padded, &mut w.hc, &mut w.h32),
+                    3 => h.product_rounding_avx2::<3>(&w.padded, &mut w.hc, &mut w.h32),
+                    5 => h.product_rounding_avx2::<5>(&w.padded, &mut w.hc, &mut w.h32),
+                    7 => h.product_rounding_avx2::<7>(&w.padded, &mut w.hc, &mut w.h32),
+                    _ => h.product_rounding_avx2::<9>(&w.padded, &mut w.hc, &mut w.h32),
+                }
+            }
+            return;
+        }
+        h.product_rounding_blocks(&w.padded, &mut w.hc, &mut w.h32, 0);
     }
 }

@@ -16,6 +16,7 @@
 
 mod clarabel;
 mod riccati;
+pub(crate) mod status;
 
 use std::ops::Range;
 
@@ -24,17 +25,7 @@ use super::riccati::{Start, WarmState};
 use super::settings::QpSolverKind;
 use crate::model::{NX, NXU, State};
 use crate::ocp::{Linearization, OcpProblem, Stage};
-
-/// How a subproblem solve ended (both backends).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(crate) enum SubproblemStatus {
-    /// Solved, or solved to the backend's reduced "almost solved" tolerances: usable.
-    Solved,
-    /// Primal or dual infeasible (most likely the quadratic risk budget cannot be met).
-    Infeasible,
-    /// Anything else: non-finite numbers, a lost factorisation, iterations, no progress.
-    Failed,
-}
+pub(crate) use status::SubproblemStatus;
 
 /// What a subproblem is built from: the linearisation `lin` at the iterate `w`, the
 /// Levenberg-Marquardt `mu` and (OCP2) the risk budget `J1* + eps`, tightened by

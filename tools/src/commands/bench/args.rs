@@ -11,7 +11,6 @@ use serde::Serialize;
 use super::DEFAULT_CYCLES;
 use super::DEFAULT_PINGS_PER_CYCLE;
 use super::ego::EgoMode;
-use super::peer::EchoMode;
 use super::workload::DEFAULT_WOBBLE;
 
 #[derive(Debug, clap::Args)]
@@ -251,4 +250,16 @@ impl BenchOptions {
             verbose: true,
         }
     }
+}
+
+/// Where the echo side of the raw-IPC baseline runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub enum EchoMode {
+    /// In the planning service's own WaitSet loop (same two processes as the cycle).
+    Daemon,
+    /// In a `riskplan bench --echo-peer` process next to the service.
+    Process,
+    /// In a thread of the bench process (tests only).
+    #[allow(dead_code)]
+    Thread,
 }

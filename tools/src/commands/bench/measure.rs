@@ -14,58 +14,13 @@ use riskplan_types::wire::{
 use serde::Serialize;
 
 use super::args::BenchOptions;
+use super::args::EchoMode;
 use super::ego::{Ego, EgoMode};
-use super::peer::{EchoMode, Peer};
+use super::peer::{FullSample, Peer};
 use super::workload::Workload;
 use super::{FRAME_RATE, PING_TIMEOUT};
 use crate::harness::spawn::service_config;
 use crate::harness::stats::quantile;
-
-/// One full cycle over IPC.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct FullSample {
-    /// State sequence sent, and the one the answer says it answers.
-    pub sequence: u64,
-    pub answered_sequence: u64,
-    pub episode_start: bool,
-    /// The ego state sent `[x, y, phi, v, delta]`.
-    pub ego: [f64; 5],
-    /// Warm-start gap of the state sent (m, see [`Ego::state_at`]; NaN: none).
-    pub start_gap_m: f64,
-    /// State published -> trajectory received (ns).
-    pub latency_ns: u64,
-    /// Publishing the cloud (copy into shared memory + send + notify), before the state (ns).
-    pub cloud_publish_ns: u64,
-    /// Publishing the state (send + notify), the first part of the latency (ns).
-    pub state_publish_ns: u64,
-    /// The first full cycle of its block (after the block before's pings and
-    /// in-process cycles: the service has been idle for a while).
-    pub block_start: bool,
-    /// The service's own timing fields (ns).
-    pub receive_ns: u64,
-    pub fit_ns: u64,
-    pub ocp1_ns: u64,
-    pub ocp2_ns: u64,
-    pub cycle_ns: u64,
-    /// The service's time inside the latency: `cycle_ns`, plus `fit_ns` when the fit ran
-    /// in an earlier wake-up (on the cloud event) than the cycle (on the state event).
-    pub service_ns: u64,
-    /// `latency - service` (ns, may be slightly negative, see the notes).
-    pub ipc_wait_ns: i64,
-    /// True when the fit ran in the same wake-up as the cycle (inline fit only).
-    pub fit_in_cycle: bool,
-    /// The service fitted on its background thread (the fit is not in `service_ns`).
-    pub fit_in_background: bool,
-    /// Cloud published -> the service reports its map in use (background fit; the
-    /// fit overlapped the cycle; ns). 0 with the inline fit.
-    pub map_ns: u64,
-    /// Cycles the map planned on lags this cycle's cloud: 0 = planned on it (inline
-    /// fit), 1 = on the previous cloud's map (its fit ran beside the previous cycle).
-    pub map_lag: u64,
-    pub status: u32,
-    pub iterations: [u32; 2],
-    pub warm: bool,
-}
 
 /// One in-process cycle (no IPC).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]

@@ -6,7 +6,8 @@ use riskplan_types::wire::PlanStatus;
 
 use super::FRAME_RATE;
 use super::args::{BenchOptions, FitCpu};
-use super::measure::{BenchReport, FullSample, InProcSample, RunResult};
+use super::measure::{BenchReport, InProcSample, RunResult};
+use super::peer::FullSample;
 use crate::harness::stats::{Histogram, Summary, summarize};
 
 /// What the report says about the CPU latency bound asked for and the one in force.

@@ -9,9 +9,9 @@ use riskplan_service::cycle::FitPriority;
 use riskplan_types::scenario::paper_case;
 use riskplan_types::wire::PlanStatus;
 
+use super::args::EchoMode;
 use super::args::FitCpu;
 use super::ego::EgoMode;
-use super::peer::EchoMode;
 use super::report::{Figures, detail};
 use super::workload::DEFAULT_WOBBLE;
 use super::*;

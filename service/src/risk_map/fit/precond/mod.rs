@@ -5,13 +5,10 @@ mod jacobi;
 mod kronecker;
 mod line_block;
 
+pub(crate) use super::normal_matrix::LINES;
 use super::problem::Problem;
 use super::settings::FitPreconditioner;
 use super::work::Work;
-
-/// Lines factored and solved in lockstep by the line-block preconditioners (one
-/// vector lane per line).
-pub(crate) const LINES: usize = 8;
 
 impl Problem<'_> {
     /// `w.z = M^-1 w.r` on the free set (zero elsewhere), `M` the chosen
