@@ -70,10 +70,20 @@ impl Shape {
 
     /// The shape moved by `d` (m).
     pub fn translated(&self, d: DVec2) -> Shape {
-        let mv = |a: [f64; 2]| [a[0] + d.x, a[1] + d.y];
+        self.rigidly_moved(DVec2::ZERO, 0.0, d, 0.0)
+    }
+
+    /// The shape moved by the rigid motion that takes pose `(p0, phi0)` to
+    /// `(p1, phi1)` (m, rad).
+    pub fn rigidly_moved(&self, p0: DVec2, phi0: f64, p1: DVec2, phi1: f64) -> Shape {
+        let rot = DVec2::from_angle(phi1 - phi0);
+        let map = |q: [f64; 2]| -> [f64; 2] {
+            let r = p1 + rot.rotate(DVec2::new(q[0], q[1]) - p0);
+            [r.x, r.y]
+        };
         match self {
             Shape::Circle { center, radius } => Shape::Circle {
-                center: mv(*center),
+                center: map(*center),
                 radius: *radius,
             },
             Shape::Rect {
@@ -81,12 +91,12 @@ impl Shape {
                 size,
                 heading,
             } => Shape::Rect {
-                center: mv(*center),
+                center: map(*center),
                 size: *size,
-                heading: *heading,
+                heading: heading + (phi1 - phi0),
             },
             Shape::Polygon { points } => Shape::Polygon {
-                points: points.iter().map(|p| mv(*p)).collect(),
+                points: points.iter().map(|q| map(*q)).collect(),
             },
         }
     }

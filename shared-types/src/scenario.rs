@@ -184,40 +184,10 @@ impl Object {
         };
         let first = tr.first()?;
         let (p, phi) = self.pose_at(t)?;
-        Some(rigid_move(
-            &self.shape,
-            DVec2::new(first.x, first.y),
-            first.phi,
-            p,
-            phi,
-        ))
-    }
-}
-
-/// `shape` moved by the rigid motion that takes pose `(p0, phi0)` to `(p1, phi1)`.
-pub fn rigid_move(shape: &Shape, p0: DVec2, phi0: f64, p1: DVec2, phi1: f64) -> Shape {
-    let rot = DVec2::from_angle(phi1 - phi0);
-    let map = |q: [f64; 2]| -> [f64; 2] {
-        let r = p1 + rot.rotate(DVec2::new(q[0], q[1]) - p0);
-        [r.x, r.y]
-    };
-    match shape {
-        Shape::Circle { center, radius } => Shape::Circle {
-            center: map(*center),
-            radius: *radius,
-        },
-        Shape::Rect {
-            center,
-            size,
-            heading,
-        } => Shape::Rect {
-            center: map(*center),
-            size: *size,
-            heading: heading + (phi1 - phi0),
-        },
-        Shape::Polygon { points } => Shape::Polygon {
-            points: points.iter().map(|q| map(*q)).collect(),
-        },
+        Some(
+            self.shape
+                .rigidly_moved(DVec2::new(first.x, first.y), first.phi, p, phi),
+        )
     }
 }
 

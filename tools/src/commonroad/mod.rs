@@ -13,7 +13,7 @@ use std::str::FromStr;
 
 use glam::DVec2;
 use riskplan_types::scenario::{
-    Area, EgoState, Horizon, Object, ObjectState, SCENARIO_FORMAT, Scenario, Vehicle, rigid_move,
+    Area, EgoState, Horizon, Object, ObjectState, SCENARIO_FORMAT, Scenario, Vehicle,
     traffic_risk_values,
 };
 use roxmltree::{Document, Node};
@@ -551,7 +551,7 @@ fn objects_in(
         let shapes: Vec<_> = o
             .shapes
             .iter()
-            .map(|sh| rigid_move(sh, DVec2::ZERO, 0.0, p0, s0.phi))
+            .map(|sh| sh.rigidly_moved(DVec2::ZERO, 0.0, p0, s0.phi))
             .collect();
         if !shapes.iter().any(|s| overlaps(window, s.bounding_box())) {
             counts.obstacles_outside += 1;
