@@ -19,15 +19,19 @@ pub const MAX_INTERVALS: usize = 256;
 /// Number of nodes a [`Trajectory`] can hold (`MAX_INTERVALS + 1`).
 pub const MAX_NODES: usize = MAX_INTERVALS + 1;
 
-/// The default class-id table: `(id, name)`. The risk *values* are the planner's
-/// configuration, never the perception's; perception only labels points with ids.
-pub const DEFAULT_CLASSES: [(u32, &str); 6] = [
+/// The default class-id table: `(id, name)`: the paper's Table I, then the traffic
+/// classes of CommonRoad imports (`scenario::traffic_risk_values`). The risk *values*
+/// are the planner's configuration, never the perception's; perception only labels
+/// points with ids.
+pub const DEFAULT_CLASSES: [(u32, &str); 8] = [
     (0, "free"),
     (1, "road_shoulder"),
     (2, "pedestrian"),
     (3, "truck"),
     (4, "car"),
     (5, "tree"),
+    (6, "cyclist"),
+    (7, "static_obstacle"),
 ];
 
 /// Id of a class name in [`DEFAULT_CLASSES`].

@@ -128,6 +128,9 @@ pub struct MapFigure<'a> {
     pub grid: &'a RiskGrid,
     /// Closed object outlines (drawn in black).
     pub outlines: &'a [Vec<DVec2>],
+    /// Closed outlines at later times (the objects' motion, the ego's footprint along
+    /// its plan), each drawn thin in its own colour.
+    pub timed: &'a [(Vec<DVec2>, RGBColor)],
     /// Paths with a legend entry each.
     pub paths: &'a [PathSeries],
 }
@@ -196,14 +199,18 @@ fn draw_heat<DB: DrawingBackend>(
         }))
         .map_err(|e| anyhow!("{e}"))?;
     for o in fig.outlines {
-        let mut pts: Vec<(f64, f64)> = o.iter().map(|p| (p.x, p.y)).collect();
-        if let Some(first) = pts.first().copied() {
-            pts.push(first);
-        }
         chart
             .draw_series(std::iter::once(PathElement::new(
-                pts,
+                closed(o),
                 BLACK.stroke_width(2),
+            )))
+            .map_err(|e| anyhow!("{e}"))?;
+    }
+    for (o, color) in fig.timed {
+        chart
+            .draw_series(std::iter::once(PathElement::new(
+                closed(o),
+                color.stroke_width(1),
             )))
             .map_err(|e| anyhow!("{e}"))?;
     }
@@ -231,6 +238,15 @@ fn draw_heat<DB: DrawingBackend>(
             .map_err(|e| anyhow!("{e}"))?;
     }
     Ok(())
+}
+
+/// The points of an outline with the first repeated at the end.
+fn closed(o: &[DVec2]) -> Vec<(f64, f64)> {
+    let mut pts: Vec<(f64, f64)> = o.iter().map(|p| (p.x, p.y)).collect();
+    if let Some(first) = pts.first().copied() {
+        pts.push(first);
+    }
+    pts
 }
 
 fn draw_colorbar<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, vmax: f64) -> Result<()> {
@@ -417,7 +433,8 @@ mod tests {
         let fig = MapFigure {
             title: "test",
             grid: &grid,
-            outlines: &[outline],
+            outlines: &[outline.clone()],
+            timed: &[(outline, MAP_PATH_COLORS[1])],
             paths: &[path],
         };
         let png = dir.join("map.png");

@@ -76,13 +76,9 @@ pub struct RiskConfig {
 
 impl Default for RiskConfig {
     fn default() -> Self {
-        let risk = |name: &str| match name {
-            "pedestrian" => 40.0,
-            "truck" => 30.0,
-            "car" => 20.0,
-            "tree" | "road_shoulder" => 10.0,
-            _ => 0.0,
-        };
+        // the paper's Table I with the traffic classes of `traffic_risk_values`
+        let traffic = riskplan_types::scenario::traffic_risk_values();
+        let risk = |name: &str| traffic.get(name).copied().unwrap_or(0.0);
         Self {
             classes: DEFAULT_CLASSES
                 .iter()
@@ -478,6 +474,20 @@ mod tests {
         let back = PlannerConfig::from_toml(&c.to_toml()).expect("round trip");
         assert_eq!(back, c);
         assert_eq!(c.risk.risk_of(2), Some(40.0));
+    }
+
+    #[test]
+    fn the_default_classes_are_the_traffic_table() {
+        // every class an import writes is known to a default service, with its risk
+        let c = PlannerConfig::default();
+        let traffic = riskplan_types::scenario::traffic_risk_values();
+        assert_eq!(c.risk.classes.len(), traffic.len());
+        for (name, risk) in traffic {
+            let class = c.risk.classes.iter().find(|k| k.name == name);
+            assert_eq!(class.map(|k| k.risk), Some(risk), "{name}");
+        }
+        let ids: std::collections::BTreeSet<u32> = c.risk.classes.iter().map(|k| k.id).collect();
+        assert_eq!(ids.len(), c.risk.classes.len(), "ids unique");
     }
 
     #[test]

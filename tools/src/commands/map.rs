@@ -4,6 +4,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use glam::DVec2;
+use plotters::style::RGBColor;
 use riskplan_service::risk_map::{RiskField, RiskMap};
 use riskplan_types::formats::RiskMapFile;
 use riskplan_types::scenario::Scenario;
@@ -38,7 +39,7 @@ pub fn run(args: Args) -> Result<()> {
     }
     .load_opt()?;
     let title = format!("risk map {}", args.map.display());
-    write_map_image(&args.png, &title, &map, scenario.as_ref(), &[])?;
+    write_map_image(&args.png, &title, &map, scenario.as_ref(), &[], &[])?;
     println!("-> {}", args.png.display());
     Ok(())
 }
@@ -63,6 +64,7 @@ pub fn write_map_image(
     map: &RiskMap,
     scenario: Option<&Scenario>,
     paths: &[PathSeries],
+    timed: &[(Vec<DVec2>, RGBColor)],
 ) -> Result<()> {
     let grid = RiskGrid::sample(map.area(), RENDER_CELL, |p| map.risk(p));
     let outlines = scenario.map(object_outlines).unwrap_or_default();
@@ -72,6 +74,7 @@ pub fn write_map_image(
             title,
             grid: &grid,
             outlines: &outlines,
+            timed,
             paths,
         },
     )

@@ -179,7 +179,7 @@ pub fn write_figures(out: &PlanOutput, map_png: &Path, time_png: &Path) -> Resul
         })
         .collect();
     let title = format!("{}: risk map and paths", out.scenario.name);
-    write_map_image(map_png, &title, &out.map, Some(&out.scenario), &paths)?;
+    write_map_image(map_png, &title, &out.map, Some(&out.scenario), &paths, &[])?;
     let panels = time_panels(&stages, &out.map);
     write_time_figure(
         time_png,

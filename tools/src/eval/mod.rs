@@ -10,6 +10,7 @@
 
 pub mod baselines;
 pub mod closed;
+mod figure;
 mod report;
 pub mod validate;
 
@@ -19,7 +20,6 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use glam::DVec2;
 use riskplan_types::scenario::Scenario;
 use serde::{Deserialize, Serialize};
 
@@ -45,9 +45,10 @@ pub struct Args {
     /// Join the outputs of these eval directories (e.g. shards) into --out.
     #[arg(long, value_name = "DIR", num_args = 1.., conflicts_with_all = ["scenes", "shard"])]
     pub merge: Vec<PathBuf>,
-    /// Also draw each scene's map with the three paths (`NAME.png`).
+    /// Skip the per-scene figure `NAME.png` (the fitted map, the three paths, and
+    /// the moving objects and the ego's footprint every half second).
     #[arg(long)]
-    pub png: bool,
+    pub no_png: bool,
     /// Also drive each scene in closed loop through a private in-process planning
     /// service (objects moving along their recordings), judged the same way.
     #[arg(long)]
@@ -241,8 +242,8 @@ fn plan_scene(s: &Scenario, args: &Args, times: &mut SceneTimes) -> Result<Plann
         controls: t.controls.clone(),
     };
     let verdict = judge(&out.scenario, &p);
-    if args.png {
-        write_png(&out, s, &p, &args.out)?;
+    if !args.no_png {
+        figure::write_png(&out.map, s, &p, &args.out)?;
     }
     Ok(PlannerRun {
         status: r.status.map(|st| format!("{st:?}")),
@@ -252,40 +253,6 @@ fn plan_scene(s: &Scenario, args: &Args, times: &mut SceneTimes) -> Result<Plann
         j2: r.j2,
         verdict,
     })
-}
-
-fn write_png(
-    out: &crate::commands::plan::PlanOutput,
-    s: &Scenario,
-    p: &Plan,
-    dir: &Path,
-) -> Result<()> {
-    use crate::plot::{MAP_PATH_COLORS, PathSeries};
-    let pts = |pl: &Plan| pl.states.iter().map(|x| DVec2::new(x[0], x[1])).collect();
-    let paths = vec![
-        PathSeries {
-            label: "planner (OCP2)".into(),
-            points: pts(p),
-            color: MAP_PATH_COLORS[0],
-        },
-        PathSeries {
-            label: "brake".into(),
-            points: pts(&baselines::braking(s)),
-            color: MAP_PATH_COLORS[1],
-        },
-        PathSeries {
-            label: "constant".into(),
-            points: pts(&baselines::constant(s)),
-            color: MAP_PATH_COLORS[3],
-        },
-    ];
-    crate::commands::map::write_map_image(
-        &dir.join(format!("{}.png", s.name)),
-        &format!("{}: planner and baselines", s.name),
-        &out.map,
-        Some(s),
-        &paths,
-    )
 }
 
 /// Runs `evaluate` on every scene with `jobs` threads; results in list order.

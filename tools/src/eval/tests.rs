@@ -226,6 +226,8 @@ fn eval_on_the_shared_scenes_plans_every_scene_validly_and_shards_merge_exactly(
     assert_eq!(results.len(), files.len());
     for r in &results {
         assert!(r.error.is_none(), "{}: {:?}", r.scene, r.error);
+        let png = std::fs::read(out("all").join(format!("{}.png", r.scene))).unwrap();
+        assert_eq!(&png[1..4], b"PNG", "{}: one figure per scene", r.scene);
         let p = r.planner.as_ref().expect("planned");
         assert!(
             p.verdict.valid,

@@ -111,6 +111,7 @@ fn write_map(r: &ReplayReport, map: Option<&RiskMap>, path: &Path) -> Result<()>
             title: &title,
             grid: &grid,
             outlines: &outlines,
+            timed: &[],
             paths: &paths,
         },
     )
