@@ -10,6 +10,7 @@
 
 pub mod baselines;
 pub mod closed;
+pub mod criteria;
 mod figure;
 mod report;
 pub mod validate;
@@ -106,12 +107,18 @@ pub struct SceneResult {
     pub constant: Option<Verdict>,
     /// A baseline is collision-free and the planner is not.
     pub flag: bool,
+    /// The drive-in-traffic criteria the planner fails ([`criteria`]), open loop.
+    #[serde(default)]
+    pub failures: Vec<criteria::Failure>,
     /// The closed-loop drive (with `--closed-loop`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub closed: Option<closed::ClosedRun>,
     /// Why the closed-loop drive failed.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub closed_error: Option<String>,
+    /// The criteria the closed-loop drive fails.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub closed_failures: Option<Vec<criteria::Failure>>,
 }
 
 /// One line of `times.jsonl` (s).
@@ -186,8 +193,10 @@ fn evaluate(path: &Path, args: &Args) -> (SceneResult, SceneTimes) {
         brake: None,
         constant: None,
         flag: false,
+        failures: Vec::new(),
         closed: None,
         closed_error: None,
+        closed_failures: None,
     };
     let mut times = SceneTimes {
         scene: stem,
@@ -223,6 +232,13 @@ fn evaluate(path: &Path, args: &Args) -> (SceneResult, SceneTimes) {
         .iter()
         .any(|v| v.as_ref().is_some_and(|v| v.collision_free));
     r.flag = baseline_free && !planner_free;
+    if let (Some(p), Some(b), Some(c)) = (&r.planner, &r.brake, &r.constant) {
+        r.failures = criteria::failures(&p.verdict, b, c);
+    }
+    r.closed_failures = r
+        .closed
+        .as_ref()
+        .map(|c| criteria::failures(&c.verdict, &c.brake, &c.constant));
     times.wall = start.elapsed().as_secs_f64();
     (r, times)
 }

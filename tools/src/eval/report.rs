@@ -238,6 +238,7 @@ pub fn summary(results: &[SceneResult]) -> String {
             t.on_road
         );
     }
+    drive_criteria(&mut s, results);
     let _ = writeln!(
         s,
         "\n| scene | objects (moving) | run | status | valid | collision frozen | collision moving | on road | clearance frozen / moving (m) | distance (m) | final speed (m/s) |"
@@ -304,4 +305,51 @@ pub fn summary(results: &[SceneResult]) -> String {
         }
     }
     s
+}
+
+/// The drive-in-traffic criteria ([`super::criteria`]): the failing scenes by run.
+fn drive_criteria(s: &mut String, results: &[SceneResult]) {
+    let open: Vec<String> = results
+        .iter()
+        .filter(|r| !r.failures.is_empty())
+        .map(|r| format!("{} ({})", r.scene, failure_list(&r.failures)))
+        .collect();
+    let closed: Vec<String> = results
+        .iter()
+        .filter_map(|r| Some((r, r.closed_failures.as_ref()?)))
+        .filter(|(_, f)| !f.is_empty())
+        .map(|(r, f)| format!("{} ({})", r.scene, failure_list(f)))
+        .collect();
+    let _ = writeln!(
+        s,
+        "\nDrive-in-traffic criteria failed, open loop: {}",
+        if open.is_empty() {
+            "none".to_string()
+        } else {
+            open.join("; ")
+        }
+    );
+    if results.iter().any(|r| r.closed.is_some()) {
+        let _ = writeln!(
+            s,
+            "Drive-in-traffic criteria failed, closed loop: {}",
+            if closed.is_empty() {
+                "none".to_string()
+            } else {
+                closed.join("; ")
+            }
+        );
+    }
+}
+
+fn failure_list(f: &[super::criteria::Failure]) -> String {
+    f.iter()
+        .map(|x| {
+            serde_json::to_value(x)
+                .ok()
+                .and_then(|v| v.as_str().map(str::to_string))
+                .unwrap_or_default()
+        })
+        .collect::<Vec<_>>()
+        .join(", ")
 }
