@@ -433,8 +433,8 @@ mod tests {
         let fig = MapFigure {
             title: "test",
             grid: &grid,
-            outlines: &[outline.clone()],
-            timed: &[(outline, MAP_PATH_COLORS[1])],
+            outlines: std::slice::from_ref(&outline),
+            timed: &[(outline.clone(), MAP_PATH_COLORS[1])],
             paths: &[path],
         };
         let png = dir.join("map.png");
