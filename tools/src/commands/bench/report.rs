@@ -490,6 +490,77 @@ fn settings_line(opts: &BenchOptions, report: &BenchReport) -> String {
     )
 }
 
+/// The real-time targets (issue #19): full cycle over IPC p50 and p99, in-process warm
+/// cycle p99 (ms), the share of published plans that say `Ok` (converged), and the
+/// warm fit p50 (ms).
+pub const TARGETS: Targets = Targets {
+    full_p50_ms: 2.0,
+    full_p99_ms: 5.0,
+    inproc_p99_ms: 2.0,
+    ok_share: 0.99,
+    fit_p50_ms: 5.0,
+};
+
+/// See [`TARGETS`].
+#[derive(Debug, Clone, Copy)]
+pub struct Targets {
+    pub full_p50_ms: f64,
+    pub full_p99_ms: f64,
+    pub inproc_p99_ms: f64,
+    pub ok_share: f64,
+    pub fit_p50_ms: f64,
+}
+
+/// `targets: ...: met | not met`, the main run against [`TARGETS`].
+pub(super) fn verdict_line(r: &RunResult) -> String {
+    let Some(f) = Figures::of(r) else {
+        return "targets: no steady-state samples: not met\n".to_string();
+    };
+    let t = TARGETS;
+    let steady: Vec<&FullSample> = steady_full(r).collect();
+    let ok = steady
+        .iter()
+        .filter(|s| PlanStatus::from_u32(s.status) == Some(PlanStatus::Ok))
+        .count() as f64
+        / steady.len().max(1) as f64;
+    let checks = [
+        (
+            format!("full p50 {:.2} <= {} ms", ms(f.full.p50), t.full_p50_ms),
+            ms(f.full.p50) <= t.full_p50_ms,
+        ),
+        (
+            format!("full p99 {:.2} <= {} ms", ms(f.full.p99), t.full_p99_ms),
+            ms(f.full.p99) <= t.full_p99_ms,
+        ),
+        (
+            format!(
+                "in-process p99 {:.2} <= {} ms",
+                ms(f.inproc.p99),
+                t.inproc_p99_ms
+            ),
+            ms(f.inproc.p99) <= t.inproc_p99_ms,
+        ),
+        (
+            format!("Ok {:.1} % >= {} %", 100.0 * ok, 100.0 * t.ok_share),
+            ok >= t.ok_share,
+        ),
+        (
+            format!("fit p50 {:.2} <= {} ms", ms(f.inproc_fit.p50), t.fit_p50_ms),
+            ms(f.inproc_fit.p50) <= t.fit_p50_ms,
+        ),
+    ];
+    let met = checks.iter().all(|(_, ok)| *ok);
+    let parts: Vec<String> = checks
+        .iter()
+        .map(|(text, ok)| format!("{text}{}", if *ok { "" } else { " (missed)" }))
+        .collect();
+    format!(
+        "targets: {}: {}\n",
+        parts.join(", "),
+        if met { "met" } else { "not met" }
+    )
+}
+
 /// The whole text report of a run (without the wall time).
 pub(super) fn full_report(opts: &BenchOptions, report: &BenchReport) -> String {
     let mut o = settings_line(opts, report);
@@ -519,5 +590,7 @@ pub(super) fn full_report(opts: &BenchOptions, report: &BenchReport) -> String {
         o += "\n";
         o += &sweep_table("sweep over shooting intervals N:", &report.intervals_sweep);
     }
+    o += "\n";
+    o += &verdict_line(&report.main);
     o
 }
