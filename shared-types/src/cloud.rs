@@ -1,5 +1,5 @@
 //! The labelled point cloud a perception stack delivers, its generation from a
-//! scenario and its CSV form (`x,y,risk[,class]`, see FORMAT.md).
+//! scenario and its CSV form (`x,y,risk[,class[,vx,vy]]`, see FORMAT.md).
 //!
 //! Units: metres; risk values as in the scenario's table (Table I of the paper).
 
@@ -20,7 +20,7 @@ pub const MAX_GENERATED_POINTS: usize = 10_000_000;
 /// line breaks must not be read into memory as one line.
 pub const MAX_CSV_LINE_BYTES: usize = 1 << 20;
 
-/// One labelled point: position (m), risk value, class.
+/// One labelled point: position (m), risk value, class, velocity (m/s).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CloudPoint {
     /// Position (m).
@@ -29,11 +29,24 @@ pub struct CloudPoint {
     pub risk: f64,
     /// Index into [`PointCloud::classes`], or [`CloudPoint::NO_CLASS`].
     pub class: u32,
+    /// Velocity (m/s, world frame) of what the point belongs to; 0 for the static
+    /// scene (roads, standing objects).
+    pub vel: DVec2,
 }
 
 impl CloudPoint {
     /// Class of a point whose source gave no class (a CSV without `class`).
     pub const NO_CLASS: u32 = u32::MAX;
+
+    /// A point at rest.
+    pub fn new(pos: DVec2, risk: f64, class: u32) -> Self {
+        Self {
+            pos,
+            risk,
+            class,
+            vel: DVec2::ZERO,
+        }
+    }
 }
 
 /// A labelled point cloud: the class names and the points.
@@ -213,9 +226,18 @@ struct Prepared {
     hi: DVec2,
     risk: f64,
     class: u32,
+    /// The object's rigid motion: reference point, its velocity, yaw rate
+    /// ([`crate::scenario::Object::motion_at`]); zero for roads.
+    motion: (DVec2, DVec2, f64),
 }
 
 impl Prepared {
+    /// The velocity of the object's point at `p`.
+    fn velocity(&self, p: DVec2) -> DVec2 {
+        let (reference, v, omega) = self.motion;
+        v + omega * (p - reference).perp()
+    }
+
     #[inline]
     fn contains(&self, p: DVec2) -> bool {
         p.x >= self.lo.x
@@ -241,9 +263,38 @@ pub struct Labeller {
 }
 
 impl Labeller {
-    /// Prepares the labelling of `scenario` (validated first) with object shapes
-    /// grown by `inflate` (m).
+    /// Prepares the labelling of `scenario` as given (validated first) with object
+    /// shapes grown by `inflate` (m). Velocities are those at time 0
+    /// ([`crate::scenario::Object::motion_at`]): right for the scenario itself and for
+    /// constant-velocity objects of a [`Scenario::at_time`] scene; for the scene at
+    /// time `t` of objects with recorded trajectories use [`Labeller::at_time`].
     pub fn new(scenario: &Scenario, inflate: f64) -> Result<Labeller, TypesError> {
+        Self::build(scenario, scenario, inflate, 0.0)
+    }
+
+    /// Prepares the labelling of `scenario` at time `t` (s): the objects where
+    /// [`Scenario::at_time`] puts them, each point with the velocity at `t` of the
+    /// object that labels it (constant `velocity`, or the recorded trajectory's
+    /// motion at `t`).
+    pub fn at_time(scenario: &Scenario, inflate: f64, t: f64) -> Result<Labeller, TypesError> {
+        if !t.is_finite() {
+            return Err(TypesError::field(
+                "point settings",
+                "time",
+                format!("must be finite, got {t}"),
+            ));
+        }
+        Self::build(&scenario.at_time(t), scenario, inflate, t)
+    }
+
+    /// Shapes from `scene`, motion at `t` from `original` (the same objects).
+    fn build(
+        scene: &Scenario,
+        original: &Scenario,
+        inflate: f64,
+        t: f64,
+    ) -> Result<Labeller, TypesError> {
+        let scenario = scene;
         scenario.validate()?;
         let classes: Vec<String> = scenario.risk_values.keys().cloned().collect();
         let index = |name: &str| classes.iter().position(|c| c == name).map(|i| i as u32);
@@ -257,7 +308,7 @@ impl Labeller {
                 )),
             }
         };
-        let prepare = |shape: Shape, (risk, class): (f64, u32)| {
+        let prepare = |shape: Shape, (risk, class): (f64, u32), motion| {
             let (lo, hi) = shape.bounding_box();
             Prepared {
                 shape,
@@ -265,17 +316,20 @@ impl Labeller {
                 hi,
                 risk,
                 class,
+                motion,
             }
         };
         let mut objects = Vec::with_capacity(scenario.objects.len());
-        for o in &scenario.objects {
-            objects.push(prepare(o.shape.inflated(inflate), entry(&o.class)?));
+        for (o, orig) in scenario.objects.iter().zip(&original.objects) {
+            let motion = orig.motion_at(t);
+            objects.push(prepare(o.shape.inflated(inflate), entry(&o.class)?, motion));
         }
         objects.sort_by(|a, b| b.risk.total_cmp(&a.risk));
+        let still = (DVec2::ZERO, DVec2::ZERO, 0.0);
         let roads = scenario
             .roads
             .iter()
-            .map(|r| prepare(r.clone(), (0.0, 0)))
+            .map(|r| prepare(r.clone(), (0.0, 0), still))
             .collect();
         Ok(Labeller {
             free: entry("free")?,
@@ -293,14 +347,21 @@ impl Labeller {
 
     /// `(risk, class index)` of position `p`.
     pub fn label(&self, p: DVec2) -> (f64, u32) {
+        let (risk, class, _) = self.label_moving(p);
+        (risk, class)
+    }
+
+    /// `(risk, class index, velocity)` of position `p`: the velocity (m/s) of the
+    /// object that labels it, 0 for the background.
+    pub fn label_moving(&self, p: DVec2) -> (f64, u32, DVec2) {
         let background = if self.roads.iter().any(|r| r.contains(p)) {
             self.free
         } else {
             self.shoulder
         };
         match self.objects.iter().find(|o| o.contains(p)) {
-            Some(o) if o.risk >= background.0 => (o.risk, o.class),
-            _ => background,
+            Some(o) if o.risk >= background.0 => (o.risk, o.class, o.velocity(p)),
+            _ => (background.0, background.1, DVec2::ZERO),
         }
     }
 }
@@ -310,9 +371,37 @@ impl Labeller {
 /// labelled by [`Labeller::label`] at its grid-plus-jitter position; then
 /// Gaussian noise is added, points are clamped into the area, and a fraction
 /// `s.drop` is dropped. `classes` are the scenario's `risk_values` keys.
+///
+/// Each point carries the velocity of the object that labels it (see
+/// [`Labeller::new`]: the scene as given, velocities at time 0). For the cloud of a
+/// scenario at time `t` use [`generate_points_at`].
 pub fn generate_points(scenario: &Scenario, s: &PointSettings) -> Result<PointCloud, TypesError> {
     s.validate()?;
     let labeller = Labeller::new(scenario, s.inflate)?;
+    label_grid(scenario, &labeller, s)
+}
+
+/// The cloud of `scenario` at time `t` (s): [`generate_points`] of
+/// [`Scenario::at_time`]`(t)`, every point with the velocity at `t` of the object it
+/// belongs to (constant `velocity`, or the recorded trajectory's motion at `t`;
+/// roads and static objects 0). `scenario` is the scenario itself, not a moved scene.
+pub fn generate_points_at(
+    scenario: &Scenario,
+    t: f64,
+    s: &PointSettings,
+) -> Result<PointCloud, TypesError> {
+    s.validate()?;
+    let labeller = Labeller::at_time(scenario, s.inflate, t)?;
+    label_grid(scenario, &labeller, s)
+}
+
+/// The jittered grid of [`generate_points`] over `scenario`'s area, labelled by
+/// `labeller`.
+fn label_grid(
+    scenario: &Scenario,
+    labeller: &Labeller,
+    s: &PointSettings,
+) -> Result<PointCloud, TypesError> {
     let area = scenario.area;
     let nx = (area.width() / s.spacing).round().max(1.0);
     let ny = (area.height() / s.spacing).round().max(1.0);
@@ -338,7 +427,7 @@ pub fn generate_points(scenario: &Scenario, s: &PointSettings) -> Result<PointCl
                 area.x_min + (i as f64 + 0.5 + jx) * dx,
                 area.y_min + (j as f64 + 0.5 + jy) * dy,
             ));
-            let (risk, class) = labeller.label(p);
+            let (risk, class, vel) = labeller.label_moving(p);
             let mut pos = p;
             if s.noise > 0.0 {
                 pos += s.noise * DVec2::new(rng.gaussian(), rng.gaussian());
@@ -347,11 +436,16 @@ pub fn generate_points(scenario: &Scenario, s: &PointSettings) -> Result<PointCl
             if s.drop > 0.0 && rng.uniform() < s.drop {
                 continue;
             }
-            points.push(CloudPoint { pos, risk, class });
+            points.push(CloudPoint {
+                pos,
+                risk,
+                class,
+                vel,
+            });
         }
     }
     Ok(PointCloud {
-        classes: labeller.classes,
+        classes: labeller.classes.clone(),
         points,
     })
 }
@@ -366,9 +460,9 @@ pub struct CsvCloud {
     pub skipped_outside_area: usize,
 }
 
-/// Writes `cloud` as CSV with the header `x,y,risk,class` (class empty for
-/// [`CloudPoint::NO_CLASS`]). Numbers use Rust's shortest round-trip format,
-/// so reading the file back gives the same values.
+/// Writes `cloud` as CSV with the header `x,y,risk,class,vx,vy` (class empty for
+/// [`CloudPoint::NO_CLASS`]; velocities in m/s, 0 for static points). Numbers use
+/// Rust's shortest round-trip format, so reading the file back gives the same values.
 pub fn write_csv<W: Write>(w: W, cloud: &PointCloud) -> Result<(), TypesError> {
     for (i, c) in cloud.classes.iter().enumerate() {
         if c.contains([',', '\n', '\r']) {
@@ -381,10 +475,11 @@ pub fn write_csv<W: Write>(w: W, cloud: &PointCloud) -> Result<(), TypesError> {
     }
     let io = |e| TypesError::io("writing CSV", e);
     let mut w = BufWriter::new(w);
-    writeln!(w, "x,y,risk,class").map_err(io)?;
+    writeln!(w, "x,y,risk,class,vx,vy").map_err(io)?;
     for p in &cloud.points {
         let class = cloud.class_name(p).unwrap_or("");
-        writeln!(w, "{},{},{},{}", p.pos.x, p.pos.y, p.risk, class).map_err(io)?;
+        let (x, y, r, vx, vy) = (p.pos.x, p.pos.y, p.risk, p.vel.x, p.vel.y);
+        writeln!(w, "{x},{y},{r},{class},{vx},{vy}").map_err(io)?;
     }
     w.flush().map_err(io)
 }
@@ -397,12 +492,16 @@ pub fn write_csv_path(path: impl AsRef<Path>, cloud: &PointCloud) -> Result<(), 
     write_csv(f, cloud).map_err(|e| e.in_file(path))
 }
 
-const COLUMNS: [&str; 4] = ["x", "y", "risk", "class"];
+const COLUMNS: [&str; 6] = ["x", "y", "risk", "class", "vx", "vy"];
 
-/// Reads a CSV cloud: a header `x,y,risk` or `x,y,risk,class`, then one point
-/// a line (blank lines ignored). Errors name the line and column: a wrong
+/// The headers [`read_csv`] accepts, for its messages.
+const HEADERS: &str = "`x,y,risk`, `x,y,risk,class` or `x,y,risk,class,vx,vy`";
+
+/// Reads a CSV cloud: a header `x,y,risk`, `x,y,risk,class` or
+/// `x,y,risk,class,vx,vy`, then one point a line (blank lines ignored); without the
+/// velocity columns the points are at rest. Errors name the line and column: a wrong
 /// header or column count, a field that is not a number, a negative risk.
-/// Rows with NaN/inf values are skipped and counted; if `area` is given,
+/// Rows with NaN/inf values (velocities included) are skipped and counted; if `area` is given,
 /// rows outside it are skipped and counted. Classes are numbered in order of
 /// first appearance; an empty class field gives [`CloudPoint::NO_CLASS`]. A line
 /// longer than [`MAX_CSV_LINE_BYTES`] is an error.
@@ -444,7 +543,7 @@ pub fn read_csv<R: Read>(r: R, area: Option<&Area>) -> Result<CsvCloud, TypesErr
             columns = Some(parse_header(line_no, line)?);
             continue;
         };
-        let mut fields = [""; 4];
+        let mut fields = [""; 6];
         let mut nfields = 0usize;
         for f in line.split(',') {
             if let Some(slot) = fields.get_mut(nfields) {
@@ -462,9 +561,11 @@ pub fn read_csv<R: Read>(r: R, area: Option<&Area>) -> Result<CsvCloud, TypesErr
                 ),
             ));
         }
-        let mut v = [0.0; 3];
-        for (c, f) in fields.iter().take(3).enumerate() {
-            v[c] = f.parse::<f64>().map_err(|_| {
+        let mut v = [0.0; 5];
+        let numeric = [0usize, 1, 2, 4, 5];
+        for (k, &c) in numeric.iter().enumerate().filter(|&(_, &c)| c < ncol) {
+            let f = fields[c];
+            v[k] = f.parse::<f64>().map_err(|_| {
                 TypesError::csv(line_no, c + 1, COLUMNS[c], format!("not a number: {f:?}"))
             })?;
         }
@@ -485,7 +586,7 @@ pub fn read_csv<R: Read>(r: R, area: Option<&Area>) -> Result<CsvCloud, TypesErr
             out.skipped_outside_area += 1;
             continue;
         }
-        if ncol == 4 && fields[3].contains(char::is_control) {
+        if ncol >= 4 && fields[3].contains(char::is_control) {
             return Err(TypesError::csv(
                 line_no,
                 4,
@@ -494,7 +595,7 @@ pub fn read_csv<R: Read>(r: R, area: Option<&Area>) -> Result<CsvCloud, TypesErr
             ));
         }
         let class = match fields[3] {
-            name if ncol == 4 && !name.is_empty() => {
+            name if ncol >= 4 && !name.is_empty() => {
                 let classes = &mut out.cloud.classes;
                 *class_index.entry(name.to_string()).or_insert_with(|| {
                     classes.push(name.to_string());
@@ -507,12 +608,13 @@ pub fn read_csv<R: Read>(r: R, area: Option<&Area>) -> Result<CsvCloud, TypesErr
             pos,
             risk: v[2],
             class,
+            vel: DVec2::new(v[3], v[4]),
         });
     }
     if columns.is_none() {
         return Err(TypesError::csv_line(
             line_no.max(1),
-            "empty file: expected the header `x,y,risk` or `x,y,risk,class`",
+            format!("empty file: expected the header {HEADERS}"),
         ));
     }
     Ok(out)
@@ -526,19 +628,19 @@ pub fn read_csv_path(path: impl AsRef<Path>, area: Option<&Area>) -> Result<CsvC
     read_csv(f, area).map_err(|e| e.in_file(path))
 }
 
-/// Number of columns (3 or 4) of a valid header.
+/// Number of columns (3, 4 or 6) of a valid header.
 fn parse_header(line_no: usize, line: &str) -> Result<usize, TypesError> {
     let names: Vec<String> = line
         .split(',')
         .map(|s| s.trim().to_ascii_lowercase())
         .collect();
     let n = names.len();
-    if (n == 3 || n == 4) && names.iter().zip(COLUMNS).all(|(a, b)| a == b) {
+    if matches!(n, 3 | 4 | 6) && names.iter().zip(COLUMNS).all(|(a, b)| a == b) {
         Ok(n)
     } else {
         Err(TypesError::csv_line(
             line_no,
-            format!("expected the header `x,y,risk` or `x,y,risk,class`, got {line:?}"),
+            format!("expected the header {HEADERS}, got {line:?}"),
         ))
     }
 }

@@ -93,6 +93,27 @@ pub enum TypesError {
         /// iceoryx2's error, formatted with `{:?}`.
         message: String,
     },
+
+    /// A riskplan service exists with message types of another layout: the process
+    /// that created it (a planner or a client) was built with another riskplan wire
+    /// version. iceoryx2 refuses to open it (`IncompatibleTypes`).
+    ///
+    /// Display: ``service `riskplan/a/points` was created with other message types
+    /// (another riskplan wire version); this build speaks wire version 2 ...``.
+    #[error(
+        "service `{service}` was created with other message types than this build's \
+         ({expected}): the process that created it (planner or client) speaks another \
+         riskplan wire version; this build speaks wire version {version}. Run the \
+         planner and its clients from the same riskplan release"
+    )]
+    IncompatibleWire {
+        /// The service's name.
+        service: String,
+        /// This build's type name(s) of the service, e.g. `riskplan::LabeledPoint/2`.
+        expected: String,
+        /// This build's [`crate::wire::WIRE_VERSION`].
+        version: u32,
+    },
 }
 
 fn column_text(column: Option<usize>, name: &Option<String>) -> String {

@@ -175,6 +175,56 @@ impl Object {
         Some((pa.lerp(pb, s), a.phi + s * dphi))
     }
 
+    /// The rigid motion at time `t` (s): `(reference point, its velocity (m/s), yaw
+    /// rate (rad/s))`, so a point `p` of the object moves at
+    /// `velocity + yaw_rate * perp(p - reference)` ([`Object::point_velocity_at`]).
+    ///
+    /// With a recorded `trajectory`: the finite difference of the two recorded states
+    /// around `t` (the motion [`Object::pose_at`] interpolates), the reference point at
+    /// its pose at `t`; before the recording's start and after its end the object
+    /// stands where [`Scenario::at_time`] shows it (velocity 0). Without one, the
+    /// constant `velocity` (yaw rate 0) and the reference point moved by `velocity * t`;
+    /// an object with neither stands still. The reference point of a trajectory is the
+    /// recorded `(x, y)`; without one it is the origin (any point: no rotation).
+    pub fn motion_at(&self, t: f64) -> (DVec2, DVec2, f64) {
+        if let Some(tr) = self.trajectory.as_deref()
+            && let (Some(first), Some(last)) = (tr.first(), tr.last())
+        {
+            let tc = t.clamp(first.t, last.t);
+            let (p, _) = self
+                .pose_at(tc)
+                .unwrap_or((DVec2::new(first.x, first.y), first.phi));
+            if !(t >= first.t && t <= last.t) || tr.len() < 2 {
+                return (p, DVec2::ZERO, 0.0);
+            }
+            // The segment [a, b] holding t (the last one for t at the end).
+            let i = tr.partition_point(|s| s.t <= t).clamp(1, tr.len() - 1) - 1;
+            let (a, b) = (tr[i], tr[i + 1]);
+            let dt = b.t - a.t;
+            if !(dt > 0.0) {
+                return (p, DVec2::ZERO, 0.0);
+            }
+            let v = (DVec2::new(b.x, b.y) - DVec2::new(a.x, a.y)) / dt;
+            let dphi = (b.phi - a.phi + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+                - std::f64::consts::PI;
+            return (p, v, dphi / dt);
+        }
+        match self.velocity {
+            Some([vx, vy]) => {
+                let v = DVec2::new(vx, vy);
+                (t * v, v, 0.0)
+            }
+            None => (DVec2::ZERO, DVec2::ZERO, 0.0),
+        }
+    }
+
+    /// The velocity (m/s, world frame) at time `t` of the object's point that is at
+    /// `p` then (see [`Object::motion_at`]); 0 for a static object.
+    pub fn point_velocity_at(&self, t: f64, p: DVec2) -> DVec2 {
+        let (reference, v, omega) = self.motion_at(t);
+        v + omega * (p - reference).perp()
+    }
+
     /// The shape at time `t` (s) along the recorded trajectory: `shape` moved
     /// rigidly from the first state's pose to the pose at `t`. Without a trajectory
     /// the shape itself (a static object); `None` outside the recording's span.

@@ -18,7 +18,10 @@ use iceoryx2::prelude::{
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 
 use crate::error::TypesError;
-use crate::wire::{CloudHeader, LabeledPoint, PlannerStatus, Trajectory, VehicleState};
+use crate::wire::{self, CloudHeader, LabeledPoint, PlannerStatus, Trajectory, VehicleState};
+use iceoryx2::service::builder::publish_subscribe::{
+    PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
+};
 
 /// The iceoryx2 service variant riskplan uses (inter-process, ports `!Send`).
 pub type Ipc = ipc::Service;
@@ -206,6 +209,22 @@ fn open_event(
         .map_err(|e| ipc_err(format!("opening service {name:?}"), e))
 }
 
+/// The error of opening the publish-subscribe service `name` whose types are
+/// `expected`: [`TypesError::IncompatibleWire`] when iceoryx2 finds other message types
+/// (another riskplan wire version created it), else [`TypesError::Ipc`].
+fn open_err(name: &str, expected: &str, e: PublishSubscribeOpenOrCreateError) -> TypesError {
+    match e {
+        PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
+            PublishSubscribeOpenError::IncompatibleTypes,
+        ) => TypesError::IncompatibleWire {
+            service: name.to_string(),
+            expected: expected.to_string(),
+            version: wire::WIRE_VERSION,
+        },
+        other => ipc_err(format!("opening service {name:?}"), other),
+    }
+}
+
 fn sn(name: &str) -> Result<ServiceName, TypesError> {
     ServiceName::new(name).map_err(|e| ipc_err(format!("service name {name:?}"), e))
 }
@@ -220,7 +239,7 @@ pub fn open_or_create_services(
 
     // One QoS for every topic: `$builder` is the typed publish-subscribe builder.
     macro_rules! topic {
-        ($topic:expr, $buffer:expr, $overflow:expr, |$b:ident| $typed:expr) => {{
+        ($topic:expr, $buffer:expr, $overflow:expr, $types:expr, |$b:ident| $typed:expr) => {{
             let name = service_name(instance, $topic);
             let $b = node.service_builder(&sn(&name)?);
             Topic {
@@ -233,27 +252,47 @@ pub fn open_or_create_services(
                     .subscriber_max_borrowed_samples(qos::MAX_BORROWED)
                     .enable_safe_overflow($overflow)
                     .open_or_create()
-                    .map_err(|e| ipc_err(format!("opening service {name:?}"), e))?,
+                    .map_err(|e| open_err(&name, $types, e))?,
                 event: open_event(node, instance, $topic)?,
                 name,
             }
         }};
     }
     let inputs = qos::SAFE_OVERFLOW_INPUTS;
-    let state = topic!(topic::STATE, qos::STATE_BUFFER, inputs, |b| b
-        .publish_subscribe::<VehicleState>());
-    let points = topic!(topic::POINTS, qos::POINTS_BUFFER, inputs, |b| b
-        .publish_subscribe::<[LabeledPoint]>()
-        .user_header::<CloudHeader>());
+    let [
+        point_type,
+        header_type,
+        state_type,
+        trajectory_type,
+        status_type,
+    ] = wire::WIRE_TYPE_NAMES;
+    let state = topic!(topic::STATE, qos::STATE_BUFFER, inputs, state_type, |b| {
+        b.publish_subscribe::<VehicleState>()
+    });
+    let points_types = format!("[{point_type}] with header {header_type}");
+    let points = topic!(
+        topic::POINTS,
+        qos::POINTS_BUFFER,
+        inputs,
+        &points_types,
+        |b| b
+            .publish_subscribe::<[LabeledPoint]>()
+            .user_header::<CloudHeader>()
+    );
     let trajectory = topic!(
         topic::TRAJECTORY,
         qos::TRAJECTORY_BUFFER,
         qos::SAFE_OVERFLOW_TRAJECTORY,
+        trajectory_type,
         |b| b.publish_subscribe::<Trajectory>()
     );
-    let status = topic!(topic::STATUS, qos::STATUS_BUFFER, inputs, |b| b
-        .publish_subscribe::<PlannerStatus>(
-    ));
+    let status = topic!(
+        topic::STATUS,
+        qos::STATUS_BUFFER,
+        inputs,
+        status_type,
+        |b| b.publish_subscribe::<PlannerStatus>()
+    );
 
     Ok(PlannerServices {
         state,
@@ -335,6 +374,65 @@ mod tests {
         assert_eq!(event_name("a", topic::POINTS), "riskplan/a/points/event");
     }
 
+    use iceoryx2::prelude::ZeroCopySend;
+
+    /// The wire-1 point, as a planner or client of the previous release declares it.
+    #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+    #[repr(C)]
+    #[type_name("riskplan::LabeledPoint/1")]
+    struct LabeledPointV1 {
+        x: f32,
+        y: f32,
+        class: u32,
+    }
+
+    fn remove_files(prefix: &str, root: &str) {
+        let _ = std::fs::remove_dir_all(root);
+        if let Ok(dir) = std::fs::read_dir("/dev/shm") {
+            for e in dir.flatten() {
+                if e.file_name().to_string_lossy().starts_with(prefix) {
+                    let _ = std::fs::remove_file(e.path());
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn services_of_an_older_wire_version_are_refused_naming_the_versions() {
+        let pid = std::process::id();
+        let prefix = format!("rpunitv{pid}_");
+        let root = format!("/tmp/riskplan-unit-v{pid}/");
+        let config = config_with_prefix(&prefix, Some(&root)).expect("config");
+        {
+            let node = create_node("old", Some(&config)).expect("node");
+            let name = service_name("old", topic::POINTS);
+            // What a wire-1 process creates: the old point type under the same name.
+            let _old = node
+                .service_builder(&sn(&name).expect("name"))
+                .publish_subscribe::<[LabeledPointV1]>()
+                .user_header::<CloudHeader>()
+                .open_or_create()
+                .expect("old service");
+            let e = open_or_create_services(&node, "old")
+                .err()
+                .expect("an old-version service is refused");
+            assert!(
+                matches!(&e, TypesError::IncompatibleWire { service, version: 2, .. }
+                    if service == "riskplan/old/points"),
+                "{e:?}"
+            );
+            let text = e.to_string();
+            for part in [
+                "riskplan/old/points",
+                "wire version 2",
+                "riskplan::LabeledPoint/2",
+            ] {
+                assert!(text.contains(part), "{text:?} lacks {part:?}");
+            }
+        }
+        remove_files(&prefix, &root);
+    }
+
     #[test]
     fn services_open_twice_with_the_same_qos() {
         let pid = std::process::id();
@@ -355,16 +453,17 @@ mod tests {
             let n = 3 * qos::INITIAL_MAX_POINTS;
             let mut sample = publisher.loan_slice_uninit(n).expect("loan grows");
             sample.user_header_mut().num_points = n as u64;
-            let sample = sample.write_from_fn(|i| LabeledPoint {
-                x: i as f32,
-                y: 0.0,
-                class: 0,
-            });
+            let sample = sample
+                .write_from_fn(|i| LabeledPoint::new(i as f32, 0.0, 0).with_velocity(1.5, -2.0));
             sample.send().expect("send");
             let got = subscriber.receive().expect("receive").expect("a sample");
             assert_eq!(got.payload().len(), n);
             assert_eq!(got.user_header().num_points, n as u64);
             assert_eq!(got.payload()[n - 1].x, (n - 1) as f32);
+            assert_eq!(
+                (got.payload()[n - 1].vx, got.payload()[n - 1].vy),
+                (1.5, -2.0)
+            );
         }
         let _ = std::fs::remove_dir_all(&root);
         if let Ok(dir) = std::fs::read_dir("/dev/shm") {

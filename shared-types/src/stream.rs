@@ -40,8 +40,13 @@ use crate::wire::{self, LabeledPoint, PlanStatus, Trajectory, VehicleState};
 pub const STREAM_MAGIC: [u8; 8] = *b"RPSTREAM";
 /// Magic bytes of a recording file.
 pub const RECORD_MAGIC: [u8; 8] = *b"RPRECORD";
-/// Format version written into every file header.
-pub const STREAM_VERSION: u16 = 1;
+/// Format version written into every file header. Version 2 added the point
+/// velocities ([`StreamPoint::vx`], [`StreamPoint::vy`]); version-1 files still read
+/// (their points at rest), recordings are the same in both.
+pub const STREAM_VERSION: u16 = 2;
+
+/// Oldest format version the readers accept.
+pub const OLDEST_STREAM_VERSION: u16 = 1;
 /// Largest encoded header (bytes): room for a scenario with many polygons.
 pub const MAX_HEADER_BYTES: usize = 16 << 20;
 /// Largest encoded frame or answer (bytes): several million points.
@@ -111,12 +116,43 @@ pub struct StreamHeader {
     pub note: String,
 }
 
-/// A labelled point of a frame: position (m, f32 as on the wire) and class id.
+/// A labelled point of a frame: position (m, f32 as on the wire), class id and
+/// velocity (m/s, world frame; 0 for the static scene).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct StreamPoint {
     pub x: f32,
     pub y: f32,
     pub class: u32,
+    pub vx: f32,
+    pub vy: f32,
+}
+
+/// The version-1 layout of a frame (points without velocities), read and upgraded.
+mod v1 {
+    use serde::Deserialize;
+
+    #[derive(Deserialize)]
+    pub(super) struct Ego {
+        pub x: f64,
+        pub y: f64,
+        pub phi: f64,
+        pub v: f64,
+        pub delta: f64,
+    }
+
+    #[derive(Deserialize)]
+    pub(super) struct Point {
+        pub x: f32,
+        pub y: f32,
+        pub class: u32,
+    }
+
+    #[derive(Deserialize)]
+    pub(super) struct Frame {
+        pub time: f64,
+        pub ego: Option<Ego>,
+        pub points: Vec<Point>,
+    }
 }
 
 /// One frame of a stream: time, ego state, labelled cloud.
@@ -193,19 +229,46 @@ trait Framed: Serialize + DeserializeOwned {
     const MAGIC: [u8; 8];
     const WHAT: &'static str;
     type Header: Serialize + DeserializeOwned;
+    /// The item as version 1 of the format encoded it.
+    type V1: DeserializeOwned;
     fn check_header(h: &Self::Header) -> Result<(), String>;
     fn check(&self, h: &Self::Header) -> Result<(), String>;
+    fn upgrade(old: Self::V1) -> Self;
 }
 
 impl Framed for Frame {
     const MAGIC: [u8; 8] = STREAM_MAGIC;
     const WHAT: &'static str = "stream";
     type Header = StreamHeader;
+    type V1 = v1::Frame;
     fn check_header(h: &StreamHeader) -> Result<(), String> {
         h.validate().map_err(|e| e.to_string())
     }
     fn check(&self, h: &StreamHeader) -> Result<(), String> {
         self.check_against(h)
+    }
+    fn upgrade(old: v1::Frame) -> Frame {
+        Frame {
+            time: old.time,
+            ego: old.ego.map(|e| EgoState {
+                x: e.x,
+                y: e.y,
+                phi: e.phi,
+                v: e.v,
+                delta: e.delta,
+            }),
+            points: old
+                .points
+                .into_iter()
+                .map(|p| StreamPoint {
+                    x: p.x,
+                    y: p.y,
+                    class: p.class,
+                    vx: 0.0,
+                    vy: 0.0,
+                })
+                .collect(),
+        }
     }
 }
 
@@ -213,11 +276,15 @@ impl Framed for Answer {
     const MAGIC: [u8; 8] = RECORD_MAGIC;
     const WHAT: &'static str = "recording";
     type Header = RecordingHeader;
+    type V1 = Answer;
     fn check_header(_: &RecordingHeader) -> Result<(), String> {
         Ok(())
     }
     fn check(&self, _: &RecordingHeader) -> Result<(), String> {
         self.summary.check()
+    }
+    fn upgrade(old: Answer) -> Answer {
+        old
     }
 }
 
@@ -371,6 +438,8 @@ impl Frame {
                 x: p.pos.x as f32,
                 y: p.pos.y as f32,
                 class,
+                vx: p.vel.x as f32,
+                vy: p.vel.y as f32,
             });
         }
         Ok(Frame { time, ego, points })
@@ -389,6 +458,7 @@ impl Frame {
                     pos: DVec2::new(f64::from(p.x), f64::from(p.y)),
                     risk: k.map_or(0.0, |k| header.risk_table[k].risk),
                     class: k.map_or(CloudPoint::NO_CLASS, |k| k as u32),
+                    vel: DVec2::new(f64::from(p.vx), f64::from(p.vy)),
                 }
             })
             .collect();
@@ -399,11 +469,7 @@ impl Frame {
     pub fn wire_points(&self) -> Vec<LabeledPoint> {
         self.points
             .iter()
-            .map(|p| LabeledPoint {
-                x: p.x,
-                y: p.y,
-                class: p.class,
-            })
+            .map(|p| LabeledPoint::new(p.x, p.y, p.class).with_velocity(p.vx, p.vy))
             .collect()
     }
 
@@ -424,6 +490,12 @@ impl Frame {
         for (k, p) in self.points.iter().enumerate() {
             if !(p.x.is_finite() && p.y.is_finite()) {
                 return Err(format!("points[{k}] is not finite: ({}, {})", p.x, p.y));
+            }
+            if !(p.vx.is_finite() && p.vy.is_finite()) {
+                return Err(format!(
+                    "points[{k}] velocity is not finite: ({}, {})",
+                    p.vx, p.vy
+                ));
             }
             if h.class(p.class).is_none() {
                 return Err(format!(
@@ -601,6 +673,8 @@ struct Reader<R: Read, T: Framed> {
     count: u64,
     done: bool,
     header: T::Header,
+    /// The file's format version (items of version 1 are upgraded as read).
+    version: u16,
 }
 
 fn bin_err(what: &'static str, offset: u64, message: impl Into<String>) -> TypesError {
@@ -660,12 +734,13 @@ impl<R: Read, T: Framed> Reader<R, T> {
             ));
         }
         let version = u16::from_le_bytes(read_array(&mut r, w, 8, "version")?);
-        if version != STREAM_VERSION {
+        if !(OLDEST_STREAM_VERSION..=STREAM_VERSION).contains(&version) {
             return Err(bin_err(
                 w,
                 8,
                 format!(
-                    "unknown format version {version}, this build reads version {STREAM_VERSION}"
+                    "unknown format version {version}, this build reads versions \
+                     {OLDEST_STREAM_VERSION} to {STREAM_VERSION}"
                 ),
             ));
         }
@@ -689,6 +764,7 @@ impl<R: Read, T: Framed> Reader<R, T> {
             count: 0,
             done: false,
             header,
+            version,
         })
     }
 
@@ -775,7 +851,11 @@ impl<R: Read, T: Framed> Reader<R, T> {
         else {
             return self.end(start).map(|()| None);
         };
-        let item: T = Self::decode(&bytes, start, name)?;
+        let item: T = if self.version == 1 {
+            T::upgrade(Self::decode::<T::V1>(&bytes, start, name)?)
+        } else {
+            Self::decode(&bytes, start, name)?
+        };
         item.check(&self.header)
             .map_err(|m| bin_err(w, start, format!("invalid {name} {}: {m}", self.count)))?;
         self.count += 1;
@@ -1275,6 +1355,18 @@ mod tests {
                     x: 0.0,
                     y: 0.0,
                     class: 77,
+                    vx: 0.0,
+                    vy: 0.0,
+                }],
+                ..f[0].clone()
+            },
+            Frame {
+                points: vec![StreamPoint {
+                    x: 0.0,
+                    y: 0.0,
+                    class: 4,
+                    vx: f32::NAN,
+                    vy: 0.0,
                 }],
                 ..f[0].clone()
             },

@@ -11,7 +11,33 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Version of the wire format; bump on any layout change.
-pub const WIRE_VERSION: u32 = 1;
+///
+/// Version 2 added the point velocities ([`LabeledPoint::vx`], [`LabeledPoint::vy`])
+/// and the desired speed [`VehicleState::v_ref`]; the iceoryx2 type names of the
+/// changed types carry the layout version (`riskplan::LabeledPoint/2`,
+/// `riskplan::VehicleState/2`), so a process built with version 1 cannot even open
+/// the services of a version-2 planner (see [`crate::services::open_or_create_services`],
+/// which names both versions in its error).
+pub const WIRE_VERSION: u32 = 2;
+
+/// The iceoryx2 type names of this build's message types, for error messages.
+pub const WIRE_TYPE_NAMES: [&str; 5] = [
+    "riskplan::LabeledPoint/2",
+    "riskplan::CloudHeader/1",
+    "riskplan::VehicleState/2",
+    "riskplan::Trajectory/1",
+    "riskplan::PlannerStatus/1",
+];
+
+/// Largest speed (m/s) a point may carry, `sqrt(vx^2 + vy^2)`: 100 m/s (360 km/h) is
+/// beyond any road user; a point faster than that (or with a non-finite velocity) makes
+/// the planner reject the cloud with [`PlanStatus::PointsOutsideArea`].
+pub const MAX_POINT_SPEED: f32 = 100.0;
+
+/// [`VehicleState::v_ref`] meaning "no desired speed given": the planner uses the
+/// state's own speed ([`VehicleState::desired_speed`]). Any negative value means the
+/// same; NaN and infinities are refused ([`PlanStatus::NonFinite`]).
+pub const V_REF_UNSET: f64 = -1.0;
 
 /// Capacity of a [`Trajectory`]: the largest number of shooting intervals N.
 pub const MAX_INTERVALS: usize = 256;
@@ -38,10 +64,11 @@ pub fn default_class_id(name: &str) -> Option<u32> {
         .map(|(id, _)| *id)
 }
 
-/// One labelled perception point: position (m) and class id.
+/// One labelled perception point: position (m), class id and velocity (m/s, world
+/// frame, from the tracker; 0 for the static scene).
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[repr(C)]
-#[type_name("riskplan::LabeledPoint/1")]
+#[type_name("riskplan::LabeledPoint/2")]
 pub struct LabeledPoint {
     /// x (m).
     pub x: f32,
@@ -49,6 +76,38 @@ pub struct LabeledPoint {
     pub y: f32,
     /// Class id, mapped to a risk value by the planner's risk table.
     pub class: u32,
+    /// Velocity along x (m/s, world frame); finite, and `|(vx, vy)| <=`
+    /// [`MAX_POINT_SPEED`].
+    pub vx: f32,
+    /// Velocity along y (m/s, world frame).
+    pub vy: f32,
+}
+
+impl LabeledPoint {
+    /// A point at rest.
+    pub fn new(x: f32, y: f32, class: u32) -> Self {
+        Self {
+            x,
+            y,
+            class,
+            vx: 0.0,
+            vy: 0.0,
+        }
+    }
+
+    /// The point with velocity `(vx, vy)` (m/s).
+    pub fn with_velocity(mut self, vx: f32, vy: f32) -> Self {
+        self.vx = vx;
+        self.vy = vy;
+        self
+    }
+
+    /// True when the velocity is finite and at most [`MAX_POINT_SPEED`] (NaN fails).
+    pub fn velocity_is_valid(&self) -> bool {
+        self.vx.is_finite()
+            && self.vy.is_finite()
+            && self.vx * self.vx + self.vy * self.vy <= MAX_POINT_SPEED * MAX_POINT_SPEED
+    }
 }
 
 /// The user header of a point-cloud sample (the payload is a `[LabeledPoint]` slice).
@@ -73,10 +132,11 @@ pub struct CloudHeader {
     pub num_points: u64,
 }
 
-/// The ego's state at `timestamp_ns`: rear-axle midpoint, yaw, speed, steering angle.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+/// The ego's state at `timestamp_ns`: rear-axle midpoint, yaw, speed, steering angle,
+/// and the desired speed. `Default` is all zeros except `v_ref` ([`V_REF_UNSET`]).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("riskplan::VehicleState/1")]
+#[type_name("riskplan::VehicleState/2")]
 pub struct VehicleState {
     /// Must be [`WIRE_VERSION`].
     pub version: u32,
@@ -98,10 +158,32 @@ pub struct VehicleState {
     pub v: f64,
     /// Steering angle (rad).
     pub delta: f64,
+    /// Desired speed (m/s, e.g. the speed limit), for the planner's drive objective.
+    /// A negative value ([`V_REF_UNSET`]) means "not given": the planner uses the
+    /// state's own speed. Must be finite ([`PlanStatus::NonFinite`]) and at most the
+    /// planner's `cycle.max_speed` ([`PlanStatus::InvalidState`]).
+    pub v_ref: f64,
+}
+
+impl Default for VehicleState {
+    fn default() -> Self {
+        Self {
+            version: 0,
+            reserved: 0,
+            sequence: 0,
+            timestamp_ns: 0,
+            x: 0.0,
+            y: 0.0,
+            phi: 0.0,
+            v: 0.0,
+            delta: 0.0,
+            v_ref: V_REF_UNSET,
+        }
+    }
 }
 
 impl VehicleState {
-    /// A state with [`WIRE_VERSION`] set.
+    /// A state with [`WIRE_VERSION`] set and no desired speed ([`V_REF_UNSET`]).
     pub fn new(sequence: u64, timestamp_ns: u64, x: [f64; 5]) -> Self {
         Self {
             version: WIRE_VERSION,
@@ -113,6 +195,28 @@ impl VehicleState {
             phi: x[2],
             v: x[3],
             delta: x[4],
+            v_ref: V_REF_UNSET,
+        }
+    }
+
+    /// The state with desired speed `v_ref` (m/s; negative: not given).
+    pub fn with_v_ref(mut self, v_ref: f64) -> Self {
+        self.v_ref = v_ref;
+        self
+    }
+
+    /// True when [`VehicleState::v_ref`] gives a desired speed (finite and >= 0).
+    pub fn has_v_ref(&self) -> bool {
+        self.v_ref.is_finite() && self.v_ref >= 0.0
+    }
+
+    /// The speed to plan for (m/s): `v_ref` when given, else the state's own speed
+    /// (at least 0). Finite for a finite state.
+    pub fn desired_speed(&self) -> f64 {
+        if self.has_v_ref() {
+            self.v_ref
+        } else {
+            self.v.max(0.0)
         }
     }
 
@@ -140,9 +244,11 @@ pub enum PlanStatus {
     /// The solver found no feasible iterate; the trajectory is the fallback (brake at
     /// `accel_min`, hold the steering angle).
     Fallback = 2,
-    /// The state or the cloud header held NaN or infinite values (fallback).
+    /// The state (its `v_ref` included) or the cloud header held NaN or infinite values
+    /// (fallback).
     NonFinite = 3,
-    /// A point lies outside the cloud's area, or a point coordinate is not finite (fallback).
+    /// A point lies outside the cloud's area, a point coordinate is not finite, or a
+    /// point's velocity is not finite or faster than [`MAX_POINT_SPEED`] (fallback).
     PointsOutsideArea = 4,
     /// The cloud has no points (fallback).
     EmptyCloud = 5,
@@ -171,7 +277,8 @@ pub enum PlanStatus {
     /// The state is outside the planner's bounds: position outside the map area shrunk
     /// by the body length, speed below -0.1 m/s (smaller negative speeds are standstill
     /// noise, planned from 0) or above `cycle.max_speed`, |yaw| above 1e4 rad, or
-    /// steering angle outside its bounds (fallback; the warm start is kept).
+    /// steering angle outside its bounds, or a desired speed `v_ref` above
+    /// `cycle.max_speed` (fallback; the warm start is kept).
     InvalidState = 15,
 }
 
@@ -495,6 +602,47 @@ mod tests {
         assert!(t.is_finite());
         t.states[3][1] = f64::NAN;
         assert!(!t.is_finite());
+    }
+
+    #[test]
+    fn type_names_carry_the_layout_version() {
+        use iceoryx2::prelude::ZeroCopySend;
+        // SAFETY: `type_name` only returns the derive's string.
+        let names = unsafe {
+            [
+                <LabeledPoint as ZeroCopySend>::type_name(),
+                <CloudHeader as ZeroCopySend>::type_name(),
+                <VehicleState as ZeroCopySend>::type_name(),
+                <Trajectory as ZeroCopySend>::type_name(),
+                <PlannerStatus as ZeroCopySend>::type_name(),
+            ]
+        };
+        assert_eq!(names, WIRE_TYPE_NAMES);
+        assert_eq!(WIRE_VERSION, 2);
+        assert_eq!(std::mem::size_of::<LabeledPoint>(), 20);
+    }
+
+    #[test]
+    fn point_velocities_and_desired_speed() {
+        let p = LabeledPoint::new(1.0, 2.0, 4).with_velocity(3.0, -4.0);
+        assert_eq!((p.vx, p.vy), (3.0, -4.0));
+        assert!(p.velocity_is_valid());
+        assert!(LabeledPoint::new(0.0, 0.0, 0).velocity_is_valid());
+        for (vx, vy) in [
+            (f32::NAN, 0.0),
+            (0.0, f32::INFINITY),
+            (MAX_POINT_SPEED, 1.0),
+            (1e30, 1e30),
+        ] {
+            assert!(!p.with_velocity(vx, vy).velocity_is_valid(), "{vx} {vy}");
+        }
+        let s = VehicleState::new(1, 2, [0.0, 0.0, 0.0, 5.0, 0.0]);
+        assert_eq!(s.v_ref, V_REF_UNSET);
+        assert!(!s.has_v_ref());
+        assert_eq!(s.desired_speed(), 5.0);
+        assert_eq!(s.with_v_ref(13.9).desired_speed(), 13.9);
+        assert_eq!(s.with_v_ref(0.0).desired_speed(), 0.0);
+        assert_eq!(VehicleState::default().v_ref, V_REF_UNSET);
     }
 
     #[test]

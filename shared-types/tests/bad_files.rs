@@ -844,9 +844,12 @@ fn binary_cases(good: &[u8], magic: [u8; 8], other: [u8; 8]) -> Vec<(String, Vec
             Binary(0, "wrong magic"),
         ),
         (
-            "wrong version".into(),
-            with(&|b| b[8] = 2),
-            Binary(8, "unknown format version 2"),
+            "a newer version".into(),
+            with(&|b| b[8] = 3),
+            Binary(
+                8,
+                "unknown format version 3, this build reads versions 1 to 2",
+            ),
         ),
         (
             "version 0".into(),
