@@ -35,8 +35,8 @@
 //!     // Perception: a cloud, written straight into shared memory (zero copy).
 //!     let area = CloudInfo { timestamp_ns: 0, x_min: -25.0, x_max: 35.0, y_min: -5.0, y_max: 39.0 };
 //!     let mut cloud = client.loan_points(2)?;
-//!     cloud.points_mut()[0] = LabeledPoint { x: 5.0, y: 17.0, class: 0 };
-//!     cloud.points_mut()[1] = LabeledPoint { x: 5.0, y: 25.0, class: 2 };
+//!     cloud.points_mut()[0] = LabeledPoint { x: 5.0, y: 17.0, class: 0, vx: 0.0, vy: 0.0 };
+//!     cloud.points_mut()[1] = LabeledPoint { x: 5.0, y: 25.0, class: 2, vx: 0.0, vy: 0.0 };
 //!     let cloud_sequence = cloud.send(area)?;
 //!
 //!     // Localisation: the ego's state; each state triggers one planning cycle.

@@ -369,12 +369,16 @@ pub fn planner_input(data: &[u8]) -> Outcome {
                     x: (header.x_min + fx * (header.x_max - header.x_min)) as f32,
                     y: (header.y_min + fy * (header.y_max - header.y_min)) as f32,
                     class,
+                    vx: 0.0,
+                    vy: 0.0,
                 }
             } else {
                 LabeledPoint {
                     x: b.f32(),
                     y: b.f32(),
                     class,
+                    vx: 0.0,
+                    vy: 0.0,
                 }
             }
         })

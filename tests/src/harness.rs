@@ -233,6 +233,8 @@ pub fn small_cloud(s: &Scenario) -> Vec<LabeledPoint> {
             x: p.pos.x as f32,
             y: p.pos.y as f32,
             class: cloud.class_name(p).and_then(default_class_id).unwrap_or(0),
+            vx: 0.0,
+            vy: 0.0,
         })
         .collect()
 }

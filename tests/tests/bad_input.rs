@@ -123,6 +123,8 @@ fn cloud(s: &Scenario, spacing: f64) -> Vec<LabeledPoint> {
             class: table
                 .id_of(cloud.class_name(p).expect("class"))
                 .expect("class in the table"),
+            vx: 0.0,
+            vy: 0.0,
         })
         .collect()
 }
@@ -381,7 +383,25 @@ fn state_cases() -> Vec<(&'static str, StateEdit, Option<PlanStatus>)> {
     use PlanStatus::*;
     vec![
         ("version 0", |s, _| s.version = 0, Some(VersionMismatch)),
-        ("version 2", |s, _| s.version = 2, Some(VersionMismatch)),
+        (
+            "version 1 (the old wire)",
+            |s, _| s.version = 1,
+            Some(VersionMismatch),
+        ),
+        ("version 3", |s, _| s.version = 3, Some(VersionMismatch)),
+        ("v_ref NaN", |s, _| s.v_ref = f64::NAN, Some(NonFinite)),
+        (
+            "v_ref -inf",
+            |s, _| s.v_ref = f64::NEG_INFINITY,
+            Some(NonFinite),
+        ),
+        (
+            "v_ref above max_speed",
+            |s, _| s.v_ref = 1e6,
+            Some(InvalidState),
+        ),
+        ("v_ref given (planned)", |s, _| s.v_ref = 5.0, None),
+        ("v_ref not given (planned)", |s, _| s.v_ref = -1.0, None),
         (
             "version u32::MAX",
             |s, _| s.version = u32::MAX,
@@ -552,7 +572,7 @@ fn every_bad_state_field_gets_its_status_and_changes_nothing() {
 type CloudEdit = fn(&mut CloudHeader, &mut Vec<LabeledPoint>, &Drive);
 
 fn point(x: f32, y: f32, class: u32) -> LabeledPoint {
-    LabeledPoint { x, y, class }
+    LabeledPoint::new(x, y, class)
 }
 
 /// The cloud table: (case, edit of a good cloud, documented status; `None` = accepted).
@@ -560,7 +580,12 @@ fn cloud_cases() -> Vec<(&'static str, CloudEdit, Option<PlanStatus>)> {
     use PlanStatus::*;
     vec![
         ("version 0", |h, _, _| h.version = 0, Some(VersionMismatch)),
-        ("version 2", |h, _, _| h.version = 2, Some(VersionMismatch)),
+        (
+            "version 1 (the old wire)",
+            |h, _, _| h.version = 1,
+            Some(VersionMismatch),
+        ),
+        ("version 3", |h, _, _| h.version = 3, Some(VersionMismatch)),
         ("reserved != 0 (ignored)", |h, _, _| h.reserved = 1, None),
         ("x_min NaN", |h, _, _| h.x_min = f64::NAN, Some(NonFinite)),
         (
@@ -663,6 +688,31 @@ fn cloud_cases() -> Vec<(&'static str, CloudEdit, Option<PlanStatus>)> {
             "a point x f32::MAX",
             |_, p, _| p[10].x = f32::MAX,
             Some(PointsOutsideArea),
+        ),
+        (
+            "a point vx NaN",
+            |_, p, _| p[14].vx = f32::NAN,
+            Some(PointsOutsideArea),
+        ),
+        (
+            "a point vy -inf",
+            |_, p, _| p[15].vy = f32::NEG_INFINITY,
+            Some(PointsOutsideArea),
+        ),
+        (
+            "a point vx 1e6 m/s (absurd)",
+            |_, p, _| p[16].vx = 1e6,
+            Some(PointsOutsideArea),
+        ),
+        (
+            "a point at 101 m/s (above MAX_POINT_SPEED)",
+            |_, p, _| (p[17].vx, p[17].vy) = (71.5, -71.5),
+            Some(PointsOutsideArea),
+        ),
+        (
+            "every point moving at 30 m/s (accepted)",
+            |_, p, _| p.iter_mut().for_each(|q| (q.vx, q.vy) = (-30.0, 0.5)),
+            None,
         ),
         (
             "a point 1 m right of the area",

@@ -124,6 +124,8 @@ fn case_cloud(scenario: &Scenario) -> Vec<LabeledPoint> {
                 x: p.pos.x as f32,
                 y: p.pos.y as f32,
                 class: table.id_of(name).expect("class in the table"),
+                vx: 0.0,
+                vy: 0.0,
             }
         })
         .collect()
@@ -486,6 +488,8 @@ fn case_cloud_small(s: &Scenario) -> Vec<LabeledPoint> {
             class: table
                 .id_of(cloud.class_name(p).unwrap_or("free"))
                 .unwrap_or(0),
+            vx: 0.0,
+            vy: 0.0,
         })
         .collect()
 }
@@ -521,6 +525,8 @@ fn each_bad_input_gets_its_status_and_the_next_good_input_is_served() {
                 x: 500.0,
                 y: 0.0,
                 class: 0,
+                vx: 0.0,
+                vy: 0.0,
             }],
             PlanStatus::PointsOutsideArea,
         ),
@@ -530,6 +536,8 @@ fn each_bad_input_gets_its_status_and_the_next_good_input_is_served() {
                 x: f32::NAN,
                 y: 3.0,
                 class: 0,
+                vx: 0.0,
+                vy: 0.0,
             }],
             PlanStatus::PointsOutsideArea,
         ),
@@ -539,6 +547,8 @@ fn each_bad_input_gets_its_status_and_the_next_good_input_is_served() {
                 x: 0.0,
                 y: 3.0,
                 class: 77,
+                vx: 0.0,
+                vy: 0.0,
             }],
             PlanStatus::UnknownClass,
         ),
@@ -548,7 +558,9 @@ fn each_bad_input_gets_its_status_and_the_next_good_input_is_served() {
                 LabeledPoint {
                     x: 0.0,
                     y: 3.0,
-                    class: 0
+                    class: 0,
+                    vx: 0.0,
+                    vy: 0.0,
                 };
                 5001
             ],
@@ -804,6 +816,8 @@ fn receive_stats(c: &mut PlannerClient, n: usize, seq: u64, s: &Scenario) -> Pla
             x: (-20.0 + 50.0 * (i as f64 / n as f64)) as f32,
             y: 17.0 + ((i % 7) as f32 - 3.0),
             class: 0,
+            vx: 0.0,
+            vy: 0.0,
         })
         .collect();
     let mut loan = c.loan_points(n).expect("loan");

@@ -60,6 +60,7 @@ pub(crate) mod background;
 mod config;
 mod fallback;
 mod map_fit;
+mod motion;
 mod solve;
 
 use std::time::Duration;
@@ -75,6 +76,7 @@ pub use config::{
     RiskConfig, ServiceConfig, VehicleConfig,
 };
 pub(crate) use map_fit::{FitOutcome, FittedMap, MapFitter};
+pub use motion::CloudMotion;
 pub use solve::{CycleWork, SolveReport};
 
 use crate::risk_map::{FitResult, RiskMap};
@@ -143,6 +145,8 @@ pub struct Planner {
     /// when a map is installed).
     map_ahead: bool,
     fits: u64,
+    /// Positions, risks and velocities of the cloud whose map is in use.
+    motion: CloudMotion,
 }
 
 impl std::fmt::Debug for Planner {
@@ -157,7 +161,7 @@ impl std::fmt::Debug for Planner {
 }
 
 fn finite_state(s: &VehicleState) -> bool {
-    s.as_array().iter().all(|v| v.is_finite())
+    s.as_array().iter().all(|v| v.is_finite()) && s.v_ref.is_finite()
 }
 
 impl Planner {
@@ -179,6 +183,7 @@ impl Planner {
             waiting_state: None,
             map_ahead: false,
             fits: 0,
+            motion: CloudMotion::default(),
         })
     }
 
@@ -207,6 +212,21 @@ impl Planner {
         self.last_state.as_ref()
     }
 
+    /// The points of the cloud whose map is in use, with their velocities and risk
+    /// values ([`CloudMotion`]); `None` before the first map. Updated with the map
+    /// (a rejected cloud changes neither).
+    pub fn cloud_motion(&self) -> Option<&CloudMotion> {
+        self.good.and(Some(&self.motion))
+    }
+
+    /// The desired speed (m/s) of the last planned state: its `v_ref` when given,
+    /// else its own speed ([`VehicleState::desired_speed`]); `None` before a state
+    /// was planned. Inside a cycle, `state.desired_speed()` of the state being planned
+    /// is the same value.
+    pub fn desired_speed(&self) -> Option<f64> {
+        self.last_state.map(|s| s.desired_speed())
+    }
+
     /// Checks a cloud without copying or allocating, in this order: version
     /// ([`PlanStatus::VersionMismatch`]), newer than the map's cloud
     /// ([`PlanStatus::StaleCloud`], see the module docs), finite area
@@ -215,7 +235,8 @@ impl Planner {
     /// ([`PlanStatus::InvalidArea`]), at least one point
     /// ([`PlanStatus::EmptyCloud`]), at most `max_points` and `num_points` equal to the
     /// slice length ([`PlanStatus::CloudOverCapacity`]), every point finite and inside
-    /// the area, boundary included ([`PlanStatus::PointsOutsideArea`]), every class id
+    /// the area, boundary included, with a finite velocity of at most
+    /// [`riskplan_types::wire::MAX_POINT_SPEED`] ([`PlanStatus::PointsOutsideArea`]), every class id
     /// in the risk table ([`PlanStatus::UnknownClass`]). `reserved` is ignored.
     pub fn validate_cloud(
         &self,
@@ -245,7 +266,7 @@ impl Planner {
     /// same ([`background`]), and [`Planner::apply_background`] applies its outcome.
     pub fn on_cloud(&mut self, header: &CloudHeader, points: &[LabeledPoint]) -> CloudReport {
         let outcome = self.take_cloud(header, points, || (0, 0));
-        self.apply_background(outcome)
+        self.apply_background(outcome, points)
     }
 
     /// The inline fit: validates and fits a cloud on this thread, as the fit thread
@@ -304,10 +325,24 @@ impl Planner {
     }
 
     /// Takes what the background fit thread made of a cloud ([`background`]):
-    /// installs its map, or records its rejection.
-    pub fn apply_background(&mut self, outcome: background::CloudOutcome) -> CloudReport {
+    /// installs its map, or records its rejection. `points` are the cloud's points
+    /// (still held in place): with the map, their positions, risks and velocities
+    /// become [`Planner::cloud_motion`].
+    pub fn apply_background(
+        &mut self,
+        outcome: background::CloudOutcome,
+        points: &[LabeledPoint],
+    ) -> CloudReport {
         match outcome.fit {
-            Ok(fit) => self.apply_fit(&outcome.header, fit),
+            Ok(fit) => {
+                let h = outcome.header;
+                let report = self.apply_fit(&h, fit);
+                if report.rejected.is_none() {
+                    self.motion
+                        .fill(points, &self.config.risk, h.sequence, h.timestamp_ns);
+                }
+                report
+            }
             Err(status) => {
                 if outcome.spare.is_some() {
                     self.spare = outcome.spare;
@@ -496,6 +531,7 @@ impl Planner {
             || state.v < -SPEED_TOLERANCE
             || state.v > self.config.cycle.max_speed
             || state.phi.abs() > MAX_ABS_YAW
+            || state.v_ref > self.config.cycle.max_speed
         {
             return Some(PlanStatus::InvalidState);
         }
@@ -557,8 +593,9 @@ pub fn validate_cloud(
     let (x0, x1, y0, y1) = (a[0] as f32, a[1] as f32, a[2] as f32, a[3] as f32);
     let mut unknown = false;
     for p in points {
-        if !(p.x >= x0 && p.x <= x1 && p.y >= y0 && p.y <= y1) {
-            // NaN fails every comparison, so it lands here too.
+        if !(p.x >= x0 && p.x <= x1 && p.y >= y0 && p.y <= y1) || !p.velocity_is_valid() {
+            // NaN fails every comparison, so it lands here too; so does a velocity
+            // that is not finite or faster than `wire::MAX_POINT_SPEED`.
             return Err(PlanStatus::PointsOutsideArea);
         }
         unknown |= config.risk.risk_of(p.class).is_none();

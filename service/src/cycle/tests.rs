@@ -20,7 +20,13 @@ fn grid_cloud() -> Vec<LabeledPoint> {
         for j in 0..=44 {
             let (x, y) = (-25.0 + i as f32, -5.0 + j as f32);
             let class = if (10.0..24.0).contains(&y) { 0 } else { 1 };
-            pts.push(LabeledPoint { x, y, class });
+            pts.push(LabeledPoint {
+                x,
+                y,
+                class,
+                vx: 0.0,
+                vy: 0.0,
+            });
         }
     }
     pts
@@ -62,6 +68,8 @@ fn no_cloud_then_each_bad_cloud_has_its_status() {
                 x: 100.0,
                 y: 0.0,
                 class: 0,
+                vx: 0.0,
+                vy: 0.0,
             }],
             PlanStatus::PointsOutsideArea,
         ),
@@ -71,6 +79,8 @@ fn no_cloud_then_each_bad_cloud_has_its_status() {
                 x: f32::NAN,
                 y: 0.0,
                 class: 0,
+                vx: 0.0,
+                vy: 0.0,
             }],
             PlanStatus::PointsOutsideArea,
         ),
@@ -80,6 +90,8 @@ fn no_cloud_then_each_bad_cloud_has_its_status() {
                 x: 0.0,
                 y: 0.0,
                 class: 99,
+                vx: 0.0,
+                vy: 0.0,
             }],
             PlanStatus::UnknownClass,
         ),
@@ -195,7 +207,13 @@ fn rejected_states_do_not_touch_the_reference_or_the_warm_start() {
         ("delta > max", |s| s.delta = 0.5, PlanStatus::InvalidState),
         ("x outside", |s| s.x = 1e300, PlanStatus::InvalidState),
         ("y -inf", |s| s.y = f64::NEG_INFINITY, PlanStatus::NonFinite),
-        ("version", |s| s.version = 2, PlanStatus::VersionMismatch),
+        (
+            "version 1 (old)",
+            |s| s.version = 1,
+            PlanStatus::VersionMismatch,
+        ),
+        ("v_ref NaN", |s| s.v_ref = f64::NAN, PlanStatus::NonFinite),
+        ("v_ref huge", |s| s.v_ref = 1e6, PlanStatus::InvalidState),
         (
             "far future",
             |s| s.timestamp_ns = u64::MAX,
@@ -365,6 +383,8 @@ fn huge_and_tiny_areas_and_reserved_fields() {
         x: 0.0,
         y: 0.0,
         class: 0,
+        vx: 0.0,
+        vy: 0.0,
     }];
     let check = |x_min: f64, x_max: f64| {
         let h = CloudHeader {
@@ -400,6 +420,8 @@ fn huge_and_tiny_areas_and_reserved_fields() {
         x: -25.0,
         y: 39.0,
         class: 5,
+        vx: 0.0,
+        vy: 0.0,
     }];
     assert!(
         p.validate_cloud(&header(1, 1), &edge).is_ok(),
@@ -409,6 +431,8 @@ fn huge_and_tiny_areas_and_reserved_fields() {
         x: f32::MAX,
         y: 0.0,
         class: 0,
+        vx: 0.0,
+        vy: 0.0,
     }];
     assert_eq!(
         p.validate_cloud(&header(1, 1), &big),
@@ -430,6 +454,8 @@ fn a_tiny_area_is_answered_without_panic() {
         x: 0.0,
         y: 0.0,
         class: 0,
+        vx: 0.0,
+        vy: 0.0,
     }];
     let r = p.on_cloud(&h, &pts);
     let t = plan(&mut p, &VehicleState::new(1, 0, [0.0; 5]));
@@ -481,7 +507,7 @@ fn a_background_fit_gives_the_inline_fit_and_states_meanwhile_use_the_old_map() 
             .expect("fitted");
         assert_eq!(owner, pts, "the points come back untouched");
         assert!(!bg.is_busy());
-        assert_eq!(p.apply_background(outcome).rejected, None);
+        assert_eq!(p.apply_background(outcome, &owner).rejected, None);
         plan_meanwhile
     };
     let t = fit_in_background(&mut p, &h1, &first);
@@ -526,12 +552,12 @@ fn a_background_rejection_keeps_the_map_and_is_reported_once() {
     };
     // SAFETY: a Vec's buffer does not move when the Vec is moved.
     unsafe { bg.submit(h, p.map_timestamp(), bad, p.take_spare()) }.expect("idle");
-    let (outcome, _) = bg
+    let (outcome, bad) = bg
         .take_timeout(Duration::from_secs(30))
         .expect("alive")
         .expect("validated");
     assert_eq!(
-        p.apply_background(outcome).rejected,
+        p.apply_background(outcome, &bad).rejected,
         Some(PlanStatus::PointsOutsideArea)
     );
     assert_eq!(p.map().expect("map").coefficients(), &before[..]);
@@ -611,6 +637,8 @@ fn case1_cloud(spacing: f64) -> (CloudHeader, Vec<LabeledPoint>) {
             class: table
                 .id_of(cloud.class_name(p).expect("class"))
                 .expect("class in the table"),
+            vx: 0.0,
+            vy: 0.0,
         })
         .collect();
     let h = CloudHeader {

@@ -419,6 +419,8 @@ impl EchoClient {
             x: i as f32,
             y: 0.0,
             class: 0,
+            vx: 0.0,
+            vy: 0.0,
         });
         self.sequence += 1;
         let seq = self.sequence;

@@ -411,7 +411,7 @@ impl Daemon {
             self.status.last_receive_allocations,
             self.status.last_receive_bytes,
         ) = outcome.validate_allocations;
-        let report = self.planner.apply_background(outcome);
+        let report = self.planner.apply_background(outcome, sample);
         self.pending_fit_ns += report.fit_ns;
         if report.fit.is_some() {
             self.status.last_fit_ns = report.fit_ns;

@@ -73,6 +73,8 @@ fn main() -> Result<(), String> {
             x: p.pos.x as f32,
             y: p.pos.y as f32,
             class: cloud.class_name(p).and_then(default_class_id).unwrap_or(0),
+            vx: 0.0,
+            vy: 0.0,
         })
         .collect();
     let ego = [s.ego.x, s.ego.y, s.ego.phi, s.ego.v, s.ego.delta];

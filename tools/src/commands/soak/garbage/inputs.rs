@@ -537,7 +537,9 @@ impl Garbage {
             x: r.any_f32(),
             y: r.any_f32(),
             class: r.any_u32(),
-        }
+        },
+        vx: 0.0,
+        vy: 0.0,
     }
 
     /// A point certainly outside the area (or not finite).
@@ -554,7 +556,9 @@ impl Garbage {
             2 => ((a.x_max + 1.0 + r.unit() * 1e3) as f32, a.y_min as f32),
             _ => (a.x_min as f32, (a.y_min - 1.0 - r.unit() * 1e3) as f32),
         };
-        LabeledPoint { x, y, class }
+        LabeledPoint { x, y, class },
+        vx: 0.0,
+        vy: 0.0,
     }
 
     /// Valid points: the valid cloud (sometimes), else a few random ones inside the area;
@@ -578,12 +582,16 @@ impl Garbage {
                 x: (a.x_min + r.unit() * (a.x_max - a.x_min)) as f32,
                 y: (a.y_min + r.unit() * (a.y_max - a.y_min)) as f32,
                 class: r.pick(&self.limits.classes),
+                vx: 0.0,
+                vy: 0.0,
             })
             .map(|p| LabeledPoint {
                 // f32 rounding must not push a point out of the area
                 x: p.x.clamp(a.x_min as f32, a.x_max as f32),
                 y: p.y.clamp(a.y_min as f32, a.y_max as f32),
                 class: p.class,
+                vx: 0.0,
+                vy: 0.0,
             })
             .collect()
     }
