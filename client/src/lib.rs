@@ -117,6 +117,16 @@ pub enum ClientError {
     /// An argument cannot be used (e.g. a bad instance name).
     #[error("invalid argument: {0}")]
     InvalidArgument(String),
+    /// The instance's services were created by a planner (or client) of another
+    /// riskplan wire version: iceoryx2 refuses to open them. `message` names the
+    /// service and this build's wire version and type names.
+    #[error("{message}")]
+    IncompatibleVersion {
+        /// The service that was refused, e.g. `riskplan/car1/points`.
+        service: String,
+        /// The whole explanation.
+        message: String,
+    },
     /// An iceoryx2 call failed.
     #[error("iceoryx2: {context}: {message}")]
     Ipc {
@@ -131,6 +141,10 @@ impl From<TypesError> for ClientError {
     fn from(e: TypesError) -> Self {
         match e {
             TypesError::Ipc { context, message } => ClientError::Ipc { context, message },
+            TypesError::IncompatibleWire { ref service, .. } => ClientError::IncompatibleVersion {
+                service: service.clone(),
+                message: e.to_string(),
+            },
             other => ClientError::InvalidArgument(other.to_string()),
         }
     }

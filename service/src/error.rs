@@ -20,6 +20,11 @@ pub enum Error {
     /// The background fit thread could not be started or ended (a panic in the fit).
     #[error("background fit thread: {0}; the planner cannot refit its risk map")]
     FitThread(String),
+    /// A service of the instance exists with message types of another riskplan wire
+    /// version (a client or planner of another release created it); names the service
+    /// and this build's wire version.
+    #[error("{0}")]
+    IncompatibleWire(String),
 }
 
 /// Result alias of the planner library.

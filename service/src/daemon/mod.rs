@@ -84,6 +84,9 @@ impl From<riskplan_types::error::TypesError> for Error {
             riskplan_types::error::TypesError::Ipc { context, message } => {
                 Error::Ipc { context, message }
             }
+            e @ riskplan_types::error::TypesError::IncompatibleWire { .. } => {
+                Error::IncompatibleWire(e.to_string())
+            }
             other => Error::InvalidInput(other.to_string()),
         }
     }

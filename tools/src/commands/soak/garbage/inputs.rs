@@ -332,6 +332,7 @@ impl Garbage {
             phi: r.finite_f64(),
             v: r.finite_f64(),
             delta: r.finite_f64(),
+            v_ref: riskplan_types::wire::V_REF_UNSET,
         };
         let [x, y, phi, v, delta] = at.next_state;
         match kind {
@@ -537,9 +538,9 @@ impl Garbage {
             x: r.any_f32(),
             y: r.any_f32(),
             class: r.any_u32(),
-        },
-        vx: 0.0,
-        vy: 0.0,
+            vx: 0.0,
+            vy: 0.0,
+        }
     }
 
     /// A point certainly outside the area (or not finite).
@@ -556,9 +557,7 @@ impl Garbage {
             2 => ((a.x_max + 1.0 + r.unit() * 1e3) as f32, a.y_min as f32),
             _ => (a.x_min as f32, (a.y_min - 1.0 - r.unit() * 1e3) as f32),
         };
-        LabeledPoint { x, y, class },
-        vx: 0.0,
-        vy: 0.0,
+        LabeledPoint::new(x, y, class)
     }
 
     /// Valid points: the valid cloud (sometimes), else a few random ones inside the area;
