@@ -225,6 +225,23 @@ impl Object {
         v + omega * (p - reference).perp()
     }
 
+    /// The shape at time `t` (s) as [`Scenario::at_time`] shows it: along the recorded
+    /// trajectory (before its start at the first pose, after its end at the last),
+    /// else moved by `velocity * t`, else `shape` itself.
+    pub fn shape_at_time(&self, t: f64) -> Shape {
+        if let Some(tr) = self.trajectory.as_deref()
+            && let (Some(first), Some(last)) = (tr.first(), tr.last())
+        {
+            return self
+                .shape_at(t.clamp(first.t, last.t))
+                .unwrap_or_else(|| self.shape.clone());
+        }
+        match self.velocity {
+            Some([vx, vy]) => self.shape.translated(t * DVec2::new(vx, vy)),
+            None => self.shape.clone(),
+        }
+    }
+
     /// The shape at time `t` (s) along the recorded trajectory: `shape` moved
     /// rigidly from the first state's pose to the pose at `t`. Without a trajectory
     /// the shape itself (a static object); `None` outside the recording's span.
@@ -461,15 +478,7 @@ impl Scenario {
     pub fn at_time(&self, t: f64) -> Scenario {
         let mut s = self.clone();
         for o in &mut s.objects {
-            if let Some(tr) = o.trajectory.as_deref()
-                && let (Some(first), Some(last)) = (tr.first(), tr.last())
-            {
-                if let Some(shape) = o.shape_at(t.clamp(first.t, last.t)) {
-                    o.shape = shape;
-                }
-            } else if let Some(v) = o.velocity {
-                o.shape = o.shape.translated(t * DVec2::new(v[0], v[1]));
-            }
+            o.shape = o.shape_at_time(t);
         }
         s
     }

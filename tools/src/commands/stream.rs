@@ -17,7 +17,7 @@ use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use riskplan_types::cloud::generate_points;
+use riskplan_types::cloud::generate_points_at;
 use riskplan_types::scenario::Scenario;
 use riskplan_types::stream::{Frame, StreamHeader, StreamWriter};
 
@@ -148,10 +148,11 @@ pub fn write_stream(
     };
     for k in 0..frames {
         let t = k as f64 / opts.rate;
-        let scene = scenario.at_time(t);
         let mut s = settings;
         s.seed = settings.seed.wrapping_add(k as u64);
-        let cloud = generate_points(&scene, &s).with_context(|| format!("points of frame {k}"))?;
+        // The scene at t, each point with its object's velocity at t.
+        let cloud =
+            generate_points_at(scenario, t, &s).with_context(|| format!("points of frame {k}"))?;
         let ego = (k == 0 || !opts.closed_loop)
             .then(|| open_loop_ego(&scenario.vehicle, &scenario.ego, t));
         let frame = Frame::from_cloud(t, ego, &cloud, &header)?;

@@ -13,7 +13,6 @@
 //! - The speed is clamped at 0 after each substep: a braking car stops, it does not
 //!   reverse (the OCP's bound v >= 0).
 
-use glam::DVec2;
 use riskplan_service::model::CarModel;
 use riskplan_types::geometry::Shape;
 use riskplan_types::scenario::{EgoState, Scenario, Vehicle};
@@ -163,15 +162,14 @@ impl Driver {
     }
 }
 
-/// The objects' shapes at stream time `t` (objects with a velocity moved by v t).
+/// The objects' true shapes at stream time `t`: along their recorded trajectories,
+/// or moved by `velocity * t` ([`riskplan_types::scenario::Object::shape_at_time`], as
+/// [`Scenario::at_time`] and the stream's clouds place them).
 pub fn objects_at(scenario: &Scenario, t: f64) -> Vec<Shape> {
     scenario
         .objects
         .iter()
-        .map(|o| match o.velocity {
-            Some([vx, vy]) => o.shape.translated(DVec2::new(vx, vy) * t),
-            None => o.shape.clone(),
-        })
+        .map(|o| o.shape_at_time(t))
         .collect()
 }
 
@@ -236,6 +234,7 @@ pub fn open_loop_ego(vehicle: &Vehicle, ego: &EgoState, t: f64) -> EgoState {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use glam::DVec2;
     use riskplan_types::scenario::paper_case;
 
     #[test]
@@ -245,6 +244,76 @@ mod tests {
         let expect = DVec2::new(s.ego.x, s.ego.y) + 0.5 * s.ego.v * DVec2::from_angle(s.ego.phi);
         assert!((DVec2::new(e.x, e.y) - expect).length() < 1e-9);
         assert!((e.v - s.ego.v).abs() < 1e-12);
+    }
+
+    /// Case 1 with the car moving at constant velocity and the truck recorded.
+    fn moving_case() -> Scenario {
+        let mut s = paper_case(1).expect("case 1");
+        s.objects[9].velocity = Some([-3.0, 0.5]);
+        let state = |t: f64, x: f64, y: f64| riskplan_types::scenario::ObjectState {
+            t,
+            x,
+            y,
+            phi: 0.0,
+            v: 2.0,
+        };
+        s.objects[8].trajectory = Some(vec![state(0.0, 2.0, 15.5), state(1.0, 4.0, 15.5)]);
+        s.validate().expect("valid");
+        s
+    }
+
+    #[test]
+    fn objects_are_checked_where_they_truly_are_at_each_time() {
+        let s = moving_case();
+        for t in [0.0, 0.4, 1.0, 2.5] {
+            let shapes = objects_at(&s, t);
+            let scene = s.at_time(t);
+            for (k, (a, o)) in shapes.iter().zip(&scene.objects).enumerate() {
+                assert_eq!(a, &o.shape, "object {k} at {t}");
+            }
+        }
+        // The recorded truck moved 2 m along +x in 1 s (then stands at its last pose).
+        let (lo0, _) = objects_at(&s, 0.0)[8].bounding_box();
+        let (lo1, _) = objects_at(&s, 1.0)[8].bounding_box();
+        let (lo2, _) = objects_at(&s, 2.0)[8].bounding_box();
+        assert!((lo1 - lo0 - DVec2::new(2.0, 0.0)).length() < 1e-9);
+        assert!((lo2 - lo1).length() < 1e-12);
+    }
+
+    #[test]
+    fn a_stream_of_moving_objects_carries_their_velocities() {
+        use crate::commands::stream::{StreamOptions, write_stream};
+        let s = moving_case();
+        let dir = std::env::temp_dir().join(format!("riskplan-sim-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let path = dir.join("moving.rps");
+        let mut opts = StreamOptions {
+            duration: 0.5,
+            ..StreamOptions::default()
+        };
+        opts.cloud.spacing = 0.5;
+        write_stream(&s, &opts, &path).expect("stream");
+        let file = std::fs::File::open(&path).expect("open");
+        let (h, frames) = riskplan_types::stream::decode_stream(file).expect("decode");
+        std::fs::remove_dir_all(&dir).ok();
+        let (car, truck) = (
+            h.class_id("car").expect("car"),
+            h.class_id("truck").expect("truck"),
+        );
+        for f in &frames {
+            let wire = f.wire_points();
+            assert!(wire.iter().any(|p| p.class == car));
+            for p in &wire {
+                let v = (p.vx, p.vy);
+                if p.class == car {
+                    assert_eq!(v, (-3.0, 0.5), "t = {}", f.time);
+                } else if p.class == truck {
+                    assert!((p.vx - 2.0).abs() < 1e-5 && p.vy.abs() < 1e-5, "{v:?}");
+                } else {
+                    assert_eq!(v, (0.0, 0.0));
+                }
+            }
+        }
     }
 
     #[test]
