@@ -25,7 +25,7 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
-    /// Generate the labelled point cloud of a scenario (CSV `x,y,risk,class`).
+    /// Generate the labelled point cloud of a scenario (CSV `x,y,risk,class,vx,vy`).
     Points(commands::points::Args),
     /// Fit a B-spline risk map (`risk-map/1`) to a labelled point cloud.
     Fit(commands::fit::Args),

@@ -12,7 +12,7 @@ use crate::scenario_arg::ScenarioArg;
 pub struct Args {
     #[command(flatten)]
     pub scenario: ScenarioArg,
-    /// Output CSV (`x,y,risk,class`).
+    /// Output CSV (`x,y,risk,class,vx,vy`; velocities in m/s at t = 0).
     #[arg(long, short)]
     pub out: PathBuf,
     #[command(flatten)]
