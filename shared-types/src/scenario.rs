@@ -201,7 +201,7 @@ impl Object {
             let i = tr.partition_point(|s| s.t <= t).clamp(1, tr.len() - 1) - 1;
             let (a, b) = (tr[i], tr[i + 1]);
             let dt = b.t - a.t;
-            if !(dt > 0.0) {
+            if dt.is_nan() || dt <= 0.0 {
                 return (p, DVec2::ZERO, 0.0);
             }
             let v = (DVec2::new(b.x, b.y) - DVec2::new(a.x, a.y)) / dt;

@@ -413,9 +413,9 @@ mod tests {
                 .user_header::<CloudHeader>()
                 .open_or_create()
                 .expect("old service");
-            let e = open_or_create_services(&node, "old")
-                .err()
-                .expect("an old-version service is refused");
+            let Err(e) = open_or_create_services(&node, "old") else {
+                panic!("an old-version service is refused");
+            };
             assert!(
                 matches!(&e, TypesError::IncompatibleWire { service, version: 2, .. }
                     if service == "riskplan/old/points"),

@@ -105,9 +105,10 @@ fn services_of_wire_version_1_are_refused_by_client_and_planner_naming_the_versi
     let h = Harness::new();
     let _old = old_services(&h);
     // The client.
-    let e = riskplan_client::PlannerClient::connect_with_config(&h.instance, &h.config())
-        .err()
-        .expect("refused");
+    let Err(e) = riskplan_client::PlannerClient::connect_with_config(&h.instance, &h.config())
+    else {
+        panic!("a client of wire 2 must refuse wire-1 services");
+    };
     let ClientError::IncompatibleVersion { service, message } = &e else {
         panic!("not IncompatibleVersion: {e:?}");
     };

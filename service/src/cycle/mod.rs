@@ -593,7 +593,7 @@ pub fn validate_cloud(
     let (x0, x1, y0, y1) = (a[0] as f32, a[1] as f32, a[2] as f32, a[3] as f32);
     let mut unknown = false;
     for p in points {
-        if !(p.x >= x0 && p.x <= x1 && p.y >= y0 && p.y <= y1) || !p.velocity_is_valid() {
+        if !(p.x >= x0 && p.x <= x1 && p.y >= y0 && p.y <= y1 && p.velocity_is_valid()) {
             // NaN fails every comparison, so it lands here too; so does a velocity
             // that is not finite or faster than `wire::MAX_POINT_SPEED`.
             return Err(PlanStatus::PointsOutsideArea);
