@@ -35,8 +35,8 @@
 //!     // Perception: a cloud, written straight into shared memory (zero copy).
 //!     let area = CloudInfo { timestamp_ns: 0, x_min: -25.0, x_max: 35.0, y_min: -5.0, y_max: 39.0 };
 //!     let mut cloud = client.loan_points(2)?;
-//!     cloud.points_mut()[0] = LabeledPoint { x: 5.0, y: 17.0, class: 0 };
-//!     cloud.points_mut()[1] = LabeledPoint { x: 5.0, y: 25.0, class: 2 };
+//!     cloud.points_mut()[0] = LabeledPoint { x: 5.0, y: 17.0, class: 0, vx: 0.0, vy: 0.0 };
+//!     cloud.points_mut()[1] = LabeledPoint { x: 5.0, y: 25.0, class: 2, vx: 0.0, vy: 0.0 };
 //!     let cloud_sequence = cloud.send(area)?;
 //!
 //!     // Localisation: the ego's state; each state triggers one planning cycle.
@@ -117,6 +117,16 @@ pub enum ClientError {
     /// An argument cannot be used (e.g. a bad instance name).
     #[error("invalid argument: {0}")]
     InvalidArgument(String),
+    /// The instance's services were created by a planner (or client) of another
+    /// riskplan wire version: iceoryx2 refuses to open them. `message` names the
+    /// service and this build's wire version and type names.
+    #[error("{message}")]
+    IncompatibleVersion {
+        /// The service that was refused, e.g. `riskplan/car1/points`.
+        service: String,
+        /// The whole explanation.
+        message: String,
+    },
     /// An iceoryx2 call failed.
     #[error("iceoryx2: {context}: {message}")]
     Ipc {
@@ -131,6 +141,10 @@ impl From<TypesError> for ClientError {
     fn from(e: TypesError) -> Self {
         match e {
             TypesError::Ipc { context, message } => ClientError::Ipc { context, message },
+            TypesError::IncompatibleWire { ref service, .. } => ClientError::IncompatibleVersion {
+                service: service.clone(),
+                message: e.to_string(),
+            },
             other => ClientError::InvalidArgument(other.to_string()),
         }
     }

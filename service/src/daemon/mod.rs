@@ -84,6 +84,9 @@ impl From<riskplan_types::error::TypesError> for Error {
             riskplan_types::error::TypesError::Ipc { context, message } => {
                 Error::Ipc { context, message }
             }
+            e @ riskplan_types::error::TypesError::IncompatibleWire { .. } => {
+                Error::IncompatibleWire(e.to_string())
+            }
             other => Error::InvalidInput(other.to_string()),
         }
     }
@@ -411,7 +414,7 @@ impl Daemon {
             self.status.last_receive_allocations,
             self.status.last_receive_bytes,
         ) = outcome.validate_allocations;
-        let report = self.planner.apply_background(outcome);
+        let report = self.planner.apply_background(outcome, sample);
         self.pending_fit_ns += report.fit_ns;
         if report.fit.is_some() {
             self.status.last_fit_ns = report.fit_ns;
