@@ -31,6 +31,11 @@ pub trait RiskField {
         let e = self.eval(p);
         (e.value, e.grad)
     }
+    /// The moving objects of the same cloud, if any (`None`: a static scene, and J1 is
+    /// the paper's). See [`moving`].
+    fn moving(&self) -> Option<MovingView<'_>> {
+        None
+    }
 }
 
 mod basis;
@@ -38,6 +43,7 @@ mod basis;
 pub use basis::{KnotVector, MAX_ORDER};
 mod fit;
 mod map;
+pub mod moving;
 
 pub use fit::{
     DEFAULT_KKT_TOLERANCE, DEFAULT_KNOT_SPACING, DEFAULT_LAMBDA, DEFAULT_MAX_ITERATIONS,
@@ -45,6 +51,9 @@ pub use fit::{
     FitSettingsBuilder, FitStatus, RECOMMENDED_INFLATE_PER_EGO_WIDTH, RiskMapFitter, fit_risk_map,
 };
 pub use map::RiskMap;
+pub use moving::{
+    MovingObject, MovingRisk, MovingRiskSettings, MovingView, SceneRisk, static_points,
+};
 
 #[cfg(test)]
 mod tests;
