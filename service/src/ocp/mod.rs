@@ -28,6 +28,16 @@
 //! (sample, body point) pair is one residual `r = sqrt(w_j / n_b) v risk(p_b)`, so
 //! `J1 = r^T r`.
 //!
+//! # Moving objects (issue #22)
+//! When the map has moving objects ([`crate::risk_map::RiskField::moving`]), every
+//! (sample, body point) pair gets a second residual
+//! `sqrt(w_j / n_b) (v + v_e) risk_m(p_b, t_j)` right after the sample's static ones
+//! (so a sample has `2 n_b` rows), with `t_j = k h + j h_s` the sample's time and `v_e`
+//! the exposure speed ([`crate::risk_map::MovingRiskSettings::exposure_speed`]): a
+//! standing ego in a moving object's predicted path pays, while static risk keeps the
+//! paper's `v risk`. Without moving objects nothing is evaluated or allocated for
+//! them, and J1, its residuals and their order are the paper's, bit for bit.
+//!
 //! # Outside the area
 //! The risk map clamps its argument to its area (constant continuation). In addition
 //! the nodes' positions are bounded to the area shrunk by `position_margin` (default
@@ -39,7 +49,7 @@ use glam::DVec2;
 use riskplan_types::scenario::{Area, Scenario, Vehicle};
 
 use crate::model::{CarModel, Control, NU, NX, NXU, Sens, State, sens_identity};
-use crate::risk_map::RiskField;
+use crate::risk_map::{MovingView, RiskField};
 use crate::{Error, Result};
 
 mod trajectory;
@@ -109,6 +119,9 @@ pub struct Linearization {
     pub j1: f64,
     /// J2 at `w`.
     pub j2: f64,
+    /// Residuals per sample: the body points, twice that with moving objects (see the
+    /// module docs); the rows of sample `i` are `i q .. (i + 1) q`.
+    per_sample: usize,
     /// Seconds spent integrating with sensitivities.
     pub sens_time: f64,
     /// Seconds spent evaluating the risk map.
@@ -118,6 +131,14 @@ pub struct Linearization {
     path: Vec<(State, Sens, (f64, f64))>,
     /// Scratch of [`OcpProblem::simulate_linearize`]: the simulated node states.
     nodes: Vec<State>,
+}
+
+impl Linearization {
+    /// J1 residuals per sample (the body points; twice that with moving objects): the
+    /// rows of sample `i` are `i q .. (i + 1) q`.
+    pub fn residuals_per_sample(&self) -> usize {
+        self.per_sample
+    }
 }
 
 /// J1, J2 and the defects' norms at a point (no derivatives).
@@ -390,9 +411,14 @@ impl OcpProblem {
         });
         out
     }
-    /// Number of J1 residuals (samples x body points).
+    /// Number of J1 residuals of a static scene (samples x body points).
     pub fn n_residuals(&self) -> usize {
         (self.intervals * self.substeps() + 1) * self.body_points
+    }
+    /// Number of J1 residuals on `map`: twice [`OcpProblem::n_residuals`] when it has
+    /// moving objects (a static and a moving residual per sample and body point).
+    pub fn n_residuals_on(&self, map: &impl RiskField) -> usize {
+        self.n_residuals() * residual_kinds(map)
     }
     /// Node times `t_k = k h` (s).
     pub fn node_times(&self) -> Vec<f64> {
@@ -419,9 +445,17 @@ impl OcpProblem {
             .sum()
     }
 
-    /// Sum over body points of `(v risk(p_b))^2 / n_b` at one state (the running cost).
+    /// Sum over body points of `(v risk(p_b))^2 / n_b` at one state (the running cost
+    /// of a static scene; [`OcpProblem::running_cost_at`] adds the moving objects).
     pub fn running_cost(&self, map: &impl RiskField, x: &State, offsets: &[f64]) -> f64 {
         self.running_cost_sc(map, x, x[2].sin_cos(), offsets)
+    }
+
+    /// The running cost at OCP time `t` (s): [`OcpProblem::running_cost`] plus, with
+    /// moving objects, `((v + v_e) risk_m(p_b, t))^2 / n_b` summed over body points.
+    pub fn running_cost_at(&self, map: &impl RiskField, x: &State, t: f64, offsets: &[f64]) -> f64 {
+        let sc = x[2].sin_cos();
+        self.running_cost_sc(map, x, sc, offsets) + moving_cost(map.moving(), x, sc, t, offsets)
     }
 
     /// [`OcpProblem::running_cost`] with `(sin phi, cos phi)` of `x` given (shared with
@@ -446,7 +480,9 @@ impl OcpProblem {
     /// J1, J2 and defects at `w` (no derivatives), for the line search and seeding.
     pub fn evaluate(&self, w: &[f64], map: &impl RiskField) -> Evaluation {
         let s = self.substeps();
-        let hs = self.h() / s as f64;
+        let h = self.h();
+        let hs = h / s as f64;
+        let moving = map.moving();
         let offsets = self.body_offsets();
         let mut ev = Evaluation {
             j2: self.j2(w),
@@ -459,6 +495,10 @@ impl OcpProblem {
                 let wt = if k == 0 && j == 0 { 0.5 * hs } else { hs };
                 let sc = x[2].sin_cos();
                 ev.j1 += wt * self.running_cost_sc(map, &x, sc, &offsets);
+                if moving.is_some() {
+                    let t = k as f64 * h + j as f64 * hs;
+                    ev.j1 += wt * moving_cost(moving, &x, sc, t, &offsets);
+                }
                 x = self.model.rk4_step_sc(&x, sc, &u, hs);
             }
             let xn = Self::state(w, k + 1);
@@ -470,6 +510,10 @@ impl OcpProblem {
         }
         let xn = Self::state(w, self.intervals);
         ev.j1 += 0.5 * hs * self.running_cost(map, &xn, &offsets);
+        if moving.is_some() {
+            let t = self.intervals as f64 * h;
+            ev.j1 += 0.5 * hs * moving_cost(moving, &xn, xn[2].sin_cos(), t, &offsets);
+        }
         ev
     }
 
@@ -479,7 +523,9 @@ impl OcpProblem {
     /// Bit-identical to the two calls, at half the integration work.
     pub fn simulate_evaluate(&self, x0: &State, w: &mut [f64], map: &impl RiskField) -> Evaluation {
         let s = self.substeps();
-        let hs = self.h() / s as f64;
+        let h = self.h();
+        let hs = h / s as f64;
+        let moving = map.moving();
         let offsets = self.body_offsets();
         let mut j1 = 0.0;
         let mut x = *x0;
@@ -490,12 +536,19 @@ impl OcpProblem {
                 let wt = if k == 0 && j == 0 { 0.5 * hs } else { hs };
                 let sc = x[2].sin_cos();
                 j1 += wt * self.running_cost_sc(map, &x, sc, &offsets);
+                if moving.is_some() {
+                    let t = k as f64 * h + j as f64 * hs;
+                    j1 += wt * moving_cost(moving, &x, sc, t, &offsets);
+                }
                 x = self.model.rk4_step_sc(&x, sc, &u, hs);
             }
         }
         let n = self.intervals;
         w[Self::xi(n)..Self::xi(n) + NX].copy_from_slice(&x);
         j1 += 0.5 * hs * self.running_cost(map, &x, &offsets);
+        if moving.is_some() {
+            j1 += 0.5 * hs * moving_cost(moving, &x, x[2].sin_cos(), n as f64 * h, &offsets);
+        }
         Evaluation {
             j1,
             j2: self.j2(w),
@@ -560,10 +613,14 @@ impl OcpProblem {
     ) -> bool {
         let n = self.intervals;
         let s = self.substeps();
-        let hs = self.h() / s as f64;
+        let h = self.h();
+        let hs = h / s as f64;
         let offsets = self.body_offsets();
-        let nb = offsets.len();
-        let nr = self.n_residuals();
+        let moving = map.moving();
+        // residuals per sample: the static ones, then the moving ones
+        let q = offsets.len() * residual_kinds(map);
+        let nr = self.n_residuals_on(map);
+        lin.per_sample = q;
         lin.defects.resize(NX * n, 0.0);
         lin.sens.resize(n, [[0.0; NXU]; NX]);
         lin.r.resize(nr, 0.0);
@@ -597,17 +654,22 @@ impl OcpProblem {
             for j in 0..s {
                 let wt = if k == 0 && j == 0 { 0.5 * hs } else { hs };
                 let (xj, sj, sc) = &lin.path[j];
+                let at = Sampled {
+                    x: xj,
+                    sc: *sc,
+                    sx: sj,
+                    wt,
+                    t: k as f64 * h + j as f64 * hs,
+                };
                 j1 += self.residuals_at(
                     map,
-                    xj,
-                    *sc,
-                    sj,
-                    wt,
+                    moving,
+                    &at,
                     &offsets,
-                    &mut lin.r[ri..ri + nb],
-                    &mut lin.jr[ri..ri + nb],
+                    &mut lin.r[ri..ri + q],
+                    &mut lin.jr[ri..ri + q],
                 );
-                ri += nb;
+                ri += q;
             }
             lin.risk_time += t1.elapsed().as_secs_f64();
             let xn = if carried.is_some() {
@@ -629,15 +691,20 @@ impl OcpProblem {
             lin.nodes.push(xn);
         }
         let t0 = std::time::Instant::now();
+        let at = Sampled {
+            x: &xn,
+            sc: xn[2].sin_cos(),
+            sx: &sens_identity(),
+            wt: 0.5 * hs,
+            t: n as f64 * h,
+        };
         j1 += self.residuals_at(
             map,
-            &xn,
-            xn[2].sin_cos(),
-            &sens_identity(),
-            0.5 * hs,
+            moving,
+            &at,
             &offsets,
-            &mut lin.r[ri..ri + nb],
-            &mut lin.jr[ri..ri + nb],
+            &mut lin.r[ri..ri + q],
+            &mut lin.jr[ri..ri + q],
         );
         lin.risk_time += t0.elapsed().as_secs_f64();
         lin.j1 = j1;
@@ -646,19 +713,25 @@ impl OcpProblem {
     }
 
     /// Residuals `sqrt(wt / nb) v risk(p_b)` at state `x` (with sensitivity `sx`) and
-    /// their Jacobian rows; returns their sum of squares.
-    #[allow(clippy::too_many_arguments)]
+    /// their Jacobian rows, then with `moving` the moving ones
+    /// `sqrt(wt / nb) (v + v_e) risk_m(p_b, t)` ([`moving_residuals`]); returns their
+    /// sum of squares.
     fn residuals_at(
         &self,
         map: &impl RiskField,
-        x: &State,
-        (sn, cs): (f64, f64),
-        sx: &Sens,
-        wt: f64,
+        moving: Option<MovingView<'_>>,
+        at: &Sampled<'_>,
         offsets: &[f64],
         r: &mut [f64],
         jr: &mut [[f64; NXU]],
     ) -> f64 {
+        let Sampled {
+            x,
+            sc: (sn, cs),
+            sx,
+            wt,
+            t,
+        } = *at;
         let c = (wt / offsets.len() as f64).sqrt();
         let v = x[3];
         let mut acc = 0.0;
@@ -682,6 +755,11 @@ impl OcpProblem {
                 }
                 jr[b][col] = a;
             }
+        }
+        if let Some(mv) = moving {
+            let nb = offsets.len();
+            let (r, jr) = (&mut r[nb..], &mut jr[nb..]);
+            acc += moving_residuals(mv, x, (sn, cs), sx, c, t, offsets, r, jr);
         }
         acc
     }
@@ -738,6 +816,82 @@ impl OcpProblem {
         w[Self::xi(n)..Self::xi(n) + NX].copy_from_slice(&x);
         w
     }
+}
+
+/// One J1 sample in [`OcpProblem::residuals_at`]: state, `(sin phi, cos phi)`, the
+/// state's sensitivity, quadrature weight (s) and OCP time (s).
+struct Sampled<'a> {
+    x: &'a State,
+    sc: (f64, f64),
+    sx: &'a Sens,
+    wt: f64,
+    t: f64,
+}
+
+/// 2 if `map` has moving objects (a second residual per sample and body point), else 1.
+fn residual_kinds(map: &impl RiskField) -> usize {
+    if map.moving().is_some() { 2 } else { 1 }
+}
+
+/// `sum_b ((v + v_e) risk_m(p_b, t))^2 / n_b` at one state (0 without moving objects).
+fn moving_cost(
+    moving: Option<MovingView<'_>>,
+    x: &State,
+    (s, c): (f64, f64),
+    t: f64,
+    offsets: &[f64],
+) -> f64 {
+    let Some(mv) = moving else {
+        return 0.0;
+    };
+    let weight = x[3] + mv.risk.exposure_speed();
+    let mut acc = 0.0;
+    for &d in offsets {
+        let r = mv.risk_at(DVec2::new(x[0] + d * c, x[1] + d * s), t);
+        let r = if r.is_finite() { r } else { 0.0 };
+        acc += (weight * r).powi(2);
+    }
+    acc / offsets.len() as f64
+}
+
+/// The moving residuals `c (v + v_e) risk_m(p_b, t)` (`c = sqrt(wt / nb)`) at state `x`
+/// with sensitivity `sx`, and their Jacobian rows; returns their sum of squares.
+#[allow(clippy::too_many_arguments)]
+fn moving_residuals(
+    mv: MovingView<'_>,
+    x: &State,
+    (sn, cs): (f64, f64),
+    sx: &Sens,
+    c: f64,
+    t: f64,
+    offsets: &[f64],
+    r: &mut [f64],
+    jr: &mut [[f64; NXU]],
+) -> f64 {
+    let cw = c * (x[3] + mv.risk.exposure_speed());
+    let mut acc = 0.0;
+    for (b, &d) in offsets.iter().enumerate() {
+        let (value, grad) = mv.value_gradient(DVec2::new(x[0] + d * cs, x[1] + d * sn), t);
+        let (risk, g) = sanitize(value, grad);
+        r[b] = cw * risk;
+        acc += r[b] * r[b];
+        // d r / d state: the sample's time is fixed, only the position and v move it
+        let ds = [
+            cw * g.x,
+            cw * g.y,
+            cw * d * (-sn * g.x + cs * g.y),
+            c * risk,
+            0.0,
+        ];
+        for col in 0..NXU {
+            let mut a = 0.0;
+            for (m, dsm) in ds.iter().enumerate() {
+                a += dsm * sx[m][col];
+            }
+            jr[b][col] = a;
+        }
+    }
+    acc
 }
 
 /// Replaces a non-finite risk or gradient by 0 (no NaN may enter the solver).

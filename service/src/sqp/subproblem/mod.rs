@@ -152,9 +152,8 @@ pub(crate) struct Layout {
     pub n: usize,
     /// Variables `7N + 5`.
     pub nw: usize,
-    /// Substeps per interval and body points: the residual rows of a block.
+    /// Substeps per interval: times the residuals per sample, the rows of a block.
     substeps: usize,
-    body_points: usize,
     /// Box rows: (variable, +1 upper / -1 lower, bound).
     pub boxes: Vec<(usize, f64, f64)>,
     /// Equality rows `5 (N + 1)`: the initial state, then continuity per interval.
@@ -173,7 +172,6 @@ impl Layout {
             n,
             nw: p.nw(),
             substeps: p.substeps(),
-            body_points: p.body_points(),
             soc_row: neq + boxes.len(),
             boxes,
             neq,
@@ -185,13 +183,14 @@ impl Layout {
         if k < self.n { NXU } else { NX }
     }
 
-    /// The residual rows of block `k` (its substeps' body points; the final node's).
-    fn block_rows(&self, k: usize) -> Range<usize> {
-        let lo = k * self.substeps * self.body_points;
+    /// The residual rows of block `k` (its substeps' residuals; the final node's), with
+    /// `per_sample` residuals per sample ([`Linearization::residuals_per_sample`]).
+    fn block_rows(&self, k: usize, per_sample: usize) -> Range<usize> {
+        let lo = k * self.substeps * per_sample;
         let hi = if k < self.n {
-            lo + self.substeps * self.body_points
+            lo + self.substeps * per_sample
         } else {
-            lo + self.body_points
+            lo + per_sample
         };
         lo..hi
     }
@@ -237,7 +236,7 @@ fn gauss_newton_block(
     lin: &Linearization,
     k: usize,
 ) -> ([[f64; NXU]; NXU], [f64; NXU]) {
-    let rows = layout.block_rows(k);
+    let rows = layout.block_rows(k, lin.residuals_per_sample());
     let mut jtj = [[0.0; NXU]; NXU];
     let mut jtr = [0.0; NXU];
     for (j, &r) in lin.jr[rows.clone()].iter().zip(&lin.r[rows]) {
@@ -277,7 +276,7 @@ impl BudgetBlocks {
         let mut perp2 = 0.0;
         for k in 0..=layout.n {
             let width = layout.width(k);
-            let rows = layout.block_rows(k);
+            let rows = layout.block_rows(k, at.lin.residuals_per_sample());
             self.j.clear();
             self.j.extend_from_slice(&at.lin.jr[rows.clone()]);
             self.r.clear();
