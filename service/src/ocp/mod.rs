@@ -905,4 +905,6 @@ fn sanitize(v: f64, g: DVec2) -> (f64, DVec2) {
 pub(crate) mod test_field;
 
 #[cfg(test)]
+mod moving_tests;
+#[cfg(test)]
 mod tests;
