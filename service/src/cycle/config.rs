@@ -5,7 +5,7 @@ use riskplan_types::scenario::{Area, Vehicle};
 use riskplan_types::wire::{ConfigSummary, DEFAULT_CLASSES};
 use serde::{Deserialize, Serialize};
 
-use crate::risk_map::FitSettings;
+use crate::risk_map::{FitSettings, MovingRiskSettings};
 use crate::sqp::SqpSettings;
 use crate::{Error, Result, validate};
 
@@ -30,6 +30,9 @@ pub struct PlannerConfig {
     pub sqp: SqpSettings,
     /// Cycle budget, staleness, timer.
     pub cycle: CycleConfig,
+    /// `[moving]`: points with a velocity as moving objects predicted over the horizon,
+    /// and the exposure speed of J1 (m, m/s; [`MovingRiskSettings`]).
+    pub moving: MovingRiskSettings,
 }
 
 /// `[service]`: the instance name and iceoryx2 namespace.
@@ -317,6 +320,7 @@ impl PlannerConfig {
             .map_err(|e| setting("service.instance", e.to_string()))?;
         self.validate_risk()?;
         self.fit.validate()?;
+        self.moving.validate()?;
         let h = &self.horizon;
         validate::positive("horizon.t_final", h.t_final)?;
         if h.intervals == 0 || h.intervals > riskplan_types::wire::MAX_INTERVALS {

@@ -11,7 +11,10 @@ use riskplan_types::scenario::Area;
 use riskplan_types::wire::LabeledPoint;
 
 use super::config::{PlannerConfig, RiskConfig};
-use crate::risk_map::{FitResult, FitSettings, FitStatus, RiskMap, RiskMapFitter};
+use crate::risk_map::{
+    FitResult, FitSettings, FitStatus, MovingRisk, MovingRiskSettings, RiskMap, RiskMapFitter,
+    static_points,
+};
 use crate::{Error, Result};
 
 /// A fitted map, as it leaves the fitter: a whole [`RiskMap`], its evaluation tables
@@ -36,12 +39,15 @@ pub struct FitOutcome {
     pub fit: Option<FitResult>,
     /// Wall time of the fit, assembly included (ns).
     pub fit_ns: u64,
+    /// The cloud's moving objects (`None` when it has none: a static scene).
+    pub moving: Option<MovingRisk>,
 }
 
 /// The risk-map fitter of the current area and its warm coefficients.
 #[derive(Debug)]
 pub struct MapFitter {
     settings: FitSettings,
+    moving: MovingRiskSettings,
     /// `class id -> risk` of the configuration.
     risk: RiskConfig,
     area: Option<Area>,
@@ -55,6 +61,7 @@ impl MapFitter {
     pub fn new(config: &PlannerConfig) -> Self {
         Self {
             settings: config.fit.clone(),
+            moving: config.moving.clone(),
             risk: config.risk.clone(),
             area: None,
             fitter: None,
@@ -74,12 +81,13 @@ impl MapFitter {
         spare: Option<Box<RiskMap>>,
     ) -> FitOutcome {
         let start = Instant::now();
-        let (map, fit) = self.fit_inner(area, points, spare);
+        let (map, fit, moving) = self.fit_inner(area, points, spare);
         FitOutcome {
             area,
             map,
             fit,
             fit_ns: start.elapsed().as_nanos() as u64,
+            moving,
         }
     }
 
@@ -88,39 +96,76 @@ impl MapFitter {
         area: Area,
         points: &[LabeledPoint],
         spare: Option<Box<RiskMap>>,
-    ) -> (Result<FittedMap>, Option<FitResult>) {
+    ) -> (Result<FittedMap>, Option<FitResult>, Option<MovingRisk>) {
         let risk = &self.risk;
-        let iter = points.iter().map(|p| {
+        let labelled = points.iter().map(|p| {
             (
                 DVec2::new(p.x as f64, p.y as f64),
                 risk.risk_of(p.class).unwrap_or(0.0),
+                point_velocity(p),
             )
         });
-        if self.area == Some(area)
-            && let Some(fitter) = self.fitter.as_mut()
-        {
-            let result = fitter.fit(iter, &mut self.coeffs);
-            let map = check_fit(&result, &mut self.coeffs)
-                .and_then(|()| refill(spare, fitter, &self.coeffs))
-                .map(FittedMap::Refit);
-            return (map, Some(result));
-        }
-        let mut fitter = match RiskMapFitter::for_area(area, self.settings.clone()) {
-            Ok(f) => f,
-            Err(e) => return (Err(e), None),
+        // Moving objects leave the static map (their points are free road for the fit);
+        // without velocities this is the identity and allocates nothing.
+        let moving =
+            Some(MovingRisk::from_points(labelled.clone(), &self.moving)).filter(|m| !m.is_empty());
+        let iter = static_points(labelled, &self.moving);
+        let warm = Warm {
+            area: &mut self.area,
+            fitter: &mut self.fitter,
+            coeffs: &mut self.coeffs,
         };
-        let mut coeffs = vec![0.0; fitter.num_coefficients()];
-        let result = fitter.fit(iter, &mut coeffs);
-        let map = check_fit(&result, &mut coeffs)
-            .and_then(|()| fitter.to_map(&coeffs))
-            .map(|m| {
-                self.coeffs = coeffs;
-                self.fitter = Some(fitter);
-                self.area = Some(area);
-                FittedMap::New(Box::new(m))
-            });
-        (map, Some(result))
+        let (map, fit) = fit_static(&self.settings, warm, area, iter, spare);
+        (map, fit, moving)
     }
+}
+
+/// The fitter's state a fit updates (borrowed apart from the risk table the points'
+/// iterator reads).
+struct Warm<'a> {
+    area: &'a mut Option<Area>,
+    fitter: &'a mut Option<RiskMapFitter>,
+    coeffs: &'a mut Vec<f64>,
+}
+
+/// The paper's fit of the static points, warm from `warm` when the area is unchanged.
+fn fit_static(
+    settings: &FitSettings,
+    warm: Warm<'_>,
+    area: Area,
+    iter: impl Iterator<Item = (DVec2, f64)>,
+    spare: Option<Box<RiskMap>>,
+) -> (Result<FittedMap>, Option<FitResult>) {
+    if *warm.area == Some(area)
+        && let Some(fitter) = warm.fitter.as_mut()
+    {
+        let result = fitter.fit(iter, warm.coeffs);
+        let map = check_fit(&result, warm.coeffs)
+            .and_then(|()| refill(spare, fitter, warm.coeffs))
+            .map(FittedMap::Refit);
+        return (map, Some(result));
+    }
+    let mut fitter = match RiskMapFitter::for_area(area, settings.clone()) {
+        Ok(f) => f,
+        Err(e) => return (Err(e), None),
+    };
+    let mut coeffs = vec![0.0; fitter.num_coefficients()];
+    let result = fitter.fit(iter, &mut coeffs);
+    let map = check_fit(&result, &mut coeffs)
+        .and_then(|()| fitter.to_map(&coeffs))
+        .map(|m| {
+            *warm.coeffs = coeffs;
+            *warm.fitter = Some(fitter);
+            *warm.area = Some(area);
+            FittedMap::New(Box::new(m))
+        });
+    (map, Some(result))
+}
+
+/// The velocity of a wire point (m/s): the hook of issue #22's item 1. Wire points carry
+/// no velocity yet, so every point is static and the map is the paper's.
+fn point_velocity(_p: &LabeledPoint) -> DVec2 {
+    DVec2::ZERO
 }
 
 /// The refitted map: `spare` with the new coefficients (and its evaluation tables

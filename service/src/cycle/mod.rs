@@ -77,7 +77,7 @@ pub use config::{
 pub(crate) use map_fit::{FitOutcome, FittedMap, MapFitter};
 pub use solve::{CycleWork, SolveReport};
 
-use crate::risk_map::{FitResult, RiskMap};
+use crate::risk_map::{FitResult, MovingRisk, RiskMap, SceneRisk};
 use crate::{Error, Result};
 
 /// Largest |yaw| (rad) a state may carry (an unwrapped yaw of ~1600 turns); beyond it
@@ -129,6 +129,8 @@ pub struct Planner {
     /// stream of clouds allocates nothing and the cycle thread only swaps maps.
     spare: Option<Box<RiskMap>>,
     map: Option<RiskMap>,
+    /// The moving objects of the map's cloud (none: a static scene).
+    moving: Option<MovingRisk>,
     good: Option<GoodMap>,
     rejected: Option<Rejection>,
     solver: solve::Solver,
@@ -172,6 +174,7 @@ impl Planner {
             map_fitter,
             spare: None,
             map: None,
+            moving: None,
             good: None,
             rejected: None,
             solver,
@@ -277,6 +280,9 @@ impl Planner {
         self.fits += u64::from(outcome.fit.is_some());
         let fit_ns = outcome.fit_ns;
         let installed = outcome.map.and_then(|m| self.install_map(outcome.area, m));
+        if installed.is_ok() {
+            self.moving = outcome.moving;
+        }
         if installed.is_err() {
             let mut report = self.reject_cloud(PlanStatus::FitFailed, header.sequence);
             report.fit_ns = fit_ns;
@@ -452,7 +458,10 @@ impl Planner {
         let dt = previous
             .map(|p| state.timestamp_ns.saturating_sub(p.timestamp_ns) as f64 * 1e-9)
             .unwrap_or(0.0);
-        let report = self.solver.solve(map, x0, dt, budget, out);
+        // the moving objects are predicted from their cloud's stamp
+        let age = (state.timestamp_ns as f64 - good.timestamp_ns as f64) * 1e-9;
+        let scene = SceneRisk::new(map, self.moving.as_ref(), age);
+        let report = self.solver.solve(&scene, x0, dt, budget, out);
         if !out.is_finite() || !report.status.is_planned() {
             let status = if report.status.is_planned() {
                 PlanStatus::SolverFailed

@@ -11,7 +11,7 @@ use super::config::PlannerConfig;
 use crate::Result;
 use crate::model::idx;
 use crate::ocp::{Bounds, OcpProblem, Trajectory as OcpTrajectory};
-use crate::risk_map::RiskMap;
+use crate::risk_map::RiskField;
 use crate::sqp::TwoLevelSolver;
 
 /// How the solve of one cycle went.
@@ -135,7 +135,7 @@ impl Solver {
     /// the two-level trajectory (or OCP1's if OCP2 gave nothing usable) into `out`.
     pub(super) fn solve(
         &mut self,
-        map: &RiskMap,
+        map: &impl RiskField,
         x0: [f64; 5],
         dt: f64,
         budget: Duration,
