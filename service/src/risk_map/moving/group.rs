@@ -27,21 +27,38 @@ pub(super) fn group(points: &[MovingPoint], s: &MovingRiskSettings) -> Vec<Movin
         })
         .collect();
     order.sort_unstable();
+    // the runs of equal cells: (cell, start, end) in `order`
+    let mut cells: Vec<((i64, i64), usize, usize)> = Vec::new();
+    for (k, &(cx, cy, _)) in order.iter().enumerate() {
+        match cells.last_mut() {
+            Some((c, _, end)) if *c == (cx, cy) => *end = k + 1,
+            _ => cells.push(((cx, cy), k, k + 1)),
+        }
+    }
     let mut parent: Vec<u32> = (0..points.len() as u32).collect();
     let (link2, tol2) = (link * link, s.velocity_tolerance * s.velocity_tolerance);
-    for &(cx, cy, i) in &order {
-        let (pi, _, vi) = points[i as usize];
-        for nx in cx - 1..=cx + 1 {
-            for ny in cy - 1..=cy + 1 {
-                let lo = order.partition_point(|&(x, y, _)| (x, y) < (nx, ny));
-                let run = order[lo..]
-                    .iter()
-                    .take_while(|&&(x, y, _)| (x, y) == (nx, ny));
-                for &(_, _, j) in run {
+    // each pair once: the later points of a point's own cell, and the cells after it
+    // in the sort order among its 3 x 3 neighbours
+    const AFTER: [(i64, i64); 4] = [(0, 1), (1, -1), (1, 0), (1, 1)];
+    let mut near: [(usize, usize); 5] = [(0, 0); 5];
+    for &((cx, cy), lo, hi) in &cells {
+        for (slot, (dx, dy)) in near[1..].iter_mut().zip(AFTER) {
+            let key = (cx + dx, cy + dy);
+            *slot = match cells.binary_search_by(|c| c.0.cmp(&key)) {
+                Ok(c) => (cells[c].1, cells[c].2),
+                Err(_) => (0, 0),
+            };
+        }
+        for k in lo..hi {
+            let i = order[k].2;
+            let (pi, _, vi) = points[i as usize];
+            let mut root = find(&mut parent, i);
+            near[0] = (k + 1, hi);
+            for &(a, b) in &near {
+                for &(_, _, j) in &order[a..b] {
                     let (pj, _, vj) = points[j as usize];
-                    if j > i && pi.distance_squared(pj) <= link2 && vi.distance_squared(vj) <= tol2
-                    {
-                        union(&mut parent, i, j);
+                    if pi.distance_squared(pj) <= link2 && vi.distance_squared(vj) <= tol2 {
+                        root = union(&mut parent, root, j);
                     }
                 }
             }
@@ -60,13 +77,16 @@ fn find(parent: &mut [u32], mut i: u32) -> u32 {
     i
 }
 
-fn union(parent: &mut [u32], a: u32, b: u32) {
-    let (ra, rb) = (find(parent, a), find(parent, b));
+/// Joins the tree of root `ra` with the tree of `b`; returns the joint root.
+fn union(parent: &mut [u32], ra: u32, b: u32) -> u32 {
+    let rb = find(parent, b);
     // the smaller index is the root, so objects come out in the order of first points
     if ra < rb {
         parent[rb as usize] = ra;
-    } else if rb < ra {
+        ra
+    } else {
         parent[ra as usize] = rb;
+        rb
     }
 }
 

@@ -1,0 +1,139 @@
+//! Moving-object risk (issue #22): building [`MovingRisk`] from a paper-scale cloud
+//! (paper case 3's points plus 10 moving cars, about 42k points; the extra cost of a
+//! new cloud), the relabelling pass of the static fit, and the risk evaluation per J1
+//! sample, static map alone vs static map plus the moving objects, and one whole J1
+//! linearisation (N = 50) on both.
+//!
+//! Run: `cargo bench -p riskplan-service --bench moving`
+
+use std::hint::black_box;
+use std::time::Duration;
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use glam::DVec2;
+use riskplan_service::ocp::{Linearization, OcpProblem};
+use riskplan_service::risk_map::{
+    FitSettings, MovingRisk, MovingRiskSettings, RECOMMENDED_INFLATE_PER_EGO_WIDTH, RiskField,
+    RiskMap, SceneRisk, fit_risk_map, static_points,
+};
+use riskplan_types::cloud::{PointSettings, generate_points};
+use riskplan_types::scenario::{Scenario, paper_case};
+
+/// Paper case 3's cloud, its map, and the cloud with 10 moving cars (inflated like the
+/// static objects, 0.25 m spacing) spread over the area, at 5..14 m/s.
+fn scene() -> (Scenario, RiskMap, Vec<(DVec2, f64, DVec2)>) {
+    let s = paper_case(3).expect("paper case");
+    let inflate = RECOMMENDED_INFLATE_PER_EGO_WIDTH * s.vehicle.width;
+    let set = PointSettings::default().inflate(inflate);
+    let cloud = generate_points(&s, &set).expect("points");
+    let (map, _) = fit_risk_map(
+        s.area,
+        cloud.points.iter().map(|p| (p.pos, p.risk)),
+        &FitSettings::default(),
+    )
+    .expect("fit");
+    let mut pts: Vec<_> = cloud
+        .points
+        .iter()
+        .map(|p| (p.pos, p.risk, DVec2::ZERO))
+        .collect();
+    let a = s.area;
+    let (len, wid) = (4.5 + 2.0 * inflate, 1.8 + 2.0 * inflate);
+    for i in 0..10 {
+        let f = i as f64 / 10.0;
+        let c = DVec2::new(
+            a.x_min + (a.x_max - a.x_min) * (0.05 + 0.9 * f),
+            a.y_min + (a.y_max - a.y_min) * (0.05 + 0.9 * ((f * 7.3).fract())),
+        );
+        let heading = DVec2::from_angle(i as f64 * 0.9);
+        let v = heading * (5.0 + i as f64);
+        for x in 0..=(len / 0.25) as usize {
+            for y in 0..=(wid / 0.25) as usize {
+                let d = DVec2::new(x as f64 * 0.25 - 0.5 * len, y as f64 * 0.25 - 0.5 * wid);
+                let p = (c + heading.rotate(d))
+                    .clamp(DVec2::new(a.x_min, a.y_min), DVec2::new(a.x_max, a.y_max));
+                pts.push((p, 20.0, v));
+            }
+        }
+    }
+    (s, map, pts)
+}
+
+fn moving(c: &mut Criterion) {
+    let (s, map, pts) = scene();
+    let set = MovingRiskSettings::default();
+    let mv = MovingRisk::from_points(pts.iter().copied(), &set);
+    eprintln!(
+        "cloud: {} points, {} moving objects",
+        pts.len(),
+        mv.objects().len()
+    );
+    assert_eq!(mv.objects().len(), 10);
+    c.bench_function("moving/build_42k_10_objects", |b| {
+        b.iter(|| MovingRisk::from_points(black_box(&pts).iter().copied(), &set))
+    });
+    c.bench_function("moving/static_points_42k", |b| {
+        b.iter(|| {
+            static_points(black_box(&pts).iter().copied(), &set)
+                .map(|(_, r)| r)
+                .sum::<f64>()
+        })
+    });
+    // sample points over the whole area (most far from every moving object, as along a
+    // planned path) and at times over the horizon
+    let a = s.area;
+    let samples: Vec<(DVec2, f64)> = (0..4096)
+        .map(|i| {
+            let (fx, fy) = (
+                (i as f64 * 0.618_034).fract(),
+                (i as f64 * 0.754_877).fract(),
+            );
+            let p = DVec2::new(
+                a.x_min + (a.x_max - a.x_min) * fx,
+                a.y_min + (a.y_max - a.y_min) * fy,
+            );
+            (p, 2.5 * (i as f64 / 4096.0))
+        })
+        .collect();
+    c.bench_function("moving/eval_4096_static", |b| {
+        b.iter(|| {
+            let mut acc = 0.0;
+            for &(p, _) in black_box(&samples) {
+                let (v, g) = map.value_gradient(p);
+                acc += v + g.x;
+            }
+            acc
+        })
+    });
+    c.bench_function("moving/eval_4096_static_plus_moving", |b| {
+        b.iter(|| {
+            let mut acc = 0.0;
+            for &(p, t) in black_box(&samples) {
+                let (v, g) = map.value_gradient(p);
+                let (vm, gm) = mv.value_gradient(p, t);
+                acc += v + g.x + vm + gm.x;
+            }
+            acc
+        })
+    });
+    let p = OcpProblem::from_scenario(&s).expect("problem");
+    let w = p.rollout(&p.x0, [0.0, 0.05]);
+    let mut lin = Linearization::default();
+    c.bench_function("moving/linearize_n50_static", |b| {
+        b.iter(|| p.linearize(black_box(&w), &map, &mut lin))
+    });
+    let scene = SceneRisk::new(&map, Some(&mv), 0.0);
+    c.bench_function("moving/linearize_n50_static_plus_moving", |b| {
+        b.iter(|| p.linearize(black_box(&w), &scene, &mut lin))
+    });
+}
+
+criterion_group! {
+    name = benches;
+    config = Criterion::default()
+        .sample_size(20)
+        .warm_up_time(Duration::from_millis(500))
+        .measurement_time(Duration::from_secs(2));
+    targets = moving
+}
+criterion_main!(benches);
