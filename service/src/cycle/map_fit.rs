@@ -162,10 +162,10 @@ fn fit_static(
     (map, Some(result))
 }
 
-/// The velocity of a wire point (m/s): the hook of issue #22's item 1. Wire points carry
-/// no velocity yet, so every point is static and the map is the paper's.
-fn point_velocity(_p: &LabeledPoint) -> DVec2 {
-    DVec2::ZERO
+/// The velocity of a wire point (m/s, world frame; validated finite and bounded when
+/// the cloud was received). Points at rest give the paper's static map.
+fn point_velocity(p: &LabeledPoint) -> DVec2 {
+    DVec2::new(f64::from(p.vx), f64::from(p.vy))
 }
 
 /// The refitted map: `spare` with the new coefficients (and its evaluation tables
