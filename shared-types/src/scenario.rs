@@ -62,6 +62,10 @@ pub struct EgoState {
     pub phi: f64,
     pub v: f64,
     pub delta: f64,
+    /// Desired speed (m/s) of the drive objective (`[sqp] objective = "drive"`); absent:
+    /// the initial speed `v`. Optional, so files without it keep their meaning.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub v_ref: Option<f64>,
 }
 
 /// Vehicle parameters and control bounds (paper eq. 18).

@@ -83,6 +83,7 @@ pub(super) fn problem_for(config: &PlannerConfig, area: Area) -> Result<OcpProbl
             phi: 0.0,
             v: config.horizon.design_speed,
             delta: 0.0,
+            v_ref: None,
         },
         vehicle: config.vehicle.to_vehicle(),
         horizon: Horizon {

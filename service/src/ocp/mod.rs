@@ -33,7 +33,9 @@
 //! the nodes' positions are bounded to the area shrunk by `position_margin` (default
 //! the body length), so planned paths stay inside the map.
 //!
-//! J2 = `sum_k h delta_s_k^2` is exact for piecewise-constant controls (eq. 20).
+//! # J2
+//! The paper's `J2 = sum_k h delta_s_k^2` (exact for piecewise-constant controls, eq.
+//! 20) or the drive objective with speed tracking: see [`objective`].
 
 use glam::DVec2;
 use riskplan_types::scenario::{Area, Scenario, Vehicle};
@@ -42,7 +44,9 @@ use crate::model::{CarModel, Control, NU, NX, NXU, Sens, State, sens_identity};
 use crate::risk_map::RiskField;
 use crate::{Error, Result};
 
+mod objective;
 mod trajectory;
+pub use objective::{DriveWeights, J2Objective, J2Term, Objective};
 pub use trajectory::{Stage, Trajectory};
 
 /// Box bounds of the OCP (eq. 18, `v >= 0`, and the shrunk area for positions).
@@ -79,6 +83,10 @@ pub struct OcpProblem {
     body_points: usize,
     max_sample_spacing: f64,
     position_margin: f64,
+    /// J2 (see [`objective`]).
+    objective: J2Objective,
+    /// The drive objective's reference speed (m/s); `None` = `x0`'s speed.
+    v_ref: Option<f64>,
 }
 
 /// One sample of the J1 quadrature: which interval, which substep, its weight (s).
@@ -141,7 +149,7 @@ impl OcpProblem {
     /// the bounds, or an area too small for the car.
     pub fn from_scenario(s: &Scenario) -> Result<Self> {
         let e = &s.ego;
-        let p = OcpProblem {
+        let mut p = OcpProblem {
             name: s.name.clone(),
             model: CarModel {
                 wheelbase: s.vehicle.wheelbase,
@@ -156,7 +164,10 @@ impl OcpProblem {
             body_points: 4,
             max_sample_spacing: 0.5 * crate::risk_map::DEFAULT_KNOT_SPACING,
             position_margin: s.vehicle.length,
+            objective: J2Objective::Drive(DriveWeights::DEFAULT),
+            v_ref: None,
         };
+        p.set_v_ref(e.v_ref)?;
         p.validate()?;
         Ok(p)
     }
@@ -409,14 +420,6 @@ impl OcpProblem {
     pub fn control(w: &[f64], k: usize) -> Control {
         let i = Self::ui(k);
         [w[i], w[i + 1]]
-    }
-
-    /// J2 = sum_k h delta_s_k^2.
-    pub fn j2(&self, w: &[f64]) -> f64 {
-        let h = self.h();
-        (0..self.intervals)
-            .map(|k| h * w[Self::ui(k) + 1].powi(2))
-            .sum()
     }
 
     /// Sum over body points of `(v risk(p_b))^2 / n_b` at one state (the running cost).

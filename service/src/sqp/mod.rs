@@ -30,6 +30,7 @@ mod settings;
 mod subproblem;
 mod two_level;
 
+pub use crate::ocp::{DriveWeights, Objective};
 pub use level::{LevelReport, SqpState};
 pub use settings::{QpSolverKind, SqpSettings, SqpSettingsBuilder};
 pub use two_level::{SeedInfo, SolverSnapshot, SqpResult, TwoLevelResult, TwoLevelSolver};

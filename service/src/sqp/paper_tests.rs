@@ -14,6 +14,15 @@ use crate::ocp::{OcpProblem, Trajectory};
 use crate::risk_map::{FitSettings, RECOMMENDED_INFLATE_PER_EGO_WIDTH, RiskMap, fit_risk_map};
 
 /// The fitted map of a (possibly modified) scenario.
+/// The paper's objective (`J2 = integral delta_s^2`): these tests pin the paper's
+/// results, which the drive objective (the default) does not reproduce.
+pub(crate) fn paper() -> SqpSettings {
+    SqpSettings {
+        objective: Objective::Paper,
+        ..SqpSettings::default()
+    }
+}
+
 pub(crate) fn fit_map(s: &Scenario) -> RiskMap {
     let inflate = RECOMMENDED_INFLATE_PER_EGO_WIDTH * s.vehicle.width;
     let set = PointSettings::default().inflate(inflate);
@@ -34,7 +43,7 @@ fn cached(n: usize) -> &'static (Scenario, RiskMap, TwoLevelResult) {
         let s = paper_case(n as u8).expect("paper case");
         let map = fit_map(&s);
         let p = OcpProblem::from_scenario(&s).expect("problem");
-        let mut solver = TwoLevelSolver::new(&p, SqpSettings::default()).expect("solver");
+        let mut solver = TwoLevelSolver::new(&p, paper()).expect("solver");
         let r = solver.solve(&map, p.x0);
         (s, map, r)
     })
@@ -143,7 +152,7 @@ fn paper_case_3() {
 fn paper_case_warm_start() {
     let (s, map, _) = cached(1);
     let p = OcpProblem::from_scenario(s).unwrap();
-    let mut solver = TwoLevelSolver::new(&p, SqpSettings::default()).unwrap();
+    let mut solver = TwoLevelSolver::new(&p, paper()).unwrap();
     let cold = solver.solve(map, p.x0);
     assert_eq!(cold.result.status, [SolveStatus::Converged; 2]);
     let again = solver.solve_warm(map, p.x0);
@@ -167,7 +176,7 @@ fn paper_case_warm_start() {
         .translated(glam::DVec2::new(0.0, 0.2));
     let map2 = fit_map(&moved);
     let warm = solver.solve_warm(&map2, x1);
-    let mut fresh = TwoLevelSolver::new(&p, SqpSettings::default()).unwrap();
+    let mut fresh = TwoLevelSolver::new(&p, paper()).unwrap();
     let cold2 = fresh.solve(&map2, x1);
     eprintln!(
         "after shift: warm {:?} {:?} ({}), cold {:?} {:?} ({})",
@@ -223,7 +232,18 @@ fn riccati_and_clarabel_agree_on_paper_subproblems() {
     }
     let rollout = p.rollout(&p.x0, [-5.0, 0.1]);
     let mut checked = 0;
-    for w in [rollout, w_opt] {
+    // both J2s: the drive objective adds curvature on the accelerations and node speeds
+    let objectives = [
+        crate::ocp::J2Objective::Paper,
+        crate::ocp::J2Objective::Drive(DriveWeights::DEFAULT),
+    ];
+    for (j2, w) in objectives
+        .into_iter()
+        .flat_map(|j2| [(j2, rollout.clone()), (j2, w_opt.clone())])
+    {
+        let mut p = p.clone();
+        p.set_objective(j2).unwrap();
+        let p = &p;
         let mut lin = crate::ocp::Linearization::default();
         p.linearize(&w, map, &mut lin);
         for (stage, budget) in [
@@ -234,11 +254,12 @@ fn riccati_and_clarabel_agree_on_paper_subproblems() {
             let mut out = Vec::new();
             for kind in [QpSolverKind::Riccati, QpSolverKind::Clarabel] {
                 let set = SqpSettings::builder()
+                    .objective(Objective::Paper)
                     .qp_solver(kind)
                     .qp_tol(1e-8)
                     .build()
                     .unwrap();
-                let mut sub = filled_subproblem(&p, stage, &set, &w, &lin, budget);
+                let mut sub = filled_subproblem(p, stage, &set, &w, &lin, budget);
                 let st = sub.solve();
                 let mut z = Vec::new();
                 sub.multipliers(&mut z);
@@ -248,7 +269,7 @@ fn riccati_and_clarabel_agree_on_paper_subproblems() {
             }
             assert_eq!(
                 out[0].0, out[1].0,
-                "{stage:?} budget {budget}: statuses differ"
+                "{j2:?} {stage:?} budget {budget}: statuses differ"
             );
             if out[0].0 != SubproblemStatus::Solved {
                 continue;
@@ -284,7 +305,7 @@ fn riccati_and_clarabel_agree_on_paper_subproblems() {
             checked += 1;
         }
     }
-    assert!(checked >= 4, "only {checked} subproblems were solvable");
+    assert!(checked >= 8, "only {checked} subproblems were solvable");
 }
 
 #[test]
@@ -301,6 +322,7 @@ fn riccati_warm_start_diagnostic() {
             (true, 1e-4),
         ] {
             let set = SqpSettings::builder()
+                .objective(Objective::Paper)
                 .qp_warm_start(warm)
                 .qp_warm_push(push)
                 .qp_warm_after_shift(warm)
@@ -354,6 +376,7 @@ fn qp_timing_diagnostic() {
     let p = OcpProblem::from_scenario(&s).unwrap();
     for stage in [crate::ocp::Stage::Risk, crate::ocp::Stage::Steering] {
         let set = SqpSettings::builder()
+            .objective(Objective::Paper)
             .qp_solver(QpSolverKind::Clarabel)
             .build()
             .unwrap();
@@ -400,6 +423,7 @@ fn seeding_diagnostic() {
         let p = OcpProblem::from_scenario(s).unwrap();
         for (k, it) in [(3, 3), (3, 4), (5, 3), (15, 2)] {
             let set = SqpSettings::builder()
+                .objective(Objective::Paper)
                 .seeds_to_solve(k)
                 .seed_max_iterations(it)
                 .build()
@@ -426,6 +450,7 @@ fn warm_cycle_diagnostic() {
     let (s, map, _) = cached(1);
     let p = OcpProblem::from_scenario(s).unwrap();
     let set = SqpSettings::builder()
+        .objective(Objective::Paper)
         .warm_max_iterations(1)
         .build()
         .unwrap();
@@ -452,6 +477,7 @@ fn inexact_sqp_diagnostic() {
         let p = OcpProblem::from_scenario(s).unwrap();
         for (loose, above) in [(3e-3, 10.0), (1e-2, 10.0), (1e-3, 30.0), (1e-2, 30.0)] {
             let set = SqpSettings::builder()
+                .objective(Objective::Paper)
                 .qp_tol_loose(loose)
                 .qp_loose_above(above)
                 .build()
@@ -473,7 +499,8 @@ fn paper_case_2_inexact_matches_exact_subproblems() {
     let (s, map, inexact) = cached(2);
     let p = OcpProblem::from_scenario(s).unwrap();
     let set = SqpSettings::builder()
-        .qp_tol_loose(SqpSettings::default().qp_tol)
+        .objective(Objective::Paper)
+        .qp_tol_loose(paper().qp_tol)
         .build()
         .unwrap();
     let exact = TwoLevelSolver::new(&p, set)
@@ -541,7 +568,7 @@ fn paper_case_3_closed_loop_warm_cycles_converge() {
     // collision-free by exact geometry
     let (s, map, _) = cached(3);
     let p = OcpProblem::from_scenario(s).unwrap();
-    let set = SqpSettings::default();
+    let set = paper();
     let budget = set.warm_max_iterations;
     for (i, (r, x0)) in closed_loop(s, map, set, 10, 0.1).iter().enumerate() {
         let res = &r.result;
@@ -614,7 +641,11 @@ fn closed_loop_diagnostic() {
     } else {
         QpSolverKind::Riccati
     };
-    let set = SqpSettings::builder().qp_solver(kind).build().unwrap();
+    let set = SqpSettings::builder()
+        .objective(Objective::Paper)
+        .qp_solver(kind)
+        .build()
+        .unwrap();
     let runs = closed_loop_maps(s, map, &map_of, set, 20, 0.1);
     for (i, (r, _)) in runs.iter().enumerate() {
         let res = &r.result;
@@ -671,12 +702,13 @@ fn warm_changed_map_diagnostic() {
     let (s, _, cold) = cached(n);
     let p = OcpProblem::from_scenario(s).unwrap();
     let map2 = moved_map(s, 1, 0.1);
-    let mut solver = TwoLevelSolver::new(&p, SqpSettings::default()).unwrap();
+    let mut solver = TwoLevelSolver::new(&p, paper()).unwrap();
     let c = solver.solve(&cached(n).1, p.x0);
     assert_eq!(c.result.status, cold.result.status);
     // WARM_ITS=1: real-time iteration
     if let Some(its) = std::env::var("WARM_ITS").ok().and_then(|v| v.parse().ok()) {
         let set = SqpSettings::builder()
+            .objective(Objective::Paper)
             .warm_max_iterations(its)
             .build()
             .unwrap();
@@ -701,12 +733,13 @@ fn warm_termination_on_a_changed_map_keeps_the_guarantees() {
         let p = OcpProblem::from_scenario(s).unwrap();
         let moved = moved_map(s, 1, 0.1);
         let exact_set = SqpSettings::builder()
+            .objective(Objective::Paper)
             .warm_tol_j1(0.0)
             .warm_tol_j2(0.0)
             .build()
             .unwrap();
         let mut runs = Vec::new();
-        for set in [SqpSettings::default(), exact_set] {
+        for set in [paper(), exact_set] {
             let mut solver = TwoLevelSolver::new(&p, set).unwrap();
             let cold = solver.solve(map, p.x0);
             assert_eq!(cold.result.status, [SolveStatus::Converged; 2]);

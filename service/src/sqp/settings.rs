@@ -2,6 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::ocp::{DriveWeights, J2Objective, Objective};
 use crate::{Error, Result};
 
 /// Which solver runs the SQP's subproblems.
@@ -120,6 +121,18 @@ pub struct SqpSettings {
     pub seeds_to_solve: usize,
     /// SQP iterations per seed before the best seed is chosen and continued.
     pub seed_max_iterations: usize,
+    /// OCP2's objective J2: `drive` (the default: steering, acceleration and speed
+    /// tracking to `v_ref`) or `paper` (`integral delta_s^2`, the paper's results bit for
+    /// bit). See [`crate::ocp::Objective`].
+    pub objective: Objective,
+    /// Drive objective: weight `w_delta` on the steering command squared (1/rad^2).
+    /// Default 10; why: [`DriveWeights::DEFAULT`].
+    pub drive_w_delta: f64,
+    /// Drive objective: weight `w_a` on the acceleration squared (s^4/m^2). Default 1.
+    pub drive_w_a: f64,
+    /// Drive objective: weight `w_v` on the speed error `(v - v_ref)^2` at the nodes
+    /// k = 1..N (s^2/m^2). Default 1.
+    pub drive_w_v: f64,
 }
 
 impl Default for SqpSettings {
@@ -156,6 +169,10 @@ impl Default for SqpSettings {
             seed_braking: vec![0.0, 0.5, 1.0],
             seeds_to_solve: 3,
             seed_max_iterations: 4,
+            objective: Objective::default(),
+            drive_w_delta: DriveWeights::DEFAULT.delta,
+            drive_w_a: DriveWeights::DEFAULT.accel,
+            drive_w_v: DriveWeights::DEFAULT.speed,
         }
     }
 }
@@ -168,8 +185,28 @@ impl SqpSettings {
         SqpSettingsBuilder(SqpSettings::default())
     }
 
+    /// The drive objective's weights.
+    pub fn drive_weights(&self) -> DriveWeights {
+        DriveWeights {
+            delta: self.drive_w_delta,
+            accel: self.drive_w_a,
+            speed: self.drive_w_v,
+        }
+    }
+
+    /// J2 as these settings define it, for [`crate::ocp::OcpProblem::set_objective`].
+    pub fn j2_objective(&self) -> J2Objective {
+        match self.objective {
+            Objective::Paper => J2Objective::Paper,
+            Objective::Drive => J2Objective::Drive(self.drive_weights()),
+        }
+    }
+
     /// Checks every field; the error names the offending one.
     pub fn validate(&self) -> Result<()> {
+        // the weights are checked whatever the objective, so a config is valid or not
+        // independently of the switch
+        self.drive_weights().validate()?;
         if self.max_iterations == 0 {
             return Err(Error::InvalidSetting {
                 name: "max_iterations",
@@ -329,6 +366,10 @@ crate::builder::setters!(SqpSettingsBuilder, SqpSettings {
     seed_braking: Vec<f64>,
     seeds_to_solve: usize,
     seed_max_iterations: usize,
+    objective: Objective,
+    drive_w_delta: f64,
+    drive_w_a: f64,
+    drive_w_v: f64,
 });
 
 impl SqpSettingsBuilder {

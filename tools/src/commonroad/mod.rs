@@ -428,6 +428,7 @@ pub fn ego_state(s: &InitialState, vehicle: &Vehicle) -> (EgoState, Option<Strin
             phi: s.phi,
             v,
             delta,
+            v_ref: None,
         },
         warning,
     )

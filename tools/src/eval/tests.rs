@@ -33,6 +33,7 @@ fn straight() -> Scenario {
         phi: 0.0,
         v: 10.0,
         delta: 0.0,
+        v_ref: None,
     };
     s
 }

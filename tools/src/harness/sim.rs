@@ -230,6 +230,7 @@ pub fn open_loop_ego(vehicle: &Vehicle, ego: &EgoState, t: f64) -> EgoState {
         phi: s[2],
         v: s[3],
         delta: s[4],
+        v_ref: ego.v_ref,
     }
 }
 

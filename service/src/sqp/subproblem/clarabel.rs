@@ -165,18 +165,18 @@ impl ClarabelSubproblem {
         }
     }
 
-    /// OCP2's diagonal P and q of `J2 + mu ||dw||^2`, and the cone rows.
+    /// OCP2's diagonal P and q of `J2 + mu ||dw||^2` ([`OcpProblem::j2_diagonal`]), and
+    /// the cone rows.
     fn fill_steering(&mut self, at: &Linearised<'_>) {
         let (qp, l) = (&mut self.qp, &self.layout);
-        let h = at.problem.h();
         let mu = at.regularization;
         for i in 0..l.nw {
             qp.p[i] = 2.0 * mu;
         }
-        for k in 0..l.n {
-            let i = OcpProblem::ui(k) + 1;
-            qp.p[i] += 2.0 * h;
-            qp.q[i] = 2.0 * h * at.w[i];
+        // P's pattern is the diagonal in variable order (see `new`)
+        for (i, hd, g) in at.problem.j2_diagonal(at.w) {
+            qp.p[i] += hd;
+            qp.q[i] = g;
         }
         let mut a_t = NX + l.n * NX * (NXU + 1) + l.boxes.len();
         let mut row = l.soc_row + 1;

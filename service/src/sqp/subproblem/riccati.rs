@@ -96,19 +96,20 @@ impl RiccatiSubproblem {
         }
     }
 
-    /// OCP2's diagonal `H_k`, `g_k` of `J2 + mu ||dw||^2`, and the budget blocks.
+    /// OCP2's diagonal `H_k`, `g_k` of `J2 + mu ||dw||^2` ([`OcpProblem::j2_diagonal`]),
+    /// and the budget blocks.
     fn fill_steering(&mut self, at: &Linearised<'_>) {
         let (d, l) = (&mut self.data, &self.layout);
-        let h = at.problem.h();
         for k in 0..=l.n {
             for a in 0..l.width(k) {
                 d.hess[k][a][a] = 2.0 * at.regularization;
             }
         }
-        for k in 0..l.n {
-            let i = OcpProblem::ui(k) + 1;
-            d.hess[k][NX + 1][NX + 1] += 2.0 * h;
-            d.grad[k][NX + 1] = 2.0 * h * at.w[i];
+        // J2 is separable: its terms land on the stage (node / interval) of their index
+        for (i, hd, g) in at.problem.j2_diagonal(at.w) {
+            let (k, a) = (i / NXU, i % NXU);
+            d.hess[k][a][a] += hd;
+            d.grad[k][a] = g;
         }
         let top = self.blocks.compress_all(l, at, |k, width, rk, qtr| {
             d.quad_r[k] = [[0.0; NXU]; NXU];

@@ -58,18 +58,29 @@ fn stage_bits(d: &crate::sqp::riccati::StageQp) -> Vec<u64> {
 /// The Riccati backend, filled in stage form from the linearisation, gets the same f64
 /// values as the clarabel backend's arrays converted to the stage form; both give the
 /// same quadratic model of a step, bit for bit (OCP1, OCP2 with a loose and a tight
-/// budget, a rollout and a shifted iterate).
+/// budget, a rollout and a shifted iterate; the paper's and the drive objective).
 #[test]
 fn both_backends_get_the_same_numbers() {
+    use crate::ocp::{DriveWeights, J2Objective};
     use crate::sqp::tests::{bump_field, case};
-    let p = OcpProblem::from_scenario(&case(1)).unwrap();
+    let p0 = OcpProblem::from_scenario(&case(1)).unwrap();
     let map = bump_field(17.0);
     let set = SqpSettings::default();
     let mut checked = 0;
-    for w in [
-        p.rollout(&p.x0, [-3.0, 0.1]),
-        p.rollout(&[0.1, -0.2, 1.6, 9.0, 0.05], [0.5, -0.2]),
-    ] {
+    let drive = J2Objective::Drive(DriveWeights {
+        delta: 3.0,
+        accel: 0.7,
+        speed: 1.3,
+    });
+    for (j2, w) in [J2Objective::Paper, drive].into_iter().flat_map(|j2| {
+        [
+            (j2, p0.rollout(&p0.x0, [-3.0, 0.1])),
+            (j2, p0.rollout(&[0.1, -0.2, 1.6, 9.0, 0.05], [0.5, -0.2])),
+        ]
+    }) {
+        let mut p = p0.clone();
+        p.set_objective(j2).unwrap();
+        p.set_v_ref(Some(11.0)).unwrap();
         let mut lin = Linearization::default();
         p.linearize(&w, &map, &mut lin);
         for (stage, budget) in [
@@ -110,5 +121,5 @@ fn both_backends_get_the_same_numbers() {
             checked += 1;
         }
     }
-    assert_eq!(checked, 6);
+    assert_eq!(checked, 12);
 }

@@ -218,10 +218,13 @@ impl TwoLevelSolver {
     pub fn new(problem: &OcpProblem, settings: SqpSettings) -> Result<Self> {
         problem.validate()?;
         settings.validate()?;
+        // J2 is the settings' (`SqpSettings::objective`), whatever `problem` had
+        let mut problem = problem.clone();
+        problem.set_objective(settings.j2_objective())?;
         Ok(TwoLevelSolver {
-            risk: SqpState::new(problem, Stage::Risk, &settings),
-            steering: SqpState::new(problem, Stage::Steering, &settings),
-            problem: problem.clone(),
+            risk: SqpState::new(&problem, Stage::Risk, &settings),
+            steering: SqpState::new(&problem, Stage::Steering, &settings),
+            problem,
             settings,
             have_solution: false,
             epoch: 0,
@@ -247,6 +250,7 @@ impl TwoLevelSolver {
             || settings.qp_warm_push != self.settings.qp_warm_push
             || settings.qp_warm_after_shift != self.settings.qp_warm_after_shift
             || settings.qp_warm_push_shift != self.settings.qp_warm_push_shift;
+        self.problem.set_objective(settings.j2_objective())?;
         self.settings = settings;
         if rebuild {
             let (w1, w2) = (self.risk.w.clone(), self.steering.w.clone());
@@ -256,6 +260,11 @@ impl TwoLevelSolver {
             self.steering.w = w2;
         }
         Ok(())
+    }
+    /// Sets the drive objective's reference speed (m/s; `None` = the problem's initial
+    /// speed) for the next solves, e.g. from each vehicle state's desired speed.
+    pub fn set_v_ref(&mut self, v_ref: Option<f64>) -> Result<()> {
+        self.problem.set_v_ref(v_ref)
     }
     /// The caller-owned state of a level.
     pub fn state(&self, stage: Stage) -> &SqpState {

@@ -1,0 +1,229 @@
+//! The second level's objective J2 (paper eq. 20, and the drive objective of issue #22).
+//!
+//! - [`Objective::Paper`]: `J2 = sum_k h delta_s_k^2`, exact for piecewise-constant
+//!   controls; the paper's steering effort, kept bit for bit (its figures and the pinned
+//!   paper results are computed with it).
+//! - [`Objective::Drive`] (the default): progress and comfort among the risk-minimal
+//!   plans,
+//!   `J2 = sum_{k=0}^{N-1} h (w_delta delta_s_k^2 + w_a a_k^2)
+//!       + sum_{k=1}^{N} h w_v (v_k - v_ref)^2`.
+//!   The control terms are exact integrals (controls are constant on each interval).
+//!   The speed term is the right-endpoint rectangle rule on the node speeds: `v_0` is
+//!   the fixed initial speed (a constant, left out), and the final speed gets a full
+//!   weight `h`, which pulls the end of the horizon, where the next cycle starts, to
+//!   `v_ref`. It keeps J2 diagonal in `w` (the exact integral of the piecewise-linear
+//!   speed would couple neighbouring nodes). Units: v in m/s, delta_s in rad, a in
+//!   m/s^2, so `w_v` is in s^2/m^2, `w_a` in s^4/m^2 and `w_delta` in 1/rad^2 (J2
+//!   in s).
+//!
+//! Both are separable quadratics in `w`: [`OcpProblem::j2_diagonal`] gives each term's
+//! Hessian diagonal and gradient, and both subproblem backends build OCP2's objective
+//! from it alone, so they agree entry for entry.
+
+use serde::{Deserialize, Serialize};
+
+use super::OcpProblem;
+use crate::model::NU;
+use crate::{Error, Result};
+
+/// Which J2 the second level minimises (see the module docs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Objective {
+    /// The paper's `J2 = integral delta_s^2`: reproduces the paper's figures and results.
+    Paper,
+    /// Steering, acceleration and the speed's distance from `v_ref`, weighted.
+    #[default]
+    Drive,
+}
+
+impl Objective {
+    /// The name used in TOML and on the command line (`paper`, `drive`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Objective::Paper => "paper",
+            Objective::Drive => "drive",
+        }
+    }
+}
+
+impl std::fmt::Display for Objective {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Objective {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "paper" => Ok(Objective::Paper),
+            "drive" => Ok(Objective::Drive),
+            _ => Err(format!(
+                "unknown objective `{s}`: expected `drive` (progress to v_ref, the default) or `paper` (the paper's J2 = integral delta_s^2)"
+            )),
+        }
+    }
+}
+
+/// Weights of the drive objective (see the module docs for units).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DriveWeights {
+    /// `w_delta`, on the steering command squared (1/rad^2).
+    pub delta: f64,
+    /// `w_a`, on the acceleration squared (s^4/m^2).
+    pub accel: f64,
+    /// `w_v`, on the speed error squared (s^2/m^2).
+    pub speed: f64,
+}
+
+impl DriveWeights {
+    /// The defaults. `w_a = w_v = 1`: on free road the speed error then closes like
+    /// the linear-quadratic tracker `a = -(v - v_ref) / tau` with `tau = sqrt(w_a /
+    /// w_v) = 1 s`, well inside the 2.5 s horizon (a 5 m/s deficit is mostly made up
+    /// within the horizon, near the 2 m/s^2 limit at first) without the full-throttle
+    /// bang of a speed-only objective. `w_delta = 10`: lateral acceleration is about
+    /// `v^2 delta / L`, so this weighs a steering command like the equal longitudinal
+    /// acceleration at about 3 m/s (the equivalence grows as `v^4`); steering stays
+    /// cheap enough that the risk constraint, not J2, decides where the path goes,
+    /// and costly enough to keep the paper's least-steering choice among equal-risk
+    /// paths (a 0.1 rad command costs as much as a 0.32 m/s speed error).
+    pub const DEFAULT: DriveWeights = DriveWeights {
+        delta: 10.0,
+        accel: 1.0,
+        speed: 1.0,
+    };
+
+    /// Each weight finite and >= 0, at least one > 0.
+    pub fn validate(&self) -> Result<()> {
+        for (name, v) in [
+            ("drive_w_delta", self.delta),
+            ("drive_w_a", self.accel),
+            ("drive_w_v", self.speed),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(Error::InvalidSetting {
+                    name,
+                    reason: format!("must be finite and >= 0, got {v}"),
+                });
+            }
+        }
+        if self.delta + self.accel + self.speed <= 0.0 {
+            return Err(Error::InvalidSetting {
+                name: "drive_w_delta/drive_w_a/drive_w_v",
+                reason: "at least one drive weight must be > 0".into(),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// J2 as the OCP evaluates it: the objective with its weights.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum J2Objective {
+    /// `sum_k h delta_s_k^2`.
+    Paper,
+    /// The drive objective with these weights.
+    Drive(DriveWeights),
+}
+
+/// One separable term of J2: the variable's index in `w`, the Hessian's diagonal
+/// entry and the gradient at `w` (J2's Hessian is diagonal).
+pub type J2Term = (usize, f64, f64);
+
+impl OcpProblem {
+    /// J2 at `w` (see the module docs).
+    pub fn j2(&self, w: &[f64]) -> f64 {
+        let h = self.h();
+        match self.objective {
+            // summed exactly as before the drive objective existed (bit-identical)
+            J2Objective::Paper => (0..self.intervals)
+                .map(|k| h * w[Self::ui(k) + 1].powi(2))
+                .sum(),
+            J2Objective::Drive(wt) => {
+                let v_ref = self.v_ref();
+                let controls: f64 = (0..self.intervals)
+                    .map(|k| {
+                        let [a, ds] = Self::control(w, k);
+                        h * (wt.delta * ds * ds + wt.accel * a * a)
+                    })
+                    .sum();
+                let speed: f64 = (1..=self.intervals)
+                    .map(|k| h * wt.speed * (w[Self::xi(k) + 3] - v_ref).powi(2))
+                    .sum();
+                controls + speed
+            }
+        }
+    }
+
+    /// J2's terms `(index, d^2 J2 / dw_i^2, dJ2 / dw_i)` at `w`, each index once; every
+    /// variable not listed has zero curvature and gradient. The one description of J2's
+    /// derivatives both subproblem backends use.
+    pub fn j2_diagonal<'a>(&'a self, w: &'a [f64]) -> impl Iterator<Item = J2Term> + 'a {
+        let h = self.h();
+        let v_ref = self.v_ref();
+        let objective = self.objective;
+        (0..=self.intervals).flat_map(move |k| {
+            let (u, v) = (Self::ui(k), Self::xi(k) + 3);
+            let control = k < self.intervals;
+            let term = |i: usize, wt: f64, target: f64| {
+                let hd = 2.0 * h * wt;
+                (i, hd, hd * (w[i] - target))
+            };
+            let out: [Option<J2Term>; NU + 1] = match objective {
+                // 2h and 2h delta_s, in the paper's order of operations
+                J2Objective::Paper => [
+                    None,
+                    control.then(|| (u + 1, 2.0 * h, 2.0 * h * w[u + 1])),
+                    None,
+                ],
+                J2Objective::Drive(wt) => [
+                    control.then(|| term(u, wt.accel, 0.0)),
+                    control.then(|| term(u + 1, wt.delta, 0.0)),
+                    (k >= 1).then(|| term(v, wt.speed, v_ref)),
+                ],
+            };
+            out.into_iter().flatten()
+        })
+    }
+
+    /// The J2 in use.
+    pub fn objective(&self) -> J2Objective {
+        self.objective
+    }
+
+    /// Sets J2 (weights validated).
+    pub fn set_objective(&mut self, objective: J2Objective) -> Result<()> {
+        if let J2Objective::Drive(wt) = objective {
+            wt.validate()?;
+        }
+        self.objective = objective;
+        Ok(())
+    }
+
+    /// The drive objective's reference speed (m/s): the setting, else the scenario's
+    /// initial speed.
+    pub fn v_ref(&self) -> f64 {
+        self.v_ref.unwrap_or(self.x0[3])
+    }
+
+    /// The reference speed setting (`None`: the scenario's initial speed).
+    pub fn v_ref_setting(&self) -> Option<f64> {
+        self.v_ref
+    }
+
+    /// Sets the drive objective's reference speed (m/s, finite and >= 0); `None` = the
+    /// scenario's initial speed.
+    pub fn set_v_ref(&mut self, v_ref: Option<f64>) -> Result<()> {
+        if let Some(v) = v_ref
+            && !(v.is_finite() && v >= 0.0)
+        {
+            return Err(Error::InvalidSetting {
+                name: "v_ref",
+                reason: format!("must be finite and >= 0 (m/s), got {v}"),
+            });
+        }
+        self.v_ref = v_ref;
+        Ok(())
+    }
+}
