@@ -8,7 +8,8 @@
 # BIN_DIR holds a release `riskplan` (e.g. target/release after
 # `cargo build --release -p riskplan-tools -p riskplan-service`). For each paper case
 # 1-3 it runs
-#   riskplan plan --case N --out DIR     (points -> fit -> OCP1 -> OCP2, default settings)
+#   riskplan plan --case N --objective paper --out DIR   (points -> fit -> OCP1 -> OCP2,
+#                                      default settings, the paper's J2)
 #   riskplan points --case N --out pts.csv
 #   riskplan fit --case N pts.csv --out map.json [--spacing 1] [--method fixed_point]
 # and prints, one `key value` per line, everything in the written JSON files that is
@@ -122,7 +123,11 @@ PY
 echo "# paper_results.sh: riskplan $("$BIN" --version 2>/dev/null | awk '{print $NF}')"
 for n in 1 2 3; do
     d="$TMP/case$n"
-    "$BIN" plan --case "$n" --out "$d/plan" > "$d.plan.log" 2>&1 || { cat "$d.plan.log" >&2; exit 1; }
+    # the paper's J2 (the default `drive` objective is not the paper's); a binary from
+    # before the switch has no flag and only the paper's J2
+    obj=(--objective paper)
+    "$BIN" plan --help | grep -q -- --objective || obj=()
+    "$BIN" plan --case "$n" "${obj[@]}" --out "$d/plan" > "$d.plan.log" 2>&1 || { cat "$d.plan.log" >&2; exit 1; }
     dump "case$n.plan" "$d"/plan/*.map.json "$d"/plan/*.risk.json "$d"/plan/*.steering.json
     "$BIN" points --case "$n" --out "$d/pts.csv" > /dev/null
     "$BIN" fit --case "$n" "$d/pts.csv" --out "$d/fit_default.json" > /dev/null

@@ -6,7 +6,9 @@ use anyhow::{Context, Result};
 use glam::DVec2;
 use riskplan_service::ocp::{OcpProblem, Stage, Trajectory};
 use riskplan_service::risk_map::{FitResult, FitSettings, RiskField, RiskMap};
-use riskplan_service::sqp::{QpSolverKind, SqpResult, SqpSettings, TwoLevelResult, TwoLevelSolver};
+use riskplan_service::sqp::{
+    Objective, QpSolverKind, SqpResult, SqpSettings, TwoLevelResult, TwoLevelSolver,
+};
 use riskplan_types::cloud::generate_points;
 use riskplan_types::scenario::Scenario;
 
@@ -47,6 +49,11 @@ pub struct PlanOptions {
     /// Risk budget epsilon of OCP2 (J1 <= J1* + epsilon); default 1e-3 * max(J1*, 1).
     #[arg(long)]
     pub epsilon: Option<f64>,
+    /// OCP2's objective: `drive` (steering, acceleration and speed tracking to the ego's
+    /// `v_ref`, default its initial speed) or `paper` (the paper's J2 = integral
+    /// delta_s^2; reproduces the paper's results).
+    #[arg(long, default_value = "drive", value_name = "drive|paper")]
+    pub objective: Objective,
     #[command(flatten)]
     pub cloud: CloudArgs,
     #[command(flatten)]
@@ -85,7 +92,12 @@ pub fn plan(
         problem.set_intervals(n)?;
     }
     problem.set_epsilon(opts.epsilon)?;
-    let settings = SqpSettings::default();
+    let settings = SqpSettings {
+        objective: opts.objective,
+        ..SqpSettings::default()
+    };
+    // the problem reports J2 as the solver computes it
+    problem.set_objective(settings.j2_objective())?;
     let qp_solver = settings.qp_solver;
     let mut solver = TwoLevelSolver::new(&problem, settings)?;
     let e = scenario.ego;

@@ -10,6 +10,11 @@ use crate::model::{NU, NX, State};
 use crate::ocp::{OcpProblem, Stage, Trajectory};
 use crate::risk_map::RiskField;
 
+/// Factor by which each restart of a failed OCP2 raises the Levenberg-Marquardt mu
+/// (see `TwoLevelSolver::solve_ocp2`): 1e-4 -> 1e-2 -> 1 with the default
+/// `regularization`, still small beside OCP2's objective curvature `2 h w`.
+const RESTART_MU_FACTOR: f64 = 100.0;
+
 /// Which start point won OCP1.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SeedInfo {
@@ -603,8 +608,20 @@ impl TwoLevelSolver {
     }
 
     /// OCP2 from the steering state's start point, to the budget J1* + eps of OCP1's
-    /// report (None if the time is up). A warm OCP2 that failed restarts from the OCP1
-    /// solution, which meets the budget.
+    /// report (None if the time is up).
+    ///
+    /// OCP2 is never infeasible: OCP1's solution meets the budget (`J1 = J1* <= J1* +
+    /// eps`), so its subproblem has the feasible step `dw = 0`, and a subproblem
+    /// reported infeasible (or failed) is a numerical failure, not a property of the
+    /// problem. Measured on the CommonRoad cut-in scene (free road, J1* = 1e-20, the
+    /// ego braked to a stop): the Riccati factorisation of OCP2's first subproblem
+    /// failed. So an OCP2 that ends unusably restarts from OCP1's solution (a warm one
+    /// first as it is, since its start was the shifted plan), then with the
+    /// Levenberg-Marquardt mu raised by [`RESTART_MU_FACTOR`] per attempt (a better
+    /// conditioned subproblem; the step it takes is still checked by the merit line
+    /// search on the true problem). If every attempt fails, OCP2 returns OCP1's solution
+    /// with `NumericalFailure`: a feasible plan, and a status that says the solver, not
+    /// the problem, failed.
     fn solve_ocp2<M: RiskField>(
         &mut self,
         call: &Call<'_, M>,
@@ -616,14 +633,54 @@ impl TwoLevelSolver {
             return None;
         }
         let level = call.level(&self.problem, &self.settings, budget, call.iters);
-        let rep = self.steering.solve(&level);
-        if !call.warm || rep.status.is_usable() || call.out_of_time() {
+        let mut rep = self.steering.solve(&level);
+        let factors: &[f64] = if call.warm {
+            &[
+                1.0,
+                RESTART_MU_FACTOR,
+                RESTART_MU_FACTOR * RESTART_MU_FACTOR,
+            ]
+        } else {
+            &[RESTART_MU_FACTOR, RESTART_MU_FACTOR * RESTART_MU_FACTOR]
+        };
+        for &f in factors {
+            if rep.status.is_usable() || call.out_of_time() {
+                break;
+            }
+            tracing::debug!(
+                "OCP2 {:?}: restart from the OCP1 solution with mu x {f:e}",
+                rep.status
+            );
+            work.add(&rep);
+            self.steering.start_from(&self.risk);
+            self.steering.reset(&self.settings);
+            self.steering.regularization =
+                (self.settings.regularization * f).min(self.settings.regularization_max);
+            rep = self.steering.solve(&level);
+        }
+        if rep.status.is_usable() {
             return Some(rep);
         }
+        // nothing better found: OCP1's solution, feasible for OCP2, with a status that
+        // names the solver's failure (never "infeasible": a feasible point is known)
         work.add(&rep);
         self.steering.start_from(&self.risk);
-        self.steering.reset(&self.settings);
-        Some(self.steering.solve(&level))
+        // (its work is counted above: the report carries none)
+        Some(LevelReport {
+            status: SolveStatus::NumericalFailure,
+            iterations: 0,
+            kkt: f64::NAN,
+            violation: rep1.violation,
+            j1: f64::NAN,
+            j2: f64::NAN,
+            qp_time: 0.0,
+            qp_iterations: 0,
+            sens_time: 0.0,
+            risk_time: 0.0,
+            warm_stop: false,
+            trials: 0,
+            linearizations: 0,
+        })
     }
 
     /// The trajectories and report of a call from both levels' reports (`rep2` None:
@@ -942,3 +999,6 @@ fn shift_w(p: &OcpProblem, w: &[f64], dt: f64) -> Vec<f64> {
 
 #[cfg(test)]
 mod tests;
+
+#[cfg(test)]
+mod drive_tests;
