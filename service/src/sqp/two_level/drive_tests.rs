@@ -78,3 +78,83 @@ fn ocp2_on_free_road_is_never_infeasible() {
         }
     }
 }
+
+/// The drive J2 and its terms from `j2_diagonal` against central finite differences
+/// (J2 is quadratic, so the differences are exact up to rounding).
+#[test]
+fn drive_j2_gradient_and_hessian_match_finite_differences() {
+    let mut p = free_problem(6.0);
+    p.set_objective(crate::ocp::J2Objective::Drive(crate::ocp::DriveWeights {
+        delta: 3.0,
+        accel: 0.7,
+        speed: 1.3,
+    }))
+    .unwrap();
+    p.set_v_ref(Some(9.0)).unwrap();
+    let w = p.rollout(&p.x0, [0.8, 0.05]);
+    let terms: std::collections::HashMap<usize, (f64, f64)> =
+        p.j2_diagonal(&w).map(|(i, h, g)| (i, (h, g))).collect();
+    let step = 1e-4;
+    for i in 0..p.nw() {
+        let at = |d: f64| {
+            let mut v = w.clone();
+            v[i] += d;
+            p.j2(&v)
+        };
+        let (f0, fp, fm) = (at(0.0), at(step), at(-step));
+        let g = (fp - fm) / (2.0 * step);
+        let h = (fp - 2.0 * f0 + fm) / (step * step);
+        let (he, ge) = terms.get(&i).copied().unwrap_or((0.0, 0.0));
+        assert!(
+            (g - ge).abs() <= 1e-6 * ge.abs().max(1.0),
+            "w[{i}]: grad {g} vs {ge}"
+        );
+        assert!(
+            (h - he).abs() <= 1e-4 * he.abs().max(1.0),
+            "w[{i}]: hess {h} vs {he}"
+        );
+    }
+    assert!(terms.keys().all(|&i| i < p.nw()));
+}
+
+/// Free straight road, v0 below v_ref: the drive plan accelerates towards v_ref
+/// (final speed closer to it than v0) and keeps J1 <= J1* + eps.
+#[test]
+fn drive_plan_on_free_road_accelerates_towards_v_ref() {
+    let mut p = free_problem(4.0);
+    p.set_v_ref(Some(10.0)).unwrap();
+    for kind in [
+        super::super::QpSolverKind::Riccati,
+        super::super::QpSolverKind::Clarabel,
+    ] {
+        let set = SqpSettings::builder().qp_solver(kind).build().unwrap();
+        let mut solver = TwoLevelSolver::new(&p, set).unwrap();
+        let r = solver.solve(&free_road(), p.x0);
+        let v_end = r.steering.states.last().unwrap()[3];
+        assert!(
+            r.result.status[1].is_usable(),
+            "{kind:?}: {:?}",
+            r.result.status
+        );
+        assert!(
+            (v_end - 10.0).abs() < (4.0f64 - 10.0).abs() - 2.0,
+            "{kind:?}: final speed {v_end}"
+        );
+        assert!(r.result.j1 <= r.result.j1_star + r.result.epsilon);
+        assert!(r.result.j2.is_finite());
+    }
+}
+
+#[test]
+fn objective_names_parse_and_a_bad_one_is_a_clear_error() {
+    assert_eq!("drive".parse::<Objective>(), Ok(Objective::Drive));
+    assert_eq!("paper".parse::<Objective>(), Ok(Objective::Paper));
+    let e = "fast".parse::<Objective>().unwrap_err();
+    assert!(
+        e.contains("fast") && e.contains("drive") && e.contains("paper"),
+        "{e}"
+    );
+    let s: SqpSettings = toml::from_str("objective = \"paper\"\ndrive_w_v = 2.0\n").unwrap();
+    assert_eq!((s.objective, s.drive_w_v), (Objective::Paper, 2.0));
+    assert!(SqpSettings::builder().drive_w_a(-1.0).build().is_err());
+}
