@@ -546,6 +546,9 @@ impl OcpProblem {
         for (k, x) in lin.nodes.iter().enumerate() {
             w[Self::xi(k)..Self::xi(k) + NX].copy_from_slice(x);
         }
+        // the drive J2 depends on the node speeds: J2 of the simulated nodes (the
+        // paper's J2, of the controls only, is unchanged bit for bit)
+        lin.j2 = self.j2(w);
         true
     }
 

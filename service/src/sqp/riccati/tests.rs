@@ -708,7 +708,7 @@ fn paper_cycle_qps() -> Vec<StageQp> {
     let s = riskplan_types::scenario::paper_case(1).expect("case");
     let map = fit_map(&s);
     let p = OcpProblem::from_scenario(&s).expect("problem");
-    let mut solver = TwoLevelSolver::new(&p, SqpSettings::default()).expect("solver");
+    let mut solver = TwoLevelSolver::new(&p, crate::sqp::paper_tests::paper()).expect("solver");
     let cold = solver.solve(&map, p.x0);
     let set = SqpSettings::builder()
         .warm_max_iterations(1)

@@ -4,11 +4,12 @@ use super::*;
 use crate::ocp::Linearization;
 use crate::sqp::tests::{bump_field, case};
 
-/// Paper case 1 on a bump field, solved cold (both levels converged).
+/// Paper case 1 on a bump field, solved cold with the paper's J2 (both levels
+/// converged; the tests below were measured on its plans).
 fn solved_case1() -> (OcpProblem, impl RiskField, TwoLevelSolver, TwoLevelResult) {
     let p = OcpProblem::from_scenario(&case(1)).unwrap();
     let map = bump_field(17.0);
-    let mut solver = TwoLevelSolver::new(&p, SqpSettings::default()).unwrap();
+    let mut solver = TwoLevelSolver::new(&p, crate::sqp::paper_tests::paper()).unwrap();
     let cold = solver.solve(&map, p.x0);
     assert_eq!(cold.result.status, [SolveStatus::Converged; 2]);
     (p, map, solver, cold)
