@@ -560,3 +560,79 @@ fn recomputed_j1(
         .map(|w| 0.5 * (w[1].0 - w[0].0) * (w[0].1 + w[1].1))
         .sum()
 }
+
+/// `--objective drive|paper` is accepted by `plan` (the two J2 differ on the same
+/// plan problem) and a bad value is refused with an error that names the choices;
+/// `replay` refuses it for a running service, whose objective is its config's.
+#[test]
+fn plan_takes_the_objective_and_refuses_a_bad_one() {
+    let dir = Scratch::new("objective");
+    let mut j2 = Vec::new();
+    for objective in ["paper", "drive"] {
+        let out = dir.path(objective);
+        let o = run(riskplan()
+            .args(["plan", "--case", "1", "--objective", objective, "--out"])
+            .arg(&out));
+        let text = stdout(&o);
+        assert!(text.contains("OCP2 Converged"), "{objective}: {text}");
+        let line = text
+            .lines()
+            .find(|l| l.starts_with("steering"))
+            .unwrap_or_else(|| panic!("{objective}: no steering line in {text}"));
+        j2.push(line.split_whitespace().nth(2).expect("J2").to_owned());
+    }
+    assert_ne!(j2[0], j2[1], "paper and drive J2 on case 1: {j2:?}");
+    let o = riskplan()
+        .args(["plan", "--case", "1", "--objective", "fast", "--out"])
+        .arg(dir.path("bad"))
+        .output()
+        .expect("running riskplan");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "a bad objective must be refused");
+    assert!(
+        err.contains("unknown objective `fast`") && err.contains("drive") && err.contains("paper"),
+        "{err}"
+    );
+    assert!(
+        !dir.path("bad").exists(),
+        "nothing written for a refused command"
+    );
+    let rps = dir.path("case1.rps");
+    run(riskplan()
+        .args([
+            "stream",
+            "--case",
+            "1",
+            "--closed-loop",
+            "--duration",
+            "0.2",
+            "--out",
+        ])
+        .arg(&rps));
+    let o = riskplan()
+        .arg("replay")
+        .arg(&rps)
+        .args([
+            "--objective",
+            "paper",
+            "--instance",
+            &format!("none-{}", unique()),
+        ])
+        .output()
+        .expect("running riskplan");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "--objective without a private service");
+    assert!(
+        err.contains("--objective") && err.contains("--spawn"),
+        "{err}"
+    );
+}
+
+/// A closed-loop replay with the spawned service on the paper objective (`[sqp]
+/// objective = "paper"` in its config) is collision-free like the default's.
+#[test]
+fn closed_loop_replay_with_the_paper_objective_is_collision_free() {
+    let dir = Scratch::new("replay-paper");
+    let (rps, rpr, _) = closed_loop_replay(1, "1", &dir, "paper", &["--objective", "paper"]);
+    assert_collision_free(&rps, &rpr);
+}

@@ -127,6 +127,35 @@ pub enum J2Objective {
     Drive(DriveWeights),
 }
 
+impl J2Objective {
+    /// J2 of a plan outside an [`OcpProblem`] (the cycle's fallback): interval length
+    /// `h`, the piecewise-constant controls `[a, delta_s]` of the N intervals and the
+    /// speeds `v_1..v_N` of the nodes after the first; the formula of
+    /// [`OcpProblem::j2`].
+    pub fn of_plan(
+        self,
+        h: f64,
+        controls: &[[f64; NU]],
+        speeds: impl IntoIterator<Item = f64>,
+        v_ref: f64,
+    ) -> f64 {
+        match self {
+            J2Objective::Paper => controls.iter().map(|u| h * u[1].powi(2)).sum(),
+            J2Objective::Drive(wt) => {
+                let c: f64 = controls
+                    .iter()
+                    .map(|&[a, ds]| h * (wt.delta * ds * ds + wt.accel * a * a))
+                    .sum();
+                let v: f64 = speeds
+                    .into_iter()
+                    .map(|v| h * wt.speed * (v - v_ref).powi(2))
+                    .sum();
+                c + v
+            }
+        }
+    }
+}
+
 /// One separable term of J2: the variable's index in `w`, the Hessian's diagonal
 /// entry and the gradient at `w` (J2's Hessian is diagonal).
 pub type J2Term = (usize, f64, f64);

@@ -64,6 +64,8 @@ pub fn run(args: Args) -> Result<()> {
             in_process: true,
             closed_loop: true,
             budget_ms: args.budget_ms,
+            // the closed loop plans with the offline plan's objective
+            objective: Some(args.options.objective),
             record: Some(dir.join(format!("{}.rpr", scenario.name))),
             ..ReplayOptions::default()
         },

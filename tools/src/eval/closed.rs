@@ -10,6 +10,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use anyhow::{Context, Result};
+use riskplan_service::sqp::Objective;
 use riskplan_types::scenario::{Horizon, Scenario};
 use serde::{Deserialize, Serialize};
 
@@ -48,7 +49,14 @@ fn over(s: &Scenario, duration: f64) -> Scenario {
 }
 
 /// Streams, replays and judges one scene; `work` holds the stream file meanwhile.
-pub fn run_scene(s: &Scenario, duration: f64, cloud: &CloudArgs, work: &Path) -> Result<ClosedRun> {
+/// The planner uses `objective` (the open-loop plans' `--objective`).
+pub fn run_scene(
+    s: &Scenario,
+    duration: f64,
+    cloud: &CloudArgs,
+    objective: Objective,
+    work: &Path,
+) -> Result<ClosedRun> {
     std::fs::create_dir_all(work).with_context(|| format!("creating {}", work.display()))?;
     let stream = work.join(format!("{}.rps", s.name));
     let opts = StreamOptions {
@@ -62,6 +70,7 @@ pub fn run_scene(s: &Scenario, duration: f64, cloud: &CloudArgs, work: &Path) ->
         in_process: true,
         closed_loop: true,
         quiet: true,
+        objective: Some(objective),
         ..ReplayOptions::default()
     };
     let report = replay(&stream, &ropts);

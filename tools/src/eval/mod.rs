@@ -209,7 +209,13 @@ fn evaluate(path: &Path, args: &Args) -> (SceneResult, SceneTimes) {
             }
             if args.closed_loop {
                 let work = args.out.join("streams");
-                match closed::run_scene(&s, args.duration, &args.options.cloud, &work) {
+                match closed::run_scene(
+                    &s,
+                    args.duration,
+                    &args.options.cloud,
+                    args.options.objective,
+                    &work,
+                ) {
                     Ok(c) => r.closed = Some(c),
                     Err(e) => r.closed_error = Some(format!("{e:#}")),
                 }

@@ -860,14 +860,16 @@ fn shifted_start_falls_back_to_cold_when_slow() {
 /// refitted after the objects moved, as in the closed-loop bench).
 fn paper_closed_loop_qps(cycles: usize) -> Vec<StageQp> {
     use crate::ocp::{OcpProblem, Stage};
-    use crate::sqp::paper_tests::{fit_map, moved_map};
-    use crate::sqp::{SqpSettings, TwoLevelSolver};
+    use crate::sqp::paper_tests::{fit_map, moved_map, paper};
+    use crate::sqp::{Objective, SqpSettings, TwoLevelSolver};
     let s = riskplan_types::scenario::paper_case(1).expect("case");
     let p = OcpProblem::from_scenario(&s).expect("problem");
-    let mut solver = TwoLevelSolver::new(&p, SqpSettings::default()).expect("solver");
+    // the paper's J2: the iteration counts below were measured on the paper's plans
+    let mut solver = TwoLevelSolver::new(&p, paper()).expect("solver");
     let mut r = solver.solve(&fit_map(&s), p.x0);
     let set = SqpSettings::builder()
         .warm_max_iterations(1)
+        .objective(Objective::Paper)
         .build()
         .expect("settings");
     solver.set_settings(set).expect("settings");

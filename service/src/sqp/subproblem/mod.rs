@@ -306,15 +306,17 @@ pub(crate) fn compress(
     let m = j.len();
     let steps = width.min(m);
     for c in 0..steps {
-        let norm = (c..m).map(|i| j[i][c] * j[i][c]).sum::<f64>().sqrt();
+        let sc = householder_scale((c..m).map(|i| j[i][c]));
+        let norm = (c..m).map(|i| (j[i][c] * sc).powi(2)).sum::<f64>().sqrt();
         if norm == 0.0 {
             continue;
         }
         let alpha = if j[c][c] > 0.0 { -norm } else { norm };
-        // v = x - alpha e1, stored in a scratch column (caller-owned: no allocation
+        // v = x - alpha e1 (times `sc`: the reflection I - 2 vv'/v'v does not depend
+        // on v's length), stored in a scratch column (caller-owned: no allocation
         // once it has grown to the block's row count)
         v.clear();
-        v.extend((c..m).map(|i| j[i][c]));
+        v.extend((c..m).map(|i| j[i][c] * sc));
         v[0] -= alpha;
         let vv: f64 = v.iter().map(|x| x * x).sum();
         if vv == 0.0 {
@@ -351,6 +353,34 @@ pub(crate) fn compress(
     }
     let perp = r[steps..].iter().map(|x| x * x).sum();
     (rk, qtr, perp)
+}
+
+/// Columns whose largest entry lies outside `[HOUSEHOLDER_SAFE, 1 / HOUSEHOLDER_SAFE]`
+/// are scaled before their Householder vector is formed. Below about 1.5e-154 the
+/// squares in `v'v` underflow (to 0 or to subnormals), so `2 / v'v` overflows to
+/// infinity and the reflection fills the block with NaN: on free road (the
+/// CommonRoad cut-in scene, J1* = 1e-20) the fitted map's risk is ~1e-160 along
+/// most of the path, and the NaN in `R_k` made OCP2's first Riccati factorisation
+/// fail. 1e-150 keeps `v'v >= 2e-300` (normal); inside the range the factor is
+/// exactly 1, so those columns are reflected bit for bit as before.
+const HOUSEHOLDER_SAFE: f64 = 1e-150;
+
+/// The factor a column is multiplied by before forming its Householder vector: 1
+/// inside the safe range, else the reciprocal of its largest entry (a power of two,
+/// so the scaling itself is exact); 0 for a column too small to scale (every entry
+/// below `f64::MIN_POSITIVE`: its contribution to `||r + J d||^2` is below 1e-600,
+/// and it is left as it is).
+fn householder_scale(col: impl Iterator<Item = f64>) -> f64 {
+    let big = col.fold(0.0f64, |m, x| m.max(x.abs()));
+    if (HOUSEHOLDER_SAFE..=1.0 / HOUSEHOLDER_SAFE).contains(&big) {
+        return 1.0;
+    }
+    if !(big >= f64::MIN_POSITIVE && big.is_finite()) {
+        return 0.0;
+    }
+    // 2^-e with 2^e the power of two at or above `big`: exact, and `big * sc` in (0.5, 1]
+    let e = big.log2().ceil() as i32;
+    2f64.powi(-e)
 }
 
 #[cfg(test)]

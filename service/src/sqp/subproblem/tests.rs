@@ -39,6 +39,43 @@ fn compress_preserves_the_gauss_newton_model() {
     assert!((full - comp).abs() < 1e-10 * full, "{full} vs {comp}");
 }
 
+/// A block of residuals near 1e-160 (free road: the fitted map's risk along the path)
+/// compresses to the same R and Q'r as the block at 1 scaled by 1e-160 (up to
+/// rounding), with no NaN. Before the columns were scaled, `v'v` underflowed, `2 / v'v`
+/// was infinite and R came out NaN (OCP2's factorisation failed on the cut-in scene).
+#[test]
+fn compress_of_a_vanishing_block_is_finite_and_scales() {
+    let mut j = vec![[0.0; NXU]; 12];
+    let mut r = vec![0.0; 12];
+    for (i, row) in j.iter_mut().enumerate() {
+        for (c, v) in row.iter_mut().enumerate() {
+            // nonlinear in (i, c): full rank (sin(a i + b c) would be rank 2, and the
+            // reflections of its rounding noise arbitrary)
+            *v = ((i * 5 + 3 * c * c + i * c) as f64 * 0.61).sin();
+        }
+        r[i] = (i as f64 * 0.43).cos();
+    }
+    let (rk1, qtr1, _) = compress(&mut j.clone(), &mut r.clone(), NXU, &mut Vec::new());
+    for scale in [1e-156, 1e-160, 1e-200, 1e-300] {
+        let mut js: Vec<[f64; NXU]> = j.iter().map(|row| row.map(|v| v * scale)).collect();
+        let mut rs: Vec<f64> = r.iter().map(|v| v * scale).collect();
+        let (rk, qtr, perp) = compress(&mut js, &mut rs, NXU, &mut Vec::new());
+        assert!(perp.is_finite() && perp >= 0.0, "{scale:e}: perp {perp}");
+        for i in 0..NXU {
+            assert!(
+                (qtr[i] / scale - qtr1[i]).abs() <= 1e-12,
+                "{scale:e} Q'r[{i}]: {} vs {}",
+                qtr[i] / scale,
+                qtr1[i]
+            );
+            for c in i..NXU {
+                let (a, b) = (rk[i][c] / scale, rk1[i][c]);
+                assert!((a - b).abs() <= 1e-12, "{scale:e} R[{i}][{c}]: {a} vs {b}");
+            }
+        }
+    }
+}
+
 /// Every f64 of a stage form, in a fixed order (for bitwise comparisons).
 fn stage_bits(d: &crate::sqp::riccati::StageQp) -> Vec<u64> {
     let mut out = Vec::new();

@@ -33,6 +33,66 @@ impl crate::risk_map::RiskField for Faint {
     }
 }
 
+/// Free road as the fitted B-spline map gives it where nothing was labelled: risk and
+/// slope ~`self.0` (NNLS coefficients that are zero but for rounding), so J1's residuals
+/// and Jacobian entries are about as small. Near 1e-155 their squares are subnormal.
+#[derive(Debug, Clone)]
+struct Vanishing(f64);
+
+impl crate::risk_map::RiskField for Vanishing {
+    fn risk(&self, p: DVec2) -> f64 {
+        self.eval(p).value
+    }
+    fn eval(&self, p: DVec2) -> crate::risk_map::RiskEval {
+        let s = self.0;
+        crate::risk_map::RiskEval {
+            value: s * (2.0 + (0.1 * p.x).sin()),
+            grad: DVec2::new(0.1 * s * (0.1 * p.x).cos(), 0.0),
+            hess: glam::DMat2::from_cols(
+                DVec2::new(-0.01 * s * (0.1 * p.x).sin(), 0.0),
+                DVec2::ZERO,
+            ),
+        }
+    }
+}
+
+/// OCP2 on a vanishing risk field (the CommonRoad cut-in scene's free road, J1* far
+/// below any tolerance) converges with either objective and backend: the cone's blocks
+/// are compressed without underflow (before the fix: NaN in R, the Riccati
+/// factorisation failed at OCP2's first interior-point iteration and OCP2 ended
+/// `NumericalFailure`).
+#[test]
+fn ocp2_on_a_vanishing_risk_field_converges() {
+    for objective in [Objective::Paper, Objective::Drive] {
+        for kind in [
+            super::super::QpSolverKind::Riccati,
+            super::super::QpSolverKind::Clarabel,
+        ] {
+            // the residuals' squares subnormal, or (1e-170) zero
+            for scale in [1e-153, 1e-154, 1e-155, 1e-156, 1e-157, 1e-158, 1e-170] {
+                let p = free_problem(6.0);
+                let set = SqpSettings::builder()
+                    .objective(objective)
+                    .qp_solver(kind)
+                    .build()
+                    .unwrap();
+                let mut solver = TwoLevelSolver::new(&p, set).unwrap();
+                let r = solver.solve(&Vanishing(scale), p.x0).result;
+                assert_eq!(
+                    r.status,
+                    [SolveStatus::Converged; 2],
+                    "{objective:?} {kind:?} {scale:e}: J1 {:e} J2 {:e} J1* {:e}",
+                    r.j1,
+                    r.j2,
+                    r.j1_star
+                );
+                assert!(r.j2.is_finite() && r.j1 <= r.j1_star + r.epsilon);
+                assert!(solver.steering.w.iter().all(|v| v.is_finite()));
+            }
+        }
+    }
+}
+
 /// Paper case 1's car on free road, `v0` m/s straight along +y.
 fn free_problem(v0: f64) -> OcpProblem {
     let mut s = case(1);

@@ -7,7 +7,9 @@ use crate::sqp::tests::{bump_field, case};
 /// Paper case 1 on a bump field, solved cold with the paper's J2 (both levels
 /// converged; the tests below were measured on its plans).
 fn solved_case1() -> (OcpProblem, impl RiskField, TwoLevelSolver, TwoLevelResult) {
-    let p = OcpProblem::from_scenario(&case(1)).unwrap();
+    let mut p = OcpProblem::from_scenario(&case(1)).unwrap();
+    // the test's own evaluations (J2 of the fresh linearisation) use the solver's J2
+    p.set_objective(crate::ocp::J2Objective::Paper).unwrap();
     let map = bump_field(17.0);
     let mut solver = TwoLevelSolver::new(&p, crate::sqp::paper_tests::paper()).unwrap();
     let cold = solver.solve(&map, p.x0);

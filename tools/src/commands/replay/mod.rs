@@ -28,6 +28,7 @@ use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use riskplan_client::{ClientError, CloudInfo, PlannerClient};
 use riskplan_service::cycle::PlannerConfig;
+use riskplan_service::sqp::Objective;
 use riskplan_types::scenario::Scenario;
 use riskplan_types::services::config_with_prefix;
 use riskplan_types::stream::{
@@ -75,6 +76,11 @@ pub struct ReplayOptions {
     /// Cycle budget (ms) of the spawned service (default: the service's default).
     #[arg(long, value_name = "MS")]
     pub budget_ms: Option<f64>,
+    /// OCP2's objective in the spawned service (its `[sqp] objective`): `drive`
+    /// (progress to the ego's `v_ref`; the service's default) or `paper` (the paper's
+    /// J2 = integral delta_s^2). A running service's objective is its config's.
+    #[arg(long, value_name = "drive|paper")]
+    pub objective: Option<Objective>,
     /// Publish the frames at the stream's rate (wall clock).
     #[arg(long, conflicts_with = "as_fast_as_possible")]
     pub realtime: bool,
@@ -109,6 +115,7 @@ impl Default for ReplayOptions {
             in_process: false,
             service_bin: None,
             budget_ms: None,
+            objective: None,
             realtime: false,
             as_fast_as_possible: false,
             closed_loop: false,
@@ -134,6 +141,11 @@ impl ReplayOptions {
             && !(b.is_finite() && b > 0.0)
         {
             bail!("--budget-ms must be > 0, got {b}");
+        }
+        if self.objective.is_some() && !self.private() {
+            bail!(
+                "--objective sets the private service's `[sqp] objective`: use it with --spawn or --in-process (a running service plans with its config's objective)"
+            );
         }
         if self.budget_ms.is_some() && !self.private() {
             bail!(
@@ -178,7 +190,10 @@ fn connect(header: &StreamHeader, scenario: &Scenario, opts: &ReplayOptions) -> 
             true => None,
             false => Some(service_binary(opts.service_bin.as_deref())?),
         };
-        let config = service_config(header, scenario, opts.budget_ms)?;
+        let mut config = service_config(header, scenario, opts.budget_ms)?;
+        if let Some(o) = opts.objective {
+            config.sqp.objective = o;
+        }
         let mut spawned = SpawnedService::prepare(config, opts.instance.as_deref())?;
         let iox = config_with_prefix(&spawned.prefix, Some(&spawned.root_str()))?;
         let mut client = PlannerClient::connect_with_config(&spawned.instance, &iox)
