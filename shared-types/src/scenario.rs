@@ -63,8 +63,11 @@ pub struct EgoState {
     pub v: f64,
     pub delta: f64,
     /// Desired speed (m/s) of the drive objective (`[sqp] objective = "drive"`); absent:
-    /// the initial speed `v`. Optional, so files without it keep their meaning.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    /// the initial speed `v`. Optional, so files without it keep their meaning. Always
+    /// serialised (`null` when absent): the stream's frames carry an `EgoState` in
+    /// bincode, which is not self-describing, so a skipped field shifts every byte
+    /// after it (a stream written with `skip_serializing_if` here failed to decode).
+    #[serde(default)]
     pub v_ref: Option<f64>,
 }
 
