@@ -44,11 +44,14 @@ pub(super) fn write(config: &PlannerConfig, x0: &[f64; 5], out: &mut Trajectory)
     out.states[n] = x;
     out.num_nodes = (n + 1) as u32;
     let speeds = out.states[1..=n].iter().map(|s| s[3]);
-    out.j1 = 0.0;
-    out.j2 = config
+    let j2 = config
         .sqp
         .j2_objective()
         .of_plan(h, &out.controls[..n], speeds, v_ref);
+    out.j1 = 0.0;
+    // a garbage state (speeds near f64::MAX, stopped by the finite-state guard above)
+    // overflows the drive J2's speed term: saturate, the output stays finite
+    out.j2 = if j2.is_finite() { j2 } else { f64::MAX };
     out.j1_star = 0.0;
     out.epsilon = 0.0;
 }
