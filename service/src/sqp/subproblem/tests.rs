@@ -39,6 +39,43 @@ fn compress_preserves_the_gauss_newton_model() {
     assert!((full - comp).abs() < 1e-10 * full, "{full} vs {comp}");
 }
 
+/// A block of residuals near 1e-160 (free road: the fitted map's risk along the path)
+/// compresses to the same R and Q'r as the block at 1 scaled by 1e-160 (up to
+/// rounding), with no NaN. Before the columns were scaled, `v'v` underflowed, `2 / v'v`
+/// was infinite and R came out NaN (OCP2's factorisation failed on the cut-in scene).
+#[test]
+fn compress_of_a_vanishing_block_is_finite_and_scales() {
+    let mut j = vec![[0.0; NXU]; 12];
+    let mut r = vec![0.0; 12];
+    for (i, row) in j.iter_mut().enumerate() {
+        for (c, v) in row.iter_mut().enumerate() {
+            // nonlinear in (i, c): full rank (sin(a i + b c) would be rank 2, and the
+            // reflections of its rounding noise arbitrary)
+            *v = ((i * 5 + 3 * c * c + i * c) as f64 * 0.61).sin();
+        }
+        r[i] = (i as f64 * 0.43).cos();
+    }
+    let (rk1, qtr1, _) = compress(&mut j.clone(), &mut r.clone(), NXU, &mut Vec::new());
+    for scale in [1e-156, 1e-160, 1e-200, 1e-300] {
+        let mut js: Vec<[f64; NXU]> = j.iter().map(|row| row.map(|v| v * scale)).collect();
+        let mut rs: Vec<f64> = r.iter().map(|v| v * scale).collect();
+        let (rk, qtr, perp) = compress(&mut js, &mut rs, NXU, &mut Vec::new());
+        assert!(perp.is_finite() && perp >= 0.0, "{scale:e}: perp {perp}");
+        for i in 0..NXU {
+            assert!(
+                (qtr[i] / scale - qtr1[i]).abs() <= 1e-12,
+                "{scale:e} Q'r[{i}]: {} vs {}",
+                qtr[i] / scale,
+                qtr1[i]
+            );
+            for c in i..NXU {
+                let (a, b) = (rk[i][c] / scale, rk1[i][c]);
+                assert!((a - b).abs() <= 1e-12, "{scale:e} R[{i}][{c}]: {a} vs {b}");
+            }
+        }
+    }
+}
+
 /// Every f64 of a stage form, in a fixed order (for bitwise comparisons).
 fn stage_bits(d: &crate::sqp::riccati::StageQp) -> Vec<u64> {
     let mut out = Vec::new();
@@ -58,18 +95,29 @@ fn stage_bits(d: &crate::sqp::riccati::StageQp) -> Vec<u64> {
 /// The Riccati backend, filled in stage form from the linearisation, gets the same f64
 /// values as the clarabel backend's arrays converted to the stage form; both give the
 /// same quadratic model of a step, bit for bit (OCP1, OCP2 with a loose and a tight
-/// budget, a rollout and a shifted iterate).
+/// budget, a rollout and a shifted iterate; the paper's and the drive objective).
 #[test]
 fn both_backends_get_the_same_numbers() {
+    use crate::ocp::{DriveWeights, J2Objective};
     use crate::sqp::tests::{bump_field, case};
-    let p = OcpProblem::from_scenario(&case(1)).unwrap();
+    let p0 = OcpProblem::from_scenario(&case(1)).unwrap();
     let map = bump_field(17.0);
     let set = SqpSettings::default();
     let mut checked = 0;
-    for w in [
-        p.rollout(&p.x0, [-3.0, 0.1]),
-        p.rollout(&[0.1, -0.2, 1.6, 9.0, 0.05], [0.5, -0.2]),
-    ] {
+    let drive = J2Objective::Drive(DriveWeights {
+        delta: 3.0,
+        accel: 0.7,
+        speed: 1.3,
+    });
+    for (j2, w) in [J2Objective::Paper, drive].into_iter().flat_map(|j2| {
+        [
+            (j2, p0.rollout(&p0.x0, [-3.0, 0.1])),
+            (j2, p0.rollout(&[0.1, -0.2, 1.6, 9.0, 0.05], [0.5, -0.2])),
+        ]
+    }) {
+        let mut p = p0.clone();
+        p.set_objective(j2).unwrap();
+        p.set_v_ref(Some(11.0)).unwrap();
         let mut lin = Linearization::default();
         p.linearize(&w, &map, &mut lin);
         for (stage, budget) in [
@@ -110,5 +158,5 @@ fn both_backends_get_the_same_numbers() {
             checked += 1;
         }
     }
-    assert_eq!(checked, 6);
+    assert_eq!(checked, 12);
 }

@@ -1,0 +1,220 @@
+//! The second level's drive objective and its guarantees on free road (issue #22
+//! items 4 and 5): OCP2 is never infeasible, and it drives towards `v_ref`.
+
+use super::*;
+use crate::ocp::Objective;
+use crate::ocp::test_field::BumpField;
+use crate::sqp::tests::case;
+use glam::DVec2;
+
+/// Free road: no risk anywhere (J1* = 0 exactly on every path inside the area).
+fn free_road() -> BumpField {
+    BumpField {
+        min: DVec2::new(-25.0, -5.0),
+        max: DVec2::new(35.0, 39.0),
+        bumps: Vec::new(),
+    }
+}
+
+/// Free road with a faint uniform risk (`1e-10`, no gradient): J1* about 1e-20, the
+/// CommonRoad cut-in scene's, where OCP1's braking seed wins by a hair.
+#[derive(Debug, Clone)]
+struct Faint;
+
+impl crate::risk_map::RiskField for Faint {
+    fn risk(&self, _p: DVec2) -> f64 {
+        1e-10
+    }
+    fn eval(&self, _p: DVec2) -> crate::risk_map::RiskEval {
+        crate::risk_map::RiskEval {
+            value: 1e-10,
+            ..Default::default()
+        }
+    }
+}
+
+/// Free road as the fitted B-spline map gives it where nothing was labelled: risk and
+/// slope ~`self.0` (NNLS coefficients that are zero but for rounding), so J1's residuals
+/// and Jacobian entries are about as small. Near 1e-155 their squares are subnormal.
+#[derive(Debug, Clone)]
+struct Vanishing(f64);
+
+impl crate::risk_map::RiskField for Vanishing {
+    fn risk(&self, p: DVec2) -> f64 {
+        self.eval(p).value
+    }
+    fn eval(&self, p: DVec2) -> crate::risk_map::RiskEval {
+        let s = self.0;
+        crate::risk_map::RiskEval {
+            value: s * (2.0 + (0.1 * p.x).sin()),
+            grad: DVec2::new(0.1 * s * (0.1 * p.x).cos(), 0.0),
+            hess: glam::DMat2::from_cols(
+                DVec2::new(-0.01 * s * (0.1 * p.x).sin(), 0.0),
+                DVec2::ZERO,
+            ),
+        }
+    }
+}
+
+/// OCP2 on a vanishing risk field (the CommonRoad cut-in scene's free road, J1* far
+/// below any tolerance) converges with either objective and backend: the cone's blocks
+/// are compressed without underflow (before the fix: NaN in R, the Riccati
+/// factorisation failed at OCP2's first interior-point iteration and OCP2 ended
+/// `NumericalFailure`).
+#[test]
+fn ocp2_on_a_vanishing_risk_field_converges() {
+    for objective in [Objective::Paper, Objective::Drive] {
+        for kind in [
+            super::super::QpSolverKind::Riccati,
+            super::super::QpSolverKind::Clarabel,
+        ] {
+            // the residuals' squares subnormal, or (1e-170) zero
+            for scale in [1e-153, 1e-154, 1e-155, 1e-156, 1e-157, 1e-158, 1e-170] {
+                let p = free_problem(6.0);
+                let set = SqpSettings::builder()
+                    .objective(objective)
+                    .qp_solver(kind)
+                    .build()
+                    .unwrap();
+                let mut solver = TwoLevelSolver::new(&p, set).unwrap();
+                let r = solver.solve(&Vanishing(scale), p.x0).result;
+                assert_eq!(
+                    r.status,
+                    [SolveStatus::Converged; 2],
+                    "{objective:?} {kind:?} {scale:e}: J1 {:e} J2 {:e} J1* {:e}",
+                    r.j1,
+                    r.j2,
+                    r.j1_star
+                );
+                assert!(r.j2.is_finite() && r.j1 <= r.j1_star + r.epsilon);
+                assert!(solver.steering.w.iter().all(|v| v.is_finite()));
+            }
+        }
+    }
+}
+
+/// Paper case 1's car on free road, `v0` m/s straight along +y.
+fn free_problem(v0: f64) -> OcpProblem {
+    let mut s = case(1);
+    s.ego.v = v0;
+    OcpProblem::from_scenario(&s).unwrap()
+}
+
+#[test]
+fn ocp2_on_free_road_is_never_infeasible() {
+    for objective in [Objective::Paper, Objective::Drive] {
+        for kind in [
+            super::super::QpSolverKind::Riccati,
+            super::super::QpSolverKind::Clarabel,
+        ] {
+            let p = free_problem(6.0);
+            let set = SqpSettings::builder()
+                .objective(objective)
+                .qp_solver(kind)
+                .build()
+                .unwrap();
+            let mut solver = TwoLevelSolver::new(&p, set).unwrap();
+            let r = solver.solve(&free_road(), p.x0).result;
+            eprintln!(
+                "{objective:?} {kind:?}: {:?} J1 {} J2 {} J1* {}",
+                r.status, r.j1, r.j2, r.j1_star
+            );
+            let r = solver.solve(&Faint, p.x0).result;
+            eprintln!(
+                "faint {objective:?} {kind:?}: {:?} J1 {} J2 {} J1* {} seed {:?}",
+                r.status, r.j1, r.j2, r.j1_star, r.seed
+            );
+            assert!(
+                r.status[0].is_usable(),
+                "{objective:?} {kind:?}: {:?}",
+                r.status
+            );
+            assert!(
+                r.status[1].is_usable(),
+                "{objective:?} {kind:?}: OCP2 {:?}",
+                r.status
+            );
+            assert!(r.j2.is_finite() && r.j1 <= r.j1_star + r.epsilon);
+        }
+    }
+}
+
+/// The drive J2 and its terms from `j2_diagonal` against central finite differences
+/// (J2 is quadratic, so the differences are exact up to rounding).
+#[test]
+fn drive_j2_gradient_and_hessian_match_finite_differences() {
+    let mut p = free_problem(6.0);
+    p.set_objective(crate::ocp::J2Objective::Drive(crate::ocp::DriveWeights {
+        delta: 3.0,
+        accel: 0.7,
+        speed: 1.3,
+    }))
+    .unwrap();
+    p.set_v_ref(Some(9.0)).unwrap();
+    let w = p.rollout(&p.x0, [0.8, 0.05]);
+    let terms: std::collections::HashMap<usize, (f64, f64)> =
+        p.j2_diagonal(&w).map(|(i, h, g)| (i, (h, g))).collect();
+    let step = 1e-4;
+    for i in 0..p.nw() {
+        let at = |d: f64| {
+            let mut v = w.clone();
+            v[i] += d;
+            p.j2(&v)
+        };
+        let (f0, fp, fm) = (at(0.0), at(step), at(-step));
+        let g = (fp - fm) / (2.0 * step);
+        let h = (fp - 2.0 * f0 + fm) / (step * step);
+        let (he, ge) = terms.get(&i).copied().unwrap_or((0.0, 0.0));
+        assert!(
+            (g - ge).abs() <= 1e-6 * ge.abs().max(1.0),
+            "w[{i}]: grad {g} vs {ge}"
+        );
+        assert!(
+            (h - he).abs() <= 1e-4 * he.abs().max(1.0),
+            "w[{i}]: hess {h} vs {he}"
+        );
+    }
+    assert!(terms.keys().all(|&i| i < p.nw()));
+}
+
+/// Free straight road, v0 below v_ref: the drive plan accelerates towards v_ref
+/// (final speed closer to it than v0) and keeps J1 <= J1* + eps.
+#[test]
+fn drive_plan_on_free_road_accelerates_towards_v_ref() {
+    let mut p = free_problem(4.0);
+    p.set_v_ref(Some(10.0)).unwrap();
+    for kind in [
+        super::super::QpSolverKind::Riccati,
+        super::super::QpSolverKind::Clarabel,
+    ] {
+        let set = SqpSettings::builder().qp_solver(kind).build().unwrap();
+        let mut solver = TwoLevelSolver::new(&p, set).unwrap();
+        let r = solver.solve(&free_road(), p.x0);
+        let v_end = r.steering.states.last().unwrap()[3];
+        assert!(
+            r.result.status[1].is_usable(),
+            "{kind:?}: {:?}",
+            r.result.status
+        );
+        assert!(
+            (v_end - 10.0).abs() < (4.0f64 - 10.0).abs() - 2.0,
+            "{kind:?}: final speed {v_end}"
+        );
+        assert!(r.result.j1 <= r.result.j1_star + r.result.epsilon);
+        assert!(r.result.j2.is_finite());
+    }
+}
+
+#[test]
+fn objective_names_parse_and_a_bad_one_is_a_clear_error() {
+    assert_eq!("drive".parse::<Objective>(), Ok(Objective::Drive));
+    assert_eq!("paper".parse::<Objective>(), Ok(Objective::Paper));
+    let e = "fast".parse::<Objective>().unwrap_err();
+    assert!(
+        e.contains("fast") && e.contains("drive") && e.contains("paper"),
+        "{e}"
+    );
+    let s: SqpSettings = toml::from_str("objective = \"paper\"\ndrive_w_v = 2.0\n").unwrap();
+    assert_eq!((s.objective, s.drive_w_v), (Objective::Paper, 2.0));
+    assert!(SqpSettings::builder().drive_w_a(-1.0).build().is_err());
+}
