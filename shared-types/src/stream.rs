@@ -256,6 +256,7 @@ impl Framed for Frame {
                 phi: e.phi,
                 v: e.v,
                 delta: e.delta,
+                v_ref: None,
             }),
             points: old
                 .points
@@ -476,8 +477,10 @@ impl Frame {
     /// The ego state as a wire [`VehicleState`] stamped with `sequence` and
     /// `timestamp_ns`, if the frame has one.
     pub fn vehicle_state(&self, sequence: u64, timestamp_ns: u64) -> Option<VehicleState> {
-        self.ego
-            .map(|e| VehicleState::new(sequence, timestamp_ns, [e.x, e.y, e.phi, e.v, e.delta]))
+        self.ego.map(|e| {
+            let s = VehicleState::new(sequence, timestamp_ns, [e.x, e.y, e.phi, e.v, e.delta]);
+            e.v_ref.map_or(s, |v| s.with_v_ref(v))
+        })
     }
 
     fn check_against(&self, h: &StreamHeader) -> Result<(), String> {

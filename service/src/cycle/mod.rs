@@ -496,6 +496,11 @@ impl Planner {
         // the moving objects are predicted from their cloud's stamp
         let age = (state.timestamp_ns as f64 - good.timestamp_ns as f64) * 1e-9;
         let scene = SceneRisk::new(map, self.moving.as_ref(), age);
+        // the drive objective tracks this state's desired speed (validated with the
+        // state: finite, 0..max_speed, so the setter cannot refuse it)
+        if self.solver.set_v_ref(state.desired_speed()).is_err() {
+            return self.fallback(PlanStatus::InvalidState, &x0, out);
+        }
         let report = self.solver.solve(&scene, x0, dt, budget, out);
         if !out.is_finite() || !report.status.is_planned() {
             let status = if report.status.is_planned() {

@@ -124,6 +124,14 @@ impl Solver {
         }
     }
 
+    /// Sets the drive objective's reference speed (m/s) for the next solves.
+    pub(super) fn set_v_ref(&mut self, v_ref: f64) -> Result<()> {
+        match self.solver.as_mut() {
+            Some(s) => s.set_v_ref(Some(v_ref)),
+            None => Ok(()),
+        }
+    }
+
     /// True when `x0` is inside the OCP's bounds.
     pub(super) fn accepts(&self, x0: &[f64; 5]) -> bool {
         self.solver

@@ -5,11 +5,14 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use glam::DVec2;
 use riskplan_service::ocp::{OcpProblem, Stage, Trajectory};
-use riskplan_service::risk_map::{FitResult, FitSettings, RiskField, RiskMap};
+use riskplan_service::risk_map::{
+    FitResult, FitSettings, MovingRisk, MovingRiskSettings, RiskField, RiskMap, SceneRisk,
+    static_points,
+};
 use riskplan_service::sqp::{
     Objective, QpSolverKind, SqpResult, SqpSettings, TwoLevelResult, TwoLevelSolver,
 };
-use riskplan_types::cloud::generate_points;
+use riskplan_types::cloud::generate_points_at;
 use riskplan_types::scenario::Scenario;
 
 use super::fit::{FitArgs, read_points};
@@ -64,6 +67,8 @@ pub struct PlanOptions {
 pub struct PlanOutput {
     pub scenario: Scenario,
     pub map: RiskMap,
+    /// The cloud's moving objects (None: a static scene).
+    pub moving: Option<MovingRisk>,
     pub fit_settings: FitSettings,
     pub fit_result: Option<FitResult>,
     pub problem: OcpProblem,
@@ -80,11 +85,11 @@ pub fn plan(
     map: Option<&Path>,
 ) -> Result<PlanOutput> {
     let fit_settings = opts.fit.settings()?;
-    let (map, fit_result) = match map {
-        Some(path) => (super::map::read_map(path)?, None),
+    let (map, fit_result, moving) = match map {
+        Some(path) => (super::map::read_map(path)?, None, None),
         None => {
-            let (m, r) = fit_for(&scenario, &fit_settings, &opts.cloud, points)?;
-            (m, Some(r))
+            let (m, r, moving) = fit_for(&scenario, &fit_settings, &opts.cloud, points)?;
+            (m, Some(r), moving)
         }
     };
     let mut problem = OcpProblem::from_scenario(&scenario)?;
@@ -101,10 +106,12 @@ pub fn plan(
     let qp_solver = settings.qp_solver;
     let mut solver = TwoLevelSolver::new(&problem, settings)?;
     let e = scenario.ego;
-    let result = solver.solve(&map, [e.x, e.y, e.phi, e.v, e.delta]);
+    let scene = SceneRisk::new(&map, moving.as_ref(), 0.0);
+    let result = solver.solve(&scene, [e.x, e.y, e.phi, e.v, e.delta]);
     Ok(PlanOutput {
         scenario,
         map,
+        moving,
         fit_settings,
         fit_result,
         problem,
@@ -113,27 +120,38 @@ pub fn plan(
     })
 }
 
+/// The fitted static map, its fit, and the cloud's moving objects (`None` for a
+/// static scene: the paper's problem, bit for bit).
 fn fit_for(
     scenario: &Scenario,
     settings: &FitSettings,
     cloud: &CloudArgs,
     points: Option<&Path>,
-) -> Result<(RiskMap, FitResult)> {
-    let csv;
-    let generated;
-    let pts: Vec<(DVec2, f64)> = match points {
-        Some(path) => {
-            csv = read_points(path, &scenario.area)?;
-            csv.cloud.points.iter().map(|p| (p.pos, p.risk)).collect()
-        }
-        None => {
-            generated = generate_points(scenario, &cloud.settings(scenario.vehicle.width))?;
-            generated.points.iter().map(|p| (p.pos, p.risk)).collect()
-        }
+) -> Result<(RiskMap, FitResult, Option<MovingRisk>)> {
+    let pts: Vec<(DVec2, f64, DVec2)> = match points {
+        Some(path) => read_points(path, &scenario.area)?
+            .cloud
+            .points
+            .iter()
+            .map(|p| (p.pos, p.risk, p.vel))
+            .collect(),
+        // the scene at t = 0 with each point's velocity (moving objects' points move)
+        None => generate_points_at(scenario, 0.0, &cloud.settings(scenario.vehicle.width))?
+            .points
+            .iter()
+            .map(|p| (p.pos, p.risk, p.vel))
+            .collect(),
     };
-    let (map, result) = riskplan_service::risk_map::fit_risk_map(scenario.area, pts, settings)?;
+    let motion = MovingRiskSettings::default();
+    let moving =
+        Some(MovingRisk::from_points(pts.iter().copied(), &motion)).filter(|m| !m.is_empty());
+    let (map, result) = riskplan_service::risk_map::fit_risk_map(
+        scenario.area,
+        static_points(pts.into_iter(), &motion),
+        settings,
+    )?;
     super::fit::print_fit(&map, &result);
-    Ok((map, result))
+    Ok((map, result, moving))
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -276,6 +294,13 @@ pub fn print_summary(out: &PlanOutput) {
             .epsilon_setting()
             .map_or("1e-3 * max(J1*, 1)".to_string(), |e| e.to_string())
     );
+    if let Some(m) = &out.moving {
+        println!(
+            "{} moving objects, predicted at constant velocity (J1 charges them at v + {} m/s)",
+            m.objects().len(),
+            m.exposure_speed()
+        );
+    }
     println!(
         "{:<9} {:>11} {:>11} {:>11} {:>10} {:>6} {:>13}",
         "stage", "J1", "J2", "J1*", "epsilon", "iters", "clearance (m)"

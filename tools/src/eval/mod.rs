@@ -105,7 +105,7 @@ pub struct SceneResult {
     pub planner: Option<PlannerRun>,
     pub brake: Option<Verdict>,
     pub constant: Option<Verdict>,
-    /// A baseline is collision-free and the planner is not.
+    /// A baseline is collision-free in the world in motion and the planner is not.
     pub flag: bool,
     /// The drive-in-traffic criteria the planner fails ([`criteria`]), open loop.
     #[serde(default)]
@@ -233,10 +233,13 @@ fn evaluate(path: &Path, args: &Args) -> (SceneResult, SceneTimes) {
         }
         Err(e) => r.error = Some(format!("{e:#}")),
     }
-    let planner_free = r.planner.as_ref().is_some_and(|p| p.verdict.collision_free);
+    // judged in the world in motion (objects along their recordings, the others
+    // standing): where things move, the frozen snapshot is not what the ego meets
+    let safe = |v: &Verdict| v.collision_moving.is_none();
+    let planner_free = r.planner.as_ref().is_some_and(|p| safe(&p.verdict));
     let baseline_free = [&r.brake, &r.constant]
         .iter()
-        .any(|v| v.as_ref().is_some_and(|v| v.collision_free));
+        .any(|v| v.as_ref().is_some_and(safe));
     r.flag = baseline_free && !planner_free;
     if let (Some(p), Some(b), Some(c)) = (&r.planner, &r.brake, &r.constant) {
         r.failures = criteria::failures(&p.verdict, b, c);

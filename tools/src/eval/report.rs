@@ -181,7 +181,7 @@ pub fn summary(results: &[SceneResult]) -> String {
     let _ = writeln!(s, "# riskplan eval ({mode})\n");
     let _ = writeln!(
         s,
-        "{} scenes, {planned} planned, {} failed; flagged (a baseline collision-free, the planner not): {}\n",
+        "{} scenes, {planned} planned, {} failed; flagged (a baseline collision-free in the world in motion, the planner not): {}\n",
         results.len(),
         results.len() - planned,
         if flagged.is_empty() {

@@ -578,7 +578,10 @@ fn replay_frame(
     conn.client
         .wait_cloud_taken(cloud_seq, Duration::from_secs_f64(opts.timeout))
         .with_context(|| format!("waiting for the map of frame {k}"))?;
-    let state_msg = VehicleState::new(seq, ts, state);
+    // the scenario's desired speed (else its initial speed) in every frame: a
+    // closed loop must not lower its own reference as it slows down
+    let v_ref = scenario.ego.v_ref.unwrap_or(scenario.ego.v);
+    let state_msg = VehicleState::new(seq, ts, state).with_v_ref(v_ref);
     let sent = Instant::now();
     conn.client
         .publish_state(&state_msg)
