@@ -2,12 +2,14 @@
 //! (paper case 3's points plus 10 moving cars, about 42k points; the extra cost of a
 //! new cloud), the relabelling pass of the static fit, and the risk evaluation per J1
 //! sample, static map alone vs static map plus the moving objects, and one whole J1
-//! linearisation (N = 50) on both.
+//! linearisation (N = 50) on both; then the two-level solve at N = 50, cold and warm
+//! (a closed loop of 0.05 s steps along the plan, restarted cold every 10 cycles),
+//! static vs static plus the 10 moving objects, side by side in one run.
 //!
 //! Run: `cargo bench -p riskplan-service --bench moving`
 
 use std::hint::black_box;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use glam::DVec2;
@@ -16,6 +18,7 @@ use riskplan_service::risk_map::{
     FitSettings, MovingRisk, MovingRiskSettings, RECOMMENDED_INFLATE_PER_EGO_WIDTH, RiskField,
     RiskMap, SceneRisk, fit_risk_map, static_points,
 };
+use riskplan_service::sqp::{SqpSettings, TwoLevelSolver};
 use riskplan_types::cloud::{PointSettings, generate_points};
 use riskplan_types::scenario::{Scenario, paper_case};
 
@@ -126,6 +129,47 @@ fn moving(c: &mut Criterion) {
     c.bench_function("moving/linearize_n50_static_plus_moving", |b| {
         b.iter(|| p.linearize(black_box(&w), &scene, &mut lin))
     });
+    let x0 = p.x0;
+    for (name, moving) in [("static", None), ("moving", Some(&mv))] {
+        let mut solver = TwoLevelSolver::new(&p, SqpSettings::default()).expect("solver");
+        c.bench_function(&format!("moving/solve_cold_n50_{name}"), |b| {
+            b.iter(|| solver.solve(&SceneRisk::new(&map, moving, 0.0), black_box(x0)))
+        });
+        c.bench_function(&format!("moving/solve_warm_n50_{name}"), |b| {
+            b.iter_custom(|iters| warm_cycles(&mut solver, &map, moving, x0, iters))
+        });
+    }
+}
+
+/// `iters` warm cycles of a closed loop: each starts from the last plan's state at
+/// `DT` (the prediction of the moving objects one step older), shifted warm start;
+/// a cold solve (not timed) every 10 cycles brings the ego back to `x0`.
+fn warm_cycles(
+    solver: &mut TwoLevelSolver,
+    map: &RiskMap,
+    moving: Option<&MovingRisk>,
+    x0: [f64; 5],
+    iters: u64,
+) -> Duration {
+    const DT: f64 = 0.05;
+    let mut total = Duration::ZERO;
+    let mut x = x0;
+    let mut age = 0.0;
+    for i in 0..iters {
+        if i % 10 == 0 {
+            (x, age) = (x0, 0.0);
+            let r = solver.solve(&SceneRisk::new(map, moving, age), x);
+            x = r.steering.states.get(1).copied().unwrap_or(x0);
+            age += DT;
+        }
+        solver.shift(DT);
+        let t = Instant::now();
+        let r = solver.solve_warm(&SceneRisk::new(map, moving, age), black_box(x));
+        total += t.elapsed();
+        x = r.steering.states.get(1).copied().unwrap_or(x0);
+        age += DT;
+    }
+    total
 }
 
 criterion_group! {

@@ -725,8 +725,8 @@ fn cloud_cases() -> Vec<(&'static str, CloudEdit, Option<PlanStatus>)> {
             Some(PointsOutsideArea),
         ),
         (
-            "class 6 (not in the table)",
-            |_, p, _| p[13].class = 6,
+            "class 8 (one past the default table)",
+            |_, p, _| p[13].class = riskplan_types::wire::DEFAULT_CLASSES.len() as u32,
             Some(UnknownClass),
         ),
         (

@@ -266,14 +266,30 @@ fn closed_loop_replay(
     tag: &str,
     extra: &[&str],
 ) -> (PathBuf, PathBuf, String) {
-    let rps = dir.path(&format!("case{case}.rps"));
+    let source = ["--case".to_string(), case.to_string()];
+    replay_closed_loop(&source, &format!("case{case}"), duration, dir, tag, extra)
+}
+
+/// `stream SOURCE --closed-loop` (once per name) and its replay through a spawned
+/// service, recorded.
+fn replay_closed_loop(
+    source: &[String],
+    name: &str,
+    duration: &str,
+    dir: &Scratch,
+    tag: &str,
+    extra: &[&str],
+) -> (PathBuf, PathBuf, String) {
+    let rps = dir.path(&format!("{name}.rps"));
     if !rps.exists() {
         run(riskplan()
-            .args(["stream", "--case", &case.to_string(), "--closed-loop"])
+            .arg("stream")
+            .args(source)
+            .arg("--closed-loop")
             .args(["--rate", "10", "--duration", duration, "--out"])
             .arg(&rps));
     }
-    let rpr = dir.path(&format!("case{case}-{tag}.rpr"));
+    let rpr = dir.path(&format!("{name}-{tag}.rpr"));
     let _one = serial();
     let o = run(riskplan()
         .arg("replay")
@@ -635,4 +651,38 @@ fn closed_loop_replay_with_the_paper_objective_is_collision_free() {
     let dir = Scratch::new("replay-paper");
     let (rps, rpr, _) = closed_loop_replay(1, "1", &dir, "paper", &["--objective", "paper"]);
     assert_collision_free(&rps, &rpr);
+}
+
+/// The paper's intersection with moving road users (scenarios/moving/), driven in
+/// closed loop at the defaults (drive objective, moving risk from the clouds'
+/// velocities): the driven path misses every object at its true position at each
+/// time (this test's own geometry), and with a follower at its speed behind it and
+/// the way ahead free the ego keeps going instead of stopping in front of it.
+#[test]
+fn closed_loop_replays_with_moving_objects_are_collision_free() {
+    let dir = Scratch::new("replay-moving");
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/moving");
+    for name in [
+        "moving-follower",
+        "moving-pedestrian-crossing",
+        "moving-oncoming-turn",
+    ] {
+        let file = root.join(format!("{name}.json"));
+        let source = [file.to_string_lossy().into_owned()];
+        let (rps, rpr, _) = replay_closed_loop(&source, name, "2", &dir, "a", &[]);
+        let answers = assert_collision_free(&rps, &rpr);
+        let (_, frames) = read_stream(&rps);
+        assert!(
+            frames[0].points.iter().any(|p| p.vx != 0.0 || p.vy != 0.0),
+            "{name}: the clouds carry the moving object's velocity"
+        );
+        if name == "moving-follower" {
+            let last = answers.last().expect("answers");
+            let v = last.summary.state(0).expect("node")[3];
+            assert!(
+                v > 10.0,
+                "{name}: the ego keeps going ({v:.2} m/s at the end)"
+            );
+        }
+    }
 }
