@@ -158,11 +158,16 @@ impl<'s, 'c, M: RiskField> Level<'s, 'c, M> {
 
     /// Solves the subproblem at the iterate. Elastic budget: if the iterate exceeds the
     /// risk budget and the cone model cannot reach it, aim halfway, then at the current
-    /// J1 (where dw = 0 is feasible). Counts the iteration; keeps the multipliers.
+    /// J1 (where dw = 0 is feasible). An iterate within the budget keeps dw = 0
+    /// feasible too: the cone (tightened by `tol_feas`) aims at most at its J1 (else,
+    /// with J1 within `tol_feas` below the budget, the step only restores J1 at a cost
+    /// in J2 that the merit, with no excess there, always rejects). Counts the
+    /// iteration; keeps the multipliers.
     pub(super) fn solve_subproblem(&mut self, cur: &Point) -> Result<StepModel, Stop> {
         let (st, set) = (&mut *self.st, self.call.settings);
         let mut status = SubproblemStatus::Infeasible;
         let mut seconds = 0.0;
+        let within = self.stage == Stage::Steering && cur.excess <= 0.0;
         for relax in [0.0, 0.5, 1.0] {
             if relax > 0.0 && !(self.stage == Stage::Steering && cur.excess > 0.0) {
                 break;
@@ -170,6 +175,11 @@ impl<'s, 'c, M: RiskField> Level<'s, 'c, M> {
             let budget = self.call.budget
                 + relax * cur.excess
                 + if relax >= 1.0 { set.tol_feas } else { 0.0 };
+            let budget = if within {
+                budget.max(cur.j1 + set.tol_feas)
+            } else {
+                budget
+            };
             st.subproblem.fill(&Linearised {
                 problem: self.call.problem,
                 w: &st.w,

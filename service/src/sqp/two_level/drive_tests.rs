@@ -218,3 +218,43 @@ fn objective_names_parse_and_a_bad_one_is_a_clear_error() {
     assert_eq!((s.objective, s.drive_w_v), (Objective::Paper, 2.0));
     assert!(SqpSettings::builder().drive_w_a(-1.0).build().is_err());
 }
+
+/// Paper case 1 on its fitted map with the drive objective (OCP1 brakes fully, v_ref =
+/// the initial 20 m/s): OCP2's iterates reach J1 within `tol_feas` below the budget
+/// J1* + eps, where the subproblem's cone (tightened by `tol_feas`) excluded `dw = 0`;
+/// its step then only restored J1 at a cost in J2 that the merit (whose excess is
+/// measured against the budget itself, 0 there) always rejected, until the raised mu
+/// passed `regularization_max` (before the fix: OCP2 `NumericalFailure`, every
+/// restart too). Both backends.
+#[test]
+fn drive_ocp2_on_paper_case_1_converges() {
+    let s = riskplan_types::scenario::paper_case(1).expect("paper case");
+    let map = crate::sqp::paper_tests::fit_map(&s);
+    let p = OcpProblem::from_scenario(&s).expect("problem");
+    for kind in [
+        super::super::QpSolverKind::Riccati,
+        super::super::QpSolverKind::Clarabel,
+    ] {
+        let set = SqpSettings::builder()
+            .objective(Objective::Drive)
+            .qp_solver(kind)
+            .build()
+            .unwrap();
+        let mut solver = TwoLevelSolver::new(&p, set).unwrap();
+        let r = solver.solve(&map, p.x0).result;
+        assert_eq!(
+            r.status,
+            [SolveStatus::Converged; 2],
+            "{kind:?}: J1 {:e} J2 {:e} J1* {:e}",
+            r.j1,
+            r.j2,
+            r.j1_star
+        );
+        assert!(r.j1 <= r.j1_star + r.epsilon, "{kind:?}: J1 {:e}", r.j1);
+        assert!(
+            r.j2.is_finite() && r.j2 < r.j2_risk,
+            "{kind:?}: J2 {:e}",
+            r.j2
+        );
+    }
+}
