@@ -6,12 +6,15 @@
 //!    private namespace), replays the stream through the client while the ego drives
 //!    the received plans, and prints the summary table;
 //! 3. writes the figures of the drive (risk map with the driven path; speed,
-//!    acceleration, steering and risk over time; latency) into the output directory.
+//!    acceleration, steering and risk over time; latency) into the output directory;
+//! 4. drives the paper's intersection in traffic the same way (embedded
+//!    `scenarios/moving/moving-follower.json`: a car follows the ego at its speed with
+//!    the way ahead free; the clouds carry its velocity, the planner predicts it).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use riskplan_types::scenario::paper_case;
+use riskplan_types::scenario::{Scenario, paper_case};
 
 use super::plan::{PlanOptions, plan, print_summary, write_outputs};
 use super::replay::{ReplayOptions, figures::write_figures, replay, report::summary_table};
@@ -31,9 +34,15 @@ pub struct Args {
     /// Cycle budget of the demo's planner (ms; default: the service's default).
     #[arg(long, value_name = "MS")]
     pub budget_ms: Option<f64>,
+    /// Skip part 4, the drive in traffic.
+    #[arg(long)]
+    pub no_traffic: bool,
     #[command(flatten)]
     pub options: PlanOptions,
 }
+
+/// The traffic scene of part 4 (a copy of `scenarios/moving/moving-follower.json`).
+const TRAFFIC_SCENE: &str = include_str!("../../../scenarios/moving/moving-follower.json");
 
 pub fn run(args: Args) -> Result<()> {
     let scenario = paper_case(args.case).context("embedded paper case missing")?;
@@ -48,8 +57,29 @@ pub fn run(args: Args) -> Result<()> {
     let out = plan(scenario.clone(), &args.options, None, None)?;
     print_summary(&out);
     write_outputs(&out, dir, true)?;
+    println!(
+        "-> {} (the paper's figures of both levels)",
+        dir.join(format!("{}.map.png", scenario.name)).display()
+    );
 
     println!("\n== 2. closed-loop drive: the planning service answers every frame");
+    drive(&scenario, &args, &args.out, "3")?;
+    if !args.no_traffic {
+        let traffic = Scenario::from_json_str(TRAFFIC_SCENE).context("embedded traffic scene")?;
+        println!(
+            "\n== 4. in traffic: {} — {}",
+            traffic.name, traffic.description
+        );
+        // its own folder: the drive's figures have fixed names
+        drive(&traffic, &args, &args.out.join("traffic"), "4")?;
+    }
+    Ok(())
+}
+
+/// Parts 2 and 3 (or 4): a closed-loop stream of `scenario` replayed through an
+/// in-process service, its summary table and figures.
+fn drive(scenario: &Scenario, args: &Args, dir: &Path, part: &str) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let stream = dir.join(format!("{}.rps", scenario.name));
     let stream_opts = StreamOptions {
         duration: args.duration,
@@ -57,7 +87,7 @@ pub fn run(args: Args) -> Result<()> {
         cloud: args.options.cloud.clone(),
         ..StreamOptions::default()
     };
-    write_stream(&scenario, &stream_opts, &stream)?;
+    write_stream(scenario, &stream_opts, &stream)?;
     let report = replay(
         &stream,
         &ReplayOptions {
@@ -71,12 +101,10 @@ pub fn run(args: Args) -> Result<()> {
         },
     )?;
     print!("{}", summary_table(&report));
-
-    println!("\n== 3. figures");
+    println!("\n== {part}. figures of the drive");
     let files = write_figures(&report, dir)?;
     println!(
-        "-> {} (paper figures of both levels), {}, {}, {}",
-        dir.join(format!("{}.map.png", scenario.name)).display(),
+        "-> {}, {}, {}",
         files.map.display(),
         files.time.display(),
         files.latency.display()
