@@ -334,18 +334,27 @@ impl Garbage {
             delta: r.finite_f64(),
             v_ref: riskplan_types::wire::V_REF_UNSET,
         };
+        // a valid desired speed (unset, or within 0..max_speed) unless a field checked
+        // before it is bad
+        s.v_ref = match r.below(3) {
+            0 => riskplan_types::wire::V_REF_UNSET,
+            1 => -r.unit() * 1e300,
+            _ => r.unit() * self.limits.max_speed,
+        };
         let [x, y, phi, v, delta] = at.next_state;
         match kind {
             Kind::StateVersion => {
                 s.version = r.bad_version();
                 s.timestamp_ns = r.any_u64();
                 [s.x, s.y, s.phi, s.v, s.delta] = std::array::from_fn(|_| r.any_f64());
+                s.v_ref = r.any_f64();
             }
             Kind::StateNonFinite => {
                 s.timestamp_ns = r.any_u64();
-                let mut f: [f64; 5] = std::array::from_fn(|_| r.any_f64());
-                f[r.below(5) as usize] = r.nonfinite_f64();
-                [s.x, s.y, s.phi, s.v, s.delta] = f;
+                // the five variables and v_ref: one certainly not finite
+                let mut f: [f64; 6] = std::array::from_fn(|_| r.any_f64());
+                f[r.below(6) as usize] = r.nonfinite_f64();
+                [s.x, s.y, s.phi, s.v, s.delta, s.v_ref] = f;
             }
             Kind::StateOutOfOrder => {
                 s.timestamp_ns = match r.below(3) {
@@ -378,7 +387,7 @@ impl Garbage {
         let r = &mut self.rng;
         let [lo, hi] = self.limits.steer;
         let max_speed = self.limits.max_speed;
-        let bad = 1 + r.below(7);
+        let bad = 1 + r.below(15);
         if bad & 1 != 0 {
             s.v = r.pick(&[
                 -SPEED_TOLERANCE * 2.0,
@@ -394,6 +403,9 @@ impl Garbage {
         }
         if bad & 4 != 0 {
             s.delta = r.pick(&[hi + 1e-3, lo - 1e-3, 1e300, f64::MIN, hi * 10.0]);
+        }
+        if bad & 8 != 0 {
+            s.v_ref = r.pick(&[max_speed * 1.01, 1e300, f64::MAX]);
         }
     }
 
@@ -538,8 +550,8 @@ impl Garbage {
             x: r.any_f32(),
             y: r.any_f32(),
             class: r.any_u32(),
-            vx: 0.0,
-            vy: 0.0,
+            vx: r.any_f32(),
+            vy: r.any_f32(),
         }
     }
 
@@ -548,6 +560,16 @@ impl Garbage {
         let a = self.limits.area;
         let r = &mut self.rng;
         let class = r.any_u32();
+        if r.below(5) == 0 {
+            // inside the area, its velocity not finite or too fast
+            let v = r.pick(&[f32::NAN, f32::INFINITY, -f32::INFINITY, 101.0, -1e30]);
+            let p = LabeledPoint::new(a.x_min as f32, a.y_min as f32, class);
+            return if r.below(2) == 0 {
+                p.with_velocity(v, 0.0)
+            } else {
+                p.with_velocity(0.0, v)
+            };
+        }
         let (x, y) = match r.below(4) {
             0 => (f32::NAN, a.y_min as f32),
             1 => (
@@ -581,16 +603,15 @@ impl Garbage {
                 x: (a.x_min + r.unit() * (a.x_max - a.x_min)) as f32,
                 y: (a.y_min + r.unit() * (a.y_max - a.y_min)) as f32,
                 class: r.pick(&self.limits.classes),
-                vx: 0.0,
-                vy: 0.0,
+                // a tracker's velocities, within the planner's bound
+                vx: ((r.unit() - 0.5) * 60.0) as f32,
+                vy: ((r.unit() - 0.5) * 60.0) as f32,
             })
             .map(|p| LabeledPoint {
                 // f32 rounding must not push a point out of the area
                 x: p.x.clamp(a.x_min as f32, a.x_max as f32),
                 y: p.y.clamp(a.y_min as f32, a.y_max as f32),
-                class: p.class,
-                vx: 0.0,
-                vy: 0.0,
+                ..p
             })
             .collect()
     }
