@@ -5,8 +5,8 @@
 use std::time::Instant;
 
 use super::{
-    Convergence, Costs, LevelReport, Point, SqpState, armijo_accepts, init_mismatch,
-    regularization_after_step, updated_penalties,
+    Convergence, Costs, LevelReport, Point, SqpState, armijo_accepts, descent_risk_penalty,
+    init_mismatch, regularization_after_step, updated_penalties,
 };
 use crate::model::{NX, State};
 use crate::ocp::{Evaluation, OcpProblem, Stage};
@@ -117,7 +117,7 @@ impl<'s, 'c, M: RiskField> Level<'s, 'c, M> {
             }
             Convergence::Converged { warm_stop } => return Some(Stop::Converged { warm_stop }),
         }
-        self.update_penalties();
+        self.update_penalties(&cur, &model);
         let search = self.line_search(&costs, &model);
         match search.accepted {
             Some(tp) => self.accept(&tp, &search, &model),
@@ -236,8 +236,10 @@ impl<'s, 'c, M: RiskField> Level<'s, 'c, M> {
         )
     }
 
-    /// Raises the penalties to the subproblem's multipliers.
-    pub(super) fn update_penalties(&mut self) {
+    /// Raises the penalties to the subproblem's multipliers, and the risk penalty
+    /// further if the step would not descend the merit at the budget excess of `cur`
+    /// (see [`descent_risk_penalty`]).
+    pub(super) fn update_penalties(&mut self, cur: &Point, model: &StepModel) {
         let st = &mut *self.st;
         (st.penalty, st.risk_penalty) = updated_penalties(
             (st.penalty, st.risk_penalty),
@@ -245,6 +247,7 @@ impl<'s, 'c, M: RiskField> Level<'s, 'c, M> {
             st.subproblem.layout(),
             self.call.budget,
         );
+        st.risk_penalty = descent_risk_penalty(st.risk_penalty, model, cur.excess);
     }
 
     /// Armijo backtracking on the merit along the step from the iterate (`costs`); each

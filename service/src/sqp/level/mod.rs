@@ -32,7 +32,10 @@
 //! `D = grad f' dw - rho ||c||_1 - rho_r max(0, J1 - B)`. Penalty update before the
 //! line search: `rho = max(rho, 1.1 ||z_eq||_inf + 1e-4)` with `z_eq` the subproblem's
 //! equality multipliers, and `rho_r = max(rho_r, 1.1 z_0 / (2 sqrt(B)) + 1e-4)` with
-//! `z_0` the cone's first dual (the multiplier of the squared budget constraint).
+//! `z_0` the cone's first dual (the multiplier of the squared budget constraint); over
+//! the budget, `rho_r` is raised further until the step descends the merit
+//! ([`descent_risk_penalty`]: the cone aims `tol_feas` below the budget, which the
+//! multiplier rule does not pay for when the excess is far below `tol_feas`).
 //!
 //! # Termination
 //! Converged when the constraint violation (largest defect, initial-state mismatch,
@@ -439,6 +442,27 @@ fn updated_penalties(
     let t = budget.max(1e-12).sqrt();
     let lam = z[rows.soc_row].abs() / (2.0 * t);
     (rho, rho_r.max(1.1 * lam + 1e-4))
+}
+
+/// The risk penalty `rho_r` raised so that an OCP2 step from an iterate over the
+/// budget (by `excess > 0`) descends the merit: the cone aims `tol_feas` below the
+/// budget, so restoring an excess `e` costs about `lam (e + tol_feas)` in J2 while the
+/// merit only credits `rho_r e`; for `e` well below `tol_feas` the multiplier rule of
+/// [`updated_penalties`] leaves the step uphill (Armijo direction clamped to 0) and the
+/// line search crawls. Nocedal & Wright (18.36) with `rho = 1/2`: `rho_r >= (q'dw +
+/// dw'P dw / 2) / (e / 2)`, applied only when the current `rho_r` falls short (an
+/// iterate within the budget, or a step already downhill, keeps `rho_r`).
+fn descent_risk_penalty(rho_r: f64, model: &subproblem::StepModel, excess: f64) -> f64 {
+    let uphill = model.q_dw + 0.5 * model.dw_p_dw;
+    if !(excess > 0.0 && uphill > 0.5 * rho_r * excess) {
+        return rho_r;
+    }
+    let need = uphill / (0.5 * excess);
+    if need.is_finite() {
+        rho_r.max(need + 1e-4)
+    } else {
+        rho_r
+    }
 }
 
 /// The Levenberg-Marquardt mu after an accepted step of length `alpha`: divided by 10

@@ -131,6 +131,24 @@ fn penalties_rise_to_the_multipliers_and_never_fall() {
     }
 }
 
+/// The descent rule for rho_r: an uphill OCP2 step from an iterate over the budget
+/// (restoring `e` to `tol_feas` below the budget costs more J2 than `rho_r e` credits)
+/// raises rho_r to `(q'dw + dw'P dw / 2) / (e / 2)`, so the merit's direction is
+/// negative; within the budget, or with a step already downhill, rho_r stays.
+#[test]
+fn risk_penalty_rises_until_the_restoring_step_descends() {
+    let uphill = model(1e-2, 1e-1, 0.04, 0.004);
+    let e = 1e-9;
+    let rho_r = descent_risk_penalty(5e4, &uphill, e);
+    assert_eq!(rho_r, 0.042 / (0.5 * e) + 1e-4);
+    assert!(uphill.q_dw - rho_r * e < 0.0);
+    assert_eq!(descent_risk_penalty(5e4, &uphill, 0.0), 5e4);
+    let downhill = model(1e-2, 1e-1, -0.04, 0.004);
+    assert_eq!(descent_risk_penalty(5e4, &downhill, e), 5e4);
+    // a large excess: the multiplier rule's rho_r already pays for the step
+    assert_eq!(descent_risk_penalty(5e4, &uphill, 1e-3), 5e4);
+}
+
 /// Levenberg-Marquardt: a full step divides mu by 10, a shortened one doubles it,
 /// within the settings' limits; Armijo accepts a sufficient decrease only.
 #[test]
@@ -181,7 +199,7 @@ fn the_steps_of_one_iteration() {
     let model = level.solve_subproblem(&cur).expect("solved");
     assert_eq!(level.report().iterations, 1);
     assert_eq!(level.check_convergence(&cur, &model), Convergence::Continue);
-    level.update_penalties();
+    level.update_penalties(&cur, &model);
     let search = level.line_search(&costs, &model);
     let tp = search.accepted.expect("a step");
     assert!(tp.merit < cur.merit);
