@@ -248,7 +248,7 @@ impl SqpState {
 
 impl LevelReport {
     /// A report before the first iteration.
-    fn start() -> Self {
+    pub(in crate::sqp) fn start() -> Self {
         LevelReport {
             status: SolveStatus::MaxIterations,
             iterations: 0,

@@ -665,21 +665,14 @@ impl TwoLevelSolver {
         // names the solver's failure (never "infeasible": a feasible point is known)
         work.add(&rep);
         self.steering.start_from(&self.risk);
-        // (its work is counted above: the report carries none)
+        // (its work is counted above: the report carries none) at OCP1's point, with
+        // OCP1's costs (no NaN: the report is published)
         Some(LevelReport {
             status: SolveStatus::NumericalFailure,
-            iterations: 0,
-            kkt: f64::NAN,
             violation: rep1.violation,
-            j1: f64::NAN,
-            j2: f64::NAN,
-            qp_time: 0.0,
-            qp_iterations: 0,
-            sens_time: 0.0,
-            risk_time: 0.0,
-            warm_stop: false,
-            trials: 0,
-            linearizations: 0,
+            j1: rep1.j1,
+            j2: rep1.j2,
+            ..LevelReport::start()
         })
     }
 
