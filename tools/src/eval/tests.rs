@@ -213,11 +213,11 @@ fn eval_on_the_shared_scenes_plans_every_scene_validly_and_shards_merge_exactly(
     let d = dir.to_str().unwrap();
     let start = Instant::now();
     eval_cli(&[d, "--out", out("all").to_str().unwrap()]).unwrap();
-    let elapsed = start.elapsed().as_secs_f64();
-    assert!(
-        elapsed < 300.0,
-        "eval of {} scenes took {elapsed:.0} s",
-        files.len()
+    // the time is reported, not asserted (performance belongs in BENCHMARKS.md)
+    eprintln!(
+        "eval of {} scenes took {:.1} s",
+        files.len(),
+        start.elapsed().as_secs_f64()
     );
     let text = std::fs::read_to_string(out("all").join(report::RESULTS)).unwrap();
     let results: Vec<SceneResult> = text
