@@ -430,6 +430,23 @@ impl Planner {
         self.plan_inner(state, budget, out, true)
     }
 
+    /// The converged solve of what [`Planner::plan`] would solve now: the same map,
+    /// state and warm start, with as many SQP iterations as a cold solve may take and
+    /// no time budget, written into `out`. The planner is left as it was: its next
+    /// `plan` is unchanged. For benchmarks that judge the default iteration budget
+    /// against convergence (`riskplan bench`).
+    #[doc(hidden)]
+    pub fn plan_converged(&mut self, state: &VehicleState, out: &mut Trajectory) -> SolveReport {
+        let kept = (self.last_state, self.waiting_state, self.map_ahead);
+        let snap = self.solver.snapshot();
+        self.solver.converged = true;
+        let r = self.plan_inner(state, Duration::from_secs(3600), out, true);
+        self.solver.converged = false;
+        self.solver.restore(snap);
+        (self.last_state, self.waiting_state, self.map_ahead) = kept;
+        r
+    }
+
     /// Plans again from the last planned state (the fixed-rate timer), or from the
     /// newest state that came before the first map; `None` if there is neither.
     pub fn replan(&mut self, budget: Duration, out: &mut Trajectory) -> Option<SolveReport> {

@@ -12,7 +12,7 @@ use crate::Result;
 use crate::model::idx;
 use crate::ocp::{Bounds, OcpProblem, Trajectory as OcpTrajectory};
 use crate::risk_map::RiskField;
-use crate::sqp::TwoLevelSolver;
+use crate::sqp::{SolverSnapshot, SqpSettings, TwoLevelSolver};
 
 /// How the solve of one cycle went.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -61,6 +61,9 @@ impl Default for SolveReport {
 pub(super) struct Solver {
     config: PlannerConfig,
     solver: Option<TwoLevelSolver>,
+    /// Solve to convergence: a warm solve may take `max_iterations`, without a time
+    /// budget (see [`super::Planner::plan_converged`]).
+    pub(super) converged: bool,
     /// Largest constraint violation accepted as "feasible" (m, rad, m/s).
     feasibility: f64,
 }
@@ -106,6 +109,7 @@ impl Solver {
         Ok(Self {
             config: config.clone(),
             solver: None,
+            converged: false,
             feasibility: crate::sqp::USABLE_VIOLATION,
         })
     }
@@ -119,6 +123,22 @@ impl Solver {
     /// Takes a solver built for a new area (the warm start is lost).
     pub(super) fn install(&mut self, solver: TwoLevelSolver) {
         self.solver = Some(solver);
+    }
+
+    /// The warm start and settings, to return to with [`Solver::restore`].
+    pub(super) fn snapshot(&self) -> Option<(SolverSnapshot, SqpSettings)> {
+        self.solver
+            .as_ref()
+            .map(|s| (s.snapshot(), s.settings().clone()))
+    }
+
+    /// Returns to a [`Solver::snapshot`] (of the same solver).
+    pub(super) fn restore(&mut self, snap: Option<(SolverSnapshot, SqpSettings)>) {
+        if let (Some(s), Some((warm, settings))) = (self.solver.as_mut(), snap) {
+            s.restore(&warm);
+            // the settings were valid when taken
+            let _ = s.set_settings(settings);
+        }
     }
 
     /// Drops the warm start (the next solve is cold).
@@ -162,6 +182,10 @@ impl Solver {
         let bounds = solver.problem().bounds();
         let mut settings = solver.settings().clone();
         settings.max_duration = Some(budget.as_secs_f64().max(1e-4));
+        if self.converged {
+            settings.warm_max_iterations = settings.max_iterations;
+            settings.max_duration = None;
+        }
         if solver.set_settings(settings).is_err() {
             return SolveReport {
                 status: PlanStatus::SolverFailed,

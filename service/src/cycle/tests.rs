@@ -739,3 +739,50 @@ fn states_heading_for_the_area_edge_are_planned_when_a_braking_plan_exists() {
     }
     assert!(checked >= 40, "only {checked} of 81 neighbours checked");
 }
+
+/// The ego after 0.1 s along `t` (node 2 at h = 0.05 s), as the next state.
+fn followed(t: &Trajectory, seq: u64, t_ms: u64) -> VehicleState {
+    VehicleState::new(seq, t_ms * 1_000_000, t.node_states()[2])
+}
+
+#[test]
+fn a_converged_reference_solve_leaves_the_next_plan_unchanged() {
+    let mut cloud = grid_cloud();
+    // a car-sized object on the lane ahead, so that the plans steer and brake
+    for p in cloud
+        .iter_mut()
+        .filter(|p| (8.0..=13.0).contains(&p.x) && (15.0..=19.0).contains(&p.y))
+    {
+        p.class = 2;
+    }
+    let run = |reference: bool| {
+        let mut p = planner();
+        p.on_cloud(&header(1, cloud.len()), &cloud);
+        let mut s = state(1, 0);
+        let mut outs = Vec::new();
+        for k in 0..5u64 {
+            if reference {
+                let mut r = Trajectory::default();
+                p.plan_converged(&s, &mut r);
+                assert!(planned(&r), "{:?}", r.plan_status());
+                assert!(r.j1 <= r.j1_star + r.epsilon * (1.0 + 1e-9));
+            }
+            let t = plan(&mut p, &s);
+            assert!(planned(&t), "{:?}", t.plan_status());
+            s = followed(&t, k + 2, 100 * (k + 1));
+            outs.push(t);
+        }
+        outs
+    };
+    let (plain, with_reference) = (run(false), run(true));
+    for (k, (a, b)) in plain.iter().zip(&with_reference).enumerate() {
+        assert_eq!(a.node_states(), b.node_states(), "cycle {k}");
+        assert_eq!(a.node_controls(), b.node_controls(), "cycle {k}");
+        assert_eq!(
+            (a.j1.to_bits(), a.j2.to_bits()),
+            (b.j1.to_bits(), b.j2.to_bits())
+        );
+        assert_eq!(a.status, b.status);
+        assert_eq!(a.sqp_iterations_ocp2, b.sqp_iterations_ocp2, "cycle {k}");
+    }
+}

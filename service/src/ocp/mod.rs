@@ -806,6 +806,18 @@ impl OcpProblem {
     /// The initial-state rollout with constant control `u` (acceleration limited so that
     /// v stays >= 0 at the nodes), as a decision vector `w`.
     pub fn rollout(&self, x0: &State, u: Control) -> Vec<f64> {
+        self.rollout_switched(x0, u, u, 0)
+    }
+
+    /// The rollout with control `before` on the first `switch` intervals and `u` after
+    /// (as [`OcpProblem::rollout`] otherwise).
+    pub fn rollout_switched(
+        &self,
+        x0: &State,
+        before: Control,
+        u: Control,
+        switch: usize,
+    ) -> Vec<f64> {
         let n = self.intervals;
         let s = self.substeps();
         let h = self.h();
@@ -813,7 +825,7 @@ impl OcpProblem {
         let mut x = *x0;
         for k in 0..n {
             w[Self::xi(k)..Self::xi(k) + NX].copy_from_slice(&x);
-            let mut uk = u;
+            let mut uk = if k < switch { before } else { u };
             if x[3] + h * uk[0] < 0.0 {
                 uk[0] = (-x[3] / h).max(self.vehicle.accel_min).min(0.0);
             }

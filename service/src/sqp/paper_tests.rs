@@ -724,11 +724,13 @@ fn warm_changed_map_diagnostic() {
 }
 
 /// The warm termination tests (`warm_tol_j1`, `warm_tol_j2`) on a warm cycle whose map was
-/// refitted after every object moved by up to 5 cm: fewer SQP iterations than the same
-/// cycle without them, J1* within eps of that exact solve's, and the guarantees intact
-/// (converged, J1 <= J1* + eps, consistent and collision-free trajectories).
+/// refitted after every object moved by up to 5 cm: where they stop a level early, fewer
+/// SQP iterations than the same cycle without them (at least one case), J1* within eps
+/// of that exact solve's, and the guarantees intact (converged, J1 <= J1* + eps,
+/// consistent and collision-free trajectories).
 #[test]
 fn warm_termination_on_a_changed_map_keeps_the_guarantees() {
+    let mut stopped_early = 0;
     for n in [1, 2] {
         let (s, map, _) = cached(n);
         let p = OcpProblem::from_scenario(s).unwrap();
@@ -763,7 +765,6 @@ fn warm_termination_on_a_changed_map_keeps_the_guarantees() {
         );
         assert!(fast.warm && exact.warm);
         assert_eq!(exact.warm_stops, [false; 2]);
-        assert!(fast.warm_stops.iter().any(|&b| b), "{:?}", fast.warm_stops);
         // case 2's OCP1 is a large-residual Gauss-Newton tail (J1* ~ 2, each step
         // predicts 1-2 eps): it runs out of the warm budget either way
         for l in 0..2 {
@@ -774,7 +775,12 @@ fn warm_termination_on_a_changed_map_keeps_the_guarantees() {
         }
         assert_eq!(fast.status[1], SolveStatus::Converged);
         let (fi, ei) = (fast.iterations, exact.iterations);
-        assert!(fi[0] + fi[1] < ei[0] + ei[1], "{fi:?} vs {ei:?}");
+        if fast.warm_stops.iter().any(|&b| b) {
+            stopped_early += 1;
+            assert!(fi[0] + fi[1] < ei[0] + ei[1], "{fi:?} vs {ei:?}");
+        } else {
+            assert_eq!(fi, ei, "without a warm stop the solves are the same");
+        }
         assert!(
             (fast.j1_star - exact.j1_star).abs() <= fast.epsilon,
             "J1* {} vs exact {} (eps {})",
@@ -796,4 +802,8 @@ fn warm_termination_on_a_changed_map_keeps_the_guarantees() {
             assert!(clearance(s, &p.model, tr) > 0.0, "case {n} {:?}", tr.stage);
         }
     }
+    assert!(
+        stopped_early >= 1,
+        "the warm rules never stopped a level early"
+    );
 }

@@ -117,6 +117,13 @@ pub struct SqpSettings {
     pub seed_steering: Vec<f64>,
     /// Seed braking levels, as fractions of `accel_min` (0 = coast, 1 = full braking).
     pub seed_braking: Vec<f64>,
+    /// When a seed starts to steer, as fractions of the horizon in [0, 1): 0 gives the
+    /// constant-control seeds; each later switch adds seeds that keep straight until
+    /// then (with their braking) and then steer. A path that goes straight through a
+    /// gap and turns after it (paper case 1) starts from no constant-steering seed: on
+    /// some clouds of that case the cold solve otherwise converged to a detour across
+    /// the shoulder and a tree (J1* 4454 instead of 0.007).
+    pub seed_switch: Vec<f64>,
     /// How many of the best-scored seeds OCP1 is solved from.
     pub seeds_to_solve: usize,
     /// SQP iterations per seed before the best seed is chosen and continued.
@@ -176,6 +183,7 @@ impl Default for SqpSettings {
             qp_warm_push_shift: 1e-4,
             seed_steering: vec![-1.0, -0.5, 0.0, 0.5, 1.0],
             seed_braking: vec![0.0, 0.5, 1.0],
+            seed_switch: vec![0.0, 0.3],
             seeds_to_solve: 3,
             seed_max_iterations: 4,
             objective: Objective::default(),
@@ -324,6 +332,22 @@ impl SqpSettings {
                 reason: format!("fractions must be in [-1, 1], got {v}"),
             });
         }
+        if let Some(v) = self
+            .seed_switch
+            .iter()
+            .find(|v| !(v.is_finite() && (0.0..1.0).contains(*v)))
+        {
+            return Err(Error::InvalidSetting {
+                name: "seed_switch",
+                reason: format!("fractions of the horizon must be in [0, 1), got {v}"),
+            });
+        }
+        if self.seed_switch.is_empty() {
+            return Err(Error::InvalidSetting {
+                name: "seed_switch",
+                reason: "need at least one value (0: constant-control seeds)".into(),
+            });
+        }
         if self.seed_max_iterations == 0 {
             return Err(Error::InvalidSetting {
                 name: "seed_max_iterations",
@@ -374,6 +398,7 @@ crate::builder::setters!(SqpSettingsBuilder, SqpSettings {
     qp_warm_push_shift: f64,
     seed_steering: Vec<f64>,
     seed_braking: Vec<f64>,
+    seed_switch: Vec<f64>,
     seeds_to_solve: usize,
     seed_max_iterations: usize,
     objective: Objective,

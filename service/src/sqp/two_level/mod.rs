@@ -24,6 +24,9 @@ pub struct SeedInfo {
     pub steering: f64,
     /// Constant acceleration of the rollout (m/s^2).
     pub accel: f64,
+    /// When the rollout starts to steer (s; 0: from the start, straight before).
+    #[serde(default)]
+    pub switch_time: f64,
     /// J1 of the rollout on the map.
     pub rollout_j1: f64,
     /// True if the start point was the shifted previous solution.
@@ -320,19 +323,28 @@ impl TwoLevelSolver {
             .map(|d| start + std::time::Duration::from_secs_f64(d))
     }
 
-    /// The seed grid: (index, steering command, acceleration).
-    fn seed_grid(&self) -> Vec<(usize, f64, f64)> {
+    /// The seed grid: (index, steering command, acceleration, switch interval): for
+    /// each switch time, steering-major; a later switch skips the straight seeds (they
+    /// equal the constant ones).
+    fn seed_grid(&self) -> Vec<(usize, f64, f64, usize)> {
         let v = &self.problem.vehicle;
+        let n = self.problem.intervals();
         let mut out = Vec::new();
-        for fs in &self.settings.seed_steering {
-            let ds = if *fs >= 0.0 {
-                fs * v.steer_max
-            } else {
-                -fs * v.steer_min
-            };
-            for fb in &self.settings.seed_braking {
-                let a = (fb * v.accel_min).clamp(v.accel_min, v.accel_max);
-                out.push((out.len(), ds.clamp(v.steer_min, v.steer_max), a));
+        for fw in &self.settings.seed_switch {
+            let switch = (fw * n as f64).round() as usize;
+            for fs in &self.settings.seed_steering {
+                if switch > 0 && *fs == 0.0 {
+                    continue;
+                }
+                let ds = if *fs >= 0.0 {
+                    fs * v.steer_max
+                } else {
+                    -fs * v.steer_min
+                };
+                for fb in &self.settings.seed_braking {
+                    let a = (fb * v.accel_min).clamp(v.accel_min, v.accel_max);
+                    out.push((out.len(), ds.clamp(v.steer_min, v.steer_max), a, switch));
+                }
             }
         }
         out
@@ -380,14 +392,15 @@ impl TwoLevelSolver {
     /// continues the best to convergence (None if no seed was solved).
     fn seeded_ocp1<M: RiskField>(&mut self, call: &Call<'_, M>, work: &mut Work) -> Option<Ocp1> {
         let (p, map, x0) = (&self.problem, call.map, &call.x0);
-        let mut scored: Vec<(f64, usize, f64, f64, Vec<f64>)> = self
+        let h = p.h();
+        let mut scored: Vec<(f64, usize, f64, f64, usize, Vec<f64>)> = self
             .seed_grid()
             .into_iter()
-            .map(|(i, ds, a)| {
-                let w = p.rollout(x0, [a, ds]);
+            .map(|(i, ds, a, switch)| {
+                let w = p.rollout_switched(x0, [a, 0.0], [a, ds], switch);
                 let j1 = p.evaluate(&w, map).j1;
                 let score = if self.inside(&w) { j1 } else { f64::INFINITY };
-                (score, i, ds, a, w)
+                (score, i, ds, a, switch, w)
             })
             .collect();
         scored.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
@@ -397,7 +410,7 @@ impl TwoLevelSolver {
         let mut seeds_solved = 0;
         let max_iter = self.settings.max_iterations;
         let phase1 = self.settings.seed_max_iterations.min(max_iter);
-        for (score, i, ds, a, w) in scored.into_iter().take(keep) {
+        for (score, i, ds, a, switch, w) in scored.into_iter().take(keep) {
             if seeds_solved > 0 && call.out_of_time() {
                 break;
             }
@@ -413,6 +426,7 @@ impl TwoLevelSolver {
                 index: i,
                 steering: ds,
                 accel: a,
+                switch_time: switch as f64 * h,
                 rollout_j1: score,
                 warm: false,
             };
@@ -533,6 +547,7 @@ impl TwoLevelSolver {
             index: usize::MAX,
             steering: f64::NAN,
             accel: f64::NAN,
+            switch_time: f64::NAN,
             rollout_j1: f64::NAN,
             warm: true,
         };

@@ -102,6 +102,11 @@ pub struct Args {
     /// runs on the service's background thread beside the cycle (see the module docs).
     #[arg(long)]
     pub fit_inline: bool,
+    /// Skip the quality reference: by default every answer of the main run is compared
+    /// with a fully converged solve of the same problem in this process (J1, J2,
+    /// clearance; outside every timing, about 2x the run's wall time).
+    #[arg(long)]
+    pub no_reference: bool,
     /// Write every sample as JSON here.
     #[arg(long, value_name = "FILE")]
     pub json: Option<PathBuf>,
@@ -182,6 +187,8 @@ pub struct BenchOptions {
     pub cpu_latency_us: Option<u32>,
     /// Echo peer when the service does not serve the echo: a process, or (tests) a thread.
     pub echo_fallback: EchoMode,
+    /// Compare the main run's answers with a converged reference (see `reference`).
+    pub reference: bool,
     /// Print progress lines.
     pub verbose: bool,
 }
@@ -247,6 +254,7 @@ impl BenchOptions {
             service_spin_us: args.service_spin,
             cpu_latency_us: args.cpu_latency,
             echo_fallback: EchoMode::Process,
+            reference: !args.no_reference,
             verbose: true,
         }
     }

@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use riskplan_service::cycle::{Planner, PlannerConfig};
 use riskplan_types::scenario::{Area, Scenario};
-use riskplan_types::stream::StreamHeader;
+use riskplan_types::stream::{StreamHeader, TrajectorySummary};
 use riskplan_types::wire::{
     CloudHeader, LabeledPoint, PlannerStatus, Trajectory, VehicleState, WIRE_VERSION,
 };
@@ -17,6 +17,7 @@ use super::args::BenchOptions;
 use super::args::EchoMode;
 use super::ego::{Ego, EgoMode};
 use super::peer::{FullSample, Peer};
+use super::reference::{QualitySample, answer_clearance};
 use super::workload::Workload;
 use super::{FRAME_RATE, PING_TIMEOUT};
 use crate::harness::spawn::service_config;
@@ -66,6 +67,9 @@ pub struct RunResult {
     /// time of the block before answering, minus that busy time (one per block, ns).
     pub raw_busy_ns: Vec<u64>,
     pub inproc: Vec<InProcSample>,
+    /// Every in-process plan against a converged solve of the same problem (empty
+    /// without the reference, see [`super::reference`]).
+    pub quality: Vec<QualitySample>,
     /// Deadline misses the service counted during this workload.
     pub deadline_misses: Option<u64>,
     /// Inputs the service took by busy-polling (`--service-spin`) during this workload.
@@ -106,10 +110,14 @@ struct InProc {
     budget: Duration,
     sequence: u64,
     timestamp_ns: u64,
+    /// The converged reference's answer (`None`: no reference, see [`super::reference`]).
+    reference: Option<Box<Trajectory>>,
+    /// The scenario (true objects) and the workload's period, for the clearance.
+    scenario: Scenario,
 }
 
 impl InProc {
-    fn new(config: PlannerConfig) -> Result<Self> {
+    fn new(config: PlannerConfig, scenario: &Scenario, reference: bool) -> Result<Self> {
         let budget = Duration::from_nanos(config.budget_ns());
         Ok(Self {
             fit_in_background: config.cycle.fit_in_background,
@@ -118,6 +126,8 @@ impl InProc {
             budget,
             sequence: 0,
             timestamp_ns: 1_000_000_000,
+            reference: reference.then(Box::default),
+            scenario: scenario.clone(),
         })
     }
 
@@ -128,7 +138,7 @@ impl InProc {
         points: &[LabeledPoint],
         ego: &mut Ego,
         frame: usize,
-    ) -> InProcSample {
+    ) -> (InProcSample, Option<QualitySample>) {
         let (x, _) = ego.state_at(frame);
         self.sequence += 1;
         self.timestamp_ns += (1e9 / FRAME_RATE) as u64;
@@ -145,18 +155,31 @@ impl InProc {
             num_points: points.len() as u64,
         };
         let state = VehicleState::new(self.sequence, self.timestamp_ns, x);
-        let mut t0 = Instant::now();
+        let t_fit = Instant::now();
         let cloud = self.planner.on_cloud(&header, points);
-        if self.fit_in_background {
-            // The service fits beside the cycle: only `plan` is on the state's path.
-            t0 = Instant::now();
+        // The service fits beside the cycle: then only `plan` is on the state's path.
+        let before = if self.fit_in_background {
+            Duration::ZERO
+        } else {
+            t_fit.elapsed()
+        };
+        // the converged solve of the same problem first (it leaves the planner as is)
+        if let Some(r) = self.reference.as_mut() {
+            self.planner.plan_converged(&state, r);
         }
+        let t0 = Instant::now();
         // As the daemon: 85 % of what is left of the budget (after an inline fit).
-        let remaining = self.budget.saturating_sub(t0.elapsed()).mul_f64(0.85);
+        let remaining = self.budget.saturating_sub(before).mul_f64(0.85);
         let r = self.planner.plan(&state, remaining, &mut self.out);
-        let total_ns = t0.elapsed().as_nanos() as u64;
+        let total_ns = (before + t0.elapsed()).as_nanos() as u64;
         ego.follow(x, &self.out);
-        InProcSample {
+        let quality = self.reference.as_ref().map(|rf| {
+            let mut q = QualitySample::of(&self.out, rf, frame == 0);
+            let answer = TrajectorySummary::from_wire(&self.out, 0);
+            q.clearance = answer_clearance(&self.scenario, frame as f64 / FRAME_RATE, &answer);
+            q
+        });
+        let sample = InProcSample {
             episode_start: frame == 0,
             ego: x,
             total_ns,
@@ -169,7 +192,8 @@ impl InProc {
             qp_iterations: r.work.qp_iterations,
             trials: r.work.trials,
             linearizations: r.work.linearizations,
-        }
+        };
+        (sample, quality)
     }
 }
 
@@ -182,9 +206,11 @@ pub(super) fn measure(
     w: &Workload,
     cycles: usize,
     opts: &BenchOptions,
+    reference: bool,
 ) -> Result<RunResult> {
     let mut run = Series {
-        inproc: InProc::new(config.clone())?,
+        inproc: InProc::new(config.clone(), scenario, reference)?,
+        scenario: scenario.clone(),
         // Each series drives its own ego (closed loop: along its own answers).
         ego_full: Ego::new(opts.ego, scenario, opts.episode_frames, 1.0 / FRAME_RATE),
         ego_inproc: Ego::new(opts.ego, scenario, opts.episode_frames, 1.0 / FRAME_RATE),
@@ -213,6 +239,8 @@ pub(super) fn measure(
 /// The measurement series of one workload while it runs.
 struct Series {
     inproc: InProc,
+    /// The scenario (its true objects, for the answers' clearance).
+    scenario: Scenario,
     ego_full: Ego,
     ego_inproc: Ego,
     r: RunResult,
@@ -235,16 +263,20 @@ impl Series {
             .map(|i| w.cloud(i, (i % frames) as f64 * period))
             .collect::<Result<Vec<_>>>()?;
         for (i, points) in cycles.clone().zip(&clouds) {
-            let mut s = peer.full_cycle(w, points, &mut self.ego_full, i % frames)?;
+            let (mut s, answer) = peer.full_cycle(w, points, &mut self.ego_full, i % frames)?;
             s.block_start = i == k;
+            // the plan's clearance from the true objects (outside every timing)
+            let start = (i % frames) as f64 * period;
+            s.clearance = answer_clearance(&self.scenario, start, &answer);
             self.r.full.push(s);
         }
         self.pings(peer, w.points, cycles.len() * opts.pings, k)?;
         for (i, points) in cycles.zip(&clouds) {
-            let s = self
+            let (s, q) = self
                 .inproc
                 .cycle(w, points, &mut self.ego_inproc, i % frames);
             self.r.inproc.push(s);
+            self.r.quality.extend(q);
         }
         Ok(())
     }
@@ -295,6 +327,7 @@ impl RunResult {
             raw_block_starts: Vec::new(),
             raw_busy_ns: Vec::new(),
             inproc: Vec::with_capacity(cycles),
+            quality: Vec::new(),
             deadline_misses: None,
             wakeups_polled: None,
             receive_allocations: None,

@@ -65,6 +65,7 @@ pub mod ego;
 mod measure;
 mod peer;
 mod pinning;
+mod reference;
 mod report;
 pub mod workload;
 
@@ -136,7 +137,15 @@ pub fn run_bench(opts: &BenchOptions) -> Result<BenchReport> {
         main_w.points, opts.cycles, opts.ego
     ));
     let cpu_latency_in_force_us = riskplan_service::sys::cpu_latency::current_us();
-    let main = measure(&mut peer, &config, &scenario, &main_w, opts.cycles, opts)?;
+    let main = measure(
+        &mut peer,
+        &config,
+        &scenario,
+        &main_w,
+        opts.cycles,
+        opts,
+        opts.reference,
+    )?;
     let (mut points_sweep, mut intervals_sweep) = (Vec::new(), Vec::new());
     if opts.sweep {
         points_sweep = bench.points_sweep(&mut peer, &config)?;
@@ -188,7 +197,15 @@ impl Bench<'_> {
             let w = self.workload(spacing, MAIN_INTERVALS, Some(n))?;
             self.log(format!("sweep: {} ({} points)", w.label, w.points));
             let cycles = self.opts.sweep_cycles;
-            runs.push(measure(peer, config, self.scenario, &w, cycles, self.opts)?);
+            runs.push(measure(
+                peer,
+                config,
+                self.scenario,
+                &w,
+                cycles,
+                self.opts,
+                false,
+            )?);
         }
         Ok(runs)
     }
@@ -202,7 +219,15 @@ impl Bench<'_> {
             let w = self.workload(PointSettings::default().spacing, n, None)?;
             self.log(format!("sweep: {}", w.label));
             let cycles = self.opts.sweep_cycles;
-            runs.push(measure(&mut p, &c, self.scenario, &w, cycles, self.opts)?);
+            runs.push(measure(
+                &mut p,
+                &c,
+                self.scenario,
+                &w,
+                cycles,
+                self.opts,
+                false,
+            )?);
         }
         Ok(runs)
     }

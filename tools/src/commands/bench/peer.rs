@@ -10,6 +10,7 @@ use anyhow::{Context, Result, bail};
 use riskplan_client::{CloudInfo, PlannerClient};
 use riskplan_service::cycle::PlannerConfig;
 use riskplan_types::services::{self, Ipc, config_with_prefix};
+use riskplan_types::stream::TrajectorySummary;
 use riskplan_types::wire::{LabeledPoint, PlannerStatus, Trajectory, VehicleState};
 use serde::Serialize;
 
@@ -177,7 +178,7 @@ impl Peer {
         points: &[LabeledPoint],
         ego: &mut Ego,
         frame: usize,
-    ) -> Result<FullSample> {
+    ) -> Result<(FullSample, TrajectorySummary)> {
         let (x, gap) = ego.state_at(frame);
         self.sequence += 1;
         self.timestamp_ns += (1e9 / FRAME_RATE) as u64;
@@ -215,6 +216,8 @@ impl Peer {
         s.state_publish_ns = state_publish_ns;
         s.start_gap_m = gap;
         s.map_lag = cloud_seq.saturating_sub(t.cloud_sequence);
+        s.timestamp_ns = ts;
+        s.cloud_sent = cloud_seq;
         if self.fit_in_background {
             // The cloud's fit ran beside this cycle: wait for its map before the next
             // cycle, so every cloud is fitted (the map is refitted every cycle).
@@ -227,7 +230,7 @@ impl Peer {
             s.service_ns = s.cycle_ns;
             s.ipc_wait_ns = s.latency_ns as i64 - s.service_ns as i64;
         }
-        Ok(s)
+        Ok((s, TrajectorySummary::from_wire(&t, latency_ns)))
     }
 }
 
@@ -249,6 +252,9 @@ fn full_sample(
     };
     FullSample {
         sequence: seq,
+        timestamp_ns: 0,
+        cloud_sent: 0,
+        clearance: f64::INFINITY,
         answered_sequence: t.state_sequence,
         episode_start,
         ego,
@@ -279,6 +285,13 @@ fn full_sample(
 pub struct FullSample {
     /// State sequence sent, and the one the answer says it answers.
     pub sequence: u64,
+    /// The state's (and its cloud's) timestamp (ns).
+    pub timestamp_ns: u64,
+    /// The sequence number of the cloud published before the state.
+    pub cloud_sent: u64,
+    /// Smallest clearance (m) of the answer's plan from the scenario's true objects
+    /// (exact geometry, see [`super::reference`]; infinite for an unplanned answer).
+    pub clearance: f64,
     pub answered_sequence: u64,
     pub episode_start: bool,
     /// The ego state sent `[x, y, phi, v, delta]`.

@@ -8,6 +8,7 @@ use super::FRAME_RATE;
 use super::args::{BenchOptions, FitCpu};
 use super::measure::{BenchReport, InProcSample, RunResult};
 use super::peer::FullSample;
+use super::reference::{J2_FACTOR, QualitySample};
 use crate::harness::stats::{Histogram, Summary, summarize};
 
 /// What the report says about the CPU latency bound asked for and the one in force.
@@ -232,7 +233,6 @@ fn by_frame(r: &RunResult) -> String {
 }
 
 /// The detailed report of one workload.
-/// The detailed report of one workload.
 pub(super) fn detail(r: &RunResult) -> String {
     let Some(f) = Figures::of(r) else {
         return format!("{}: no steady-state samples\n", r.label);
@@ -244,6 +244,7 @@ pub(super) fn detail(r: &RunResult) -> String {
     o += &tables(r, &f);
     o += &notes(r, &f);
     o += &service_line(r);
+    o += &quality_lines(r);
     let lat: Vec<f64> = steady_full(r).map(|s| s.latency_ns as f64).collect();
     if let Some(h) = Histogram::auto(&lat, 20) {
         o += "histogram of the full-cycle latency:\n";
@@ -541,15 +542,33 @@ pub(super) fn verdict_line(r: &RunResult) -> String {
             ),
             ms(f.inproc.p99) <= t.inproc_p99_ms,
         ),
-        (
-            format!("Ok {:.1} % >= {} %", 100.0 * ok, 100.0 * t.ok_share),
-            ok >= t.ok_share,
-        ),
+        match quality_share(r) {
+            // converged, or of converged quality (the reference's bounds)
+            Some(q) => (
+                format!(
+                    "Ok {:.1} % or quality {:.1} % >= {} %",
+                    100.0 * ok,
+                    100.0 * q,
+                    100.0 * t.ok_share
+                ),
+                ok >= t.ok_share || q >= t.ok_share,
+            ),
+            None => (
+                format!("Ok {:.1} % >= {} %", 100.0 * ok, 100.0 * t.ok_share),
+                ok >= t.ok_share,
+            ),
+        },
         (
             format!("fit p50 {:.2} <= {} ms", ms(f.inproc_fit.p50), t.fit_p50_ms),
             ms(f.inproc_fit.p50) <= t.fit_p50_ms,
         ),
     ];
+    let mut checks = checks.to_vec();
+    if !r.quality.is_empty() {
+        let [a, b] = collisions(r);
+        let n = r.full.len() + r.quality.len();
+        checks.push((format!("collisions {} of {n}", a + b), a + b == 0));
+    }
     let met = checks.iter().all(|(_, ok)| *ok);
     let parts: Vec<String> = checks
         .iter()
@@ -594,4 +613,77 @@ pub(super) fn full_report(opts: &BenchOptions, report: &BenchReport) -> String {
     o += "\n";
     o += &verdict_line(&report.main);
     o
+}
+
+fn steady_quality(r: &RunResult) -> impl Iterator<Item = &QualitySample> {
+    r.quality.iter().filter(|q| !q.episode_start)
+}
+
+/// The answers' quality against the converged reference (see [`super::reference`]):
+/// the share within both bounds, and `None` without reference samples.
+fn quality_share(r: &RunResult) -> Option<f64> {
+    let n = steady_quality(r).count();
+    (n > 0).then(|| steady_quality(r).filter(|q| q.passes()).count() as f64 / n as f64)
+}
+
+/// Plans that touch a true object (clearance <= 0, or not a number): the answers over
+/// IPC, and the in-process plans checked against the reference.
+fn collisions(r: &RunResult) -> [usize; 2] {
+    let touches = |c: f64| c.is_nan() || c <= 0.0;
+    [
+        r.full.iter().filter(|s| touches(s.clearance)).count(),
+        r.quality.iter().filter(|q| touches(q.clearance)).count(),
+    ]
+}
+
+/// The quality section of the report (empty without reference samples).
+fn quality_lines(r: &RunResult) -> String {
+    let (Some(share), Some(j1), Some(j2), Some(cl), Some(cf)) = (
+        quality_share(r),
+        sum_of(steady_quality(r), |q| q.j1_excess()),
+        sum_of(steady_quality(r), |q| q.j2_ratio()),
+        sum_of(r.quality.iter(), |q| q.clearance),
+        sum_of(r.full.iter(), |s| s.clearance),
+    ) else {
+        return String::new();
+    };
+    let [cols_full, cols_inproc] = collisions(r);
+    let n = steady_quality(r).count();
+    let pct = |f: &dyn Fn(&QualitySample) -> bool| {
+        100.0 * steady_quality(r).filter(|q| f(q)).count() as f64 / n as f64
+    };
+    let converged = steady_quality(r)
+        .filter(|q| q.reference_converged())
+        .count();
+    let by_status = status_counts(steady_quality(r).filter(|q| !q.passes()).map(|q| q.status));
+    format!(
+        "quality of the in-process plans against a converged solve of the same problem \
+         (same map, state and warm start; {n} steady cycles, the reference converged in \
+         {converged}):\n\
+         \x20 (J1 - J1_ref) / eps_ref: p50 {:.3} p90 {:.3} p99 {:.3} max {:.3}; <= 1 in {:.1} %\n\
+         \x20 J2 / J2_ref: p50 {:.4} p90 {:.4} p99 {:.4} max {:.4}; <= {J2_FACTOR} in {:.1} %\n\
+         \x20 both: {:.1} % (outside, by the plan's status: {})\n\
+         clearance of the plans from the true objects: over IPC min {:.3} m, {cols_full} \
+         collisions in {}; in-process min {:.3} m, {cols_inproc} collisions in {}\n",
+        j1.p50,
+        j1.p90,
+        j1.p99,
+        j1.max,
+        pct(&|q| q.j1_excess() <= 1.0),
+        j2.p50,
+        j2.p90,
+        j2.p99,
+        j2.max,
+        pct(&|q| q.j2_ratio() <= J2_FACTOR),
+        100.0 * share,
+        if by_status.is_empty() {
+            "none".to_string()
+        } else {
+            by_status
+        },
+        cf.min,
+        r.full.len(),
+        cl.min,
+        r.quality.len(),
+    )
 }

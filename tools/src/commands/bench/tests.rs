@@ -84,6 +84,7 @@ fn every_cycle_is_answered_with_its_own_sequence_number() {
             .ok()
             .map(|_| 0),
         echo_fallback: EchoMode::Thread,
+        reference: true,
         verbose: false,
     };
     let report = run_bench(&opts).expect("bench");
@@ -153,6 +154,29 @@ fn every_cycle_is_answered_with_its_own_sequence_number() {
         n += 1;
     }
     assert_eq!(n, 1 + 2 + 1);
+    // Every in-process plan of the main run was compared with its converged reference,
+    // which planned and met its own risk budget; every plan (over IPC too) clears the
+    // true objects; the sweeps have no reference.
+    assert_eq!(report.main.quality.len(), 12);
+    for q in &report.main.quality {
+        assert!(
+            PlanStatus::from_u32(q.status_ref).is_some_and(|s| s.is_planned()),
+            "{q:?}"
+        );
+        assert!(
+            q.j1_ref.is_finite() && q.j2_ref.is_finite() && q.eps_ref > 0.0,
+            "{q:?}"
+        );
+        assert!(
+            q.j1_ref <= q.j1_star_ref + q.eps_ref * (1.0 + 1e-6),
+            "{q:?}"
+        );
+        assert!(q.clearance > 0.0, "{q:?}");
+    }
+    for s in &report.main.full {
+        assert!(s.clearance > 0.0, "{s:?}");
+    }
+    assert!(report.points_sweep.iter().all(|r| r.quality.is_empty()));
     assert_eq!(report.points_sweep[0].intervals, MAIN_INTERVALS);
     assert_eq!(report.intervals_sweep[0].intervals, 25);
     // the report renders
