@@ -1,10 +1,11 @@
-//! Moving-object risk (issue #22): building [`MovingRisk`] from a paper-scale cloud
-//! (paper case 3's points plus 10 moving cars, about 42k points; the extra cost of a
-//! new cloud), the relabelling pass of the static fit, and the risk evaluation per J1
-//! sample, static map alone vs static map plus the moving objects, and one whole J1
-//! linearisation (N = 50) on both; then the two-level solve at N = 50, cold and warm
-//! (a closed loop of 0.05 s steps along the plan, restarted cold every 10 cycles),
-//! static vs static plus the 10 moving objects, side by side in one run.
+//! Moving-object risk (issue #22) on the traffic scene (`common/traffic.rs`: paper case
+//! 3 with 10 road users moving along its roads, about 42k points): building
+//! [`MovingRisk`] from the cloud (the extra cost of a new cloud), the relabelling pass of
+//! the static fit, and the risk evaluation per J1 sample, static map alone vs static map
+//! plus the moving objects, and one whole J1 linearisation (N = 50) on both; then the
+//! two-level solve at N = 50, cold and warm (a closed loop of 0.05 s steps along the
+//! plan, restarted cold every 10 cycles), paper case 3 alone vs the traffic scene, side
+//! by side in one run.
 //!
 //! Run: `cargo bench -p riskplan-service --bench moving`
 
@@ -15,57 +16,23 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use glam::DVec2;
 use riskplan_service::ocp::{Linearization, OcpProblem};
 use riskplan_service::risk_map::{
-    FitSettings, MovingRisk, MovingRiskSettings, RECOMMENDED_INFLATE_PER_EGO_WIDTH, RiskField,
-    RiskMap, SceneRisk, fit_risk_map, static_points,
+    MovingRisk, MovingRiskSettings, RiskField, RiskMap, SceneRisk, static_points,
 };
 use riskplan_service::sqp::{SqpSettings, TwoLevelSolver};
-use riskplan_types::cloud::{PointSettings, generate_points};
-use riskplan_types::scenario::{Scenario, paper_case};
 
-/// Paper case 3's cloud, its map, and the cloud with 10 moving cars (inflated like the
-/// static objects, 0.25 m spacing) spread over the area, at 5..14 m/s.
-fn scene() -> (Scenario, RiskMap, Vec<(DVec2, f64, DVec2)>) {
-    let s = paper_case(3).expect("paper case");
-    let inflate = RECOMMENDED_INFLATE_PER_EGO_WIDTH * s.vehicle.width;
-    let set = PointSettings::default().inflate(inflate);
-    let cloud = generate_points(&s, &set).expect("points");
-    let (map, _) = fit_risk_map(
-        s.area,
-        cloud.points.iter().map(|p| (p.pos, p.risk)),
-        &FitSettings::default(),
-    )
-    .expect("fit");
-    let mut pts: Vec<_> = cloud
-        .points
-        .iter()
-        .map(|p| (p.pos, p.risk, DVec2::ZERO))
-        .collect();
-    let a = s.area;
-    let (len, wid) = (4.5 + 2.0 * inflate, 1.8 + 2.0 * inflate);
-    for i in 0..10 {
-        let f = i as f64 / 10.0;
-        let c = DVec2::new(
-            a.x_min + (a.x_max - a.x_min) * (0.05 + 0.9 * f),
-            a.y_min + (a.y_max - a.y_min) * (0.05 + 0.9 * ((f * 7.3).fract())),
-        );
-        let heading = DVec2::from_angle(i as f64 * 0.9);
-        let v = heading * (5.0 + i as f64);
-        for x in 0..=(len / 0.25) as usize {
-            for y in 0..=(wid / 0.25) as usize {
-                let d = DVec2::new(x as f64 * 0.25 - 0.5 * len, y as f64 * 0.25 - 0.5 * wid);
-                let p = (c + heading.rotate(d))
-                    .clamp(DVec2::new(a.x_min, a.y_min), DVec2::new(a.x_max, a.y_max));
-                pts.push((p, 20.0, v));
-            }
-        }
-    }
-    (s, map, pts)
-}
+#[path = "common/traffic.rs"]
+mod traffic;
 
 fn moving(c: &mut Criterion) {
-    let (s, map, pts) = scene();
+    let traffic::Traffic {
+        scenario: s,
+        points: pts,
+        map,
+        moving: mv,
+        static_scenario,
+        static_map,
+    } = traffic::traffic();
     let set = MovingRiskSettings::default();
-    let mv = MovingRisk::from_points(pts.iter().copied(), &set);
     eprintln!(
         "cloud: {} points, {} moving objects",
         pts.len(),
@@ -129,14 +96,20 @@ fn moving(c: &mut Criterion) {
     c.bench_function("moving/linearize_n50_static_plus_moving", |b| {
         b.iter(|| p.linearize(black_box(&w), &scene, &mut lin))
     });
-    let x0 = p.x0;
-    for (name, moving) in [("static", None), ("moving", Some(&mv))] {
-        let mut solver = TwoLevelSolver::new(&p, SqpSettings::default()).expect("solver");
+    // the static case: paper case 3 alone (its own cloud and map)
+    let ps = OcpProblem::from_scenario(&static_scenario).expect("problem");
+    let cases = [
+        ("static", &ps, &static_map, None),
+        ("moving", &p, &map, Some(&mv)),
+    ];
+    for (name, p, map, moving) in cases {
+        let x0 = p.x0;
+        let mut solver = TwoLevelSolver::new(p, SqpSettings::default()).expect("solver");
         c.bench_function(&format!("moving/solve_cold_n50_{name}"), |b| {
-            b.iter(|| solver.solve(&SceneRisk::new(&map, moving, 0.0), black_box(x0)))
+            b.iter(|| solver.solve(&SceneRisk::new(map, moving, 0.0), black_box(x0)))
         });
         c.bench_function(&format!("moving/solve_warm_n50_{name}"), |b| {
-            b.iter_custom(|iters| warm_cycles(&mut solver, &map, moving, x0, iters))
+            b.iter_custom(|iters| warm_cycles(&mut solver, map, moving, x0, iters))
         });
     }
 }

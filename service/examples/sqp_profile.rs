@@ -1,62 +1,20 @@
-//! Profile of the two-level solve at N = 50 (the figures of BENCHMARKS.md's session-11
-//! section "OCP2's Lagrangian curvature"): paper case 3's map, static and with 10 moving
-//! cars; cold solves and a warm closed loop of 0.05 s steps, with SQP and IPM iteration
-//! counts.
+//! Profile of the two-level solve at N = 50: paper case 3 alone (static) and the traffic
+//! scene of the moving bench (`benches/common/traffic.rs`: paper case 3 with 10 road
+//! users moving along its roads); cold solves and a warm closed loop of 0.05 s steps,
+//! with SQP and IPM iteration counts and the qp / sens / risk split.
 //!
 //! `cargo run --release -p riskplan-service --example sqp_profile`; environment:
 //! `NOCURV=1` turns `[sqp] ocp2_curvature` off (the A/B), `COLD=1` only the cold solves,
+//! `REPS=n` cold solves per case (for `perf record`), `ONLY=static|moving` one case,
 //! `V=1` per-solve lines, `TR=1` one traced solve.
-use glam::DVec2;
 use riskplan_service::ocp::OcpProblem;
-use riskplan_service::risk_map::{
-    FitSettings, MovingRisk, MovingRiskSettings, RECOMMENDED_INFLATE_PER_EGO_WIDTH, RiskMap,
-    SceneRisk, fit_risk_map,
-};
+use riskplan_service::risk_map::SceneRisk;
 use riskplan_service::sqp::{SqpResult, SqpSettings, TwoLevelSolver};
-use riskplan_types::cloud::{PointSettings, generate_points};
-use riskplan_types::scenario::{Scenario, paper_case};
 use std::hint::black_box;
 use std::time::Instant;
 
-/// Paper case 3's cloud, its map, and the cloud with 10 moving cars (inflated like the
-/// static objects, 0.25 m spacing) spread over the area, at 5..14 m/s.
-fn scene() -> (Scenario, RiskMap, Vec<(DVec2, f64, DVec2)>) {
-    let s = paper_case(3).expect("paper case");
-    let inflate = RECOMMENDED_INFLATE_PER_EGO_WIDTH * s.vehicle.width;
-    let set = PointSettings::default().inflate(inflate);
-    let cloud = generate_points(&s, &set).expect("points");
-    let (map, _) = fit_risk_map(
-        s.area,
-        cloud.points.iter().map(|p| (p.pos, p.risk)),
-        &FitSettings::default(),
-    )
-    .expect("fit");
-    let mut pts: Vec<_> = cloud
-        .points
-        .iter()
-        .map(|p| (p.pos, p.risk, DVec2::ZERO))
-        .collect();
-    let a = s.area;
-    let (len, wid) = (4.5 + 2.0 * inflate, 1.8 + 2.0 * inflate);
-    for i in 0..10 {
-        let f = i as f64 / 10.0;
-        let c = DVec2::new(
-            a.x_min + (a.x_max - a.x_min) * (0.05 + 0.9 * f),
-            a.y_min + (a.y_max - a.y_min) * (0.05 + 0.9 * ((f * 7.3).fract())),
-        );
-        let heading = DVec2::from_angle(i as f64 * 0.9);
-        let v = heading * (5.0 + i as f64);
-        for x in 0..=(len / 0.25) as usize {
-            for y in 0..=(wid / 0.25) as usize {
-                let d = DVec2::new(x as f64 * 0.25 - 0.5 * len, y as f64 * 0.25 - 0.5 * wid);
-                let p = (c + heading.rotate(d))
-                    .clamp(DVec2::new(a.x_min, a.y_min), DVec2::new(a.x_max, a.y_max));
-                pts.push((p, 20.0, v));
-            }
-        }
-    }
-    (s, map, pts)
-}
+#[path = "../benches/common/traffic.rs"]
+mod traffic;
 
 fn line(tag: &str, r: &SqpResult) {
     println!(
@@ -86,22 +44,33 @@ fn main() {
             .init();
     }
     let only_cold = std::env::var("COLD").is_ok();
-    let (s, map, pts) = scene();
-    let set = MovingRiskSettings::default();
-    let mv = MovingRisk::from_points(pts.iter().copied(), &set);
-    let p = OcpProblem::from_scenario(&s).expect("problem");
-    let x0 = p.x0;
+    let only = std::env::var("ONLY").ok();
+    let reps: usize = std::env::var("REPS")
+        .ok()
+        .and_then(|r| r.parse().ok())
+        .unwrap_or(0);
+    let t = traffic::traffic();
+    let pm = OcpProblem::from_scenario(&t.scenario).expect("problem");
+    let ps = OcpProblem::from_scenario(&t.static_scenario).expect("problem");
     let verbose = std::env::var("V").is_ok();
-    for (name, moving) in [("static", None), ("moving", Some(&mv))] {
+    let cases = [
+        ("static", &ps, &t.static_map, None),
+        ("moving", &pm, &t.map, Some(&t.moving)),
+    ];
+    for (name, p, map, moving) in cases {
+        let x0 = p.x0;
         let set = SqpSettings {
             ocp2_curvature: std::env::var("NOCURV").is_err(),
             ..SqpSettings::default()
         };
-        let mut solver = TwoLevelSolver::new(&p, set).expect("solver");
+        let mut solver = TwoLevelSolver::new(p, set).expect("solver");
         let mut times = vec![];
-        for i in 0..(if only_cold { 1 } else { 5 }) {
+        if only.as_deref().is_some_and(|o| o != name) {
+            continue;
+        }
+        for i in 0..(if only_cold { reps.max(1) } else { reps.max(5) }) {
             let t = Instant::now();
-            let r = solver.solve(&SceneRisk::new(&map, moving, 0.0), black_box(x0));
+            let r = solver.solve(&SceneRisk::new(map, moving, 0.0), black_box(x0));
             times.push(t.elapsed().as_secs_f64() * 1e3);
             if i == 0 {
                 line(&format!("{name} cold"), &r.result);
@@ -119,13 +88,13 @@ fn main() {
         for i in 0..100 {
             if i % 10 == 0 {
                 (x, age) = (x0, 0.0);
-                let r = solver.solve(&SceneRisk::new(&map, moving, age), x);
+                let r = solver.solve(&SceneRisk::new(map, moving, age), x);
                 x = r.steering.states.get(1).copied().unwrap_or(x0);
                 age += 0.05;
             }
             solver.shift(0.05);
             let t = Instant::now();
-            let r = solver.solve_warm(&SceneRisk::new(&map, moving, age), black_box(x));
+            let r = solver.solve_warm(&SceneRisk::new(map, moving, age), black_box(x));
             wt.push(t.elapsed().as_secs_f64() * 1e3);
             qpit += r.result.qp_iterations;
             it2 += r.result.iterations[1];
