@@ -97,3 +97,24 @@ fn traffic_scene_crosses_the_static_plan_later_in_the_horizon() {
         on_moving.j1
     );
 }
+
+#[test]
+fn traffic_scene_ocp2_keeps_its_curvature_and_converges_in_few_iterations() {
+    // with the moving objects OCP2's budget curvature survives a halved step; turning it
+    // off at the first shortened step left OCP2 at 44 Gauss-Newton iterations here
+    let t = traffic::traffic();
+    let pm = OcpProblem::from_scenario(&t.scenario).expect("problem");
+    let mut solver = TwoLevelSolver::new(&pm, SqpSettings::default()).expect("solver");
+    let r = solver
+        .solve(&SceneRisk::new(&t.map, Some(&t.moving), 0.0), pm.x0)
+        .result;
+    assert!(r.status.iter().all(|s| s.is_converged()), "{:?}", r.status);
+    assert!(r.iterations[1] <= 15, "OCP2 iterations {:?}", r.iterations);
+    assert!(
+        r.j1 <= r.j1_star + r.epsilon + 1e-6,
+        "{} > {} + {}",
+        r.j1,
+        r.j1_star,
+        r.epsilon
+    );
+}

@@ -78,13 +78,14 @@ impl OcpProblem {
         let c = (wt / offsets.len() as f64).sqrt();
         let v = x[3];
         let moving = map.moving();
+        let near = moving.map(|mv| super::body_near(mv, x, (sn, cs), t, offsets));
         let mut hs = [[0.0; NS]; NS];
         for &d in offsets {
             let p = DVec2::new(x[0] + d * cs, x[1] + d * sn);
             let e = sanitize(map.eval(p));
             add_residual_hessian(&mut hs, &e, c, v, d, (sn, cs));
-            if let Some(mv) = moving {
-                let e = sanitize(mv.value_gradient_hessian(p, t));
+            if let (Some(mv), Some(near)) = (moving, near) {
+                let e = sanitize(mv.value_gradient_hessian_near(near, p, t));
                 add_residual_hessian(&mut hs, &e, c, v + mv.risk.exposure_speed(), d, (sn, cs));
             }
         }

@@ -51,7 +51,7 @@ use glam::DVec2;
 use riskplan_types::scenario::{Area, Scenario, Vehicle};
 
 use crate::model::{CarModel, Control, NU, NX, NXU, Sens, State, sens_identity};
-use crate::risk_map::{MovingView, RiskField};
+use crate::risk_map::{MovingView, Near, RiskField};
 use crate::{Error, Result};
 
 mod curvature;
@@ -853,13 +853,37 @@ fn moving_cost(
         return 0.0;
     };
     let weight = x[3] + mv.risk.exposure_speed();
+    let near = body_near(mv, x, (s, c), t, offsets);
     let mut acc = 0.0;
     for &d in offsets {
-        let r = mv.risk_at(DVec2::new(x[0] + d * c, x[1] + d * s), t);
+        let r = mv.risk_near(near, DVec2::new(x[0] + d * c, x[1] + d * s), t);
         let r = if r.is_finite() { r } else { 0.0 };
         acc += (weight * r).powi(2);
     }
     acc / offsets.len() as f64
+}
+
+/// The moving objects that can reach one of the body points of state `x` at OCP time
+/// `t` ([`MovingView::near`] of the disc spanning them): one distance per object and
+/// sample instead of a box test per object and body point.
+#[inline]
+pub(crate) fn body_near(
+    mv: MovingView<'_>,
+    x: &State,
+    (sn, cs): (f64, f64),
+    t: f64,
+    offsets: &[f64],
+) -> Near {
+    let (lo, hi) = offsets
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &d| {
+            (lo.min(d), hi.max(d))
+        });
+    let mid = 0.5 * (lo + hi);
+    let centre = DVec2::new(x[0] + mid * cs, x[1] + mid * sn);
+    // the body points lie on the segment, within half its length of its middle (the
+    // rounding of `x + d cos` is covered by `near`'s margin)
+    mv.near(centre, 0.5 * (hi - lo), t)
 }
 
 /// The moving residuals `c (v + v_e) risk_m(p_b, t)` (`c = sqrt(wt / nb)`) at state `x`
@@ -877,9 +901,11 @@ fn moving_residuals(
     jr: &mut [[f64; NXU]],
 ) -> f64 {
     let cw = c * (x[3] + mv.risk.exposure_speed());
+    let near = body_near(mv, x, (sn, cs), t, offsets);
     let mut acc = 0.0;
     for (b, &d) in offsets.iter().enumerate() {
-        let (value, grad) = mv.value_gradient(DVec2::new(x[0] + d * cs, x[1] + d * sn), t);
+        let p = DVec2::new(x[0] + d * cs, x[1] + d * sn);
+        let (value, grad) = mv.value_gradient_near(near, p, t);
         let (risk, g) = sanitize(value, grad);
         r[b] = cw * risk;
         acc += r[b] * r[b];

@@ -52,7 +52,7 @@ pub use fit::{
 };
 pub use map::RiskMap;
 pub use moving::{
-    MovingObject, MovingRisk, MovingRiskSettings, MovingView, SceneRisk, static_points,
+    MovingObject, MovingRisk, MovingRiskSettings, MovingView, Near, SceneRisk, static_points,
 };
 
 #[cfg(test)]

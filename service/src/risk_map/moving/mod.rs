@@ -78,6 +78,9 @@ pub struct MovingObject {
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct MovingRisk {
     objects: Vec<MovingObject>,
+    /// Per object `hypot(a_i + W, b_i + W)`: with `sqrt(2) m(t)` added, the radius
+    /// around its centre outside which its term is 0 ([`MovingRisk::near`]).
+    reach: Vec<f64>,
     inflation_base: f64,
     inflation_rate: f64,
     /// `1 / W`.
@@ -90,6 +93,7 @@ impl MovingRisk {
     pub fn empty(settings: &MovingRiskSettings) -> Self {
         Self {
             objects: Vec::new(),
+            reach: Vec::new(),
             inflation_base: settings.inflation_base,
             inflation_rate: settings.inflation_rate,
             inv_width: 1.0 / settings.transition_width,
@@ -109,8 +113,15 @@ impl MovingRisk {
             .filter(|&(p, r, v)| p.is_finite() && r.is_finite() && settings.is_moving(v))
             .map(|(p, r, v)| (p, r.max(0.0), v))
             .collect();
+        let objects = group::group(&moving, settings);
+        let w = settings.transition_width;
+        let reach = objects
+            .iter()
+            .map(|o| (o.half_length + w).hypot(o.half_width + w))
+            .collect();
         Self {
-            objects: group::group(&moving, settings),
+            objects,
+            reach,
             ..Self::empty(settings)
         }
     }
@@ -137,7 +148,41 @@ impl MovingRisk {
 
     /// `risk_m(p, t)` (fast path of [`MovingRisk::eval_dt`]).
     pub fn risk(&self, p: DVec2, t: f64) -> f64 {
-        self.fold(p, t, |_, _| {})
+        self.fold(self.objects.iter(), p, t, |_, _| {})
+    }
+
+    /// The objects whose term can be nonzero somewhere in the disc of `radius` (m)
+    /// around `centre` at time `t`: a cheap bound (one distance per object) that the
+    /// `*_near` evaluations use to skip the others. Exact: the skipped terms are 0, and
+    /// the kept ones are summed in the same order, so the `*_near` results equal the
+    /// full ones bit for bit for every point of the disc.
+    pub fn near(&self, centre: DVec2, radius: f64, t: f64) -> Near {
+        // |q| >= hypot(A + W, B + W) puts q outside the box grown by W on some axis;
+        // hypot(a + m + W, b + m + W) <= hypot(a + W, b + W) + sqrt(2) m; the margin
+        // covers rounding (coordinates of metres to kilometres)
+        let grow = std::f64::consts::SQRT_2 * self.inflation(t) + radius + 1e-6;
+        let mut bits = 0u64;
+        for (i, (o, r)) in self.objects.iter().zip(&self.reach).take(64).enumerate() {
+            let d2 = (centre - (o.centre + o.velocity * t)).length_squared();
+            let reach = r + grow;
+            if d2 < reach * reach || !d2.is_finite() {
+                bits |= 1 << i;
+            }
+        }
+        Near { bits }
+    }
+
+    /// [`MovingRisk::risk`] at a point of the disc of `near`.
+    pub fn risk_near(&self, near: Near, p: DVec2, t: f64) -> f64 {
+        self.fold(near.objects(&self.objects), p, t, |_, _| {})
+    }
+
+    /// [`MovingRisk::value_gradient`] at a point of the disc of `near`.
+    pub fn value_gradient_near(&self, near: Near, p: DVec2, t: f64) -> (f64, DVec2) {
+        let mut grad = DVec2::ZERO;
+        let value = self.fold(near.objects(&self.objects), p, t, |g, _| grad += g);
+        let (v, g, _) = sanitize(value, grad, 0.0);
+        (v, g)
     }
 
     /// `risk_m(p, t)` and its gradient in `p` (1/m).
@@ -150,7 +195,7 @@ impl MovingRisk {
     pub fn eval_dt(&self, p: DVec2, t: f64) -> (f64, DVec2, f64) {
         let mut grad = DVec2::ZERO;
         let mut dt = 0.0;
-        let value = self.fold(p, t, |g, d| {
+        let value = self.fold(self.objects.iter(), p, t, |g, d| {
             grad += g;
             dt += d;
         });
@@ -160,10 +205,25 @@ impl MovingRisk {
     /// `risk_m(p, t)`, its gradient and its Hessian in `p` (1/m^2), for the second-order
     /// terms of OCP2's risk budget (`crate::ocp`'s risk curvature).
     pub fn value_gradient_hessian(&self, p: DVec2, t: f64) -> RiskEval {
+        self.vgh(self.objects.iter(), p, t)
+    }
+
+    /// [`MovingRisk::value_gradient_hessian`] at a point of the disc of `near`.
+    pub fn value_gradient_hessian_near(&self, near: Near, p: DVec2, t: f64) -> RiskEval {
+        self.vgh(near.objects(&self.objects), p, t)
+    }
+
+    /// [`MovingRisk::value_gradient_hessian`] over `objects`.
+    fn vgh<'a>(
+        &self,
+        objects: impl Iterator<Item = &'a MovingObject>,
+        p: DVec2,
+        t: f64,
+    ) -> RiskEval {
         let m = self.inflation(t);
         let iw = self.inv_width;
         let (mut value, mut grad, mut hess) = (0.0, DVec2::ZERO, DMat2::ZERO);
-        for o in &self.objects {
+        for o in objects {
             let q = p - (o.centre + o.velocity * t);
             let e = o.direction;
             let (dx, dy) = (e.dot(q), e.perp_dot(q));
@@ -197,15 +257,21 @@ impl MovingRisk {
         }
     }
 
-    /// The sum over objects; `each(grad, dt)` receives every object's derivatives
+    /// The sum over `objects`; `each(grad, dt)` receives every object's derivatives
     /// (not called for objects out of reach, whose term is 0).
     #[inline]
-    fn fold(&self, p: DVec2, t: f64, mut each: impl FnMut(DVec2, f64)) -> f64 {
+    fn fold<'a>(
+        &self,
+        objects: impl Iterator<Item = &'a MovingObject>,
+        p: DVec2,
+        t: f64,
+        mut each: impl FnMut(DVec2, f64),
+    ) -> f64 {
         let m = self.inflation(t);
         let dm = if t > 0.0 { self.inflation_rate } else { 0.0 };
         let iw = self.inv_width;
         let mut value = 0.0;
-        for o in &self.objects {
+        for o in objects {
             let q = p - (o.centre + o.velocity * t);
             let e = o.direction;
             let (dx, dy) = (e.dot(q), e.perp_dot(q));
@@ -227,6 +293,34 @@ impl MovingRisk {
             each(grad, dt);
         }
         if value.is_finite() { value } else { 0.0 }
+    }
+}
+
+/// The objects of [`MovingRisk::near`]: a bit per object among the first 64 (in their
+/// order); objects after the 64th are always kept (never culled).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Near {
+    bits: u64,
+}
+
+impl Near {
+    /// The kept objects of `objects` (the slice `near` was made from), in order.
+    #[inline]
+    fn objects(self, objects: &[MovingObject]) -> impl Iterator<Item = &MovingObject> {
+        let mut bits = self.bits;
+        std::iter::from_fn(move || {
+            (bits != 0).then(|| {
+                let i = bits.trailing_zeros() as usize;
+                bits &= bits - 1;
+                &objects[i]
+            })
+        })
+        .chain(objects.iter().skip(64))
+    }
+
+    /// Number of kept objects among the first 64.
+    pub fn count(self) -> u32 {
+        self.bits.count_ones()
     }
 }
 
@@ -296,6 +390,27 @@ impl MovingView<'_> {
     #[inline]
     pub fn risk_at(&self, p: DVec2, t: f64) -> f64 {
         self.risk.risk(p, self.time_offset + t)
+    }
+    /// [`MovingRisk::near`] at OCP time `t`.
+    #[inline]
+    pub fn near(&self, centre: DVec2, radius: f64, t: f64) -> Near {
+        self.risk.near(centre, radius, self.time_offset + t)
+    }
+    /// [`MovingView::risk_at`] at a point of the disc of `near`.
+    #[inline]
+    pub fn risk_near(&self, near: Near, p: DVec2, t: f64) -> f64 {
+        self.risk.risk_near(near, p, self.time_offset + t)
+    }
+    /// [`MovingView::value_gradient`] at a point of the disc of `near`.
+    #[inline]
+    pub fn value_gradient_near(&self, near: Near, p: DVec2, t: f64) -> (f64, DVec2) {
+        self.risk.value_gradient_near(near, p, self.time_offset + t)
+    }
+    /// [`MovingView::value_gradient_hessian`] at a point of the disc of `near`.
+    #[inline]
+    pub fn value_gradient_hessian_near(&self, near: Near, p: DVec2, t: f64) -> RiskEval {
+        self.risk
+            .value_gradient_hessian_near(near, p, self.time_offset + t)
     }
 }
 

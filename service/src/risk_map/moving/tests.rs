@@ -282,3 +282,71 @@ fn a_scene_without_moving_objects_is_the_static_map() {
         car.risk(DVec2::new(5.0, 0.0), 1.0)
     );
 }
+
+/// A deterministic uniform number in [0, 1) (a 64-bit LCG's high bits).
+fn uniform(state: &mut u64) -> f64 {
+    *state = state
+        .wrapping_mul(6_364_136_223_846_793_005)
+        .wrapping_add(1_442_695_040_888_963_407);
+    (*state >> 11) as f64 / (1u64 << 53) as f64
+}
+
+#[test]
+fn culling_by_near_gives_the_full_sums_bit_for_bit() {
+    // 70 objects (more than the 64 that `near` culls) on a 10 m grid, each with its own
+    // velocity, so boxes of every orientation and speed cross the samples' discs
+    let mut rng = 7u64;
+    let mut pts = Vec::new();
+    for i in 0..70 {
+        let centre = DVec2::new((i % 10) as f64 * 10.0, (i / 10) as f64 * 10.0);
+        let v = DVec2::from_angle(uniform(&mut rng) * 6.3) * (1.0 + 13.0 * uniform(&mut rng));
+        let risk = 10.0 + 30.0 * uniform(&mut rng);
+        pts.extend(box_points(centre, 3.0, 1.5, 0.25, risk, v));
+    }
+    let m = MovingRisk::from_points(pts.into_iter(), &MovingRiskSettings::default());
+    assert_eq!(m.objects().len(), 70);
+    let (mut nonzero, mut culled) = (0, 0);
+    for _ in 0..4000 {
+        let centre = DVec2::new(
+            -10.0 + 110.0 * uniform(&mut rng),
+            -10.0 + 80.0 * uniform(&mut rng),
+        );
+        let radius = 3.0 * uniform(&mut rng);
+        let t = -0.5 + 3.5 * uniform(&mut rng);
+        let near = m.near(centre, radius, t);
+        culled += usize::from(near.count() < 64);
+        for _ in 0..4 {
+            let p =
+                centre + DVec2::from_angle(uniform(&mut rng) * 6.3) * radius * uniform(&mut rng);
+            let full = m.value_gradient_hessian(p, t);
+            let cut = m.value_gradient_hessian_near(near, p, t);
+            assert_eq!(full.value.to_bits(), cut.value.to_bits(), "{p} {t}");
+            assert_eq!(full.grad, cut.grad, "{p} {t}");
+            assert_eq!(full.hess, cut.hess, "{p} {t}");
+            let (v, g) = m.value_gradient(p, t);
+            let (vc, gc) = m.value_gradient_near(near, p, t);
+            assert_eq!((v.to_bits(), g), (vc.to_bits(), gc), "{p} {t}");
+            assert_eq!(m.risk(p, t).to_bits(), m.risk_near(near, p, t).to_bits());
+            nonzero += usize::from(v > 0.0);
+        }
+    }
+    // the samples hit objects often, and the bound drops most objects for most discs
+    assert!(nonzero > 1000, "{nonzero} samples with risk");
+    assert!(culled > 3000, "{culled} discs culled");
+}
+
+#[test]
+fn near_keeps_an_object_whose_box_reaches_the_disc() {
+    // a car at the origin moving +x at 10 m/s: at t = 1 its box (grown by m(1) and W)
+    // ends at x = 10 + 2.25 + 0.5 + 0.5; a disc just beyond keeps it only if it reaches
+    let m = one_car(DVec2::new(10.0, 0.0));
+    let edge = 10.0 + 2.25 + m.inflation(1.0) + DEFAULT_TRANSITION_WIDTH;
+    let p = DVec2::new(edge - 0.01, 0.0);
+    assert!(m.risk(p, 1.0) > 0.0);
+    let near = m.near(DVec2::new(edge + 0.5, 0.0), 0.52, 1.0);
+    assert_eq!(near.count(), 1);
+    assert_eq!(m.risk_near(near, p, 1.0), m.risk(p, 1.0));
+    // far away (the reach bound is a disc around the box's corners: about 4 m here)
+    assert_eq!(m.near(DVec2::new(edge + 3.0, 3.0), 0.5, 1.0).count(), 0);
+    assert_eq!(m.near(DVec2::new(0.0, 0.0), 0.5, 1.0).count(), 0);
+}

@@ -393,8 +393,17 @@ impl<'s, 'c, M: RiskField> Level<'s, 'c, M> {
     ) -> Option<Stop> {
         // a shortened step: the model with the budget's curvature is no better than
         // the Gauss-Newton one here (far from a solution, or nonconvex); stop paying
-        // for it in this call
-        self.curvature_off |= self.curvature_used && search.alpha < 1.0;
+        // for it in this call. With moving objects only below a quarter: a step the
+        // line search merely halved still decreased the merit, and turning the
+        // curvature off there left OCP2 creeping at the Gauss-Newton model's linear
+        // rate (the moving bench's traffic scene: 44 iterations instead of 8). Static
+        // scenes keep the rule their pinned results were made with.
+        let shortened = if self.call.map.moving().is_some() {
+            0.25
+        } else {
+            1.0
+        };
+        self.curvature_off |= self.curvature_used && search.alpha < shortened;
         let (st, set) = (&mut *self.st, self.call.settings);
         std::mem::swap(&mut st.w, &mut st.trial);
         if search.linearized {
