@@ -86,6 +86,19 @@ fn moving(c: &mut Criterion) {
             acc
         })
     });
+    // the same with the culling of the J1 samples: a reach bound per object first
+    // (`MovingRisk::near` of the sample point), the full terms of the kept ones only
+    c.bench_function("moving/eval_4096_static_plus_moving_culled", |b| {
+        b.iter(|| {
+            let mut acc = 0.0;
+            for &(p, t) in black_box(&samples) {
+                let (v, g) = map.value_gradient(p);
+                let (vm, gm) = mv.value_gradient_near(mv.near(p, 0.0, t), p, t);
+                acc += v + g.x + vm + gm.x;
+            }
+            acc
+        })
+    });
     let p = OcpProblem::from_scenario(&s).expect("problem");
     let w = p.rollout(&p.x0, [0.0, 0.05]);
     let mut lin = Linearization::default();

@@ -8,7 +8,7 @@
 //! `REPS=n` cold solves per case (for `perf record`), `ONLY=static|moving` one case,
 //! `V=1` per-solve lines, `TR=1` one traced solve.
 use riskplan_service::ocp::OcpProblem;
-use riskplan_service::risk_map::SceneRisk;
+use riskplan_service::risk_map::{MovingRisk, RiskMap, SceneRisk};
 use riskplan_service::sqp::{SqpResult, SqpSettings, TwoLevelSolver};
 use std::hint::black_box;
 use std::time::Instant;
@@ -33,6 +33,28 @@ fn line(tag: &str, r: &SqpResult) {
         r.trials,
         r.linearizations,
         r.warm_stops
+    );
+}
+
+/// The cold start the traffic scene would need: the static part solved cold, then a
+/// warm solve with the moving objects from its plan (no shift). The cold solve on the
+/// whole scene ends in a costlier local minimum (standing in the crossing); this prints
+/// what the static plan as OCP1's start gives, and its time.
+fn via_static(solver: &mut TwoLevelSolver, map: &RiskMap, mv: &MovingRisk, x0: [f64; 5]) {
+    let mut times = vec![];
+    for i in 0..5 {
+        let t = Instant::now();
+        solver.solve(&SceneRisk::new(map, None, 0.0), black_box(x0));
+        let r = solver.solve_warm(&SceneRisk::new(map, Some(mv), 0.0), black_box(x0));
+        times.push(t.elapsed().as_secs_f64() * 1e3);
+        if i == 0 {
+            line("moving via static", &r.result);
+        }
+    }
+    times.sort_by(f64::total_cmp);
+    println!(
+        "moving via static (static cold + warm with the objects) median {:.2} ms",
+        times[2]
     );
 }
 
@@ -78,6 +100,9 @@ fn main() {
         }
         times.sort_by(f64::total_cmp);
         println!("{name} cold median {:.2} ms", times[times.len() / 2]);
+        if moving.is_some() {
+            via_static(&mut solver, map, &t.moving, x0);
+        }
         if only_cold {
             continue;
         }
