@@ -86,15 +86,34 @@ fn moving(c: &mut Criterion) {
             acc
         })
     });
-    // the same with the culling of the J1 samples: a reach bound per object first
-    // (`MovingRisk::near` of the sample point), the full terms of the kept ones only
-    c.bench_function("moving/eval_4096_static_plus_moving_culled", |b| {
+    // a J1 sample as the OCP evaluates it: the moving risk at the ego's 4 body points
+    // (rear axle to front bumper, 3.6 m), all objects at each point, or culled once per
+    // sample (`MovingRisk::near` of the disc spanning the body, as `crate::ocp` does)
+    let body = [0.0, 1.2, 2.4, 3.6];
+    let heading: Vec<DVec2> = (0..samples.len())
+        .map(|i| DVec2::from_angle(i as f64 * 2.399_963))
+        .collect();
+    c.bench_function("moving/body_4096x4_moving_full", |b| {
         b.iter(|| {
             let mut acc = 0.0;
-            for &(p, t) in black_box(&samples) {
-                let (v, g) = map.value_gradient(p);
-                let (vm, gm) = mv.value_gradient_near(mv.near(p, 0.0, t), p, t);
-                acc += v + g.x + vm + gm.x;
+            for (&(p, t), &e) in black_box(&samples).iter().zip(&heading) {
+                for d in body {
+                    let (vm, gm) = mv.value_gradient(p + e * d, t);
+                    acc += vm + gm.x;
+                }
+            }
+            acc
+        })
+    });
+    c.bench_function("moving/body_4096x4_moving_culled", |b| {
+        b.iter(|| {
+            let mut acc = 0.0;
+            for (&(p, t), &e) in black_box(&samples).iter().zip(&heading) {
+                let near = mv.near(p + e * 1.8, 1.8, t);
+                for d in body {
+                    let (vm, gm) = mv.value_gradient_near(near, p + e * d, t);
+                    acc += vm + gm.x;
+                }
             }
             acc
         })
