@@ -117,6 +117,9 @@ pub(crate) struct RiccatiQp {
     pub residuals: Residuals,
     /// Whether the workspace holds a solution (a warm start is possible).
     pub has_solution: bool,
+    /// Whether the workspace held a solution when the current solve started (its
+    /// multipliers are then the floors of a warm [`Start::Shifted`]).
+    pub(super) had_solution: bool,
 }
 
 impl RiccatiQp {
@@ -185,6 +188,7 @@ impl RiccatiQp {
             shifted_fallbacks: 0,
             residuals: Residuals::default(),
             has_solution: false,
+            had_solution: false,
         }
     }
 
@@ -252,6 +256,7 @@ impl RiccatiQp {
             Start::Dual | Start::Primal if !self.has_solution => Start::Cold,
             s => s,
         };
+        self.had_solution = self.has_solution;
         self.has_solution = false;
         self.precompute(data);
         self.initialize(data, start);
@@ -395,17 +400,36 @@ impl RiccatiQp {
                 } else {
                     (SHIFTED_SLACK_MIN, SHIFTED_MU0)
                 };
+                // a shifted start keeps the previous solve's (shifted) multipliers where
+                // they are larger: the rows active there start near their multipliers
+                let warm =
+                    start == Start::Shifted && self.had_solution && self.settings.shifted_warm;
                 self.z.iter_mut().for_each(|v| *v = 0.0);
                 self.pi.iter_mut().for_each(|v| *v = 0.0);
                 for i in 0..self.s.len() {
                     let s = Self::slack(data, &self.z, i).max(s_min);
                     self.s[i] = s;
-                    self.lam[i] = mu0 / s;
+                    let prev = self.lam[i];
+                    self.lam[i] = if warm && prev.is_finite() {
+                        (mu0 / s).max(prev)
+                    } else {
+                        mu0 / s
+                    };
                 }
                 if data.quad {
-                    let sg = (-data.quad_value(&self.z)).max(1.0);
-                    self.sg = sg;
-                    self.lg = 1.0 / sg;
+                    let g0 = -data.quad_value(&self.z);
+                    let prev = self.lg;
+                    if warm && prev.is_finite() && prev > 0.0 {
+                        // the budget multiplier (4.9e4 on paper case 3) from 1 took 20
+                        // steps; s_g lam_g = mu0 unless the budget has room
+                        let lg = prev.max(mu0 / g0.max(1.0));
+                        self.lg = lg;
+                        self.sg = g0.max(mu0 / lg);
+                    } else {
+                        let sg = g0.max(1.0);
+                        self.sg = sg;
+                        self.lg = 1.0 / sg;
+                    }
                 }
             }
             Start::Dual | Start::Primal => {

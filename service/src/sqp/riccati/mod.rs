@@ -107,7 +107,12 @@ pub(crate) enum Start {
     /// `max(slack, SHIFTED_SLACK_MIN)`, multipliers `SHIFTED_MU0 / slack` (the
     /// quadratic constraint as `Cold`). For a subproblem at a point near a solution
     /// (the first one after a shift), whose step is small and whose box multipliers
-    /// are mostly 0: see [`SHIFTED_MU0`]. Needs no previous solve.
+    /// are mostly 0: see [`SHIFTED_MU0`]. Needs no previous solve; with one (and
+    /// `IpmSettings::shifted_warm`) the workspace's multipliers (the previous solve's,
+    /// shifted along by the caller) are floors: `lam_i = max(SHIFTED_MU0 / s_i,
+    /// lam_i)`, the quadratic constraint's `lam_g = max(lam_g, SHIFTED_MU0 / max(1,
+    /// -g(0)))` with `s_g = max(-g(0), SHIFTED_MU0 / lam_g)`. The equality multipliers
+    /// start at 0 (a full Newton step sets them whatever their start).
     Shifted,
     /// `z = 0`, the previous solve's multipliers (pushed away from 0), slacks from the
     /// data at `z = 0` (pushed likewise).
@@ -135,6 +140,9 @@ pub(crate) struct IpmSettings {
     /// [`Start::Shifted`]: iterations after which a solve that has not converged
     /// starts again from `Cold` (the SQP uses [`SHIFTED_MAX_ITER`]).
     pub shifted_max_iter: u32,
+    /// [`Start::Shifted`] with a previous solution in the workspace: its multipliers
+    /// (box rows and the quadratic constraint) are floors of the start's.
+    pub shifted_warm: bool,
 }
 
 /// The push factor of a warm restart (see `IpmSettings::restart_below`).

@@ -108,6 +108,11 @@ pub(crate) trait Subproblem: std::fmt::Debug + Send {
     fn shifted_next(&mut self) {}
     /// The multipliers follow a shift of the plan by `stages` intervals.
     fn shift_warm(&mut self, _stages: usize) {}
+    /// The multipliers follow a shift of the plan by `stages` (a fraction of) intervals,
+    /// interpolated; the next solve starts from [`Start::Shifted`].
+    fn shift_fraction(&mut self, _stages: f64) {
+        self.shifted_next();
+    }
     /// The warm-start state, for snapshots.
     fn warm_state(&self) -> (WarmState, Start) {
         (WarmState::default(), Start::Cold)

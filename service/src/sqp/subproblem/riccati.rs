@@ -51,6 +51,7 @@ impl RiccatiSubproblem {
                 // off: see `riccati::WARM_RESTART_BELOW` for what it did
                 restart_below: 0.0,
                 shifted_max_iter: SHIFTED_MAX_ITER,
+                shifted_warm: settings.qp_shifted_warm,
             },
         );
         RiccatiSubproblem {
@@ -166,6 +167,36 @@ impl RiccatiSubproblem {
                 }
             }
         }
+    }
+}
+
+impl RiccatiSubproblem {
+    /// Moves the workspace's equality and box multipliers by `whole + frac` intervals:
+    /// stage `k` takes the old `k + whole` and `k + whole + 1` interpolated by `frac`
+    /// (the tail repeats the last stage).
+    fn shift_multipliers(&mut self, whole: usize, frac: f64) {
+        let n = self.layout.n;
+        // `v[k]` (blocks of `w` from `first`, `count` blocks) takes the old blocks
+        // `k + whole` and `k + whole + 1`, the last one repeated
+        let shift = |v: &mut [f64], w: usize, count: usize| {
+            for k in 0..count {
+                let a = (k + whole).min(count - 1);
+                let b = (k + whole + 1).min(count - 1);
+                for i in 0..w {
+                    let va = v[w * a + i];
+                    v[w * k + i] = if frac == 0.0 {
+                        va
+                    } else {
+                        (1.0 - frac) * va + frac * v[w * b + i]
+                    };
+                }
+            }
+        };
+        shift(&mut self.ipm.pi, NX, n + 1);
+        // box rows: 4 per interval (controls), then 5 per node k = 1..N (see `box_rows`)
+        let (controls, states) = self.ipm.lam.split_at_mut(4 * n);
+        shift(controls, 4, n);
+        shift(states, 5, n);
     }
 }
 
@@ -294,32 +325,21 @@ impl Subproblem for RiccatiSubproblem {
             self.next_start = Start::Cold;
             return;
         }
+        self.shift_multipliers(stages, 0.0);
         if !self.warm_after_shift {
             self.next_start = Start::Shifted;
             return;
         }
         self.next_push = self.push_shift;
-        let pi = &mut self.ipm.pi;
-        for k in 0..=n {
-            let src = (k + stages).min(n);
-            for i in 0..NX {
-                pi[NX * k + i] = pi[NX * src + i];
-            }
-        }
-        // box rows: 4 per interval (controls), then 5 per node k = 1..N (see `box_rows`)
-        let lam = &mut self.ipm.lam;
-        for k in 0..n {
-            let src = (k + stages).min(n - 1);
-            for i in 0..4 {
-                lam[4 * k + i] = lam[4 * src + i];
-            }
-        }
-        let base = 4 * n;
-        for k in 1..=n {
-            let src = (k + stages).min(n);
-            for i in 0..5 {
-                lam[base + 5 * (k - 1) + i] = lam[base + 5 * (src - 1) + i];
-            }
+    }
+
+    /// As `shift_warm` for a fraction of an interval (the multipliers interpolated);
+    /// the next subproblem starts from [`Start::Shifted`].
+    fn shift_fraction(&mut self, stages: f64) {
+        self.next_start = Start::Shifted;
+        if stages.is_finite() && stages > 0.0 && stages < self.layout.n as f64 {
+            let whole = stages.floor();
+            self.shift_multipliers(whole as usize, stages - whole);
         }
     }
 
@@ -347,5 +367,9 @@ impl RiccatiSubproblem {
     /// Sets the step (as if a solve had returned it).
     pub(super) fn set_step(&mut self, dw: &[f64]) {
         self.ipm.z.copy_from_slice(dw);
+    }
+    /// The workspace's equality and box multipliers and the next start.
+    pub(super) fn warm_multipliers(&mut self) -> (&mut Vec<f64>, &mut Vec<f64>, Start) {
+        (&mut self.ipm.pi, &mut self.ipm.lam, self.next_start)
     }
 }

@@ -161,3 +161,61 @@ fn both_backends_get_the_same_numbers() {
     }
     assert_eq!(checked, 12);
 }
+
+/// A shift by a fraction of an interval moves the Riccati workspace's multipliers along
+/// by linear interpolation (stage `k` from the old `k + 1.25`; the tail repeats the
+/// last stage), a whole-interval shift copies them exactly, and both make the next
+/// solve start from `Start::Shifted`.
+#[test]
+fn shift_moves_the_multipliers_by_interpolation() {
+    let p = OcpProblem::from_scenario(&crate::sqp::tests::case(1)).unwrap();
+    let n = p.intervals();
+    let set = SqpSettings::default();
+    let mut ri = riccati::RiccatiSubproblem::new(Layout::new(&p, Stage::Steering), &set);
+    // pi: stage index + i / 10; box rows: 4 per interval, then 5 per node 1..N
+    let fill = |ri: &mut riccati::RiccatiSubproblem| {
+        let (pi, lam, _) = ri.warm_multipliers();
+        for (j, v) in pi.iter_mut().enumerate() {
+            *v = (j / NX) as f64 + (j % NX) as f64 / 10.0;
+        }
+        for (j, v) in lam.iter_mut().enumerate() {
+            *v = if j < 4 * n {
+                (j / 4) as f64 + (j % 4) as f64 / 10.0
+            } else {
+                100.0 + ((j - 4 * n) / 5) as f64 + ((j - 4 * n) % 5) as f64 / 10.0
+            };
+        }
+    };
+    fill(&mut ri);
+    ri.shift_fraction(1.25);
+    let (pi, lam, start) = ri.warm_multipliers();
+    assert_eq!(start, Start::Shifted);
+    let want = |k: usize, last: usize| (k as f64 + 1.25).min(last as f64);
+    for k in 0..=n {
+        for i in 0..NX {
+            let v = pi[NX * k + i] - i as f64 / 10.0;
+            assert!((v - want(k, n)).abs() < 1e-12, "pi {k}/{i}: {v}");
+        }
+    }
+    for k in 0..n {
+        for i in 0..4 {
+            let v = lam[4 * k + i] - i as f64 / 10.0;
+            assert!(
+                (v - want(k, n - 1)).abs() < 1e-12,
+                "control row {k}/{i}: {v}"
+            );
+        }
+        for i in 0..5 {
+            let v = lam[4 * n + 5 * k + i] - 100.0 - i as f64 / 10.0;
+            assert!((v - want(k, n - 1)).abs() < 1e-12, "state row {k}/{i}: {v}");
+        }
+    }
+    fill(&mut ri);
+    ri.shift_warm(2);
+    let (pi, lam, start) = ri.warm_multipliers();
+    assert_eq!(start, Start::Shifted);
+    assert_eq!(pi[0], 2.0);
+    assert_eq!(pi[NX * n], n as f64);
+    assert_eq!(lam[4 * n], 102.0);
+    assert_eq!(lam[4 * n - 4], (n - 1) as f64);
+}

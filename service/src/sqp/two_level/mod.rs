@@ -254,7 +254,8 @@ impl TwoLevelSolver {
             || settings.qp_warm_start != self.settings.qp_warm_start
             || settings.qp_warm_push != self.settings.qp_warm_push
             || settings.qp_warm_after_shift != self.settings.qp_warm_after_shift
-            || settings.qp_warm_push_shift != self.settings.qp_warm_push_shift;
+            || settings.qp_warm_push_shift != self.settings.qp_warm_push_shift
+            || settings.qp_shifted_warm != self.settings.qp_shifted_warm;
         self.problem.set_objective(settings.j2_objective())?;
         self.settings = settings;
         if rebuild {
@@ -833,16 +834,17 @@ impl TwoLevelSolver {
         }
         self.risk.w = shift_w(&self.problem, &self.risk.w, dt);
         self.steering.w = shift_w(&self.problem, &self.steering.w, dt);
-        // with `qp_warm_after_shift` the subproblem multipliers move with the plan if dt
-        // is a whole number of intervals; otherwise (and by default) the next
-        // subproblems start cold with the smaller barrier parameter for a point near a
-        // solution (`riccati::Start::Shifted`)
+        // the subproblem multipliers move with the plan (interpolated for a fraction of
+        // an interval); the next subproblems start from them with
+        // `qp_warm_after_shift` if dt is a whole number of intervals, otherwise (and by
+        // default) from the start for a point near a solution (`riccati::Start::Shifted`,
+        // which keeps them as floors with `qp_shifted_warm`)
         let j = dt / self.problem.h();
         for st in [&mut self.risk, &mut self.steering] {
             if (j - j.round()).abs() <= 1e-6 {
                 st.subproblem.shift_warm(j.round() as usize);
             } else if j < self.problem.intervals() as f64 {
-                st.subproblem.shifted_next();
+                st.subproblem.shift_fraction(j);
             } else {
                 st.subproblem.cold_next();
             }
