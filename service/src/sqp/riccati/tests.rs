@@ -747,6 +747,9 @@ fn riccati_kernel_timing_diagnostic() {
         let mut ipm = RiccatiQp::new(&d, settings(1e-6));
         assert_eq!(ipm.solve(&d, Start::Cold), SubproblemStatus::Solved);
         let its = ipm.iterations;
+        let refs = ipm.refinements;
+        ipm.solve(&d, Start::Cold);
+        let refs = ipm.refinements - refs;
         let solve = least(300, &mut || {
             ipm.solve(&d, Start::Cold);
         });
@@ -773,7 +776,7 @@ fn riccati_kernel_timing_diagnostic() {
             ipm.direction(&d, false);
         });
         eprintln!(
-            "{name}: solve {solve:.1} us ({its} iterations, {:.1} us each); per iteration: residuals {res:.2}, iterate {:.2}, factor {fac:.2}, full_solve {sol:.2}, direction {dir:.2} us",
+            "{name}: solve {solve:.1} us ({its} iterations, {:.1} us each, {refs} refinement steps); per iteration: residuals {res:.2}, iterate {:.2}, factor {fac:.2}, full_solve {sol:.2}, direction {dir:.2} us",
             solve / its as f64,
             it - clone
         );
@@ -992,7 +995,10 @@ fn shifted_warm_start_solves_closed_loop_subproblems_like_cold() {
             // is determined only loosely by a 1e-6 tolerance): compare the optimal value
             let (fc, fw) = (d.objective(&cold.z), d.objective(&w.z));
             let tol = 1e-5 * fc.abs().max(1.0);
-            assert!((fc - fw).abs() <= tol, "level {level}: objective {fw} vs {fc}");
+            assert!(
+                (fc - fw).abs() <= tol,
+                "level {level}: objective {fw} vs {fc}"
+            );
         }
     }
     eprintln!("closed-loop subproblems: {its_cold} iterations cold, {its_warm} warm shifted");
