@@ -176,8 +176,8 @@ impl RiccatiSubproblem {
     /// (the tail repeats the last stage).
     fn shift_multipliers(&mut self, whole: usize, frac: f64) {
         let n = self.layout.n;
-        // `v[k]` (blocks of `w` from `first`, `count` blocks) takes the old blocks
-        // `k + whole` and `k + whole + 1`, the last one repeated
+        // block `k` of `v` (`count` blocks of `w`) takes the old blocks `k + whole` and
+        // `k + whole + 1` (ascending: both are read before they are overwritten)
         let shift = |v: &mut [f64], w: usize, count: usize| {
             for k in 0..count {
                 let a = (k + whole).min(count - 1);
