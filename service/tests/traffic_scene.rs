@@ -71,10 +71,16 @@ fn traffic_scene_has_ten_objects_and_none_near_the_ego_early() {
 fn traffic_scene_crosses_the_static_plan_later_in_the_horizon() {
     let t = traffic::traffic();
     let ps = OcpProblem::from_scenario(&t.static_scenario).expect("problem");
-    let mut solver = TwoLevelSolver::new(&ps, SqpSettings::default()).expect("solver");
+    // the constant-control seeds only: their OCP1 plan on paper case 3 stops in the
+    // crossing (the default seeds find a path past it, see `SqpSettings::seed_switch`)
+    let set = SqpSettings::builder()
+        .seed_switch(vec![0.0])
+        .build()
+        .expect("settings");
+    let mut solver = TwoLevelSolver::new(&ps, set).expect("solver");
     let r = solver.solve(&SceneRisk::new(&t.static_map, None, 0.0), ps.x0);
     let early = (1.5 / ps.h()).round() as usize;
-    // OCP1's plan on paper case 3 stops in the crossing: cross traffic reaches it late
+    // that plan stops in the crossing: cross traffic reaches it late
     let along = moving_risk_along(&ps, &t.moving, &r.risk.states);
     assert!(along[..=early].iter().all(|&r| r == 0.0), "{along:?}");
     assert!(along[early..].iter().any(|&r| r > 0.0), "{along:?}");
