@@ -186,6 +186,13 @@ fn bench(c: &mut Criterion) {
         solves_only(&cases, n);
         return;
     }
+    if let Some(n) = std::env::var("FIT_BENCH_ASSEMBLIES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+    {
+        assemblies_only(&cases, n);
+        return;
+    }
     if std::env::var_os("FIT_BENCH_SUMMARY_ONLY").is_some() {
         fixed_point_and_summary(&cases);
         return;
@@ -293,6 +300,37 @@ fn solves_only(cases: &[Case], n: usize) {
             r.products,
             r.kkt_residual,
             r.status
+        );
+    }
+}
+
+/// `FIT_BENCH_ASSEMBLIES=n` (for `perf stat -e cycles:u`, as [`solves_only`]): `n`
+/// assemblies of case `FIT_BENCH_CASE` (the moved cloud if `FIT_BENCH_KIND=warm`),
+/// with the thread's CPU time per assembly.
+fn assemblies_only(cases: &[Case], n: usize) {
+    let case = &cases[std::env::var("FIT_BENCH_CASE")
+        .ok()
+        .and_then(|v| v.parse::<usize>().ok())
+        .unwrap_or(0)
+        .min(cases.len() - 1)];
+    let warm = std::env::var("FIT_BENCH_KIND").ok().as_deref() == Some("warm");
+    let data = if warm { &case.moved } else { &case.points };
+    let mut f = fitter(case, VARIANTS[0]);
+    let (mut times, mut walls) = (Vec::with_capacity(n), Vec::with_capacity(n));
+    for _ in 0..n {
+        let (c0, t0) = (cpu_ms(), Instant::now());
+        f.assemble(data.iter().copied());
+        walls.push(t0.elapsed().as_secs_f64() * 1e3);
+        times.push(cpu_ms() - c0);
+    }
+    if n > 0 {
+        let [mean, ..] = mean_min_max(&times);
+        let [median, lo, _] = stats(walls);
+        println!(
+            "{} x{n} assemblies: cpu ms mean {mean:.3} ({:.0} ns/pt); wall ms min {lo:.3} \
+             median {median:.3}",
+            case.label,
+            mean * 1e6 / data.len() as f64
         );
     }
 }

@@ -11,18 +11,20 @@
 //! buffers kept in the fitter). A point's outer product `(bx bx^T) (x) (by by^T)` has
 //! only `P1 x P2` distinct numbers (`P = k (k + 1) / 2` products `b_a b_b`, `a <= b`,
 //! per direction: 10 x 10 for cubic), so each cell sums `px py^T` (100 multiply-adds
-//! per point for cubic instead of 136 for the upper half of the 16 x 16 block) and
-//! adds the upper half of its block into the DIA planes once. The lower half is a
-//! shifted copy of the upper planes (symmetry), the diagonal gets lambda.
+//! per point for cubic instead of 136 for the upper half of the 16 x 16 block); the
+//! cells' sums become the DIA planes in [`cells`] (four cells per vector, each x-line
+//! of H written once).
 
 // `!(a > b)` deliberately treats NaN as invalid.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 use glam::DVec2;
 
+mod cells;
+
 use super::NormalMatrix;
 use crate::risk_map::basis::{KnotVector, MAX_ORDER};
-use crate::risk_map::fit::simd::{madd, simd_available, simd_pair};
+use crate::risk_map::fit::simd::{simd_available, simd_pair};
 
 /// Polynomial coefficients of the non-zero basis functions on every knot span of one
 /// direction.
@@ -36,6 +38,9 @@ pub(crate) struct SpanPolynomials {
     start: Vec<f64>,
     /// `1 / (t_{s+1} - t_s)` of each cell (0 on empty spans).
     inv_width: Vec<f64>,
+    /// `1 / spacing` of equal spans (else 0) and the domain's right end (m).
+    scale: f64,
+    end: f64,
 }
 
 impl SpanPolynomials {
@@ -90,34 +95,40 @@ impl SpanPolynomials {
             coef,
             start,
             inv_width,
+            scale: kv.uniform_spacing().map_or(0.0, |h| 1.0 / h),
+            end: kv.domain().1,
         }
     }
 
     /// Knot cell (span - (k - 1)) and local coordinate `u` of `x` (in the domain).
     #[inline(always)]
     pub(super) fn locate(&self, kv: &KnotVector, x: f64) -> (usize, f64) {
-        let c = kv.find_span(x) + 1 - self.k;
+        let c = self.cell_of(kv, x);
         (c, (x - self.start[c]) * self.inv_width[c])
+    }
+
+    /// The cell of [`KnotVector::find_span`], for equal spans by a guess and one
+    /// branch-free correction each way (the guess is off by at most one cell through
+    /// rounding), checked: anything else goes to `find_span`.
+    #[inline(always)]
+    fn cell_of(&self, kv: &KnotVector, x: f64) -> usize {
+        let last = self.start.len() - 1;
+        if self.scale > 0.0 && x > self.start[0] && x < self.end {
+            let guess = (((x - self.start[0]) * self.scale) as usize).min(last);
+            let c = guess - usize::from(guess > 0 && x < self.start[guess]);
+            let c = c + usize::from(c < last && x >= self.start[c + 1]);
+            let above = c == last || x < self.start[c + 1];
+            if x >= self.start[c] && above {
+                return c;
+            }
+        }
+        kv.find_span(x) + 1 - self.k
     }
 
     /// The coefficients of cell `c`, `[p][a]` with stride `k`.
     #[inline(always)]
     fn cell(&self, c: usize) -> &[f64] {
         &self.coef[c * self.k * self.k..(c + 1) * self.k * self.k]
-    }
-
-    /// The `K` basis values at `u` in cell `c` (Horner, vectorised over the functions).
-    #[inline(always)]
-    fn eval<const K: usize, const FMA: bool>(&self, c: usize, u: f64) -> [f64; K] {
-        let cf = &self.coef[c * K * K..(c + 1) * K * K];
-        let mut b = [0.0; K];
-        b.copy_from_slice(&cf[(K - 1) * K..K * K]);
-        for p in (0..K - 1).rev() {
-            for a in 0..K {
-                b[a] = madd::<FMA>(b[a], u, cf[p * K + a]);
-            }
-        }
-        b
     }
 
     /// The `k` basis values at `u` in cell `c` into `out[..k]` (any order).
@@ -154,6 +165,8 @@ pub(crate) struct Assembly {
 struct Polys {
     poly_x: SpanPolynomials,
     poly_y: SpanPolynomials,
+    /// `poly_y`'s coefficients lane by lane (see [`cells::lane_coefficients`]).
+    lanes_y: Vec<[f64; cells::LANES]>,
     /// AVX2 + FMA kernels available (checked once at construction).
     simd: bool,
 }
@@ -169,9 +182,8 @@ struct Buffers {
     start: Vec<u32>,
     cursor: Vec<u32>,
     sorted: Vec<[f64; 3]>,
-    /// DIA offsets of the entries of one cell's block and their index in its sums.
-    flush: Vec<(usize, usize)>,
-    /// One column of cells' sums during the assembly, `[sum][cy]`.
+    /// The ring of the last `k1` columns of cells' sums, `[column][sum][cy]` (see
+    /// [`cells`]).
     colbuf: Vec<f64>,
 }
 
@@ -198,10 +210,12 @@ fn usable([kx, ky]: Knots<'_>, p: DVec2, z: f64) -> bool {
 impl Assembly {
     /// The polynomials of `knots` and empty buffers.
     pub(crate) fn new([kx, ky]: Knots<'_>) -> Self {
+        let poly_y = SpanPolynomials::new(ky);
         Self {
             polys: Polys {
                 poly_x: SpanPolynomials::new(kx),
-                poly_y: SpanPolynomials::new(ky),
+                lanes_y: cells::lane_coefficients(&poly_y),
+                poly_y,
                 simd: simd_available(),
             },
             buf: Buffers::default(),
@@ -218,8 +232,6 @@ impl Assembly {
         h: &mut NormalMatrix,
         rhs: &mut [f64],
     ) -> Assembled {
-        h.dia.fill(0.0);
-        rhs.fill(0.0);
         let mut zz = 0.0;
         let (k1, k2) = (h.k1, h.k2);
         let mut out = Sums {
@@ -227,20 +239,13 @@ impl Assembly {
             rhs: &mut *rhs,
             zz: &mut zz,
         };
+        // The bucketed kernels write every entry of H and A^T z.
         let (used, skipped) = match (k1, k2) {
-            (4, 4) => self.bucketed::<4, 4, 10, 10>(knots, points, &mut out),
-            (3, 3) => self.bucketed::<3, 3, 6, 6>(knots, points, &mut out),
-            (2, 2) => self.bucketed::<2, 2, 3, 3>(knots, points, &mut out),
-            _ => self.per_point_any(knots, points, &mut out),
+            (4, 4) => self.bucketed::<4, 4, 10, 10>(knots, lambda, points, &mut out),
+            (3, 3) => self.bucketed::<3, 3, 6, 6>(knots, lambda, points, &mut out),
+            (2, 2) => self.bucketed::<2, 2, 3, 3>(knots, lambda, points, &mut out),
+            _ => self.per_point_any(knots, lambda, points, &mut out),
         };
-        h.mirror_dia();
-        let centre = (k1 - 1) * h.sw + (k2 - 1);
-        for i in 0..h.n1 {
-            let at = h.dia_index(centre, i, 0);
-            for v in &mut h.dia[at..at + h.n2] {
-                *v += lambda;
-            }
-        }
         Assembled { used, skipped, zz }
     }
 
@@ -249,6 +254,7 @@ impl Assembly {
     fn bucketed<const K1: usize, const K2: usize, const P1: usize, const P2: usize>(
         &mut self,
         knots: Knots<'_>,
+        lambda: f64,
         points: impl IntoIterator<Item = (DVec2, f64)>,
         out: &mut Sums<'_>,
     ) -> (usize, usize) {
@@ -285,34 +291,22 @@ impl Assembly {
             self.buf.sorted[*d as usize] = self.buf.raw[k];
             *d += 1;
         }
-        // Where each of the cell's P1 x P2 sums goes: (DIA offset from the cell's base,
-        // index into the sums), the upper half of the block in row order.
-        self.buf.flush.clear();
-        let (sw, ss, n2) = (out.h.sw, out.h.ss, out.h.n2);
-        for ai in 0..K1 {
-            for aj in 0..K2 {
-                for bi in ai..K1 {
-                    let first = if bi == ai { aj } else { 0 };
-                    for bj in first..K2 {
-                        let e = (bi + K1 - 1 - ai) * sw + (bj + K2 - 1 - aj);
-                        let m = pair(K1, ai, bi) * P2 + pair(K2, aj, bj);
-                        self.buf.flush.push(((ai * ss + e) * n2 + aj, m));
-                    }
-                }
-            }
-        }
-        self.polys.cells_simd::<K1, K2, P1, P2>(&mut self.buf, out);
+        self.polys
+            .cells_simd::<K1, K2, P1, P2>(&mut self.buf, lambda, out);
         (used, skipped)
     }
 
     /// Any orders: each point adds the upper half of its outer product to the DIA
-    /// planes directly (no bucketing).
+    /// planes directly (no bucketing), then the lower half by symmetry and lambda.
     fn per_point_any(
         &mut self,
         knots: Knots<'_>,
+        lambda: f64,
         points: impl IntoIterator<Item = (DVec2, f64)>,
         out: &mut Sums<'_>,
     ) -> (usize, usize) {
+        out.h.dia.fill(0.0);
+        out.rhs.fill(0.0);
         let (k1, k2) = (out.h.k1, out.h.k2);
         let (sw, ss, n2) = (out.h.sw, out.h.ss, out.h.n2);
         let (mut used, mut skipped) = (0, 0);
@@ -345,6 +339,15 @@ impl Assembly {
             }
             *out.zz += z * z;
         }
+        let h = &mut *out.h;
+        h.mirror_dia();
+        let centre = (k1 - 1) * h.sw + (k2 - 1);
+        for i in 0..h.n1 {
+            let at = h.dia_index(centre, i, 0);
+            for v in &mut h.dia[at..at + h.n2] {
+                *v += lambda;
+            }
+        }
         (used, skipped)
     }
 }
@@ -355,81 +358,9 @@ impl Polys {
         fn cells_simd / cells_avx2 <K1: usize, K2: usize, P1: usize, P2: usize>(
             &self,
             buf: &mut Buffers,
+            lambda: f64,
             out: &mut Sums<'_>,
         ) -> () = cells if simd
-    }
-
-    /// Per cell: sum `px py^T` and `bx by^T z` over its points into a column buffer
-    /// (`colbuf[m * ncy + cy]`, one column of cells `cx` at a time), then add the
-    /// column to the DIA planes and `rhs` with contiguous (vectorised) adds along y.
-    #[inline(always)]
-    fn cells<
-        const FMA: bool,
-        const K1: usize,
-        const K2: usize,
-        const P1: usize,
-        const P2: usize,
-    >(
-        &self,
-        buf: &mut Buffers,
-        out: &mut Sums<'_>,
-    ) {
-        let (ncx, ncy) = (out.h.n1 + 1 - K1, out.h.n2 + 1 - K2);
-        let (ss, n2) = (out.h.ss, out.h.n2);
-        let nm = P1 * P2;
-        buf.colbuf.clear();
-        buf.colbuf.resize((nm + K1 * K2) * ncy, 0.0);
-        let (mbuf, rbuf) = buf.colbuf.split_at_mut(nm * ncy);
-        let mut zz = 0.0;
-        for cx in 0..ncx {
-            for cy in 0..ncy {
-                let cell = cx * ncy + cy;
-                let (a, b) = (buf.start[cell] as usize, buf.start[cell + 1] as usize);
-                let mut m = [[0.0; P2]; P1];
-                let mut rz = [[0.0; K2]; K1];
-                for &[u, v, z] in &buf.sorted[a..b] {
-                    let bx = self.poly_x.eval::<K1, FMA>(cx, u);
-                    let by = self.poly_y.eval::<K2, FMA>(cy, v);
-                    let px = pair_products::<K1, P1>(&bx);
-                    let py = pair_products::<K2, P2>(&by);
-                    for p in 0..P1 {
-                        for q in 0..P2 {
-                            m[p][q] = madd::<FMA>(px[p], py[q], m[p][q]);
-                        }
-                    }
-                    for ai in 0..K1 {
-                        let s = bx[ai] * z;
-                        for aj in 0..K2 {
-                            rz[ai][aj] = madd::<FMA>(s, by[aj], rz[ai][aj]);
-                        }
-                    }
-                    zz = madd::<FMA>(z, z, zz);
-                }
-                for (k, &v) in m.as_flattened().iter().enumerate() {
-                    mbuf[k * ncy + cy] = v;
-                }
-                for (k, &v) in rz.as_flattened().iter().enumerate() {
-                    rbuf[k * ncy + cy] = v;
-                }
-            }
-            let base = cx * ss * n2;
-            for &(off, mi) in &buf.flush {
-                let dst = &mut out.h.dia[base + off..base + off + ncy];
-                for (d, &v) in dst.iter_mut().zip(&mbuf[mi * ncy..(mi + 1) * ncy]) {
-                    *d += v;
-                }
-            }
-            for ai in 0..K1 {
-                for aj in 0..K2 {
-                    let row = (cx + ai) * n2 + aj;
-                    let src = &rbuf[(ai * K2 + aj) * ncy..(ai * K2 + aj + 1) * ncy];
-                    for (d, &v) in out.rhs[row..row + ncy].iter_mut().zip(src) {
-                        *d += v;
-                    }
-                }
-            }
-        }
-        *out.zz += zz;
     }
 }
 
@@ -471,20 +402,6 @@ impl NormalMatrix {
 const fn pair(k: usize, a: usize, b: usize) -> usize {
     let (a, b) = if a <= b { (a, b) } else { (b, a) };
     a * k - a * a.saturating_sub(1) / 2 + (b - a)
-}
-
-/// The `P = K (K + 1) / 2` products `b_a b_b`, `a <= b`, in [`pair`] order.
-#[inline(always)]
-fn pair_products<const K: usize, const P: usize>(b: &[f64; K]) -> [f64; P] {
-    let mut out = [0.0; P];
-    let mut idx = 0;
-    for a in 0..K {
-        for c in a..K {
-            out[idx] = b[a] * b[c];
-            idx += 1;
-        }
-    }
-    out
 }
 
 #[cfg(test)]
@@ -642,6 +559,115 @@ mod tests {
                         if di.unsigned_abs() >= k1 || dj.unsigned_abs() >= k2 {
                             assert_eq!(dense[r * n + c], 0.0);
                         }
+                    }
+                }
+            }
+        }
+    }
+
+    /// The uniform-knot fast path of the cell search is `find_span` exactly: on every
+    /// knot, one ulp either side of it, at the ends, outside and at random.
+    #[test]
+    fn cell_search_equals_find_span() {
+        for (lo, hi, h, k) in [
+            (-30.0, 30.0, 0.5, 4),
+            (-22.0, 22.0, 0.5, 4),
+            (0.1, 7.3, 0.7, 3),
+        ] {
+            let kv = KnotVector::uniform(lo, hi, h, k).unwrap();
+            let poly = SpanPolynomials::new(&kv);
+            assert!(poly.scale > 0.0);
+            let mut xs = vec![lo, hi, lo - 1.0, hi + 1.0, f64::NAN];
+            for &t in kv.knots() {
+                xs.extend([t, t.next_down(), t.next_up()]);
+            }
+            xs.extend((0..2000u64).map(|s| lo + (hi - lo) * hash(s + 17)));
+            for x in xs {
+                let want = kv.find_span(x) + 1 - k;
+                assert_eq!(poly.cell_of(&kv, x), want, "x {x}");
+            }
+        }
+    }
+
+    /// A random cloud over uniform 0.5 m cubic knots (the default) with points on knot
+    /// lines, on the edges and corners, several cells empty and some crowded: the
+    /// bucketed kernel (four cells per vector, H written line by line) against the
+    /// per-point reference, every entry of H, A^T z and z^T z to 1e-12 relative to the
+    /// largest; the lower planes are exactly the mirrored upper ones (the solver's
+    /// sparse trial product relies on it).
+    #[test]
+    fn bucketed_kernel_equals_the_per_point_assembly_on_default_knots() {
+        let (kx, ky) = (
+            KnotVector::uniform(-6.0, 5.5, 0.5, 4).unwrap(),
+            KnotVector::uniform(2.0, 9.0, 0.5, 4).unwrap(),
+        );
+        let mut pts: Vec<(DVec2, f64)> = Vec::new();
+        for m in 0..3000u64 {
+            let (u, v) = (hash(3 * m), hash(3 * m + 1));
+            // The cloud thins out towards +x: empty cells there, crowded ones at -x.
+            let p = DVec2::new(-6.0 + 11.5 * u * u, 2.0 + 7.0 * v);
+            pts.push((p, 30.0 * hash(3 * m + 2) - 4.0));
+        }
+        for (a, &x) in kx.knots().iter().enumerate() {
+            for &y in &ky.knots()[..ky.knots().len() - 1] {
+                pts.push((DVec2::new(x, y), a as f64 * 0.1));
+            }
+        }
+        for (x, y) in [
+            (-6.0, 2.0),
+            (5.5, 9.0),
+            (-6.0, 9.0),
+            (5.5, 2.0),
+            (1.3, 9.0),
+            (5.5, 4.4),
+        ] {
+            pts.push((DVec2::new(x, y), 3.0));
+        }
+        let lambda = 0.01;
+        let (mut h, mut h_ref) = (NormalMatrix::new(&kx, &ky), NormalMatrix::new(&kx, &ky));
+        let n = h.n1 * h.n2;
+        let (mut rhs, mut rhs_ref) = (vec![f64::NAN; n], vec![f64::NAN; n]);
+        h.dia.fill(f64::NAN);
+        let mut a = Assembly::new([&kx, &ky]);
+        let done = a.run([&kx, &ky], lambda, pts.iter().copied(), &mut h, &mut rhs);
+        let (mut zz_ref, mut sums) = (0.0, 0);
+        let mut out = Sums {
+            h: &mut h_ref,
+            rhs: &mut rhs_ref,
+            zz: &mut zz_ref,
+        };
+        a.per_point_any([&kx, &ky], lambda, pts.iter().copied(), &mut out);
+        assert_eq!(done.used, pts.len());
+        assert!((done.zz - zz_ref).abs() <= 1e-12 * zz_ref);
+        let hmax = h_ref.dia.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+        let bmax = rhs_ref.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+        for (k, (&got, &want)) in h.dia.iter().zip(&h_ref.dia).enumerate() {
+            assert!(
+                (got - want).abs() <= 1e-12 * hmax,
+                "H entry {k}: {got} vs {want}"
+            );
+            sums += usize::from(want != 0.0);
+        }
+        for (got, want) in rhs.iter().zip(&rhs_ref) {
+            assert!((got - want).abs() <= 1e-12 * bmax, "{got} vs {want}");
+        }
+        assert!(sums > n * 30, "a dense stencil: {sums} non-zero entries");
+        // Exact symmetry: entry (di, dj) of row (i, j) is entry (-di, -dj) of row
+        // (i + di, j + dj).
+        let (k1, k2, sw) = (h.k1 as isize, h.k2 as isize, h.sw);
+        for i in 0..h.n1 as isize {
+            for j in 0..h.n2 as isize {
+                for di in 1 - k1..k1 {
+                    for dj in 1 - k2..k2 {
+                        let (i2, j2) = (i + di, j + dj);
+                        if i2 < 0 || j2 < 0 || i2 >= h.n1 as isize || j2 >= h.n2 as isize {
+                            continue;
+                        }
+                        let e = ((di + k1 - 1) as usize) * sw + (dj + k2 - 1) as usize;
+                        let e2 = ((k1 - 1 - di) as usize) * sw + (k2 - 1 - dj) as usize;
+                        let a = h.dia[h.dia_index(e, i as usize, j as usize)];
+                        let b = h.dia[h.dia_index(e2, i2 as usize, j2 as usize)];
+                        assert_eq!(a.to_bits(), b.to_bits(), "({i},{j}) ({di},{dj})");
                     }
                 }
             }
