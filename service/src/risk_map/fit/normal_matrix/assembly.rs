@@ -260,35 +260,44 @@ impl Assembly {
     ) -> (usize, usize) {
         let (ncx, ncy) = (out.h.n1 + 1 - K1, out.h.n2 + 1 - K2);
         let cells = ncx * ncy;
-        self.buf.raw.clear();
-        self.buf.cell.clear();
+        let Buffers {
+            raw,
+            cell,
+            start,
+            cursor,
+            sorted,
+            ..
+        } = &mut self.buf;
+        let (px, py) = (&self.polys.poly_x, &self.polys.poly_y);
+        raw.clear();
+        cell.clear();
+        // The counting sort's counts (at `c + 1`) in the same pass.
+        start.clear();
+        start.resize(cells + 1, 0);
         let mut skipped = 0;
         for (p, z) in points {
             if !usable(knots, p, z) {
                 skipped += 1;
                 continue;
             }
-            let (cx, u) = self.polys.poly_x.locate(knots[0], p.x);
-            let (cy, v) = self.polys.poly_y.locate(knots[1], p.y);
-            self.buf.raw.push([u, v, z]);
-            self.buf.cell.push((cx * ncy + cy) as u32);
+            let (cx, u) = px.locate(knots[0], p.x);
+            let (cy, v) = py.locate(knots[1], p.y);
+            let c = cx * ncy + cy;
+            raw.push([u, v, z]);
+            cell.push(c as u32);
+            start[c + 1] += 1;
         }
-        let used = self.buf.raw.len();
-        self.buf.start.clear();
-        self.buf.start.resize(cells + 1, 0);
-        for &c in &self.buf.cell {
-            self.buf.start[c as usize + 1] += 1;
-        }
+        let used = raw.len();
         for k in 1..=cells {
-            self.buf.start[k] += self.buf.start[k - 1];
+            start[k] += start[k - 1];
         }
-        self.buf.cursor.clear();
-        self.buf.cursor.extend_from_slice(&self.buf.start[..cells]);
-        self.buf.sorted.clear();
-        self.buf.sorted.resize(used, [0.0; 3]);
-        for (k, &c) in self.buf.cell.iter().enumerate() {
-            let d = &mut self.buf.cursor[c as usize];
-            self.buf.sorted[*d as usize] = self.buf.raw[k];
+        cursor.clear();
+        cursor.extend_from_slice(&start[..cells]);
+        sorted.clear();
+        sorted.resize(used, [0.0; 3]);
+        for (&c, &r) in cell.iter().zip(raw.iter()) {
+            let d = &mut cursor[c as usize];
+            sorted[*d as usize] = r;
             *d += 1;
         }
         self.polys
