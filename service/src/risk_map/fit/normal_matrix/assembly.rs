@@ -175,13 +175,14 @@ struct Polys {
 /// arguments that cannot alias).
 #[derive(Debug, Clone, Default)]
 struct Buffers {
-    /// Usable points `[x, y, z]`, their knot cell, the cell offsets of the counting
-    /// sort, its cursors, the sorted points.
+    /// Usable points `[u, v, z]` (local coordinates in their cell), their knot cell,
+    /// the cell offsets of the counting sort, its cursors, and the points' indices in
+    /// cell order (the sort moves 4-byte indices, not the points).
     raw: Vec<[f64; 3]>,
     cell: Vec<u32>,
     start: Vec<u32>,
     cursor: Vec<u32>,
-    sorted: Vec<[f64; 3]>,
+    order: Vec<u32>,
     /// The ring of the last `k1` columns of cells' sums, `[column][sum][cy]` (see
     /// [`cells`]).
     colbuf: Vec<f64>,
@@ -249,8 +250,8 @@ impl Assembly {
         Assembled { used, skipped, zz }
     }
 
-    /// Bucket the usable points by knot cell (counting sort into `sorted` as
-    /// `[u, v, z]`, offsets in `start`), then run the cell kernel.
+    /// Bucket the usable points by knot cell (`[u, v, z]` in `raw`, counting sort of
+    /// their indices into `order`, offsets in `start`), then run the cell kernel.
     fn bucketed<const K1: usize, const K2: usize, const P1: usize, const P2: usize>(
         &mut self,
         knots: Knots<'_>,
@@ -265,7 +266,7 @@ impl Assembly {
             cell,
             start,
             cursor,
-            sorted,
+            order,
             ..
         } = &mut self.buf;
         let (px, py) = (&self.polys.poly_x, &self.polys.poly_y);
@@ -293,11 +294,11 @@ impl Assembly {
         }
         cursor.clear();
         cursor.extend_from_slice(&start[..cells]);
-        sorted.clear();
-        sorted.resize(used, [0.0; 3]);
-        for (&c, &r) in cell.iter().zip(raw.iter()) {
+        order.clear();
+        order.resize(used, 0);
+        for (k, &c) in cell.iter().enumerate() {
             let d = &mut cursor[c as usize];
-            sorted[*d as usize] = r;
+            order[*d as usize] = k as u32;
             *d += 1;
         }
         self.polys

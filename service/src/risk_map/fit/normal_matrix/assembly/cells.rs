@@ -86,7 +86,7 @@ impl Polys {
             let slot = (cx % K1) * ring.rows * ring.stride;
             let col = &mut buf.colbuf[slot..slot + ring.rows * ring.stride];
             let cells = &buf.start[cx * ncy..(cx + 1) * ncy + 1];
-            self.column::<FMA, K1, K2, P1, P2>(cx, cells, &buf.sorted, ring, col);
+            self.column::<FMA, K1, K2, P1, P2>(cx, cells, (&buf.raw, &buf.order), ring, col);
             gather_line::<K1, K2, P1, P2>(cx, ncx, &buf.colbuf, ring, lambda, out);
         }
         for i in ncx..n1 {
@@ -94,7 +94,8 @@ impl Polys {
         }
         // z^T z in bucket order (as the one-cell kernel summed it).
         let mut zz = 0.0;
-        for &[_, _, z] in &buf.sorted {
+        for &k in &buf.order {
+            let z = buf.raw[k as usize][2];
             zz = madd::<FMA>(z, z, zz);
         }
         *out.zz += zz;
@@ -113,7 +114,7 @@ impl Polys {
         &self,
         cx: usize,
         cells: &[u32],
-        sorted: &[[f64; 3]],
+        (raw, order): (&[[f64; 3]], &[u32]),
         ring: Ring,
         col: &mut [f64],
     ) {
@@ -148,7 +149,7 @@ impl Polys {
                     let mut w = [0.0; LANES];
                     for l in 0..LANES {
                         if s0 + s < count[l] {
-                            [u[l], v[l], z[l]] = sorted[at[l] + s0 + s];
+                            [u[l], v[l], z[l]] = raw[order[at[l] + s0 + s] as usize];
                             w[l] = 1.0;
                         }
                     }
