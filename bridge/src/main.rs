@@ -90,17 +90,10 @@ fn load(args: &Args) -> anyhow::Result<BridgeConfig> {
     Ok(c)
 }
 
-fn init_logging(filter: Option<&str>) {
-    use tracing_subscriber::EnvFilter;
-    let filter = match filter {
-        Some(f) => EnvFilter::new(f),
-        None => EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info")),
-    };
-    tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .init();
-    iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Warn);
+/// Logs to stderr through `--log`, else `RUST_LOG`, else `info`
+/// ([`riskplan_service::logging::init`]).
+fn init_logging(flag: Option<&str>) -> anyhow::Result<()> {
+    Ok(riskplan_service::logging::init(flag, "info")?)
 }
 
 fn main() -> anyhow::Result<()> {
@@ -110,7 +103,7 @@ fn main() -> anyhow::Result<()> {
         print!("{}", config.to_toml());
         return Ok(());
     }
-    init_logging(args.log.as_deref());
+    init_logging(args.log.as_deref())?;
     riskplan_bridge::run(&config)?;
     Ok(())
 }

@@ -40,6 +40,8 @@ pub mod cycle;
 #[cfg(feature = "daemon")]
 pub mod daemon;
 pub mod error;
+#[cfg(feature = "cli")]
+pub mod logging;
 pub mod model;
 pub mod ocp;
 pub mod risk_map;

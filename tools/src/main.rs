@@ -76,24 +76,8 @@ fn main() -> Result<()> {
     }
 }
 
-/// Logs to stderr through `--log`, else `RUST_LOG`, else `warn`; a filter that does
-/// not parse is an error naming where it came from (not a silent default).
+/// Logs to stderr through `--log`, else `RUST_LOG`, else `warn`
+/// ([`riskplan_service::logging::init`]).
 fn init_logging(flag: Option<&str>) -> Result<()> {
-    use anyhow::Context;
-    use tracing_subscriber::EnvFilter;
-    let env = std::env::var("RUST_LOG")
-        .ok()
-        .filter(|v| !v.trim().is_empty());
-    let (source, filter) = match (flag, env.as_deref()) {
-        (Some(f), _) => ("--log", f),
-        (None, Some(f)) => ("RUST_LOG", f),
-        (None, None) => ("the default", "warn"),
-    };
-    let filter = EnvFilter::try_new(filter)
-        .with_context(|| format!("{source} = {filter:?} is not a log filter"))?;
-    tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .init();
-    Ok(())
+    Ok(riskplan_service::logging::init(flag, "warn")?)
 }

@@ -135,28 +135,10 @@ fn load(args: &Args) -> anyhow::Result<PlannerConfig> {
     Ok(config)
 }
 
-/// Logs to stderr through `--log`, else `RUST_LOG`, else `info`; a filter that does
-/// not parse is an error naming where it came from (not a silent default).
+/// Logs to stderr through `--log`, else `RUST_LOG`, else `info`
+/// ([`riskplan_service::logging::init`]).
 fn init_logging(flag: Option<&str>) -> anyhow::Result<()> {
-    use tracing_subscriber::EnvFilter;
-    let env = std::env::var("RUST_LOG")
-        .ok()
-        .filter(|v| !v.trim().is_empty());
-    let (source, filter) = match (flag, env.as_deref()) {
-        (Some(f), _) => ("--log", f),
-        (None, Some(f)) => ("RUST_LOG", f),
-        (None, None) => ("the default", "info"),
-    };
-    let filter = EnvFilter::try_new(filter)
-        .with_context(|| format!("{source} = {filter:?} is not a log filter"))?;
-    tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .init();
-    // iceoryx2 logs through `tracing` (workspace feature); keep its own filter at
-    // warnings so that its start-up chatter stays out of the info log.
-    iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Warn);
-    Ok(())
+    Ok(riskplan_service::logging::init(flag, "info")?)
 }
 
 fn main() -> anyhow::Result<()> {

@@ -537,9 +537,12 @@ impl Planner {
             );
             self.solver.forget();
             let mut r = self.fallback(status, &x0, out);
+            // the failed solve's work and start, for the logs and benchmarks
             r.ocp1_ns = report.ocp1_ns;
             r.ocp2_ns = report.ocp2_ns;
             r.iterations = report.iterations;
+            r.warm = report.warm;
+            r.work = report.work;
             return r;
         }
         report
