@@ -6,9 +6,12 @@ use super::level::{LevelCall, LevelReport, SqpState};
 use super::riccati::{Start, WarmState};
 use super::{SolveStatus, SqpSettings};
 use crate::Result;
-use crate::model::{NU, NX, State};
+use crate::model::State;
 use crate::ocp::{OcpProblem, Stage, Trajectory};
 use crate::risk_map::RiskField;
+
+mod seeding;
+mod warm;
 
 /// Factor by which each restart of a failed OCP2 raises the Levenberg-Marquardt mu
 /// (see `TwoLevelSolver::solve_ocp2`): 1e-4 -> 1e-2 -> 1 with the default
@@ -120,6 +123,8 @@ pub struct TwoLevelSolver {
     risk: SqpState,
     steering: SqpState,
     have_solution: bool,
+    /// Scratch for the blended warm start of OCP2 (`warm.rs`).
+    blend: Vec<f64>,
     /// Counts `solve`/`solve_warm` calls (the map is fixed within one call, so the
     /// levels reuse a linearisation at the same point only within it).
     epoch: u64,
@@ -232,6 +237,7 @@ impl TwoLevelSolver {
         Ok(TwoLevelSolver {
             risk: SqpState::new(&problem, Stage::Risk, &settings),
             steering: SqpState::new(&problem, Stage::Steering, &settings),
+            blend: vec![0.0; problem.nw()],
             problem,
             settings,
             have_solution: false,
@@ -324,42 +330,6 @@ impl TwoLevelSolver {
             .map(|d| start + std::time::Duration::from_secs_f64(d))
     }
 
-    /// The seed grid: (index, steering command, acceleration, switch interval): for
-    /// each switch time, steering-major; a later switch skips the straight seeds (they
-    /// equal the constant ones).
-    fn seed_grid(&self) -> Vec<(usize, f64, f64, usize)> {
-        let v = &self.problem.vehicle;
-        let n = self.problem.intervals();
-        let mut out = Vec::new();
-        for fw in &self.settings.seed_switch {
-            let switch = (fw * n as f64).round() as usize;
-            for fs in &self.settings.seed_steering {
-                if switch > 0 && *fs == 0.0 {
-                    continue;
-                }
-                let ds = if *fs >= 0.0 {
-                    fs * v.steer_max
-                } else {
-                    -fs * v.steer_min
-                };
-                for fb in &self.settings.seed_braking {
-                    let a = (fb * v.accel_min).clamp(v.accel_min, v.accel_max);
-                    out.push((out.len(), ds.clamp(v.steer_min, v.steer_max), a, switch));
-                }
-            }
-        }
-        out
-    }
-
-    /// Whether all node positions of `w` (k >= 1) are inside the bounds.
-    fn inside(&self, w: &[f64]) -> bool {
-        let b = self.problem.bounds();
-        (1..=self.problem.intervals()).all(|k| {
-            let x = OcpProblem::state(w, k);
-            x[0] >= b.x[0] && x[0] <= b.x[1] && x[1] >= b.y[0] && x[1] <= b.y[1]
-        })
-    }
-
     /// Cold two-level solve from `x0`: seeding, OCP1 from the best seeds, OCP2.
     pub fn solve(&mut self, map: &impl RiskField, x0: [f64; 5]) -> TwoLevelResult {
         let start = Instant::now();
@@ -387,229 +357,6 @@ impl TwoLevelSolver {
         self.steering.start_from(&self.risk);
         self.steering.reset(&self.settings);
         self.finish(&call, ocp1, work)
-    }
-
-    /// Cold OCP1: scores the rollouts, runs a few iterations from each promising seed,
-    /// continues the best to convergence (None if no seed was solved).
-    fn seeded_ocp1<M: RiskField>(&mut self, call: &Call<'_, M>, work: &mut Work) -> Option<Ocp1> {
-        let (p, map, x0) = (&self.problem, call.map, &call.x0);
-        let h = p.h();
-        let mut scored: Vec<(f64, usize, f64, f64, usize, Vec<f64>)> = self
-            .seed_grid()
-            .into_iter()
-            .map(|(i, ds, a, switch)| {
-                let w = p.rollout_switched(x0, [a, 0.0], [a, ds], switch);
-                let j1 = p.evaluate(&w, map).j1;
-                let score = if self.inside(&w) { j1 } else { f64::INFINITY };
-                (score, i, ds, a, switch, w)
-            })
-            .collect();
-        scored.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-        let keep = self.settings.seeds_to_solve.min(scored.len());
-        // phase 1: a few iterations from each promising seed
-        let mut best: Option<(LevelReport, Saved, SeedInfo)> = None;
-        let mut seeds_solved = 0;
-        let max_iter = self.settings.max_iterations;
-        let phase1 = self.settings.seed_max_iterations.min(max_iter);
-        for (score, i, ds, a, switch, w) in scored.into_iter().take(keep) {
-            if seeds_solved > 0 && call.out_of_time() {
-                break;
-            }
-            self.risk.reset(&self.settings);
-            self.risk.w = w;
-            let rep = self
-                .risk
-                .solve(&call.level(&self.problem, &self.settings, 0.0, phase1));
-            seeds_solved += 1;
-            work.add(&rep);
-            let rep = with_costs(&self.problem, rep, &self.risk.w, map);
-            let seed = SeedInfo {
-                index: i,
-                steering: ds,
-                accel: a,
-                switch_time: switch as f64 * h,
-                rollout_j1: score,
-                warm: false,
-            };
-            if best.as_ref().is_none_or(|b| better(&rep, &b.0)) {
-                best = Some((rep, Saved::of(&self.risk), seed));
-            }
-            if let Some(b) = &best
-                && b.0.status.is_converged()
-                && b.0.j1 <= 1e-12
-            {
-                break; // a zero-risk path cannot be beaten in J1
-            }
-        }
-        let (mut rep1, saved, seed) = best?;
-        saved.restore(&mut self.risk);
-        // phase 2: continue the winner to convergence
-        if rep1.status == SolveStatus::MaxIterations && rep1.iterations < max_iter {
-            let more = max_iter - rep1.iterations;
-            let rep = self
-                .risk
-                .solve(&call.level(&self.problem, &self.settings, 0.0, more));
-            work.add(&rep);
-            let ev = with_costs(&self.problem, rep, &self.risk.w, map);
-            rep1 = rep1.continued_by(&ev);
-        }
-        Some(Ocp1 {
-            report: rep1,
-            seed: Some(seed),
-            seeds_solved,
-        })
-    }
-
-    /// Warm two-level solve from the stored (shifted) solution; falls back to a cold
-    /// solve if there is none or the warm OCP1 subproblem fails.
-    pub fn solve_warm(&mut self, map: &impl RiskField, x0: [f64; 5]) -> TwoLevelResult {
-        if !self.have_solution {
-            return self.solve(map, x0);
-        }
-        let start = Instant::now();
-        if let Some(r) = self.reject_input(map, &x0, start) {
-            return r;
-        }
-        let x0 = sanitize_state(x0);
-        // a plan that does not pass near the car is no warm start
-        let gap = {
-            let w = &self.steering.w;
-            (w[0] - x0[0]).hypot(w[1] - x0[1])
-        };
-        if gap.is_nan() || gap > self.settings.warm_max_gap {
-            tracing::debug!(
-                "warm start: the shifted plan starts {gap:.3} m from x0 (> warm_max_gap {}): cold solve",
-                self.settings.warm_max_gap
-            );
-            let mut r = self.solve(map, x0);
-            r.result.total_time = start.elapsed().as_secs_f64();
-            return r;
-        }
-        let call = Call {
-            map,
-            x0,
-            start,
-            deadline: self.deadline(start),
-            warm: true,
-            iters: self.settings.warm_max_iterations,
-        };
-        let mut work = Work::default();
-        let Some(ocp1) = self.warm_ocp1(&call, &mut work) else {
-            let mut r = self.solve(map, x0);
-            r.result.total_time = start.elapsed().as_secs_f64();
-            r.result.total_iterations += work.counts.iterations;
-            return r;
-        };
-        self.finish(&call, ocp1, work)
-    }
-
-    /// Warm OCP1 from the better shifted plan, and OCP2's start point; None if OCP1
-    /// ended unusably (the caller solves cold).
-    fn warm_ocp1<M: RiskField>(&mut self, call: &Call<'_, M>, work: &mut Work) -> Option<Ocp1> {
-        let (map, x0) = (call.map, call.x0);
-        // a warm start is near a solution: exact subproblems from the first one
-        self.new_epoch();
-        self.risk.far = false;
-        self.steering.far = false;
-        self.risk.warm = true;
-        self.steering.warm = true;
-        let j1_steering_start = self.choose_warm_risk_start(map, &x0, work);
-        self.risk.steering_start_j1 = Some(j1_steering_start);
-        self.risk.regularization = self.settings.regularization;
-        let rep1 = self
-            .risk
-            .solve(&call.level(&self.problem, &self.settings, 0.0, call.iters));
-        work.add(&rep1);
-        if !rep1.status.is_usable() {
-            tracing::debug!("warm OCP1 {:?}: cold solve", rep1.status);
-            return None;
-        }
-        let rep1 = with_costs(&self.problem, rep1, &self.risk.w, map);
-        // OCP2 starts from the shifted OCP2 plan if it meets the new risk budget; if the
-        // map or x0 moved J1* so that it does not, from the new OCP1 solution, which
-        // meets it by construction (the elastic budget would only halve the excess per
-        // iteration when the Gauss-Newton cone cannot reach the budget in one step)
-        let budget = rep1.j1 + self.problem.epsilon_for(rep1.j1);
-        if j1_steering_start > budget || !j1_steering_start.is_finite() {
-            tracing::debug!(
-                "warm OCP2 start: shifted OCP2 J1 {j1_steering_start:.4e} > budget {budget:.4e}, from OCP1"
-            );
-            self.steering.start_from(&self.risk);
-            self.steering.reset(&self.settings);
-            self.steering.far = false;
-            // a warm cycle's OCP1 solution is near OCP2's solution too
-            self.steering.subproblem.shifted_next();
-        }
-        // the shifted OCP2 plan simulated from x0, or the OCP1 solution (whose iterates
-        // are all simulations from x0)
-        self.steering.simulated_from = Some(x0);
-        self.steering.regularization = self.settings.regularization;
-        let seed = SeedInfo {
-            index: usize::MAX,
-            steering: f64::NAN,
-            accel: f64::NAN,
-            switch_time: f64::NAN,
-            rollout_j1: f64::NAN,
-            warm: true,
-        };
-        Some(Ocp1 {
-            report: rep1,
-            seed: Some(seed),
-            seeds_solved: 0,
-        })
-    }
-
-    /// Sets OCP1's warm start: the shifted OCP1 solution or the shifted OCP2 solution,
-    /// whichever has the lower J1 when its controls are simulated from `x0`, and leaves
-    /// the shifted OCP2 solution simulated from `x0` as OCP2's start. Returns the J1 of
-    /// the shifted OCP2 solution from `x0` (+inf if it leaves the area).
-    ///
-    /// The car drives the *steering* plan, so `x0` lies on the shifted OCP2 trajectory,
-    /// not on the OCP1 one. Re-simulating OCP1's controls from it makes the path drift
-    /// (a few cm of lateral offset and heading at 0.1 s grow over the horizon); on a
-    /// tight risk valley such as paper case 3's pedestrian gap the drifted path has a
-    /// J1 of 3-40 times J1* and the warm OCP1 needs 10+ iterations back. The OCP2 plan
-    /// from `x0` is within eps of J1* (its budget) by construction.
-    ///
-    /// Work: the OCP2 plan is simulated and evaluated first; the OCP1 plan is simulated
-    /// and linearised in one pass (it is OCP1's start in most cycles, 60 % in the
-    /// latency bench's closed loop, and OCP1's first iteration reuses the
-    /// linearisation), abandoned as soon as its partial J1 exceeds the OCP2 plan's. If
-    /// the OCP2 plan wins, it is linearised once for both levels: OCP1 starts there, and
-    /// OCP2 reuses it if it keeps its own start. `work` counts every linearisation,
-    /// abandoned ones included.
-    fn choose_warm_risk_start(&mut self, map: &impl RiskField, x0: &State, work: &mut Work) -> f64 {
-        let p = &self.problem;
-        // The shifted OCP2 plan, simulated from x0 in place (it is OCP2's start either way).
-        self.steering.w[..NX].copy_from_slice(x0);
-        let j_steer = p.simulate_evaluate(x0, &mut self.steering.w, map).j1;
-        let tol = self.settings.tol_feas;
-        let score = |j: f64, w: &[f64]| {
-            if p.position_excess(w) <= tol && j.is_finite() {
-                j
-            } else {
-                f64::INFINITY
-            }
-        };
-        let s_steer = score(j_steer, &self.steering.w);
-        // The shifted OCP1 plan: a partial J1 above s_steer loses whatever follows
-        self.risk.w[..NX].copy_from_slice(x0);
-        let (j_risk, sens, risk) = self.risk.simulate_linearize_below(p, x0, map, s_steer);
-        work.add_linearization(sens, risk);
-        let use_steering = j_risk.is_none_or(|j| s_steer < score(j, &self.risk.w));
-        tracing::debug!(
-            "warm OCP1 start: shifted OCP1 J1 {}, shifted OCP2 J1 {j_steer:.4e} -> {}",
-            j_risk.map_or_else(|| format!("> {s_steer:.4e}"), |j| format!("{j:.4e}")),
-            if use_steering { "OCP2" } else { "OCP1" }
-        );
-        if use_steering {
-            let (sens, risk) = self.steering.linearize(p, map);
-            work.add_linearization(sens, risk);
-            self.risk.start_from(&self.steering);
-        }
-        // both start points are now simulations from x0
-        self.risk.simulated_from = Some(*x0);
-        s_steer
     }
 
     /// OCP2 after OCP1, then the result of the call.
@@ -839,33 +586,6 @@ impl TwoLevelSolver {
         }
     }
 
-    /// Moves both stored solutions forward by `dt` seconds (interpolating by
-    /// re-simulation on the old controls, extending the tail by holding the last
-    /// control, with the acceleration limited so that v stays >= 0). A non-finite or
-    /// negative `dt` is ignored.
-    pub fn shift(&mut self, dt: f64) {
-        if !dt.is_finite() || dt <= 0.0 || !self.have_solution {
-            return;
-        }
-        self.risk.w = shift_w(&self.problem, &self.risk.w, dt);
-        self.steering.w = shift_w(&self.problem, &self.steering.w, dt);
-        // the subproblem multipliers move with the plan (interpolated for a fraction of
-        // an interval); the next subproblems start from them with
-        // `qp_warm_after_shift` if dt is a whole number of intervals, otherwise (and by
-        // default) from the start for a point near a solution (`riccati::Start::Shifted`,
-        // which keeps them as floors with `qp_shifted_warm`)
-        let j = dt / self.problem.h();
-        for st in [&mut self.risk, &mut self.steering] {
-            if (j - j.round()).abs() <= 1e-6 {
-                st.subproblem.shift_warm(j.round() as usize);
-            } else if j < self.problem.intervals() as f64 {
-                st.subproblem.shift_fraction(j);
-            } else {
-                st.subproblem.cold_next();
-            }
-        }
-    }
-
     /// Checks that an initial state is inside the bounds, with a clear error.
     pub fn check_initial_state(&self, x0: &State) -> Result<()> {
         self.problem.check_initial_state(x0)
@@ -962,49 +682,6 @@ fn better(a: &LevelReport, b: &LevelReport) -> bool {
     } else {
         a.j1 < b.j1
     }
-}
-
-/// The shifted decision vector (see [`TwoLevelSolver::shift`]).
-fn shift_w(p: &OcpProblem, w: &[f64], dt: f64) -> Vec<f64> {
-    let n = p.intervals();
-    let h = p.h();
-    let s = p.substeps();
-    let mut out = vec![0.0; w.len()];
-    let clip = |x: &State, mut u: [f64; NU], len: f64| {
-        if len > 0.0 && x[3] + len * u[0] < 0.0 {
-            u[0] = (-x[3] / len).clamp(p.vehicle.accel_min, 0.0);
-        }
-        u
-    };
-    let state_at = |tau: f64| -> State {
-        let i = ((tau / h).floor() as usize).min(n);
-        let (xi, ui) = if i < n {
-            (OcpProblem::state(w, i), OcpProblem::control(w, i))
-        } else {
-            (OcpProblem::state(w, n), OcpProblem::control(w, n - 1))
-        };
-        let rem = tau - i as f64 * h;
-        if rem <= 0.0 {
-            return xi;
-        }
-        let u = clip(&xi, ui, rem);
-        let steps = ((rem / h * s as f64).ceil() as usize).max(1);
-        let mut x = p.model.integrate(&xi, &u, rem, steps);
-        x[3] = x[3].max(0.0);
-        x
-    };
-    for k in 0..=n {
-        let x = state_at(k as f64 * h + dt);
-        out[OcpProblem::xi(k)..OcpProblem::xi(k) + NX].copy_from_slice(&x);
-    }
-    for k in 0..n {
-        let tau = k as f64 * h + dt + 1e-9 * h;
-        let i = ((tau / h).floor() as usize).min(n - 1);
-        let x = OcpProblem::state(&out, k);
-        let u = clip(&x, OcpProblem::control(w, i), h);
-        out[OcpProblem::ui(k)..OcpProblem::ui(k) + NU].copy_from_slice(&u);
-    }
-    out
 }
 
 #[cfg(test)]

@@ -1,5 +1,6 @@
 //! Tests of the two-level solver: shifts and the warm OCP1 start.
 
+use super::warm::WARM_BLEND;
 use super::*;
 use crate::ocp::Linearization;
 use crate::sqp::tests::{bump_field, case};
@@ -114,4 +115,60 @@ fn warm_risk_start_takes_the_lower_j1_and_shares_its_linearisation() {
             "{spoil}"
         );
     }
+}
+
+/// OCP2's warm start when its shifted plan misses the budget: the first blend toward
+/// OCP1's solution (in `WARM_BLEND` order) whose simulation from x0 is inside the area
+/// and within the budget, simulated from x0; with no such blend the iterate is left
+/// as it was.
+#[test]
+fn ocp2_starts_from_the_first_blend_within_the_budget() {
+    let (p, map, mut solver, cold) = solved_case1();
+    solver.shift(0.1);
+    let x0 = cold.steering.states[(0.1 / p.h()).round() as usize];
+    // OCP2's shifted plan spoiled by a hard constant steering (J1 far above J1*), and
+    // OCP1's shifted plan simulated from x0 as the new OCP1 solution
+    let steered = |d: f64| {
+        let mut w = solver.steering.w.clone();
+        for k in 0..p.intervals() {
+            w[OcpProblem::ui(k) + 1] = d;
+        }
+        let j1 = p.simulate_evaluate(&x0, &mut w, &map).j1;
+        let inside = p.position_excess(&w) == 0.0;
+        (if inside { j1 } else { -1.0 }, w)
+    };
+    let (j_spoiled, w) = [-0.3, -0.2, -0.1, -0.05, 0.05, 0.1, 0.2, 0.3]
+        .into_iter()
+        .map(steered)
+        .max_by(|a, b| a.0.total_cmp(&b.0))
+        .unwrap();
+    solver.steering.w = w;
+    let j_star = p.simulate_evaluate(&x0, &mut solver.risk.w, &map).j1;
+    let budget = j_star + p.epsilon_for(j_star);
+    assert!(j_spoiled > budget, "J1 {j_spoiled} budget {budget}");
+    let (w1, w2) = (solver.risk.w.clone(), solver.steering.w.clone());
+    let blend = |theta: f64| {
+        let mut w: Vec<f64> = w2
+            .iter()
+            .zip(&w1)
+            .map(|(a, b)| a + theta * (b - a))
+            .collect();
+        let j1 = p.simulate_evaluate(&x0, &mut w, &map).j1;
+        (j1, p.position_excess(&w), w)
+    };
+    let want = WARM_BLEND
+        .iter()
+        .map(|&t| (t, blend(t)))
+        .find(|(_, (j1, excess, _))| *j1 <= budget && *excess <= solver.settings.tol_feas);
+    let (theta, (j1, _, w)) = want.expect("a blend within the budget on this case");
+    let mut work = Work::default();
+    let got = solver.blended_steering_start(&map, &x0, budget, &mut work);
+    assert_eq!(got, Some((theta, j1)));
+    assert!(j1 <= budget);
+    assert_eq!(solver.steering.w, w);
+    // no blend can meet a budget below J1*'s: nothing changes
+    let before = solver.steering.w.clone();
+    let none = solver.blended_steering_start(&map, &x0, -1.0, &mut work);
+    assert_eq!(none, None);
+    assert_eq!(solver.steering.w, before);
 }
