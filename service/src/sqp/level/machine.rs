@@ -114,7 +114,9 @@ impl<'s, 'c, M: RiskField> Level<'s, 'c, M> {
         let (costs, cur) = self.linearise();
         let model = match self.solve_subproblem(&cur) {
             Ok(model) => model,
-            Err(stop) => return Some(stop),
+            // a failed solve retries with more damping, as after a rejected step
+            Err(None) => return self.reject(),
+            Err(Some(stop)) => return Some(stop),
         };
         match self.check_convergence(&cur, &model) {
             Convergence::Continue => {}
@@ -169,8 +171,12 @@ impl<'s, 'c, M: RiskField> Level<'s, 'c, M> {
     /// feasible too: the cone (tightened by `tol_feas`) aims at most at its J1 (else,
     /// with J1 within `tol_feas` below the budget, the step only restores J1 at a cost
     /// in J2 that the merit, with no excess there, always rejects). Counts the
-    /// iteration; keeps the multipliers.
-    pub(super) fn solve_subproblem(&mut self, cur: &Point) -> Result<StepModel, Stop> {
+    /// iteration; keeps the multipliers. `Err(None)`: the solver failed on this
+    /// subproblem (the caller raises the regularisation and iterates again), e.g. the
+    /// interior point stalling between the two bounds of a control that J1 hardly
+    /// depends on (a direction of curvature ~ mu; measured in the bad-input test's
+    /// closed loop, where the warm OCP1 then fell back to a cold solve).
+    pub(super) fn solve_subproblem(&mut self, cur: &Point) -> Result<StepModel, Option<Stop>> {
         let curvature = self.curvature();
         let (st, set) = (&mut *self.st, self.call.settings);
         let mut status = SubproblemStatus::Infeasible;
@@ -225,9 +231,12 @@ impl<'s, 'c, M: RiskField> Level<'s, 'c, M> {
         match status {
             SubproblemStatus::Solved => {}
             SubproblemStatus::Infeasible => {
-                return Err(Stop::Ended(SolveStatus::InfeasibleSubproblem));
+                return Err(Some(Stop::Ended(SolveStatus::InfeasibleSubproblem)));
             }
-            SubproblemStatus::Failed => return Err(Stop::Ended(SolveStatus::NumericalFailure)),
+            SubproblemStatus::Failed => {
+                st.subproblem.cold_next();
+                return Err(None);
+            }
         }
         let model = st.subproblem.model();
         self.rep.kkt = model.stationarity;

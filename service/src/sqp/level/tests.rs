@@ -309,3 +309,38 @@ fn solves_reuse_the_level_buffers() {
         assert_eq!(buffers(&st), before);
     }
 }
+
+/// A subproblem the solver fails on is no end of the level: the solve says so
+/// (`Err(None)`), and the level goes on with more regularisation instead of ending
+/// with `NumericalFailure` at that iteration.
+#[test]
+fn a_failed_subproblem_retries_with_more_damping() {
+    let p = OcpProblem::from_scenario(&case(1)).unwrap();
+    let map = bump_field(17.0);
+    // three interior-point iterations reach a primal but no dual solution: the first
+    // solve fails (neither solved nor infeasible)
+    let set = SqpSettings::builder().qp_max_iter(3).build().unwrap();
+    let mut st = SqpState::new(&p, Stage::Risk, &set);
+    st.w = p.rollout(&p.x0, [-2.0, 0.1]);
+    let call = LevelCall {
+        problem: &p,
+        map: &map,
+        x0: &p.x0,
+        budget: 0.0,
+        max_iter: 20,
+        deadline: None,
+        settings: &set,
+    };
+    let mut level = Level::new(&mut st, &call);
+    level.start();
+    let (_, cur) = level.linearise();
+    let first = level.solve_subproblem(&cur);
+    assert!(matches!(first, Err(None)), "{first:?}");
+    let rep = st.solve(&call);
+    assert!(rep.iterations > 1, "{rep:?}");
+    assert!(
+        st.regularization > set.regularization,
+        "{}",
+        st.regularization
+    );
+}
