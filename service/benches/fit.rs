@@ -335,9 +335,10 @@ fn assemblies_only(cases: &[Case], n: usize) {
     }
 }
 
-/// Timings of repeated fits (ms): median, min and max of the wall time (assembly +
-/// solve) and of the solve, and the on-CPU time of this thread for the fit, the solve
-/// and the assembly (robust against other processes taking the CPU).
+/// Timings of repeated fits (ms): median, min and max of the wall time of
+/// `RiskMapFitter::fit` and of its solve, and the on-CPU time of this thread for the
+/// fit, and for the solve and the assembly called apart (no fused start; robust
+/// against other processes taking the CPU).
 struct Timing {
     fit: [f64; 3],
     solve: [f64; 3],
@@ -388,17 +389,25 @@ fn time_runs(f: &mut RiskMapFitter, data: &[(DVec2, f64)], start: &[f64], runs: 
     let mut last = None;
     let mut c = start.to_vec();
     for _ in 0..runs {
+        // The fit as the service calls it (a warm one has its start fused into the
+        // assembly); then `assemble` + `solve` apart, to split the CPU time.
         c.copy_from_slice(start);
-        // `fit` = `assemble` + `solve`; called separately to time both on the CPU.
         let t = Instant::now();
+        let c0 = cpu_ms();
+        let r = f.fit(data.iter().copied(), &mut c);
+        cfits.push(cpu_ms() - c0);
+        fits.push(t.elapsed().as_secs_f64() * 1e3);
+        c.copy_from_slice(start);
         let c0 = cpu_ms();
         f.assemble(data.iter().copied());
         let c1 = cpu_ms();
-        let r = f.solve(&mut c);
+        let apart = f.solve(&mut c);
         let c2 = cpu_ms();
-        fits.push(t.elapsed().as_secs_f64() * 1e3);
+        assert_eq!(
+            apart.products, r.products,
+            "the fused start changes nothing"
+        );
         solves.push(r.solve_time * 1e3);
-        cfits.push(c2 - c0);
         csolves.push(c2 - c1);
         casm.push(c1 - c0);
         last = Some(r);
@@ -429,7 +438,8 @@ fn fixed_point_and_summary(cases: &[Case]) {
         "\nfit summary (KKT tolerance {:e}; ms as median [min-max] over all runs; FP/x = \
          fixed-point time / variant time, median [min-max] over {rounds} rounds; \
          cpu = on-CPU time of the thread, mean [min-max of the round means], ratio of \
-         round means):",
+         round means; fit = `RiskMapFitter::fit`, solve cpu and asm cpu of `assemble` \
+         and `solve` called apart, without the fused warm start):",
         tol()
     );
     println!(

@@ -226,12 +226,24 @@ impl RiskMapFitter {
     /// pairs. Points that are not finite or lie outside the area are skipped (counted).
     /// Returns the number of points used.
     pub fn assemble(&mut self, points: impl IntoIterator<Item = (DVec2, f64)>) -> usize {
+        self.assemble_fused(points, false)
+    }
+
+    /// [`Self::assemble`]; if `fused`, also `H c` and H in f32 for the solve's start
+    /// with c in `work.padded` (see [`Work::hc_fused`]).
+    fn assemble_fused(
+        &mut self,
+        points: impl IntoIterator<Item = (DVec2, f64)>,
+        fused: bool,
+    ) -> usize {
         let start = Instant::now();
         let knots = [&self.knots_x, &self.knots_y];
         let lambda = self.settings.lambda;
+        self.work.hc_fused = fused;
+        let work = fused.then_some(&mut self.work);
         let done = self
             .assembly
-            .run(knots, lambda, points, &mut self.h, &mut self.rhs);
+            .run(knots, lambda, points, &mut self.h, &mut self.rhs, work);
         self.zz = done.zz;
         self.points_used = done.used;
         self.points_skipped = done.skipped;
@@ -241,19 +253,50 @@ impl RiskMapFitter {
 
     /// Assemble from `points` and solve; `coeffs` (length `n1 * n2`, x index major) is
     /// the warm start in and the solution out.
+    ///
+    /// A warm start of the default solve (projected Newton, f32 CG products) has its
+    /// first product `H c` and the f32 copy of H computed by the assembly, each x-line
+    /// of H as soon as it is summed (still in cache), instead of one more pass over
+    /// the 4 MB of H at the solve's start: the same sums, so the same result; the time
+    /// moves from `solve_time` to `assembly_time`.
     pub fn fit(
         &mut self,
         points: impl IntoIterator<Item = (DVec2, f64)>,
         coeffs: &mut [f64],
     ) -> FitResult {
-        self.assemble(points);
+        let fused = coeffs.len() == self.num_coefficients()
+            && self.settings.method == FitMethod::ProjectedNewton
+            && self.problem_single_precision()
+            && {
+                // The solve's projection, done first (it leaves these c unchanged).
+                project(coeffs);
+                coeffs.iter().any(|&c| c != 0.0)
+            };
+        if fused {
+            self.work.allocate_single(&self.h);
+            self.h.pad(&mut self.work.padded, coeffs);
+        }
+        self.assemble_fused(points, fused);
         self.solve(coeffs)
+    }
+
+    /// Whether a solve's CG products are f32 (see [`Problem::single_precision`]).
+    fn problem_single_precision(&self) -> bool {
+        Problem {
+            h: &self.h,
+            rhs: &self.rhs,
+            zz: self.zz,
+            settings: &self.settings,
+        }
+        .single_precision()
     }
 
     /// Solve with the last assembled data; `coeffs` is the warm start in and the
     /// solution out (projected onto c >= 0 first; non-finite entries become 0).
     pub fn solve(&mut self, coeffs: &mut [f64]) -> FitResult {
         let start = Instant::now();
+        // The fused product is for the coefficients `fit` passed, this solve only.
+        let fused = std::mem::take(&mut self.work.hc_fused);
         let mut result = FitResult {
             status: FitStatus::InvalidInput,
             method: self.settings.method,
@@ -272,9 +315,7 @@ impl RiskMapFitter {
             result.kkt_residual = 0.0;
             return result;
         }
-        for c in coeffs.iter_mut() {
-            *c = if c.is_finite() { c.max(0.0) } else { 0.0 };
-        }
+        project(coeffs);
         if self.points_used == 0 && self.settings.lambda == 0.0 {
             coeffs.fill(0.0);
             result.status = FitStatus::NoData;
@@ -296,11 +337,13 @@ impl RiskMapFitter {
         };
         let w = &mut self.work;
         w.products = 0;
+        w.hc_fused = fused;
         let out = match self.settings.method {
             FitMethod::ProjectedNewton => p.projected_newton(w, coeffs, &limit),
             FitMethod::AcceleratedGradient => p.accelerated_gradient(w, coeffs, &limit),
             FitMethod::FixedPoint => p.fixed_point(w, coeffs, &limit),
         };
+        w.hc_fused = false;
         // J and the KKT residual as the method found them at the returned c, else from
         // `w.hc = H c` if it ended with that, else by one more product.
         let (f, kkt) = if out.objective.is_finite() && out.kkt_residual.is_finite() {
@@ -350,6 +393,13 @@ impl RiskMapFitter {
             settings: &self.settings,
         };
         p.objective_and_kkt(&mut self.work, c)
+    }
+}
+
+/// The solve's start on `c >= 0`: negative entries become 0, non-finite ones too.
+fn project(coeffs: &mut [f64]) {
+    for c in coeffs.iter_mut() {
+        *c = if c.is_finite() { c.max(0.0) } else { 0.0 };
     }
 }
 

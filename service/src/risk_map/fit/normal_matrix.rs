@@ -7,6 +7,8 @@
 
 pub(crate) mod assembly;
 
+use std::ops::Range;
+
 use super::simd::{madd, madd32, simd_available, simd_pair};
 use super::vector::dot;
 use crate::risk_map::basis::KnotVector;
@@ -260,19 +262,21 @@ impl NormalMatrix {
         best
     }
 
-    /// [`super::work::Work::product_rounding`] by x-line and block of eight y indices, from block
-    /// `first_block` of each line on (the blocks before are done by the caller).
+    /// [`super::work::Work::product_rounding`] on the x-lines `lines`, by block of eight
+    /// y indices, from block `first_block` of each line on (the blocks before are done
+    /// by the caller).
     pub(crate) fn product_rounding_blocks(
         &self,
         padded: &[f64],
         y: &mut [f64],
         h32: &mut [f32],
         first_block: usize,
+        lines: Range<usize>,
     ) {
-        let (n1, n2, ss, sw) = (self.n1, self.n2, self.ss, self.sw);
+        let (n2, ss, sw) = (self.n2, self.ss, self.sw);
         let nb = n2.div_ceil(8);
         let p2 = n2 + sw - 1;
-        for i in 0..n1 {
+        for i in lines {
             let planes = &self.dia[i * ss * n2..(i + 1) * ss * n2];
             let line32 = &mut h32[i * nb * ss * 8..(i + 1) * nb * ss * 8];
             let yl = &mut y[i * n2..(i + 1) * n2];
@@ -301,10 +305,11 @@ impl NormalMatrix {
     }
 
     /// [`super::work::Work::product_rounding`] with AVX2 + FMA for stencil width `SW` in y (at most
-    /// [`MAX_SINGLE_STENCIL`]), in the order of [`Self::product_fused`] (H read plane
-    /// row by plane row, so the same sums): each vector of four entries is also stored
-    /// rounded into its place in the blocked layout; the last, partial block of eight
-    /// of each line by [`Self::product_rounding_blocks`].
+    /// [`MAX_SINGLE_STENCIL`]) on the x-lines `lines`, in the order of
+    /// [`Self::product_fused`] (H read plane row by plane row, so the same sums): each
+    /// vector of four entries is also stored rounded into its place in the blocked
+    /// layout; the last, partial block of eight of each line by
+    /// [`Self::product_rounding_blocks`].
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     pub(crate) unsafe fn product_rounding_avx2<const SW: usize>(
@@ -312,6 +317,7 @@ impl NormalMatrix {
         padded: &[f64],
         y: &mut [f64],
         h32: &mut [f32],
+        lines: Range<usize>,
     ) {
         use std::arch::x86_64::*;
         let (n1, n2, ss) = (self.n1, self.n2, self.ss);
@@ -326,6 +332,7 @@ impl NormalMatrix {
                 && h32.len() >= n1 * nb * ss * 8
                 && padded.len() >= (n1 + rows - 1) * p2
                 && y.len() >= n1 * n2
+                && lines.end <= n1
         );
         let (dia, hp, xp, yp) = (
             self.dia.as_ptr(),
@@ -333,8 +340,8 @@ impl NormalMatrix {
             padded.as_ptr(),
             y.as_mut_ptr(),
         );
-        for i in 0..n1 {
-            // SAFETY: j + 4 <= 8 full <= n2; H entry e of row (i, j + l) at
+        for i in lines.clone() {
+            // SAFETY: i < n1; j + 4 <= 8 full <= n2; H entry e of row (i, j + l) at
             // (i ss + e) n2 + j + l < n1 ss n2; its f32 place
             // ((i nb + j / 8) ss + e) 8 + j % 8 + l < n1 nb ss 8; x at
             // (i + a) p2 + j + b + l < (i + a) p2 + n2 + SW - 1 <= (n1 + rows - 1) p2;
@@ -361,7 +368,7 @@ impl NormalMatrix {
             }
         }
         if full < nb {
-            self.product_rounding_blocks(padded, y, h32, full);
+            self.product_rounding_blocks(padded, y, h32, full, lines);
         }
     }
 

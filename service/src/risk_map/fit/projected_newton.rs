@@ -132,7 +132,10 @@ impl Problem<'_> {
         if cold && self.settings.lumped_start {
             self.lumped_guess(c);
         }
-        if single {
+        if single && w.hc_fused && !cold {
+            // The assembly did the pass below for these c (see `RiskMapFitter::fit`).
+            w.products += 1;
+        } else if single {
             // H c, and H rounded to f32 for the CG, in one pass over H.
             w.product_rounding(self.h, c);
         } else {

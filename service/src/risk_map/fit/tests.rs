@@ -488,7 +488,7 @@ fn f32_product_matches_the_f64_product_to_its_rounding() {
         check_h32(&w.h32);
         // The portable blocks (all of them) give the same.
         let (mut hc, mut h32) = (vec![0.0; n], vec![0.0; w.h32.len()]);
-        f.h.product_rounding_blocks(&w.padded, &mut hc, &mut h32, 0);
+        f.h.product_rounding_blocks(&w.padded, &mut hc, &mut h32, 0, 0..f.h.n1);
         check_h32(&h32);
         for r in 0..n {
             assert!((hc[r] - y[r]).abs() <= 1e-12 * bound[r], "{order:?} {r}");
@@ -590,5 +590,46 @@ fn sparse_trial_product_equals_the_full_product() {
             w.trial[i] += 1.0;
         }
         assert!(!f.h.sparse_trial_product(&mut w, &c, alpha, tiny));
+    }
+}
+
+/// A warm `fit` computes its start's `H c` and the f32 copy of H inside the assembly:
+/// the same solve, bit for bit, as `assemble` then `solve` (bucketed cubic and the
+/// per-point path of other orders; a warm start with negative and non-finite entries,
+/// projected first), and the next solve after a plain `assemble` does not reuse it.
+#[test]
+fn warm_fit_with_the_fused_start_equals_assemble_then_solve() {
+    for (seed, order) in [[4, 4], [3, 5], [2, 2]].into_iter().enumerate() {
+        let seed = 500 + 7 * seed as u64;
+        let (mut fused, _) = assembled(order, 0.1, seed);
+        let mut warm = vec![0.0; fused.num_coefficients()];
+        fused.solve(&mut warm);
+        warm[3] = -1.0;
+        warm[5] = f64::NAN;
+        let mut apart = fused.clone();
+        let (_, cloud) = assembled(order, 0.1, seed + 1);
+        let (mut c1, mut c2) = (warm.clone(), warm.clone());
+        let r1 = fused.fit(cloud.iter().copied(), &mut c1);
+        apart.assemble(cloud.iter().copied());
+        let r2 = apart.solve(&mut c2);
+        assert_eq!(r1.status, FitStatus::Converged, "{order:?}");
+        let bits = |c: &[f64]| c.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&c1), bits(&c2), "{order:?}");
+        assert_eq!(
+            (r1.iterations, r1.cg_iterations, r1.products),
+            (r2.iterations, r2.cg_iterations, r2.products),
+            "{order:?}"
+        );
+        assert_eq!(r1.objective.to_bits(), r2.objective.to_bits(), "{order:?}");
+        assert_eq!(r1.kkt_residual.to_bits(), r2.kkt_residual.to_bits());
+        // A plain assemble of another cloud: the solve computes its own start.
+        let (_, other) = assembled(order, 0.1, seed + 2);
+        let (mut c3, mut c4) = (warm.clone(), warm.clone());
+        fused.assemble(other.iter().copied());
+        let r3 = fused.solve(&mut c3);
+        apart.assemble(other.iter().copied());
+        let r4 = apart.solve(&mut c4);
+        assert_eq!(bits(&c3), bits(&c4), "{order:?}");
+        assert_eq!(r3.objective.to_bits(), r4.objective.to_bits(), "{order:?}");
     }
 }

@@ -1,6 +1,8 @@
 //! The solvers' work vectors: allocated once per fitter, owned by it and lent to each
 //! solve (`&mut Work`), so a solve allocates nothing (the f32 copy of H on first use).
 
+use std::ops::Range;
+
 use super::normal_matrix::LINES;
 use super::normal_matrix::NormalMatrix;
 
@@ -60,6 +62,10 @@ pub(crate) struct Work {
     pub(crate) isd: Vec<f64>,
     /// Products `H x` of the current solve.
     pub(crate) products: usize,
+    /// `hc = H c` and `h32` (H in f32) were computed by the assembly for the
+    /// coefficients the next solve starts from ([`super::RiskMapFitter::fit`]); only
+    /// that solve's projected Newton start uses them (then cleared).
+    pub(crate) hc_fused: bool,
     /// Entries `(index, trial - (c + alpha d_F))` of a line-search trial point that
     /// differ from the Newton point (see [`NormalMatrix::sparse_trial_product`]).
     pub(crate) delta: Vec<(u32, f64)>,
@@ -118,24 +124,33 @@ impl Work {
     /// f32 into `self.h32`, in one pass over H.
     #[inline(always)]
     pub(crate) fn product_rounding(&mut self, h: &NormalMatrix, c: &[f64]) {
+        self.allocate_single(h);
+        h.pad(&mut self.padded, c);
+        self.products += 1;
+        self.product_rounding_lines(h, 0..h.n1);
+    }
+
+    /// [`Self::product_rounding`] on the x-lines `lines` only, with `c` already in
+    /// `self.padded` and the f32 buffers allocated (counts no product): the fused
+    /// assembly calls it as each line of H is complete.
+    #[inline(always)]
+    pub(crate) fn product_rounding_lines(&mut self, h: &NormalMatrix, lines: Range<usize>) {
         let w = self;
-        w.allocate_single(h);
-        h.pad(&mut w.padded, c);
-        w.products += 1;
         #[cfg(target_arch = "x86_64")]
         if h.simd {
+            let (p, hc, h32) = (&w.padded, &mut w.hc, &mut w.h32);
             // SAFETY: `simd` is true only if the CPU reported avx2 and fma.
             unsafe {
                 match h.sw {
-                    1 => h.product_rounding_avx2::<1>(&w.padded, &mut w.hc, &mut w.h32),
-                    3 => h.product_rounding_avx2::<3>(&w.padded, &mut w.hc, &mut w.h32),
-                    5 => h.product_rounding_avx2::<5>(&w.padded, &mut w.hc, &mut w.h32),
-                    7 => h.product_rounding_avx2::<7>(&w.padded, &mut w.hc, &mut w.h32),
-                    _ => h.product_rounding_avx2::<9>(&w.padded, &mut w.hc, &mut w.h32),
+                    1 => h.product_rounding_avx2::<1>(p, hc, h32, lines),
+                    3 => h.product_rounding_avx2::<3>(p, hc, h32, lines),
+                    5 => h.product_rounding_avx2::<5>(p, hc, h32, lines),
+                    7 => h.product_rounding_avx2::<7>(p, hc, h32, lines),
+                    _ => h.product_rounding_avx2::<9>(p, hc, h32, lines),
                 }
             }
             return;
         }
-        h.product_rounding_blocks(&w.padded, &mut w.hc, &mut w.h32, 0);
+        h.product_rounding_blocks(&w.padded, &mut w.hc, &mut w.h32, 0, lines);
     }
 }

@@ -25,6 +25,7 @@ mod cells;
 use super::NormalMatrix;
 use crate::risk_map::basis::{KnotVector, MAX_ORDER};
 use crate::risk_map::fit::simd::{simd_available, simd_pair};
+use crate::risk_map::fit::work::Work;
 
 /// Polynomial coefficients of the non-zero basis functions on every knot span of one
 /// direction.
@@ -41,6 +42,9 @@ pub(crate) struct SpanPolynomials {
     /// `1 / spacing` of equal spans (else 0) and the domain's right end (m).
     scale: f64,
     end: f64,
+    /// Per cell `[start, upper, inv_width]` side by side (upper = the next cell's
+    /// start, infinite for the last), so the usual locate reads one cache line.
+    bounds: Vec<[f64; 4]>,
 }
 
 impl SpanPolynomials {
@@ -90,6 +94,12 @@ impl SpanPolynomials {
                 }
             }
         }
+        let bounds = (0..cells)
+            .map(|c| {
+                let upper = start.get(c + 1).copied().unwrap_or(f64::INFINITY);
+                [start[c], upper, inv_width[c], 0.0]
+            })
+            .collect();
         Self {
             k,
             coef,
@@ -97,12 +107,23 @@ impl SpanPolynomials {
             inv_width,
             scale: kv.uniform_spacing().map_or(0.0, |h| 1.0 / h),
             end: kv.domain().1,
+            bounds,
         }
     }
 
     /// Knot cell (span - (k - 1)) and local coordinate `u` of `x` (in the domain).
     #[inline(always)]
     pub(super) fn locate(&self, kv: &KnotVector, x: f64) -> (usize, f64) {
+        // Equal spans: the guessed cell is nearly always right; its bounds decide (the
+        // cell `cell_of` returns, and the same `u`).
+        if self.scale > 0.0 && x > self.start[0] && x < self.end {
+            let last = self.bounds.len() - 1;
+            let guess = (((x - self.start[0]) * self.scale) as usize).min(last);
+            let [lo, hi, inv, _] = self.bounds[guess];
+            if x >= lo && x < hi {
+                return (guess, (x - lo) * inv);
+            }
+        }
         let c = self.cell_of(kv, x);
         (c, (x - self.start[c]) * self.inv_width[c])
     }
@@ -175,14 +196,14 @@ struct Polys {
 /// arguments that cannot alias).
 #[derive(Debug, Clone, Default)]
 struct Buffers {
-    /// Usable points `[u, v, z]` (local coordinates in their cell), their knot cell,
-    /// the cell offsets of the counting sort, its cursors, and the points' indices in
-    /// cell order (the sort moves 4-byte indices, not the points).
+    /// Usable points `[u, v, z]` (local coordinates in their cell) in input order,
+    /// their knot cell, the cell offsets of the counting sort, its cursors, and the
+    /// points in cell order (moved once, so the cell kernel reads them in sequence).
     raw: Vec<[f64; 3]>,
     cell: Vec<u32>,
     start: Vec<u32>,
     cursor: Vec<u32>,
-    order: Vec<u32>,
+    sorted: Vec<[f64; 3]>,
     /// The ring of the last `k1` columns of cells' sums, `[column][sum][cy]` (see
     /// [`cells`]).
     colbuf: Vec<f64>,
@@ -224,7 +245,10 @@ impl Assembly {
     }
 
     /// Assemble `H = A^T A + lambda I` into `h` and `A^T z` into `rhs` (both zeroed
-    /// here) from `points`.
+    /// here) from `points`. With `fused` (its padded vector holding c, its f32 buffers
+    /// allocated) also `fused.hc = H c` and H rounded to f32 into `fused.h32`
+    /// ([`Work::product_rounding_lines`]), line by line as each x-line of H is complete
+    /// and still in cache.
     pub(crate) fn run(
         &mut self,
         knots: Knots<'_>,
@@ -232,6 +256,7 @@ impl Assembly {
         points: impl IntoIterator<Item = (DVec2, f64)>,
         h: &mut NormalMatrix,
         rhs: &mut [f64],
+        fused: Option<&mut Work>,
     ) -> Assembled {
         let mut zz = 0.0;
         let (k1, k2) = (h.k1, h.k2);
@@ -239,6 +264,7 @@ impl Assembly {
             h: &mut *h,
             rhs: &mut *rhs,
             zz: &mut zz,
+            fused,
         };
         // The bucketed kernels write every entry of H and A^T z.
         let (used, skipped) = match (k1, k2) {
@@ -250,8 +276,8 @@ impl Assembly {
         Assembled { used, skipped, zz }
     }
 
-    /// Bucket the usable points by knot cell (`[u, v, z]` in `raw`, counting sort of
-    /// their indices into `order`, offsets in `start`), then run the cell kernel.
+    /// Bucket the usable points by knot cell (`[u, v, z]` in `raw`, counting sort into
+    /// `sorted`, offsets in `start`), then run the cell kernel.
     fn bucketed<const K1: usize, const K2: usize, const P1: usize, const P2: usize>(
         &mut self,
         knots: Knots<'_>,
@@ -266,7 +292,7 @@ impl Assembly {
             cell,
             start,
             cursor,
-            order,
+            sorted,
             ..
         } = &mut self.buf;
         let (px, py) = (&self.polys.poly_x, &self.polys.poly_y);
@@ -294,11 +320,11 @@ impl Assembly {
         }
         cursor.clear();
         cursor.extend_from_slice(&start[..cells]);
-        order.clear();
-        order.resize(used, 0);
-        for (k, &c) in cell.iter().enumerate() {
+        sorted.clear();
+        sorted.resize(used, [0.0; 3]);
+        for (p, &c) in raw.iter().zip(cell.iter()) {
             let d = &mut cursor[c as usize];
-            order[*d as usize] = k as u32;
+            sorted[*d as usize] = *p;
             *d += 1;
         }
         self.polys
@@ -358,6 +384,9 @@ impl Assembly {
                 *v += lambda;
             }
         }
+        if let Some(w) = out.fused.as_deref_mut() {
+            w.product_rounding_lines(out.h, 0..out.h.n1);
+        }
         (used, skipped)
     }
 }
@@ -374,11 +403,13 @@ impl Polys {
     }
 }
 
-/// Where the assembly sums: H, `A^T z` and `z^T z`.
+/// Where the assembly sums: H, `A^T z` and `z^T z`; and the fused product, if any
+/// (see [`Assembly::run`]).
 struct Sums<'a> {
     h: &'a mut NormalMatrix,
     rhs: &'a mut [f64],
     zz: &'a mut f64,
+    fused: Option<&'a mut Work>,
 }
 
 impl NormalMatrix {
@@ -595,6 +626,11 @@ mod tests {
             for x in xs {
                 let want = kv.find_span(x) + 1 - k;
                 assert_eq!(poly.cell_of(&kv, x), want, "x {x}");
+                // The fast path of `locate`: the same cell and bit for bit the same u.
+                let (c, u) = poly.locate(&kv, x);
+                let u_want = (x - poly.start[want]) * poly.inv_width[want];
+                assert_eq!(c, want, "x {x}");
+                assert_eq!(u.to_bits(), u_want.to_bits(), "x {x}");
             }
         }
     }
@@ -639,12 +675,20 @@ mod tests {
         let (mut rhs, mut rhs_ref) = (vec![f64::NAN; n], vec![f64::NAN; n]);
         h.dia.fill(f64::NAN);
         let mut a = Assembly::new([&kx, &ky]);
-        let done = a.run([&kx, &ky], lambda, pts.iter().copied(), &mut h, &mut rhs);
+        let done = a.run(
+            [&kx, &ky],
+            lambda,
+            pts.iter().copied(),
+            &mut h,
+            &mut rhs,
+            None,
+        );
         let (mut zz_ref, mut sums) = (0.0, 0);
         let mut out = Sums {
             h: &mut h_ref,
             rhs: &mut rhs_ref,
             zz: &mut zz_ref,
+            fused: None,
         };
         a.per_point_any([&kx, &ky], lambda, pts.iter().copied(), &mut out);
         assert_eq!(done.used, pts.len());

@@ -86,16 +86,18 @@ impl Polys {
             let slot = (cx % K1) * ring.rows * ring.stride;
             let col = &mut buf.colbuf[slot..slot + ring.rows * ring.stride];
             let cells = &buf.start[cx * ncy..(cx + 1) * ncy + 1];
-            self.column::<FMA, K1, K2, P1, P2>(cx, cells, (&buf.raw, &buf.order), ring, col);
+            self.column::<FMA, K1, K2, P1, P2>(cx, cells, &buf.sorted, ring, col);
             gather_line::<K1, K2, P1, P2>(cx, ncx, &buf.colbuf, ring, lambda, out);
+            fused_line(cx, out);
         }
         for i in ncx..n1 {
             gather_line::<K1, K2, P1, P2>(i, ncx, &buf.colbuf, ring, lambda, out);
+            fused_line(i, out);
         }
         // z^T z in bucket order (as the one-cell kernel summed it).
         let mut zz = 0.0;
-        for &k in &buf.order {
-            let z = buf.raw[k as usize][2];
+        for p in &buf.sorted {
+            let z = p[2];
             zz = madd::<FMA>(z, z, zz);
         }
         *out.zz += zz;
@@ -114,7 +116,7 @@ impl Polys {
         &self,
         cx: usize,
         cells: &[u32],
-        (raw, order): (&[[f64; 3]], &[u32]),
+        sorted: &[[f64; 3]],
         ring: Ring,
         col: &mut [f64],
     ) {
@@ -149,7 +151,7 @@ impl Polys {
                     let mut w = [0.0; LANES];
                     for l in 0..LANES {
                         if s0 + s < count[l] {
-                            [u[l], v[l], z[l]] = raw[order[at[l] + s0 + s] as usize];
+                            [u[l], v[l], z[l]] = sorted[at[l] + s0 + s];
                             w[l] = 1.0;
                         }
                     }
@@ -218,6 +220,14 @@ impl Polys {
                 }
             }
         }
+    }
+}
+
+/// The fused product on x-line `i` of H, just written (see `Assembly::run`).
+#[inline(always)]
+fn fused_line(i: usize, out: &mut Sums<'_>) {
+    if let Some(w) = out.fused.as_deref_mut() {
+        w.product_rounding_lines(out.h, i..i + 1);
     }
 }
 
