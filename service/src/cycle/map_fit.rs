@@ -43,6 +43,12 @@ pub struct FitOutcome {
     pub moving: Option<MovingRisk>,
 }
 
+/// A cloud is too sparse for the knots when more than this share of the coefficients
+/// has fewer than [`crate::risk_map::SPARSE_SUPPORT_POINTS`] points in its support
+/// ([`FitResult::sparse_coefficients`]): the map there is the regularisation's (zero
+/// risk), not the cloud's.
+pub const SPARSE_WARN_FRACTION: f64 = 0.05;
+
 /// The risk-map fitter of the current area and its warm coefficients.
 #[derive(Debug)]
 pub struct MapFitter {
@@ -53,6 +59,8 @@ pub struct MapFitter {
     area: Option<Area>,
     fitter: Option<RiskMapFitter>,
     coeffs: Vec<f64>,
+    /// The last fit's cloud was too sparse for the knots (logged on each change only).
+    sparse: bool,
 }
 
 impl MapFitter {
@@ -66,6 +74,7 @@ impl MapFitter {
             area: None,
             fitter: None,
             coeffs: Vec::new(),
+            sparse: false,
         }
     }
 
@@ -82,12 +91,49 @@ impl MapFitter {
     ) -> FitOutcome {
         let start = Instant::now();
         let (map, fit, moving) = self.fit_inner(area, points, spare);
+        if let Some(fit) = &fit {
+            self.note_density(fit);
+        }
         FitOutcome {
             area,
             map,
             fit,
             fit_ns: start.elapsed().as_nanos() as u64,
             moving,
+        }
+    }
+
+    /// Warns once when clouds become too sparse for the knots (see
+    /// [`SPARSE_WARN_FRACTION`]) and says once when they are dense enough again: a
+    /// condition change, not every cloud.
+    fn note_density(&mut self, fit: &FitResult) {
+        let share = fit.sparse_coefficients as f64 / fit.coefficients.max(1) as f64;
+        let sparse = share > SPARSE_WARN_FRACTION;
+        if sparse == self.sparse {
+            return;
+        }
+        self.sparse = sparse;
+        let (coefficients, sparse_coefficients) = (fit.coefficients, fit.sparse_coefficients);
+        let knot_spacing = self.settings.knot_spacing;
+        if sparse {
+            tracing::warn!(
+                sparse_coefficients,
+                coefficients,
+                points = fit.points_used,
+                knot_spacing,
+                "cloud too sparse for the map's knots: {sparse_coefficients} of {coefficients} \
+                 coefficients have fewer than {} points in their support, where the map is \
+                 set by the regularisation (zero risk), not by the cloud; send denser clouds \
+                 or use coarser knots ([fit] knot_spacing)",
+                crate::risk_map::SPARSE_SUPPORT_POINTS
+            );
+        } else {
+            tracing::info!(
+                sparse_coefficients,
+                coefficients,
+                points = fit.points_used,
+                "cloud dense enough for the map's knots again"
+            );
         }
     }
 
@@ -200,4 +246,107 @@ fn check_fit(result: &FitResult, coeffs: &mut [f64]) -> Result<()> {
         "fit ended with {:?}",
         result.status
     )))
+}
+
+#[cfg(test)]
+mod tests {
+    use std::io::Write;
+    use std::sync::{Arc, Mutex};
+
+    use super::*;
+
+    /// The log lines written while `f` runs.
+    fn logged(f: impl FnOnce()) -> String {
+        #[derive(Clone, Default)]
+        struct Buffer(Arc<Mutex<Vec<u8>>>);
+        impl Write for Buffer {
+            fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
+                self.0.lock().expect("log buffer").extend_from_slice(b);
+                Ok(b.len())
+            }
+            fn flush(&mut self) -> std::io::Result<()> {
+                Ok(())
+            }
+        }
+        let buffer = Buffer::default();
+        let writer = buffer.clone();
+        let subscriber = tracing_subscriber::fmt()
+            .with_writer(move || writer.clone())
+            .with_ansi(false)
+            .with_max_level(tracing::Level::INFO)
+            .finish();
+        tracing::subscriber::with_default(subscriber, f);
+        let bytes = buffer.0.lock().expect("log buffer").clone();
+        String::from_utf8(bytes).expect("utf-8 log")
+    }
+
+    /// A grid of `spacing` (m) over x in [0, x_max) of the 12 m x 8 m area, road class.
+    fn grid(spacing: f32, x_max: f32) -> Vec<LabeledPoint> {
+        let mut pts = Vec::new();
+        let mut x = 0.5 * spacing;
+        while x < x_max {
+            let mut y = 0.5 * spacing;
+            while y < 8.0 {
+                pts.push(LabeledPoint::new(x, y, 0));
+                y += spacing;
+            }
+            x += spacing;
+        }
+        pts
+    }
+
+    /// Dense clouds are fitted silently; the first of a run of clouds that cover only a
+    /// third of the area (or are far coarser than the knots) gives one warning with
+    /// the counts, the next dense cloud one notice; the counts are in every fit's result.
+    #[test]
+    fn a_sparse_cloud_is_warned_about_once_and_a_dense_one_not() {
+        let config = PlannerConfig::default();
+        let area = Area {
+            x_min: 0.0,
+            x_max: 12.0,
+            y_min: 0.0,
+            y_max: 8.0,
+        };
+        let mut fitter = MapFitter::new(&config);
+        let dense = grid(0.25, 12.0);
+        let (third, coarse) = (grid(0.25, 4.0), grid(2.0, 12.0));
+        let clouds = [&dense, &dense, &third, &third, &coarse, &dense, &dense];
+        let mut results = Vec::new();
+        let log = logged(|| {
+            for cloud in clouds {
+                let out = fitter.fit(area, cloud, None);
+                assert!(out.map.is_ok());
+                results.push(out.fit.expect("a fit"));
+            }
+        });
+        let n = results[0].coefficients;
+        assert_eq!(n, 27 * 19, "0.5 m cubic knots over 12 m x 8 m");
+        for (k, r) in results.iter().enumerate() {
+            let share = r.sparse_coefficients as f64 / n as f64;
+            let sparse_cloud = (2..5).contains(&k);
+            assert_eq!(
+                share > SPARSE_WARN_FRACTION,
+                sparse_cloud,
+                "cloud {k}: {share}"
+            );
+        }
+        assert_eq!(results[0].sparse_coefficients, 0);
+        let warnings: Vec<&str> = log.lines().filter(|l| l.contains("WARN")).collect();
+        assert_eq!(warnings.len(), 1, "{log}");
+        let third_sparse = results[2].sparse_coefficients;
+        assert!(
+            warnings[0].contains(&format!("{third_sparse} of {n} coefficients")),
+            "{log}"
+        );
+        assert_eq!(
+            log.matches("dense enough for the map's knots again")
+                .count(),
+            1
+        );
+        // Nothing is logged before the first sparse cloud.
+        assert!(
+            log.lines().next().is_some_and(|l| l.contains("WARN")),
+            "{log}"
+        );
+    }
 }

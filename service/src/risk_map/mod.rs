@@ -48,7 +48,8 @@ pub mod moving;
 pub use fit::{
     DEFAULT_KKT_TOLERANCE, DEFAULT_KNOT_SPACING, DEFAULT_LAMBDA, DEFAULT_MAX_ITERATIONS,
     DEFAULT_MAX_TIME, DEFAULT_ORDER, FitMethod, FitPreconditioner, FitResult, FitSettings,
-    FitSettingsBuilder, FitStatus, RECOMMENDED_INFLATE_PER_EGO_WIDTH, RiskMapFitter, fit_risk_map,
+    FitSettingsBuilder, FitStatus, RECOMMENDED_INFLATE_PER_EGO_WIDTH, RiskMapFitter,
+    SPARSE_SUPPORT_POINTS, fit_risk_map,
 };
 pub use map::RiskMap;
 pub use moving::{

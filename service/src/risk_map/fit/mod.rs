@@ -61,6 +61,7 @@ mod work;
 mod tests;
 
 use normal_matrix::NormalMatrix;
+use normal_matrix::assembly;
 use normal_matrix::assembly::Assembly;
 use problem::{Limits, Problem};
 pub use settings::{
@@ -121,7 +122,18 @@ pub struct FitResult {
     pub points_used: usize,
     /// Points skipped (non-finite, or outside the area).
     pub points_skipped: usize,
+    /// Coefficients of the map (`n1 * n2`).
+    #[serde(default)]
+    pub coefficients: usize,
+    /// Coefficients with fewer than [`SPARSE_SUPPORT_POINTS`] points in their support
+    /// (`k1 x k2` knot cells): the cloud is too sparse for the knots there, and the map
+    /// follows the regularisation (towards zero risk), not the data.
+    #[serde(default)]
+    pub sparse_coefficients: usize,
 }
+
+/// See [`FitResult::sparse_coefficients`].
+pub const SPARSE_SUPPORT_POINTS: usize = assembly::SPARSE_SUPPORT_POINTS as usize;
 
 /// A caller-owned fitter for one knot layout: owns the banded normal matrix, the
 /// right-hand side and all solver work vectors, allocated once, reused for every refit
@@ -140,6 +152,8 @@ pub struct RiskMapFitter {
     zz: f64,
     points_used: usize,
     points_skipped: usize,
+    /// See [`FitResult::sparse_coefficients`].
+    sparse: usize,
     assembly_time: f64,
     /// The assembly's basis polynomials and buffers.
     assembly: Assembly,
@@ -189,6 +203,7 @@ impl RiskMapFitter {
             zz: 0.0,
             points_used: 0,
             points_skipped: 0,
+            sparse: 0,
             assembly_time: 0.0,
             assembly,
             work,
@@ -247,6 +262,7 @@ impl RiskMapFitter {
         self.zz = done.zz;
         self.points_used = done.used;
         self.points_skipped = done.skipped;
+        self.sparse = done.sparse;
         self.assembly_time = start.elapsed().as_secs_f64();
         done.used
     }
@@ -309,6 +325,8 @@ impl RiskMapFitter {
             solve_time: 0.0,
             points_used: self.points_used,
             points_skipped: self.points_skipped,
+            coefficients: self.num_coefficients(),
+            sparse_coefficients: self.sparse,
         };
         if coeffs.len() != self.num_coefficients() {
             result.objective = 0.0;

@@ -633,3 +633,63 @@ fn warm_fit_with_the_fused_start_equals_assemble_then_solve() {
         assert_eq!(r3.objective.to_bits(), r4.objective.to_bits(), "{order:?}");
     }
 }
+
+/// The sparse-coefficient count: a dense cloud over the whole area has none; a cloud
+/// over the left half only (and a few scattered points on the right) has the right
+/// half's coefficients, as counted point by point from the basis supports (cubic,
+/// bucketed; order 5 x 3, per point).
+#[test]
+fn coefficients_without_points_in_their_support_are_counted() {
+    let area = Area {
+        x_min: 0.0,
+        x_max: 8.0,
+        y_min: 0.0,
+        y_max: 6.0,
+    };
+    let grid = |spacing: f64, x_max: f64| {
+        let mut pts = Vec::new();
+        let (mut x, mut k) = (0.5 * spacing, 0u64);
+        while x < x_max {
+            let mut y = 0.5 * spacing;
+            while y < 6.0 {
+                pts.push((DVec2::new(x, y), 10.0 * hash(k)));
+                (y, k) = (y + spacing, k + 1);
+            }
+            x += spacing;
+        }
+        pts
+    };
+    for order in [[4, 4], [5, 3]] {
+        let s = FitSettings::builder()
+            .order(order)
+            .knot_spacing(0.5)
+            .build()
+            .unwrap();
+        let mut f = RiskMapFitter::for_area(area, s).unwrap();
+        let mut c = vec![0.0; f.num_coefficients()];
+        let dense = f.fit(grid(0.25, 8.0), &mut c);
+        assert_eq!(dense.sparse_coefficients, 0, "{order:?}");
+        assert_eq!(dense.coefficients, f.num_coefficients());
+        let mut half = grid(0.25, 4.0);
+        half.extend([(6.1, 1.2), (7.3, 4.4), (5.2, 5.9)].map(|(x, y)| (DVec2::new(x, y), 1.0)));
+        // Point by point: each point adds 1 to the k1 x k2 coefficients of its cell.
+        let (kx, ky) = f.knots();
+        let (n1, n2) = (kx.num_basis(), ky.num_basis());
+        let mut support = vec![0usize; n1 * n2];
+        for (p, _) in &half {
+            let (sx, sy) = (kx.find_span(p.x), ky.find_span(p.y));
+            for i in sx + 1 - order[0]..=sx {
+                for j in sy + 1 - order[1]..=sy {
+                    support[i * n2 + j] += 1;
+                }
+            }
+        }
+        let want = support
+            .iter()
+            .filter(|&&m| m < SPARSE_SUPPORT_POINTS)
+            .count();
+        assert!(want > n1 * n2 / 3, "{order:?}: {want} of {}", n1 * n2);
+        let sparse = f.fit(half.iter().copied(), &mut c);
+        assert_eq!(sparse.sparse_coefficients, want, "{order:?}");
+    }
+}

@@ -204,6 +204,10 @@ struct Buffers {
     start: Vec<u32>,
     cursor: Vec<u32>,
     sorted: Vec<[f64; 3]>,
+    /// Points per knot cell of the per-point path, and the support counts' scratch
+    /// (see [`sparse_coefficients`]).
+    counts: Vec<u32>,
+    support: Vec<u32>,
     /// The ring of the last `k1` columns of cells' sums, `[column][sum][cy]` (see
     /// [`cells`]).
     colbuf: Vec<f64>,
@@ -217,7 +221,13 @@ pub(crate) struct Assembled {
     pub(crate) skipped: usize,
     /// `z^T z` of the used points.
     pub(crate) zz: f64,
+    /// Coefficients with fewer than [`SPARSE_SUPPORT_POINTS`] points in their support.
+    pub(crate) sparse: usize,
 }
+
+/// A coefficient with fewer points than this in its support (`k1 x k2` knot cells) is
+/// set by the regularisation rather than the data (see [`sparse_coefficients`]).
+pub(crate) const SPARSE_SUPPORT_POINTS: u32 = 2;
 
 /// The knots of the fit, x and y.
 pub(crate) type Knots<'a> = [&'a KnotVector; 2];
@@ -273,7 +283,24 @@ impl Assembly {
             (2, 2) => self.bucketed::<2, 2, 3, 3>(knots, lambda, points, &mut out),
             _ => self.per_point_any(knots, lambda, points, &mut out),
         };
-        Assembled { used, skipped, zz }
+        // Points per cell: the counting sort's offsets, or the per-point path's counts.
+        let buf = &mut self.buf;
+        let ncy = h.n2 + 1 - k2;
+        let sparse = if matches!((k1, k2), (4, 4) | (3, 3) | (2, 2)) {
+            let start = &buf.start;
+            let count = |c: usize| start[c + 1] - start[c];
+            sparse_coefficients([h.n1, h.n2], [k1, k2], ncy, count, &mut buf.support)
+        } else {
+            let counts = &buf.counts;
+            let count = |c: usize| counts[c];
+            sparse_coefficients([h.n1, h.n2], [k1, k2], ncy, count, &mut buf.support)
+        };
+        Assembled {
+            used,
+            skipped,
+            zz,
+            sparse,
+        }
     }
 
     /// Bucket the usable points by knot cell (`[u, v, z]` in `raw`, counting sort into
@@ -348,6 +375,10 @@ impl Assembly {
         let (mut used, mut skipped) = (0, 0);
         let mut bx = [0.0; MAX_ORDER];
         let mut by = [0.0; MAX_ORDER];
+        let ncy = n2 + 1 - k2;
+        let counts = &mut self.buf.counts;
+        counts.clear();
+        counts.resize((out.h.n1 + 1 - k1) * ncy, 0);
         for (p, z) in points {
             if !usable(knots, p, z) {
                 skipped += 1;
@@ -356,6 +387,7 @@ impl Assembly {
             used += 1;
             let (cx, u) = self.polys.poly_x.locate(knots[0], p.x);
             let (cy, v) = self.polys.poly_y.locate(knots[1], p.y);
+            counts[cx * ncy + cy] += 1;
             self.polys.poly_x.eval_any(cx, u, &mut bx);
             self.polys.poly_y.eval_any(cy, v, &mut by);
             for ai in 0..k1 {
@@ -435,6 +467,38 @@ impl NormalMatrix {
             }
         }
     }
+}
+
+/// The coefficients with fewer than [`SPARSE_SUPPORT_POINTS`] points in their support
+/// (coefficient `(i, j)` covers the knot cells `i - k1 + 1 ..= i` by `j - k2 + 1 ..= j`
+/// that exist), from the points per cell `count(cx * ncy + cy)`; `support` is scratch.
+/// There the fit follows the regularisation (towards 0: no risk), not the data.
+fn sparse_coefficients(
+    [n1, n2]: [usize; 2],
+    [k1, k2]: [usize; 2],
+    ncy: usize,
+    count: impl Fn(usize) -> u32,
+    support: &mut Vec<u32>,
+) -> usize {
+    let ncx = n1 + 1 - k1;
+    // Along y first: support[cx n2 + j] = the points of cells (cx, j - k2 + 1 ..= j).
+    support.clear();
+    support.resize(ncx * n2, 0);
+    for cx in 0..ncx {
+        for j in 0..n2 {
+            let cells = (j + 1).saturating_sub(k2)..=j.min(ncy - 1);
+            support[cx * n2 + j] = cells.map(|cy| count(cx * ncy + cy)).sum();
+        }
+    }
+    let mut sparse = 0;
+    for i in 0..n1 {
+        let cols = (i + 1).saturating_sub(k1)..=i.min(ncx - 1);
+        for j in 0..n2 {
+            let points: u32 = cols.clone().map(|cx| support[cx * n2 + j]).sum();
+            sparse += usize::from(points < SPARSE_SUPPORT_POINTS);
+        }
+    }
+    sparse
 }
 
 /// Index of the unordered pair `(a, b)` of `0..k` in the order `(0,0), (0,1), ..,
