@@ -39,6 +39,8 @@ use crate::error::TypesError;
 use crate::scenario::{EgoState, Scenario};
 use crate::wire::{self, LabeledPoint, PlanStatus, Trajectory, VehicleState};
 
+mod legacy;
+
 /// Magic bytes of a stream file.
 pub const STREAM_MAGIC: [u8; 8] = *b"RPSTREAM";
 /// Magic bytes of a recording file.
@@ -144,50 +146,6 @@ pub struct StreamPoint {
     pub vy: f32,
 }
 
-/// The version-1 layout of a frame (points without velocities), read and upgraded.
-mod v1 {
-    use serde::Deserialize;
-
-    #[derive(Deserialize)]
-    pub(super) struct Ego {
-        pub x: f64,
-        pub y: f64,
-        pub phi: f64,
-        pub v: f64,
-        pub delta: f64,
-    }
-
-    #[derive(Deserialize)]
-    pub(super) struct Point {
-        pub x: f32,
-        pub y: f32,
-        pub class: u32,
-    }
-
-    #[derive(Deserialize)]
-    pub(super) struct Frame {
-        pub time: f64,
-        pub ego: Option<Ego>,
-        pub points: Vec<Point>,
-    }
-}
-
-/// The stream header of versions 1 and 2 (no objective), read and upgraded.
-mod v2 {
-    use super::RiskClass;
-    use serde::Deserialize;
-
-    #[derive(Deserialize)]
-    pub(super) struct Header {
-        pub scenario_name: String,
-        pub scenario_json: String,
-        pub frame_rate: f64,
-        pub risk_table: Vec<RiskClass>,
-        pub closed_loop: bool,
-        pub note: String,
-    }
-}
-
 /// One frame of a stream: time, ego state, labelled cloud.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Frame {
@@ -291,48 +249,19 @@ impl Framed for Frame {
     const MAGIC: [u8; 8] = STREAM_MAGIC;
     const WHAT: &'static str = "stream";
     type Header = StreamHeader;
-    type V2Header = v2::Header;
-    type V1 = v1::Frame;
+    type V2Header = legacy::v2::Header;
+    type V1 = legacy::v1::Frame;
     fn check_header(h: &StreamHeader) -> Result<(), String> {
         h.validate().map_err(|e| e.to_string())
     }
     fn check(&self, h: &StreamHeader) -> Result<(), String> {
         self.check_against(h)
     }
-    fn upgrade_header(old: v2::Header) -> StreamHeader {
-        StreamHeader {
-            scenario_name: old.scenario_name,
-            scenario_json: old.scenario_json,
-            frame_rate: old.frame_rate,
-            risk_table: old.risk_table,
-            closed_loop: old.closed_loop,
-            note: old.note,
-            objective: None,
-        }
+    fn upgrade_header(old: legacy::v2::Header) -> StreamHeader {
+        legacy::upgrade_header(old)
     }
-    fn upgrade(old: v1::Frame) -> Frame {
-        Frame {
-            time: old.time,
-            ego: old.ego.map(|e| EgoState {
-                x: e.x,
-                y: e.y,
-                phi: e.phi,
-                v: e.v,
-                delta: e.delta,
-                v_ref: None,
-            }),
-            points: old
-                .points
-                .into_iter()
-                .map(|p| StreamPoint {
-                    x: p.x,
-                    y: p.y,
-                    class: p.class,
-                    vx: 0.0,
-                    vy: 0.0,
-                })
-                .collect(),
-        }
+    fn upgrade(old: legacy::v1::Frame) -> Frame {
+        legacy::upgrade_frame(old)
     }
 }
 
