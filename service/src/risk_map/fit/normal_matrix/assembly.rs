@@ -204,8 +204,9 @@ struct Buffers {
     start: Vec<u32>,
     cursor: Vec<u32>,
     sorted: Vec<[f64; 3]>,
-    /// Points per knot cell of the per-point path, and the support counts' scratch
-    /// (see [`sparse_coefficients`]).
+    /// Running counts of points over the knot cells of the per-point path (as
+    /// `start` of the bucketed one), and the support counts' scratch (see
+    /// [`sparse_coefficients`]).
     counts: Vec<u32>,
     support: Vec<u32>,
     /// The ring of the last `k1` columns of cells' sums, `[column][sum][cy]` (see
@@ -286,15 +287,12 @@ impl Assembly {
         // Points per cell: the counting sort's offsets, or the per-point path's counts.
         let buf = &mut self.buf;
         let ncy = h.n2 + 1 - k2;
-        let sparse = if matches!((k1, k2), (4, 4) | (3, 3) | (2, 2)) {
-            let start = &buf.start;
-            let count = |c: usize| start[c + 1] - start[c];
-            sparse_coefficients([h.n1, h.n2], [k1, k2], ncy, count, &mut buf.support)
+        let prefix = if matches!((k1, k2), (4, 4) | (3, 3) | (2, 2)) {
+            &buf.start
         } else {
-            let counts = &buf.counts;
-            let count = |c: usize| counts[c];
-            sparse_coefficients([h.n1, h.n2], [k1, k2], ncy, count, &mut buf.support)
+            &buf.counts
         };
+        let sparse = sparse_coefficients([h.n1, h.n2], [k1, k2], ncy, prefix, &mut buf.support);
         Assembled {
             used,
             skipped,
@@ -376,9 +374,10 @@ impl Assembly {
         let mut bx = [0.0; MAX_ORDER];
         let mut by = [0.0; MAX_ORDER];
         let ncy = n2 + 1 - k2;
+        // Points per cell at `c + 1`, summed into running counts at the end.
         let counts = &mut self.buf.counts;
         counts.clear();
-        counts.resize((out.h.n1 + 1 - k1) * ncy, 0);
+        counts.resize((out.h.n1 + 1 - k1) * ncy + 1, 0);
         for (p, z) in points {
             if !usable(knots, p, z) {
                 skipped += 1;
@@ -387,7 +386,7 @@ impl Assembly {
             used += 1;
             let (cx, u) = self.polys.poly_x.locate(knots[0], p.x);
             let (cy, v) = self.polys.poly_y.locate(knots[1], p.y);
-            counts[cx * ncy + cy] += 1;
+            counts[cx * ncy + cy + 1] += 1;
             self.polys.poly_x.eval_any(cx, u, &mut bx);
             self.polys.poly_y.eval_any(cy, v, &mut by);
             for ai in 0..k1 {
@@ -406,6 +405,9 @@ impl Assembly {
                 }
             }
             *out.zz += z * z;
+        }
+        for c in 1..self.buf.counts.len() {
+            self.buf.counts[c] += self.buf.counts[c - 1];
         }
         let h = &mut *out.h;
         h.mirror_dia();
@@ -471,32 +473,41 @@ impl NormalMatrix {
 
 /// The coefficients with fewer than [`SPARSE_SUPPORT_POINTS`] points in their support
 /// (coefficient `(i, j)` covers the knot cells `i - k1 + 1 ..= i` by `j - k2 + 1 ..= j`
-/// that exist), from the points per cell `count(cx * ncy + cy)`; `support` is scratch.
-/// There the fit follows the regularisation (towards 0: no risk), not the data.
+/// that exist), from the running count of points over the cells `cx * ncy + cy`
+/// (`prefix[c]` = points in the cells before `c`); `support` is scratch. There the fit
+/// follows the regularisation (towards 0: no risk), not the data.
 fn sparse_coefficients(
     [n1, n2]: [usize; 2],
     [k1, k2]: [usize; 2],
     ncy: usize,
-    count: impl Fn(usize) -> u32,
+    prefix: &[u32],
     support: &mut Vec<u32>,
 ) -> usize {
     let ncx = n1 + 1 - k1;
     // Along y first: support[cx n2 + j] = the points of cells (cx, j - k2 + 1 ..= j).
+    // (Then one line of support counts per coefficient.)
     support.clear();
-    support.resize(ncx * n2, 0);
+    support.resize((ncx + 1) * n2, 0);
+    let (support, points) = support.split_at_mut(ncx * n2);
     for cx in 0..ncx {
-        for j in 0..n2 {
-            let cells = (j + 1).saturating_sub(k2)..=j.min(ncy - 1);
-            support[cx * n2 + j] = cells.map(|cy| count(cx * ncy + cy)).sum();
+        let column = &prefix[cx * ncy..(cx + 1) * ncy + 1];
+        for (j, s) in support[cx * n2..(cx + 1) * n2].iter_mut().enumerate() {
+            let (lo, hi) = ((j + 1).saturating_sub(k2), j.min(ncy - 1));
+            *s = column[hi + 1] - column[lo];
         }
     }
     let mut sparse = 0;
     for i in 0..n1 {
-        let cols = (i + 1).saturating_sub(k1)..=i.min(ncx - 1);
-        for j in 0..n2 {
-            let points: u32 = cols.clone().map(|cx| support[cx * n2 + j]).sum();
-            sparse += usize::from(points < SPARSE_SUPPORT_POINTS);
+        points.fill(0);
+        for cx in (i + 1).saturating_sub(k1)..=i.min(ncx - 1) {
+            for (p, s) in points.iter_mut().zip(&support[cx * n2..(cx + 1) * n2]) {
+                *p += s;
+            }
         }
+        sparse += points
+            .iter()
+            .filter(|&&p| p < SPARSE_SUPPORT_POINTS)
+            .count();
     }
     sparse
 }
