@@ -45,7 +45,8 @@
 //!
 //! # J2
 //! The paper's `J2 = sum_k h delta_s_k^2` (exact for piecewise-constant controls, eq.
-//! 20) or the drive objective with speed tracking: see [`objective`].
+//! 20) or the drive objective with speed tracking and, given a reference line, a
+//! lateral offset: see [`objective`] and [`reference_line`].
 
 use glam::DVec2;
 use riskplan_types::scenario::{Area, Scenario, Vehicle};
@@ -56,9 +57,13 @@ use crate::{Error, Result};
 
 mod curvature;
 mod objective;
+mod reference_line;
 mod trajectory;
 pub(crate) use curvature::Block as CurvatureBlock;
-pub use objective::{DriveWeights, J2Objective, J2Term, Objective};
+pub use objective::{
+    DEFAULT_LATERAL_WEIGHT, DriveWeights, J2Objective, J2Term, LateralTerm, Objective,
+};
+pub use reference_line::{DEFAULT_OFFSET_CAP, ReferenceLine};
 pub use trajectory::{Stage, Trajectory};
 
 /// Box bounds of the OCP (eq. 18, `v >= 0`, and the shrunk area for positions).
@@ -99,6 +104,10 @@ pub struct OcpProblem {
     objective: J2Objective,
     /// The drive objective's reference speed (m/s); `None` = `x0`'s speed.
     v_ref: Option<f64>,
+    /// The drive objective's reference line (`None`: no lateral term).
+    reference_line: Option<ReferenceLine>,
+    /// `w_lat` of the lateral term (1/m^2).
+    lateral_weight: f64,
 }
 
 /// One sample of the J1 quadrature: which interval, which substep, its weight (s).
@@ -189,6 +198,8 @@ impl OcpProblem {
             position_margin: s.vehicle.length,
             objective: J2Objective::Drive(DriveWeights::DEFAULT),
             v_ref: None,
+            reference_line: None,
+            lateral_weight: DEFAULT_LATERAL_WEIGHT,
         };
         p.set_v_ref(e.v_ref)?;
         p.validate()?;
@@ -950,6 +961,8 @@ fn sanitize(v: f64, g: DVec2) -> (f64, DVec2) {
 #[cfg(test)]
 pub(crate) mod test_field;
 
+#[cfg(test)]
+mod lateral_tests;
 #[cfg(test)]
 mod moving_tests;
 #[cfg(test)]

@@ -15,16 +15,51 @@
 //!   speed would couple neighbouring nodes). Units: v in m/s, delta_s in rad, a in
 //!   m/s^2, so `w_v` is in s^2/m^2, `w_a` in s^4/m^2 and `w_delta` in 1/rad^2 (J2
 //!   in s).
+//! - The drive objective's lateral term, when the problem has a reference line
+//!   ([`OcpProblem::set_reference_line`]) and `w_lat > 0`:
+//!   `+ sum_{k=1}^{N} h w_lat D(x_k, y_k)^2`, `D` the saturated signed offset of the
+//!   rear-axle midpoint from the line ([`super::reference_line`]; `w_lat` in 1/m^2:
+//!   at `w_lat = w_v` a 1 m offset costs as much as a 1 m/s speed error). The same
+//!   right-endpoint rule as the speed term.
 //!
-//! Both are separable quadratics in `w`: [`OcpProblem::j2_diagonal`] gives each term's
-//! Hessian diagonal and gradient, and both subproblem backends build OCP2's objective
-//! from it alone, so they agree entry for entry.
+//! Without the lateral term both are separable quadratics in `w`:
+//! [`OcpProblem::j2_diagonal`] gives each term's Hessian diagonal and gradient, and
+//! both subproblem backends build OCP2's objective from it alone, so they agree entry
+//! for entry. The lateral term is not quadratic: it is one more Gauss-Newton residual
+//! `sqrt(h w_lat) D` per node, whose model [`OcpProblem::j2_lateral`] gives as a 2x2
+//! block on `(x_k, y_k)` (exact gradient, Hessian `J'J`). Without a line (or with
+//! `w_lat = 0`, or the paper's J2) it is absent and J2 is today's, bit for bit.
 
 use serde::{Deserialize, Serialize};
 
+use glam::DVec2;
+
 use super::OcpProblem;
+use super::reference_line::ReferenceLine;
 use crate::model::NU;
 use crate::{Error, Result};
+
+/// Default `w_lat` of the lateral term (1/m^2). Measured (`measure_lateral_weight` in
+/// the SQP's lateral tests: a line 1 m to the left of the plan, default settings
+/// otherwise): on free road at 8 m/s, `w_lat` 0.1 / 0.3 / 1 / 3 leave 0.25 / 0.12 /
+/// 0.00 / 0.01 m at the horizon's end with steering commands up to 0.09 / 0.16 / 0.28
+/// / 0.40 rad (3 and above: bang at the 0.4 rad bound); on paper case 1 (the budget
+/// binding) OCP2 takes 11 / 11 / 17 / 22 iterations. 0.3 closes most of an offset
+/// within the horizon (the next cycles do the rest) with moderate steering and no
+/// extra iterations, and stays a pull rather than a command.
+pub const DEFAULT_LATERAL_WEIGHT: f64 = 0.3;
+
+/// One lateral residual's Gauss-Newton model at node `node`: the 2x2 Hessian
+/// `2 h w_lat grad D grad D'` and the gradient `2 h w_lat D grad D` in `(x_k, y_k)`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LateralTerm {
+    /// Node index k (1..=N).
+    pub node: usize,
+    /// `[[H_xx, H_xy], [H_xy, H_yy]]`.
+    pub hess: [[f64; 2]; 2],
+    /// `[g_x, g_y]`.
+    pub grad: [f64; 2],
+}
 
 /// Which J2 the second level minimises (see the module docs).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -156,6 +191,12 @@ impl J2Objective {
     }
 }
 
+/// The position `(x_k, y_k)` of node k of `w` (the rear-axle midpoint).
+fn node_position(w: &[f64], k: usize) -> DVec2 {
+    let i = OcpProblem::xi(k);
+    DVec2::new(w[i], w[i + 1])
+}
+
 /// One separable term of J2: the variable's index in `w`, the Hessian's diagonal
 /// entry and the gradient at `w` (J2's Hessian is diagonal).
 pub type J2Term = (usize, f64, f64);
@@ -180,9 +221,74 @@ impl OcpProblem {
                 let speed: f64 = (1..=self.intervals)
                     .map(|k| h * wt.speed * (w[Self::xi(k) + 3] - v_ref).powi(2))
                     .sum();
-                controls + speed
+                match self.lateral_line() {
+                    None => controls + speed,
+                    Some((line, wl)) => {
+                        let lateral: f64 = (1..=self.intervals)
+                            .map(|k| h * wl * line.offset(node_position(w, k)).0.powi(2))
+                            .sum();
+                        controls + speed + lateral
+                    }
+                }
             }
         }
+    }
+
+    /// The lateral term's Gauss-Newton blocks at `w`, one per node k = 1..N (none
+    /// without the term: see the module docs).
+    pub fn j2_lateral<'a>(&'a self, w: &'a [f64]) -> impl Iterator<Item = LateralTerm> + 'a {
+        let h = self.h();
+        let line = self.lateral_line();
+        (1..=self.intervals).filter_map(move |k| {
+            let (line, wl) = line?;
+            let (d, g) = line.offset(node_position(w, k));
+            let c = 2.0 * h * wl;
+            Some(LateralTerm {
+                node: k,
+                hess: [
+                    [c * g.x * g.x, c * g.x * g.y],
+                    [c * g.x * g.y, c * g.y * g.y],
+                ],
+                grad: [c * d * g.x, c * d * g.y],
+            })
+        })
+    }
+
+    /// The line and `w_lat` when the lateral term is on (the drive objective, a line,
+    /// `w_lat > 0`).
+    fn lateral_line(&self) -> Option<(&ReferenceLine, f64)> {
+        match self.objective {
+            J2Objective::Drive(_) if self.lateral_weight > 0.0 => self
+                .reference_line
+                .as_ref()
+                .map(|l| (l, self.lateral_weight)),
+            _ => None,
+        }
+    }
+
+    /// The reference line of the lateral term, if any.
+    pub fn reference_line(&self) -> Option<&ReferenceLine> {
+        self.reference_line.as_ref()
+    }
+
+    /// Sets the drive objective's reference line (`None`: no lateral term). A
+    /// subproblem solver built before keeps its sparsity: give the line before
+    /// building the solver (the clarabel backend reserves the `(x_k, y_k)` entries
+    /// only for a problem with a line).
+    pub fn set_reference_line(&mut self, line: Option<ReferenceLine>) {
+        self.reference_line = line;
+    }
+
+    /// `w_lat` of the lateral term (1/m^2).
+    pub fn lateral_weight(&self) -> f64 {
+        self.lateral_weight
+    }
+
+    /// Sets `w_lat` (finite and >= 0; 0: the lateral term is off).
+    pub fn set_lateral_weight(&mut self, w_lat: f64) -> Result<()> {
+        crate::validate::non_negative("drive_w_lat", w_lat)?;
+        self.lateral_weight = w_lat;
+        Ok(())
     }
 
     /// J2's terms `(index, d^2 J2 / dw_i^2, dJ2 / dw_i)` at `w`, each index once; every

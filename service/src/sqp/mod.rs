@@ -80,3 +80,6 @@ pub(crate) mod tests;
 
 #[cfg(test)]
 pub(crate) mod paper_tests;
+
+#[cfg(test)]
+mod lateral_tests;

@@ -140,6 +140,13 @@ pub struct SqpSettings {
     /// Drive objective: weight `w_v` on the speed error `(v - v_ref)^2` at the nodes
     /// k = 1..N (s^2/m^2). Default 1.
     pub drive_w_v: f64,
+    /// Drive objective: weight `w_lat` on the squared lateral offset of the rear-axle
+    /// midpoint from the problem's reference line, at the nodes k = 1..N (1/m^2; the
+    /// offset saturates at 5 m: [`crate::ocp::ReferenceLine`]). 0: off; without a
+    /// reference line the term is absent whatever the weight. Applied where the line
+    /// is given to the problem (`OcpProblem::set_lateral_weight`, as `riskplan plan`
+    /// and `eval` do). Default [`crate::ocp::DEFAULT_LATERAL_WEIGHT`]; why: there.
+    pub drive_w_lat: f64,
     /// Drive objective, cold solves: OCP2's Hessian carries the risk budget's
     /// second-order terms (its multiplier times `sum_i 2 r_i Hess r_i`, see
     /// `crate::ocp`'s risk curvature), so OCP2 converges superlinearly (paper case 3's
@@ -198,6 +205,7 @@ impl Default for SqpSettings {
             drive_w_delta: DriveWeights::DEFAULT.delta,
             drive_w_a: DriveWeights::DEFAULT.accel,
             drive_w_v: DriveWeights::DEFAULT.speed,
+            drive_w_lat: crate::ocp::DEFAULT_LATERAL_WEIGHT,
             ocp2_curvature: true,
             qp_shifted_warm: true,
         }
@@ -234,6 +242,7 @@ impl SqpSettings {
         // the weights are checked whatever the objective, so a config is valid or not
         // independently of the switch
         self.drive_weights().validate()?;
+        crate::validate::non_negative("drive_w_lat", self.drive_w_lat)?;
         if self.max_iterations == 0 {
             return Err(Error::InvalidSetting {
                 name: "max_iterations",
@@ -414,6 +423,7 @@ crate::builder::setters!(SqpSettingsBuilder, SqpSettings {
     drive_w_delta: f64,
     drive_w_a: f64,
     drive_w_v: f64,
+    drive_w_lat: f64,
     ocp2_curvature: bool,
     qp_shifted_warm: bool,
 });

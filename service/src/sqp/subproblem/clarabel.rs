@@ -74,6 +74,13 @@ impl ClarabelSubproblem {
                     pr.push(i);
                     pc.push(i);
                 }
+                // the lateral term's (x_k, y_k) entries, after the diagonal
+                if layout.lateral {
+                    for k in 1..=n {
+                        pr.push(OcpProblem::xi(k));
+                        pc.push(OcpProblem::xi(k) + 1);
+                    }
+                }
                 // the cone holds R_k dw_k + Q_k' r_k per block (see `compress`)
                 let mut row = soc_row + 1;
                 for k in 0..=n {
@@ -165,18 +172,34 @@ impl ClarabelSubproblem {
         }
     }
 
-    /// OCP2's diagonal P and q of `J2 + mu ||dw||^2` ([`OcpProblem::j2_diagonal`]), and
-    /// the cone rows.
+    /// OCP2's P and q of `J2 + mu ||dw||^2` ([`OcpProblem::j2_diagonal`] and the
+    /// lateral blocks [`OcpProblem::j2_lateral`]), and the cone rows.
     fn fill_steering(&mut self, at: &Linearised<'_>) {
         let (qp, l) = (&mut self.qp, &self.layout);
         let mu = at.regularization;
         for i in 0..l.nw {
             qp.p[i] = 2.0 * mu;
         }
-        // P's pattern is the diagonal in variable order (see `new`)
+        // P's pattern is the diagonal in variable order, then (x_k, y_k) for k = 1..N
+        // with a reference line (see `new`)
         for (i, hd, g) in at.problem.j2_diagonal(at.w) {
             qp.p[i] += hd;
             qp.q[i] = g;
+        }
+        if l.lateral {
+            qp.p[l.nw..l.nw + l.n].iter_mut().for_each(|v| *v = 0.0);
+        }
+        for t in at.problem.j2_lateral(at.w) {
+            let (x, y) = (OcpProblem::xi(t.node), OcpProblem::xi(t.node) + 1);
+            qp.p[x] += t.hess[0][0];
+            qp.p[y] += t.hess[1][1];
+            qp.q[x] += t.grad[0];
+            qp.q[y] += t.grad[1];
+            // a problem given its line after this solver was built has no slot: the
+            // diagonal alone then (a weaker model, never a wrong index)
+            if l.lateral {
+                qp.p[l.nw + t.node - 1] += t.hess[0][1];
+            }
         }
         let mut a_t = NX + l.n * NX * (NXU + 1) + l.boxes.len();
         let mut row = l.soc_row + 1;

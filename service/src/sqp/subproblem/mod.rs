@@ -5,7 +5,9 @@
 //!   7x7 per interval), s.t. the linearised continuity `x_{k+1} + dx_{k+1} =
 //!   F + S_k (dx_k, du_k)`, the fixed initial state `x_0 + dx_0 = x0`, and the box
 //!   bounds `hi - w - dw >= 0`, `w + dw - lo >= 0`.
-//! - OCP2: `min J2(w + dw) + mu ||dw||^2` (exact, J2 is quadratic) s.t. the same and the
+//! - OCP2: `min J2(w + dw) + mu ||dw||^2` (exact where J2 is quadratic; the drive
+//!   objective's lateral term by its Gauss-Newton model, a 2x2 block on each node's
+//!   `(x_k, y_k)`: [`crate::ocp::OcpProblem::j2_lateral`]) s.t. the same and the
 //!   Gauss-Newton model of (21), `sum_k ||Q_k' r_k + R_k dw_k||^2 <= t^2` (see
 //!   [`compress`]), `t^2 = J1* + eps - tol_feas - ||(I - Q Q') r||^2`.
 //!
@@ -174,6 +176,9 @@ pub(crate) struct Layout {
     pub neq: usize,
     /// The cone's first row (OCP2), right after the boxes.
     pub soc_row: usize,
+    /// The problem has a reference line: OCP2's Hessian has the `(x_k, y_k)` entries
+    /// of the lateral term (none otherwise: the paper's and today's patterns).
+    pub lateral: bool,
 }
 
 impl Layout {
@@ -189,6 +194,7 @@ impl Layout {
             soc_row: neq + boxes.len(),
             boxes,
             neq,
+            lateral: p.reference_line().is_some(),
         }
     }
 

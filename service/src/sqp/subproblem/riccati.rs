@@ -34,7 +34,8 @@ pub(super) struct RiccatiSubproblem {
     /// OCP2: the last usable solve's budget multiplier (the weight of the budget's
     /// curvature in the next Hessian); 0 after a cold start.
     curv_lam: f64,
-    /// Whether the filled Hessian has off-diagonal entries (OCP2 with curvature).
+    /// Whether the filled Hessian has off-diagonal entries (OCP2 with curvature or the
+    /// lateral term).
     dense: bool,
 }
 
@@ -104,8 +105,8 @@ impl RiccatiSubproblem {
         }
     }
 
-    /// OCP2's diagonal `H_k`, `g_k` of `J2 + mu ||dw||^2` ([`OcpProblem::j2_diagonal`]),
-    /// and the budget blocks.
+    /// OCP2's `H_k`, `g_k` of `J2 + mu ||dw||^2` ([`OcpProblem::j2_diagonal`], and the
+    /// lateral blocks [`OcpProblem::j2_lateral`]), and the budget blocks.
     fn fill_steering(&mut self, at: &Linearised<'_>) {
         let (d, l) = (&mut self.data, &self.layout);
         for k in 0..=l.n {
@@ -119,9 +120,19 @@ impl RiccatiSubproblem {
             d.hess[k][a][a] += hd;
             d.grad[k][a] = g;
         }
+        // the lateral term's 2x2 blocks on (x_k, y_k) (no diagonal term is on x or y)
+        self.dense = false;
+        for t in at.problem.j2_lateral(at.w) {
+            let (h, g) = (&mut d.hess[t.node], &mut d.grad[t.node]);
+            for (a, (row, trow)) in h.iter_mut().zip(&t.hess).enumerate() {
+                row[0] += trow[0];
+                row[1] += trow[1];
+                g[a] += t.grad[a];
+            }
+            self.dense = true;
+        }
         // the budget's second-order terms times its multiplier (the Lagrangian's
         // Hessian; the cone brings the Gauss-Newton part itself)
-        self.dense = false;
         if let Some(curv) = at.curvature
             && self.curv_lam > 0.0
         {

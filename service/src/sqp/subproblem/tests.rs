@@ -95,7 +95,8 @@ fn stage_bits(d: &crate::sqp::riccati::StageQp) -> Vec<u64> {
 /// The Riccati backend, filled in stage form from the linearisation, gets the same f64
 /// values as the clarabel backend's arrays converted to the stage form; both give the
 /// same quadratic model of a step, bit for bit (OCP1, OCP2 with a loose and a tight
-/// budget, a rollout and a shifted iterate; the paper's and the drive objective).
+/// budget, a rollout and a shifted iterate; the paper's and the drive objective, the
+/// latter also with a reference line: the lateral term's 2x2 blocks).
 #[test]
 fn both_backends_get_the_same_numbers() {
     use crate::ocp::{DriveWeights, J2Objective};
@@ -109,13 +110,28 @@ fn both_backends_get_the_same_numbers() {
         accel: 0.7,
         speed: 1.3,
     });
-    for (j2, w) in [J2Objective::Paper, drive].into_iter().flat_map(|j2| {
+    let line = crate::ocp::ReferenceLine::new(
+        &[[30.0, 18.0], [10.0, 19.5], [0.0, 25.0], [-5.0, 40.0]],
+        crate::ocp::DEFAULT_OFFSET_CAP,
+    )
+    .unwrap();
+    let cases = [
+        (J2Objective::Paper, None),
+        (drive, None),
+        (drive, Some(line)),
+    ];
+    for (j2, line, w) in cases.into_iter().flat_map(|(j2, line)| {
         [
-            (j2, p0.rollout(&p0.x0, [-3.0, 0.1])),
-            (j2, p0.rollout(&[0.1, -0.2, 1.6, 9.0, 0.05], [0.5, -0.2])),
+            (j2, line.clone(), p0.rollout(&p0.x0, [-3.0, 0.1])),
+            (
+                j2,
+                line,
+                p0.rollout(&[0.1, -0.2, 1.6, 9.0, 0.05], [0.5, -0.2]),
+            ),
         ]
     }) {
         let mut p = p0.clone();
+        p.set_reference_line(line);
         p.set_objective(j2).unwrap();
         p.set_v_ref(Some(11.0)).unwrap();
         let mut lin = Linearization::default();
@@ -159,7 +175,7 @@ fn both_backends_get_the_same_numbers() {
             checked += 1;
         }
     }
-    assert_eq!(checked, 12);
+    assert_eq!(checked, 18);
 }
 
 /// A shift by a fraction of an interval moves the Riccati workspace's multipliers along
