@@ -19,17 +19,23 @@ pub const SCENARIO_FORMAT: &str = "risk-scenario/1";
 /// with N; a corrupt N must not make a planner allocate without bound).
 pub const MAX_INTERVALS_FILE: usize = 100_000;
 
+mod file;
+
+/// Most points a reference line may have (the lateral term scans them per node).
+pub const MAX_REFERENCE_LINE_POINTS: usize = 10_000;
+
 /// A scenario: the area, the roads, the objects, the ego and the horizon.
+// Read and written through its file form (`file::ScenarioFile`): the same keys, except
+// that `reference_line` is the file's `ego.reference_line`.
 #[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(from = "file::ScenarioFile", into = "file::ScenarioFile")]
 pub struct Scenario {
     /// Always [`SCENARIO_FORMAT`].
     pub format: String,
     /// Name of the scenario (used in file names and reports).
     pub name: String,
     /// Free text about the scenario (optional).
-    #[serde(default)]
     pub description: String,
     /// Class name -> risk value (Table I of the paper). Must contain `free` and
     /// `road_shoulder`.
@@ -40,12 +46,15 @@ pub struct Scenario {
     pub roads: Vec<Shape>,
     /// Initial state of the ego (rear-axle midpoint).
     pub ego: EgoState,
+    /// The ego's reference line, `[x, y]` points (m) in driving order (the file's
+    /// `ego.reference_line`; optional): the drive objective's lateral term pulls the
+    /// plan towards it.
+    pub reference_line: Option<Vec<[f64; 2]>>,
     /// The ego's dimensions and limits.
     pub vehicle: Vehicle,
     /// The planning horizon and its discretisation.
     pub horizon: Horizon,
     /// The objects on and beside the roads (optional; none: free roads).
-    #[serde(default)]
     pub objects: Vec<Object>,
 }
 
@@ -570,7 +579,52 @@ impl Scenario {
         }
         self.validate_horizon()?;
         self.validate_vehicle()?;
-        self.validate_ego()
+        self.validate_ego()?;
+        self.validate_reference_line()
+    }
+
+    /// At most [`MAX_REFERENCE_LINE_POINTS`] finite points, at least 2 distinct.
+    fn validate_reference_line(&self) -> Result<(), TypesError> {
+        let Some(line) = &self.reference_line else {
+            return Ok(());
+        };
+        const PATH: &str = "ego.reference_line";
+        if line.len() > MAX_REFERENCE_LINE_POINTS {
+            return Err(field_err(
+                PATH,
+                format!(
+                    "has {} points, at most {MAX_REFERENCE_LINE_POINTS} are allowed",
+                    line.len()
+                ),
+            ));
+        }
+        for (i, &[x, y]) in line.iter().enumerate() {
+            if !(x.is_finite() && y.is_finite()) {
+                return Err(field_err(
+                    format!("{PATH}[{i}]"),
+                    format!("must be finite, got [{x}, {y}]"),
+                ));
+            }
+        }
+        let first = line.first().map(|&[x, y]| DVec2::new(x, y));
+        let distinct = line
+            .iter()
+            .any(|&[x, y]| first.is_some_and(|f| (DVec2::new(x, y) - f).length() > 1e-9));
+        if !distinct {
+            return Err(field_err(
+                PATH,
+                format!(
+                    "needs at least 2 distinct points [x, y] (m), got {} ({})",
+                    line.len(),
+                    if line.is_empty() {
+                        "none"
+                    } else {
+                        "all the same"
+                    }
+                ),
+            ));
+        }
+        Ok(())
     }
 
     fn class_list(&self) -> String {

@@ -92,6 +92,8 @@ pub(super) fn problem_for(config: &PlannerConfig, area: Area) -> Result<OcpProbl
             delta: 0.0,
             v_ref: None,
         },
+        // the running service has no reference line (no wire path for one yet)
+        reference_line: None,
         vehicle: config.vehicle.to_vehicle(),
         horizon: Horizon {
             t_final: config.horizon.t_final,

@@ -148,3 +148,23 @@ fn a_line_along_the_plan_costs_nothing() {
         }
     }
 }
+
+/// A scenario's `ego.reference_line` becomes the problem's line (no line: none); a
+/// line the geometry cannot use is a clear error.
+#[test]
+fn the_scenario_line_reaches_the_problem() {
+    let mut s = case(1);
+    assert!(
+        OcpProblem::from_scenario(&s)
+            .unwrap()
+            .reference_line()
+            .is_none()
+    );
+    s.reference_line = Some(vec![[27.0, 17.0], [0.0, 17.0]]);
+    let p = OcpProblem::from_scenario(&s).unwrap();
+    let line = p.reference_line().expect("the scenario's line");
+    assert!((line.signed_distance(DVec2::new(10.0, 18.0)).0 + 1.0).abs() < 1e-12);
+    s.reference_line = Some(vec![[27.0, 17.0], [0.0, 17.0], [20.0, 17.0]]);
+    let e = OcpProblem::from_scenario(&s).unwrap_err().to_string();
+    assert!(e.contains("turns straight back"), "{e}");
+}

@@ -176,9 +176,10 @@ pub struct Evaluation {
 use crate::validate::positive as finite_pos;
 
 impl OcpProblem {
-    /// The OCP of a scenario: its vehicle, area, ego state and horizon. Fails with a
-    /// clear error for N = 0, t_final <= 0, inverted bounds, an initial state outside
-    /// the bounds, or an area too small for the car.
+    /// The OCP of a scenario: its vehicle, area, ego state, reference line and horizon.
+    /// Fails with a clear error for N = 0, t_final <= 0, inverted bounds, an initial
+    /// state outside the bounds, an area too small for the car, or an unusable
+    /// reference line.
     pub fn from_scenario(s: &Scenario) -> Result<Self> {
         let e = &s.ego;
         let mut p = OcpProblem {
@@ -202,6 +203,9 @@ impl OcpProblem {
             lateral_weight: DEFAULT_LATERAL_WEIGHT,
         };
         p.set_v_ref(e.v_ref)?;
+        if let Some(points) = &s.reference_line {
+            p.set_reference_line(Some(ReferenceLine::new(points, DEFAULT_OFFSET_CAP)?));
+        }
         p.validate()?;
         Ok(p)
     }

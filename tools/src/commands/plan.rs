@@ -103,6 +103,8 @@ pub fn plan(
     };
     // the problem reports J2 as the solver computes it
     problem.set_objective(settings.j2_objective())?;
+    // the scenario's reference line (if any) pulls with the settings' weight
+    problem.set_lateral_weight(settings.drive_w_lat)?;
     let qp_solver = settings.qp_solver;
     let mut solver = TwoLevelSolver::new(&problem, settings)?;
     let e = scenario.ego;

@@ -4,6 +4,7 @@
 //! CommonRoad's vehicle-centre reference point to our rear axle), an axis-aligned
 //! window around the ego as the area. See docs/FORMAT.md, "Import from CommonRoad".
 
+mod lane;
 mod obstacles;
 mod road;
 mod xml;
@@ -271,11 +272,16 @@ pub fn import_str(
         &window,
         &mut counts,
     );
+    let (reference_line, along) = ego_reference_line(&parsed.lanelets, &ego, opts);
+    if reference_line.is_none() {
+        warnings
+            .push("no driving lanelet contains the ego going its way: no reference line".into());
+    }
     let scenario = Scenario {
         format: SCENARIO_FORMAT.into(),
         name: name.to_string(),
         description: format!(
-            "CommonRoad {} (version {}), planning problem {}, imported by riskplan import",
+            "CommonRoad {} (version {}), planning problem {}, imported by riskplan import{along}",
             root.attribute("benchmarkID").unwrap_or("?"),
             root.attribute("commonRoadVersion").unwrap_or("?"),
             problem.id
@@ -284,6 +290,7 @@ pub fn import_str(
         area: window,
         roads,
         ego,
+        reference_line,
         vehicle: opts.vehicle,
         horizon: opts.horizon,
         objects,
@@ -434,9 +441,29 @@ pub fn ego_state(s: &InitialState, vehicle: &Vehicle) -> (EgoState, Option<Strin
     )
 }
 
+/// The ego's reference line ([`lane::reference_line`] from CommonRoad's reference
+/// point, the vehicle centre), reaching 1.5 times the horizon's travel at the design
+/// speed `v + max(a_max, 0) t_final` plus 10 m ahead, and the text naming its lanelets
+/// for the scenario's description (empty without a line).
+fn ego_reference_line(
+    lanelets: &[road::Lanelet],
+    ego: &EgoState,
+    opts: &ImportOptions,
+) -> (Option<Vec<[f64; 2]>>, String) {
+    let t = opts.horizon.t_final;
+    let ahead = 1.5 * (ego.v + opts.vehicle.accel_max.max(0.0) * t) * t + 10.0;
+    let centre = ego_centre(ego, &opts.vehicle);
+    match lane::reference_line(lanelets, centre, ego.phi, ahead) {
+        Some((line, ids)) => (
+            Some(line),
+            format!("; reference line along lanelets {}", ids.join(", ")),
+        ),
+        None => (None, String::new()),
+    }
+}
+
 /// The vehicle-centre position of an ego state: the inverse of [`ego_state`]'s
 /// conversion.
-#[cfg_attr(not(test), allow(dead_code))]
 pub fn ego_centre(e: &EgoState, vehicle: &Vehicle) -> DVec2 {
     let back = 0.5 * vehicle.length - vehicle.rear_overhang();
     DVec2::new(e.x, e.y) + back * DVec2::from_angle(e.phi)

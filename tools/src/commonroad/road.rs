@@ -20,12 +20,56 @@ const NOT_ROAD: [&str; 7] = [
     "bicycleLane",
 ];
 
-/// One lanelet: its polygon (left bound, then the right bound reversed) and whether
-/// it is a driving lane.
+/// One lanelet: its polygon (left bound, then the right bound reversed), whether it
+/// is a driving lane, and for the ego's reference line its id, centre line (in
+/// driving order) and successors' ids.
 #[derive(Debug, Clone)]
 pub struct Lanelet {
     pub polygon: Option<Shape>,
     pub road: bool,
+    pub id: String,
+    pub centre: Vec<[f64; 2]>,
+    pub successors: Vec<String>,
+}
+
+/// The centre line between a lanelet's bounds: the midpoints of corresponding points
+/// (CommonRoad gives both bounds the same number of points); bounds with different
+/// counts are resampled at the same fractions of their lengths first.
+pub fn centre_line(left: &[[f64; 2]], right: &[[f64; 2]]) -> Vec<[f64; 2]> {
+    let mid = |a: [f64; 2], b: [f64; 2]| [0.5 * (a[0] + b[0]), 0.5 * (a[1] + b[1])];
+    if left.len() == right.len() {
+        return left.iter().zip(right).map(|(&a, &b)| mid(a, b)).collect();
+    }
+    let n = left.len().max(right.len());
+    let (l, r) = (resample(left, n), resample(right, n));
+    l.into_iter().zip(r).map(|(a, b)| mid(a, b)).collect()
+}
+
+/// `n >= 2` points at equal fractions of the polyline's length.
+fn resample(pts: &[[f64; 2]], n: usize) -> Vec<[f64; 2]> {
+    let seg = |i: usize| {
+        let (a, b) = (pts[i], pts[i + 1]);
+        (b[0] - a[0]).hypot(b[1] - a[1])
+    };
+    let total: f64 = (0..pts.len() - 1).map(seg).sum();
+    let mut out = Vec::with_capacity(n);
+    let (mut i, mut start) = (0, 0.0);
+    for j in 0..n {
+        let target = total * j as f64 / (n - 1) as f64;
+        while i + 2 < pts.len() && start + seg(i) < target {
+            start += seg(i);
+            i += 1;
+        }
+        let len = seg(i);
+        let f = if len > 0.0 {
+            ((target - start) / len).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        let (a, b) = (pts[i], pts[i + 1]);
+        out.push([a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1])]);
+    }
+    out
 }
 
 fn bound(doc: &Document, n: Node, name: &str) -> Result<Vec<[f64; 2]>, ImportError> {
@@ -62,6 +106,11 @@ pub fn parse_lanelet(
         .map(|c| c.text().unwrap_or("").trim().to_string())
         .collect();
     let road = !types.iter().any(|t| NOT_ROAD.contains(&t.as_str()));
+    let centre = centre_line(&left, &right);
+    let successors = elements(n)
+        .filter(|c| c.tag_name().name() == "successor")
+        .filter_map(|c| c.attribute("ref").map(str::to_string))
+        .collect();
     let mut points = left;
     points.extend(right.into_iter().rev());
     let shape = Shape::Polygon { points };
@@ -75,7 +124,13 @@ pub fn parse_lanelet(
             None
         }
     };
-    Ok(Lanelet { polygon, road })
+    Ok(Lanelet {
+        polygon,
+        road,
+        id,
+        centre,
+        successors,
+    })
 }
 
 /// The planning problem's initial state, CommonRoad's reference point (the vehicle

@@ -42,6 +42,32 @@ fn every_shared_scene_imports_with_the_files_counts() {
             .unwrap_or_else(|e| panic!("{}: {e}", f.display()));
         let c = im.info.counts;
         let name = f.display();
+        // where the ego starts on a driving lanelet, its line passes within a lane
+        // width of the ego's centre going its way; elsewhere the import says why not
+        match im.scenario.reference_line.as_ref() {
+            Some(line) => {
+                let e = &im.scenario.ego;
+                let c = ego_centre(e, &ImportOptions::default().vehicle);
+                let (d, dir) = line
+                    .windows(2)
+                    .map(|w| {
+                        let (a, b) = (DVec2::from(w[0]), DVec2::from(w[1]));
+                        let t = ((c - a).dot(b - a) / (b - a).length_squared()).clamp(0.0, 1.0);
+                        ((c - (a + t * (b - a))).length(), (b - a).normalize())
+                    })
+                    .min_by(|x, y| x.0.total_cmp(&y.0))
+                    .unwrap();
+                assert!(d < 3.5, "{name}: the line is {d} m from the ego");
+                assert!(dir.dot(DVec2::from_angle(e.phi)) > 0.5, "{name}: {dir}");
+            }
+            None => assert!(
+                im.info
+                    .warnings
+                    .iter()
+                    .any(|w| w.contains("no reference line")),
+                "{name}"
+            ),
+        }
         // Counted independently, on the text.
         assert_eq!(c.lanelets, count(&text, "<lanelet id="), "{name}: lanelets");
         let obstacles = [
@@ -176,6 +202,9 @@ fn synthetic_scene_maps_every_element() {
         (c.obstacles, c.obstacles_kept, c.obstacles_outside),
         (3, 2, 1)
     );
+    // the ego starts in lanelet 1 (the sidewalk is not for driving): its centre line
+    assert_eq!(s.reference_line, Some(vec![[-50.0, 0.0], [50.0, 0.0]]));
+    assert!(s.description.contains("reference line along lanelets 1"));
     assert_eq!(s.objects.len(), 3, "building + the cyclist's two shapes");
     assert_eq!(s.objects[0].class, "static_obstacle");
     assert!(s.objects[0].trajectory.is_none());
