@@ -43,6 +43,7 @@ impl Factor {
     /// `[A B]'P` (the solve forms `[A B]'(P c + p)` itself). The recursion is one chain
     /// of dependent operations (6 divisions per stage), so it runs at the latency of
     /// that chain: AVX2 code measured the same.
+    #[inline(always)]
     pub(super) fn factor(&mut self, dynamics: &[Sens]) -> bool {
         let n = self.pm.len() - 1;
         let mut s = [[0.0; NX]; NX];
@@ -115,6 +116,7 @@ impl Factor {
     /// `x_0 = cs c_0`, `x_{k+1} = [A B] z_k + cs c_{k+1}` (`c` flat, 5 per node),
     /// i.e. the KKT system `[Q E'; E 0] (z, pi) = (-qs q, cs c)`. Writes `z`, `pi`.
     #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
     pub(super) fn solve(
         &mut self,
         dynamics: &[Sens],
@@ -217,7 +219,7 @@ impl Factor {
 /// `L D L'` factors of a symmetric positive-semidefinite 5x5 matrix (`L` unit lower
 /// triangular, `d >= 0`); a pivot that is not clearly positive (cancellation) gives
 /// `d_j = 0` and a zero column below it. No square roots: one division per column.
-#[inline]
+#[inline(always)]
 fn ldl_psd(s: &Mat5) -> (Mat5, [f64; NX]) {
     let mut l = [[0.0; NX]; NX];
     let mut d = [0.0; NX];
@@ -248,7 +250,7 @@ fn ldl_psd(s: &Mat5) -> (Mat5, [f64; NX]) {
 }
 
 /// `L diag(d) L'` (symmetric by construction).
-#[inline]
+#[inline(always)]
 fn ldlt(l: &Mat5, d: &[f64; NX]) -> Mat5 {
     let mut p = [[0.0; NX]; NX];
     for i in 0..NX {

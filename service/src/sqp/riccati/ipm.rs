@@ -98,6 +98,9 @@ pub(crate) struct RiccatiQp {
     best_s: Vec<f64>,
     best_lam: Vec<f64>,
     best_g: [f64; 2],
+    /// Whether the best iterate is the current one (saved by reference: the next step
+    /// writes the new iterate into the `best_*` buffers and swaps them in, no copy).
+    best_is_current: bool,
     /// `R_k' R_k` per stage.
     rtr: Vec<Mat7>,
     quad_y: Vec<[f64; NXU]>,
@@ -179,6 +182,7 @@ impl RiccatiQp {
             best_s: vec![0.0; nb],
             best_lam: vec![0.0; nb],
             best_g: [0.0; 2],
+            best_is_current: false,
             rtr: vec![[[0.0; NXU]; NXU]; n + 1],
             quad_y: vec![[0.0; NXU]; n + 1],
             settings,
@@ -220,6 +224,7 @@ impl RiccatiQp {
         data.n == self.n && data.bound_var.len() == self.s.len()
     }
 
+    #[inline(always)]
     fn width(&self, k: usize) -> usize {
         if k < self.n { NXU } else { NX }
     }
@@ -247,7 +252,29 @@ impl RiccatiQp {
     }
 
     /// [`RiccatiQp::solve`] without the fallback, stopping after `max_iter` iterations.
+    /// Compiled twice: for the baseline target and with AVX2 (chosen at run time). No
+    /// FMA: the AVX2 code rounds exactly as the baseline code (same operations in the
+    /// same order, wider registers), so the results do not depend on the CPU.
     fn solve_from(&mut self, data: &StageQp, start: Start, max_iter: u32) -> SubproblemStatus {
+        #[cfg(target_arch = "x86_64")]
+        if avx2_available() {
+            // SAFETY: the CPU supports AVX2 (checked above)
+            return unsafe { self.solve_from_avx2(data, start, max_iter) };
+        }
+        self.solve_from_impl(data, start, max_iter)
+    }
+
+    /// [`RiccatiQp::solve_from`] with AVX2 code generation.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn solve_from_avx2(&mut self, data: &StageQp, start: Start, max_iter: u32) -> SubproblemStatus {
+        self.solve_from_impl(data, start, max_iter)
+    }
+
+    /// The body of [`RiccatiQp::solve_from`] (inlined into both versions, with the
+    /// kernels it calls).
+    #[inline(always)]
+    fn solve_from_impl(&mut self, data: &StageQp, start: Start, max_iter: u32) -> SubproblemStatus {
         if !self.fits(data) {
             return SubproblemStatus::Failed;
         }
@@ -261,6 +288,7 @@ impl RiccatiQp {
         self.precompute(data);
         self.initialize(data, start);
         self.best_merit = f64::INFINITY;
+        self.best_is_current = false;
         let tol = self.settings.tol;
         let mut it = 0u32;
         let mut stalled = false;
@@ -315,26 +343,27 @@ impl RiccatiQp {
         SubproblemStatus::Solved
     }
 
+    #[inline(always)]
     fn save_best(&mut self, merit: f64, res: Residuals) {
         self.best_merit = merit;
         self.best_res = res;
-        self.best_z.copy_from_slice(&self.z);
-        self.best_pi.copy_from_slice(&self.pi);
-        self.best_s.copy_from_slice(&self.s);
-        self.best_lam.copy_from_slice(&self.lam);
+        self.best_is_current = true;
         self.best_g = [self.sg, self.lg];
     }
 
     /// Returns to the best iterate seen (rounding can make late iterates worse) and
     /// classifies it.
+    #[inline(always)]
     fn finish_best(&mut self) -> SubproblemStatus {
         if !self.best_merit.is_finite() {
             return SubproblemStatus::Failed;
         }
-        self.z.copy_from_slice(&self.best_z);
-        self.pi.copy_from_slice(&self.best_pi);
-        self.s.copy_from_slice(&self.best_s);
-        self.lam.copy_from_slice(&self.best_lam);
+        if !self.best_is_current {
+            self.z.copy_from_slice(&self.best_z);
+            self.pi.copy_from_slice(&self.best_pi);
+            self.s.copy_from_slice(&self.best_s);
+            self.lam.copy_from_slice(&self.best_lam);
+        }
         [self.sg, self.lg] = self.best_g;
         self.residuals = self.best_res;
         self.classify(self.best_res)
@@ -342,6 +371,7 @@ impl RiccatiQp {
 
     /// At the limit: accept reduced tolerances (clarabel's "almost solved"), else say
     /// infeasible if the primal residual is what failed.
+    #[inline(always)]
     fn classify(&mut self, res: Residuals) -> SubproblemStatus {
         let tol = self.settings.tol;
         let (rf, rg) = ((tol.sqrt() * 0.1).max(tol), (tol.sqrt() * 0.05).max(tol));
@@ -355,6 +385,7 @@ impl RiccatiQp {
         }
     }
 
+    #[inline(always)]
     fn precompute(&mut self, data: &StageQp) {
         // the termination test's scales are fixed by the data
         let mut gmax: f64 = 1.0;
@@ -388,10 +419,12 @@ impl RiccatiQp {
     }
 
     /// Slack of box row `i` at `z`.
+    #[inline(always)]
     fn slack(data: &StageQp, z: &[f64], i: usize) -> f64 {
         data.bound_rhs[i] - data.bound_sign[i] * z[data.bound_var[i]]
     }
 
+    #[inline(always)]
     pub(super) fn initialize(&mut self, data: &StageQp, start: Start) {
         match start {
             Start::Cold | Start::Shifted => {
@@ -450,6 +483,7 @@ impl RiccatiQp {
     }
 
     /// Residuals at the current point; fills `rd`, `re`, `rp`, `rpg`, `ag`, `quad_y`.
+    #[inline(always)]
     pub(super) fn residuals(&mut self, data: &StageQp) -> Residuals {
         let n = self.n;
         let (z, pi) = (&self.z, &self.pi);
@@ -555,6 +589,7 @@ impl RiccatiQp {
 
     /// The reciprocals `1 / s`, `1 / lam`, the barrier diagonal `lam / s` and the
     /// modified Hessians `Q_k` of this iteration; returns the largest `lam_i / s_i`.
+    #[inline(always)]
     fn modify_hessians(&mut self, data: &StageQp) -> f64 {
         let n = self.n;
         // reciprocals of the slacks and multipliers, the barrier diagonal lam / s
@@ -604,6 +639,7 @@ impl RiccatiQp {
 
     /// One Mehrotra predictor-corrector iteration; the step length, or None if the
     /// factorisation failed.
+    #[inline(always)]
     pub(super) fn iterate(&mut self, data: &StageQp) -> Option<f64> {
         let bmax = self.modify_hessians(data);
         // refinement only pays once barrier terms are large enough for the Schur
@@ -635,13 +671,14 @@ impl RiccatiQp {
         self.rcg = self.sg * self.lg;
         self.direction(data, false);
         let a_aff = self.max_step(data.quad);
-        let mut mu_aff = lanes_sum(
-            self.s
-                .iter()
-                .zip(&self.ds)
-                .zip(self.lam.iter().zip(&self.dl))
-                .map(|((&s, &ds), (&l, &dl))| (s + a_aff * ds) * (l + a_aff * dl)),
+        let nb = self.s.len();
+        let (s, ds, l, dl) = (
+            &self.s[..nb],
+            &self.ds[..nb],
+            &self.lam[..nb],
+            &self.dl[..nb],
         );
+        let mut mu_aff = lanes_sum(nb, |i| (s[i] + a_aff * ds[i]) * (l[i] + a_aff * dl[i]));
         if data.quad {
             mu_aff += (self.sg + a_aff * self.dsg) * (self.lg + a_aff * self.dlg);
         }
@@ -674,17 +711,30 @@ impl RiccatiQp {
         if tracing::enabled!(tracing::Level::TRACE) {
             self.trace_step(data, a_aff, sigma, alpha);
         }
-        for (z, d) in self.z.iter_mut().zip(&self.dz) {
-            *z += alpha * d;
-        }
-        for (p, d) in self.pi.iter_mut().zip(&self.dpi) {
-            *p += alpha * d;
-        }
-        for (s, &d) in self.s.iter_mut().zip(&self.ds) {
-            *s += alpha * d;
-        }
-        for (l, &d) in self.lam.iter_mut().zip(&self.dl) {
-            *l += alpha * d;
+        if self.best_is_current {
+            // keep the saved iterate: the new one goes into the best buffers, swapped in
+            step_into(&mut self.best_z, &self.z, &self.dz, alpha);
+            step_into(&mut self.best_pi, &self.pi, &self.dpi, alpha);
+            step_into(&mut self.best_s, &self.s, &self.ds, alpha);
+            step_into(&mut self.best_lam, &self.lam, &self.dl, alpha);
+            std::mem::swap(&mut self.z, &mut self.best_z);
+            std::mem::swap(&mut self.pi, &mut self.best_pi);
+            std::mem::swap(&mut self.s, &mut self.best_s);
+            std::mem::swap(&mut self.lam, &mut self.best_lam);
+            self.best_is_current = false;
+        } else {
+            for (z, d) in self.z.iter_mut().zip(&self.dz) {
+                *z += alpha * d;
+            }
+            for (p, d) in self.pi.iter_mut().zip(&self.dpi) {
+                *p += alpha * d;
+            }
+            for (s, &d) in self.s.iter_mut().zip(&self.ds) {
+                *s += alpha * d;
+            }
+            for (l, &d) in self.lam.iter_mut().zip(&self.dl) {
+                *l += alpha * d;
+            }
         }
         if data.quad {
             self.sg += alpha * self.dsg;
@@ -723,6 +773,7 @@ impl RiccatiQp {
 
     /// The Newton direction for the complementarity residual `rc`, `rcg` (with
     /// iterative refinement if `refine`); writes `dz, dpi, ds, dl, dsg, dlg`.
+    #[inline(always)]
     pub(super) fn direction(&mut self, data: &StageQp, refine: bool) {
         self.qlin.copy_from_slice(&self.rd);
         let qlin = &mut self.qlin[..];
@@ -746,7 +797,13 @@ impl RiccatiQp {
         // a factor-and-solve is only accurate to ~ eps max(lam/s))
         self.full_solve(data, 1.0, -1.0);
         // the predictor only sets the centring parameter: refine the corrector only
-        let mut r = if refine { self.kkt_residual(data) } else { 0.0 };
+        let mut r = 0.0;
+        if refine {
+            // the right-hand side is the same for every residual of this direction
+            let smax = max_abs(&self.qlin).max(max_abs(&self.re));
+            self.rhs_scale = smax.max(1e-300);
+            r = self.kkt_residual(data);
+        }
         for _ in 0..if refine { 3 } else { 0 } {
             if r <= REFINE_TOL * self.rhs_scale {
                 break;
@@ -787,6 +844,7 @@ impl RiccatiQp {
 
     /// Solves `K (dz, dpi) = (-qs qlin, cs re)` with Sherman-Morrison for the quadratic
     /// constraint's rank-one term (`y2` computed per factorisation).
+    #[inline(always)]
     pub(super) fn full_solve(&mut self, data: &StageQp, qs: f64, cs: f64) {
         self.fac.solve(
             &data.dynamics,
@@ -810,6 +868,7 @@ impl RiccatiQp {
 
     /// Residual of the Newton system at `(dz, dpi)`: writes `res_q = -qlin - K_zz dz -
     /// E'dpi`, `res_c = -re - E dz`; returns its largest entry.
+    #[inline(always)]
     fn kkt_residual(&mut self, data: &StageQp) -> f64 {
         let n = self.n;
         let adz = if data.quad {
@@ -878,13 +937,11 @@ impl RiccatiQp {
                 res_c[NX * (k + 1) + i] = -re[NX * (k + 1) + i] - (zk[NXU + i] - f);
             }
         }
-        let rmax = max_abs(res_q).max(max_abs(res_c));
-        let smax = max_abs(qlin).max(max_abs(re));
-        self.rhs_scale = smax.max(1e-300);
-        rmax
+        max_abs(res_q).max(max_abs(res_c))
     }
 
     /// One refinement step: solves `K (ez, epi) = (res_q, res_c)` and adds it.
+    #[inline(always)]
     fn refine(&mut self, data: &StageQp) {
         std::mem::swap(&mut self.dz, &mut self.ez);
         std::mem::swap(&mut self.dpi, &mut self.epi);
@@ -905,22 +962,34 @@ impl RiccatiQp {
     /// Largest step in (0, 1] keeping slacks and multipliers nonnegative:
     /// `1 / max(1, max_i -ds_i / s_i, max_i -dl_i / lam_i)` by the iteration's
     /// reciprocals (no division per row; `LANES` independent maxima).
+    #[inline(always)]
     fn max_step(&self, quad: bool) -> f64 {
-        let mut r = [1.0f64; LANES];
-        let rows = self
-            .ds
-            .iter()
-            .zip(&self.inv_s)
-            .zip(self.dl.iter().zip(&self.inv_lam));
-        for (i, ((&ds, &is), (&dl, &il))) in rows.enumerate() {
-            let m = &mut r[i % LANES];
-            let (a, b) = (-ds * is, -dl * il);
+        let nb = self.s.len();
+        let (ds, is, dl, il) = (
+            &self.ds[..nb],
+            &self.inv_s[..nb],
+            &self.dl[..nb],
+            &self.inv_lam[..nb],
+        );
+        let row = |m: &mut f64, i: usize| {
+            let (a, b) = (-ds[i] * is[i], -dl[i] * il[i]);
             if a > *m {
                 *m = a;
             }
             if b > *m {
                 *m = b;
             }
+        };
+        // row i into maximum i % LANES, whole blocks first (vectorises)
+        let mut r = [1.0f64; LANES];
+        let whole = nb - nb % LANES;
+        for q in (0..whole).step_by(LANES) {
+            for (j, m) in r.iter_mut().enumerate() {
+                row(m, q + j);
+            }
+        }
+        for (j, i) in (whole..nb).enumerate() {
+            row(&mut r[j], i);
         }
         let mut r = r.iter().fold(1.0f64, |a, &b| a.max(b));
         if quad {
@@ -928,4 +997,18 @@ impl RiccatiQp {
         }
         1.0 / r
     }
+}
+
+/// `dst = src + alpha d`.
+#[inline(always)]
+fn step_into(dst: &mut [f64], src: &[f64], d: &[f64], alpha: f64) {
+    for ((o, &x), &v) in dst.iter_mut().zip(src).zip(d) {
+        *o = x + alpha * v;
+    }
+}
+
+/// Whether the AVX2 version of the solve can run (detected once, cached by std).
+#[cfg(target_arch = "x86_64")]
+fn avx2_available() -> bool {
+    std::arch::is_x86_feature_detected!("avx2")
 }

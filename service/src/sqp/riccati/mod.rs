@@ -184,30 +184,59 @@ pub(crate) const SHIFTED_MAX_ITER: u32 = 20;
 /// vector is otherwise one chain of dependent additions (4 cycles each).
 const LANES: usize = 4;
 
-/// `a . b` with `LANES` partial sums.
+/// `a . b` with `LANES` partial sums (entry `i` into sum `i % LANES`, in order).
+#[inline(always)]
 fn dot(a: &[f64], b: &[f64]) -> f64 {
-    lanes_sum(a.iter().zip(b).map(|(x, y)| x * y))
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    lanes_sum(n, |i| a[i] * b[i])
 }
 
-/// The sum of `it` with `LANES` partial sums.
-#[inline]
-fn lanes_sum(it: impl Iterator<Item = f64>) -> f64 {
+/// `sum_i f(i)` over `0..n` with `LANES` partial sums: `f(i)` goes into sum `i % LANES`
+/// (whole blocks of `LANES` first, so the loop vectorises; the same order as a plain
+/// `acc[i % LANES] += f(i)`).
+#[inline(always)]
+fn lanes_sum(n: usize, f: impl Fn(usize) -> f64) -> f64 {
     let mut acc = [0.0; LANES];
-    for (i, v) in it.enumerate() {
-        acc[i % LANES] += v;
+    let whole = n - n % LANES;
+    for q in (0..whole).step_by(LANES) {
+        for (j, a) in acc.iter_mut().enumerate() {
+            *a += f(q + j);
+        }
+    }
+    for (j, i) in (whole..n).enumerate() {
+        acc[j] += f(i);
     }
     (acc[0] + acc[1]) + (acc[2] + acc[3])
 }
 
-/// `max_i |v_i|` (0 for an empty slice; NaN entries are ignored, as by `f64::max`).
-fn max_abs(v: &[f64]) -> f64 {
-    let mut acc = [0.0f64; LANES];
-    for (i, x) in v.iter().enumerate() {
-        let a = x.abs();
-        let m = &mut acc[i % LANES];
-        if a > *m {
-            *m = a;
+/// The `LANES` partial maxima of `init` and `f(i)`, `i` in `0..n` (`f(i)` into maximum
+/// `i % LANES`; NaN values are ignored).
+#[inline(always)]
+fn lanes_max(n: usize, init: f64, f: impl Fn(usize) -> f64) -> [f64; LANES] {
+    let mut acc = [init; LANES];
+    let whole = n - n % LANES;
+    for q in (0..whole).step_by(LANES) {
+        for (j, m) in acc.iter_mut().enumerate() {
+            let a = f(q + j);
+            if a > *m {
+                *m = a;
+            }
         }
     }
-    acc.iter().fold(0.0f64, |a, &b| a.max(b))
+    for (j, i) in (whole..n).enumerate() {
+        let a = f(i);
+        if a > acc[j] {
+            acc[j] = a;
+        }
+    }
+    acc
+}
+
+/// `max_i |v_i|` (0 for an empty slice; NaN entries are ignored, as by `f64::max`).
+#[inline(always)]
+fn max_abs(v: &[f64]) -> f64 {
+    lanes_max(v.len(), 0.0, |i| v[i].abs())
+        .iter()
+        .fold(0.0f64, |a, &b| a.max(b))
 }

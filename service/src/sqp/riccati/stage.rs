@@ -92,6 +92,7 @@ impl StageQp {
         f
     }
     /// `sum_k ||d_k + R_k z_k||^2 - t2` (0 without the constraint).
+    #[inline(always)]
     pub fn quad_value(&self, z: &[f64]) -> f64 {
         if !self.quad {
             return 0.0;
