@@ -619,20 +619,24 @@ impl RiccatiQp {
         let bmax = bmax.iter().fold(0.0f64, |a, &b| a.max(b));
         // modified Hessians
         let lg2 = 2.0 * self.lg;
+        // written in place (one pass, no block copies)
         for k in 0..=n {
-            let mut q = data.hess[k];
+            let (q, h) = (&mut self.fac.qm[k], &data.hess[k]);
             if data.quad {
                 let rtr = &self.rtr[k];
                 for a in 0..NXU {
                     for b in 0..NXU {
-                        q[a][b] += lg2 * rtr[a][b];
+                        q[a][b] = h[a][b] + lg2 * rtr[a][b];
                     }
                 }
+            } else {
+                *q = *h;
             }
-            for a in 0..self.width(k) {
-                q[a][a] += self.bdiag[NXU * k + a];
+            let w = if k < n { NXU } else { NX };
+            let bd = &self.bdiag[NXU * k..NXU * k + w];
+            for a in 0..w {
+                q[a][a] += bd[a];
             }
-            self.fac.qm[k] = q;
         }
         bmax
     }
