@@ -50,8 +50,9 @@ impl Factor {
         for (i, row) in s.iter_mut().enumerate() {
             row.copy_from_slice(&self.qm[n][i][..NX]);
         }
-        let (mut l, mut dg) = ldl_psd(&s);
-        self.pm[n] = ldlt(&l, &dg);
+        let (mut l, mut dg) = ([[0.0; NX]; NX], [0.0; NX]);
+        ldl_psd(&s, &mut l, &mut dg);
+        ldlt(&l, &dg, &mut self.pm[n]);
         for k in (0..n).rev() {
             let d = &dynamics[k];
             // L'D (5x7), L unit lower triangular: row i = D[i] + sum_{j > i} L[j][i] D[j]
@@ -104,8 +105,8 @@ impl Factor {
                     s[j][i] = v;
                 }
             }
-            (l, dg) = ldl_psd(&s);
-            self.pm[k] = ldlt(&l, &dg);
+            ldl_psd(&s, &mut l, &mut dg);
+            ldlt(&l, &dg, &mut self.pm[k]);
             self.inv[k] = inv;
             self.gain[k] = gain;
         }
@@ -220,9 +221,9 @@ impl Factor {
 /// triangular, `d >= 0`); a pivot that is not clearly positive (cancellation) gives
 /// `d_j = 0` and a zero column below it. No square roots: one division per column.
 #[inline(always)]
-fn ldl_psd(s: &Mat5) -> (Mat5, [f64; NX]) {
-    let mut l = [[0.0; NX]; NX];
-    let mut d = [0.0; NX];
+fn ldl_psd(s: &Mat5, l: &mut Mat5, d: &mut [f64; NX]) {
+    *l = [[0.0; NX]; NX];
+    *d = [0.0; NX];
     // w[i][m] = L[i][m] d[m]
     let mut w = [[0.0; NX]; NX];
     for j in 0..NX {
@@ -246,13 +247,11 @@ fn ldl_psd(s: &Mat5) -> (Mat5, [f64; NX]) {
             l[i][j] = v * r;
         }
     }
-    (l, d)
 }
 
-/// `L diag(d) L'` (symmetric by construction).
+/// `p = L diag(d) L'` (symmetric by construction; written in place, no copy).
 #[inline(always)]
-fn ldlt(l: &Mat5, d: &[f64; NX]) -> Mat5 {
-    let mut p = [[0.0; NX]; NX];
+fn ldlt(l: &Mat5, d: &[f64; NX], p: &mut Mat5) {
     for i in 0..NX {
         for j in 0..=i {
             let mut v = 0.0;
@@ -263,5 +262,4 @@ fn ldlt(l: &Mat5, d: &[f64; NX]) -> Mat5 {
             p[j][i] = v;
         }
     }
-    p
 }

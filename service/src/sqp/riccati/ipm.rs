@@ -7,7 +7,7 @@ use super::{
     IpmSettings, LANES, Mat7, REFINE_TOL, SHIFTED_MU0, SHIFTED_SLACK_MIN, Start, TAU,
     WARM_RESTART_FACTOR, dot, lanes_sum, max_abs,
 };
-use crate::model::{NX, NXU};
+use crate::model::{NX, NXU, Sens};
 use crate::sqp::subproblem::SubproblemStatus;
 
 /// The multipliers (and primal point) a warm start needs; see
@@ -912,33 +912,22 @@ impl RiccatiQp {
             }
             let zk: &[f64; NXU + NX] = dz[o..].first_chunk().expect("7N + 5");
             let pin: &[f64; NX] = dpi[NX * (k + 1)..].first_chunk().expect("5N + 5");
-            let d = &data.dynamics[k];
-            let mut dtp = [0.0; NXU];
-            for i in 0..NX {
-                for a in 0..NXU {
-                    dtp[a] += d[i][a] * pin[i];
-                }
-            }
-            for a in 0..NXU {
-                let mut v = 0.0;
-                for b in 0..NXU {
-                    v += q[a][b] * zk[b];
-                }
-                if a < NX {
-                    v += pik[a];
-                }
-                v -= dtp[a];
-                if data.quad {
-                    v += adz * ag[o + a];
-                }
-                res_q[o + a] = -qlin[o + a] - v;
-            }
-            for i in 0..NX {
-                let mut f = 0.0;
-                for a in 0..NXU {
-                    f += d[i][a] * zk[a];
-                }
-                res_c[NX * (k + 1) + i] = -re[NX * (k + 1) + i] - (zk[NXU + i] - f);
+            let stage = KktStage {
+                q,
+                d: &data.dynamics[k],
+                zk,
+                pik,
+                pin,
+                qlin: qlin[o..].first_chunk().expect("7N + 5"),
+                ag: ag[o..].first_chunk().expect("7N + 5"),
+                re: re[NX * (k + 1)..].first_chunk().expect("5N + 5"),
+            };
+            let rq = res_q[o..].first_chunk_mut().expect("7N + 5");
+            let rc = res_c[NX * (k + 1)..].first_chunk_mut().expect("5N + 5");
+            if data.quad {
+                stage.residual::<true>(adz, rq, rc);
+            } else {
+                stage.residual::<false>(adz, rq, rc);
             }
         }
         max_abs(res_q).max(max_abs(res_c))
@@ -1015,4 +1004,52 @@ fn step_into(dst: &mut [f64], src: &[f64], d: &[f64], alpha: f64) {
 #[cfg(target_arch = "x86_64")]
 fn avx2_available() -> bool {
     std::arch::is_x86_feature_detected!("avx2")
+}
+
+/// One interval's data of [`RiccatiQp::kkt_residual`] (fixed sizes: no bounds checks).
+struct KktStage<'a> {
+    q: &'a Mat7,
+    d: &'a Sens,
+    zk: &'a [f64; NXU + NX],
+    pik: &'a [f64; NX],
+    pin: &'a [f64; NX],
+    qlin: &'a [f64; NXU],
+    ag: &'a [f64; NXU],
+    re: &'a [f64; NX],
+}
+
+impl KktStage<'_> {
+    /// `rq = -qlin - (Q z + E'pi + adz ag)` of the stage's variables, `rc = -re - (x_{k+1}
+    /// - D z_k)` of the next node; the quadratic constraint's term only if `QUAD`.
+    #[inline(always)]
+    fn residual<const QUAD: bool>(&self, adz: f64, rq: &mut [f64; NXU], rc: &mut [f64; NX]) {
+        let (q, d, zk) = (self.q, self.d, self.zk);
+        let mut dtp = [0.0; NXU];
+        for i in 0..NX {
+            for a in 0..NXU {
+                dtp[a] += d[i][a] * self.pin[i];
+            }
+        }
+        for a in 0..NXU {
+            let mut v = 0.0;
+            for b in 0..NXU {
+                v += q[a][b] * zk[b];
+            }
+            if a < NX {
+                v += self.pik[a];
+            }
+            v -= dtp[a];
+            if QUAD {
+                v += adz * self.ag[a];
+            }
+            rq[a] = -self.qlin[a] - v;
+        }
+        for i in 0..NX {
+            let mut f = 0.0;
+            for a in 0..NXU {
+                f += d[i][a] * zk[a];
+            }
+            rc[i] = -self.re[i] - (zk[NXU + i] - f);
+        }
+    }
 }
