@@ -267,14 +267,24 @@ impl RiccatiQp {
     /// [`RiccatiQp::solve_from`] with AVX2 code generation.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    fn solve_from_avx2(&mut self, data: &StageQp, start: Start, max_iter: u32) -> SubproblemStatus {
+    pub(super) fn solve_from_avx2(
+        &mut self,
+        data: &StageQp,
+        start: Start,
+        max_iter: u32,
+    ) -> SubproblemStatus {
         self.solve_from_impl(data, start, max_iter)
     }
 
     /// The body of [`RiccatiQp::solve_from`] (inlined into both versions, with the
     /// kernels it calls).
     #[inline(always)]
-    fn solve_from_impl(&mut self, data: &StageQp, start: Start, max_iter: u32) -> SubproblemStatus {
+    pub(super) fn solve_from_impl(
+        &mut self,
+        data: &StageQp,
+        start: Start,
+        max_iter: u32,
+    ) -> SubproblemStatus {
         if !self.fits(data) {
             return SubproblemStatus::Failed;
         }

@@ -1003,3 +1003,48 @@ fn shifted_warm_start_solves_closed_loop_subproblems_like_cold() {
     }
     eprintln!("closed-loop subproblems: {its_cold} iterations cold, {its_warm} warm shifted");
 }
+
+/// The AVX2 build of the solve (chosen at run time) rounds exactly as the baseline build:
+/// same iterates, multipliers, iteration and refinement counts, bit for bit, on random
+/// stage QPs (with and without the quadratic constraint, active and inactive budget)
+/// and on a real-time-iteration cycle's two paper subproblems (refined directions). Fails
+/// if the kernels ever let the compiler fuse or reorder operations for one target only.
+#[test]
+fn avx2_build_of_the_solve_is_bit_identical_to_the_baseline() {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if !std::arch::is_x86_feature_detected!("avx2") {
+            return;
+        }
+        let mut rng = Rng::new(23);
+        let mut qps: Vec<StageQp> = (0..8)
+            .map(|case| {
+                let quad = case % 2 == 1;
+                let mut d = random_qp(&mut rng, 4 + case, quad);
+                if quad {
+                    with_budget(&mut d, if case % 4 == 1 { 0.3 } else { 3.0 });
+                }
+                d
+            })
+            .collect();
+        qps.extend(paper_cycle_qps());
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        let mut refined = 0;
+        for (i, d) in qps.iter().enumerate() {
+            let mut base = RiccatiQp::new(d, settings(1e-8));
+            let mut wide = base.clone();
+            let sb = base.solve_from_impl(d, Start::Cold, 200);
+            // SAFETY: the CPU supports AVX2 (checked above)
+            let sw = unsafe { wide.solve_from_avx2(d, Start::Cold, 200) };
+            assert_eq!(sb, sw, "qp {i}");
+            assert_eq!(base.iterations, wide.iterations, "qp {i}");
+            assert_eq!(base.refinements, wide.refinements, "qp {i}");
+            assert_eq!(bits(&base.z), bits(&wide.z), "qp {i}: z");
+            assert_eq!(bits(&base.pi), bits(&wide.pi), "qp {i}: pi");
+            assert_eq!(bits(&base.lam), bits(&wide.lam), "qp {i}: lam");
+            assert_eq!(base.lg.to_bits(), wide.lg.to_bits(), "qp {i}: lam_g");
+            refined += base.refinements;
+        }
+        assert!(refined > 0, "no solve refined a direction");
+    }
+}
