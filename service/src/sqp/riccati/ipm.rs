@@ -2,12 +2,12 @@
 //! corrector with iterative refinement, and the classification of the end.
 
 use super::factor::Factor;
-use super::stage::{StageQp, quad_stage, stage_gradient};
+use super::stage::{KktStage, StageQp, quad_stage, stage_gradient, step_into};
 use super::{
     IpmSettings, LANES, Mat7, REFINE_TOL, SHIFTED_MU0, SHIFTED_SLACK_MIN, Start, TAU,
     WARM_RESTART_FACTOR, dot, lanes_sum, max_abs,
 };
-use crate::model::{NX, NXU, Sens};
+use crate::model::{NX, NXU};
 use crate::sqp::subproblem::SubproblemStatus;
 
 /// The multipliers (and primal point) a warm start needs; see
@@ -1002,64 +1002,8 @@ impl RiccatiQp {
     }
 }
 
-/// `dst = src + alpha d`.
-#[inline(always)]
-fn step_into(dst: &mut [f64], src: &[f64], d: &[f64], alpha: f64) {
-    for ((o, &x), &v) in dst.iter_mut().zip(src).zip(d) {
-        *o = x + alpha * v;
-    }
-}
-
 /// Whether the AVX2 version of the solve can run (detected once, cached by std).
 #[cfg(target_arch = "x86_64")]
 fn avx2_available() -> bool {
     std::arch::is_x86_feature_detected!("avx2")
-}
-
-/// One interval's data of [`RiccatiQp::kkt_residual`] (fixed sizes: no bounds checks).
-struct KktStage<'a> {
-    q: &'a Mat7,
-    d: &'a Sens,
-    zk: &'a [f64; NXU + NX],
-    pik: &'a [f64; NX],
-    pin: &'a [f64; NX],
-    qlin: &'a [f64; NXU],
-    ag: &'a [f64; NXU],
-    re: &'a [f64; NX],
-}
-
-impl KktStage<'_> {
-    /// `rq = -qlin - (Q z + E'pi + adz ag)` of the stage's variables, `rc = -re - (x_{k+1}
-    /// - D z_k)` of the next node; the quadratic constraint's term only if `QUAD`.
-    #[inline(always)]
-    fn residual<const QUAD: bool>(&self, adz: f64, rq: &mut [f64; NXU], rc: &mut [f64; NX]) {
-        let (q, d, zk) = (self.q, self.d, self.zk);
-        let mut dtp = [0.0; NXU];
-        for i in 0..NX {
-            for a in 0..NXU {
-                dtp[a] += d[i][a] * self.pin[i];
-            }
-        }
-        for a in 0..NXU {
-            let mut v = 0.0;
-            for b in 0..NXU {
-                v += q[a][b] * zk[b];
-            }
-            if a < NX {
-                v += self.pik[a];
-            }
-            v -= dtp[a];
-            if QUAD {
-                v += adz * self.ag[a];
-            }
-            rq[a] = -self.qlin[a] - v;
-        }
-        for i in 0..NX {
-            let mut f = 0.0;
-            for a in 0..NXU {
-                f += d[i][a] * zk[a];
-            }
-            rc[i] = -self.re[i] - (zk[NXU + i] - f);
-        }
-    }
 }

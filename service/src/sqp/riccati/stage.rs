@@ -173,3 +173,64 @@ pub(super) fn quad_stage<const W: usize>(
     }
     g
 }
+
+/// One interval's data of `RiccatiQp::kkt_residual` (fixed sizes: no bounds checks).
+pub(super) struct KktStage<'a> {
+    pub q: &'a Mat7,
+    pub d: &'a Sens,
+    pub zk: &'a [f64; NXU + NX],
+    pub pik: &'a [f64; NX],
+    pub pin: &'a [f64; NX],
+    pub qlin: &'a [f64; NXU],
+    pub ag: &'a [f64; NXU],
+    pub re: &'a [f64; NX],
+}
+
+impl KktStage<'_> {
+    /// `rq = -qlin - (Q z + E'pi + adz ag)` of the stage's variables, `rc = -re - (x_{k+1}
+    /// - D z_k)` of the next node; the quadratic constraint's term only if `QUAD`.
+    #[inline(always)]
+    pub(super) fn residual<const QUAD: bool>(
+        &self,
+        adz: f64,
+        rq: &mut [f64; NXU],
+        rc: &mut [f64; NX],
+    ) {
+        let (q, d, zk) = (self.q, self.d, self.zk);
+        let mut dtp = [0.0; NXU];
+        for i in 0..NX {
+            for a in 0..NXU {
+                dtp[a] += d[i][a] * self.pin[i];
+            }
+        }
+        for a in 0..NXU {
+            let mut v = 0.0;
+            for b in 0..NXU {
+                v += q[a][b] * zk[b];
+            }
+            if a < NX {
+                v += self.pik[a];
+            }
+            v -= dtp[a];
+            if QUAD {
+                v += adz * self.ag[a];
+            }
+            rq[a] = -self.qlin[a] - v;
+        }
+        for i in 0..NX {
+            let mut f = 0.0;
+            for a in 0..NXU {
+                f += d[i][a] * zk[a];
+            }
+            rc[i] = -self.re[i] - (zk[NXU + i] - f);
+        }
+    }
+}
+
+/// `dst = src + alpha d`.
+#[inline(always)]
+pub(super) fn step_into(dst: &mut [f64], src: &[f64], d: &[f64], alpha: f64) {
+    for ((o, &x), &v) in dst.iter_mut().zip(src).zip(d) {
+        *o = x + alpha * v;
+    }
+}
