@@ -43,14 +43,16 @@ impl Factor {
     /// `[A B]'P` (the solve forms `[A B]'(P c + p)` itself). The recursion is one chain
     /// of dependent operations (6 divisions per stage), so it runs at the latency of
     /// that chain: AVX2 code measured the same.
+    #[inline(always)]
     pub(super) fn factor(&mut self, dynamics: &[Sens]) -> bool {
         let n = self.pm.len() - 1;
         let mut s = [[0.0; NX]; NX];
         for (i, row) in s.iter_mut().enumerate() {
             row.copy_from_slice(&self.qm[n][i][..NX]);
         }
-        let (mut l, mut dg) = ldl_psd(&s);
-        self.pm[n] = ldlt(&l, &dg);
+        let (mut l, mut dg) = ([[0.0; NX]; NX], [0.0; NX]);
+        ldl_psd(&s, &mut l, &mut dg);
+        ldlt(&l, &dg, &mut self.pm[n]);
         for k in (0..n).rev() {
             let d = &dynamics[k];
             // L'D (5x7), L unit lower triangular: row i = D[i] + sum_{j > i} L[j][i] D[j]
@@ -103,8 +105,8 @@ impl Factor {
                     s[j][i] = v;
                 }
             }
-            (l, dg) = ldl_psd(&s);
-            self.pm[k] = ldlt(&l, &dg);
+            ldl_psd(&s, &mut l, &mut dg);
+            ldlt(&l, &dg, &mut self.pm[k]);
             self.inv[k] = inv;
             self.gain[k] = gain;
         }
@@ -115,6 +117,7 @@ impl Factor {
     /// `x_0 = cs c_0`, `x_{k+1} = [A B] z_k + cs c_{k+1}` (`c` flat, 5 per node),
     /// i.e. the KKT system `[Q E'; E 0] (z, pi) = (-qs q, cs c)`. Writes `z`, `pi`.
     #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
     pub(super) fn solve(
         &mut self,
         dynamics: &[Sens],
@@ -217,10 +220,10 @@ impl Factor {
 /// `L D L'` factors of a symmetric positive-semidefinite 5x5 matrix (`L` unit lower
 /// triangular, `d >= 0`); a pivot that is not clearly positive (cancellation) gives
 /// `d_j = 0` and a zero column below it. No square roots: one division per column.
-#[inline]
-fn ldl_psd(s: &Mat5) -> (Mat5, [f64; NX]) {
-    let mut l = [[0.0; NX]; NX];
-    let mut d = [0.0; NX];
+#[inline(always)]
+fn ldl_psd(s: &Mat5, l: &mut Mat5, d: &mut [f64; NX]) {
+    *l = [[0.0; NX]; NX];
+    *d = [0.0; NX];
     // w[i][m] = L[i][m] d[m]
     let mut w = [[0.0; NX]; NX];
     for j in 0..NX {
@@ -244,13 +247,11 @@ fn ldl_psd(s: &Mat5) -> (Mat5, [f64; NX]) {
             l[i][j] = v * r;
         }
     }
-    (l, d)
 }
 
-/// `L diag(d) L'` (symmetric by construction).
-#[inline]
-fn ldlt(l: &Mat5, d: &[f64; NX]) -> Mat5 {
-    let mut p = [[0.0; NX]; NX];
+/// `p = L diag(d) L'` (symmetric by construction; written in place, no copy).
+#[inline(always)]
+fn ldlt(l: &Mat5, d: &[f64; NX], p: &mut Mat5) {
     for i in 0..NX {
         for j in 0..=i {
             let mut v = 0.0;
@@ -261,5 +262,4 @@ fn ldlt(l: &Mat5, d: &[f64; NX]) -> Mat5 {
             p[j][i] = v;
         }
     }
-    p
 }
