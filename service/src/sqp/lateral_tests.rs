@@ -49,7 +49,11 @@ fn mean_offset(p: &OcpProblem, w: &[f64], line: &ReferenceLine) -> f64 {
 
 /// Solves `p` (with `kind`) on `map`; returns the OCP2 iterate and the result.
 fn solve(p: &OcpProblem, map: &impl RiskField, kind: QpSolverKind) -> (Vec<f64>, super::SqpResult) {
-    let set = SqpSettings::builder().qp_solver(kind).build().unwrap();
+    let set = SqpSettings::builder()
+        .qp_solver(kind)
+        .drive_w_lat(p.lateral_weight())
+        .build()
+        .unwrap();
     let mut solver = TwoLevelSolver::new(p, set).unwrap();
     let r = solver.solve(map, p.x0).result;
     (solver.state(Stage::Steering).w.clone(), r)
@@ -152,4 +156,19 @@ fn sweep(name: &str, base: &OcpProblem, map: &impl RiskField) {
             r.status
         );
     }
+}
+
+/// `SqpSettings::drive_w_lat` is the weight the two-level solver's problem carries,
+/// whatever the problem came with, on `new` and on `set_settings`.
+#[test]
+fn the_solver_takes_the_lateral_weight_from_its_settings() {
+    let mut p = OcpProblem::from_scenario(&crate::sqp::tests::case(1)).unwrap();
+    p.set_lateral_weight(0.7).unwrap();
+    let set = SqpSettings::builder().drive_w_lat(0.0).build().unwrap();
+    let mut solver = TwoLevelSolver::new(&p, set.clone()).unwrap();
+    assert_eq!(solver.problem().lateral_weight(), 0.0);
+    let mut set = set;
+    set.drive_w_lat = 0.5;
+    solver.set_settings(set).unwrap();
+    assert_eq!(solver.problem().lateral_weight(), 0.5);
 }

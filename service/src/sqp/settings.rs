@@ -143,9 +143,9 @@ pub struct SqpSettings {
     /// Drive objective: weight `w_lat` on the squared lateral offset of the rear-axle
     /// midpoint from the problem's reference line, at the nodes k = 1..N (1/m^2; the
     /// offset saturates at 5 m: [`crate::ocp::ReferenceLine`]). 0: off; without a
-    /// reference line the term is absent whatever the weight. Applied where the line
-    /// is given to the problem (`OcpProblem::set_lateral_weight`, as `riskplan plan`
-    /// and `eval` do). Default [`crate::ocp::DEFAULT_LATERAL_WEIGHT`]; why: there.
+    /// reference line the term is absent whatever the weight. The two-level solver
+    /// gives it to its problem (`OcpProblem::set_lateral_weight`) on `new` and
+    /// `set_settings`. Default [`crate::ocp::DEFAULT_LATERAL_WEIGHT`]; why: there.
     pub drive_w_lat: f64,
     /// Drive objective, cold solves: OCP2's Hessian carries the risk budget's
     /// second-order terms (its multiplier times `sum_i 2 r_i Hess r_i`, see

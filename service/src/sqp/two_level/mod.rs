@@ -231,9 +231,11 @@ impl TwoLevelSolver {
     pub fn new(problem: &OcpProblem, settings: SqpSettings) -> Result<Self> {
         problem.validate()?;
         settings.validate()?;
-        // J2 is the settings' (`SqpSettings::objective`), whatever `problem` had
+        // J2 is the settings' (`SqpSettings::objective`, `drive_w_lat`), whatever
+        // `problem` had
         let mut problem = problem.clone();
         problem.set_objective(settings.j2_objective())?;
+        problem.set_lateral_weight(settings.drive_w_lat)?;
         Ok(TwoLevelSolver {
             risk: SqpState::new(&problem, Stage::Risk, &settings),
             steering: SqpState::new(&problem, Stage::Steering, &settings),
@@ -266,6 +268,7 @@ impl TwoLevelSolver {
             || settings.qp_warm_push_shift != self.settings.qp_warm_push_shift
             || settings.qp_shifted_warm != self.settings.qp_shifted_warm;
         self.problem.set_objective(settings.j2_objective())?;
+        self.problem.set_lateral_weight(settings.drive_w_lat)?;
         self.settings = settings;
         if rebuild {
             let (w1, w2) = (self.risk.w.clone(), self.steering.w.clone());
