@@ -669,12 +669,20 @@ fn a_refit_is_written_into_the_map_it_replaces_and_swapped_in() {
 
 /// Paper case 1's cloud at spacing `spacing` (m), labelled by the default risk table.
 fn case1_cloud(spacing: f64) -> (CloudHeader, Vec<LabeledPoint>) {
+    case1_cloud_seeded(spacing, None)
+}
+
+/// [`case1_cloud`] with the points' jitter seed `seed` (None: the default).
+fn case1_cloud_seeded(spacing: f64, seed: Option<u64>) -> (CloudHeader, Vec<LabeledPoint>) {
     use riskplan_types::cloud::{PointSettings, generate_points};
     let s = riskplan_types::scenario::paper_case(1).expect("case 1");
     let table = PlannerConfig::default().risk;
-    let settings = PointSettings::default()
+    let mut settings = PointSettings::default()
         .spacing(spacing)
         .inflate(0.5 * s.vehicle.width);
+    if let Some(seed) = seed {
+        settings = settings.seed(seed);
+    }
     let cloud = generate_points(&s, &settings).expect("points");
     let points: Vec<LabeledPoint> = cloud
         .points
@@ -784,5 +792,40 @@ fn a_converged_reference_solve_leaves_the_next_plan_unchanged() {
         );
         assert_eq!(a.status, b.status);
         assert_eq!(a.sqp_iterations_ocp2, b.sqp_iterations_ocp2, "cycle {k}");
+    }
+}
+
+/// Issue #19: at the defaults, a warm cycle's plan is `Ok` and of converged quality.
+/// A closed loop on paper case 1 with a new cloud every cycle (a new jitter of the
+/// points, so a new map): each warm plan is compared with a converged solve of the same
+/// problem. These cycles take 9-18 OCP2 iterations; with the earlier warm cap of 10 per
+/// level, half of such cycles in the latency bench ended `BudgetExhausted` with J2 up
+/// to 10x the converged one. (The first, cold, solve has its own cap and is not checked.)
+#[test]
+fn warm_plans_at_the_defaults_are_ok_and_of_converged_quality() {
+    let ego = riskplan_types::scenario::paper_case(1).expect("case 1").ego;
+    let mut p = planner();
+    let mut s = VehicleState::new(1, 0, [ego.x, ego.y, ego.phi, ego.v, ego.delta]);
+    for k in 0..8u64 {
+        let (mut h, pts) = case1_cloud_seeded(0.5, Some(1 + k));
+        h.sequence = 1 + k;
+        h.timestamp_ns = 100_000_000 * k;
+        assert_eq!(p.on_cloud(&h, &pts).rejected, None);
+        let mut r = Trajectory::default();
+        if k > 0 {
+            p.plan_converged(&s, &mut r);
+        }
+        let t = plan(&mut p, &s);
+        if k > 0 {
+            assert_eq!(t.plan_status(), Some(PlanStatus::Ok), "cycle {k}");
+            assert!(
+                t.j1 <= r.j1 + r.epsilon,
+                "cycle {k}: J1 {} vs {}",
+                t.j1,
+                r.j1
+            );
+            assert!(t.j2 <= 1.05 * r.j2, "cycle {k}: J2 {} vs {}", t.j2, r.j2);
+        }
+        s = followed(&t, k + 2, 100 * (k + 1));
     }
 }

@@ -170,7 +170,7 @@ impl Default for SqpSettings {
     fn default() -> Self {
         SqpSettings {
             max_iterations: 60,
-            warm_max_iterations: 10,
+            warm_max_iterations: 30,
             max_duration: None,
             tol_kkt: 1e-3,
             tol_feas: 1e-6,
