@@ -190,6 +190,9 @@ struct Polys {
     lanes_y: Vec<[f64; cells::LANES]>,
     /// AVX2 + FMA kernels available (checked once at construction).
     simd: bool,
+    /// Sum the lower DIA planes too instead of copying their mirrors (the reference
+    /// path of the tests; see `cells::gather_line`).
+    sum_lower: bool,
 }
 
 /// The bucketing buffers (apart from [`Polys`], so the cell kernel gets both as
@@ -250,6 +253,7 @@ impl Assembly {
                 lanes_y: cells::lane_coefficients(&poly_y),
                 poly_y,
                 simd: simd_available(),
+                sum_lower: false,
             },
             buf: Buffers::default(),
         }
@@ -676,6 +680,70 @@ mod tests {
                             assert_eq!(dense[r * n + c], 0.0);
                         }
                     }
+                }
+            }
+        }
+    }
+
+    /// The lower DIA planes copied from their mirrors (the default) equal the summed
+    /// ones (the reference path) bit for bit, with H, `A^T z` and `z^T z` otherwise
+    /// the same too: both kernels (AVX2 + FMA where the CPU has them, portable),
+    /// orders 2 to 4, uniform 0.5 m knots and non-uniform ones with a double knot, a
+    /// cloud with empty and crowded cells and points on knot lines.
+    #[test]
+    fn mirrored_lower_planes_equal_the_summed_ones_bit_for_bit() {
+        for k in 2..=4 {
+            let layouts = [
+                (knots(k, -1.0), knots(k, 2.0)),
+                (
+                    KnotVector::uniform(-6.0, 5.5, 0.5, k).unwrap(),
+                    KnotVector::uniform(2.0, 9.0, 0.5, k).unwrap(),
+                ),
+            ];
+            for (kx, ky) in layouts {
+                let ((xa, xb), (ya, yb)) = (kx.domain(), ky.domain());
+                let mut pts: Vec<(DVec2, f64)> = (0..2500u64)
+                    .map(|m| {
+                        let (u, v) = (hash(3 * m + 7), hash(3 * m + 8));
+                        let p = DVec2::new(xa + (xb - xa) * u * u, ya + (yb - ya) * v);
+                        (p, 30.0 * hash(3 * m + 9) - 4.0)
+                    })
+                    .collect();
+                for &x in kx.knots() {
+                    pts.push((DVec2::new(x, ya + 0.3 * (yb - ya)), 2.0));
+                }
+                for simd in [false, simd_available()] {
+                    let mut sums = Vec::new();
+                    for sum_lower in [false, true] {
+                        let mut h = NormalMatrix::new(&kx, &ky);
+                        h.dia.fill(f64::NAN);
+                        let mut rhs = vec![f64::NAN; h.n1 * h.n2];
+                        let mut a = Assembly::new([&kx, &ky]);
+                        a.polys.simd = simd;
+                        a.polys.sum_lower = sum_lower;
+                        let done = a.run(
+                            [&kx, &ky],
+                            0.02,
+                            pts.iter().copied(),
+                            &mut h,
+                            &mut rhs,
+                            None,
+                        );
+                        assert_eq!(done.used, pts.len());
+                        sums.push((h.dia, rhs, done.zz));
+                    }
+                    let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                    assert!(
+                        sums[0].0.iter().all(|v| v.is_finite()),
+                        "every entry written"
+                    );
+                    assert_eq!(
+                        bits(&sums[0].0),
+                        bits(&sums[1].0),
+                        "H, order {k}, simd {simd}"
+                    );
+                    assert_eq!(bits(&sums[0].1), bits(&sums[1].1), "A^T z");
+                    assert_eq!(sums[0].2.to_bits(), sums[1].2.to_bits(), "z^T z");
                 }
             }
         }

@@ -82,16 +82,17 @@ impl Polys {
             buf.colbuf.clear();
             buf.colbuf.resize(len, 0.0);
         }
+        let sum_lower = self.sum_lower;
         for cx in 0..ncx {
             let slot = (cx % K1) * ring.rows * ring.stride;
             let col = &mut buf.colbuf[slot..slot + ring.rows * ring.stride];
             let cells = &buf.start[cx * ncy..(cx + 1) * ncy + 1];
             self.column::<FMA, K1, K2, P1, P2>(cx, cells, &buf.sorted, ring, col);
-            gather_line::<K1, K2, P1, P2>(cx, ncx, &buf.colbuf, ring, lambda, out);
+            gather_line::<K1, K2, P1, P2>(cx, ncx, &buf.colbuf, ring, lambda, sum_lower, out);
             fused_line(cx, out);
         }
         for i in ncx..n1 {
-            gather_line::<K1, K2, P1, P2>(i, ncx, &buf.colbuf, ring, lambda, out);
+            gather_line::<K1, K2, P1, P2>(i, ncx, &buf.colbuf, ring, lambda, sum_lower, out);
             fused_line(i, out);
         }
         // z^T z in bucket order (as the one-cell kernel summed it).
@@ -265,18 +266,26 @@ fn sum_rows<const FMA: bool, const Q: usize, const L: usize>(
 }
 
 /// x-line `i` of H (all `ss` planes, lambda added to the diagonal after the sum) and of
-/// `A^T z` from the ring (columns `i - K1 + 1 ..= i` that exist, `ncx` in all).
+/// `A^T z` from the ring (columns `i - K1 + 1 ..= i` that exist, `ncx` in all). The
+/// upper planes are summed; the lower ones are copied from their mirrors in this line
+/// and the lines before (written already), unless `sum_lower` (the reference path of
+/// the tests): the same numbers, as the sums of a lower entry and of its mirror add
+/// the same terms in the same order.
 #[inline(always)]
+#[allow(clippy::too_many_arguments)]
 fn gather_line<const K1: usize, const K2: usize, const P1: usize, const P2: usize>(
     i: usize,
     ncx: usize,
     colbuf: &[f64],
     ring: Ring,
     lambda: f64,
+    sum_lower: bool,
     out: &mut Sums<'_>,
 ) {
     let (n2, ss, sw) = (out.h.n2, out.h.ss, out.h.sw);
-    let line = &mut out.h.dia[i * ss * n2..(i + 1) * ss * n2];
+    let (before, rest) = out.h.dia.split_at_mut(i * ss * n2);
+    let line = &mut rest[..ss * n2];
+    let centre = (K1 - 1) * sw + K2 - 1;
     let (k1, k2) = (K1 as isize, K2 as isize);
     let ii = i as isize;
     let width = n2.div_ceil(BLOCK) * BLOCK;
@@ -305,10 +314,17 @@ fn gather_line<const K1: usize, const K2: usize, const P1: usize, const P2: usiz
                     nt += 1;
                 }
             }
+            let e = a * sw + b;
+            if e < centre && !sum_lower {
+                continue;
+            }
             let add = if di == 0 && dj == 0 { lambda } else { 0.0 };
-            let plane = &mut line[(a * sw + b) * n2..(a * sw + b + 1) * n2];
+            let plane = &mut line[e * n2..(e + 1) * n2];
             sum_terms(colbuf, &terms[..nt], width, add, plane);
         }
+    }
+    if !sum_lower {
+        mirror_lower([K1, K2], i, n2, before, line);
     }
     // A^T z: cells cx in [i - k1 + 1, i], ai = i - cx, y offsets aj.
     let rz0 = P1 * P2;
@@ -328,6 +344,47 @@ fn gather_line<const K1: usize, const K2: usize, const P1: usize, const P2: usiz
         0.0,
         &mut out.rhs[i * n2..(i + 1) * n2],
     );
+}
+
+/// The lower planes `e < centre` of x-line `i` (`line`) from their upper mirrors
+/// `ss - 1 - e`: `H((i,j), (i+di, j+dj))` is entry `(-di, -dj)` of row `(i+di, j+dj)`,
+/// in this line (`di = 0`) or in `before` (the lines `0..i`); 0 outside the grid.
+#[inline(always)]
+fn mirror_lower([k1, k2]: [usize; 2], i: usize, n2: usize, before: &[f64], line: &mut [f64]) {
+    let sw = 2 * k2 - 1;
+    let ss = (2 * k1 - 1) * sw;
+    let centre = (k1 - 1) * sw + k2 - 1;
+    for e in 0..centre {
+        let (a, b) = (e / sw, e % sw);
+        // di <= 0 here; the mirror's row (i + di, j + dj).
+        let up = k1 - 1 - a;
+        let dj = b as isize - (k2 as isize - 1);
+        let e2 = ss - 1 - e;
+        let (lo, hi) = if dj < 0 {
+            ((-dj) as usize, n2)
+        } else {
+            (0, n2 - dj as usize)
+        };
+        let shift = |j: usize| (j as isize + dj) as usize;
+        if up == 0 {
+            // Same line: plane e2 > e, split there.
+            let (dst, src) = line.split_at_mut(e2 * n2);
+            let dst = &mut dst[e * n2..(e + 1) * n2];
+            let src = &src[..n2];
+            dst[..lo].fill(0.0);
+            dst[lo..hi].copy_from_slice(&src[shift(lo)..shift(hi)]);
+            dst[hi..].fill(0.0);
+        } else if up <= i {
+            let at = ((i - up) * ss + e2) * n2;
+            let src = &before[at..at + n2];
+            let dst = &mut line[e * n2..(e + 1) * n2];
+            dst[..lo].fill(0.0);
+            dst[lo..hi].copy_from_slice(&src[shift(lo)..shift(hi)]);
+            dst[hi..].fill(0.0);
+        } else {
+            line[e * n2..(e + 1) * n2].fill(0.0);
+        }
+    }
 }
 
 /// Most terms of one DIA entry's sum (cells sharing two supports).
