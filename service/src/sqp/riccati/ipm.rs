@@ -1,5 +1,8 @@
 //! The interior-point iteration: workspace, start, residuals, Mehrotra predictor-
-//! corrector with iterative refinement, and the classification of the end.
+//! corrector with iterative refinement ([`end`]: the stall test and the classification
+//! of the end).
+
+mod end;
 
 use super::factor::Factor;
 use super::stage::{KktStage, StageQp, quad_stage, stage_gradient, step_into};
@@ -9,6 +12,7 @@ use super::{
 };
 use crate::model::{NX, NXU};
 use crate::sqp::subproblem::SubproblemStatus;
+pub(super) use end::StallWatch;
 
 /// The multipliers (and primal point) a warm start needs; see
 /// [`RiccatiQp::warm_state`].
@@ -98,6 +102,8 @@ pub(crate) struct RiccatiQp {
     best_s: Vec<f64>,
     best_lam: Vec<f64>,
     best_g: [f64; 2],
+    /// The stall test of the current solve.
+    stall: StallWatch,
     /// Whether the best iterate is the current one (saved by reference: the next step
     /// writes the new iterate into the `best_*` buffers and swaps them in, no copy).
     best_is_current: bool,
@@ -116,6 +122,8 @@ pub(crate) struct RiccatiQp {
     /// `IpmSettings::shifted_max_iter` and were solved again from `Cold` (all solves;
     /// diagnostics).
     pub shifted_fallbacks: u64,
+    /// Solves ended by the stall test (all solves; diagnostics).
+    pub stalls: u64,
     /// Residuals at the end of the last solve.
     pub residuals: Residuals,
     /// Whether the workspace holds a solution (a warm start is possible).
@@ -183,6 +191,7 @@ impl RiccatiQp {
             best_lam: vec![0.0; nb],
             best_g: [0.0; 2],
             best_is_current: false,
+            stall: StallWatch::new(settings.stall_test),
             rtr: vec![[[0.0; NXU]; NXU]; n + 1],
             quad_y: vec![[0.0; NXU]; n + 1],
             settings,
@@ -190,6 +199,7 @@ impl RiccatiQp {
             refinements: 0,
             restarts: 0,
             shifted_fallbacks: 0,
+            stalls: 0,
             residuals: Residuals::default(),
             has_solution: false,
             had_solution: false,
@@ -299,6 +309,7 @@ impl RiccatiQp {
         self.initialize(data, start);
         self.best_merit = f64::INFINITY;
         self.best_is_current = false;
+        self.stall = StallWatch::new(self.settings.stall_test);
         let tol = self.settings.tol;
         let mut it = 0u32;
         let mut stalled = false;
@@ -322,6 +333,12 @@ impl RiccatiQp {
                 self.save_best(merit, res);
             }
             if it >= max_iter || stalled {
+                self.iterations = it;
+                return self.finish_best();
+            }
+            if self.stall.stalled(it, res, tol) {
+                tracing::debug!("riccati ipm: no progress at iteration {it} ({res:?})");
+                self.stalls += 1;
                 self.iterations = it;
                 return self.finish_best();
             }
@@ -351,48 +368,6 @@ impl RiccatiQp {
         self.iterations = it;
         self.has_solution = true;
         SubproblemStatus::Solved
-    }
-
-    #[inline(always)]
-    fn save_best(&mut self, merit: f64, res: Residuals) {
-        self.best_merit = merit;
-        self.best_res = res;
-        self.best_is_current = true;
-        self.best_g = [self.sg, self.lg];
-    }
-
-    /// Returns to the best iterate seen (rounding can make late iterates worse) and
-    /// classifies it.
-    #[inline(always)]
-    fn finish_best(&mut self) -> SubproblemStatus {
-        if !self.best_merit.is_finite() {
-            return SubproblemStatus::Failed;
-        }
-        if !self.best_is_current {
-            self.z.copy_from_slice(&self.best_z);
-            self.pi.copy_from_slice(&self.best_pi);
-            self.s.copy_from_slice(&self.best_s);
-            self.lam.copy_from_slice(&self.best_lam);
-        }
-        [self.sg, self.lg] = self.best_g;
-        self.residuals = self.best_res;
-        self.classify(self.best_res)
-    }
-
-    /// At the limit: accept reduced tolerances (clarabel's "almost solved"), else say
-    /// infeasible if the primal residual is what failed.
-    #[inline(always)]
-    fn classify(&mut self, res: Residuals) -> SubproblemStatus {
-        let tol = self.settings.tol;
-        let (rf, rg) = ((tol.sqrt() * 0.1).max(tol), (tol.sqrt() * 0.05).max(tol));
-        if res.dual <= rf && res.primal <= rf && res.gap <= rg {
-            self.has_solution = true;
-            SubproblemStatus::Solved
-        } else if res.primal > rf && res.primal.is_finite() {
-            SubproblemStatus::Infeasible
-        } else {
-            SubproblemStatus::Failed
-        }
     }
 
     #[inline(always)]

@@ -46,7 +46,8 @@
 //! Stationarity `||r_d||_inf <= tol max(1, ||g||_inf)`, primal residual (equalities,
 //! inequalities) `<= tol max(1, ||b||_inf)`, and the complementarity gap
 //! `s'lam <= tol max(1, |f(z)|)`. Not converged within `max_iter` (or the step length
-//! collapsing, or a failed factorisation): the solver returns to the best iterate seen
+//! collapsing, a failed factorisation, or no residual halving over 10 iterations: the
+//! stall test of `ipm::end`): the solver returns to the best iterate seen
 //! and accepts it at reduced tolerances (`0.1 sqrt(tol)`, gap `0.05 sqrt(tol)`: 1e-4 and
 //! 5e-5 at tol 1e-6, like clarabel's "almost solved"); otherwise a primal residual above
 //! them is reported as [`SubproblemStatus::Infeasible`] and anything else as
@@ -68,7 +69,8 @@
 //!
 //! # Files
 //! [`stage`]: the problem data and its per-stage kernels; [`factor`]: the Riccati
-//! recursion in factored form; [`ipm`]: the predictor-corrector iteration.
+//! recursion in factored form; [`ipm`]: the predictor-corrector iteration (`ipm/end.rs`:
+//! the stall test and the classification of the end).
 
 // dense stage-block linear algebra: index loops are the clearest form
 #![allow(clippy::needless_range_loop)]
@@ -143,6 +145,9 @@ pub(crate) struct IpmSettings {
     /// [`Start::Shifted`] with a previous solution in the workspace: its multipliers
     /// (box rows and the quadratic constraint) are floors of the start's.
     pub shifted_warm: bool,
+    /// End a solve none of whose residuals has halved over `STALL_WINDOW` (10) iterations
+    /// as at the iteration limit (see `ipm::end::StallWatch`).
+    pub stall_test: bool,
 }
 
 /// The push factor of a warm restart (see `IpmSettings::restart_below`).

@@ -53,6 +53,7 @@ impl RiccatiSubproblem {
                 restart_below: 0.0,
                 shifted_max_iter: SHIFTED_MAX_ITER,
                 shifted_warm: settings.qp_shifted_warm,
+                stall_test: true,
             },
         );
         RiccatiSubproblem {
