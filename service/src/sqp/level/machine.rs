@@ -175,7 +175,8 @@ impl<'s, 'c, M: RiskField> Level<'s, 'c, M> {
     /// subproblem (the caller raises the regularisation and iterates again), e.g. the
     /// interior point stalling between the two bounds of a control that J1 hardly
     /// depends on (a direction of curvature ~ mu; measured in the bad-input test's
-    /// closed loop, where the warm OCP1 then fell back to a cold solve).
+    /// closed loop, where the warm OCP1 then fell back to a cold solve; the IPM's stall
+    /// test now ends such a solve after 25-35 iterations instead of 100).
     pub(super) fn solve_subproblem(&mut self, cur: &Point) -> Result<StepModel, Option<Stop>> {
         let curvature = self.curvature();
         let (st, set) = (&mut *self.st, self.call.settings);
