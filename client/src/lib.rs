@@ -85,7 +85,8 @@ use iceoryx2::sample_mut::SampleMut;
 use riskplan_types::error::TypesError;
 use riskplan_types::services::{self, Ipc, PlannerServices};
 use riskplan_types::wire::{
-    CloudHeader, LabeledPoint, PlannerStatus, Trajectory, VehicleState, WIRE_VERSION,
+    CloudHeader, LabeledPoint, MAX_REFERENCE_COORDINATE, MAX_REFERENCE_POINTS, PlannerStatus,
+    ReferenceLine, ReferenceLineStatus, Trajectory, VehicleState, WIRE_VERSION,
 };
 
 /// Errors of the client.
@@ -122,6 +123,16 @@ pub enum ClientError {
     /// An argument cannot be used (e.g. a bad instance name).
     #[error("invalid argument: {0}")]
     InvalidArgument(String),
+    /// A reference line the planner would refuse; nothing was sent.
+    #[error("reference line of {points} points refused: {reason}")]
+    InvalidReferenceLine {
+        /// Number of points given.
+        points: usize,
+        /// Why the planner would refuse it.
+        status: ReferenceLineStatus,
+        /// The explanation.
+        reason: String,
+    },
     /// The instance's services were created by a planner (or client) of another
     /// riskplan wire version: iceoryx2 refuses to open them. `message` names the
     /// service and this build's wire version and type names.
@@ -198,6 +209,8 @@ pub struct PlannerClient {
     state_notifier: Notifier<Ipc>,
     cloud_publisher: Publisher<Ipc, [LabeledPoint], CloudHeader>,
     cloud_notifier: Notifier<Ipc>,
+    line_publisher: Publisher<Ipc, ReferenceLine, ()>,
+    line_notifier: Notifier<Ipc>,
     trajectory_subscriber: Subscriber<Ipc, Trajectory, ()>,
     trajectory_listener: Listener<Ipc>,
     status_subscriber: Subscriber<Ipc, PlannerStatus, ()>,
@@ -214,7 +227,9 @@ pub struct PlannerClient {
     restart: Option<(u64, u64)>,
     sent_state: bool,
     sent_cloud: bool,
+    sent_line: bool,
     cloud_sequence: u64,
+    line_sequence: u64,
     /// How long a `wait_*` call busy-polls before it blocks on the event (see
     /// [`PlannerClient::set_spin`]).
     spin: Duration,
@@ -306,6 +321,18 @@ impl PlannerClient {
             .notifier_builder()
             .create()
             .map_err(|e| ipc("creating cloud notifier", e))?;
+        let line_publisher = services
+            .reference_line
+            .data
+            .publisher_builder()
+            .create()
+            .map_err(|e| ipc("creating reference-line publisher", e))?;
+        let line_notifier = services
+            .reference_line
+            .event
+            .notifier_builder()
+            .create()
+            .map_err(|e| ipc("creating reference-line notifier", e))?;
         let trajectory_subscriber = services
             .trajectory
             .data
@@ -338,6 +365,8 @@ impl PlannerClient {
             state_notifier,
             cloud_publisher,
             cloud_notifier,
+            line_publisher,
+            line_notifier,
             trajectory_subscriber,
             trajectory_listener,
             status_subscriber,
@@ -350,7 +379,9 @@ impl PlannerClient {
             restart: None,
             sent_state: false,
             sent_cloud: false,
+            sent_line: false,
             cloud_sequence: 0,
+            line_sequence: 0,
             spin: Duration::ZERO,
             unanswered: unanswered::Unanswered::new(),
         };
@@ -393,11 +424,16 @@ impl PlannerClient {
     /// Publishes a vehicle state (sent as given; set `version` to [`WIRE_VERSION`],
     /// e.g. with [`VehicleState::new`]). Each state triggers one planning cycle.
     pub fn publish_state(&mut self, state: &VehicleState) -> Result<(), ClientError> {
-        // A planner that (re)started since the last cloud gets that cloud from the
+        // A planner that (re)started since the last cloud (or line) gets it from the
         // history now, before the state that triggers its cycle.
         self.cloud_publisher
             .update_connections()
             .map_err(|e| ipc("updating cloud connections", e))?;
+        if self.sent_line {
+            self.line_publisher
+                .update_connections()
+                .map_err(|e| ipc("updating reference-line connections", e))?;
+        }
         self.state_publisher
             .send_copy(*state)
             .map_err(|e| ipc("sending state", e))?;
@@ -492,6 +528,14 @@ impl PlannerClient {
             self.cloud_notifier
                 .notify()
                 .map_err(|e| ipc("notifying cloud", e))?;
+        }
+        if self.sent_line {
+            self.line_publisher
+                .update_connections()
+                .map_err(|e| ipc("updating reference-line connections", e))?;
+            self.line_notifier
+                .notify()
+                .map_err(|e| ipc("notifying reference line", e))?;
         }
         if self.sent_state {
             self.state_publisher
@@ -742,6 +786,58 @@ impl PlannerClient {
         self.wait_status(timeout, |s| s.last_cloud_sequence >= sequence)
     }
 
+    /// Sends the drive objective's reference line: `points` `[x, y]` (m, world frame,
+    /// in driving order; 2..=[`MAX_REFERENCE_POINTS`], finite, not all the same). The
+    /// planner uses it from the next cycle (a state published after this call is
+    /// planned with it) until another line or [`Self::clear_reference_line`]; a
+    /// restarted planner gets it again. Returns the line's sequence number (see
+    /// [`Self::wait_reference_line_taken`]).
+    ///
+    /// Errors: [`ClientError::InvalidReferenceLine`] for a line the planner would
+    /// refuse (nothing is sent); a line that turns straight back on itself is refused
+    /// by the planner only (`ReferenceLineStatus::Degenerate` in its status).
+    pub fn send_reference_line(&mut self, points: &[[f64; 2]]) -> Result<u64, ClientError> {
+        let line = ReferenceLine::from_points(self.line_sequence + 1, points)
+            .map_err(|status| line_error(points, status))?;
+        self.send_line(line)
+    }
+
+    /// Clears the reference line: from the next cycle the drive objective has no
+    /// lateral term. Returns the message's sequence number.
+    pub fn clear_reference_line(&mut self) -> Result<u64, ClientError> {
+        self.send_line(ReferenceLine::clear(self.line_sequence + 1))
+    }
+
+    /// Sends a reference-line message exactly as given (for tests and tools that need
+    /// to send one the planner refuses).
+    pub fn send_reference_line_message(&mut self, line: &ReferenceLine) -> Result<(), ClientError> {
+        self.line_publisher
+            .send_copy(*line)
+            .map_err(|e| ipc("sending reference line", e))?;
+        self.sent_line = true;
+        self.line_notifier
+            .notify()
+            .map(|_| ())
+            .map_err(|e| ipc("notifying reference line", e))
+    }
+
+    fn send_line(&mut self, line: ReferenceLine) -> Result<u64, ClientError> {
+        self.send_reference_line_message(&line)?;
+        self.line_sequence = line.sequence;
+        Ok(line.sequence)
+    }
+
+    /// Blocks until the planner has finished with the reference-line message of
+    /// `sequence` (applied or refused); returns that status (its
+    /// `last_reference_line_status` says which).
+    pub fn wait_reference_line_taken(
+        &mut self,
+        sequence: u64,
+        timeout: Duration,
+    ) -> Result<PlannerStatus, ClientError> {
+        self.wait_status(timeout, |s| s.last_reference_line_sequence >= sequence)
+    }
+
     /// States this client published that no planner will answer: those that reached
     /// a planner process which exited (or was killed) before it answered them, or were
     /// published while none ran, counted when the next planner is noticed. The newest
@@ -755,5 +851,86 @@ impl PlannerClient {
     /// Boot id of the planner seen last (`None` before its first status or trajectory).
     pub fn planner_boot_id(&self) -> Option<u64> {
         self.boot_id
+    }
+}
+
+/// The client's error for a line that [`ReferenceLine::from_points`] refused.
+fn line_error(points: &[[f64; 2]], status: ReferenceLineStatus) -> ClientError {
+    let n = points.len();
+    let reason = match status {
+        ReferenceLineStatus::OverCapacity => {
+            format!("more than {MAX_REFERENCE_POINTS} points (send the part ahead of the ego)")
+        }
+        ReferenceLineStatus::NonFinite => {
+            let i = points
+                .iter()
+                .position(|p| {
+                    !p.iter()
+                        .all(|c| c.is_finite() && c.abs() <= MAX_REFERENCE_COORDINATE)
+                })
+                .unwrap_or(0);
+            format!(
+                "point {i} {:?} is not finite or farther than {MAX_REFERENCE_COORDINATE} m",
+                points.get(i)
+            )
+        }
+        ReferenceLineStatus::TooFewPoints => {
+            "a line needs at least 2 distinct points (use clear_reference_line to clear it)".into()
+        }
+        other => format!("{other:?}"),
+    };
+    ClientError::InvalidReferenceLine {
+        points: n,
+        status,
+        reason,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bad_reference_lines_are_refused_with_the_planners_reason() {
+        let cases: [(Vec<[f64; 2]>, ReferenceLineStatus, &str); 5] = [
+            (
+                vec![[0.0, 0.0]; MAX_REFERENCE_POINTS + 1],
+                ReferenceLineStatus::OverCapacity,
+                "more than 256 points",
+            ),
+            (
+                vec![[0.0, 0.0], [1.0, f64::NAN]],
+                ReferenceLineStatus::NonFinite,
+                "point 1",
+            ),
+            (
+                vec![[0.0, 0.0], [1.0, 1.0], [2e6, 0.0]],
+                ReferenceLineStatus::NonFinite,
+                "point 2",
+            ),
+            (
+                vec![[3.0, 4.0]],
+                ReferenceLineStatus::TooFewPoints,
+                "2 distinct",
+            ),
+            (
+                vec![[3.0, 4.0]; 3],
+                ReferenceLineStatus::TooFewPoints,
+                "2 distinct",
+            ),
+        ];
+        for (points, want, text) in cases {
+            let e = ReferenceLine::from_points(1, &points)
+                .map_err(|s| line_error(&points, s))
+                .expect_err("refused");
+            let ClientError::InvalidReferenceLine {
+                points: n, status, ..
+            } = &e
+            else {
+                panic!("{e:?}");
+            };
+            assert_eq!((*n, *status), (points.len(), want));
+            assert!(e.to_string().contains(text), "{e} lacks {text:?}");
+        }
     }
 }

@@ -101,7 +101,7 @@ pub enum TypesError {
     /// version. iceoryx2 refuses to open it (`IncompatibleTypes`).
     ///
     /// Display: ``service `riskplan/a/points` was created with other message types
-    /// (another riskplan wire version); this build speaks wire version 2 ...``.
+    /// (another riskplan wire version); this build speaks wire version 3 ...``.
     #[error(
         "service `{service}` was created with other message types than this build's \
          ({expected}): the process that created it (planner or client) speaks another \

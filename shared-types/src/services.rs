@@ -5,7 +5,8 @@
 //! more fails; so every process builds every service through
 //! [`open_or_create_services`] and nobody can ask for something different.
 //!
-//! Names: `riskplan/<instance>/{state,points,trajectory,status}`, each paired with an
+//! Names: `riskplan/<instance>/{state,points,reference_line,trajectory,status}`, each
+//! paired with an
 //! event service `<name>/event` whose `notify()` follows every send, because only an
 //! event `Listener` can wake a `WaitSet`.
 
@@ -18,7 +19,9 @@ use iceoryx2::prelude::{
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 
 use crate::error::TypesError;
-use crate::wire::{self, CloudHeader, LabeledPoint, PlannerStatus, Trajectory, VehicleState};
+use crate::wire::{
+    self, CloudHeader, LabeledPoint, PlannerStatus, ReferenceLine, Trajectory, VehicleState,
+};
 use iceoryx2::service::builder::publish_subscribe::{
     PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
 };
@@ -32,6 +35,9 @@ pub mod topic {
     pub const STATE: &str = "state";
     /// Labelled point clouds, perception -> planner.
     pub const POINTS: &str = "points";
+    /// The drive objective's reference line, route planning -> planner (sent when the
+    /// route changes, not every cycle).
+    pub const REFERENCE_LINE: &str = "reference_line";
     /// Planned trajectories, planner -> control.
     pub const TRAJECTORY: &str = "trajectory";
     /// Planner health.
@@ -48,6 +54,10 @@ pub mod qos {
     pub const STATE_BUFFER: usize = 16;
     /// Subscriber buffer of the point topic.
     pub const POINTS_BUFFER: usize = 4;
+    /// Subscriber buffer of the reference-line topic (the planner takes every line
+    /// each wake-up and applies the newest; with safe overflow a burst keeps the
+    /// newest).
+    pub const REFERENCE_LINE_BUFFER: usize = 4;
     /// Subscriber buffer of the trajectory topic.
     pub const TRAJECTORY_BUFFER: usize = 8;
     /// Subscriber buffer of the status topic.
@@ -68,7 +78,7 @@ pub mod qos {
     /// Initial slice capacity of a cloud publisher; grows in powers of two.
     pub const INITIAL_MAX_POINTS: usize = 4096;
     /// Safe overflow (a full subscriber buffer drops its oldest sample) on the input
-    /// topics (state, points) and the status: the planner drains them every cycle and
+    /// topics (state, points, reference line) and the status: the planner drains them every cycle and
     /// counts sequence gaps as dropped, and only the newest status matters.
     pub const SAFE_OVERFLOW_INPUTS: bool = true;
     /// No safe overflow on the trajectory topic: the planner's publisher uses
@@ -187,6 +197,8 @@ pub struct PlannerServices {
     pub state: Topic<VehicleState, ()>,
     /// Point clouds: a `[LabeledPoint]` slice with a [`CloudHeader`].
     pub points: Topic<[LabeledPoint], CloudHeader>,
+    /// The drive objective's reference line.
+    pub reference_line: Topic<ReferenceLine, ()>,
     /// Planned trajectories.
     pub trajectory: Topic<Trajectory, ()>,
     /// Planner health.
@@ -265,6 +277,7 @@ pub fn open_or_create_services(
         state_type,
         trajectory_type,
         status_type,
+        line_type,
     ] = wire::WIRE_TYPE_NAMES;
     let state = topic!(topic::STATE, qos::STATE_BUFFER, inputs, state_type, |b| {
         b.publish_subscribe::<VehicleState>()
@@ -278,6 +291,13 @@ pub fn open_or_create_services(
         |b| b
             .publish_subscribe::<[LabeledPoint]>()
             .user_header::<CloudHeader>()
+    );
+    let reference_line = topic!(
+        topic::REFERENCE_LINE,
+        qos::REFERENCE_LINE_BUFFER,
+        inputs,
+        line_type,
+        |b| b.publish_subscribe::<ReferenceLine>()
     );
     let trajectory = topic!(
         topic::TRAJECTORY,
@@ -297,6 +317,7 @@ pub fn open_or_create_services(
     Ok(PlannerServices {
         state,
         points,
+        reference_line,
         trajectory,
         status,
     })
@@ -417,14 +438,14 @@ mod tests {
                 panic!("an old-version service is refused");
             };
             assert!(
-                matches!(&e, TypesError::IncompatibleWire { service, version: 2, .. }
+                matches!(&e, TypesError::IncompatibleWire { service, version: 3, .. }
                     if service == "riskplan/old/points"),
                 "{e:?}"
             );
             let text = e.to_string();
             for part in [
                 "riskplan/old/points",
-                "wire version 2",
+                "wire version 3",
                 "riskplan::LabeledPoint/2",
             ] {
                 assert!(text.contains(part), "{text:?} lacks {part:?}");

@@ -12,21 +12,24 @@ use iceoryx2::prelude::ZeroCopySend;
 
 /// Version of the wire format; bump on any layout change.
 ///
-/// Version 2 added the point velocities ([`LabeledPoint::vx`], [`LabeledPoint::vy`])
+/// Version 3 added the reference-line message ([`ReferenceLine`], its own topic) and
+/// appended its counters to the status (`riskplan::PlannerStatus/2`); version 2 added
+/// the point velocities ([`LabeledPoint::vx`], [`LabeledPoint::vy`])
 /// and the desired speed [`VehicleState::v_ref`]; the iceoryx2 type names of the
 /// changed types carry the layout version (`riskplan::LabeledPoint/2`,
 /// `riskplan::VehicleState/2`), so a process built with version 1 cannot even open
 /// the services of a version-2 planner (see [`crate::services::open_or_create_services`],
 /// which names both versions in its error).
-pub const WIRE_VERSION: u32 = 2;
+pub const WIRE_VERSION: u32 = 3;
 
 /// The iceoryx2 type names of this build's message types, for error messages.
-pub const WIRE_TYPE_NAMES: [&str; 5] = [
+pub const WIRE_TYPE_NAMES: [&str; 6] = [
     "riskplan::LabeledPoint/2",
     "riskplan::CloudHeader/1",
     "riskplan::VehicleState/2",
     "riskplan::Trajectory/1",
-    "riskplan::PlannerStatus/1",
+    "riskplan::PlannerStatus/2",
+    "riskplan::ReferenceLine/1",
 ];
 
 /// Largest speed (m/s) a point may carry, `sqrt(vx^2 + vy^2)`: 100 m/s (360 km/h) is
@@ -483,6 +486,160 @@ impl Trajectory {
     }
 }
 
+/// Capacity of a [`ReferenceLine`]: 256 points (4 KiB). A lane's centre line sampled
+/// every 1-2 m covers 250-500 m with it, several horizons at motorway speed (30 m/s
+/// for 5 s is 150 m); a longer route is sent as the window ahead of the ego and
+/// updated as it drives (`riskplan replay` does), which also keeps the planner's
+/// nearest-piece search short.
+pub const MAX_REFERENCE_POINTS: usize = 256;
+
+/// Largest |coordinate| (m) of a reference-line point (the bound of a cloud's area).
+pub const MAX_REFERENCE_COORDINATE: f64 = 1e6;
+
+/// The drive objective's reference line, client -> planner, on its own topic
+/// (`reference_line`): `count` points `[x, y]` (m, world frame, the frame of the
+/// states and clouds) in driving order. The planner pulls the plan towards the line
+/// (the lateral term of `[sqp] drive_w_lat`) from the next cycle on, until another
+/// line replaces it; `count = 0` clears it. A refused line changes nothing (the line
+/// in use stays); see [`ReferenceLine::check`] and [`PlannerStatus`]'s
+/// `reference_lines_rejected`, `last_reference_line_status`.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("riskplan::ReferenceLine/1")]
+pub struct ReferenceLine {
+    /// Must be [`WIRE_VERSION`].
+    pub version: u32,
+    /// Number of valid points: 0 (clear the line) or 2..=[`MAX_REFERENCE_POINTS`].
+    pub count: u32,
+    /// Increases by one per line of this publisher (echoed in the status).
+    pub sequence: u64,
+    /// The points `[x, y]` (m); entries past `count` are ignored.
+    pub points: [[f64; 2]; MAX_REFERENCE_POINTS],
+}
+
+impl Default for ReferenceLine {
+    fn default() -> Self {
+        Self::clear(0)
+    }
+}
+
+impl ReferenceLine {
+    /// The message that clears the line.
+    pub fn clear(sequence: u64) -> Self {
+        Self {
+            version: WIRE_VERSION,
+            count: 0,
+            sequence,
+            points: [[0.0; 2]; MAX_REFERENCE_POINTS],
+        }
+    }
+
+    /// The line through `points` (m), checked as the planner checks it: `Err` with the
+    /// status the planner would answer (too many or too few points, a non-finite or
+    /// too distant point, all points the same). An empty slice is refused too (send
+    /// [`ReferenceLine::clear`] to clear).
+    pub fn from_points(sequence: u64, points: &[[f64; 2]]) -> Result<Self, ReferenceLineStatus> {
+        if points.len() > MAX_REFERENCE_POINTS {
+            return Err(ReferenceLineStatus::OverCapacity);
+        }
+        if points.len() < 2 {
+            return Err(ReferenceLineStatus::TooFewPoints);
+        }
+        let mut line = Self::clear(sequence);
+        line.points[..points.len()].copy_from_slice(points);
+        line.count = points.len() as u32;
+        match line.check() {
+            ReferenceLineStatus::Accepted => Ok(line),
+            refused => Err(refused),
+        }
+    }
+
+    /// The valid points (at most the capacity: a corrupt count is not UB).
+    pub fn line_points(&self) -> &[[f64; 2]] {
+        &self.points[..(self.count as usize).min(MAX_REFERENCE_POINTS)]
+    }
+
+    /// What the planner makes of this message before building the line:
+    /// [`ReferenceLineStatus::Accepted`] or [`ReferenceLineStatus::Cleared`] if it is
+    /// usable, else why not. Reads in place, allocates nothing.
+    pub fn check(&self) -> ReferenceLineStatus {
+        if self.version != WIRE_VERSION {
+            return ReferenceLineStatus::VersionMismatch;
+        }
+        match self.count as usize {
+            0 => return ReferenceLineStatus::Cleared,
+            1 => return ReferenceLineStatus::TooFewPoints,
+            n if n > MAX_REFERENCE_POINTS => return ReferenceLineStatus::OverCapacity,
+            _ => {}
+        }
+        let points = self.line_points();
+        let usable = |c: f64| c.is_finite() && c.abs() <= MAX_REFERENCE_COORDINATE;
+        if !points.iter().flatten().all(|&c| usable(c)) {
+            return ReferenceLineStatus::NonFinite;
+        }
+        // at least two distinct points (the planner's `SAME_POINT`, 1 nm)
+        let [x0, y0] = points[0];
+        if !points.iter().any(|&[x, y]| (x - x0).hypot(y - y0) > 1e-9) {
+            return ReferenceLineStatus::TooFewPoints;
+        }
+        ReferenceLineStatus::Accepted
+    }
+}
+
+/// What the planner made of a [`ReferenceLine`] message
+/// ([`PlannerStatus::last_reference_line_status`]). A refused line (codes 2-6) changes
+/// nothing: the line in use (or none) stays.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u32)]
+pub enum ReferenceLineStatus {
+    /// The line is in use from the next cycle.
+    Accepted = 0,
+    /// `count = 0`: no line from the next cycle (no lateral term).
+    Cleared = 1,
+    /// The message's `version` is not [`WIRE_VERSION`].
+    VersionMismatch = 2,
+    /// A point is NaN, infinite or farther than [`MAX_REFERENCE_COORDINATE`] from the
+    /// origin.
+    NonFinite = 3,
+    /// One point, or all points the same: no direction.
+    TooFewPoints = 4,
+    /// `count` exceeds [`MAX_REFERENCE_POINTS`].
+    OverCapacity = 5,
+    /// The line turns straight back on itself at a point (no lateral side there).
+    Degenerate = 6,
+}
+
+impl ReferenceLineStatus {
+    /// All statuses, in code order.
+    pub const ALL: [ReferenceLineStatus; 7] = [
+        ReferenceLineStatus::Accepted,
+        ReferenceLineStatus::Cleared,
+        ReferenceLineStatus::VersionMismatch,
+        ReferenceLineStatus::NonFinite,
+        ReferenceLineStatus::TooFewPoints,
+        ReferenceLineStatus::OverCapacity,
+        ReferenceLineStatus::Degenerate,
+    ];
+
+    /// Decodes a wire value; `None` for a code this build does not know.
+    pub fn from_u32(code: u32) -> Option<Self> {
+        Self::ALL.get(code as usize).copied()
+    }
+
+    /// The wire value.
+    pub fn code(self) -> u32 {
+        self as u32
+    }
+
+    /// True when the planner took the message (a new line, or cleared).
+    pub fn is_applied(self) -> bool {
+        matches!(
+            self,
+            ReferenceLineStatus::Accepted | ReferenceLineStatus::Cleared
+        )
+    }
+}
+
 /// A fixed-size summary of the configuration in force (see the service's config).
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[repr(C)]
@@ -525,7 +682,7 @@ pub struct ConfigSummary {
 /// The planner's health, published after every cycle and at start.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[repr(C)]
-#[type_name("riskplan::PlannerStatus/1")]
+#[type_name("riskplan::PlannerStatus/2")]
 pub struct PlannerStatus {
     /// Must be [`WIRE_VERSION`].
     pub version: u32,
@@ -601,6 +758,20 @@ pub struct PlannerStatus {
     /// busy-polled (`cycle.spin_us`), without a wake-up from its `WaitSet` (a wake-up
     /// that finds several counts as one).
     pub wakeups_polled: u64,
+    // The reference line (appended in wire version 3).
+    /// Reference-line messages received (every one taken from the topic).
+    pub reference_lines_received: u64,
+    /// Reference-line messages refused (the line in use stayed).
+    pub reference_lines_rejected: u64,
+    /// [`ReferenceLine::sequence`] of the newest line message the planner has finished
+    /// with (applied or refused; 0 before the first). A client that needs its next
+    /// state planned with the line it just sent waits until this reaches the line's
+    /// sequence (`PlannerClient::wait_reference_line_taken`).
+    pub last_reference_line_sequence: u64,
+    /// [`ReferenceLineStatus`] code of that message.
+    pub last_reference_line_status: u32,
+    /// Points of the line in use (0: none, the drive objective has no lateral term).
+    pub reference_line_points: u32,
 }
 
 #[cfg(test)]
@@ -639,10 +810,15 @@ mod tests {
                 <VehicleState as ZeroCopySend>::type_name(),
                 <Trajectory as ZeroCopySend>::type_name(),
                 <PlannerStatus as ZeroCopySend>::type_name(),
+                <ReferenceLine as ZeroCopySend>::type_name(),
             ]
         };
         assert_eq!(names, WIRE_TYPE_NAMES);
-        assert_eq!(WIRE_VERSION, 2);
+        assert_eq!(WIRE_VERSION, 3);
+        assert_eq!(
+            std::mem::size_of::<ReferenceLine>(),
+            16 + 16 * MAX_REFERENCE_POINTS
+        );
         assert_eq!(std::mem::size_of::<LabeledPoint>(), 20);
     }
 
@@ -667,6 +843,69 @@ mod tests {
         assert_eq!(s.with_v_ref(13.9).desired_speed(), 13.9);
         assert_eq!(s.with_v_ref(0.0).desired_speed(), 0.0);
         assert_eq!(VehicleState::default().v_ref, V_REF_UNSET);
+    }
+
+    #[test]
+    fn reference_line_checks_are_the_planners() {
+        let line =
+            ReferenceLine::from_points(7, &[[0.0, 1.0], [10.0, 1.0], [20.0, 3.0]]).expect("a line");
+        assert_eq!(
+            (line.version, line.count, line.sequence),
+            (WIRE_VERSION, 3, 7)
+        );
+        assert_eq!(line.line_points()[2], [20.0, 3.0]);
+        assert_eq!(line.check(), ReferenceLineStatus::Accepted);
+        assert_eq!(
+            ReferenceLine::clear(8).check(),
+            ReferenceLineStatus::Cleared
+        );
+        assert!(ReferenceLineStatus::Cleared.is_applied());
+        // a repeated point is fine as long as two differ
+        assert!(ReferenceLine::from_points(1, &[[0.0, 0.0], [0.0, 0.0], [1.0, 0.0]]).is_ok());
+        let too_many = vec![[0.0, 0.0]; MAX_REFERENCE_POINTS + 1];
+        let far = MAX_REFERENCE_COORDINATE * 1.5;
+        for (points, want) in [
+            (vec![[0.0, 0.0]], ReferenceLineStatus::TooFewPoints),
+            (vec![], ReferenceLineStatus::TooFewPoints),
+            (vec![[2.0, 2.0]; 5], ReferenceLineStatus::TooFewPoints),
+            (too_many, ReferenceLineStatus::OverCapacity),
+            (
+                vec![[0.0, 0.0], [f64::NAN, 1.0]],
+                ReferenceLineStatus::NonFinite,
+            ),
+            (
+                vec![[0.0, f64::INFINITY], [1.0, 1.0]],
+                ReferenceLineStatus::NonFinite,
+            ),
+            (vec![[0.0, 0.0], [far, 0.0]], ReferenceLineStatus::NonFinite),
+        ] {
+            assert_eq!(
+                ReferenceLine::from_points(1, &points),
+                Err(want),
+                "{points:?}"
+            );
+        }
+        // what a corrupt or foreign message holds
+        let mut bad = line;
+        bad.count = 1;
+        assert_eq!(bad.check(), ReferenceLineStatus::TooFewPoints);
+        bad.count = u32::MAX;
+        assert_eq!(bad.check(), ReferenceLineStatus::OverCapacity);
+        assert_eq!(bad.line_points().len(), MAX_REFERENCE_POINTS);
+        bad = line;
+        bad.version = 2;
+        assert_eq!(bad.check(), ReferenceLineStatus::VersionMismatch);
+        bad = line;
+        bad.points[1][0] = f64::NAN;
+        assert_eq!(bad.check(), ReferenceLineStatus::NonFinite);
+        // points past `count` are not read
+        bad = line;
+        bad.points[3] = [f64::NAN, f64::NAN];
+        assert_eq!(bad.check(), ReferenceLineStatus::Accepted);
+        for s in ReferenceLineStatus::ALL {
+            assert_eq!(ReferenceLineStatus::from_u32(s.code()), Some(s));
+        }
+        assert_eq!(ReferenceLineStatus::from_u32(7), None);
     }
 
     #[test]

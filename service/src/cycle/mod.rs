@@ -70,7 +70,8 @@ use std::time::Duration;
 
 use riskplan_types::scenario::Area;
 use riskplan_types::wire::{
-    CloudHeader, LabeledPoint, PlanStatus, Trajectory, VehicleState, WIRE_VERSION, stage,
+    self, CloudHeader, LabeledPoint, PlanStatus, ReferenceLineStatus, Trajectory, VehicleState,
+    WIRE_VERSION, stage,
 };
 
 pub use background::{FIT_THREAD_NAME, FIT_THREAD_NICE};
@@ -82,6 +83,7 @@ pub(crate) use map_fit::{FitOutcome, FittedMap, MapFitter};
 pub use motion::CloudMotion;
 pub use solve::{CycleWork, SolveReport};
 
+use crate::ocp::{DEFAULT_OFFSET_CAP, ReferenceLine};
 use crate::risk_map::{FitResult, MovingRisk, RiskMap, SceneRisk};
 use crate::{Error, Result};
 
@@ -152,6 +154,8 @@ pub struct Planner {
     fits: u64,
     /// Positions, risks and velocities of the cloud whose map is in use.
     motion: CloudMotion,
+    /// Points of the reference line in use (0: none).
+    line_points: usize,
 }
 
 impl std::fmt::Debug for Planner {
@@ -190,7 +194,36 @@ impl Planner {
             map_ahead: false,
             fits: 0,
             motion: CloudMotion::default(),
+            line_points: 0,
         })
+    }
+
+    /// Applies a reference-line message from the next cycle on: its line, or none for
+    /// `count = 0` ([`wire::ReferenceLine::check`], then the line is built). A refused
+    /// message changes nothing and returns why. The warm start stays.
+    pub fn set_reference_line(&mut self, msg: &wire::ReferenceLine) -> ReferenceLineStatus {
+        let status = msg.check();
+        match status {
+            ReferenceLineStatus::Cleared => {
+                self.solver.set_reference_line(None);
+                self.line_points = 0;
+            }
+            ReferenceLineStatus::Accepted => {
+                // `check` leaves only a line that turns straight back to refuse
+                match ReferenceLine::new(msg.line_points(), DEFAULT_OFFSET_CAP) {
+                    Ok(line) => self.solver.set_reference_line(Some(line)),
+                    Err(_) => return ReferenceLineStatus::Degenerate,
+                }
+                self.line_points = msg.line_points().len();
+            }
+            refused => return refused,
+        }
+        status
+    }
+
+    /// Points of the reference line in use (0: none).
+    pub fn reference_line_points(&self) -> usize {
+        self.line_points
     }
 
     /// The configuration in force.

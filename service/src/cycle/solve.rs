@@ -10,7 +10,7 @@ use riskplan_types::wire::{MAX_NODES, PlanStatus, Trajectory, stage};
 use super::config::PlannerConfig;
 use crate::Result;
 use crate::model::idx;
-use crate::ocp::{Bounds, OcpProblem, Trajectory as OcpTrajectory};
+use crate::ocp::{Bounds, OcpProblem, ReferenceLine, Trajectory as OcpTrajectory};
 use crate::risk_map::RiskField;
 use crate::sqp::{SolverSnapshot, SqpSettings, TwoLevelSolver};
 
@@ -66,6 +66,9 @@ pub(super) struct Solver {
     pub(super) converged: bool,
     /// Largest constraint violation accepted as "feasible" (m, rad, m/s).
     feasibility: f64,
+    /// The drive objective's reference line (from the wire), also given to the solver
+    /// of a new area.
+    line: Option<ReferenceLine>,
 }
 
 /// The OCP of the configured car over `area` (the scenario's ego is a design state in
@@ -92,7 +95,7 @@ pub(super) fn problem_for(config: &PlannerConfig, area: Area) -> Result<OcpProbl
             delta: 0.0,
             v_ref: None,
         },
-        // the running service has no reference line (no wire path for one yet)
+        // the line comes from the wire ([`Solver::set_reference_line`])
         reference_line: None,
         vehicle: config.vehicle.to_vehicle(),
         horizon: Horizon {
@@ -113,13 +116,25 @@ impl Solver {
             solver: None,
             converged: false,
             feasibility: crate::sqp::USABLE_VIOLATION,
+            line: None,
         })
     }
 
     /// A solver for a new map area (installed with [`Solver::install`]).
     pub(super) fn build(&self, area: Area) -> Result<TwoLevelSolver> {
-        let problem = problem_for(&self.config, area)?;
+        let mut problem = problem_for(&self.config, area)?;
+        // before the solver is built: its subproblems' pattern has the line's entries
+        problem.set_reference_line(self.line.clone());
         TwoLevelSolver::new(&problem, self.config.sqp.clone())
+    }
+
+    /// Sets the reference line for the next solves (`None`: none), on the solver in use
+    /// (its warm start stays) and on those built for new areas.
+    pub(super) fn set_reference_line(&mut self, line: Option<ReferenceLine>) {
+        if let Some(s) = self.solver.as_mut() {
+            s.set_reference_line(line.clone());
+        }
+        self.line = line;
     }
 
     /// Takes a solver built for a new area (the warm start is lost).

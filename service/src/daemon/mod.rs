@@ -1,7 +1,8 @@
 //! The planning daemon: the only part of riskplan that touches iceoryx2.
 //!
-//! It sleeps in a `WaitSet` on the state and point events (and an optional interval
-//! timer); on each wake-up it takes the newest cloud, validates it in place and hands
+//! It sleeps in a `WaitSet` on the state, point and reference-line events (and an
+//! optional interval timer); on each wake-up it applies the reference lines that came
+//! (`reference.rs`), takes the newest cloud, validates it in place and hands
 //! it (the shared-memory sample itself, no copy) to the background fit thread
 //! ([`BackgroundFitter`]), then takes the newest state, runs one planning cycle under
 //! the cycle budget on the newest map whose fit has finished, and publishes a
@@ -38,6 +39,7 @@ pub mod alloc;
 #[cfg(feature = "bench")]
 pub mod echo;
 mod fit_wake;
+mod reference;
 mod sequences;
 
 use std::hash::{BuildHasher, Hasher};
@@ -60,8 +62,8 @@ use iceoryx2::waitset::WaitSetRunResult;
 use iceoryx2_bb_posix::signal::SignalHandler;
 use riskplan_types::services::{self, Ipc, PlannerServices, event_id};
 use riskplan_types::wire::{
-    CloudHeader, CycleTiming, LabeledPoint, PlanStatus, PlannerStatus, Trajectory, VehicleState,
-    WIRE_VERSION,
+    CloudHeader, CycleTiming, LabeledPoint, PlanStatus, PlannerStatus, ReferenceLine, Trajectory,
+    VehicleState, WIRE_VERSION,
 };
 use tracing::{debug, error, info, warn};
 
@@ -141,6 +143,8 @@ struct Daemon {
     services: PlannerServices,
     state_sub: Subscriber<Ipc, VehicleState, ()>,
     cloud_sub: Subscriber<Ipc, [LabeledPoint], CloudHeader>,
+    /// Reference lines ([`reference`]).
+    line_sub: Subscriber<Ipc, ReferenceLine, ()>,
     traj_pub: Publisher<Ipc, Trajectory, ()>,
     traj_notifier: Notifier<Ipc>,
     status_pub: Publisher<Ipc, PlannerStatus, ()>,
@@ -210,6 +214,12 @@ impl Daemon {
             .subscriber_builder()
             .create()
             .map_err(|e| ipc("creating cloud subscriber", e))?;
+        let line_sub = services
+            .reference_line
+            .data
+            .subscriber_builder()
+            .create()
+            .map_err(|e| ipc("creating reference-line subscriber", e))?;
         let traj_pub = services::trajectory_publisher(&services.trajectory)?;
         let traj_notifier = services
             .trajectory
@@ -269,6 +279,7 @@ impl Daemon {
             services,
             state_sub,
             cloud_sub,
+            line_sub,
             traj_pub,
             traj_notifier,
             status_pub,
@@ -477,6 +488,8 @@ impl Daemon {
     /// One wake-up: clouds, then the newest state (or, on the timer, the last state
     /// again), plan and publish.
     fn serve(&mut self, woke: Instant, timer: bool) -> Result<()> {
+        // A client sends its line before its state: the state's cycle plans with it.
+        self.take_reference_lines()?;
         self.poll_fit(Duration::ZERO)?;
         let mut receive_ns = self.take_clouds()?.unwrap_or(0);
         let taken = self.take_states()?;
@@ -587,12 +600,14 @@ impl Daemon {
         self.publish_status()
     }
 
-    /// True when a state or a cloud waits in its subscriber.
+    /// True when a state, a cloud or a reference line waits in its subscriber.
     fn input_waiting(&self) -> Result<bool> {
         let state = self.state_sub.has_samples();
         let state = state.map_err(|e| ipc("polling states", e))?;
         let cloud = self.cloud_sub.has_samples();
-        Ok(state || cloud.map_err(|e| ipc("polling clouds", e))?)
+        let cloud = cloud.map_err(|e| ipc("polling clouds", e))?;
+        let line = self.line_sub.has_samples();
+        Ok(state || cloud || line.map_err(|e| ipc("polling reference lines", e))?)
     }
 
     /// Busy-polls the inputs for up to `self.spin` after the last one (see
@@ -717,6 +732,13 @@ pub fn run(config: PlannerConfig, iox: Option<&Config>) -> Result<RunSummary> {
         .listener_builder()
         .create()
         .map_err(|e| ipc("creating cloud listener", e))?;
+    let line_listener = daemon
+        .services
+        .reference_line
+        .event
+        .listener_builder()
+        .create()
+        .map_err(|e| ipc("creating reference-line listener", e))?;
     let waitset = WaitSetBuilder::new()
         .create::<Ipc>()
         .map_err(|e| ipc("creating waitset", e))?;
@@ -726,6 +748,9 @@ pub fn run(config: PlannerConfig, iox: Option<&Config>) -> Result<RunSummary> {
     let cloud_guard = waitset
         .attach_notification(&cloud_listener)
         .map_err(|e| ipc("attaching cloud listener", e))?;
+    let line_guard = waitset
+        .attach_notification(&line_listener)
+        .map_err(|e| ipc("attaching reference-line listener", e))?;
     let fit_wake = Arc::clone(&daemon.fit_wake);
     let fit_guard = waitset
         .attach_notification(&*fit_wake)
@@ -824,6 +849,9 @@ pub fn run(config: PlannerConfig, iox: Option<&Config>) -> Result<RunSummary> {
                 hello |= drain(&state_listener);
             } else if id.has_event_from(&cloud_guard) {
                 hello |= drain(&cloud_listener);
+            } else if id.has_event_from(&line_guard) {
+                // taken by `serve`, which plans only if a state or the timer came too
+                hello |= drain(&line_listener);
             } else if timer_guard.as_ref().is_some_and(|g| id.has_event_from(g)) {
                 timer = true;
             }
@@ -871,6 +899,7 @@ pub fn run(config: PlannerConfig, iox: Option<&Config>) -> Result<RunSummary> {
             // next spin polls the subscribers before any sleep, so nothing is missed).
             hello |= drain(&state_listener);
             hello |= drain(&cloud_listener);
+            hello |= drain(&line_listener);
             // No wait came to see a termination request: look for it here.
             if SignalHandler::termination_requested() {
                 info!("termination requested");

@@ -7,7 +7,7 @@ use super::riccati::{Start, WarmState};
 use super::{SolveStatus, SqpSettings};
 use crate::Result;
 use crate::model::State;
-use crate::ocp::{OcpProblem, Stage, Trajectory};
+use crate::ocp::{OcpProblem, ReferenceLine, Stage, Trajectory};
 use crate::risk_map::RiskField;
 
 mod seeding;
@@ -283,6 +283,21 @@ impl TwoLevelSolver {
     /// speed) for the next solves, e.g. from each vehicle state's desired speed.
     pub fn set_v_ref(&mut self, v_ref: Option<f64>) -> Result<()> {
         self.problem.set_v_ref(v_ref)
+    }
+    /// Sets the drive objective's reference line (`None`: no lateral term) for the next
+    /// solves. The warm start stays valid (the constraints do not change, only OCP2's
+    /// objective): a line that appears or goes rebuilds the subproblems (their
+    /// Hessian pattern has the lateral entries only with a line) and keeps the
+    /// iterates, multipliers and warm-start state; replacing a line rebuilds nothing.
+    pub fn set_reference_line(&mut self, line: Option<ReferenceLine>) {
+        let toggled = line.is_some() != self.problem.reference_line().is_some();
+        self.problem.set_reference_line(line);
+        if toggled {
+            let kept = self.snapshot();
+            self.risk = SqpState::new(&self.problem, Stage::Risk, &self.settings);
+            self.steering = SqpState::new(&self.problem, Stage::Steering, &self.settings);
+            self.restore(&kept);
+        }
     }
     /// The caller-owned state of a level.
     pub fn state(&self, stage: Stage) -> &SqpState {
