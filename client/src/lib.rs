@@ -809,12 +809,14 @@ impl PlannerClient {
     }
 
     /// Sends a reference-line message exactly as given (for tests and tools that need
-    /// to send one the planner refuses).
+    /// to send one the planner refuses); the client's next line sequence continues
+    /// after it.
     pub fn send_reference_line_message(&mut self, line: &ReferenceLine) -> Result<(), ClientError> {
         self.line_publisher
             .send_copy(*line)
             .map_err(|e| ipc("sending reference line", e))?;
         self.sent_line = true;
+        self.line_sequence = self.line_sequence.max(line.sequence);
         self.line_notifier
             .notify()
             .map(|_| ())
@@ -823,7 +825,6 @@ impl PlannerClient {
 
     fn send_line(&mut self, line: ReferenceLine) -> Result<u64, ClientError> {
         self.send_reference_line_message(&line)?;
-        self.line_sequence = line.sequence;
         Ok(line.sequence)
     }
 

@@ -1,4 +1,4 @@
-//! Wire version 2 end to end (issue #22): a cloud with point velocities and a state
+//! Wire versions 2 and 3 end to end (issue #22): a cloud with point velocities and a state
 //! with a desired speed reach the real planner intact and are planned; services made
 //! by a process of wire version 1 are refused by the client and by the planner with an
 //! error that names the service and the versions, never read as garbage.
@@ -11,7 +11,7 @@ use riskplan_tests::harness::{Harness, MS, WAIT, lines_of, small_cloud};
 use riskplan_tests::{ego, info};
 use riskplan_types::scenario::paper_case;
 use riskplan_types::services::{create_node, open_or_create_services, service_name, topic};
-use riskplan_types::wire::{CloudHeader, VehicleState};
+use riskplan_types::wire::{CloudHeader, VehicleState, WIRE_VERSION};
 
 /// The wire-1 types, as the previous release declares them.
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
@@ -107,7 +107,7 @@ fn services_of_wire_version_1_are_refused_by_client_and_planner_naming_the_versi
     // The client.
     let Err(e) = riskplan_client::PlannerClient::connect_with_config(&h.instance, &h.config())
     else {
-        panic!("a client of wire 2 must refuse wire-1 services");
+        panic!("a client of wire {WIRE_VERSION} must refuse wire-1 services");
     };
     let ClientError::IncompatibleVersion { service, message } = &e else {
         panic!("not IncompatibleVersion: {e:?}");
@@ -118,7 +118,7 @@ fn services_of_wire_version_1_are_refused_by_client_and_planner_naming_the_versi
         "the first service opened"
     );
     for part in [
-        "wire version 2",
+        &format!("wire version {WIRE_VERSION}"),
         "riskplan::VehicleState/2",
         service.as_str(),
     ] {
@@ -142,7 +142,7 @@ fn services_of_wire_version_1_are_refused_by_client_and_planner_naming_the_versi
     let stderr = stderr.join("\n");
     assert!(!code.success(), "exit status {code:?}");
     assert!(
-        stderr.contains("wire version 2") && stderr.contains(&h.instance),
+        stderr.contains(&format!("wire version {WIRE_VERSION}")) && stderr.contains(&h.instance),
         "the refusal names the version and the service: {stderr}"
     );
 }

@@ -129,10 +129,18 @@ impl Solver {
     }
 
     /// Sets the reference line for the next solves (`None`: none), on the solver in use
-    /// (its warm start stays) and on those built for new areas.
+    /// and on those built for new areas. A changed line makes the next solve cold: a
+    /// warm OCP2 from the plan of the old objective stops at it after one iteration
+    /// (measured on paper case 1: its convergence test is met, the lateral term's
+    /// gradient is small beside the rest of J2's), so the line would act only after
+    /// the next cold solve. The same line again changes nothing.
     pub(super) fn set_reference_line(&mut self, line: Option<ReferenceLine>) {
+        if line == self.line {
+            return;
+        }
         if let Some(s) = self.solver.as_mut() {
             s.set_reference_line(line.clone());
+            s.reset();
         }
         self.line = line;
     }
