@@ -733,3 +733,53 @@ fn closed_loop_replays_with_moving_objects_are_collision_free() {
         }
     }
 }
+
+/// `replay` sends the scenario's `ego.reference_line` to the service before the first
+/// frame: the replay says so, and with a line 1 m left of the first plan of the scene
+/// without one, the first plan keeps closer to it (measured: 0.71 m against 1.00 m).
+#[test]
+fn replay_sends_the_scenarios_reference_line_and_the_plans_follow_it() {
+    let dir = Scratch::new("replay-line");
+    let (_, without, text) = closed_loop_replay(1, "0.2", &dir, "none", &[]);
+    assert!(!text.contains("reference line"), "{text}");
+    let first = |rpr: &Path| -> Vec<[f64; 5]> {
+        let p = &read_recording(rpr)[0].summary;
+        (0..p.nodes()).map(|k| p.state(k).expect("node")).collect()
+    };
+    let plan = first(&without);
+    // each node moved 1 m along its heading's left normal
+    let line: Vec<[f64; 2]> = plan
+        .iter()
+        .map(|x| [x[0] - x[2].sin(), x[1] + x[2].cos()])
+        .collect();
+    let mut s = paper_case(1).expect("case");
+    s.reference_line = Some(line.clone());
+    let file = dir.path("case1-line.json");
+    std::fs::write(&file, s.to_json_string_pretty().expect("json")).expect("scenario file");
+    let source = [file.to_string_lossy().into_owned()];
+    let (_, with, text) = replay_closed_loop(&source, "line", "0.2", &dir, "a", &[]);
+    assert!(
+        text.contains(&format!("reference line: {} points", line.len())),
+        "{text}"
+    );
+    let offset = |nodes: &[[f64; 5]]| -> f64 {
+        let d = |p: DVec2| {
+            line.windows(2)
+                .map(|w| {
+                    let (a, b) = (DVec2::from(w[0]), DVec2::from(w[1]));
+                    let t = ((p - a).dot(b - a) / (b - a).length_squared()).clamp(0.0, 1.0);
+                    (p - a - t * (b - a)).length()
+                })
+                .fold(f64::INFINITY, f64::min)
+        };
+        let n = nodes.len() - 1;
+        nodes[1..]
+            .iter()
+            .map(|x| d(DVec2::new(x[0], x[1])))
+            .sum::<f64>()
+            / n as f64
+    };
+    let (a, b) = (offset(&first(&with)), offset(&plan));
+    eprintln!("mean distance from the line: with {a:.3} m, without {b:.3} m");
+    assert!(a < b - 0.05, "the plan follows the line: {a} m vs {b} m");
+}

@@ -10,13 +10,15 @@
 //! then the ego state is published (sequence numbers and timestamps from the stream's
 //! clock: `timestamp = base + t`); the latency is measured from publishing the state to
 //! receiving the trajectory that answers it, the frame latency from publishing the
-//! cloud (fit included).
+//! cloud (fit included). Before the first frame the scenario's reference line is sent
+//! (or the service's cleared), see `line.rs`.
 //! In closed loop the ego between two frames follows the received plan (see
 //! [`crate::harness::sim`]); the replay is then a simulation of the planner driving.
 //!
 //! [`replay`] is the library entry point (used by `demo`).
 
 pub mod figures;
+mod line;
 pub mod report;
 
 use std::fs::File;
@@ -401,6 +403,7 @@ pub fn replay(stream: &Path, opts: &ReplayOptions) -> Result<ReplayReport> {
     let scenario = header.scenario().map_err(|e| e.in_file(stream))?;
     let closed_loop = header.closed_loop || opts.closed_loop;
     let mut conn = connect(&header, &scenario, opts)?;
+    let reference_line_points = line::send(&mut conn.client, &scenario, opts.timeout)?;
     let mut recorder = open_recorder(&header, &conn.instance, closed_loop, opts)?;
     let clock = Clock::new(conn.spawned.is_some());
     let mut start_status = conn.status.map(|s| Baseline::of(&s, 0, 0));
@@ -490,6 +493,7 @@ pub fn replay(stream: &Path, opts: &ReplayOptions) -> Result<ReplayReport> {
         budget_ms,
         service_deadline_misses,
         wall_time,
+        reference_line_points,
     };
     drop(conn);
     Ok(report)

@@ -76,6 +76,9 @@ pub struct ReplayReport {
     pub service_deadline_misses: Option<u64>,
     /// Wall time of the replay (s).
     pub wall_time: f64,
+    /// Points of the reference line the service planned with (the scenario's
+    /// `ego.reference_line`, or its window; 0: none).
+    pub reference_line_points: u32,
 }
 
 impl ReplayReport {
@@ -219,6 +222,12 @@ pub fn summary_table(r: &ReplayReport) -> String {
         r.header.frame_rate,
         r.wall_time
     ));
+    if r.reference_line_points > 0 {
+        out.push_str(&format!(
+            "reference line: {} points (the scenario's ego.reference_line)\n",
+            r.reference_line_points
+        ));
+    }
     out.push_str(&format!(
         "{:<34} {:>8} {:>8} {:>8} {:>8} {:>8} {:>6}\n",
         "(ms)", "p50", "p90", "p99", "max", "mean", "n"
