@@ -488,9 +488,9 @@ impl Trajectory {
 
 /// Capacity of a [`ReferenceLine`]: 256 points (4 KiB). A lane's centre line sampled
 /// every 1-2 m covers 250-500 m with it, several horizons at motorway speed (30 m/s
-/// for 5 s is 150 m); a longer route is sent as the window ahead of the ego and
-/// updated as it drives (`riskplan replay` does), which also keeps the planner's
-/// nearest-piece search short.
+/// for 5 s is 150 m); a longer route is sent as its window around the ego (as
+/// `riskplan replay` does) and re-sent as the ego drives on, which also keeps the
+/// planner's nearest-piece search (linear in the points, per node) short.
 pub const MAX_REFERENCE_POINTS: usize = 256;
 
 /// Largest |coordinate| (m) of a reference-line point (the bound of a cloud's area).
