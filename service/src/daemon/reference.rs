@@ -1,9 +1,11 @@
 //! The reference-line topic: lines of the drive objective's lateral term, sent by the
 //! route planning when the route changes. Each is read in place (the shared-memory
 //! sample), checked ([`ReferenceLine::check`]: no allocation) and, if usable, built
-//! into the planner's rounded polyline (a few small allocations, once per line, like a
-//! new map area) for the cycles after it. A refused line changes nothing: the line in
-//! use stays; it is counted and logged, and the status names why.
+//! into the planner's rounded polyline for the cycles after it. Applying a line
+//! allocates, once per line change, like a new map area: the polyline's pieces, and
+//! the subproblems when a line appears or goes (their Hessian pattern changes). A
+//! refused line changes nothing: the line in use stays; it is counted and logged, and
+//! the status names why.
 
 use riskplan_types::wire::{ReferenceLine, ReferenceLineStatus};
 use tracing::{info, warn};
