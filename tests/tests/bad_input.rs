@@ -394,7 +394,11 @@ fn state_cases() -> Vec<(&'static str, StateEdit, Option<PlanStatus>)> {
             |s, _| s.version = 1,
             Some(VersionMismatch),
         ),
-        ("version 3", |s, _| s.version = 3, Some(VersionMismatch)),
+        (
+            "next version",
+            |s, _| s.version = WIRE_VERSION + 1,
+            Some(VersionMismatch),
+        ),
         ("v_ref NaN", |s, _| s.v_ref = f64::NAN, Some(NonFinite)),
         (
             "v_ref -inf",
@@ -591,7 +595,11 @@ fn cloud_cases() -> Vec<(&'static str, CloudEdit, Option<PlanStatus>)> {
             |h, _, _| h.version = 1,
             Some(VersionMismatch),
         ),
-        ("version 3", |h, _, _| h.version = 3, Some(VersionMismatch)),
+        (
+            "next version",
+            |h, _, _| h.version = WIRE_VERSION + 1,
+            Some(VersionMismatch),
+        ),
         ("reserved != 0 (ignored)", |h, _, _| h.reserved = 1, None),
         ("x_min NaN", |h, _, _| h.x_min = f64::NAN, Some(NonFinite)),
         (
