@@ -11,6 +11,7 @@ use crate::ocp::{OcpProblem, ReferenceLine, Stage, Trajectory};
 use crate::risk_map::RiskField;
 
 mod seeding;
+mod shift;
 mod warm;
 
 /// Factor by which each restart of a failed OCP2 raises the Levenberg-Marquardt mu

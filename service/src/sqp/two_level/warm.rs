@@ -3,11 +3,11 @@
 
 use std::time::Instant;
 
+use super::shift::shift_plan;
 use super::{
     Call, Ocp1, SeedInfo, TwoLevelResult, TwoLevelSolver, Work, sanitize_state, with_costs,
 };
-use crate::model::{NU, NX, State};
-use crate::ocp::OcpProblem;
+use crate::model::{NX, State};
 use crate::risk_map::RiskField;
 
 /// The blends of OCP2's shifted plan toward OCP1's solution tried as OCP2's warm
@@ -224,16 +224,17 @@ impl TwoLevelSolver {
         s_steer
     }
 
-    /// Moves both stored solutions forward by `dt` seconds (interpolating by
-    /// re-simulation on the old controls, extending the tail by holding the last
-    /// control, with the acceleration limited so that v stays >= 0). A non-finite or
-    /// negative `dt` is ignored.
+    /// Moves both stored solutions forward by `dt` seconds ([`shift_plan`]: by
+    /// re-simulation on the old controls, the tail extended by holding the last
+    /// control, and braked back inside the area where that extension leaves it). A
+    /// non-finite or negative `dt` is ignored.
     pub fn shift(&mut self, dt: f64) {
         if !dt.is_finite() || dt <= 0.0 || !self.have_solution {
             return;
         }
-        self.risk.w = shift_w(&self.problem, &self.risk.w, dt);
-        self.steering.w = shift_w(&self.problem, &self.steering.w, dt);
+        let tol = self.settings.tol_feas;
+        self.risk.w = shift_plan(&self.problem, &self.risk.w, dt, tol, &mut self.blend);
+        self.steering.w = shift_plan(&self.problem, &self.steering.w, dt, tol, &mut self.blend);
         // the subproblem multipliers move with the plan (interpolated for a fraction of
         // an interval); the next subproblems start from them with
         // `qp_warm_after_shift` if dt is a whole number of intervals, otherwise (and by
@@ -250,47 +251,4 @@ impl TwoLevelSolver {
             }
         }
     }
-}
-
-/// The shifted decision vector (see [`TwoLevelSolver::shift`]).
-fn shift_w(p: &OcpProblem, w: &[f64], dt: f64) -> Vec<f64> {
-    let n = p.intervals();
-    let h = p.h();
-    let s = p.substeps();
-    let mut out = vec![0.0; w.len()];
-    let clip = |x: &State, mut u: [f64; NU], len: f64| {
-        if len > 0.0 && x[3] + len * u[0] < 0.0 {
-            u[0] = (-x[3] / len).clamp(p.vehicle.accel_min, 0.0);
-        }
-        u
-    };
-    let state_at = |tau: f64| -> State {
-        let i = ((tau / h).floor() as usize).min(n);
-        let (xi, ui) = if i < n {
-            (OcpProblem::state(w, i), OcpProblem::control(w, i))
-        } else {
-            (OcpProblem::state(w, n), OcpProblem::control(w, n - 1))
-        };
-        let rem = tau - i as f64 * h;
-        if rem <= 0.0 {
-            return xi;
-        }
-        let u = clip(&xi, ui, rem);
-        let steps = ((rem / h * s as f64).ceil() as usize).max(1);
-        let mut x = p.model.integrate(&xi, &u, rem, steps);
-        x[3] = x[3].max(0.0);
-        x
-    };
-    for k in 0..=n {
-        let x = state_at(k as f64 * h + dt);
-        out[OcpProblem::xi(k)..OcpProblem::xi(k) + NX].copy_from_slice(&x);
-    }
-    for k in 0..n {
-        let tau = k as f64 * h + dt + 1e-9 * h;
-        let i = ((tau / h).floor() as usize).min(n - 1);
-        let x = OcpProblem::state(&out, k);
-        let u = clip(&x, OcpProblem::control(w, i), h);
-        out[OcpProblem::ui(k)..OcpProblem::ui(k) + NU].copy_from_slice(&u);
-    }
-    out
 }
