@@ -30,7 +30,7 @@ use riskplan_tests::harness::{
 use riskplan_tests::{ego, info};
 use riskplan_types::scenario::paper_case;
 use riskplan_types::services::{create_node, open_or_create_services, qos};
-use riskplan_types::wire::VehicleState;
+use riskplan_types::wire::{PlanStatus, VehicleState};
 
 /// Starts `riskplan-fault-client` in `h`'s namespace; returns its index in `others` and its stdout.
 fn fault_client(
@@ -397,10 +397,17 @@ fn a_client_started_before_the_service_waits_and_is_then_served() {
     let pid = h.spawn(&[]);
     let st = c.wait_for_service(WAIT).expect("the service comes up");
     assert_eq!(st.pid, u64::from(pid));
-    // What was published before the service existed is answered now.
-    let t = c.wait_answer(1, WAIT).expect("the early state is answered");
+    // What was published before the service existed is answered now, on the early
+    // cloud. Under load the first fit can outlast half the cycle budget: the state is
+    // then answered `NoCloud` first and planned again once the map is in use.
+    let t = loop {
+        let t = c.wait_answer(1, WAIT).expect("the early state is answered");
+        if t.cloud_sequence == cloud_seq {
+            break t;
+        }
+        assert_eq!(t.plan_status(), Some(PlanStatus::NoCloud), "{t:?}");
+    };
     assert_eq!(t.boot_id, st.boot_id);
-    assert_eq!(t.cloud_sequence, cloud_seq);
     assert!(
         t.plan_status().is_some_and(|p| p.is_planned()),
         "{:?}",

@@ -79,10 +79,10 @@ fn a_plan_that_stays_inside_or_was_outside_is_shifted_by_holding_its_tail() {
 
 #[test]
 fn a_standing_plan_is_shifted_in_place() {
-    let (p, mut w) = plan_ending_near_the_edge(0.05);
+    let (p, _) = plan_ending_near_the_edge(0.05);
     let mut x0 = p.x0;
     x0[3] = 0.0;
-    w = p.rollout(&x0, [0.0, 0.0]);
+    let w = p.rollout(&x0, [0.0, 0.0]);
     let mut scratch = Vec::new();
     let out = shift_plan(&p, &w, 0.1, 1e-6, &mut scratch);
     assert_eq!(out, shift_w(&p, &w, 0.1));
