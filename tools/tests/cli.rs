@@ -783,3 +783,113 @@ fn replay_sends_the_scenarios_reference_line_and_the_plans_follow_it() {
     eprintln!("mean distance from the line: with {a:.3} m, without {b:.3} m");
     assert!(a < b - 0.05, "the plan follows the line: {a} m vs {b} m");
 }
+
+/// Distance (m) of `p` from the polyline `line` (this test's own geometry).
+fn line_distance(line: &[[f64; 2]], p: DVec2) -> f64 {
+    line.windows(2)
+        .map(|w| {
+            let (a, b) = (DVec2::from(w[0]), DVec2::from(w[1]));
+            let t = ((p - a).dot(b - a) / (b - a).length_squared()).clamp(0.0, 1.0);
+            (p - a - t * (b - a)).length()
+        })
+        .fold(f64::INFINITY, f64::min)
+}
+
+/// The largest distance of a plan node (after the state) from `line` over the
+/// recording's answers, and the farthest x a plan reached.
+fn max_line_distance(rpr: &Path, line: &[[f64; 2]]) -> (f64, f64) {
+    let mut far = (0.0f64, f64::NEG_INFINITY);
+    for a in read_recording(rpr) {
+        let p = &a.summary;
+        assert!(
+            p.plan_status().is_some_and(PlanStatus::is_planned),
+            "frame {}",
+            a.frame
+        );
+        for k in 1..p.nodes() {
+            let x = p.state(k).expect("node");
+            far.0 = far.0.max(line_distance(line, DVec2::new(x[0], x[1])));
+            far.1 = far.1.max(x[0]);
+        }
+    }
+    far
+}
+
+/// A reference line longer than the wire carries (741 points 0.1 m apart: a sine
+/// 1.5 m high and 40 m long along a free road 10 m wide) goes as windows as the ego
+/// drives (4 s at 8 m/s, past the first window's end at x = 25 m): more than one
+/// window is sent and taken (the service's counters), and every plan's nodes stay
+/// near the line (measured: at most 0.78 m, 3 windows). With only the first window
+/// (as `--resend-line-at 1` leaves it until the ego is past its end) the plans' tails
+/// run on along its last direction, off the line (4.35 m).
+#[test]
+fn replay_sends_a_long_reference_line_in_windows_and_the_plans_stay_near_it() {
+    use riskplan_types::geometry::Shape;
+    use riskplan_types::scenario::Area;
+    let dir = Scratch::new("replay-windows");
+    let (amp, wave) = (1.5, 40.0);
+    let y = |x: f64| amp * (std::f64::consts::TAU * x / wave).sin();
+    let line: Vec<[f64; 2]> = (0..741)
+        .map(|i| -2.0 + 0.1 * f64::from(i))
+        .map(|x| [x, y(x)])
+        .collect();
+    let mut s = paper_case(1).expect("case");
+    s.name = "long-line".into();
+    s.area = Area {
+        x_min: -5.0,
+        x_max: 75.0,
+        y_min: -8.0,
+        y_max: 8.0,
+    };
+    s.roads = vec![Shape::Rect {
+        center: [35.0, 0.0],
+        size: [80.0, 10.0],
+        heading: 0.0,
+    }];
+    s.objects.clear();
+    (s.ego.x, s.ego.y, s.ego.v, s.ego.delta) = (0.0, 0.0, 8.0, 0.0);
+    s.ego.phi = (amp * std::f64::consts::TAU / wave).atan();
+    s.ego.v_ref = Some(8.0);
+    s.reference_line = Some(line.clone());
+    let file = dir.path("long-line.json");
+    std::fs::write(&file, s.to_json_string_pretty().expect("json")).expect("scenario file");
+    let source = [file.to_string_lossy().into_owned()];
+    let (_, rpr, text) = replay_closed_loop(&source, "long-line", "4", &dir, "a", &[]);
+    // "... N windows sent (the service counted N received, 0 refused)"
+    let count = |after: &str| -> u64 {
+        let at = text
+            .find(after)
+            .unwrap_or_else(|| panic!("{after:?} in {text}"));
+        let head = text[..at].trim_end();
+        head[head.rfind(' ').map_or(0, |i| i + 1)..]
+            .parse()
+            .unwrap_or_else(|_| panic!("a count before {after:?}: {text}"))
+    };
+    let sent = count(" windows sent");
+    assert!(sent >= 2, "more than one window: {text}");
+    assert_eq!(count(" received"), sent, "the service took each: {text}");
+    assert_eq!(count(" refused"), 0, "{text}");
+    let (worst, reach) = max_line_distance(&rpr, &line);
+    eprintln!(
+        "windows {sent}: plan nodes at most {worst:.3} m from the line, reaching x = {reach:.1} m"
+    );
+    assert!(
+        reach > 30.0,
+        "the plans reach beyond the first window: {reach}"
+    );
+    assert!(worst < 1.0, "the plans stay near the line: {worst} m");
+    let (_, once, text) = replay_closed_loop(
+        &source,
+        "long-line",
+        "4",
+        &dir,
+        "end",
+        &["--resend-line-at", "1"],
+    );
+    let (off, _) = max_line_distance(&once, &line);
+    eprintln!("resent at the window's end: at most {off:.3} m from the line; {text}");
+    assert!(
+        off > 2.0 * worst.max(0.5),
+        "a late window leaves the line: {off} m vs {worst} m"
+    );
+}

@@ -1,7 +1,13 @@
-//! The scenario's reference line (`ego.reference_line`), sent to the service once
-//! before the first frame, so the drive objective's lateral term plans the replay as
+//! The scenario's reference line (`ego.reference_line`), sent to the service before
+//! the first frame, so the drive objective's lateral term plans the replay as
 //! `riskplan plan` plans the scenario. A scenario without one clears the service's
 //! line (a running service may hold another client's).
+//!
+//! A line longer than the wire carries ([`MAX_REFERENCE_POINTS`]) goes as a window
+//! from just behind the ego forward; once the ego has driven a part (`--resend-line-at`)
+//! of the window's length, the next window goes. Not every frame: a changed line makes
+//! the planner's next solve cold. Each line waits for the service's acknowledgement,
+//! so the next state is planned with it; a refused line is an error.
 
 use std::time::Duration;
 
@@ -9,67 +15,204 @@ use anyhow::{Context, Result, bail};
 use glam::DVec2;
 use riskplan_client::PlannerClient;
 use riskplan_types::scenario::Scenario;
-use riskplan_types::wire::{MAX_REFERENCE_POINTS, ReferenceLineStatus};
+use riskplan_types::wire::{MAX_REFERENCE_POINTS, PlannerStatus, ReferenceLineStatus};
 
 /// Points of the line kept behind the vertex nearest the ego (so the line covers it).
 const BEHIND: usize = 4;
 
-/// The part of `line` the wire carries: all of it if it fits, else
-/// [`MAX_REFERENCE_POINTS`] points from just behind the vertex nearest `ego`.
-pub(super) fn window(line: &[[f64; 2]], ego: DVec2) -> &[[f64; 2]] {
-    if line.len() <= MAX_REFERENCE_POINTS {
-        return line;
-    }
-    let nearest = line
+/// Default of `--resend-line-at`: the next window once the ego is half-way along the
+/// current one (the half ahead still covers the horizon of lines with a point every
+/// 1-2 m, see [`MAX_REFERENCE_POINTS`]).
+pub const DEFAULT_RESEND_AT: f64 = 0.5;
+
+/// The vertex of `line[from..to]` nearest `ego`, and the start of the window for it:
+/// [`BEHIND`] points before it, so that the window (at most [`MAX_REFERENCE_POINTS`]
+/// points) ends no later than the line.
+fn window_start(line: &[[f64; 2]], ego: DVec2, from: usize, to: usize) -> (usize, usize) {
+    let nearest = line[from..to.min(line.len())]
         .iter()
         .enumerate()
-        .map(|(i, &p)| (i, DVec2::from(p).distance_squared(ego)))
+        .map(|(i, &p)| (from + i, DVec2::from(p).distance_squared(ego)))
         .min_by(|a, b| a.1.total_cmp(&b.1))
-        .map_or(0, |(i, _)| i);
+        .map_or(from, |(i, _)| i);
     let start = nearest
         .saturating_sub(BEHIND)
-        .min(line.len() - MAX_REFERENCE_POINTS);
-    &line[start..start + MAX_REFERENCE_POINTS]
+        .min(line.len().saturating_sub(MAX_REFERENCE_POINTS));
+    (nearest, start)
 }
 
-/// Sends the scenario's line (or clears the service's) and waits until the service
-/// has applied it; returns the points of the line in use (0: none). A line the
-/// service refuses is an error.
-pub(super) fn send(client: &mut PlannerClient, s: &Scenario, timeout: f64) -> Result<u32> {
-    let before = client.status()?.map_or(0, |st| st.reference_lines_received);
-    let sequence = match &s.reference_line {
-        Some(line) => {
-            let part = window(line, DVec2::new(s.ego.x, s.ego.y));
-            if part.len() < line.len() {
-                tracing::warn!(
-                    points = line.len(),
-                    sent = part.len(),
-                    "the scenario's reference line is longer than the wire carries: \
-                     sending the part from the ego on"
-                );
-            }
-            client
-                .send_reference_line(part)
-                .context("sending the scenario's reference line")?
+/// Length (m) of the polyline `points`.
+fn arc_length(points: &[[f64; 2]]) -> f64 {
+    points
+        .windows(2)
+        .map(|w| DVec2::from(w[0]).distance(DVec2::from(w[1])))
+        .sum()
+}
+
+/// One line the replay sent and the service applied.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LineWindow {
+    /// The frame before whose state it was sent.
+    pub frame: usize,
+    /// Index of its first point in the scenario's line.
+    pub first: usize,
+    /// Its points (0: the service's line cleared).
+    pub points: usize,
+    /// Its sequence number on the wire.
+    pub sequence: u64,
+}
+
+/// The scenario's line and the window of it the service holds.
+pub(super) struct LineFeed {
+    /// The scenario's line (empty: none).
+    line: Vec<[f64; 2]>,
+    /// The window in use: `line[start..start + len]`.
+    start: usize,
+    len: usize,
+    resend_at: f64,
+    timeout: Duration,
+    /// The service's line counters (received, refused) before the first line.
+    before: (u64, u64),
+    /// The lines sent, in order.
+    pub(super) sent: Vec<LineWindow>,
+}
+
+impl LineFeed {
+    /// Sends the scenario's line (its first window) or clears the service's, and
+    /// waits until the service has applied it.
+    pub(super) fn start(
+        client: &mut PlannerClient,
+        s: &Scenario,
+        resend_at: f64,
+        timeout: f64,
+    ) -> Result<Self> {
+        let status = client.status()?;
+        let mut feed = Self {
+            line: s.reference_line.clone().unwrap_or_default(),
+            start: 0,
+            len: 0,
+            resend_at,
+            timeout: Duration::from_secs_f64(timeout),
+            before: status.map_or((0, 0), |st| {
+                (st.reference_lines_received, st.reference_lines_rejected)
+            }),
+            sent: Vec::new(),
+        };
+        let ego = DVec2::new(s.ego.x, s.ego.y);
+        if feed.line.len() > MAX_REFERENCE_POINTS {
+            tracing::info!(
+                points = feed.line.len(),
+                window = MAX_REFERENCE_POINTS,
+                "the scenario's reference line is longer than the wire carries: \
+                 sending it as windows from the ego on as it drives"
+            );
         }
-        None => client
-            .clear_reference_line()
-            .context("clearing the service's reference line")?,
-    };
-    let st = client
-        .wait_status(Duration::from_secs_f64(timeout), |st| {
-            st.reference_lines_received > before && st.last_reference_line_sequence == sequence
-        })
-        .context("waiting for the service to take the reference line")?;
-    match ReferenceLineStatus::from_u32(st.last_reference_line_status) {
-        Some(status) if status.is_applied() => Ok(st.reference_line_points),
-        status => bail!("the service refused the scenario's reference line: {status:?}"),
+        let (_, first) = window_start(&feed.line, ego, 0, feed.line.len());
+        feed.send(client, 0, first)?;
+        Ok(feed)
+    }
+
+    /// Points of the first line in use (0: none).
+    pub(super) fn first_points(&self) -> usize {
+        self.sent.first().map_or(0, |w| w.points)
+    }
+
+    /// Points of the scenario's line.
+    pub(super) fn line_points(&self) -> usize {
+        self.line.len()
+    }
+
+    /// Before frame `frame`'s state: sends the next window if the ego at `ego` has
+    /// driven `resend_at` of the current one's length and the line goes on beyond it.
+    pub(super) fn update(
+        &mut self,
+        client: &mut PlannerClient,
+        frame: usize,
+        ego: DVec2,
+    ) -> Result<()> {
+        match self.due(ego) {
+            Some(first) => self.send(client, frame, first),
+            None => Ok(()),
+        }
+    }
+
+    /// The start of the next window if one is due for an ego at `ego`.
+    fn due(&self, ego: DVec2) -> Option<usize> {
+        if self.len == 0 || self.start + self.len >= self.line.len() {
+            return None;
+        }
+        // the nearest point ahead of the window's start (up to a window beyond its end,
+        // for an ego that drove past it): never back along a line passing near itself
+        let (from, to) = (self.start, self.start + 2 * self.len);
+        let (nearest, next) = window_start(&self.line, ego, from, to);
+        let used = arc_length(&self.line[self.start..=nearest]);
+        let window = arc_length(&self.line[self.start..self.start + self.len]);
+        tracing::debug!(nearest, next, used, window, "the reference line's window");
+        (next > self.start && used >= self.resend_at * window).then_some(next)
+    }
+
+    /// Sends `line[first..]` (at most the wire's capacity; none: a clear) and waits
+    /// for the service to apply it.
+    fn send(&mut self, client: &mut PlannerClient, frame: usize, first: usize) -> Result<()> {
+        let before = client.status()?.map_or(0, |st| st.reference_lines_received);
+        let part = match self.line.is_empty() {
+            true => &[][..],
+            false => &self.line[first..(first + MAX_REFERENCE_POINTS).min(self.line.len())],
+        };
+        let sequence = match part.is_empty() {
+            false => client
+                .send_reference_line(part)
+                .with_context(|| format!("sending the reference line before frame {frame}"))?,
+            true => client
+                .clear_reference_line()
+                .context("clearing the service's reference line")?,
+        };
+        let st = client
+            .wait_status(self.timeout, |st| {
+                st.reference_lines_received > before && st.last_reference_line_sequence == sequence
+            })
+            .with_context(|| {
+                format!("waiting for the service to take the reference line before frame {frame}")
+            })?;
+        match ReferenceLineStatus::from_u32(st.last_reference_line_status) {
+            Some(status) if status.is_applied() => {}
+            status => bail!(
+                "the service refused the reference line (points {first}..{} of the \
+                 scenario's {}) before frame {frame}: {status:?}",
+                first + part.len(),
+                self.line.len()
+            ),
+        }
+        self.start = first;
+        self.len = part.len();
+        self.sent.push(LineWindow {
+            frame,
+            first,
+            points: st.reference_line_points as usize,
+            sequence,
+        });
+        Ok(())
+    }
+
+    /// The service's line counters since the first line: (received, refused), from
+    /// its newest status.
+    pub(super) fn counted(&self, st: &PlannerStatus) -> (u64, u64) {
+        (
+            st.reference_lines_received.saturating_sub(self.before.0),
+            st.reference_lines_rejected.saturating_sub(self.before.1),
+        )
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The first window for an ego at `ego`, as `LineFeed::start` picks it.
+    fn window(line: &[[f64; 2]], ego: DVec2) -> &[[f64; 2]] {
+        let (_, s) = window_start(line, ego, 0, line.len());
+        &line[s..(s + MAX_REFERENCE_POINTS).min(line.len())]
+    }
 
     #[test]
     fn a_long_line_is_cut_to_the_window_from_the_ego_on() {
@@ -83,5 +226,51 @@ mod tests {
         assert_eq!(w.len(), MAX_REFERENCE_POINTS);
         let short = &line[..10];
         assert_eq!(window(short, DVec2::ZERO), short);
+    }
+
+    #[test]
+    fn the_next_window_is_due_once_the_ego_drove_the_part_of_the_window() {
+        let line: Vec<[f64; 2]> = (0..1000).map(|i| [0.5 * i as f64, 0.0]).collect();
+        let mut feed = LineFeed {
+            line,
+            start: 0,
+            len: MAX_REFERENCE_POINTS,
+            resend_at: 0.5,
+            timeout: Duration::from_secs(1),
+            before: (0, 0),
+            sent: Vec::new(),
+        };
+        // the window is 127.5 m long: due from 63.75 m on
+        assert_eq!(feed.due(DVec2::new(63.0, 0.3)), None);
+        assert_eq!(feed.due(DVec2::new(64.1, 0.3)), Some(128 - BEHIND));
+        // an ego beyond the window's end: the window from it
+        assert_eq!(feed.due(DVec2::new(200.0, 0.0)), Some(400 - BEHIND));
+        // the last window (ending with the line): nothing more to send
+        feed.start = 1000 - MAX_REFERENCE_POINTS;
+        assert_eq!(feed.due(DVec2::new(499.0, 0.0)), None);
+        // a line the wire carries whole: never re-sent
+        feed.line.truncate(100);
+        (feed.start, feed.len) = (0, 100);
+        assert_eq!(feed.due(DVec2::new(49.0, 0.0)), None);
+    }
+
+    #[test]
+    fn the_nearest_point_is_searched_ahead_of_the_window_only() {
+        // a loop: out along y = 0, back along y = 1; the ego at x = 10, nearer the way out
+        let mut line: Vec<[f64; 2]> = (0..600).map(|i| [i as f64, 0.0]).collect();
+        line.extend((0..600).rev().map(|i| [i as f64, 1.0]));
+        let ego = DVec2::new(10.0, 0.4);
+        assert_eq!(
+            window_start(&line, ego, 0, line.len()),
+            (10, 6),
+            "the way out"
+        );
+        let (nearest, start) = window_start(&line, ego, 1000, line.len());
+        assert_eq!(nearest, 1189, "from index 1000 on: the way back");
+        assert_eq!(
+            start,
+            line.len() - MAX_REFERENCE_POINTS,
+            "a full window to the end"
+        );
     }
 }

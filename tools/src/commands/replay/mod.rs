@@ -11,7 +11,9 @@
 //! clock: `timestamp = base + t`); the latency is measured from publishing the state to
 //! receiving the trajectory that answers it, the frame latency from publishing the
 //! cloud (fit included). Before the first frame the scenario's reference line is sent
-//! (or the service's cleared), see `line.rs`.
+//! (or the service's cleared); a line longer than the wire carries goes as windows
+//! from the ego forward, the next one before the frame whose ego has driven
+//! `--resend-line-at` of the current one, see `line.rs`.
 //! In closed loop the ego between two frames follows the received plan (see
 //! [`crate::harness::sim`]); the replay is then a simulation of the planner driving.
 //!
@@ -109,6 +111,11 @@ pub struct ReplayOptions {
     /// No line per frame (the summary table only).
     #[arg(long)]
     pub quiet: bool,
+    /// A reference line longer than the wire carries (256 points) goes as windows from
+    /// the ego forward: the next one when the ego has driven this fraction (0-1] of
+    /// the current window's length (each new line makes the planner's next solve cold).
+    #[arg(long, value_name = "FRACTION", default_value_t = line::DEFAULT_RESEND_AT)]
+    pub resend_line_at: f64,
 }
 
 impl Default for ReplayOptions {
@@ -129,6 +136,7 @@ impl Default for ReplayOptions {
             out: None,
             timeout: 30.0,
             quiet: false,
+            resend_line_at: line::DEFAULT_RESEND_AT,
         }
     }
 }
@@ -142,6 +150,12 @@ impl ReplayOptions {
     fn validate(&self) -> Result<()> {
         if !(self.timeout.is_finite() && self.timeout > 0.0) {
             bail!("--timeout must be > 0 s, got {}", self.timeout);
+        }
+        if !(self.resend_line_at > 0.0 && self.resend_line_at <= 1.0) {
+            bail!(
+                "--resend-line-at is a fraction of the window in (0, 1], got {}",
+                self.resend_line_at
+            );
         }
         if let Some(b) = self.budget_ms
             && !(b.is_finite() && b > 0.0)
@@ -403,7 +417,12 @@ pub fn replay(stream: &Path, opts: &ReplayOptions) -> Result<ReplayReport> {
     let scenario = header.scenario().map_err(|e| e.in_file(stream))?;
     let closed_loop = header.closed_loop || opts.closed_loop;
     let mut conn = connect(&header, &scenario, opts)?;
-    let reference_line_points = line::send(&mut conn.client, &scenario, opts.timeout)?;
+    let mut feed = line::LineFeed::start(
+        &mut conn.client,
+        &scenario,
+        opts.resend_line_at,
+        opts.timeout,
+    )?;
     let mut recorder = open_recorder(&header, &conn.instance, closed_loop, opts)?;
     let clock = Clock::new(conn.spawned.is_some());
     let mut start_status = conn.status.map(|s| Baseline::of(&s, 0, 0));
@@ -427,6 +446,7 @@ pub fn replay(stream: &Path, opts: &ReplayOptions) -> Result<ReplayReport> {
             }
         }
         let state = frame_state(&frame, k, closed_loop, &scenario, &mut driver)?;
+        feed.update(&mut conn.client, k, glam::DVec2::new(state[0], state[1]))?;
         let fr = replay_frame(&mut conn, &clock, &scenario, &frame, k, state, opts)?;
         if let Some(a) = &fr.answer {
             if start_status.is_none() {
@@ -472,6 +492,7 @@ pub fn replay(stream: &Path, opts: &ReplayOptions) -> Result<ReplayReport> {
     let service_deadline_misses = start_status
         .as_ref()
         .and_then(|s0| misses_since(&mut conn.client, s0, answered));
+    let reference_lines_counted = conn.client.status()?.map(|st| feed.counted(&st));
     let driven = match &driver {
         Some(d) => d.samples(),
         None => driven_open,
@@ -493,7 +514,10 @@ pub fn replay(stream: &Path, opts: &ReplayOptions) -> Result<ReplayReport> {
         budget_ms,
         service_deadline_misses,
         wall_time,
-        reference_line_points,
+        reference_line_points: feed.first_points() as u32,
+        reference_line_length: feed.line_points(),
+        reference_lines: feed.sent,
+        reference_lines_counted,
     };
     drop(conn);
     Ok(report)

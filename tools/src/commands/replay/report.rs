@@ -77,8 +77,15 @@ pub struct ReplayReport {
     /// Wall time of the replay (s).
     pub wall_time: f64,
     /// Points of the reference line the service planned with (the scenario's
-    /// `ego.reference_line`, or its window; 0: none).
+    /// `ego.reference_line`, or its first window; 0: none).
     pub reference_line_points: u32,
+    /// Points of the scenario's `ego.reference_line` (0: none).
+    pub reference_line_length: usize,
+    /// The lines sent (the first before frame 0; more as windows of a long line).
+    pub reference_lines: Vec<super::line::LineWindow>,
+    /// The service's line counters over the replay, from its status at the end:
+    /// (received, refused).
+    pub reference_lines_counted: Option<(u64, u64)>,
 }
 
 impl ReplayReport {
@@ -223,10 +230,7 @@ pub fn summary_table(r: &ReplayReport) -> String {
         r.wall_time
     ));
     if r.reference_line_points > 0 {
-        out.push_str(&format!(
-            "reference line: {} points (the scenario's ego.reference_line)\n",
-            r.reference_line_points
-        ));
+        out.push_str(&reference_line_text(r));
     }
     out.push_str(&format!(
         "{:<34} {:>8} {:>8} {:>8} {:>8} {:>8} {:>6}\n",
@@ -271,6 +275,29 @@ pub fn summary_table(r: &ReplayReport) -> String {
         r.min_plan_clearance()
     ));
     out
+}
+
+/// The summary's line about the reference line (one window, or the windows sent and
+/// the service's counters).
+fn reference_line_text(r: &ReplayReport) -> String {
+    if r.reference_lines.len() <= 1 && r.reference_line_length == r.reference_line_points as usize {
+        return format!(
+            "reference line: {} points (the scenario's ego.reference_line)\n",
+            r.reference_line_points
+        );
+    }
+    let counted = r
+        .reference_lines_counted
+        .map_or("no status".to_string(), |(n, refused)| {
+            format!("{n} received, {refused} refused")
+        });
+    format!(
+        "reference line: {} points (the scenario's ego.reference_line) in windows of at most \
+         {}: {} windows sent (the service counted {counted})\n",
+        r.reference_line_length,
+        riskplan_types::wire::MAX_REFERENCE_POINTS,
+        r.reference_lines.len()
+    )
 }
 
 #[cfg(test)]
