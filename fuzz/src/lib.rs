@@ -19,7 +19,8 @@ use riskplan_types::stream::{
     StreamReader, decode_recording, decode_stream, encode_recording, encode_stream,
 };
 use riskplan_types::wire::{
-    CloudHeader, LabeledPoint, PlanStatus, Trajectory, VehicleState, WIRE_VERSION, stage,
+    CloudHeader, LabeledPoint, MAX_REFERENCE_POINTS, PlanStatus, ReferenceLine,
+    ReferenceLineStatus, Trajectory, VehicleState, WIRE_VERSION, stage,
 };
 
 /// How a target ended on one input.
@@ -337,7 +338,9 @@ pub fn fuzz_config() -> PlannerConfig {
 }
 
 /// The service's input validation and planning cycle, structure-aware: the bytes make
-/// a [`CloudHeader`], up to [`FUZZ_MAX_POINTS`] + 1 points and two [`VehicleState`]s.
+/// a [`CloudHeader`], up to [`FUZZ_MAX_POINTS`] + 1 points (with velocities) and two
+/// [`VehicleState`]s (with `v_ref`), and up to two [`ReferenceLine`] messages (one
+/// before the cloud, one between the two states).
 /// Checks `Planner::validate_cloud` against its documentation (an accepted cloud is
 /// finite, non-empty, within capacity and inside its area; a rejection is never a
 /// planned status), then (if the first byte says so) feeds the cloud and the states
@@ -402,11 +405,24 @@ pub fn planner_input(data: &[u8]) -> Outcome {
         }
         s
     };
-    let s1 = state(&mut b);
-    let s2 = state(&mut b);
+    let mut s1 = state(&mut b);
+    let mut s2 = state(&mut b);
+    // Wire 3's fields and messages, read after the older ones so that inputs written
+    // before them keep their meaning (past the end every byte is 0: no velocity, no
+    // v_ref, no line): the points' velocities, the states' v_ref, two reference lines.
+    let mut points = points;
+    for p in &mut points {
+        (p.vx, p.vy) = velocity(&mut b);
+    }
+    s1.v_ref = v_ref(&mut b);
+    s2.v_ref = v_ref(&mut b);
+    let lines = [reference_line(&mut b, 1), reference_line(&mut b, 2)];
 
     let config = fuzz_config();
     let mut planner = Planner::new(config.clone()).expect("the fuzz configuration is valid");
+    if let Some(line) = &lines[0] {
+        apply_line_checked(&mut planner, line);
+    }
     let verdict = planner.validate_cloud(&header, &points);
     check_validation(&config, &header, &points, &verdict);
     if mode & 1 == 0 {
@@ -428,6 +444,10 @@ pub fn planner_input(data: &[u8]) -> Outcome {
     let mut out = Box::<Trajectory>::default();
     let budget = Duration::from_millis(u64::from(mode >> 4) * 4);
     let first = plan_checked(&mut planner, &s1, budget, &mut out, &config);
+    if let Some(line) = &lines[1] {
+        // a line change on a built solver (the next solve is cold)
+        apply_line_checked(&mut planner, line);
+    }
     let second = plan_checked(&mut planner, &s2, budget, &mut out, &config);
     if first.is_planned() {
         // s1 became the reference state (only a planned-on state does): s1 again is
@@ -445,7 +465,82 @@ pub fn planner_input(data: &[u8]) -> Outcome {
 }
 
 fn state_usable(s: &VehicleState) -> bool {
-    s.version == WIRE_VERSION && s.as_array().iter().all(|v| v.is_finite())
+    s.version == WIRE_VERSION && s.as_array().iter().all(|v| v.is_finite()) && s.v_ref.is_finite()
+}
+
+/// A point's velocity (m/s): mostly none (a static point), else a plausible one, else
+/// anything (NaN, infinite, too fast: the cloud is refused).
+fn velocity(b: &mut Bytes) -> (f32, f32) {
+    match b.u8() {
+        0..=127 => (0.0, 0.0),
+        128..=239 => ((b.plain() / 4.0) as f32, (b.plain() / 4.0) as f32),
+        _ => (b.f32(), b.f32()),
+    }
+}
+
+/// A state's `v_ref`: mostly unset, else plausible, else anything.
+fn v_ref(b: &mut Bytes) -> f64 {
+    match b.u8() {
+        0..=99 => riskplan_types::wire::V_REF_UNSET,
+        100..=199 => 40.0 * b.unit(),
+        _ => b.f64(),
+    }
+}
+
+/// None (byte 0), or a [`ReferenceLine`] message as a client might send it: mostly a
+/// plausible line (a count within capacity, coordinates within 128 m), else a foreign
+/// version, a corrupt count, or raw coordinates (NaN, infinite, far away).
+fn reference_line(b: &mut Bytes, sequence: u64) -> Option<ReferenceLine> {
+    let kind = b.u8();
+    if kind == 0 {
+        return None;
+    }
+    let mut msg = ReferenceLine::clear(sequence);
+    if kind >= 250 {
+        msg.version = b.u32();
+    }
+    msg.count = match kind % 8 {
+        0 => b.u32(),
+        1 => 0,
+        _ => u32::from(b.u16()) % (MAX_REFERENCE_POINTS as u32 + 2),
+    };
+    let raw = kind.is_multiple_of(5);
+    for p in msg.points.iter_mut().take(msg.count as usize) {
+        *p = match raw {
+            true => [b.f64(), b.f64()],
+            false => [b.plain(), b.plain()],
+        };
+    }
+    Some(msg)
+}
+
+/// Gives `msg` to the planner and checks the answer against
+/// [`ReferenceLine::check`]'s documentation: the status is the check's (a line that
+/// passes may still turn straight back: `Degenerate`); an applied line is in use with
+/// its points (none when cleared); a refused one leaves the line in use.
+fn apply_line_checked(planner: &mut Planner, msg: &ReferenceLine) {
+    let before = planner.reference_line_points();
+    let status = planner.set_reference_line(msg);
+    let checked = msg.check();
+    match checked {
+        ReferenceLineStatus::Accepted => assert!(
+            matches!(
+                status,
+                ReferenceLineStatus::Accepted | ReferenceLineStatus::Degenerate
+            ),
+            "{status:?}"
+        ),
+        c => assert_eq!(status, c),
+    }
+    if msg.version != WIRE_VERSION {
+        assert_eq!(status, ReferenceLineStatus::VersionMismatch);
+    }
+    let after = planner.reference_line_points();
+    match status {
+        ReferenceLineStatus::Accepted => assert_eq!(after, msg.count as usize),
+        ReferenceLineStatus::Cleared => assert_eq!(after, 0),
+        refused => assert_eq!(after, before, "{refused:?} changed the line in use"),
+    }
 }
 
 fn check_validation(
@@ -465,6 +560,7 @@ fn check_validation(
             assert_eq!(header.num_points, points.len() as u64);
             for p in points {
                 assert!(p.x.is_finite() && p.y.is_finite());
+                assert!(p.velocity_is_valid(), "{p:?}");
                 assert!(config.risk.risk_of(p.class).is_some());
             }
         }
