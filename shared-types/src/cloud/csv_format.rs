@@ -328,12 +328,9 @@ impl Layout {
                 format!("must be >= 0, got {}", v[RISK]),
             ));
         }
-        let pos = DVec2::new(v[X], v[Y]);
-        if area.is_some_and(|a| !a.contains(pos)) {
-            out.skipped_outside_area += 1;
-            return Ok(());
-        }
-        let class = match self.text(line, rec, CLASS)? {
+        // the class is checked before the area skips the row: an area only skips
+        // rows, it never accepts a row that is an error without it (found by fuzzing)
+        let class_name = match self.text(line, rec, CLASS)? {
             Some((name, c)) if name.contains(char::is_control) => {
                 return Err(TypesError::csv(
                     line,
@@ -342,14 +339,23 @@ impl Layout {
                     format!("class name {name:?} contains a control character"),
                 ));
             }
-            Some((name, _)) if !name.is_empty() => {
+            Some((name, _)) if !name.is_empty() => Some(name),
+            _ => None,
+        };
+        let pos = DVec2::new(v[X], v[Y]);
+        if area.is_some_and(|a| !a.contains(pos)) {
+            out.skipped_outside_area += 1;
+            return Ok(());
+        }
+        let class = match class_name {
+            Some(name) => {
                 let classes = &mut out.cloud.classes;
                 *class_index.entry(name.to_string()).or_insert_with(|| {
                     classes.push(name.to_string());
                     (classes.len() - 1) as u32
                 })
             }
-            _ => CloudPoint::NO_CLASS,
+            None => CloudPoint::NO_CLASS,
         };
         out.cloud.points.push(CloudPoint {
             pos,
