@@ -108,6 +108,7 @@ fn main() {
         }
         let mut wt = vec![];
         let (mut qpit, mut it2, mut conv, mut nw) = (0usize, 0usize, 0usize, 0usize);
+        let mut qpt = vec![];
         let mut x = x0;
         let mut age = 0.0;
         for i in 0..100 {
@@ -122,6 +123,7 @@ fn main() {
             let r = solver.solve_warm(&SceneRisk::new(map, moving, age), black_box(x));
             wt.push(t.elapsed().as_secs_f64() * 1e3);
             qpit += r.result.qp_iterations;
+            qpt.push(r.result.qp_time * 1e3);
             it2 += r.result.iterations[1];
             nw += 1;
             if r.result.status.iter().all(|s| s.is_converged()) {
@@ -133,6 +135,13 @@ fn main() {
             x = r.steering.states.get(1).copied().unwrap_or(x0);
             age += 0.05;
         }
+        let qsum: f64 = qpt.iter().sum();
+        qpt.sort_by(f64::total_cmp);
+        println!(
+            "{name} warm qp: median {:.3} ms per cycle, {:.1} us per interior-point iteration",
+            qpt[qpt.len() / 2],
+            qsum * 1e3 / qpit.max(1) as f64
+        );
         let mut s = wt.clone();
         s.sort_by(f64::total_cmp);
         println!(

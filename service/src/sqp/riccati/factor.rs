@@ -4,6 +4,9 @@
 use super::{Mat5, Mat7};
 use crate::model::{NU, NX, NXU, Sens};
 
+/// Right-hand sides one sweep of [`Factor::solve_n`] can take.
+const RHS_MAX: usize = 2;
+
 /// The Riccati factorisation and its solve scratch.
 #[derive(Debug, Clone)]
 pub(super) struct Factor {
@@ -15,9 +18,9 @@ pub(super) struct Factor {
     pub(super) inv: Vec<[[f64; NU]; NU]>,
     /// Feedback `K_k = -M_uu^-1 M_ux`.
     pub(super) gain: Vec<[[f64; NX]; NU]>,
-    /// Solve scratch: `p_k`, feed-forward `k_k`.
-    pub(super) p: Vec<[f64; NX]>,
-    pub(super) kff: Vec<[f64; NU]>,
+    /// Solve scratch: `p_k`, feed-forward `k_k` (per right-hand side of `solve_n`).
+    pub(super) p: Vec<[[f64; NX]; RHS_MAX]>,
+    pub(super) kff: Vec<[[f64; NU]; RHS_MAX]>,
 }
 
 impl Factor {
@@ -27,8 +30,8 @@ impl Factor {
             pm: vec![[[0.0; NX]; NX]; n + 1],
             inv: vec![[[0.0; NU]; NU]; n],
             gain: vec![[[0.0; NX]; NU]; n],
-            p: vec![[0.0; NX]; n + 1],
-            kff: vec![[0.0; NU]; n],
+            p: vec![[[0.0; NX]; RHS_MAX]; n + 1],
+            kff: vec![[[0.0; NU]; RHS_MAX]; n],
         }
     }
 
@@ -128,93 +131,126 @@ impl Factor {
         z: &mut [f64],
         pi: &mut [f64],
     ) {
+        self.solve_n(dynamics, [Rhs { q, qs, c, cs }], [(z, pi)]);
+    }
+
+    /// [`Factor::solve`] for `R` (1 or 2) right-hand sides in one sweep: each one's
+    /// operations are those of its own solve, in the same order (the same results, bit
+    /// for bit), interleaved so that the two chains of dependent operations overlap and
+    /// the factor is read once.
+    #[inline(always)]
+    pub(super) fn solve_n<const R: usize>(
+        &mut self,
+        dynamics: &[Sens],
+        rhs: [Rhs<'_>; R],
+        out: [(&mut [f64], &mut [f64]); R],
+    ) {
+        const { assert!(R >= 1 && R <= RHS_MAX) };
         let n = self.pm.len() - 1;
         let on = NXU * n;
-        for i in 0..NX {
-            self.p[n][i] = qs * q[on + i];
+        for (r, b) in rhs.iter().enumerate() {
+            for i in 0..NX {
+                self.p[n][r][i] = b.qs * b.q[on + i];
+            }
         }
         for k in (0..n).rev() {
             let d = &dynamics[k];
-            let qk: &[f64; NXU] = q[NXU * k..].first_chunk().expect("q has 7N + 5 entries");
-            let cn: &[f64; NX] = c[NX * (k + 1)..]
-                .first_chunk()
-                .expect("c has 5N + 5 entries");
-            // t = P_{k+1} (cs c_{k+1}) + p_{k+1}; m = qs q_k + D' t
-            let (p1, pm1) = (&self.p[k + 1], &self.pm[k + 1]);
-            let mut t = [0.0; NX];
-            for i in 0..NX {
-                let mut v = p1[i];
-                for j in 0..NX {
-                    v += pm1[i][j] * (cs * cn[j]);
+            let (inv, g) = (&self.inv[k], &self.gain[k]);
+            for (r, b) in rhs.iter().enumerate() {
+                let qk: &[f64; NXU] = b.q[NXU * k..].first_chunk().expect("q has 7N + 5");
+                let cn: &[f64; NX] = b.c[NX * (k + 1)..]
+                    .first_chunk()
+                    .expect("c has 5N + 5 entries");
+                // t = P_{k+1} (cs c_{k+1}) + p_{k+1}; m = qs q_k + D' t
+                let (p1, pm1) = (&self.p[k + 1][r], &self.pm[k + 1]);
+                let mut t = [0.0; NX];
+                for i in 0..NX {
+                    let mut v = p1[i];
+                    for j in 0..NX {
+                        v += pm1[i][j] * (b.cs * cn[j]);
+                    }
+                    t[i] = v;
                 }
-                t[i] = v;
-            }
-            let mut m = [0.0; NXU];
-            for a in 0..NXU {
-                let mut v = qs * qk[a];
-                for j in 0..NX {
-                    v += d[j][a] * t[j];
+                let mut m = [0.0; NXU];
+                for a in 0..NXU {
+                    let mut v = b.qs * qk[a];
+                    for j in 0..NX {
+                        v += d[j][a] * t[j];
+                    }
+                    m[a] = v;
                 }
-                m[a] = v;
+                let (mu0, mu1) = (m[NX], m[NX + 1]);
+                self.kff[k][r] = [
+                    -(inv[0][0] * mu0 + inv[0][1] * mu1),
+                    -(inv[1][0] * mu0 + inv[1][1] * mu1),
+                ];
+                let mut pk = [0.0; NX];
+                for i in 0..NX {
+                    pk[i] = m[i] + g[0][i] * mu0 + g[1][i] * mu1;
+                }
+                self.p[k][r] = pk;
             }
-            let inv = &self.inv[k];
-            let (mu0, mu1) = (m[NX], m[NX + 1]);
-            self.kff[k] = [
-                -(inv[0][0] * mu0 + inv[0][1] * mu1),
-                -(inv[1][0] * mu0 + inv[1][1] * mu1),
-            ];
-            let g = &self.gain[k];
-            let mut pk = [0.0; NX];
-            for i in 0..NX {
-                pk[i] = m[i] + g[0][i] * mu0 + g[1][i] * mu1;
+        }
+        let mut x = [[0.0; NX]; R];
+        for (xr, b) in x.iter_mut().zip(&rhs) {
+            for (i, v) in xr.iter_mut().enumerate() {
+                *v = b.cs * b.c[i];
             }
-            self.p[k] = pk;
         }
-        let mut x = [0.0; NX];
-        for (i, v) in x.iter_mut().enumerate() {
-            *v = cs * c[i];
-        }
+        let mut out = out;
         for k in 0..=n {
             let o = NXU * k;
-            z[o..o + NX].copy_from_slice(&x);
-            let (pk, pv) = (&self.pm[k], &self.p[k]);
-            let pik: &mut [f64; NX] = pi[NX * k..]
-                .first_chunk_mut()
-                .expect("pi has 5N + 5 entries");
-            for i in 0..NX {
-                let mut v = pv[i];
-                for j in 0..NX {
-                    v += pk[i][j] * x[j];
+            let pk = &self.pm[k];
+            for (r, (z, pi)) in out.iter_mut().enumerate() {
+                let (x, pv) = (&x[r], &self.p[k][r]);
+                z[o..o + NX].copy_from_slice(x);
+                let pik: &mut [f64; NX] = pi[NX * k..]
+                    .first_chunk_mut()
+                    .expect("pi has 5N + 5 entries");
+                for i in 0..NX {
+                    let mut v = pv[i];
+                    for j in 0..NX {
+                        v += pk[i][j] * x[j];
+                    }
+                    pik[i] = -v;
                 }
-                pik[i] = -v;
             }
             if k == n {
                 break;
             }
-            let g = &self.gain[k];
-            let kf = &self.kff[k];
-            let mut zk = [0.0; NXU];
-            zk[..NX].copy_from_slice(&x);
-            for r in 0..NU {
-                let mut v = kf[r];
-                for j in 0..NX {
-                    v += g[r][j] * x[j];
+            let (g, d) = (&self.gain[k], &dynamics[k]);
+            for (r, ((z, _), b)) in out.iter_mut().zip(&rhs).enumerate() {
+                let (kf, xr) = (&self.kff[k][r], &mut x[r]);
+                let mut zk = [0.0; NXU];
+                zk[..NX].copy_from_slice(xr);
+                for u in 0..NU {
+                    let mut v = kf[u];
+                    for j in 0..NX {
+                        v += g[u][j] * xr[j];
+                    }
+                    zk[NX + u] = v;
                 }
-                zk[NX + r] = v;
-            }
-            z[o + NX] = zk[NX];
-            z[o + NX + 1] = zk[NX + 1];
-            let d = &dynamics[k];
-            let cn = &c[NX * (k + 1)..NX * (k + 2)];
-            for i in 0..NX {
-                let mut v = cs * cn[i];
-                for a in 0..NXU {
-                    v += d[i][a] * zk[a];
+                z[o + NX] = zk[NX];
+                z[o + NX + 1] = zk[NX + 1];
+                let cn = &b.c[NX * (k + 1)..NX * (k + 2)];
+                for i in 0..NX {
+                    let mut v = b.cs * cn[i];
+                    for a in 0..NXU {
+                        v += d[i][a] * zk[a];
+                    }
+                    xr[i] = v;
                 }
-                x[i] = v;
             }
         }
     }
+}
+
+/// One right-hand side of [`Factor::solve_n`]: `(-qs q, cs c)`.
+pub(super) struct Rhs<'a> {
+    pub q: &'a [f64],
+    pub qs: f64,
+    pub c: &'a [f64],
+    pub cs: f64,
 }
 
 /// `L D L'` factors of a symmetric positive-semidefinite 5x5 matrix (`L` unit lower

@@ -1,13 +1,14 @@
 //! The interior-point iteration: workspace, start, residuals, Mehrotra predictor-
-//! corrector with iterative refinement ([`end`]: the stall test and the classification
-//! of the end).
+//! corrector with iterative refinement ([`refine`]: the Newton system's residual and the
+//! refinement step; [`end`]: the stall test and the classification of the end).
 
 mod end;
+mod refine;
 
-use super::factor::Factor;
-use super::stage::{KktStage, StageQp, quad_stage, stage_gradient, step_into};
+use super::factor::{Factor, Rhs};
+use super::stage::{StageQp, quad_stage, stage_gradient, step_into};
 use super::{
-    IpmSettings, LANES, Mat7, REFINE_TOL, SHIFTED_MU0, SHIFTED_SLACK_MIN, Start, TAU,
+    IpmSettings, LANES, Mat7, REFINE_FRAC, REFINE_TOL, SHIFTED_MU0, SHIFTED_SLACK_MIN, Start, TAU,
     WARM_RESTART_FACTOR, dot, lanes_sum, max_abs,
 };
 use crate::model::{NX, NXU};
@@ -89,11 +90,15 @@ pub(crate) struct RiccatiQp {
     res_c: Vec<f64>,
     ez: Vec<f64>,
     epi: Vec<f64>,
-    rhs_scale: f64,
+    pub(super) rhs_scale: f64,
+    /// `max |res_q|`, `max |res_c|` of the last `kkt_residual`.
+    kkt_max: [f64; 2],
+    /// [`REFINE_FRAC`] (0 in tests: refine as before it existed).
+    pub(super) refine_frac: f64,
     /// `max(1, |f(z)|)` at the last residual evaluation.
     pub(super) f_scale: f64,
     /// Whether this iteration's corrector is refined.
-    need_refine: bool,
+    pub(super) need_refine: bool,
     /// The best iterate of the current solve (largest relative residual).
     best_merit: f64,
     best_res: Residuals,
@@ -181,6 +186,8 @@ impl RiccatiQp {
             ez: vec![0.0; nz],
             epi: vec![0.0; npi],
             rhs_scale: 1.0,
+            kkt_max: [0.0; 2],
+            refine_frac: REFINE_FRAC,
             f_scale: 1.0,
             need_refine: true,
             best_merit: f64::INFINITY,
@@ -371,7 +378,7 @@ impl RiccatiQp {
     }
 
     #[inline(always)]
-    fn precompute(&mut self, data: &StageQp) {
+    pub(super) fn precompute(&mut self, data: &StageQp) {
         // the termination test's scales are fixed by the data
         let mut gmax: f64 = 1.0;
         for k in 0..=self.n {
@@ -637,19 +644,6 @@ impl RiccatiQp {
         if !self.fac.factor(&data.dynamics) {
             return None;
         }
-        if data.quad {
-            self.fac.solve(
-                &data.dynamics,
-                &self.ag,
-                -1.0,
-                &self.re,
-                0.0,
-                &mut self.y2z,
-                &mut self.y2pi,
-            );
-            self.rho = self.lg / self.sg;
-            self.ay2 = dot(&self.ag, &self.y2z);
-        }
         let m = (self.s.len() + usize::from(data.quad)) as f64;
         let mu = (dot(&self.s, &self.lam) + if data.quad { self.sg * self.lg } else { 0.0 })
             / m.max(1.0);
@@ -658,7 +652,37 @@ impl RiccatiQp {
             *rc = s * l;
         }
         self.rcg = self.sg * self.lg;
-        self.direction(data, false);
+        if data.quad {
+            // y2 = K0^-1 (grad g, 0) in the predictor's sweep
+            self.rho = self.lg / self.sg;
+            self.newton_rhs(data);
+            self.fac.solve_n(
+                &data.dynamics,
+                [
+                    Rhs {
+                        q: &self.qlin,
+                        qs: 1.0,
+                        c: &self.re,
+                        cs: -1.0,
+                    },
+                    Rhs {
+                        q: &self.ag,
+                        qs: -1.0,
+                        c: &self.re,
+                        cs: 0.0,
+                    },
+                ],
+                [
+                    (&mut self.dz, &mut self.dpi),
+                    (&mut self.y2z, &mut self.y2pi),
+                ],
+            );
+            self.ay2 = dot(&self.ag, &self.y2z);
+            self.sherman_morrison();
+            self.finish_direction(data, false);
+        } else {
+            self.direction(data, false);
+        }
         let a_aff = self.max_step(data.quad);
         let nb = self.s.len();
         let (s, ds, l, dl) = (
@@ -764,6 +788,16 @@ impl RiccatiQp {
     /// iterative refinement if `refine`); writes `dz, dpi, ds, dl, dsg, dlg`.
     #[inline(always)]
     pub(super) fn direction(&mut self, data: &StageQp, refine: bool) {
+        self.newton_rhs(data);
+        // K (dz, dpi) = (-qlin, -re), K = K0 + rho a a'
+        self.full_solve(data, 1.0, -1.0);
+        self.finish_direction(data, refine);
+    }
+
+    /// The reduced right-hand side `qlin` of the Newton system (`rd` with the
+    /// eliminated slack and multiplier rows).
+    #[inline(always)]
+    fn newton_rhs(&mut self, data: &StageQp) {
         self.qlin.copy_from_slice(&self.rd);
         let qlin = &mut self.qlin[..];
         for (((&v, &sg), (&l, &rp)), (&rc, &is)) in data
@@ -781,10 +815,14 @@ impl RiccatiQp {
                 *q += c * a;
             }
         }
-        // K (dz, dpi) = (-qlin, -re), K = K0 + rho a a'; then iterative refinement
-        // (the Schur complements of active state bounds cancel large barrier terms, so
-        // a factor-and-solve is only accurate to ~ eps max(lam/s))
-        self.full_solve(data, 1.0, -1.0);
+    }
+
+    /// The rest of [`RiccatiQp::direction`] after the solve of `(dz, dpi)`: iterative
+    /// refinement if `refine` (the Schur complements of active state bounds cancel
+    /// large barrier terms, so a factor-and-solve is only accurate to ~ eps
+    /// max(lam/s)), then `dsg, dlg, ds, dl`.
+    #[inline(always)]
+    fn finish_direction(&mut self, data: &StageQp, refine: bool) {
         // the predictor only sets the centring parameter: refine the corrector only
         let mut r = 0.0;
         if refine {
@@ -794,7 +832,7 @@ impl RiccatiQp {
             r = self.kkt_residual(data);
         }
         for _ in 0..if refine { 3 } else { 0 } {
-            if r <= REFINE_TOL * self.rhs_scale {
+            if r <= REFINE_TOL * self.rhs_scale || self.newton_residual_small() {
                 break;
             }
             self.refine(data);
@@ -832,7 +870,8 @@ impl RiccatiQp {
     }
 
     /// Solves `K (dz, dpi) = (-qs qlin, cs re)` with Sherman-Morrison for the quadratic
-    /// constraint's rank-one term (`y2` computed per factorisation).
+    /// constraint's rank-one term (`y2` from the predictor's sweep of this
+    /// factorisation).
     #[inline(always)]
     pub(super) fn full_solve(&mut self, data: &StageQp, qs: f64, cs: f64) {
         self.fac.solve(
@@ -845,95 +884,19 @@ impl RiccatiQp {
             &mut self.dpi,
         );
         if data.quad {
-            let beta = self.rho * dot(&self.ag, &self.dz) / (1.0 + self.rho * self.ay2);
-            for (d, y) in self.dz.iter_mut().zip(&self.y2z) {
-                *d -= beta * y;
-            }
-            for (d, y) in self.dpi.iter_mut().zip(&self.y2pi) {
-                *d -= beta * y;
-            }
+            self.sherman_morrison();
         }
     }
 
-    /// Residual of the Newton system at `(dz, dpi)`: writes `res_q = -qlin - K_zz dz -
-    /// E'dpi`, `res_c = -re - E dz`; returns its largest entry.
+    /// `(dz, dpi) -= beta y2`: from the solve with `K0` to one with `K0 + rho a a'`.
     #[inline(always)]
-    fn kkt_residual(&mut self, data: &StageQp) -> f64 {
-        let n = self.n;
-        let adz = if data.quad {
-            self.rho * dot(&self.ag, &self.dz)
-        } else {
-            0.0
-        };
-        let (dz, dpi, qlin, re, ag) = (
-            &self.dz[..],
-            &self.dpi[..],
-            &self.qlin[..],
-            &self.re[..],
-            &self.ag[..],
-        );
-        let (res_q, res_c) = (&mut self.res_q[..], &mut self.res_c[..]);
-        for i in 0..NX {
-            res_c[i] = -re[i] - dz[i];
+    fn sherman_morrison(&mut self) {
+        let beta = self.rho * dot(&self.ag, &self.dz) / (1.0 + self.rho * self.ay2);
+        for (d, y) in self.dz.iter_mut().zip(&self.y2z) {
+            *d -= beta * y;
         }
-        for k in 0..=n {
-            let o = NXU * k;
-            let q = &self.fac.qm[k];
-            let pik: &[f64; NX] = dpi[NX * k..].first_chunk().expect("5N + 5");
-            if k == n {
-                let zk: &[f64; NX] = dz[o..].first_chunk().expect("7N + 5");
-                for a in 0..NX {
-                    let mut v = 0.0;
-                    for b in 0..NX {
-                        v += q[a][b] * zk[b];
-                    }
-                    v += pik[a];
-                    if data.quad {
-                        v += adz * ag[o + a];
-                    }
-                    res_q[o + a] = -qlin[o + a] - v;
-                }
-                break;
-            }
-            let zk: &[f64; NXU + NX] = dz[o..].first_chunk().expect("7N + 5");
-            let pin: &[f64; NX] = dpi[NX * (k + 1)..].first_chunk().expect("5N + 5");
-            let stage = KktStage {
-                q,
-                d: &data.dynamics[k],
-                zk,
-                pik,
-                pin,
-                qlin: qlin[o..].first_chunk().expect("7N + 5"),
-                ag: ag[o..].first_chunk().expect("7N + 5"),
-                re: re[NX * (k + 1)..].first_chunk().expect("5N + 5"),
-            };
-            let rq = res_q[o..].first_chunk_mut().expect("7N + 5");
-            let rc = res_c[NX * (k + 1)..].first_chunk_mut().expect("5N + 5");
-            if data.quad {
-                stage.residual::<true>(adz, rq, rc);
-            } else {
-                stage.residual::<false>(adz, rq, rc);
-            }
-        }
-        max_abs(res_q).max(max_abs(res_c))
-    }
-
-    /// One refinement step: solves `K (ez, epi) = (res_q, res_c)` and adds it.
-    #[inline(always)]
-    fn refine(&mut self, data: &StageQp) {
-        std::mem::swap(&mut self.dz, &mut self.ez);
-        std::mem::swap(&mut self.dpi, &mut self.epi);
-        std::mem::swap(&mut self.qlin, &mut self.res_q);
-        std::mem::swap(&mut self.re, &mut self.res_c);
-        // now qlin = res_q, re = res_c: K (dz, dpi) = (-(-1) res_q, 1 res_c)
-        self.full_solve(data, -1.0, 1.0);
-        std::mem::swap(&mut self.qlin, &mut self.res_q);
-        std::mem::swap(&mut self.re, &mut self.res_c);
-        for (e, d) in self.ez.iter().zip(self.dz.iter_mut()) {
-            *d += e;
-        }
-        for (e, d) in self.epi.iter().zip(self.dpi.iter_mut()) {
-            *d += e;
+        for (d, y) in self.dpi.iter_mut().zip(&self.y2pi) {
+            *d -= beta * y;
         }
     }
 

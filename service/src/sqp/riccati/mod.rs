@@ -27,7 +27,8 @@
 //! (`P_N = Q_N`; `M = Q_k + [A B]' P_{k+1} [A B]`, `P_k = M_xx - M_xu M_uu^-1 M_ux`;
 //! O(N (n_x + n_u)^3), a 2x2 inverse per stage) and the rank-one term by
 //! Sherman-Morrison: `y2 = K0^-1 (grad g, 0)` once per iteration (a second right-hand
-//! side of the same factorisation), `dz = y1 - beta y2`. The equality multipliers are
+//! side of the same factorisation, solved in the predictor's sweep), `dz = y1 - beta
+//! y2`. The equality multipliers are
 //! the Riccati costates `pi_k = -(P_k x_k + p_k)`.
 //!
 //! The recursion is kept in factored form (`P_k = L_k D_k L_k'`, a positive-semidefinite
@@ -35,7 +36,8 @@
 //! square-root form without its square roots), so `P_k` and `M` stay PSD however large
 //! the barrier terms `lam/s` of active state bounds grow;
 //! the corrector direction is then iteratively refined (up to 3 steps, kept only while
-//! the residual of the full Newton system falls) because those Schur complements cancel
+//! the residual of the full Newton system falls, and only while that residual is above
+//! a hundredth of the termination tolerances) because those Schur complements cancel
 //! large numbers.
 //!
 //! Step lengths keep `s, lam > 0` (fraction to the boundary 0.995). The iterate may
@@ -99,6 +101,14 @@ const TAU: f64 = 0.995;
 /// Iterative refinement of a Newton direction stops once the residual of its linear
 /// system is below this fraction of the right-hand side's largest entry.
 const REFINE_TOL: f64 = 1e-15;
+
+/// ... or once that residual is below this fraction of the termination test's
+/// tolerances (`tol max(1, ||g||_inf)` on the stationarity rows, `tol max(1,
+/// ||b||_inf)` on the equalities): the step's new residuals are then set by the
+/// iteration, not by the linear solve. Closed loop (`sqp_profile`, paper case 3, 100
+/// warm cycles) this skipped 57 % of the refinement steps (13,731 -> 5,874 in 12,000
+/// interior-point iterations) with every iteration count unchanged.
+const REFINE_FRAC: f64 = 1e-2;
 
 /// Where an interior-point solve starts.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -1051,5 +1051,7 @@ fn avx2_build_of_the_solve_is_bit_identical_to_the_baseline() {
     }
 }
 
+mod refine;
 /// The IPM's stall test (`ipm/end.rs`).
 mod stall;
+mod sweep;
