@@ -18,9 +18,10 @@ pub(super) struct Factor {
     pub(super) inv: Vec<[[f64; NU]; NU]>,
     /// Feedback `K_k = -M_uu^-1 M_ux`.
     pub(super) gain: Vec<[[f64; NX]; NU]>,
-    /// Solve scratch: `p_k`, feed-forward `k_k` (per right-hand side of `solve_n`).
-    pub(super) p: Vec<[[f64; NX]; RHS_MAX]>,
-    pub(super) kff: Vec<[[f64; NU]; RHS_MAX]>,
+    /// Solve scratch: `p_k`, feed-forward `k_k` (one vector per right-hand side of
+    /// `solve_n`: a single solve reads contiguous entries).
+    pub(super) p: [Vec<[f64; NX]>; RHS_MAX],
+    pub(super) kff: [Vec<[f64; NU]>; RHS_MAX],
 }
 
 impl Factor {
@@ -30,8 +31,8 @@ impl Factor {
             pm: vec![[[0.0; NX]; NX]; n + 1],
             inv: vec![[[0.0; NU]; NU]; n],
             gain: vec![[[0.0; NX]; NU]; n],
-            p: vec![[[0.0; NX]; RHS_MAX]; n + 1],
-            kff: vec![[[0.0; NU]; RHS_MAX]; n],
+            p: std::array::from_fn(|_| vec![[0.0; NX]; n + 1]),
+            kff: std::array::from_fn(|_| vec![[0.0; NU]; n]),
         }
     }
 
@@ -131,13 +132,99 @@ impl Factor {
         z: &mut [f64],
         pi: &mut [f64],
     ) {
-        self.solve_n(dynamics, [Rhs { q, qs, c, cs }], [(z, pi)]);
+        let n = self.pm.len() - 1;
+        let on = NXU * n;
+        for i in 0..NX {
+            self.p[0][n][i] = qs * q[on + i];
+        }
+        for k in (0..n).rev() {
+            let d = &dynamics[k];
+            let qk: &[f64; NXU] = q[NXU * k..].first_chunk().expect("q has 7N + 5 entries");
+            let cn: &[f64; NX] = c[NX * (k + 1)..]
+                .first_chunk()
+                .expect("c has 5N + 5 entries");
+            // t = P_{k+1} (cs c_{k+1}) + p_{k+1}; m = qs q_k + D' t
+            let (p1, pm1) = (&self.p[0][k + 1], &self.pm[k + 1]);
+            let mut t = [0.0; NX];
+            for i in 0..NX {
+                let mut v = p1[i];
+                for j in 0..NX {
+                    v += pm1[i][j] * (cs * cn[j]);
+                }
+                t[i] = v;
+            }
+            let mut m = [0.0; NXU];
+            for a in 0..NXU {
+                let mut v = qs * qk[a];
+                for j in 0..NX {
+                    v += d[j][a] * t[j];
+                }
+                m[a] = v;
+            }
+            let inv = &self.inv[k];
+            let (mu0, mu1) = (m[NX], m[NX + 1]);
+            self.kff[0][k] = [
+                -(inv[0][0] * mu0 + inv[0][1] * mu1),
+                -(inv[1][0] * mu0 + inv[1][1] * mu1),
+            ];
+            let g = &self.gain[k];
+            let mut pk = [0.0; NX];
+            for i in 0..NX {
+                pk[i] = m[i] + g[0][i] * mu0 + g[1][i] * mu1;
+            }
+            self.p[0][k] = pk;
+        }
+        let mut x = [0.0; NX];
+        for (i, v) in x.iter_mut().enumerate() {
+            *v = cs * c[i];
+        }
+        for k in 0..=n {
+            let o = NXU * k;
+            z[o..o + NX].copy_from_slice(&x);
+            let (pk, pv) = (&self.pm[k], &self.p[0][k]);
+            let pik: &mut [f64; NX] = pi[NX * k..]
+                .first_chunk_mut()
+                .expect("pi has 5N + 5 entries");
+            for i in 0..NX {
+                let mut v = pv[i];
+                for j in 0..NX {
+                    v += pk[i][j] * x[j];
+                }
+                pik[i] = -v;
+            }
+            if k == n {
+                break;
+            }
+            let g = &self.gain[k];
+            let kf = &self.kff[0][k];
+            let mut zk = [0.0; NXU];
+            zk[..NX].copy_from_slice(&x);
+            for r in 0..NU {
+                let mut v = kf[r];
+                for j in 0..NX {
+                    v += g[r][j] * x[j];
+                }
+                zk[NX + r] = v;
+            }
+            z[o + NX] = zk[NX];
+            z[o + NX + 1] = zk[NX + 1];
+            let d = &dynamics[k];
+            let cn = &c[NX * (k + 1)..NX * (k + 2)];
+            for i in 0..NX {
+                let mut v = cs * cn[i];
+                for a in 0..NXU {
+                    v += d[i][a] * zk[a];
+                }
+                x[i] = v;
+            }
+        }
     }
 
     /// [`Factor::solve`] for `R` (1 or 2) right-hand sides in one sweep: each one's
     /// operations are those of its own solve, in the same order (the same results, bit
     /// for bit), interleaved so that the two chains of dependent operations overlap and
-    /// the factor is read once.
+    /// the factor is read once. (`solve` keeps its own loop: through this one a single
+    /// right-hand side measured 3 % slower.)
     #[inline(always)]
     pub(super) fn solve_n<const R: usize>(
         &mut self,
@@ -150,7 +237,7 @@ impl Factor {
         let on = NXU * n;
         for (r, b) in rhs.iter().enumerate() {
             for i in 0..NX {
-                self.p[n][r][i] = b.qs * b.q[on + i];
+                self.p[r][n][i] = b.qs * b.q[on + i];
             }
         }
         for k in (0..n).rev() {
@@ -162,7 +249,7 @@ impl Factor {
                     .first_chunk()
                     .expect("c has 5N + 5 entries");
                 // t = P_{k+1} (cs c_{k+1}) + p_{k+1}; m = qs q_k + D' t
-                let (p1, pm1) = (&self.p[k + 1][r], &self.pm[k + 1]);
+                let (p1, pm1) = (&self.p[r][k + 1], &self.pm[k + 1]);
                 let mut t = [0.0; NX];
                 for i in 0..NX {
                     let mut v = p1[i];
@@ -180,7 +267,7 @@ impl Factor {
                     m[a] = v;
                 }
                 let (mu0, mu1) = (m[NX], m[NX + 1]);
-                self.kff[k][r] = [
+                self.kff[r][k] = [
                     -(inv[0][0] * mu0 + inv[0][1] * mu1),
                     -(inv[1][0] * mu0 + inv[1][1] * mu1),
                 ];
@@ -188,7 +275,7 @@ impl Factor {
                 for i in 0..NX {
                     pk[i] = m[i] + g[0][i] * mu0 + g[1][i] * mu1;
                 }
-                self.p[k][r] = pk;
+                self.p[r][k] = pk;
             }
         }
         let mut x = [[0.0; NX]; R];
@@ -202,7 +289,7 @@ impl Factor {
             let o = NXU * k;
             let pk = &self.pm[k];
             for (r, (z, pi)) in out.iter_mut().enumerate() {
-                let (x, pv) = (&x[r], &self.p[k][r]);
+                let (x, pv) = (&x[r], &self.p[r][k]);
                 z[o..o + NX].copy_from_slice(x);
                 let pik: &mut [f64; NX] = pi[NX * k..]
                     .first_chunk_mut()
@@ -220,7 +307,7 @@ impl Factor {
             }
             let (g, d) = (&self.gain[k], &dynamics[k]);
             for (r, ((z, _), b)) in out.iter_mut().zip(&rhs).enumerate() {
-                let (kf, xr) = (&self.kff[k][r], &mut x[r]);
+                let (kf, xr) = (&self.kff[r][k], &mut x[r]);
                 let mut zk = [0.0; NXU];
                 zk[..NX].copy_from_slice(xr);
                 for u in 0..NU {
