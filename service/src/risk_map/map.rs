@@ -37,8 +37,10 @@ pub struct RiskMap {
 }
 
 /// The power form of a map with uniform knots: cell `(i, j)` (x span `i`, y span `j`)
-/// holds `a[p * k2 + q]`, the coefficient of `u^p v^q` with `u = (x - x_i) / h_x`,
-/// `v = (y - y_j) / h_y` (the cell's lower-left corner `(x_i, y_j)`).
+/// holds `a[q * k1 + p]`, the coefficient of `u^p v^q` with `u = (x - x_i) / h_x`,
+/// `v = (y - y_j) / h_y` (the cell's lower-left corner `(x_i, y_j)`); the `k1`
+/// coefficients of one power of `v` are adjacent, so [`horner`]'s Horner steps in `v`
+/// run on all rows `p` at once (vector instructions).
 #[derive(Debug, Clone)]
 struct PowerForm {
     k1: usize,
@@ -150,7 +152,7 @@ impl PowerForm {
                         for r in 0..k1 {
                             acc += m[r][p] * self.ty[((i + r) * c1 + j) * k2 + q];
                         }
-                        a[p * k2 + q] = acc;
+                        a[q * k1 + p] = acc;
                     }
                 }
             }
@@ -232,35 +234,39 @@ fn clamp_to(v: f64, lo: f64, hi: f64) -> (f64, bool) {
     }
 }
 
-/// Horner's scheme for `sum_pq a[p k2 + q] u^p v^q` and its derivatives up to order `n`:
-/// `[f, f_u, f_v, f_uu, f_uv, f_vv]`.
+/// Horner's scheme for `sum_pq a[q k1 + p] u^p v^q` and its derivatives up to order `n`:
+/// `[f, f_u, f_v, f_uu, f_uv, f_vv]`. First Horner in `v` for every row `p` (the rows
+/// side by side: independent, vectorised), then in `u` over the rows; the same
+/// operations in the same order per row as one row after the other (bit for bit).
 #[inline(always)]
 fn horner(a: &[f64], k1: usize, k2: usize, u: f64, v: f64, n: usize) -> [f64; 6] {
-    let (mut f, mut fu, mut fv, mut fuu, mut fuv, mut fvv) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
-    for p in (0..k1).rev() {
-        let row = &a[p * k2..p * k2 + k2];
-        // Horner in v: r, r', r''
-        let (mut r0, mut r1, mut r2) = (0.0, 0.0, 0.0);
-        for q in (0..k2).rev() {
+    // per row p: r, r', r'' in v
+    let (mut r0, mut r1, mut r2) = ([0.0; MAX_ORDER], [0.0; MAX_ORDER], [0.0; MAX_ORDER]);
+    for q in (0..k2).rev() {
+        let col = &a[q * k1..q * k1 + k1];
+        for p in 0..k1 {
             if n >= 2 {
-                r2 = r2 * v + 2.0 * r1;
+                r2[p] = r2[p] * v + 2.0 * r1[p];
             }
             if n >= 1 {
-                r1 = r1 * v + r0;
+                r1[p] = r1[p] * v + r0[p];
             }
-            r0 = r0 * v + row[q];
+            r0[p] = r0[p] * v + col[p];
         }
-        // Horner in u over the rows
+    }
+    let (mut f, mut fu, mut fv, mut fuu, mut fuv, mut fvv) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+    // Horner in u over the rows
+    for p in (0..k1).rev() {
         if n >= 2 {
             fuu = fuu * u + 2.0 * fu;
             fuv = fuv * u + fv;
-            fvv = fvv * u + r2;
+            fvv = fvv * u + r2[p];
         }
         if n >= 1 {
             fu = fu * u + f;
-            fv = fv * u + r1;
+            fv = fv * u + r1[p];
         }
-        f = f * u + r0;
+        f = f * u + r0[p];
     }
     [f, fu, fv, fuu, fuv, fvv]
 }
@@ -629,6 +635,50 @@ mod tests {
                 s2.power = None;
                 let p = DVec2::new(0.37, 0.81);
                 assert!((m2.risk(p) - s2.risk(p)).abs() <= 1e-12);
+            }
+        }
+    }
+
+    /// Horner's scheme one row after the other (rows `p`, then `v` within a row).
+    fn horner_row_by_row(a: &[f64], k1: usize, k2: usize, u: f64, v: f64) -> [f64; 6] {
+        let (mut f, mut fu, mut fv, mut fuu, mut fuv, mut fvv) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+        for p in (0..k1).rev() {
+            let (mut r0, mut r1, mut r2) = (0.0, 0.0, 0.0);
+            for q in (0..k2).rev() {
+                r2 = r2 * v + 2.0 * r1;
+                r1 = r1 * v + r0;
+                r0 = r0 * v + a[q * k1 + p];
+            }
+            fuu = fuu * u + 2.0 * fu;
+            fuv = fuv * u + fv;
+            fvv = fvv * u + r2;
+            fu = fu * u + f;
+            fv = fv * u + r1;
+            f = f * u + r0;
+        }
+        [f, fu, fv, fuu, fuv, fvv]
+    }
+
+    #[test]
+    fn horner_is_bit_identical_to_row_by_row() {
+        let mut seed = 9;
+        for (k1, k2) in [(4, 4), (3, 3), (2, 5), (5, 1), (8, 8)] {
+            for _ in 0..500 {
+                let a: Vec<f64> = (0..k1 * k2)
+                    .map(|_| 20.0 * pseudo_random(&mut seed) - 10.0)
+                    .collect();
+                let (u, v) = (pseudo_random(&mut seed), pseudo_random(&mut seed));
+                let r = horner_row_by_row(&a, k1, k2, u, v);
+                for n in 0..=2 {
+                    let h = horner(&a, k1, k2, u, v, n);
+                    // derivatives above n are not computed; the value always is
+                    for d in 0..6 {
+                        let order = [0, 1, 1, 2, 2, 2][d];
+                        if order <= n {
+                            assert_eq!(h[d].to_bits(), r[d].to_bits(), "({k1}, {k2}) n {n} d {d}");
+                        }
+                    }
+                }
             }
         }
     }
