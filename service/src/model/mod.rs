@@ -76,7 +76,7 @@ impl CarModel {
         [
             x[3] * c,
             x[3] * s,
-            x[3] * x[4].tan() / self.wheelbase,
+            x[3] * tan_steer(x[4]) / self.wheelbase,
             u[0],
             (u[1] - x[4]) / self.steer_latency,
         ]
@@ -122,7 +122,7 @@ impl CarModel {
     #[inline]
     fn f_jac_sc(&self, x: &State, (s, c): (f64, f64), u: &Control) -> (State, Sens) {
         // the same expressions as `f` (bit-identical results)
-        let t = x[4].tan();
+        let t = tan_steer(x[4]);
         let l = self.wheelbase;
         let it = 1.0 / self.steer_latency;
         let f = [
@@ -161,42 +161,106 @@ impl CarModel {
         u: &Control,
         h: f64,
     ) -> (State, Sens) {
-        // dk/dp = A ss + [0 | B], using the sparsity of A = df/dx: rows 0, 1 depend on
-        // (phi, v), row 2 on (v, delta), row 3 on nothing, row 4 on delta
-        let stage = |xs: &State, sc: (f64, f64), ss: &Sens| -> (State, Sens) {
-            let (k, j) = self.f_jac_sc(xs, sc, u);
-            let mut dk = [[0.0; NXU]; NX];
-            for c in 0..NXU {
-                dk[0][c] = j[0][2] * ss[2][c] + j[0][3] * ss[3][c];
-                dk[1][c] = j[1][2] * ss[2][c] + j[1][3] * ss[3][c];
-                dk[2][c] = j[2][3] * ss[3][c] + j[2][4] * ss[4][c];
-                dk[4][c] = j[4][4] * ss[4][c];
-            }
-            dk[3][5] += j[3][5];
-            dk[4][6] += j[4][6];
-            (k, dk)
-        };
+        let (mut xo, mut so) = (*x, *s);
+        self.rk4_step_sens_in_place(&mut xo, sc, &mut so, u, h);
+        (xo, so)
+    }
+
+    /// [`CarModel::rk4_step_sens_sc`] on `x` and `s` in place (no 5x7 matrices returned
+    /// by value: the integrators' inner loop); bit-identical. Runs its kernel compiled
+    /// for AVX2 where the CPU has it ([`avx2`]: wider vectors, the same operations).
+    #[inline]
+    pub fn rk4_step_sens_in_place(
+        &self,
+        x: &mut State,
+        sc: (f64, f64),
+        s: &mut Sens,
+        u: &Control,
+        h: f64,
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        if avx2() {
+            // SAFETY: the CPU has AVX2.
+            return unsafe { self.rk4_step_sens_avx2(x, sc, s, u, h) };
+        }
+        self.rk4_step_sens_kernel(x, sc, s, u, h)
+    }
+
+    /// [`CarModel::rk4_step_sens_kernel`] compiled for AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn rk4_step_sens_avx2(
+        &self,
+        x: &mut State,
+        sc: (f64, f64),
+        s: &mut Sens,
+        u: &Control,
+        h: f64,
+    ) {
+        self.rk4_step_sens_kernel(x, sc, s, u, h)
+    }
+
+    /// The body of [`CarModel::rk4_step_sens_in_place`].
+    #[inline(always)]
+    fn rk4_step_sens_kernel(
+        &self,
+        x: &mut State,
+        sc: (f64, f64),
+        s: &mut Sens,
+        u: &Control,
+        h: f64,
+    ) {
         let phi = x[2];
-        let (k1, d1) = stage(x, sc, s);
+        let (mut k1, mut k2, mut k3, mut k4) = ([0.0; NX], [0.0; NX], [0.0; NX], [0.0; NX]);
+        let mut d = [[[0.0; NXU]; NX]; 4];
+        let mut ss = [[0.0; NXU]; NX];
+        self.stage_sens(x, sc, s, u, &mut k1, &mut d[0]);
         let x2 = axpy(x, 0.5 * h, &k1);
         let sc2 = sin_cos_near(sc, phi, x2[2]);
-        let (k2, d2) = stage(&x2, sc2, &saxpy(s, 0.5 * h, &d1));
+        saxpy_into(s, 0.5 * h, &d[0], &mut ss);
+        self.stage_sens(&x2, sc2, &ss, u, &mut k2, &mut d[1]);
         let x3 = axpy(x, 0.5 * h, &k2);
         let sc3 = sin_cos_near(sc, phi, x3[2]);
-        let (k3, d3) = stage(&x3, sc3, &saxpy(s, 0.5 * h, &d2));
+        saxpy_into(s, 0.5 * h, &d[1], &mut ss);
+        self.stage_sens(&x3, sc3, &ss, u, &mut k3, &mut d[2]);
         let x4 = axpy(x, h, &k3);
         let sc4 = sin_cos_near(sc, phi, x4[2]);
-        let (k4, d4) = stage(&x4, sc4, &saxpy(s, h, &d3));
-        let mut xo = *x;
-        let mut so = *s;
+        saxpy_into(s, h, &d[2], &mut ss);
+        self.stage_sens(&x4, sc4, &ss, u, &mut k4, &mut d[3]);
         let w = h / 6.0;
+        let [d1, d2, d3, d4] = &d;
         for i in 0..NX {
-            xo[i] += w * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+            x[i] += w * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
             for c in 0..NXU {
-                so[i][c] += w * (d1[i][c] + 2.0 * d2[i][c] + 2.0 * d3[i][c] + d4[i][c]);
+                s[i][c] += w * (d1[i][c] + 2.0 * d2[i][c] + 2.0 * d3[i][c] + d4[i][c]);
             }
         }
-        (xo, so)
+    }
+
+    /// One RK4 stage with sensitivities: `k = f(xs, u)` and `dk = A ss + [0 | B]`, using
+    /// the sparsity of `A = df/dx`: rows 0, 1 depend on (phi, v), row 2 on (v, delta),
+    /// row 3 on nothing, row 4 on delta.
+    #[inline(always)]
+    fn stage_sens(
+        &self,
+        xs: &State,
+        sc: (f64, f64),
+        ss: &Sens,
+        u: &Control,
+        k: &mut State,
+        dk: &mut Sens,
+    ) {
+        let (f, j) = self.f_jac_sc(xs, sc, u);
+        *k = f;
+        for c in 0..NXU {
+            dk[0][c] = j[0][2] * ss[2][c] + j[0][3] * ss[3][c];
+            dk[1][c] = j[1][2] * ss[2][c] + j[1][3] * ss[3][c];
+            dk[2][c] = j[2][3] * ss[3][c] + j[2][4] * ss[4][c];
+            dk[3][c] = 0.0;
+            dk[4][c] = j[4][4] * ss[4][c];
+        }
+        dk[3][5] += j[3][5];
+        dk[4][6] += j[4][6];
     }
 
     /// Integrates `substeps` RK4 steps over a shooting interval of length `dt`
@@ -242,6 +306,49 @@ pub(crate) fn sin_cos_near((s, c): (f64, f64), phi: f64, a: f64) -> (f64, f64) {
     (s + (c * sd + s * cm1), c + (c * cm1 - s * sd))
 }
 
+/// Whether the CPU has AVX2: the integrators' and the risk map's kernels then run
+/// compiled for it. Without FMA (Rust never contracts `a * b + c`), so the results are
+/// bit-identical to the baseline x86-64 build's, only in wider vectors. The standard
+/// library caches the detection (one atomic load).
+#[inline(always)]
+pub(crate) fn avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// Largest `|a|` (rad) for which [`tan_steer`] uses its rational function: pi/4, the
+/// interval of the approximation (steering angles are far inside it).
+pub(crate) const TAN_STEER_BOUND: f64 = std::f64::consts::FRAC_PI_4;
+
+/// `tan a` for a steering angle: on `|a| <=` [`TAN_STEER_BOUND`] Cephes' rational
+/// approximation `a + a z P(z) / Q(z)`, `z = a^2` (S. L. Moshier, Cephes Math Library,
+/// `tan.c`, peak relative error 1e-16), within an ulp of libm's `tan` (tested)
+/// and cheaper (libm's `tan` saves and restores the rounding mode on every call; four
+/// calls per RK4 step made it 5 % of a warm cycle's profile, and this takes 3-5 % off
+/// the linearisation and the line search's evaluation); libm beyond.
+// the coefficients as Cephes prints them (the compiler rounds them to the same doubles)
+#[allow(clippy::excessive_precision)]
+#[inline]
+pub(crate) fn tan_steer(a: f64) -> f64 {
+    if a.is_nan() || a.abs() > TAN_STEER_BOUND {
+        return a.tan();
+    }
+    let z = a * a;
+    let p = (-1.309_369_391_813_837_776_46e4 * z + 1.153_516_648_385_874_161_40e6) * z
+        - 1.795_652_519_764_848_779_88e7;
+    let q = (((z + 1.368_129_634_706_929_546_78e4) * z - 1.320_892_344_402_109_674_47e6) * z
+        + 2.500_838_018_233_579_158_39e7)
+        * z
+        - 5.386_957_559_294_546_298_81e7;
+    a + a * (z * p / q)
+}
+
 fn axpy(x: &State, a: f64, y: &State) -> State {
     let mut o = *x;
     for i in 0..NX {
@@ -250,6 +357,17 @@ fn axpy(x: &State, a: f64, y: &State) -> State {
     o
 }
 
+/// `o = x + a y` (elementwise, as [`saxpy`]).
+#[inline(always)]
+fn saxpy_into(x: &Sens, a: f64, y: &Sens, o: &mut Sens) {
+    for i in 0..NX {
+        for c in 0..NXU {
+            o[i][c] = x[i][c] + a * y[i][c];
+        }
+    }
+}
+
+#[cfg(test)]
 fn saxpy(x: &Sens, a: f64, y: &Sens) -> Sens {
     let mut o = *x;
     for i in 0..NX {
@@ -420,6 +538,40 @@ mod tests {
         assert!(worst_abs <= 4e-16, "max absolute error {worst_abs:e}");
     }
 
+    #[test]
+    fn tan_steer_is_within_an_ulp_of_libm() {
+        let mut rng = 0x51ab_2c3d_4e5f_6071u64;
+        let mut worst_ulps = 0.0f64;
+        let mut n = 0usize;
+        for i in 0..1_000_000 {
+            // the steering range (+-0.4 rad on the paper's car) densely, the whole
+            // interval of the approximation, tiny angles and the libm fallback beyond
+            let scale = [0.5, TAN_STEER_BOUND, 1e-3, 1e-9, 3.0][i % 5];
+            let a = scale * (2.0 * uniform(&mut rng) - 1.0);
+            let (t, t0) = (tan_steer(a), a.tan());
+            assert!(t.is_finite(), "tan_steer({a}) = {t}");
+            if a.abs() > TAN_STEER_BOUND {
+                assert_eq!(t.to_bits(), t0.to_bits(), "beyond the bound: libm at {a}");
+                continue;
+            }
+            // in units of the ulp of libm's result (2^-52 of its binade)
+            let ulp = f64::EPSILON * 2f64.powi(t0.abs().log2().floor() as i32);
+            let e = (t - t0).abs() / ulp;
+            worst_ulps = worst_ulps.max(e);
+            n += (e > 0.0) as usize;
+            assert_eq!(t.signum(), t0.signum(), "sign at {a}");
+        }
+        eprintln!("tan_steer: max {worst_ulps} ulp from libm, {n} of 1e6 differ");
+        assert!(worst_ulps <= 1.0, "max {worst_ulps} ulp");
+        assert_eq!(tan_steer(0.0).to_bits(), 0.0f64.to_bits());
+        assert_eq!(tan_steer(-0.0).to_bits(), (-0.0f64).to_bits());
+        assert!(tan_steer(f64::NAN).is_nan());
+        // odd: the same magnitude on both sides
+        for a in [1e-300, 0.1, 0.4, 0.785] {
+            assert_eq!(tan_steer(-a), -tan_steer(a));
+        }
+    }
+
     /// RK4 step with `sin_cos` at every stage, the reference for the fast step.
     fn rk4_step_sens_reference(
         m: &CarModel,
@@ -489,6 +641,42 @@ mod tests {
         }
         eprintln!("rk4 fast vs reference: max relative difference {worst:e}");
         assert!(worst <= 1e-14, "max relative difference {worst:e}");
+    }
+
+    #[test]
+    fn avx2_step_is_bit_identical_to_the_portable_one() {
+        let m = car();
+        let mut rng = 0x0bad_cafe_1234_5678u64;
+        for _ in 0..20_000 {
+            let mut r = || uniform(&mut rng);
+            let x = [
+                100.0 * r() - 50.0,
+                100.0 * r() - 50.0,
+                20.0 * r() - 10.0,
+                30.0 * r(),
+                1.0 * r() - 0.5,
+            ];
+            let u = [10.0 * r() - 5.0, 1.0 * r() - 0.5];
+            let h = 0.1 * r();
+            let mut s = sens_identity();
+            for row in s.iter_mut() {
+                for v in row.iter_mut() {
+                    *v += 0.1 * r();
+                }
+            }
+            let sc = x[2].sin_cos();
+            let (mut xa, mut sa) = (x, s);
+            m.rk4_step_sens_kernel(&mut xa, sc, &mut sa, &u, h);
+            let (xb, sb) = m.rk4_step_sens_sc(&x, sc, &s, &u, h);
+            let bits = |x: &State, s: &Sens| -> Vec<u64> {
+                x.iter()
+                    .chain(s.iter().flatten())
+                    .map(|v| v.to_bits())
+                    .collect()
+            };
+            assert_eq!(bits(&xa, &sa), bits(&xb, &sb), "at {x:?}, {u:?}, h {h}");
+        }
+        eprintln!("AVX2 available: {}", avx2());
     }
 
     #[test]

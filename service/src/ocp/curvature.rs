@@ -54,7 +54,8 @@ impl OcpProblem {
                 let t = k as f64 * self.h() + j as f64 * hs;
                 let hsm = self.sample_curvature(map, &x, sc, t, wt, &offsets);
                 add_congruence(block, &hsm, &sx, NXU);
-                (x, sx) = self.model.rk4_step_sens_sc(&x, sc, &sx, &u, hs);
+                self.model
+                    .rk4_step_sens_in_place(&mut x, sc, &mut sx, &u, hs);
             }
         }
         let xn = Self::state(w, n);

@@ -670,7 +670,8 @@ impl OcpProblem {
             for j in 0..s {
                 let sc = x[2].sin_cos();
                 lin.path[j] = (x, sx, sc);
-                (x, sx) = self.model.rk4_step_sens_sc(&x, sc, &sx, &u, hs);
+                self.model
+                    .rk4_step_sens_in_place(&mut x, sc, &mut sx, &u, hs);
             }
             let t1 = std::time::Instant::now();
             lin.sens_time += (t1 - t0).as_secs_f64();
@@ -738,8 +739,43 @@ impl OcpProblem {
     /// Residuals `sqrt(wt / nb) v risk(p_b)` at state `x` (with sensitivity `sx`) and
     /// their Jacobian rows, then with `moving` the moving ones
     /// `sqrt(wt / nb) (v + v_e) risk_m(p_b, t)` ([`moving_residuals`]); returns their
-    /// sum of squares.
+    /// sum of squares. Compiled for AVX2 where the CPU has it (bit-identical, see
+    /// [`crate::model::avx2`]).
     fn residuals_at(
+        &self,
+        map: &impl RiskField,
+        moving: Option<MovingView<'_>>,
+        at: &Sampled<'_>,
+        offsets: &[f64],
+        r: &mut [f64],
+        jr: &mut [[f64; NXU]],
+    ) -> f64 {
+        #[cfg(target_arch = "x86_64")]
+        if crate::model::avx2() {
+            // SAFETY: the CPU has AVX2.
+            return unsafe { self.residuals_at_avx2(map, moving, at, offsets, r, jr) };
+        }
+        self.residuals_at_kernel(map, moving, at, offsets, r, jr)
+    }
+
+    /// [`OcpProblem::residuals_at_kernel`] compiled for AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn residuals_at_avx2(
+        &self,
+        map: &impl RiskField,
+        moving: Option<MovingView<'_>>,
+        at: &Sampled<'_>,
+        offsets: &[f64],
+        r: &mut [f64],
+        jr: &mut [[f64; NXU]],
+    ) -> f64 {
+        self.residuals_at_kernel(map, moving, at, offsets, r, jr)
+    }
+
+    /// The body of [`OcpProblem::residuals_at`].
+    #[inline(always)]
+    fn residuals_at_kernel(
         &self,
         map: &impl RiskField,
         moving: Option<MovingView<'_>>,
@@ -764,12 +800,12 @@ impl OcpProblem {
             r[b] = c * v * risk;
             acc += r[b] * r[b];
             // d r / d state
+            // d r / d delta = 0: the fifth state row of `sx` does not enter
             let ds = [
                 c * v * g.x,
                 c * v * g.y,
                 c * v * d * (-sn * g.x + cs * g.y),
                 c * risk,
-                0.0,
             ];
             for col in 0..NXU {
                 let mut a = 0.0;
@@ -942,7 +978,6 @@ fn moving_residuals(
             cw * g.y,
             cw * d * (-sn * g.x + cs * g.y),
             c * risk,
-            0.0,
         ];
         for col in 0..NXU {
             let mut a = 0.0;

@@ -215,6 +215,25 @@ impl PowerForm {
         ]
     }
 
+    /// [`PowerForm::eval`] compiled for AVX2 where the CPU has it (bit-identical: the
+    /// same operations in wider vectors, see [`crate::model::avx2`]).
+    #[inline(always)]
+    fn eval_fast<const N: usize>(&self, p: DVec2) -> [f64; 6] {
+        #[cfg(target_arch = "x86_64")]
+        if crate::model::avx2() {
+            // SAFETY: the CPU has AVX2.
+            return unsafe { self.eval_avx2::<N>(p) };
+        }
+        self.eval(p, N)
+    }
+
+    /// [`PowerForm::eval`] compiled for AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn eval_avx2<const N: usize>(&self, p: DVec2) -> [f64; 6] {
+        self.eval(p, N)
+    }
+
     /// The domain `[lo, hi]` in direction `d` (m).
     #[inline(always)]
     fn bounds(&self, d: usize) -> (f64, f64) {
@@ -469,7 +488,7 @@ impl RiskMap {
 impl RiskField for RiskMap {
     fn value_gradient(&self, p: DVec2) -> (f64, DVec2) {
         if let Some(pf) = &self.power {
-            let e = pf.eval(p, 1);
+            let e = pf.eval_fast::<1>(p);
             return (e[0], DVec2::new(e[1], e[2]));
         }
         let (dx, dy, i0, j0) = self.basis_at(p, 1);
@@ -496,6 +515,7 @@ impl RiskField for RiskMap {
 
     fn risk(&self, p: DVec2) -> f64 {
         if let Some(pf) = &self.power {
+            // the value alone gains nothing from AVX2 (measured: the extra call costs more)
             return pf.eval(p, 0)[0];
         }
         let (x, _) = Self::clamp(&self.knots_x, p.x);
@@ -522,7 +542,7 @@ impl RiskField for RiskMap {
 
     fn eval(&self, p: DVec2) -> RiskEval {
         if let Some(pf) = &self.power {
-            let [v, gx, gy, hxx, hxy, hyy] = pf.eval(p, 2);
+            let [v, gx, gy, hxx, hxy, hyy] = pf.eval_fast::<2>(p);
             return RiskEval {
                 value: v,
                 grad: DVec2::new(gx, gy),
@@ -679,6 +699,25 @@ mod tests {
                         }
                     }
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn avx2_evaluation_is_bit_identical_to_the_portable_one() {
+        for (k1, k2) in [(4, 4), (3, 3), (2, 5)] {
+            let map = uniform_map(k1, k2);
+            let pf = map.power.as_ref().unwrap();
+            let mut seed = 13;
+            for _ in 0..2000 {
+                let p = DVec2::new(
+                    -3.5 + 8.0 * pseudo_random(&mut seed),
+                    -1.5 + 4.5 * pseudo_random(&mut seed),
+                );
+                let bits = |e: [f64; 6]| e.map(f64::to_bits);
+                assert_eq!(bits(pf.eval_fast::<0>(p)), bits(pf.eval(p, 0)), "{p}");
+                assert_eq!(bits(pf.eval_fast::<1>(p)), bits(pf.eval(p, 1)), "{p}");
+                assert_eq!(bits(pf.eval_fast::<2>(p)), bits(pf.eval(p, 2)), "{p}");
             }
         }
     }

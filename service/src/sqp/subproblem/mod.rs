@@ -301,7 +301,7 @@ impl BudgetBlocks {
             self.j.extend_from_slice(&at.lin.jr[rows.clone()]);
             self.r.clear();
             self.r.extend_from_slice(&at.lin.r[rows]);
-            let (rk, qtr, pp) = compress(&mut self.j, &mut self.r, width, &mut self.v);
+            let (rk, qtr, pp) = compress_fast(&mut self.j, &mut self.r, width, &mut self.v);
             perp2 += pp;
             put(k, width, &rk, &qtr);
         }
@@ -311,11 +311,40 @@ impl BudgetBlocks {
     }
 }
 
+/// [`compress`], compiled for AVX2 where the CPU has it (bit-identical: the same
+/// operations in wider vectors, see [`crate::model::avx2`]).
+fn compress_fast(
+    j: &mut [[f64; NXU]],
+    r: &mut [f64],
+    width: usize,
+    v: &mut Vec<f64>,
+) -> ([[f64; NXU]; NXU], [f64; NXU], f64) {
+    #[cfg(target_arch = "x86_64")]
+    if crate::model::avx2() {
+        // SAFETY: the CPU has AVX2.
+        return unsafe { compress_avx2(j, r, width, v) };
+    }
+    compress(j, r, width, v)
+}
+
+/// [`compress`] compiled for AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn compress_avx2(
+    j: &mut [[f64; NXU]],
+    r: &mut [f64],
+    width: usize,
+    v: &mut Vec<f64>,
+) -> ([[f64; NXU]; NXU], [f64; NXU], f64) {
+    compress(j, r, width, v)
+}
+
 /// Householder QR of one block's residual Jacobian `J_k` (rows `j`, first `width`
 /// columns): returns `R_k` (upper triangular, rows beyond the row count are 0), `Q_k' r_k`
 /// (first `width` entries) and `||(I - Q_k Q_k') r_k||^2`, so that
 /// `||r_k + J_k d||^2 = ||Q_k' r_k + R_k d||^2 + perp`. This shrinks OCP2's cone from one
 /// row per residual to `7N + 5` rows; J is overwritten.
+#[inline(always)]
 pub(crate) fn compress(
     j: &mut [[f64; NXU]],
     r: &mut [f64],

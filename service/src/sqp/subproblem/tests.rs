@@ -39,6 +39,46 @@ fn compress_preserves_the_gauss_newton_model() {
     assert!((full - comp).abs() < 1e-10 * full, "{full} vs {comp}");
 }
 
+/// The AVX2 build of [`compress`] gives the same bits as the portable one (on a CPU
+/// without AVX2 both are the portable one).
+#[test]
+fn compress_fast_is_bit_identical_to_compress() {
+    for (m, width, scale) in [
+        (20, NXU, 1.0),
+        (40, NXU, 1e-3),
+        (4, NX, 1.0),
+        (12, NXU, 1e-160),
+    ] {
+        let mut j = vec![[0.0; NXU]; m];
+        let mut r = vec![0.0; m];
+        for (i, row) in j.iter_mut().enumerate() {
+            for (c, v) in row.iter_mut().enumerate() {
+                *v = scale * ((i * 5 + 3 * c * c + i * c) as f64 * 0.61).sin();
+            }
+            r[i] = scale * (i as f64 * 0.43).cos();
+        }
+        let (mut j2, mut r2) = (j.clone(), r.clone());
+        let a = compress(&mut j, &mut r, width, &mut Vec::new());
+        let b = compress_fast(&mut j2, &mut r2, width, &mut Vec::new());
+        let bits = |(rk, qtr, perp): &([[f64; NXU]; NXU], [f64; NXU], f64)| {
+            let mut v: Vec<u64> = rk.iter().flatten().map(|x| x.to_bits()).collect();
+            v.extend(qtr.iter().map(|x| x.to_bits()));
+            v.push(perp.to_bits());
+            v
+        };
+        assert_eq!(
+            bits(&a),
+            bits(&b),
+            "{m} rows, width {width}, scale {scale:e}"
+        );
+        assert_eq!(
+            (j.concat(), r),
+            (j2.concat(), r2),
+            "{m} rows: the overwritten block"
+        );
+    }
+}
+
 /// A block of residuals near 1e-160 (free road: the fitted map's risk along the path)
 /// compresses to the same R and Q'r as the block at 1 scaled by 1e-160 (up to
 /// rounding), with no NaN. Before the columns were scaled, `v'v` underflowed, `2 / v'v`
