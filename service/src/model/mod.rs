@@ -499,6 +499,20 @@ mod tests {
     }
 
     /// Deterministic uniform numbers in [0, 1) (xorshift64*).
+    /// A state and control over the ranges the RK4 tests cover (positions +-50 m,
+    /// headings +-10 rad, speeds 0-30 m/s, steering +-0.5 rad, accelerations +-5 m/s^2).
+    fn random_step_input(rng: &mut u64) -> (State, Control) {
+        let mut r = || uniform(rng);
+        let x = [
+            100.0 * r() - 50.0,
+            100.0 * r() - 50.0,
+            20.0 * r() - 10.0,
+            30.0 * r(),
+            1.0 * r() - 0.5,
+        ];
+        (x, [10.0 * r() - 5.0, 1.0 * r() - 0.5])
+    }
+
     fn uniform(state: &mut u64) -> f64 {
         *state ^= *state >> 12;
         *state ^= *state << 25;
@@ -614,15 +628,8 @@ mod tests {
         let mut rng = 0x1234_5678_9abc_def1u64;
         let mut worst = 0.0f64;
         for _ in 0..20_000 {
+            let (x, u) = random_step_input(&mut rng);
             let mut r = || uniform(&mut rng);
-            let x = [
-                100.0 * r() - 50.0,
-                100.0 * r() - 50.0,
-                20.0 * r() - 10.0,
-                30.0 * r(),
-                1.0 * r() - 0.5,
-            ];
-            let u = [10.0 * r() - 5.0, 1.0 * r() - 0.5];
             // steps up to 0.1 s: heading increments beyond the bound occur too
             let h = 0.1 * r();
             let s0 = sens_identity();
@@ -648,15 +655,8 @@ mod tests {
         let m = car();
         let mut rng = 0x0bad_cafe_1234_5678u64;
         for _ in 0..20_000 {
+            let (x, u) = random_step_input(&mut rng);
             let mut r = || uniform(&mut rng);
-            let x = [
-                100.0 * r() - 50.0,
-                100.0 * r() - 50.0,
-                20.0 * r() - 10.0,
-                30.0 * r(),
-                1.0 * r() - 0.5,
-            ];
-            let u = [10.0 * r() - 5.0, 1.0 * r() - 0.5];
             let h = 0.1 * r();
             let mut s = sens_identity();
             for row in s.iter_mut() {

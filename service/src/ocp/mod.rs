@@ -81,6 +81,17 @@ pub struct Bounds {
     pub v_min: f64,
 }
 
+impl Bounds {
+    /// How far (m) position `(x, y)` lies outside the node position bounds; negative
+    /// inside, by the distance to the nearest bound.
+    pub fn position_excess_at(&self, x: f64, y: f64) -> f64 {
+        (self.x[0] - x)
+            .max(x - self.x[1])
+            .max(self.y[0] - y)
+            .max(y - self.y[1])
+    }
+}
+
 /// The discretised two-level OCP of one scenario: model, bounds, horizon, quadrature.
 #[derive(Debug, Clone, PartialEq)]
 pub struct OcpProblem {
@@ -844,12 +855,7 @@ impl OcpProblem {
         let mut e: f64 = 0.0;
         for k in 1..=self.intervals {
             let x = Self::state(w, k);
-            e = e
-                .max(b.x[0] - x[0])
-                .max(x[0] - b.x[1])
-                .max(b.y[0] - x[1])
-                .max(x[1] - b.y[1])
-                .max(b.v_min - x[3]);
+            e = e.max(b.position_excess_at(x[0], x[1])).max(b.v_min - x[3]);
         }
         e.max(0.0)
     }

@@ -182,16 +182,7 @@ impl Factor {
             let o = NXU * k;
             z[o..o + NX].copy_from_slice(&x);
             let (pk, pv) = (&self.pm[k], &self.p[0][k]);
-            let pik: &mut [f64; NX] = pi[NX * k..]
-                .first_chunk_mut()
-                .expect("pi has 5N + 5 entries");
-            for i in 0..NX {
-                let mut v = pv[i];
-                for j in 0..NX {
-                    v += pk[i][j] * x[j];
-                }
-                pik[i] = -v;
-            }
+            costate(pk, pv, &x, &mut pi[NX * k..]);
             if k == n {
                 break;
             }
@@ -291,16 +282,7 @@ impl Factor {
             for (r, (z, pi)) in out.iter_mut().enumerate() {
                 let (x, pv) = (&x[r], &self.p[r][k]);
                 z[o..o + NX].copy_from_slice(x);
-                let pik: &mut [f64; NX] = pi[NX * k..]
-                    .first_chunk_mut()
-                    .expect("pi has 5N + 5 entries");
-                for i in 0..NX {
-                    let mut v = pv[i];
-                    for j in 0..NX {
-                        v += pk[i][j] * x[j];
-                    }
-                    pik[i] = -v;
-                }
+                costate(pk, pv, x, &mut pi[NX * k..]);
             }
             if k == n {
                 break;
@@ -384,5 +366,18 @@ fn ldlt(l: &Mat5, d: &[f64; NX], p: &mut Mat5) {
             p[i][j] = v;
             p[j][i] = v;
         }
+    }
+}
+
+/// The costate `pi_k = -(P_k x_k + p_k)` of stage `k` into the first `NX` entries of `pi`.
+#[inline(always)]
+fn costate(pk: &[[f64; NX]; NX], pv: &[f64; NX], x: &[f64; NX], pi: &mut [f64]) {
+    let pik: &mut [f64; NX] = pi.first_chunk_mut().expect("pi has 5N + 5 entries");
+    for i in 0..NX {
+        let mut v = pv[i];
+        for j in 0..NX {
+            v += pk[i][j] * x[j];
+        }
+        pik[i] = -v;
     }
 }

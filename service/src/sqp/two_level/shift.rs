@@ -140,10 +140,7 @@ fn signed_position_excess(p: &OcpProblem, w: &[f64]) -> f64 {
     (1..=p.intervals())
         .map(|k| {
             let x = OcpProblem::state(w, k);
-            (b.x[0] - x[0])
-                .max(x[0] - b.x[1])
-                .max(b.y[0] - x[1])
-                .max(x[1] - b.y[1])
+            b.position_excess_at(x[0], x[1])
         })
         .fold(f64::NEG_INFINITY, f64::max)
 }
