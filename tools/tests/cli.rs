@@ -815,26 +815,14 @@ fn max_line_distance(rpr: &Path, line: &[[f64; 2]]) -> (f64, f64) {
     far
 }
 
-/// A reference line longer than the wire carries (741 points 0.1 m apart: a sine
-/// 1.5 m high and 40 m long along a free road 10 m wide) goes as windows as the ego
-/// drives (4 s at 8 m/s, past the first window's end at x = 25 m): more than one
-/// window is sent and taken (the service's counters), and every plan's nodes stay
-/// near the line (measured: at most 0.78 m, 3 windows). With only the first window
-/// (as `--resend-line-at 1` leaves it until the ego is past its end) the plans' tails
-/// run on along its last direction, off the line (4.35 m).
-#[test]
-fn replay_sends_a_long_reference_line_in_windows_and_the_plans_stay_near_it() {
+/// A free road 10 m wide along x (-5..75 m) with no objects, the ego at the origin at
+/// 8 m/s heading `phi` (its `v_ref` too), and `line` as its `ego.reference_line`;
+/// written as `NAME.json` in `dir`, returned as `stream`'s source argument.
+fn free_road_scenario(dir: &Scratch, name: &str, phi: f64, line: &[[f64; 2]]) -> String {
     use riskplan_types::geometry::Shape;
     use riskplan_types::scenario::Area;
-    let dir = Scratch::new("replay-windows");
-    let (amp, wave) = (1.5, 40.0);
-    let y = |x: f64| amp * (std::f64::consts::TAU * x / wave).sin();
-    let line: Vec<[f64; 2]> = (0..741)
-        .map(|i| -2.0 + 0.1 * f64::from(i))
-        .map(|x| [x, y(x)])
-        .collect();
     let mut s = paper_case(1).expect("case");
-    s.name = "long-line".into();
+    s.name = name.into();
     s.area = Area {
         x_min: -5.0,
         x_max: 75.0,
@@ -847,13 +835,32 @@ fn replay_sends_a_long_reference_line_in_windows_and_the_plans_stay_near_it() {
         heading: 0.0,
     }];
     s.objects.clear();
-    (s.ego.x, s.ego.y, s.ego.v, s.ego.delta) = (0.0, 0.0, 8.0, 0.0);
-    s.ego.phi = (amp * std::f64::consts::TAU / wave).atan();
+    (s.ego.x, s.ego.y, s.ego.v, s.ego.delta, s.ego.phi) = (0.0, 0.0, 8.0, 0.0, phi);
     s.ego.v_ref = Some(8.0);
-    s.reference_line = Some(line.clone());
-    let file = dir.path("long-line.json");
+    s.reference_line = Some(line.to_vec());
+    let file = dir.path(&format!("{name}.json"));
     std::fs::write(&file, s.to_json_string_pretty().expect("json")).expect("scenario file");
-    let source = [file.to_string_lossy().into_owned()];
+    file.to_string_lossy().into_owned()
+}
+
+/// A reference line longer than the wire carries (741 points 0.1 m apart: a sine
+/// 1.5 m high and 40 m long along a free road 10 m wide) goes as windows as the ego
+/// drives (4 s at 8 m/s, past the first window's end at x = 25 m): more than one
+/// window is sent and taken (the service's counters), and every plan's nodes stay
+/// near the line (measured: at most 0.78 m, 3 windows). With only the first window
+/// (as `--resend-line-at 1` leaves it until the ego is past its end) the plans' tails
+/// run on along its last direction, off the line (4.35 m).
+#[test]
+fn replay_sends_a_long_reference_line_in_windows_and_the_plans_stay_near_it() {
+    let dir = Scratch::new("replay-windows");
+    let (amp, wave) = (1.5, 40.0);
+    let y = |x: f64| amp * (std::f64::consts::TAU * x / wave).sin();
+    let line: Vec<[f64; 2]> = (0..741)
+        .map(|i| -2.0 + 0.1 * f64::from(i))
+        .map(|x| [x, y(x)])
+        .collect();
+    let phi = (amp * std::f64::consts::TAU / wave).atan();
+    let source = [free_road_scenario(&dir, "long-line", phi, &line)];
     let (_, rpr, text) = replay_closed_loop(&source, "long-line", "4", &dir, "a", &[]);
     // "... N windows sent (the service counted N received, 0 refused)"
     let count = |after: &str| -> u64 {
@@ -891,5 +898,93 @@ fn replay_sends_a_long_reference_line_in_windows_and_the_plans_stay_near_it() {
     assert!(
         off > 2.0 * worst.max(0.5),
         "a late window leaves the line: {off} m vs {worst} m"
+    );
+}
+
+/// `stream` and `replay --spawn` of a 3 s closed loop on `free_road_scenario(line)`
+/// when the replay fails: its stderr (the test fails if it succeeds or panics).
+fn failing_line_replay(dir: &Scratch, name: &str, line: &[[f64; 2]]) -> String {
+    let source = [free_road_scenario(dir, name, 0.0, line)];
+    let rps = dir.path(&format!("{name}.rps"));
+    run(riskplan()
+        .arg("stream")
+        .args(&source)
+        .arg("--closed-loop")
+        .args(["--rate", "10", "--duration", "3", "--out"])
+        .arg(&rps));
+    let _one = serial();
+    let o = riskplan()
+        .arg("replay")
+        .arg(&rps)
+        .args(["--spawn", "--as-fast-as-possible", "--quiet"])
+        .args(["--instance", &format!("cli-{}", unique())])
+        .arg("--service-bin")
+        .arg(service_bin())
+        .args(["--budget-ms", "5000", "--timeout", "20"])
+        .env("RUST_BACKTRACE", "0")
+        .output()
+        .expect("running riskplan");
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    eprintln!("{name}: {}\n{err}", o.status);
+    assert!(!o.status.success(), "{name}: the replay must fail: {err}");
+    assert!(!err.contains("panicked"), "{name}: {err}");
+    err
+}
+
+/// The frame number after "before frame " in `err`.
+fn frame_in(err: &str) -> usize {
+    let at = err.find("before frame ").expect("a frame") + "before frame ".len();
+    let digits: String = err[at..].chars().take_while(char::is_ascii_digit).collect();
+    digits
+        .parse()
+        .unwrap_or_else(|_| panic!("a frame number in {err}"))
+}
+
+/// A long line the scenario file allows (finite points, at least two distinct) whose
+/// second window the planner refuses: the replay sends the first window (points
+/// 16..272, to x = 25 m) before frame 0; the second, due once the ego has driven half
+/// of it, holds (a) a vertex where the line turns straight back (a hairpin with no
+/// radius at x = 28 m: the service refuses it, `Degenerate`) or (b) a point left in
+/// another frame's coordinates (UTM, 4.6e6 m: the client refuses it before sending,
+/// `NonFinite`). Either way the replay stops at that window, mid-way, with an error
+/// that names the window, its points of `ego.reference_line`, the frame, the reason
+/// and the point to fix; no panic, no hang.
+#[test]
+fn a_refused_reference_line_window_ends_the_replay_with_an_error_naming_it() {
+    let dir = Scratch::new("replay-refused-window");
+    let x = |i: i32| f64::from(i - 20) / 10.0;
+    // (a) along +x to point 300 (x = 28 m), straight back to x = 20 m, then to the left
+    let mut hairpin: Vec<[f64; 2]> = (0..=300).map(|i| [x(i), 0.0]).collect();
+    hairpin.extend((1..=80).map(|i| [x(300 - i), 0.0]));
+    hairpin.extend((1..=120).map(|i| [20.0, f64::from(i) / 10.0]));
+    let err = failing_line_replay(&dir, "hairpin", &hairpin);
+    for want in [
+        "the service refused window 2 of the scenario's reference line",
+        "of 501) before frame",
+        "Degenerate (the line turns straight back",
+        "at ego.reference_line[300] = [28, 0]",
+        "fix the scenario's ego.reference_line",
+    ] {
+        assert!(err.contains(want), "{want:?} in {err}");
+    }
+    assert!(
+        frame_in(&err) > 0,
+        "refused mid-way, not at the start: {err}"
+    );
+    // (b) a straight line with point 350 (x = 33 m) in UTM coordinates
+    let mut utm: Vec<[f64; 2]> = (0..741).map(|i| [x(i), 0.0]).collect();
+    utm[350] = [4.6e6, 5.3e6];
+    let err = failing_line_replay(&dir, "utm", &utm);
+    for want in [
+        "the client (before sending) refused window 2 of the scenario's reference line",
+        "of 741) before frame",
+        "NonFinite (a point is not finite or farther than 1000000 m",
+        "at ego.reference_line[350] = [4600000, 5300000]",
+    ] {
+        assert!(err.contains(want), "{want:?} in {err}");
+    }
+    assert!(
+        frame_in(&err) > 0,
+        "refused mid-way, not at the start: {err}"
     );
 }

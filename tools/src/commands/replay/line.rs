@@ -7,15 +7,22 @@
 //! from just behind the ego forward; once the ego has driven a part (`--resend-line-at`)
 //! of the window's length, the next window goes. Not every frame: a changed line makes
 //! the planner's next solve cold. Each line waits for the service's acknowledgement,
-//! so the next state is planned with it; a refused line is an error.
+//! so the next state is planned with it; a refused line ends the replay with an error
+//! naming the window, its points of `ego.reference_line`, the reason and the point to
+//! fix. A scenario file allows lines the planner refuses only in a window (a vertex
+//! where the line turns straight back, a point beyond the wire's coordinate bound), so
+//! a later window can be refused after the first was taken.
 
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use glam::DVec2;
-use riskplan_client::PlannerClient;
+use riskplan_client::{ClientError, PlannerClient};
+use riskplan_service::ocp::{DEFAULT_OFFSET_CAP, ReferenceLine};
 use riskplan_types::scenario::Scenario;
-use riskplan_types::wire::{MAX_REFERENCE_POINTS, PlannerStatus, ReferenceLineStatus};
+use riskplan_types::wire::{
+    MAX_REFERENCE_COORDINATE, MAX_REFERENCE_POINTS, PlannerStatus, ReferenceLineStatus,
+};
 
 /// Points of the line kept behind the vertex nearest the ego (so the line covers it).
 const BEHIND: usize = 4;
@@ -152,17 +159,40 @@ impl LineFeed {
     }
 
     /// Sends `line[first..]` (at most the wire's capacity; none: a clear) and waits
-    /// for the service to apply it.
+    /// for the service to apply it. A window refused (by the client before sending, or
+    /// by the service) is an error naming it, see [`refusal`].
     fn send(&mut self, client: &mut PlannerClient, frame: usize, first: usize) -> Result<()> {
         let before = client.status()?.map_or(0, |st| st.reference_lines_received);
         let part = match self.line.is_empty() {
             true => &[][..],
             false => &self.line[first..(first + MAX_REFERENCE_POINTS).min(self.line.len())],
         };
+        let refused = |by: &str, status: Option<ReferenceLineStatus>, code: u32| Refused {
+            by: by.to_string(),
+            window: self.sent.len() + 1,
+            first,
+            part,
+            total: self.line.len(),
+            frame,
+            status,
+            code,
+        };
         let sequence = match part.is_empty() {
-            false => client
-                .send_reference_line(part)
-                .with_context(|| format!("sending the reference line before frame {frame}"))?,
+            false => match client.send_reference_line(part) {
+                Ok(sequence) => sequence,
+                Err(ClientError::InvalidReferenceLine { status, .. }) => {
+                    bail!(refusal(&refused(
+                        "the client (before sending)",
+                        Some(status),
+                        status.code()
+                    )))
+                }
+                Err(e) => {
+                    return Err(anyhow::Error::new(e)).with_context(|| {
+                        format!("sending the reference line before frame {frame}")
+                    });
+                }
+            },
             true => client
                 .clear_reference_line()
                 .context("clearing the service's reference line")?,
@@ -174,14 +204,10 @@ impl LineFeed {
             .with_context(|| {
                 format!("waiting for the service to take the reference line before frame {frame}")
             })?;
-        match ReferenceLineStatus::from_u32(st.last_reference_line_status) {
+        let code = st.last_reference_line_status;
+        match ReferenceLineStatus::from_u32(code) {
             Some(status) if status.is_applied() => {}
-            status => bail!(
-                "the service refused the reference line (points {first}..{} of the \
-                 scenario's {}) before frame {frame}: {status:?}",
-                first + part.len(),
-                self.line.len()
-            ),
+            status => bail!(refusal(&refused("the service", status, code))),
         }
         self.start = first;
         self.len = part.len();
@@ -201,6 +227,90 @@ impl LineFeed {
             st.reference_lines_received.saturating_sub(self.before.0),
             st.reference_lines_rejected.saturating_sub(self.before.1),
         )
+    }
+}
+
+/// A window of the scenario's line that was refused.
+struct Refused<'a> {
+    /// Who refused it: the client (its checks, before sending) or the service.
+    by: String,
+    /// Its number (1: the first window).
+    window: usize,
+    /// Index of its first point in the scenario's line, its points, the line's length.
+    first: usize,
+    part: &'a [[f64; 2]],
+    total: usize,
+    /// The frame before whose state it was sent.
+    frame: usize,
+    /// Why (`None`: a status code this build does not know, `code`).
+    status: Option<ReferenceLineStatus>,
+    code: u32,
+}
+
+/// The error of a refused window, in the scenario's terms: which window (its points of
+/// `ego.reference_line`), before which frame, why and, where it can be found, at which
+/// point of the scenario's line, so the user knows what to fix.
+fn refusal(r: &Refused) -> String {
+    let why = match r.status {
+        None => format!(
+            "status code {} that this riskplan does not know (is the service newer?)",
+            r.code
+        ),
+        Some(status) => {
+            let at = offending_point(r.part, status)
+                .map(|i| {
+                    let [x, y] = r.part[i];
+                    format!(", at ego.reference_line[{}] = [{x}, {y}]", r.first + i)
+                })
+                .unwrap_or_default();
+            format!("{status:?} ({}{at})", meaning(status))
+        }
+    };
+    format!(
+        "{} refused window {} of the scenario's reference line (ego.reference_line points \
+         {}..{} of {}) before frame {}: {why}; the replay stops here: fix the scenario's \
+         ego.reference_line there (or remove it) and make the stream again",
+        r.by,
+        r.window,
+        r.first,
+        r.first + r.part.len(),
+        r.total,
+        r.frame,
+    )
+}
+
+/// What a refusing [`ReferenceLineStatus`] means for the line's author.
+fn meaning(status: ReferenceLineStatus) -> String {
+    match status {
+        ReferenceLineStatus::Accepted | ReferenceLineStatus::Cleared => "taken".into(),
+        ReferenceLineStatus::VersionMismatch => {
+            "the service speaks another wire version: run this riskplan's service".into()
+        }
+        ReferenceLineStatus::NonFinite => {
+            format!("a point is not finite or farther than {MAX_REFERENCE_COORDINATE} m")
+        }
+        ReferenceLineStatus::TooFewPoints => "fewer than 2 distinct points".into(),
+        ReferenceLineStatus::OverCapacity => format!("more than {MAX_REFERENCE_POINTS} points"),
+        ReferenceLineStatus::Degenerate => {
+            "the line turns straight back on itself, leaving no side to offset to".into()
+        }
+    }
+}
+
+/// Index in `part` of the point that makes the planner refuse it with `status`, where
+/// one point does: the first unusable coordinate, or the vertex where the line turns
+/// straight back (found with the planner's own line builder: the shortest refused
+/// prefix ends one point after it). Runs only for a refused window.
+fn offending_point(part: &[[f64; 2]], status: ReferenceLineStatus) -> Option<usize> {
+    match status {
+        ReferenceLineStatus::NonFinite => part.iter().position(|p| {
+            !p.iter()
+                .all(|c| c.is_finite() && c.abs() <= MAX_REFERENCE_COORDINATE)
+        }),
+        ReferenceLineStatus::Degenerate => (3..=part.len())
+            .find(|&n| ReferenceLine::new(&part[..n], DEFAULT_OFFSET_CAP).is_err())
+            .map(|n| n - 2),
+        _ => None,
     }
 }
 
@@ -272,5 +382,50 @@ mod tests {
             line.len() - MAX_REFERENCE_POINTS,
             "a full window to the end"
         );
+    }
+
+    #[test]
+    fn a_refused_window_is_named_with_the_point_to_fix() {
+        // along +x to x = 10, then straight back at point 10
+        let mut line: Vec<[f64; 2]> = (0..=10).map(|i| [f64::from(i), 0.0]).collect();
+        line.extend([[9.0, 0.0], [9.0, 5.0]]);
+        let at = offending_point(&line[2..], ReferenceLineStatus::Degenerate);
+        assert_eq!(at, Some(8), "point 10 of the line, 8 of the window from 2");
+        let mut far = line.clone();
+        far[7] = [2.0e6, 0.0];
+        assert_eq!(
+            offending_point(&far[2..], ReferenceLineStatus::NonFinite),
+            Some(5)
+        );
+        assert_eq!(
+            offending_point(&line, ReferenceLineStatus::OverCapacity),
+            None
+        );
+        let r = Refused {
+            by: "the service".into(),
+            window: 2,
+            first: 2,
+            part: &line[2..],
+            total: line.len(),
+            frame: 7,
+            status: Some(ReferenceLineStatus::Degenerate),
+            code: 6,
+        };
+        let e = refusal(&r);
+        for want in [
+            "the service refused window 2",
+            "ego.reference_line points 2..13 of 13",
+            "before frame 7",
+            "Degenerate (the line turns straight back",
+            "at ego.reference_line[10] = [10, 0]",
+        ] {
+            assert!(e.contains(want), "{want:?} in {e}");
+        }
+        let unknown = refusal(&Refused {
+            status: None,
+            code: 42,
+            ..r
+        });
+        assert!(unknown.contains("status code 42"), "{unknown}");
     }
 }
