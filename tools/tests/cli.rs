@@ -901,9 +901,11 @@ fn replay_sends_a_long_reference_line_in_windows_and_the_plans_stay_near_it() {
     );
 }
 
-/// `stream` and `replay --spawn` of a 3 s closed loop on `free_road_scenario(line)`
-/// when the replay fails: its stderr (the test fails if it succeeds or panics).
-fn failing_line_replay(dir: &Scratch, name: &str, line: &[[f64; 2]]) -> String {
+/// `stream` and `replay --spawn --record` of a 3 s closed loop on
+/// `free_road_scenario(line)` when the replay fails: its stderr and the recording's
+/// answers (the test fails if the replay succeeds or panics, or if the recording is
+/// not a whole one).
+fn failing_line_replay(dir: &Scratch, name: &str, line: &[[f64; 2]]) -> (String, Vec<Answer>) {
     let source = [free_road_scenario(dir, name, 0.0, line)];
     let rps = dir.path(&format!("{name}.rps"));
     run(riskplan()
@@ -920,7 +922,8 @@ fn failing_line_replay(dir: &Scratch, name: &str, line: &[[f64; 2]]) -> String {
         .args(["--instance", &format!("cli-{}", unique())])
         .arg("--service-bin")
         .arg(service_bin())
-        .args(["--budget-ms", "5000", "--timeout", "20"])
+        .args(["--budget-ms", "5000", "--timeout", "20", "--record"])
+        .arg(dir.path(&format!("{name}.rpr")))
         .env("RUST_BACKTRACE", "0")
         .output()
         .expect("running riskplan");
@@ -928,16 +931,20 @@ fn failing_line_replay(dir: &Scratch, name: &str, line: &[[f64; 2]]) -> String {
     eprintln!("{name}: {}\n{err}", o.status);
     assert!(!o.status.success(), "{name}: the replay must fail: {err}");
     assert!(!err.contains("panicked"), "{name}: {err}");
-    err
+    (err, read_recording(&dir.path(&format!("{name}.rpr"))))
 }
 
-/// The frame number after "before frame " in `err`.
-fn frame_in(err: &str) -> usize {
+/// The replay stopped mid-way ("before frame K", K > 0) and its recording holds the
+/// answers to frames 0..K, as the replay says.
+fn assert_stopped_mid_way_recorded(err: &str, answers: &[Answer]) {
     let at = err.find("before frame ").expect("a frame") + "before frame ".len();
     let digits: String = err[at..].chars().take_while(char::is_ascii_digit).collect();
-    digits
-        .parse()
-        .unwrap_or_else(|_| panic!("a frame number in {err}"))
+    let frame: u64 = digits.parse().expect("a frame number");
+    assert!(frame > 0, "refused mid-way, not at the start: {err}");
+    let frames: Vec<u64> = answers.iter().map(|a| a.frame).collect();
+    assert_eq!(frames, (0..frame).collect::<Vec<_>>(), "{err}");
+    let note = format!("holds the {frame} answers before the error");
+    assert!(err.contains(&note), "{note:?} in {err}");
 }
 
 /// A long line the scenario file allows (finite points, at least two distinct) whose
@@ -948,7 +955,8 @@ fn frame_in(err: &str) -> usize {
 /// another frame's coordinates (UTM, 4.6e6 m: the client refuses it before sending,
 /// `NonFinite`). Either way the replay stops at that window, mid-way, with an error
 /// that names the window, its points of `ego.reference_line`, the frame, the reason
-/// and the point to fix; no panic, no hang.
+/// and the point to fix; no panic, no hang; its recording ends with the answers to
+/// the frames before (a whole file, as `inspect` and `export` read it).
 #[test]
 fn a_refused_reference_line_window_ends_the_replay_with_an_error_naming_it() {
     let dir = Scratch::new("replay-refused-window");
@@ -957,7 +965,7 @@ fn a_refused_reference_line_window_ends_the_replay_with_an_error_naming_it() {
     let mut hairpin: Vec<[f64; 2]> = (0..=300).map(|i| [x(i), 0.0]).collect();
     hairpin.extend((1..=80).map(|i| [x(300 - i), 0.0]));
     hairpin.extend((1..=120).map(|i| [20.0, f64::from(i) / 10.0]));
-    let err = failing_line_replay(&dir, "hairpin", &hairpin);
+    let (err, answers) = failing_line_replay(&dir, "hairpin", &hairpin);
     for want in [
         "the service refused window 2 of the scenario's reference line",
         "of 501) before frame",
@@ -967,14 +975,11 @@ fn a_refused_reference_line_window_ends_the_replay_with_an_error_naming_it() {
     ] {
         assert!(err.contains(want), "{want:?} in {err}");
     }
-    assert!(
-        frame_in(&err) > 0,
-        "refused mid-way, not at the start: {err}"
-    );
+    assert_stopped_mid_way_recorded(&err, &answers);
     // (b) a straight line with point 350 (x = 33 m) in UTM coordinates
     let mut utm: Vec<[f64; 2]> = (0..741).map(|i| [x(i), 0.0]).collect();
     utm[350] = [4.6e6, 5.3e6];
-    let err = failing_line_replay(&dir, "utm", &utm);
+    let (err, answers) = failing_line_replay(&dir, "utm", &utm);
     for want in [
         "the client (before sending) refused window 2 of the scenario's reference line",
         "of 741) before frame",
@@ -983,8 +988,5 @@ fn a_refused_reference_line_window_ends_the_replay_with_an_error_naming_it() {
     ] {
         assert!(err.contains(want), "{want:?} in {err}");
     }
-    assert!(
-        frame_in(&err) > 0,
-        "refused mid-way, not at the start: {err}"
-    );
+    assert_stopped_mid_way_recorded(&err, &answers);
 }

@@ -407,7 +407,8 @@ impl Clock {
 
 /// Replays `stream` as `opts` says and returns what it measured. Prints one line
 /// per frame unless `opts.quiet`. The spawned service (if any) is stopped before
-/// returning.
+/// returning. A replay that fails mid-way still ends its recording (`--record`) with
+/// the answers so far, so the file reads as a whole one, and says so.
 pub fn replay(stream: &Path, opts: &ReplayOptions) -> Result<ReplayReport> {
     opts.validate()?;
     let count = count_frames(stream)?;
@@ -423,71 +424,53 @@ pub fn replay(stream: &Path, opts: &ReplayOptions) -> Result<ReplayReport> {
         opts.resend_line_at,
         opts.timeout,
     )?;
-    let mut recorder = open_recorder(&header, &conn.instance, closed_loop, opts)?;
-    let clock = Clock::new(conn.spawned.is_some());
-    let mut start_status = conn.status.map(|s| Baseline::of(&s, 0, 0));
     let pb = progress_bar(count, opts.quiet);
+    let mut run = Run {
+        recorder: open_recorder(&header, &conn.instance, closed_loop, opts)?,
+        pb,
+        clock: Clock::new(conn.spawned.is_some()),
+        closed_loop,
+        start_status: conn.status.map(|s| Baseline::of(&s, 0, 0)),
+        driver: None,
+        frames: Vec::new(),
+        driven_open: Vec::new(),
+        last_frame: None,
+    };
     if !opts.quiet {
-        pb.suspend(|| println!("{}", report::frame_header()));
+        run.pb.suspend(|| println!("{}", report::frame_header()));
     }
     let wall = Instant::now();
-    let mut driver: Option<Driver> = None;
-    let mut frames = Vec::new();
-    let mut driven_open: Vec<DrivenSample> = Vec::new();
-    let mut last_frame: Option<Frame> = None;
-    let mut t_first = None;
-    let mut k = 0usize;
-    while let Some(frame) = reader.next_frame().map_err(|e| e.in_file(stream))? {
-        let t0 = *t_first.get_or_insert(frame.time);
-        if opts.realtime {
-            let due = Duration::from_secs_f64((frame.time - t0).max(0.0));
-            if let Some(wait) = due.checked_sub(wall.elapsed()) {
-                std::thread::sleep(wait);
+    let frames_result = run.frames(&mut reader, stream, &scenario, &mut conn, &mut feed, opts);
+    run.pb.finish_and_clear();
+    let finished = run.recorder.take().map(finish_recording).transpose();
+    if let Err(e) = frames_result {
+        if let Some(path) = &opts.record {
+            let answered = run.frames.iter().filter(|f| f.answer.is_some()).count();
+            match finished {
+                Ok(_) => eprintln!(
+                    "note: the replay stopped after {} frames: the recording {} holds the \
+                     {answered} answers before the error",
+                    run.frames.len(),
+                    path.display()
+                ),
+                Err(f) => eprintln!(
+                    "note: the recording {} could not be finished: {f:#}",
+                    path.display()
+                ),
             }
         }
-        let state = frame_state(&frame, k, closed_loop, &scenario, &mut driver)?;
-        feed.update(&mut conn.client, k, glam::DVec2::new(state[0], state[1]))?;
-        let fr = replay_frame(&mut conn, &clock, &scenario, &frame, k, state, opts)?;
-        if let Some(a) = &fr.answer {
-            if start_status.is_none() {
-                start_status = first_baseline(&mut conn.client, a);
-            }
-            if let Some(d) = driver.as_mut() {
-                d.follow(frame.time, a);
-            }
-            if let Some(rec) = recorder.as_mut() {
-                rec.write_answer(&Answer {
-                    frame: k as u64,
-                    summary: a.clone(),
-                })?;
-            }
-        }
-        if !closed_loop {
-            let control = fr
-                .answer
-                .as_ref()
-                .and_then(|a| a.control(0))
-                .unwrap_or([f64::NAN; 2]);
-            driven_open.push(DrivenSample {
-                t: frame.time,
-                state,
-                control,
-            });
-        }
-        if !opts.quiet {
-            pb.suspend(|| println!("{}", report::frame_line(&fr)));
-        }
-        frames.push(fr);
-        pb.inc(1);
-        last_frame = Some(frame);
-        k += 1;
+        return Err(e);
     }
-    pb.finish_and_clear();
-    if let Some(rec) = recorder {
-        let mut w = rec.finish()?;
-        std::io::Write::flush(&mut w).context("writing the recording")?;
-    }
+    finished?;
     let wall_time = wall.elapsed().as_secs_f64();
+    let Run {
+        start_status,
+        driver,
+        frames,
+        driven_open,
+        last_frame,
+        ..
+    } = run;
     let answered = frames.iter().filter(|f| f.answer.is_some()).count() as u64;
     let service_deadline_misses = start_status
         .as_ref()
@@ -521,6 +504,93 @@ pub fn replay(stream: &Path, opts: &ReplayOptions) -> Result<ReplayReport> {
     };
     drop(conn);
     Ok(report)
+}
+
+/// A replay's frame loop and what it gathered (kept when a frame fails).
+struct Run {
+    /// The recording of `--record`.
+    recorder: Option<RecordingWriter<BufWriter<File>>>,
+    pb: ProgressBar,
+    clock: Clock,
+    closed_loop: bool,
+    /// The planner's counters before the replay's first cycle.
+    start_status: Option<Baseline>,
+    /// The simulated ego (closed loop).
+    driver: Option<Driver>,
+    frames: Vec<FrameResult>,
+    /// The stream's ego states and the first controls planned for them (open loop).
+    driven_open: Vec<DrivenSample>,
+    last_frame: Option<Frame>,
+}
+
+impl Run {
+    /// Replays the stream's frames (the reference line's next window before each
+    /// frame's state when due), recording the answers; stops at the first error.
+    fn frames(
+        &mut self,
+        reader: &mut StreamReader<BufReader<File>>,
+        stream: &Path,
+        scenario: &Scenario,
+        conn: &mut Connection,
+        feed: &mut line::LineFeed,
+        opts: &ReplayOptions,
+    ) -> Result<()> {
+        let wall = Instant::now();
+        let mut t_first = None;
+        let mut k = 0usize;
+        while let Some(frame) = reader.next_frame().map_err(|e| e.in_file(stream))? {
+            let t0 = *t_first.get_or_insert(frame.time);
+            if opts.realtime {
+                let due = Duration::from_secs_f64((frame.time - t0).max(0.0));
+                if let Some(wait) = due.checked_sub(wall.elapsed()) {
+                    std::thread::sleep(wait);
+                }
+            }
+            let state = frame_state(&frame, k, self.closed_loop, scenario, &mut self.driver)?;
+            feed.update(&mut conn.client, k, glam::DVec2::new(state[0], state[1]))?;
+            let fr = replay_frame(conn, &self.clock, scenario, &frame, k, state, opts)?;
+            if let Some(a) = &fr.answer {
+                if self.start_status.is_none() {
+                    self.start_status = first_baseline(&mut conn.client, a);
+                }
+                if let Some(d) = self.driver.as_mut() {
+                    d.follow(frame.time, a);
+                }
+                if let Some(rec) = self.recorder.as_mut() {
+                    rec.write_answer(&Answer {
+                        frame: k as u64,
+                        summary: a.clone(),
+                    })?;
+                }
+            }
+            if !self.closed_loop {
+                let control = fr
+                    .answer
+                    .as_ref()
+                    .and_then(|a| a.control(0))
+                    .unwrap_or([f64::NAN; 2]);
+                self.driven_open.push(DrivenSample {
+                    t: frame.time,
+                    state,
+                    control,
+                });
+            }
+            if !opts.quiet {
+                self.pb.suspend(|| println!("{}", report::frame_line(&fr)));
+            }
+            self.frames.push(fr);
+            self.pb.inc(1);
+            self.last_frame = Some(frame);
+            k += 1;
+        }
+        Ok(())
+    }
+}
+
+/// Writes the recording's end marker and flushes it.
+fn finish_recording(rec: RecordingWriter<BufWriter<File>>) -> Result<()> {
+    let mut w = rec.finish()?;
+    std::io::Write::flush(&mut w).context("writing the recording")
 }
 
 /// The recording writer of `--record`, its header naming the replay's mode.
