@@ -266,10 +266,19 @@ fn refusal(r: &Refused) -> String {
             format!("{status:?} ({}{at})", meaning(status))
         }
     };
+    // the line's own faults are the scenario's to fix; the others are a service of
+    // another build (the replay cuts windows to the wire's capacity)
+    let fix = match r.status {
+        Some(
+            ReferenceLineStatus::NonFinite
+            | ReferenceLineStatus::TooFewPoints
+            | ReferenceLineStatus::Degenerate,
+        ) => "fix the scenario's ego.reference_line there (or remove it) and make the stream again",
+        _ => "replay with --spawn (this riskplan's own service) or update the running service",
+    };
     format!(
         "{} refused window {} of the scenario's reference line (ego.reference_line points \
-         {}..{} of {}) before frame {}: {why}; the replay stops here: fix the scenario's \
-         ego.reference_line there (or remove it) and make the stream again",
+         {}..{} of {}) before frame {}: {why}; the replay stops here: {fix}",
         r.by,
         r.window,
         r.first,
@@ -427,5 +436,10 @@ mod tests {
             ..r
         });
         assert!(unknown.contains("status code 42"), "{unknown}");
+        assert!(unknown.contains("replay with --spawn"), "{unknown}");
+        assert!(
+            e.contains("fix the scenario's ego.reference_line there"),
+            "{e}"
+        );
     }
 }
