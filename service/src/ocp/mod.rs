@@ -553,6 +553,22 @@ impl OcpProblem {
     /// J1 and J2 are evaluated on the same RK4 substep states (so the defects are 0).
     /// Bit-identical to the two calls, at half the integration work.
     pub fn simulate_evaluate(&self, x0: &State, w: &mut [f64], map: &impl RiskField) -> Evaluation {
+        // (no limit: never None)
+        self.simulate_evaluate_below(x0, w, map, f64::INFINITY)
+            .unwrap_or_default()
+    }
+
+    /// [`OcpProblem::simulate_evaluate`] that gives up as soon as the J1 summed so far
+    /// (after an interval, and at the end) exceeds `limit`: `None` then (exactly when
+    /// J1 > limit: J1 is a sum of non-negative terms), with `w`'s node states partly
+    /// written; otherwise the result of `simulate_evaluate`, bit for bit.
+    pub fn simulate_evaluate_below(
+        &self,
+        x0: &State,
+        w: &mut [f64],
+        map: &impl RiskField,
+        limit: f64,
+    ) -> Option<Evaluation> {
         let s = self.substeps();
         let h = self.h();
         let hs = h / s as f64;
@@ -573,6 +589,9 @@ impl OcpProblem {
                 }
                 x = self.model.rk4_step_sc(&x, sc, &u, hs);
             }
+            if j1 > limit {
+                return None;
+            }
         }
         let n = self.intervals;
         w[Self::xi(n)..Self::xi(n) + NX].copy_from_slice(&x);
@@ -580,12 +599,15 @@ impl OcpProblem {
         if moving.is_some() {
             j1 += 0.5 * hs * moving_cost(moving, &x, x[2].sin_cos(), n as f64 * h, &offsets);
         }
-        Evaluation {
+        if j1 > limit {
+            return None;
+        }
+        Some(Evaluation {
             j1,
             j2: self.j2(w),
             defect_l1: 0.0,
             defect_inf: 0.0,
-        }
+        })
     }
 
     /// Defects, sensitivities, residuals and their Jacobian at `w` into `lin`

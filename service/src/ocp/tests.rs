@@ -224,6 +224,30 @@ fn simulate_linearize_equals_simulate_then_linearize() {
     assert_eq!((la.j1, la.j2), (lb.j1, lb.j2));
 }
 
+/// Up to its limit `simulate_evaluate_below` is `simulate_evaluate`, bit for bit; above
+/// it (the whole J1, or a J1 reached only late in the horizon) it gives up.
+#[test]
+fn simulate_evaluate_below_gives_up_exactly_above_the_limit() {
+    let p = OcpProblem::from_scenario(&case(1)).unwrap();
+    let map = field();
+    let x0 = [26.0, 17.3, 3.1, 18.0, 0.02];
+    let w = test_w(&p);
+    let (mut a, mut b) = (w.clone(), w.clone());
+    let full = p.simulate_evaluate(&x0, &mut a, &map);
+    assert!(full.j1 > 1e-3, "the path should see risk, J1 = {}", full.j1);
+    for limit in [f64::INFINITY, full.j1, 2.0 * full.j1] {
+        b.clone_from(&w);
+        let ev = p.simulate_evaluate_below(&x0, &mut b, &map, limit);
+        assert_eq!(ev, Some(full), "limit {limit}");
+        assert_eq!(a, b, "node states, limit {limit}");
+    }
+    for limit in [0.0, 0.5 * full.j1, full.j1 * (1.0 - 1e-12)] {
+        b.clone_from(&w);
+        let ev = p.simulate_evaluate_below(&x0, &mut b, &map, limit);
+        assert_eq!(ev, None, "limit {limit} < J1 {}", full.j1);
+    }
+}
+
 /// Below its limit `simulate_linearize_below` is `simulate_linearize`, bit for bit; a
 /// limit under J1 (the whole J1, or a J1 only reached late in the horizon) makes it give
 /// up and leave `w` as it was.

@@ -14,6 +14,10 @@ use crate::risk_map::RiskField;
 use crate::sqp::subproblem::{Linearised, StepModel, SubproblemStatus};
 use crate::sqp::{SolveStatus, SqpSettings};
 
+/// The relative margin of [`Level::rejecting_j1`]: far above the rounding of the merit's
+/// few operations (~1e-15), far below any J1 change that matters.
+const REJECT_MARGIN: f64 = 1e-9;
+
 /// The fixed inputs of one level solve.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct LevelCall<'a, M> {
@@ -320,11 +324,13 @@ impl<'s, 'c, M: RiskField> Level<'s, 'c, M> {
         while search.alpha >= set.min_step {
             let alpha = search.alpha;
             search.linearized = alpha == 1.0 && lin_full_step;
-            let ev = self.trial(alpha, search.linearized);
-            let tp = self.point(&ev, &self.st.trial);
-            if armijo_accepts(tp.merit, cur.merit, alpha, dir, set.armijo) {
-                search.accepted = Some(tp);
-                break;
+            let limit = self.rejecting_j1(&cur, alpha, dir);
+            if let Some(ev) = self.trial(alpha, search.linearized, limit) {
+                let tp = self.point(&ev, &self.st.trial);
+                if armijo_accepts(tp.merit, cur.merit, alpha, dir, set.armijo) {
+                    search.accepted = Some(tp);
+                    break;
+                }
             }
             search.alpha *= set.backtrack;
         }
@@ -355,9 +361,27 @@ impl<'s, 'c, M: RiskField> Level<'s, 'c, M> {
         }
     }
 
+    /// A J1 above which a trial of step length `alpha` from `cur` is rejected whatever
+    /// its other terms (Armijo's bound on the merit, whose terms are all >= 0: OCP1's
+    /// merit is at least J1, OCP2's at least `rho_r (J1 - budget)`), with a margin so
+    /// that rounding never turns away a trial the full evaluation would accept.
+    fn rejecting_j1(&self, cur: &Point, alpha: f64, dir: f64) -> f64 {
+        let set = self.call.settings;
+        let bound = cur.merit + set.armijo * alpha * dir + 1e-14 * cur.merit.abs();
+        let limit = match self.stage {
+            Stage::Risk => bound.max(0.0),
+            Stage::Steering if self.st.risk_penalty > 0.0 => {
+                self.call.budget + bound.max(0.0) / self.st.risk_penalty
+            }
+            Stage::Steering => f64::INFINITY,
+        };
+        limit * (1.0 + REJECT_MARGIN)
+    }
+
     /// The trial `w + alpha dw`, simulated from x0 into `trial` and evaluated (or
-    /// linearised into `lin_trial`).
-    fn trial(&mut self, alpha: f64, linearize: bool) -> Costs {
+    /// linearised into `lin_trial`); `None` once its J1 is known to exceed `limit`
+    /// (the trial is rejected, `trial` and `lin_trial` are not usable).
+    fn trial(&mut self, alpha: f64, linearize: bool, limit: f64) -> Option<Costs> {
         let (st, p, map, x0) = (
             &mut *self.st,
             self.call.problem,
@@ -372,9 +396,12 @@ impl<'s, 'c, M: RiskField> Level<'s, 'c, M> {
         let ev = if linearize {
             self.rep.linearizations += 1;
             let lt = &mut st.lin_trial;
-            p.simulate_linearize(x0, &mut st.trial, map, lt);
+            let done = p.simulate_linearize_below(x0, &mut st.trial, map, lt, limit);
             self.rep.sens_time += lt.sens_time;
             self.rep.risk_time += lt.risk_time;
+            if !done {
+                return None;
+            }
             Evaluation {
                 j1: lt.j1,
                 j2: lt.j2,
@@ -382,14 +409,14 @@ impl<'s, 'c, M: RiskField> Level<'s, 'c, M> {
                 defect_inf: lt.defects.iter().fold(0.0f64, |a, v| a.max(v.abs())),
             }
         } else {
-            p.simulate_evaluate(x0, &mut st.trial, map)
+            p.simulate_evaluate_below(x0, &mut st.trial, map, limit)?
         };
-        Costs {
+        Some(Costs {
             j1: ev.j1,
             j2: ev.j2,
             defect_l1: ev.defect_l1,
             defect_inf: ev.defect_inf,
-        }
+        })
     }
 
     /// Takes the accepted trial as the iterate (with its linearisation, if made) and
