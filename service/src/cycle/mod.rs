@@ -464,17 +464,38 @@ impl Planner {
     }
 
     /// The converged solve of what [`Planner::plan`] would solve now: the same map,
-    /// state and warm start, with as many SQP iterations as a cold solve may take and
-    /// no time budget, written into `out`. The planner is left as it was: its next
-    /// `plan` is unchanged. For benchmarks that judge the default iteration budget
+    /// state and warm start, with as many SQP iterations as a cold solve may take, no
+    /// time budget and the cold termination tests only (no warm test on the predicted
+    /// decrease: `warm_tol_j1 = warm_tol_j2 = 0`), written into `out`. The planner is
+    /// left as it was: its next `plan` is unchanged. For benchmarks that judge the default iteration budget
     /// against convergence (`riskplan bench`).
     #[doc(hidden)]
     pub fn plan_converged(&mut self, state: &VehicleState, out: &mut Trajectory) -> SolveReport {
+        self.plan_reference(solve::Reference::Converged, state, out)
+    }
+
+    /// [`Planner::plan_converged`] that keeps the warm termination tests: the plan
+    /// without the warm iteration cap and the time budget.
+    #[cfg(test)]
+    pub(crate) fn plan_uncapped(
+        &mut self,
+        state: &VehicleState,
+        out: &mut Trajectory,
+    ) -> SolveReport {
+        self.plan_reference(solve::Reference::Uncapped, state, out)
+    }
+
+    fn plan_reference(
+        &mut self,
+        reference: solve::Reference,
+        state: &VehicleState,
+        out: &mut Trajectory,
+    ) -> SolveReport {
         let kept = (self.last_state, self.waiting_state, self.map_ahead);
         let snap = self.solver.snapshot();
-        self.solver.converged = true;
+        self.solver.reference = Some(reference);
         let r = self.plan_inner(state, Duration::from_secs(3600), out, true);
-        self.solver.converged = false;
+        self.solver.reference = None;
         self.solver.restore(snap);
         (self.last_state, self.waiting_state, self.map_ahead) = kept;
         r

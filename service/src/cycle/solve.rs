@@ -56,14 +56,38 @@ impl Default for SolveReport {
     }
 }
 
+/// A reference solve of the cycle's problem: as many SQP iterations as a cold solve may
+/// take and no time budget; `Converged` also ends only by the cold termination tests,
+/// `Uncapped` keeps the warm ones (what the iteration cap alone costs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Reference {
+    Converged,
+    #[cfg(test)]
+    Uncapped,
+}
+
+impl Reference {
+    /// The cycle's settings made this reference's.
+    fn adjust(self, settings: &mut SqpSettings) {
+        settings.warm_max_iterations = settings.max_iterations;
+        settings.max_duration = None;
+        if self == Reference::Converged {
+            // converged by the cold tests (stationarity, step): the warm tests on the
+            // predicted decrease would stop it where the plan stopped
+            settings.warm_tol_j1 = 0.0;
+            settings.warm_tol_j2 = 0.0;
+        }
+    }
+}
+
 /// The OCP and the two-level solver for the current area; the solver holds the
 /// warm start (the previous solution, shifted each cycle).
 pub(super) struct Solver {
     config: PlannerConfig,
     solver: Option<TwoLevelSolver>,
-    /// Solve to convergence: a warm solve may take `max_iterations`, without a time
-    /// budget (see [`super::Planner::plan_converged`]).
-    pub(super) converged: bool,
+    /// Solve a reference instead of the cycle's plan (see
+    /// [`super::Planner::plan_converged`]).
+    pub(super) reference: Option<Reference>,
     /// Largest constraint violation accepted as "feasible" (m, rad, m/s).
     feasibility: f64,
     /// The drive objective's reference line (from the wire), also given to the solver
@@ -114,7 +138,7 @@ impl Solver {
         Ok(Self {
             config: config.clone(),
             solver: None,
-            converged: false,
+            reference: None,
             feasibility: crate::sqp::USABLE_VIOLATION,
             line: None,
         })
@@ -207,9 +231,8 @@ impl Solver {
         let bounds = solver.problem().bounds();
         let mut settings = solver.settings().clone();
         settings.max_duration = Some(budget.as_secs_f64().max(1e-4));
-        if self.converged {
-            settings.warm_max_iterations = settings.max_iterations;
-            settings.max_duration = None;
+        if let Some(reference) = self.reference {
+            reference.adjust(&mut settings);
         }
         if solver.set_settings(settings).is_err() {
             return SolveReport {
@@ -323,6 +346,29 @@ fn project(bounds: &Bounds, states: &mut [[f64; 5]], controls: &mut [[f64; 2]]) 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The bench's reference converges by the cold tests, without cap or budget; the
+    /// uncapped one keeps the cycle's termination tests.
+    #[test]
+    fn a_converged_reference_ends_by_the_cold_tests_only() {
+        let cycle = SqpSettings {
+            max_duration: Some(0.4),
+            ..SqpSettings::default()
+        };
+        assert!(cycle.warm_tol_j1 > 0.0 && cycle.warm_tol_j2 > 0.0);
+        let mut converged = cycle.clone();
+        Reference::Converged.adjust(&mut converged);
+        assert_eq!((converged.warm_tol_j1, converged.warm_tol_j2), (0.0, 0.0));
+        let mut uncapped = cycle.clone();
+        Reference::Uncapped.adjust(&mut uncapped);
+        assert_eq!(uncapped.warm_tol_j1, cycle.warm_tol_j1);
+        assert_eq!(uncapped.warm_tol_j2, cycle.warm_tol_j2);
+        for s in [&converged, &uncapped] {
+            assert_eq!(s.warm_max_iterations, cycle.max_iterations);
+            assert_eq!(s.max_duration, None);
+            s.validate().expect("valid");
+        }
+    }
 
     #[test]
     fn published_plans_are_projected_onto_the_bounds() {

@@ -4,8 +4,9 @@
 //!
 //! Before each in-process `plan`, [`riskplan_service::cycle::Planner::plan_converged`]
 //! solves the same problem (same map, same state, same warm start) with as many SQP
-//! iterations as a cold solve may take and no time budget, and leaves the planner as it
-//! was. The plan passes when `J1 <= J1_ref + eps_ref` and `J2 <= 1.05 J2_ref`. The
+//! iterations as a cold solve may take, no time budget and only the cold termination
+//! tests (a warm stop on the predicted decrease would end it where the plan ended), and
+//! leaves the planner as it was. The plan passes when `J1 <= J1_ref + eps_ref` and `J2 <= 1.05 J2_ref`. The
 //! clearance (exact geometry: the car's footprint at each node and 3 points between
 //! nodes against the scenario's true objects, without the clouds' wobble, at the
 //! node's time) is checked for every answer, over IPC and in-process.

@@ -493,8 +493,8 @@ fn settings_line(opts: &BenchOptions, report: &BenchReport) -> String {
 }
 
 /// The real-time targets (issue #19): full cycle over IPC p50 and p99, in-process warm
-/// cycle p99 (ms), the share of published plans that say `Ok` (converged), and the
-/// warm fit p50 (ms).
+/// cycle p99 (ms), the share of published plans of converged quality (against the
+/// quality reference; without it, the share that say `Ok`), and the warm fit p50 (ms).
 pub const TARGETS: Targets = Targets {
     full_p50_ms: 2.0,
     full_p99_ms: 5.0,
@@ -543,15 +543,17 @@ pub(super) fn verdict_line(r: &RunResult) -> String {
             ms(f.inproc.p99) <= t.inproc_p99_ms,
         ),
         match quality_share(r) {
-            // converged, or of converged quality (the reference's bounds)
+            // of converged quality (the reference's bounds): an `Ok` may be a warm
+            // stop on the predicted decrease, which is not convergence by the cold
+            // tests, so the share of `Ok` alone does not meet it
             Some(q) => (
                 format!(
-                    "Ok {:.1} % or quality {:.1} % >= {} %",
+                    "Ok {:.1} %, quality {:.1} % >= {} %",
                     100.0 * ok,
                     100.0 * q,
                     100.0 * t.ok_share
                 ),
-                ok >= t.ok_share || q >= t.ok_share,
+                q >= t.ok_share,
             ),
             None => (
                 format!("Ok {:.1} % >= {} %", 100.0 * ok, 100.0 * t.ok_share),
