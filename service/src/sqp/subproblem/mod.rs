@@ -297,10 +297,8 @@ impl BudgetBlocks {
         for k in 0..=layout.n {
             let width = layout.width(k);
             let rows = layout.block_rows(k, at.lin.residuals_per_sample());
-            self.j.clear();
-            self.j.extend_from_slice(&at.lin.jr[rows.clone()]);
-            self.r.clear();
-            self.r.extend_from_slice(&at.lin.r[rows]);
+            let (jr, r) = (&at.lin.jr[rows.clone()], &at.lin.r[rows]);
+            gather_nonzero_rows(jr, r, width, &mut self.j, &mut self.r);
             let (rk, qtr, pp) = compress_fast(&mut self.j, &mut self.r, width, &mut self.v);
             perp2 += pp;
             put(k, width, &rk, &qtr);
@@ -308,6 +306,29 @@ impl BudgetBlocks {
         // tightened by tol_feas so that the converged J1 is <= J1* + eps itself
         let tight = (at.budget - at.tol_feas).max(0.5 * at.budget);
         (tight - perp2).max(0.0).sqrt()
+    }
+}
+
+/// The rows of a block to compress into `j` and `r`: all but those past the first
+/// `width` whose residual and Jacobian row are exactly zero (a body point with no risk
+/// in reach: most rows of the moving objects). Such a row adds +-0 to every sum of
+/// [`compress`] and stays zero under its reflections, and past the first `width` rows
+/// it is never a pivot, so leaving it out gives the same `R_k`, `Q_k' r_k` and `perp`
+/// bit for bit (a NaN row is kept: NaN != 0).
+fn gather_nonzero_rows(
+    jr: &[[f64; NXU]],
+    r: &[f64],
+    width: usize,
+    j: &mut Vec<[f64; NXU]>,
+    r_out: &mut Vec<f64>,
+) {
+    j.clear();
+    r_out.clear();
+    for (i, (row, &ri)) in jr.iter().zip(r).enumerate() {
+        if i < width || ri != 0.0 || row.iter().any(|&x| x != 0.0) {
+            j.push(*row);
+            r_out.push(ri);
+        }
     }
 }
 

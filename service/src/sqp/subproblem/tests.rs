@@ -39,6 +39,72 @@ fn compress_preserves_the_gauss_newton_model() {
     assert!((full - comp).abs() < 1e-10 * full, "{full} vs {comp}");
 }
 
+/// Leaving a block's exactly-zero rows past the first `width` out of the compression
+/// (`gather_nonzero_rows`: the rows of body points with no moving object in reach)
+/// gives the same `R_k`, `Q_k' r_k` and `perp` bit for bit (`perp` as `compress_all`
+/// sums it, from +0: an empty sum of the left-out rows is -0); zero rows among the
+/// first `width` are kept, and so are rows with a NaN.
+#[test]
+fn compress_without_the_zero_rows_is_bit_identical() {
+    let bits = |(rk, qtr, perp): ([[f64; NXU]; NXU], [f64; NXU], f64)| {
+        let mut v: Vec<u64> = rk.iter().flatten().map(|x| x.to_bits()).collect();
+        v.extend(qtr.iter().map(|x| x.to_bits()));
+        v.push((0.0 + perp).to_bits());
+        v
+    };
+    // (rows, width, the zero rows, a signed zero in the others' entries)
+    let cases: [(usize, usize, &[usize], bool); 5] = [
+        (40, NXU, &[3, 7, 9, 10, 11, 20, 33, 39], false),
+        (40, NXU, &[2, 8, 15, 16, 17, 18, 30], true),
+        (12, NXU, &[7, 8, 9, 10, 11], false),
+        (6, NX, &[0, 5], false),
+        (3, NX, &[1], true),
+    ];
+    for (m, width, zeros, signed) in cases {
+        let mut j = vec![[0.0; NXU]; m];
+        let mut r = vec![0.0; m];
+        for (i, row) in j.iter_mut().enumerate() {
+            if zeros.contains(&i) {
+                // -0.0 as well as +0.0: both are zero rows
+                *row = [if signed { -0.0 } else { 0.0 }; NXU];
+                r[i] = if i % 2 == 0 { -0.0 } else { 0.0 };
+                continue;
+            }
+            for (c, v) in row.iter_mut().enumerate() {
+                *v = ((i * 5 + 3 * c * c + i * c) as f64 * 0.61).sin();
+                if signed && c == 2 {
+                    *v = -0.0;
+                }
+            }
+            r[i] = (i as f64 * 0.43).cos();
+        }
+        let (mut jg, mut rg) = (Vec::new(), Vec::new());
+        gather_nonzero_rows(&j, &r, width, &mut jg, &mut rg);
+        let kept_zero = zeros.iter().filter(|&&i| i < width).count();
+        assert_eq!(
+            jg.len(),
+            m - zeros.len() + kept_zero,
+            "{m} rows, width {width}"
+        );
+        let full = compress(&mut j.clone(), &mut r.clone(), width, &mut Vec::new());
+        let gathered = compress(&mut jg, &mut rg, width, &mut Vec::new());
+        assert_eq!(
+            bits(full),
+            bits(gathered),
+            "{m} rows, width {width}, zeros {zeros:?}"
+        );
+    }
+    // a NaN row is not a zero row
+    let (j, r) = (
+        vec![[0.0; NXU]; 10],
+        [vec![0.0; 9], vec![f64::NAN]].concat(),
+    );
+    let (mut jg, mut rg) = (Vec::new(), Vec::new());
+    gather_nonzero_rows(&j, &r, NXU, &mut jg, &mut rg);
+    assert_eq!(jg.len(), NXU + 1);
+    assert!(rg[NXU].is_nan());
+}
+
 /// The AVX2 build of [`compress`] gives the same bits as the portable one (on a CPU
 /// without AVX2 both are the portable one).
 #[test]
