@@ -86,7 +86,11 @@ impl OcpProblem {
             let e = sanitize(map.eval(p));
             add_residual_hessian(&mut hs, &e, c, v, d, (sn, cs));
             if let (Some(mv), Some(near)) = (moving, near) {
-                let e = sanitize(mv.value_gradient_hessian_near(near, p, t));
+                let e = if near.is_empty() {
+                    RiskEval::default()
+                } else {
+                    sanitize(mv.value_gradient_hessian_near(near, p, t))
+                };
                 add_residual_hessian(&mut hs, &e, c, v + mv.risk.exposure_speed(), d, (sn, cs));
             }
         }

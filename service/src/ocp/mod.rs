@@ -925,7 +925,12 @@ fn moving_cost(
     let near = body_near(mv, x, (s, c), t, offsets);
     let mut acc = 0.0;
     for &d in offsets {
-        let r = mv.risk_near(near, DVec2::new(x[0] + d * c, x[1] + d * s), t);
+        // no object in reach (most samples): the 0.0 of a sum over none, unevaluated
+        let r = if near.is_empty() {
+            0.0
+        } else {
+            mv.risk_near(near, DVec2::new(x[0] + d * c, x[1] + d * s), t)
+        };
         let r = if r.is_finite() { r } else { 0.0 };
         acc += (weight * r).powi(2);
     }
@@ -974,7 +979,11 @@ fn moving_residuals(
     let mut acc = 0.0;
     for (b, &d) in offsets.iter().enumerate() {
         let p = DVec2::new(x[0] + d * cs, x[1] + d * sn);
-        let (value, grad) = mv.value_gradient_near(near, p, t);
+        let (value, grad) = if near.is_empty() {
+            (0.0, DVec2::ZERO)
+        } else {
+            mv.value_gradient_near(near, p, t)
+        };
         let (risk, g) = sanitize(value, grad);
         r[b] = cw * risk;
         acc += r[b] * r[b];

@@ -218,3 +218,146 @@ fn ocp1_does_not_stand_in_front_of_a_follower_when_the_road_ahead_is_free() {
     // everywhere, so only the moving part kept the plan going
     assert_eq!(p.evaluate(&brake, &road).j1, 0.0);
 }
+
+/// A deterministic uniform number in [0, 1) (a 64-bit LCG's high bits).
+fn uniform(state: &mut u64) -> f64 {
+    *state = state
+        .wrapping_mul(6_364_136_223_846_793_005)
+        .wrapping_add(1_442_695_040_888_963_407);
+    (*state >> 11) as f64 / (1u64 << 53) as f64
+}
+
+/// Eight objects (cars, a cyclist, pedestrians; their own velocities) around the
+/// origin, and `n` sample states `(x, t)` of OCP times `t` in [-0.3, 2.7] seen from
+/// `time_offset` 0.3: the rear axle (body offset 0, so exactly there) or another body
+/// point on an object's support edge (`|dx| = A + W` or `|dy| = B + W` at the sample's
+/// prediction time), its box edge, its corners, inside, or 3 to 13 m off, with
+/// random headings, speeds (some negative) and steering.
+pub(crate) fn edge_traffic(p: &OcpProblem, n: usize) -> (MovingRisk, Vec<(State, f64)>) {
+    let mut rng = 11u64;
+    let mut pts = Vec::new();
+    for i in 0..8 {
+        let centre = DVec2::new((i % 4) as f64 * 9.0 - 13.0, (i / 4) as f64 * 8.0 - 4.0);
+        let v = DVec2::from_angle(uniform(&mut rng) * 6.3) * (0.8 + 12.0 * uniform(&mut rng));
+        let (l, w) = [(4.5, 2.0), (1.75, 0.5), (0.5, 0.5)][i % 3];
+        let (nx, ny) = ((l / 0.25) as usize, (w / 0.25) as usize);
+        for a in 0..=nx {
+            for b in 0..=ny {
+                let d = DVec2::new(a as f64 * 0.25 - 0.5 * l, b as f64 * 0.25 - 0.5 * w);
+                pts.push((centre + d, 10.0 + 3.0 * i as f64, v));
+            }
+        }
+    }
+    let set = MovingRiskSettings::default();
+    let mv = MovingRisk::from_points(pts.into_iter(), &set);
+    assert_eq!(mv.objects().len(), 8);
+    let offsets = p.body_offsets();
+    let wd = set.transition_width;
+    let samples = (0..n)
+        .map(|i| {
+            let t = -0.3 + 3.0 * uniform(&mut rng);
+            let o = mv.objects()[i % 8];
+            let tau = 0.3 + t;
+            let m = mv.inflation(tau);
+            let (a, b) = (o.half_length + m, o.half_width + m);
+            let pick = |r: &mut u64, ext: f64| {
+                let u = uniform(r);
+                let s = if uniform(r) < 0.5 { -1.0 } else { 1.0 };
+                s * match (u * 7.0) as usize {
+                    0 | 1 => ext + wd,
+                    2 => ext,
+                    3 => (ext + wd) * (1.0 + 1e-15),
+                    4 => (ext + wd) * uniform(r),
+                    5 => ext + wd + 3.0 + 10.0 * uniform(r),
+                    _ => 0.0,
+                }
+            };
+            let (dx, dy) = (pick(&mut rng, a), pick(&mut rng, b));
+            let at = o.centre + o.velocity * tau + o.direction * dx + o.direction.perp() * dy;
+            let phi = uniform(&mut rng) * 6.3 - 3.15;
+            let d = if i % 2 == 0 {
+                0.0
+            } else {
+                offsets[i % offsets.len()]
+            };
+            let x: State = [
+                at.x - d * phi.cos(),
+                at.y - d * phi.sin(),
+                phi,
+                -1.0 + 21.0 * uniform(&mut rng),
+                0.3 * uniform(&mut rng) - 0.15,
+            ];
+            (x, t)
+        })
+        .collect();
+    (mv, samples)
+}
+
+/// A random 5 x 7 sensitivity.
+fn random_sens(rng: &mut u64) -> Sens {
+    let mut sx = [[0.0; NXU]; NX];
+    for row in sx.iter_mut() {
+        for v in row.iter_mut() {
+            *v = 2.0 * uniform(rng) - 1.0;
+        }
+    }
+    sx
+}
+
+#[test]
+fn culled_moving_terms_equal_the_full_sums_bit_for_bit() {
+    let (p, _) = problem_and_w();
+    let offsets = p.body_offsets();
+    let nb = offsets.len();
+    let (risk, samples) = edge_traffic(&p, 6000);
+    let mv = MovingView {
+        risk: &risk,
+        time_offset: 0.3,
+    };
+    let ve = risk.exposure_speed();
+    let mut rng = 5u64;
+    let (mut empty, mut hit) = (0, 0);
+    for (x, t) in samples {
+        let (sn, cs) = x[2].sin_cos();
+        empty += usize::from(body_near(mv, &x, (sn, cs), t, &offsets).is_empty());
+        // the J1 running cost of the line search
+        let (mut want, weight) = (0.0, x[3] + ve);
+        for &d in &offsets {
+            let r = mv.risk_at(DVec2::new(x[0] + d * cs, x[1] + d * sn), t);
+            hit += usize::from(r > 0.0);
+            want += (weight * if r.is_finite() { r } else { 0.0 }).powi(2);
+        }
+        let got = moving_cost(Some(mv), &x, (sn, cs), t, &offsets);
+        assert_eq!(got.to_bits(), (want / nb as f64).to_bits(), "{x:?} {t}");
+        // the residuals and their Jacobian rows of a linearisation
+        let sx = random_sens(&mut rng);
+        let c = 0.05 + uniform(&mut rng);
+        let (mut r, mut jr) = (vec![0.0; nb], vec![[0.0; NXU]; nb]);
+        let acc = moving_residuals(mv, &x, (sn, cs), &sx, c, t, &offsets, &mut r, &mut jr);
+        let cw = c * (x[3] + ve);
+        let mut want = 0.0;
+        for (b, &d) in offsets.iter().enumerate() {
+            let (v, g) = mv.value_gradient(DVec2::new(x[0] + d * cs, x[1] + d * sn), t);
+            let (risk, g) = sanitize(v, g);
+            assert_eq!(r[b].to_bits(), (cw * risk).to_bits(), "{x:?} {t} {b}");
+            want += r[b] * r[b];
+            let ds = [
+                cw * g.x,
+                cw * g.y,
+                cw * d * (-sn * g.x + cs * g.y),
+                c * risk,
+            ];
+            for col in 0..NXU {
+                let mut a = 0.0;
+                for (m, dsm) in ds.iter().enumerate() {
+                    a += dsm * sx[m][col];
+                }
+                assert_eq!(jr[b][col].to_bits(), a.to_bits(), "{x:?} {t} {b} {col}");
+            }
+        }
+        assert_eq!(acc.to_bits(), want.to_bits());
+    }
+    // the samples meet the objects' slopes, and most are culled to no object at all
+    assert!(hit > 5000, "{hit} body points with risk");
+    assert!(empty > 800, "{empty} samples with no object in reach");
+}

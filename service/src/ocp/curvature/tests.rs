@@ -128,3 +128,37 @@ fn risk_curvature_of_a_riskless_map_is_zero() {
     assert_eq!(out.len(), p.intervals() + 1);
     assert!(out.iter().flatten().flatten().all(|&v| v == 0.0));
 }
+
+/// The moving part of `sample_curvature` (culled per sample) equals the sum over all
+/// objects bit for bit, at body points on, inside and outside the objects' supports.
+#[test]
+fn culled_moving_curvature_equals_the_full_sum_bit_for_bit() {
+    let p = OcpProblem::from_scenario(&case(1)).unwrap();
+    let offsets = p.body_offsets();
+    let (risk, samples) = super::super::moving_tests::edge_traffic(&p, 4000);
+    // free road: the static residuals are 0 and add nothing
+    let road = BumpField {
+        min: DVec2::new(-60.0, -60.0),
+        max: DVec2::new(60.0, 60.0),
+        bumps: vec![],
+    };
+    let scene = SceneRisk::new(&road, Some(&risk), 0.3);
+    let mv = scene.moving().expect("moving objects");
+    let mut nonzero = 0;
+    for (i, (x, t)) in samples.into_iter().enumerate() {
+        let sc = x[2].sin_cos();
+        let wt = 0.001 + 0.01 * (i % 7) as f64;
+        let got = p.sample_curvature(&scene, &x, sc, t, wt, &offsets);
+        let c = (wt / offsets.len() as f64).sqrt();
+        let mut want = [[0.0; NS]; NS];
+        for &d in &offsets {
+            let q = DVec2::new(x[0] + d * sc.1, x[1] + d * sc.0);
+            let e = sanitize(mv.value_gradient_hessian(q, t));
+            add_residual_hessian(&mut want, &e, c, x[3] + risk.exposure_speed(), d, sc);
+        }
+        let bits = |h: &[[f64; NS]; NS]| h.map(|row| row.map(f64::to_bits));
+        assert_eq!(bits(&got), bits(&want), "{x:?} {t}");
+        nonzero += usize::from(want.iter().flatten().any(|&v| v != 0.0));
+    }
+    assert!(nonzero > 1000, "{nonzero} samples with curvature");
+}

@@ -46,6 +46,7 @@ use glam::{DMat2, DVec2};
 
 use super::{RiskEval, RiskField};
 
+mod cull;
 mod group;
 mod settings;
 
@@ -78,9 +79,10 @@ pub struct MovingObject {
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct MovingRisk {
     objects: Vec<MovingObject>,
-    /// Per object `hypot(a_i + W, b_i + W)`: with `sqrt(2) m(t)` added, the radius
-    /// around its centre outside which its term is 0 ([`MovingRisk::near`]).
-    reach: Vec<f64>,
+    /// The first 64 objects' centres, velocities and `hypot(a_i + W, b_i + W)`: with
+    /// `sqrt(2) m(t)` added, the radius around its centre outside which an object's term
+    /// is 0 ([`MovingRisk::near`]).
+    lanes: cull::Lanes,
     inflation_base: f64,
     inflation_rate: f64,
     /// `1 / W`.
@@ -93,7 +95,7 @@ impl MovingRisk {
     pub fn empty(settings: &MovingRiskSettings) -> Self {
         Self {
             objects: Vec::new(),
-            reach: Vec::new(),
+            lanes: cull::Lanes::default(),
             inflation_base: settings.inflation_base,
             inflation_rate: settings.inflation_rate,
             inv_width: 1.0 / settings.transition_width,
@@ -117,11 +119,10 @@ impl MovingRisk {
         let w = settings.transition_width;
         let reach = objects
             .iter()
-            .map(|o| (o.half_length + w).hypot(o.half_width + w))
-            .collect();
+            .map(|o| (o.half_length + w).hypot(o.half_width + w));
         Self {
+            lanes: cull::Lanes::new(&objects, reach),
             objects,
-            reach,
             ..Self::empty(settings)
         }
     }
@@ -161,15 +162,10 @@ impl MovingRisk {
         // hypot(a + m + W, b + m + W) <= hypot(a + W, b + W) + sqrt(2) m; the margin
         // covers rounding (coordinates of metres to kilometres)
         let grow = std::f64::consts::SQRT_2 * self.inflation(t) + radius + 1e-6;
-        let mut bits = 0u64;
-        for (i, (o, r)) in self.objects.iter().zip(&self.reach).take(64).enumerate() {
-            let d2 = (centre - (o.centre + o.velocity * t)).length_squared();
-            let reach = r + grow;
-            if d2 < reach * reach || !d2.is_finite() {
-                bits |= 1 << i;
-            }
+        Near {
+            bits: self.lanes.bits(centre, grow, t),
+            rest: self.objects.len() > cull::CULLED,
         }
-        Near { bits }
     }
 
     /// [`MovingRisk::risk`] at a point of the disc of `near`.
@@ -301,6 +297,8 @@ impl MovingRisk {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Near {
     bits: u64,
+    /// There are objects after the 64th (always kept).
+    rest: bool,
 }
 
 impl Near {
@@ -315,12 +313,18 @@ impl Near {
                 &objects[i]
             })
         })
-        .chain(objects.iter().skip(64))
+        .chain(objects.iter().skip(cull::CULLED))
     }
 
     /// Number of kept objects among the first 64.
     pub fn count(self) -> u32 {
         self.bits.count_ones()
+    }
+
+    /// True if no object is kept: every `*_near` evaluation in its disc is then 0 (value
+    /// 0.0, gradient and Hessian zero, the numbers of a sum over no object).
+    pub fn is_empty(self) -> bool {
+        self.bits == 0 && !self.rest
     }
 }
 
