@@ -923,6 +923,10 @@ fn moving_cost(
     };
     let weight = x[3] + mv.risk.exposure_speed();
     let near = body_near(mv, x, (s, c), t, offsets);
+    if near.is_empty() && weight.is_finite() {
+        // the loop below would sum (weight 0)^2 = +0.0 per body point
+        return 0.0;
+    }
     let mut acc = 0.0;
     for &d in offsets {
         // no object in reach (most samples): the 0.0 of a sum over none, unevaluated
@@ -976,6 +980,11 @@ fn moving_residuals(
 ) -> f64 {
     let cw = c * (x[3] + mv.risk.exposure_speed());
     let near = body_near(mv, x, (sn, cs), t, offsets);
+    if near.is_empty()
+        && let Some(acc) = zero_residuals(cw, c, (sn, cs), sx, offsets, r, jr)
+    {
+        return acc;
+    }
     let mut acc = 0.0;
     for (b, &d) in offsets.iter().enumerate() {
         let p = DVec2::new(x[0] + d * cs, x[1] + d * sn);
@@ -1003,6 +1012,41 @@ fn moving_residuals(
         }
     }
     acc
+}
+
+/// [`moving_residuals`] of a sample with no object in reach (risk and gradient 0), the
+/// same numbers without the products: `r = cw 0` and Jacobian entries that sum products
+/// of a signed zero with `sx`, so `+0.0` wherever every factor is finite. `None`, with
+/// nothing written, if a factor is not finite (the general path then gives its NaNs).
+fn zero_residuals(
+    cw: f64,
+    c: f64,
+    (sn, cs): (f64, f64),
+    sx: &Sens,
+    offsets: &[f64],
+    r: &mut [f64],
+    jr: &mut [[f64; NXU]],
+) -> Option<f64> {
+    // the rows of `sx` that the Jacobian rows read, and the factors of
+    // `ds = [cw 0, cw 0, (cw d) (-sn 0 + cs 0), c 0]`
+    let finite = sx[..4]
+        .iter()
+        .flatten()
+        .fold(true, |ok, v| ok & v.is_finite())
+        & (c.is_finite() & cw.is_finite() & sn.is_finite() & cs.is_finite())
+        & offsets
+            .iter()
+            .fold(true, |ok, &d| ok & (cw * d).is_finite());
+    if !finite {
+        return None;
+    }
+    let mut acc = 0.0;
+    for (b, row) in jr.iter_mut().enumerate().take(offsets.len()) {
+        r[b] = cw * 0.0;
+        acc += r[b] * r[b];
+        *row = [0.0; NXU];
+    }
+    Some(acc)
 }
 
 /// Replaces a non-finite risk or gradient by 0 (no NaN may enter the solver).

@@ -304,60 +304,87 @@ fn random_sens(rng: &mut u64) -> Sens {
     sx
 }
 
+/// `moving_cost` and `moving_residuals` (culled per sample) against the sums over all
+/// objects at one sample, bit for bit; returns the body points with risk.
+fn check_culled_sample(mv: MovingView<'_>, x: &State, t: f64, sx: &Sens, c: f64) -> usize {
+    let p = OcpProblem::from_scenario(&case(1)).unwrap();
+    let offsets = p.body_offsets();
+    let nb = offsets.len();
+    let ve = mv.risk.exposure_speed();
+    let (sn, cs) = x[2].sin_cos();
+    let mut hit = 0;
+    // the J1 running cost of the line search
+    let (mut want, weight) = (0.0, x[3] + ve);
+    for &d in &offsets {
+        let r = mv.risk_at(DVec2::new(x[0] + d * cs, x[1] + d * sn), t);
+        hit += usize::from(r > 0.0);
+        want += (weight * if r.is_finite() { r } else { 0.0 }).powi(2);
+    }
+    let got = moving_cost(Some(mv), x, (sn, cs), t, &offsets);
+    assert_eq!(got.to_bits(), (want / nb as f64).to_bits(), "{x:?} {t}");
+    // the residuals and their Jacobian rows of a linearisation
+    let (mut r, mut jr) = (vec![0.0; nb], vec![[0.0; NXU]; nb]);
+    let acc = moving_residuals(mv, x, (sn, cs), sx, c, t, &offsets, &mut r, &mut jr);
+    let cw = c * (x[3] + ve);
+    let mut want = 0.0;
+    for (b, &d) in offsets.iter().enumerate() {
+        let (v, g) = mv.value_gradient(DVec2::new(x[0] + d * cs, x[1] + d * sn), t);
+        let (risk, g) = sanitize(v, g);
+        assert_eq!(r[b].to_bits(), (cw * risk).to_bits(), "{x:?} {t} {b}");
+        want += r[b] * r[b];
+        let ds = [
+            cw * g.x,
+            cw * g.y,
+            cw * d * (-sn * g.x + cs * g.y),
+            c * risk,
+        ];
+        for col in 0..NXU {
+            let mut a = 0.0;
+            for (m, dsm) in ds.iter().enumerate() {
+                a += dsm * sx[m][col];
+            }
+            assert_eq!(jr[b][col].to_bits(), a.to_bits(), "{x:?} {t} {b} {col}");
+        }
+    }
+    assert_eq!(acc.to_bits(), want.to_bits());
+    hit
+}
+
 #[test]
 fn culled_moving_terms_equal_the_full_sums_bit_for_bit() {
     let (p, _) = problem_and_w();
     let offsets = p.body_offsets();
-    let nb = offsets.len();
     let (risk, samples) = edge_traffic(&p, 6000);
     let mv = MovingView {
         risk: &risk,
         time_offset: 0.3,
     };
-    let ve = risk.exposure_speed();
     let mut rng = 5u64;
     let (mut empty, mut hit) = (0, 0);
-    for (x, t) in samples {
-        let (sn, cs) = x[2].sin_cos();
-        empty += usize::from(body_near(mv, &x, (sn, cs), t, &offsets).is_empty());
-        // the J1 running cost of the line search
-        let (mut want, weight) = (0.0, x[3] + ve);
-        for &d in &offsets {
-            let r = mv.risk_at(DVec2::new(x[0] + d * cs, x[1] + d * sn), t);
-            hit += usize::from(r > 0.0);
-            want += (weight * if r.is_finite() { r } else { 0.0 }).powi(2);
-        }
-        let got = moving_cost(Some(mv), &x, (sn, cs), t, &offsets);
-        assert_eq!(got.to_bits(), (want / nb as f64).to_bits(), "{x:?} {t}");
-        // the residuals and their Jacobian rows of a linearisation
+    for &(x, t) in &samples {
+        empty += usize::from(body_near(mv, &x, x[2].sin_cos(), t, &offsets).is_empty());
         let sx = random_sens(&mut rng);
-        let c = 0.05 + uniform(&mut rng);
-        let (mut r, mut jr) = (vec![0.0; nb], vec![[0.0; NXU]; nb]);
-        let acc = moving_residuals(mv, &x, (sn, cs), &sx, c, t, &offsets, &mut r, &mut jr);
-        let cw = c * (x[3] + ve);
-        let mut want = 0.0;
-        for (b, &d) in offsets.iter().enumerate() {
-            let (v, g) = mv.value_gradient(DVec2::new(x[0] + d * cs, x[1] + d * sn), t);
-            let (risk, g) = sanitize(v, g);
-            assert_eq!(r[b].to_bits(), (cw * risk).to_bits(), "{x:?} {t} {b}");
-            want += r[b] * r[b];
-            let ds = [
-                cw * g.x,
-                cw * g.y,
-                cw * d * (-sn * g.x + cs * g.y),
-                c * risk,
-            ];
-            for col in 0..NXU {
-                let mut a = 0.0;
-                for (m, dsm) in ds.iter().enumerate() {
-                    a += dsm * sx[m][col];
-                }
-                assert_eq!(jr[b][col].to_bits(), a.to_bits(), "{x:?} {t} {b} {col}");
-            }
-        }
-        assert_eq!(acc.to_bits(), want.to_bits());
+        hit += check_culled_sample(mv, &x, t, &sx, 0.05 + uniform(&mut rng));
     }
     // the samples meet the objects' slopes, and most are culled to no object at all
     assert!(hit > 5000, "{hit} body points with risk");
     assert!(empty > 800, "{empty} samples with no object in reach");
+    // non-finite numbers give the NaNs (or zeros) of the full sums: sensitivities,
+    // weights, speeds, headings and positions
+    let far: State = [500.0, 500.0, 0.3, 10.0, 0.0];
+    let (near_x, near_t) = samples[0];
+    for (x, t) in [(far, 1.0), (near_x, near_t)] {
+        for odd in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY, 1e300] {
+            let mut sx = random_sens(&mut rng);
+            sx[2][4] = odd;
+            check_culled_sample(mv, &x, t, &sx, 0.1);
+            let sx = random_sens(&mut rng);
+            check_culled_sample(mv, &x, t, &sx, odd);
+            for i in 0..4 {
+                let mut y = x;
+                y[i] = odd;
+                check_culled_sample(mv, &y, t, &sx, 0.1);
+            }
+        }
+    }
 }
