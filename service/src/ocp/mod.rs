@@ -486,7 +486,8 @@ impl OcpProblem {
     /// moving objects, `((v + v_e) risk_m(p_b, t))^2 / n_b` summed over body points.
     pub fn running_cost_at(&self, map: &impl RiskField, x: &State, t: f64, offsets: &[f64]) -> f64 {
         let sc = x[2].sin_cos();
-        self.running_cost_sc(map, x, sc, offsets) + moving_cost(map.moving(), x, sc, t, offsets)
+        let moving = MovingPass::of(map.moving(), offsets);
+        self.running_cost_sc(map, x, sc, offsets) + moving_cost(moving, x, sc, t, offsets)
     }
 
     /// [`OcpProblem::running_cost`] with `(sin phi, cos phi)` of `x` given (shared with
@@ -513,8 +514,8 @@ impl OcpProblem {
         let s = self.substeps();
         let h = self.h();
         let hs = h / s as f64;
-        let moving = map.moving();
         let offsets = self.body_offsets();
+        let moving = MovingPass::of(map.moving(), &offsets);
         let mut ev = Evaluation {
             j2: self.j2(w),
             ..Default::default()
@@ -556,8 +557,8 @@ impl OcpProblem {
         let s = self.substeps();
         let h = self.h();
         let hs = h / s as f64;
-        let moving = map.moving();
         let offsets = self.body_offsets();
+        let moving = MovingPass::of(map.moving(), &offsets);
         let mut j1 = 0.0;
         let mut x = *x0;
         for k in 0..self.intervals {
@@ -650,7 +651,7 @@ impl OcpProblem {
         let h = self.h();
         let hs = h / s as f64;
         let offsets = self.body_offsets();
-        let moving = map.moving();
+        let moving = MovingPass::of(map.moving(), &offsets);
         // residuals per sample: the static ones, then the moving ones
         let q = offsets.len() * residual_kinds(map);
         let nr = self.n_residuals_on(map);
@@ -755,7 +756,7 @@ impl OcpProblem {
     fn residuals_at(
         &self,
         map: &impl RiskField,
-        moving: Option<MovingView<'_>>,
+        moving: Option<MovingPass<'_>>,
         at: &Sampled<'_>,
         offsets: &[f64],
         r: &mut [f64],
@@ -775,7 +776,7 @@ impl OcpProblem {
     unsafe fn residuals_at_avx2(
         &self,
         map: &impl RiskField,
-        moving: Option<MovingView<'_>>,
+        moving: Option<MovingPass<'_>>,
         at: &Sampled<'_>,
         offsets: &[f64],
         r: &mut [f64],
@@ -789,7 +790,7 @@ impl OcpProblem {
     fn residuals_at_kernel(
         &self,
         map: &impl RiskField,
-        moving: Option<MovingView<'_>>,
+        moving: Option<MovingPass<'_>>,
         at: &Sampled<'_>,
         offsets: &[f64],
         r: &mut [f64],
@@ -826,10 +827,10 @@ impl OcpProblem {
                 jr[b][col] = a;
             }
         }
-        if let Some(mv) = moving {
+        if let Some(mp) = moving {
             let nb = offsets.len();
             let (r, jr) = (&mut r[nb..], &mut jr[nb..]);
-            acc += moving_residuals(mv, x, (sn, cs), sx, c, t, offsets, r, jr);
+            acc += moving_residuals(mp, x, (sn, cs), sx, c, t, offsets, r, jr);
         }
         acc
     }
@@ -912,17 +913,17 @@ fn residual_kinds(map: &impl RiskField) -> usize {
 
 /// `sum_b ((v + v_e) risk_m(p_b, t))^2 / n_b` at one state (0 without moving objects).
 fn moving_cost(
-    moving: Option<MovingView<'_>>,
+    moving: Option<MovingPass<'_>>,
     x: &State,
     (s, c): (f64, f64),
     t: f64,
     offsets: &[f64],
 ) -> f64 {
-    let Some(mv) = moving else {
+    let Some(MovingPass { mv, disc }) = moving else {
         return 0.0;
     };
     let weight = x[3] + mv.risk.exposure_speed();
-    let near = body_near(mv, x, (s, c), t, offsets);
+    let near = body_near(mv, x, (s, c), t, disc);
     if near.is_empty() && weight.is_finite() {
         // the loop below would sum (weight 0)^2 = +0.0 per body point
         return 0.0;
@@ -941,6 +942,45 @@ fn moving_cost(
     acc / offsets.len() as f64
 }
 
+/// The body points' offsets along the heading as a disc: the middle of their span and
+/// half its length (m).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct BodyDisc {
+    mid: f64,
+    half: f64,
+}
+
+impl BodyDisc {
+    pub(crate) fn of(offsets: &[f64]) -> Self {
+        let (lo, hi) = offsets
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &d| {
+                (lo.min(d), hi.max(d))
+            });
+        Self {
+            mid: 0.5 * (lo + hi),
+            half: 0.5 * (hi - lo),
+        }
+    }
+}
+
+/// The moving objects as one pass over the J1 samples sees them: the view, and the
+/// disc of the body offsets (once per pass, not per sample).
+#[derive(Debug, Clone, Copy)]
+struct MovingPass<'a> {
+    mv: MovingView<'a>,
+    disc: BodyDisc,
+}
+
+impl<'a> MovingPass<'a> {
+    fn of(mv: Option<MovingView<'a>>, offsets: &[f64]) -> Option<Self> {
+        mv.map(|mv| Self {
+            mv,
+            disc: BodyDisc::of(offsets),
+        })
+    }
+}
+
 /// The moving objects that can reach one of the body points of state `x` at OCP time
 /// `t` ([`MovingView::near`] of the disc spanning them): one distance per object and
 /// sample instead of a box test per object and body point.
@@ -950,25 +990,19 @@ pub(crate) fn body_near(
     x: &State,
     (sn, cs): (f64, f64),
     t: f64,
-    offsets: &[f64],
+    disc: BodyDisc,
 ) -> Near {
-    let (lo, hi) = offsets
-        .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &d| {
-            (lo.min(d), hi.max(d))
-        });
-    let mid = 0.5 * (lo + hi);
-    let centre = DVec2::new(x[0] + mid * cs, x[1] + mid * sn);
+    let centre = DVec2::new(x[0] + disc.mid * cs, x[1] + disc.mid * sn);
     // the body points lie on the segment, within half its length of its middle (the
     // rounding of `x + d cos` is covered by `near`'s margin)
-    mv.near(centre, 0.5 * (hi - lo), t)
+    mv.near(centre, disc.half, t)
 }
 
 /// The moving residuals `c (v + v_e) risk_m(p_b, t)` (`c = sqrt(wt / nb)`) at state `x`
 /// with sensitivity `sx`, and their Jacobian rows; returns their sum of squares.
 #[allow(clippy::too_many_arguments)]
 fn moving_residuals(
-    mv: MovingView<'_>,
+    MovingPass { mv, disc }: MovingPass<'_>,
     x: &State,
     (sn, cs): (f64, f64),
     sx: &Sens,
@@ -979,7 +1013,7 @@ fn moving_residuals(
     jr: &mut [[f64; NXU]],
 ) -> f64 {
     let cw = c * (x[3] + mv.risk.exposure_speed());
-    let near = body_near(mv, x, (sn, cs), t, offsets);
+    let near = body_near(mv, x, (sn, cs), t, disc);
     if near.is_empty()
         && let Some(acc) = zero_residuals(cw, c, (sn, cs), sx, offsets, r, jr)
     {

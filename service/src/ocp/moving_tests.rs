@@ -320,11 +320,13 @@ fn check_culled_sample(mv: MovingView<'_>, x: &State, t: f64, sx: &Sens, c: f64)
         hit += usize::from(r > 0.0);
         want += (weight * if r.is_finite() { r } else { 0.0 }).powi(2);
     }
-    let got = moving_cost(Some(mv), x, (sn, cs), t, &offsets);
+    let pass = MovingPass::of(Some(mv), &offsets);
+    let got = moving_cost(pass, x, (sn, cs), t, &offsets);
     assert_eq!(got.to_bits(), (want / nb as f64).to_bits(), "{x:?} {t}");
     // the residuals and their Jacobian rows of a linearisation
     let (mut r, mut jr) = (vec![0.0; nb], vec![[0.0; NXU]; nb]);
-    let acc = moving_residuals(mv, x, (sn, cs), sx, c, t, &offsets, &mut r, &mut jr);
+    let pass = pass.expect("moving objects");
+    let acc = moving_residuals(pass, x, (sn, cs), sx, c, t, &offsets, &mut r, &mut jr);
     let cw = c * (x[3] + ve);
     let mut want = 0.0;
     for (b, &d) in offsets.iter().enumerate() {
@@ -362,7 +364,8 @@ fn culled_moving_terms_equal_the_full_sums_bit_for_bit() {
     let mut rng = 5u64;
     let (mut empty, mut hit) = (0, 0);
     for &(x, t) in &samples {
-        empty += usize::from(body_near(mv, &x, x[2].sin_cos(), t, &offsets).is_empty());
+        let disc = BodyDisc::of(&offsets);
+        empty += usize::from(body_near(mv, &x, x[2].sin_cos(), t, disc).is_empty());
         let sx = random_sens(&mut rng);
         hit += check_culled_sample(mv, &x, t, &sx, 0.05 + uniform(&mut rng));
     }
