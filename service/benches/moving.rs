@@ -2,10 +2,10 @@
 //! 3 with 10 road users moving along its roads, about 42k points): building
 //! [`MovingRisk`] from the cloud (the extra cost of a new cloud), the relabelling pass of
 //! the static fit, and the risk evaluation per J1 sample, static map alone vs static map
-//! plus the moving objects, and one whole J1 linearisation (N = 50) on both; then the
-//! two-level solve at N = 50, cold and warm (a closed loop of 0.05 s steps along the
-//! plan, restarted cold every 10 cycles), paper case 3 alone vs the traffic scene, side
-//! by side in one run.
+//! plus the moving objects, and one whole J1 linearisation (N = 50) and one line-search
+//! trial (`simulate_evaluate`) on both; then the two-level solve at N = 50, cold and warm
+//! (a closed loop of 0.05 s steps along the plan, restarted cold every 10 cycles), paper
+//! case 3 alone vs the traffic scene, side by side in one run.
 //!
 //! Run: `cargo bench -p riskplan-service --bench moving`
 
@@ -127,6 +127,14 @@ fn moving(c: &mut Criterion) {
     let scene = SceneRisk::new(&map, Some(&mv), 0.0);
     c.bench_function("moving/linearize_n50_static_plus_moving", |b| {
         b.iter(|| p.linearize(black_box(&w), &scene, &mut lin))
+    });
+    // one line-search trial of the SQP (simulation, J1 and J2, no derivatives)
+    let mut ws = w.clone();
+    c.bench_function("moving/simulate_evaluate_n50_static", |b| {
+        b.iter(|| p.simulate_evaluate(&p.x0, black_box(&mut ws), &map))
+    });
+    c.bench_function("moving/simulate_evaluate_n50_static_plus_moving", |b| {
+        b.iter(|| p.simulate_evaluate(&p.x0, black_box(&mut ws), &scene))
     });
     // the static case: paper case 3 alone (its own cloud and map)
     let ps = OcpProblem::from_scenario(&static_scenario).expect("problem");
