@@ -87,8 +87,14 @@ impl OcpProblem {
             let e = sanitize(map.eval(p));
             add_residual_hessian(&mut hs, &e, c, v, d, (sn, cs));
             if let (Some(mv), Some(near)) = (moving, near) {
+                // no object in reach: the zeros of a sum over none (not
+                // `RiskEval::default()`, whose Hessian is glam's identity)
                 let e = if near.is_empty() {
-                    RiskEval::default()
+                    RiskEval {
+                        value: 0.0,
+                        grad: DVec2::ZERO,
+                        hess: DMat2::ZERO,
+                    }
                 } else {
                     sanitize(mv.value_gradient_hessian_near(near, p, t))
                 };

@@ -144,6 +144,7 @@ fn culled_moving_curvature_equals_the_full_sum_bit_for_bit() {
     };
     let scene = SceneRisk::new(&road, Some(&risk), 0.3);
     let mv = scene.moving().expect("moving objects");
+    let bits = |h: &[[f64; NS]; NS]| h.map(|row| row.map(f64::to_bits));
     let mut nonzero = 0;
     for (i, (x, t)) in samples.into_iter().enumerate() {
         let sc = x[2].sin_cos();
@@ -156,9 +157,24 @@ fn culled_moving_curvature_equals_the_full_sum_bit_for_bit() {
             let e = sanitize(mv.value_gradient_hessian(q, t));
             add_residual_hessian(&mut want, &e, c, x[3] + risk.exposure_speed(), d, sc);
         }
-        let bits = |h: &[[f64; NS]; NS]| h.map(|row| row.map(f64::to_bits));
         assert_eq!(bits(&got), bits(&want), "{x:?} {t}");
         nonzero += usize::from(want.iter().flatten().any(|&v| v != 0.0));
     }
     assert!(nonzero > 1000, "{nonzero} samples with curvature");
+    // non-finite speeds (the residual's weight): the same NaNs, culled or not
+    for v in [f64::NAN, f64::INFINITY, -f64::INFINITY] {
+        for x in [[50.0, 50.0, 0.3, v, 0.0], [-13.0, -4.0, 0.3, v, 0.0]] {
+            let sc = x[2].sin_cos();
+            let got = p.sample_curvature(&scene, &x, sc, 0.5, 0.01, &offsets);
+            let c = (0.01 / offsets.len() as f64).sqrt();
+            let mut want = [[0.0; NS]; NS];
+            for &d in &offsets {
+                let q = DVec2::new(x[0] + d * sc.1, x[1] + d * sc.0);
+                add_residual_hessian(&mut want, &sanitize(road.eval(q)), c, v, d, sc);
+                let e = sanitize(mv.value_gradient_hessian(q, 0.5));
+                add_residual_hessian(&mut want, &e, c, v + risk.exposure_speed(), d, sc);
+            }
+            assert_eq!(bits(&got), bits(&want), "{x:?}");
+        }
+    }
 }
