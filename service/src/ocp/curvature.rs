@@ -79,8 +79,8 @@ impl OcpProblem {
         let c = (wt / offsets.len() as f64).sqrt();
         let v = x[3];
         let moving = map.moving();
-        let disc = super::BodyDisc::of(offsets);
-        let near = moving.map(|mv| super::body_near(mv, x, (sn, cs), t, disc));
+        let disc = super::moving::BodyDisc::of(offsets);
+        let near = moving.map(|mv| super::moving::body_near(mv, x, (sn, cs), t, disc));
         let mut hs = [[0.0; NS]; NS];
         for &d in offsets {
             let p = DVec2::new(x[0] + d * cs, x[1] + d * sn);

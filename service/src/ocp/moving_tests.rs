@@ -6,7 +6,7 @@ use glam::DVec2;
 use super::test_field::{Bump, BumpField};
 use super::tests::case;
 use super::*;
-use crate::risk_map::{MovingRisk, MovingRiskSettings, SceneRisk};
+use crate::risk_map::{MovingRisk, MovingRiskSettings, MovingView, SceneRisk};
 use crate::sqp::{SqpSettings, TwoLevelSolver};
 
 /// A `length x width` box of points at `centre`, axis-aligned, moving at `velocity`.
