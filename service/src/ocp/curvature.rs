@@ -79,14 +79,25 @@ impl OcpProblem {
         let c = (wt / offsets.len() as f64).sqrt();
         let v = x[3];
         let moving = map.moving();
-        let near = moving.map(|mv| super::body_near(mv, x, (sn, cs), t, offsets));
+        let disc = super::moving::BodyDisc::of(offsets);
+        let near = moving.map(|mv| super::moving::body_near(mv, x, (sn, cs), t, disc));
         let mut hs = [[0.0; NS]; NS];
         for &d in offsets {
             let p = DVec2::new(x[0] + d * cs, x[1] + d * sn);
             let e = sanitize(map.eval(p));
             add_residual_hessian(&mut hs, &e, c, v, d, (sn, cs));
             if let (Some(mv), Some(near)) = (moving, near) {
-                let e = sanitize(mv.value_gradient_hessian_near(near, p, t));
+                // no object in reach: the zeros of a sum over none (not
+                // `RiskEval::default()`, whose Hessian is glam's identity)
+                let e = if near.is_empty() {
+                    RiskEval {
+                        value: 0.0,
+                        grad: DVec2::ZERO,
+                        hess: DMat2::ZERO,
+                    }
+                } else {
+                    sanitize(mv.value_gradient_hessian_near(near, p, t))
+                };
                 add_residual_hessian(&mut hs, &e, c, v + mv.risk.exposure_speed(), d, (sn, cs));
             }
         }

@@ -52,10 +52,14 @@ use glam::DVec2;
 use riskplan_types::scenario::{Area, Scenario, Vehicle};
 
 use crate::model::{CarModel, Control, NU, NX, NXU, Sens, State, sens_identity};
-use crate::risk_map::{MovingView, Near, RiskField};
+use crate::risk_map::RiskField;
 use crate::{Error, Result};
+#[cfg(test)]
+use moving::{BodyDisc, body_near};
+use moving::{MovingPass, moving_cost, moving_residuals};
 
 mod curvature;
+mod moving;
 mod objective;
 mod reference_line;
 mod trajectory;
@@ -486,7 +490,8 @@ impl OcpProblem {
     /// moving objects, `((v + v_e) risk_m(p_b, t))^2 / n_b` summed over body points.
     pub fn running_cost_at(&self, map: &impl RiskField, x: &State, t: f64, offsets: &[f64]) -> f64 {
         let sc = x[2].sin_cos();
-        self.running_cost_sc(map, x, sc, offsets) + moving_cost(map.moving(), x, sc, t, offsets)
+        let moving = MovingPass::of(map.moving(), offsets);
+        self.running_cost_sc(map, x, sc, offsets) + moving_cost(moving, x, sc, t, offsets)
     }
 
     /// [`OcpProblem::running_cost`] with `(sin phi, cos phi)` of `x` given (shared with
@@ -513,8 +518,8 @@ impl OcpProblem {
         let s = self.substeps();
         let h = self.h();
         let hs = h / s as f64;
-        let moving = map.moving();
         let offsets = self.body_offsets();
+        let moving = MovingPass::of(map.moving(), &offsets);
         let mut ev = Evaluation {
             j2: self.j2(w),
             ..Default::default()
@@ -572,8 +577,8 @@ impl OcpProblem {
         let s = self.substeps();
         let h = self.h();
         let hs = h / s as f64;
-        let moving = map.moving();
         let offsets = self.body_offsets();
+        let moving = MovingPass::of(map.moving(), &offsets);
         let mut j1 = 0.0;
         let mut x = *x0;
         for k in 0..self.intervals {
@@ -672,7 +677,7 @@ impl OcpProblem {
         let h = self.h();
         let hs = h / s as f64;
         let offsets = self.body_offsets();
-        let moving = map.moving();
+        let moving = MovingPass::of(map.moving(), &offsets);
         // residuals per sample: the static ones, then the moving ones
         let q = offsets.len() * residual_kinds(map);
         let nr = self.n_residuals_on(map);
@@ -777,7 +782,7 @@ impl OcpProblem {
     fn residuals_at(
         &self,
         map: &impl RiskField,
-        moving: Option<MovingView<'_>>,
+        moving: Option<MovingPass<'_>>,
         at: &Sampled<'_>,
         offsets: &[f64],
         r: &mut [f64],
@@ -797,7 +802,7 @@ impl OcpProblem {
     unsafe fn residuals_at_avx2(
         &self,
         map: &impl RiskField,
-        moving: Option<MovingView<'_>>,
+        moving: Option<MovingPass<'_>>,
         at: &Sampled<'_>,
         offsets: &[f64],
         r: &mut [f64],
@@ -811,7 +816,7 @@ impl OcpProblem {
     fn residuals_at_kernel(
         &self,
         map: &impl RiskField,
-        moving: Option<MovingView<'_>>,
+        moving: Option<MovingPass<'_>>,
         at: &Sampled<'_>,
         offsets: &[f64],
         r: &mut [f64],
@@ -848,10 +853,10 @@ impl OcpProblem {
                 jr[b][col] = a;
             }
         }
-        if let Some(mv) = moving {
+        if let Some(mp) = moving {
             let nb = offsets.len();
             let (r, jr) = (&mut r[nb..], &mut jr[nb..]);
-            acc += moving_residuals(mv, x, (sn, cs), sx, c, t, offsets, r, jr);
+            acc += moving_residuals(mp, x, (sn, cs), sx, c, t, offsets, r, jr);
         }
         acc
     }
@@ -930,92 +935,6 @@ struct Sampled<'a> {
 /// 2 if `map` has moving objects (a second residual per sample and body point), else 1.
 fn residual_kinds(map: &impl RiskField) -> usize {
     if map.moving().is_some() { 2 } else { 1 }
-}
-
-/// `sum_b ((v + v_e) risk_m(p_b, t))^2 / n_b` at one state (0 without moving objects).
-fn moving_cost(
-    moving: Option<MovingView<'_>>,
-    x: &State,
-    (s, c): (f64, f64),
-    t: f64,
-    offsets: &[f64],
-) -> f64 {
-    let Some(mv) = moving else {
-        return 0.0;
-    };
-    let weight = x[3] + mv.risk.exposure_speed();
-    let near = body_near(mv, x, (s, c), t, offsets);
-    let mut acc = 0.0;
-    for &d in offsets {
-        let r = mv.risk_near(near, DVec2::new(x[0] + d * c, x[1] + d * s), t);
-        let r = if r.is_finite() { r } else { 0.0 };
-        acc += (weight * r).powi(2);
-    }
-    acc / offsets.len() as f64
-}
-
-/// The moving objects that can reach one of the body points of state `x` at OCP time
-/// `t` ([`MovingView::near`] of the disc spanning them): one distance per object and
-/// sample instead of a box test per object and body point.
-#[inline]
-pub(crate) fn body_near(
-    mv: MovingView<'_>,
-    x: &State,
-    (sn, cs): (f64, f64),
-    t: f64,
-    offsets: &[f64],
-) -> Near {
-    let (lo, hi) = offsets
-        .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &d| {
-            (lo.min(d), hi.max(d))
-        });
-    let mid = 0.5 * (lo + hi);
-    let centre = DVec2::new(x[0] + mid * cs, x[1] + mid * sn);
-    // the body points lie on the segment, within half its length of its middle (the
-    // rounding of `x + d cos` is covered by `near`'s margin)
-    mv.near(centre, 0.5 * (hi - lo), t)
-}
-
-/// The moving residuals `c (v + v_e) risk_m(p_b, t)` (`c = sqrt(wt / nb)`) at state `x`
-/// with sensitivity `sx`, and their Jacobian rows; returns their sum of squares.
-#[allow(clippy::too_many_arguments)]
-fn moving_residuals(
-    mv: MovingView<'_>,
-    x: &State,
-    (sn, cs): (f64, f64),
-    sx: &Sens,
-    c: f64,
-    t: f64,
-    offsets: &[f64],
-    r: &mut [f64],
-    jr: &mut [[f64; NXU]],
-) -> f64 {
-    let cw = c * (x[3] + mv.risk.exposure_speed());
-    let near = body_near(mv, x, (sn, cs), t, offsets);
-    let mut acc = 0.0;
-    for (b, &d) in offsets.iter().enumerate() {
-        let p = DVec2::new(x[0] + d * cs, x[1] + d * sn);
-        let (value, grad) = mv.value_gradient_near(near, p, t);
-        let (risk, g) = sanitize(value, grad);
-        r[b] = cw * risk;
-        acc += r[b] * r[b];
-        // d r / d state: the sample's time is fixed, only the position and v move it
-        let ds = [
-            cw * g.x,
-            cw * g.y,
-            cw * d * (-sn * g.x + cs * g.y),
-            c * risk,
-        ];
-        for col in 0..NXU {
-            let mut a = 0.0;
-            for (m, dsm) in ds.iter().enumerate() {
-                a += dsm * sx[m][col];
-            }
-            jr[b][col] = a;
-        }
-    }
-    acc
 }
 
 /// Replaces a non-finite risk or gradient by 0 (no NaN may enter the solver).
