@@ -845,13 +845,7 @@ impl OcpProblem {
                 c * v * d * (-sn * g.x + cs * g.y),
                 c * risk,
             ];
-            for col in 0..NXU {
-                let mut a = 0.0;
-                for (m, dsm) in ds.iter().enumerate() {
-                    a += dsm * sx[m][col];
-                }
-                jr[b][col] = a;
-            }
+            jr[b] = jacobian_row(&ds, sx);
         }
         if let Some(mp) = moving {
             let nb = offsets.len();
@@ -942,6 +936,22 @@ fn sanitize(v: f64, g: DVec2) -> (f64, DVec2) {
     let v = if v.is_finite() { v } else { 0.0 };
     let g = if g.is_finite() { g } else { DVec2::ZERO };
     (v, g)
+}
+
+/// A residual's Jacobian row w.r.t. its interval's `(x_k, u_k)`: its derivatives `ds`
+/// w.r.t. the state's first four entries (x, y, phi, v) times the sensitivity `sx`,
+/// summed in that order (the static and the moving residuals alike).
+#[inline(always)]
+fn jacobian_row(ds: &[f64; 4], sx: &Sens) -> [f64; NXU] {
+    let mut row = [0.0; NXU];
+    for (col, out) in row.iter_mut().enumerate() {
+        let mut a = 0.0;
+        for (m, dsm) in ds.iter().enumerate() {
+            a += dsm * sx[m][col];
+        }
+        *out = a;
+    }
+    row
 }
 
 #[cfg(test)]

@@ -5,7 +5,7 @@
 
 use glam::DVec2;
 
-use super::sanitize;
+use super::{jacobian_row, sanitize};
 use crate::model::{NXU, Sens, State};
 use crate::risk_map::{MovingView, Near};
 
@@ -135,13 +135,7 @@ pub(super) fn moving_residuals(
             cw * d * (-sn * g.x + cs * g.y),
             c * risk,
         ];
-        for col in 0..NXU {
-            let mut a = 0.0;
-            for (m, dsm) in ds.iter().enumerate() {
-                a += dsm * sx[m][col];
-            }
-            jr[b][col] = a;
-        }
+        jr[b] = jacobian_row(&ds, sx);
     }
     acc
 }
