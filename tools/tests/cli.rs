@@ -934,6 +934,13 @@ fn failing_line_replay(dir: &Scratch, name: &str, line: &[[f64; 2]]) -> (String,
     (err, read_recording(&dir.path(&format!("{name}.rpr"))))
 }
 
+/// `err` contains every one of `wants`.
+fn assert_says(err: &str, wants: &[&str]) {
+    for want in wants {
+        assert!(err.contains(want), "{want:?} in {err}");
+    }
+}
+
 /// The replay stopped mid-way ("before frame K", K > 0) and its recording holds the
 /// answers to frames 0..K, as the replay says.
 fn assert_stopped_mid_way_recorded(err: &str, answers: &[Answer]) {
@@ -966,27 +973,29 @@ fn a_refused_reference_line_window_ends_the_replay_with_an_error_naming_it() {
     hairpin.extend((1..=80).map(|i| [x(300 - i), 0.0]));
     hairpin.extend((1..=120).map(|i| [20.0, f64::from(i) / 10.0]));
     let (err, answers) = failing_line_replay(&dir, "hairpin", &hairpin);
-    for want in [
-        "the service refused window 2 of the scenario's reference line",
-        "of 501) before frame",
-        "Degenerate (the line turns straight back",
-        "at ego.reference_line[300] = [28, 0]",
-        "fix the scenario's ego.reference_line",
-    ] {
-        assert!(err.contains(want), "{want:?} in {err}");
-    }
+    assert_says(
+        &err,
+        &[
+            "the service refused window 2 of the scenario's reference line",
+            "of 501) before frame",
+            "Degenerate (the line turns straight back",
+            "at ego.reference_line[300] = [28, 0]",
+            "fix the scenario's ego.reference_line",
+        ],
+    );
     assert_stopped_mid_way_recorded(&err, &answers);
     // (b) a straight line with point 350 (x = 33 m) in UTM coordinates
     let mut utm: Vec<[f64; 2]> = (0..741).map(|i| [x(i), 0.0]).collect();
     utm[350] = [4.6e6, 5.3e6];
     let (err, answers) = failing_line_replay(&dir, "utm", &utm);
-    for want in [
-        "the client (before sending) refused window 2 of the scenario's reference line",
-        "of 741) before frame",
-        "NonFinite (a point is not finite or farther than 1000000 m",
-        "at ego.reference_line[350] = [4600000, 5300000]",
-    ] {
-        assert!(err.contains(want), "{want:?} in {err}");
-    }
+    assert_says(
+        &err,
+        &[
+            "the client (before sending) refused window 2 of the scenario's reference line",
+            "of 741) before frame",
+            "NonFinite (a point is not finite or farther than 1000000 m",
+            "at ego.reference_line[350] = [4600000, 5300000]",
+        ],
+    );
     assert_stopped_mid_way_recorded(&err, &answers);
 }
