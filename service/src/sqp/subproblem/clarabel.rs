@@ -6,7 +6,7 @@
 use clarabel::solver::SupportedConeT;
 
 use super::{
-    BudgetBlocks, Layout, Linearised, StepModel, Subproblem, SubproblemStatus, gauss_newton_block,
+    Layout, Linearised, StepModel, Subproblem, SubproblemStatus, gauss_newton_block,
     gauss_newton_hessian,
 };
 use crate::model::{NX, NXU};
@@ -23,7 +23,6 @@ pub(super) struct ClarabelSubproblem {
     p_rows: Vec<usize>,
     p_cols: Vec<usize>,
     pdw: Vec<f64>,
-    blocks: BudgetBlocks,
 }
 
 impl ClarabelSubproblem {
@@ -81,7 +80,7 @@ impl ClarabelSubproblem {
                         pc.push(OcpProblem::xi(k) + 1);
                     }
                 }
-                // the cone holds R_k dw_k + Q_k' r_k per block (see `compress`)
+                // the cone holds R_k dw_k + d_k per block (see `budget`)
                 let mut row = soc_row + 1;
                 for k in 0..=n {
                     let width = layout.width(k);
@@ -113,7 +112,6 @@ impl ClarabelSubproblem {
             p_rows: pr,
             p_cols: pc,
             pdw: vec![0.0; nw],
-            blocks: BudgetBlocks::default(),
         };
         s.fill_constant_a();
         s
@@ -203,7 +201,7 @@ impl ClarabelSubproblem {
         }
         let mut a_t = NX + l.n * NX * (NXU + 1) + l.boxes.len();
         let mut row = l.soc_row + 1;
-        let top = self.blocks.compress_all(l, at, |_, width, rk, qtr| {
+        let top = super::budget::budget_blocks(l, at, |_, width, rk, qtr| {
             for i in 0..width {
                 qp.b[row + i] = qtr[i];
                 for &v in &rk[i][i..width] {

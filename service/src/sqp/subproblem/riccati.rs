@@ -3,7 +3,7 @@
 //! the warm starts across subproblems.
 
 use super::{
-    BudgetBlocks, Layout, Linearised, StepModel, Subproblem, SubproblemStatus, gauss_newton_block,
+    Layout, Linearised, StepModel, Subproblem, SubproblemStatus, gauss_newton_block,
     gauss_newton_hessian,
 };
 use crate::model::{NX, NXU};
@@ -30,7 +30,6 @@ pub(super) struct RiccatiSubproblem {
     warm_after_shift: bool,
     next_push: f64,
     pdw: Vec<f64>,
-    blocks: BudgetBlocks,
     /// OCP2: the last usable solve's budget multiplier (the weight of the budget's
     /// curvature in the next Hessian); 0 after a cold start.
     curv_lam: f64,
@@ -67,7 +66,6 @@ impl RiccatiSubproblem {
             push_shift: settings.qp_warm_push_shift,
             warm_after_shift: settings.qp_warm_after_shift,
             next_push: settings.qp_warm_push,
-            blocks: BudgetBlocks::default(),
             curv_lam: 0.0,
             dense: false,
         }
@@ -147,7 +145,7 @@ impl RiccatiSubproblem {
                 }
             }
         }
-        let top = self.blocks.compress_all(l, at, |k, width, rk, qtr| {
+        let top = super::budget::budget_blocks(l, at, |k, width, rk, qtr| {
             d.quad_r[k] = [[0.0; NXU]; NXU];
             d.quad_d[k] = [0.0; NXU];
             for i in 0..width {

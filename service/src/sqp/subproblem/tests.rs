@@ -1,184 +1,139 @@
-//! Tests of the subproblems: the compression of OCP2's cone and the two backends'
+//! Tests of the subproblems: the model of OCP2's budget and the two backends'
 //! agreement on the data they are filled with.
 
 use super::*;
 use crate::ocp::Linearization;
 
-#[test]
-fn compress_preserves_the_gauss_newton_model() {
-    let mut j = vec![[0.0; NXU]; 20];
-    let mut r = vec![0.0; 20];
+use super::budget::{block_model, gram, gram_fast};
+
+/// `sum ||r + J d||^2` of a block's rows (first `width` columns) and the same from its
+/// budget model, `||d_k + R_k d||^2 + perp`.
+fn model_and_rows(j: &[[f64; NXU]], r: &[f64], width: usize, d: &[f64; NXU]) -> (f64, f64) {
+    let (rk, dk, perp) = block_model(j, r, width);
+    let rows: f64 = j
+        .iter()
+        .zip(r)
+        .map(|(row, ri)| (ri + (0..width).map(|c| row[c] * d[c]).sum::<f64>()).powi(2))
+        .sum();
+    let model: f64 = (0..width)
+        .map(|i| (dk[i] + (0..width).map(|c| rk[i][c] * d[c]).sum::<f64>()).powi(2))
+        .sum::<f64>()
+        + perp;
+    (rows, model)
+}
+
+/// Rows with entries nonlinear in (row, column): full rank.
+fn block(m: usize, scale: f64) -> (Vec<[f64; NXU]>, Vec<f64>) {
+    let mut j = vec![[0.0; NXU]; m];
+    let mut r = vec![0.0; m];
     for (i, row) in j.iter_mut().enumerate() {
         for (c, v) in row.iter_mut().enumerate() {
-            *v = ((i * 7 + c) as f64 * 0.37).sin() * if c == 3 { 0.0 } else { 1.0 };
+            *v = scale * ((i * 5 + 3 * c * c + i * c) as f64 * 0.61).sin();
         }
-        r[i] = (i as f64 * 0.91).cos();
+        r[i] = scale * (i as f64 * 0.43).cos();
     }
-    let (j0, r0) = (j.clone(), r.clone());
-    let (rk, qtr, perp) = compress(&mut j, &mut r, NXU, &mut Vec::new());
-    let d = [0.3, -1.0, 0.5, 2.0, 0.1, -0.7, 0.2];
-    let full: f64 = (0..20)
-        .map(|i| (r0[i] + (0..NXU).map(|c| j0[i][c] * d[c]).sum::<f64>()).powi(2))
-        .sum();
-    let comp: f64 = (0..NXU)
-        .map(|i| (qtr[i] + (0..NXU).map(|c| rk[i][c] * d[c]).sum::<f64>()).powi(2))
-        .sum::<f64>()
-        + perp;
-    assert!((full - comp).abs() < 1e-10 * full, "{full} vs {comp}");
-    // fewer rows than columns (the final node block)
-    let mut j = j0[..4].to_vec();
-    let mut r = r0[..4].to_vec();
-    let (rk, qtr, perp) = compress(&mut j, &mut r, NX, &mut Vec::new());
-    let full: f64 = (0..4)
-        .map(|i| (r0[i] + (0..NX).map(|c| j0[i][c] * d[c]).sum::<f64>()).powi(2))
-        .sum();
-    let comp: f64 = (0..NX)
-        .map(|i| (qtr[i] + (0..NX).map(|c| rk[i][c] * d[c]).sum::<f64>()).powi(2))
-        .sum::<f64>()
-        + perp;
-    assert!((full - comp).abs() < 1e-10 * full, "{full} vs {comp}");
+    (j, r)
 }
 
-/// Leaving a block's exactly-zero rows past the first `width` out of the compression
-/// (`gather_nonzero_rows`: the rows of body points with no moving object in reach)
-/// gives the same `R_k`, `Q_k' r_k` and `perp` bit for bit (`perp` as `compress_all`
-/// sums it, from +0: an empty sum of the left-out rows is -0); zero rows among the
-/// first `width` are kept, and so are rows with a NaN.
+/// The budget model of a block equals its Gauss-Newton model `||r + J d||^2` for any
+/// step `d`: full rank, a zero column (the Cholesky's zero pivot), fewer rows than
+/// columns (the final node's block), one row, and no row.
 #[test]
-fn compress_without_the_zero_rows_is_bit_identical() {
-    let bits = |(rk, qtr, perp): ([[f64; NXU]; NXU], [f64; NXU], f64)| {
-        let mut v: Vec<u64> = rk.iter().flatten().map(|x| x.to_bits()).collect();
-        v.extend(qtr.iter().map(|x| x.to_bits()));
-        v.push((0.0 + perp).to_bits());
+fn the_budget_model_preserves_the_gauss_newton_model() {
+    let (mut j, r) = block(20, 1.0);
+    let d = [0.3, -1.0, 0.5, 2.0, 0.1, -0.7, 0.2];
+    let check = |j: &[[f64; NXU]], r: &[f64], width: usize, what: &str| {
+        let (rows, model) = model_and_rows(j, r, width, &d);
+        assert!(
+            (rows - model).abs() <= 1e-10 * rows.max(1e-300),
+            "{what}: {rows} vs {model}"
+        );
+        let (rk, _, perp) = block_model(j, r, width);
+        assert!(
+            perp >= 0.0 && rk.iter().flatten().all(|v| v.is_finite()),
+            "{what}"
+        );
+    };
+    check(&j, &r, NXU, "full rank");
+    check(&j[..4], &r[..4], NX, "4 rows, width 5");
+    check(&j[..1], &r[..1], NXU, "one row");
+    check(&j[..0], &r[..0], NXU, "no row");
+    for row in j.iter_mut() {
+        row[3] = 0.0;
+    }
+    check(&j, &r, NXU, "a zero column");
+    // the residual in J's range: nothing outside the model
+    let (j, _) = block(20, 1.0);
+    let x = [1.0, -2.0, 0.5, 0.0, 0.3, 1.5, -1.0];
+    let r: Vec<f64> = j
+        .iter()
+        .map(|row| (0..NXU).map(|c| row[c] * x[c]).sum())
+        .collect();
+    let (_, _, perp) = block_model(&j, &r, NXU);
+    let rr: f64 = r.iter().map(|v| v * v).sum();
+    assert!(perp <= 1e-12 * rr, "perp {perp} of {rr}");
+}
+
+/// The AVX2 build of [`gram`] gives the same bits as the portable one (on a CPU without
+/// AVX2 both are the portable one), with `J'r` doubled (OCP1) or not (OCP2).
+#[test]
+fn gram_fast_is_bit_identical_to_gram() {
+    let bits = |g: super::budget::Gram| {
+        let mut v: Vec<u64> = g.jtj.iter().flatten().map(|x| x.to_bits()).collect();
+        v.extend(g.jtr.iter().map(|x| x.to_bits()));
+        v.push(g.rr.to_bits());
         v
     };
-    // (rows, width, the zero rows, a signed zero in the others' entries)
-    let cases: [(usize, usize, &[usize], bool); 5] = [
-        (40, NXU, &[3, 7, 9, 10, 11, 20, 33, 39], false),
-        (40, NXU, &[2, 8, 15, 16, 17, 18, 30], true),
-        (12, NXU, &[7, 8, 9, 10, 11], false),
-        (6, NX, &[0, 5], false),
-        (3, NX, &[1], true),
-    ];
-    for (m, width, zeros, signed) in cases {
-        let mut j = vec![[0.0; NXU]; m];
-        let mut r = vec![0.0; m];
-        for (i, row) in j.iter_mut().enumerate() {
-            if zeros.contains(&i) {
-                // -0.0 as well as +0.0: both are zero rows
-                *row = [if signed { -0.0 } else { 0.0 }; NXU];
-                r[i] = if i % 2 == 0 { -0.0 } else { 0.0 };
-                continue;
-            }
-            for (c, v) in row.iter_mut().enumerate() {
-                *v = ((i * 5 + 3 * c * c + i * c) as f64 * 0.61).sin();
-                if signed && c == 2 {
-                    *v = -0.0;
-                }
-            }
-            r[i] = (i as f64 * 0.43).cos();
-        }
-        let (mut jg, mut rg) = (Vec::new(), Vec::new());
-        gather_nonzero_rows(&j, &r, width, &mut jg, &mut rg);
-        let kept_zero = zeros.iter().filter(|&&i| i < width).count();
-        assert_eq!(
-            jg.len(),
-            m - zeros.len() + kept_zero,
-            "{m} rows, width {width}"
-        );
-        let full = compress(&mut j.clone(), &mut r.clone(), width, &mut Vec::new());
-        let gathered = compress(&mut jg, &mut rg, width, &mut Vec::new());
-        assert_eq!(
-            bits(full),
-            bits(gathered),
-            "{m} rows, width {width}, zeros {zeros:?}"
-        );
-    }
-    // a NaN row is not a zero row
-    let (j, r) = (
-        vec![[0.0; NXU]; 10],
-        [vec![0.0; 9], vec![f64::NAN]].concat(),
-    );
-    let (mut jg, mut rg) = (Vec::new(), Vec::new());
-    gather_nonzero_rows(&j, &r, NXU, &mut jg, &mut rg);
-    assert_eq!(jg.len(), NXU + 1);
-    assert!(rg[NXU].is_nan());
-}
-
-/// The AVX2 build of [`compress`] gives the same bits as the portable one (on a CPU
-/// without AVX2 both are the portable one).
-#[test]
-fn compress_fast_is_bit_identical_to_compress() {
-    for (m, width, scale) in [
-        (20, NXU, 1.0),
-        (40, NXU, 1e-3),
-        (4, NX, 1.0),
-        (12, NXU, 1e-160),
+    for (m, scale, c) in [
+        (20, 1.0, 1.0),
+        (40, 1e-3, 2.0),
+        (4, 1.0, 2.0),
+        (12, 1e-160, 1.0),
     ] {
-        let mut j = vec![[0.0; NXU]; m];
-        let mut r = vec![0.0; m];
-        for (i, row) in j.iter_mut().enumerate() {
-            for (c, v) in row.iter_mut().enumerate() {
-                *v = scale * ((i * 5 + 3 * c * c + i * c) as f64 * 0.61).sin();
-            }
-            r[i] = scale * (i as f64 * 0.43).cos();
-        }
-        let (mut j2, mut r2) = (j.clone(), r.clone());
-        let a = compress(&mut j, &mut r, width, &mut Vec::new());
-        let b = compress_fast(&mut j2, &mut r2, width, &mut Vec::new());
-        let bits = |(rk, qtr, perp): &([[f64; NXU]; NXU], [f64; NXU], f64)| {
-            let mut v: Vec<u64> = rk.iter().flatten().map(|x| x.to_bits()).collect();
-            v.extend(qtr.iter().map(|x| x.to_bits()));
-            v.push(perp.to_bits());
-            v
-        };
+        let (j, r) = block(m, scale);
         assert_eq!(
-            bits(&a),
-            bits(&b),
-            "{m} rows, width {width}, scale {scale:e}"
-        );
-        assert_eq!(
-            (j.concat(), r),
-            (j2.concat(), r2),
-            "{m} rows: the overwritten block"
+            bits(gram(&j, &r, c)),
+            bits(gram_fast(&j, &r, c)),
+            "{m} rows, scale {scale:e}"
         );
     }
 }
 
 /// A block of residuals near 1e-160 (free road: the fitted map's risk along the path)
-/// compresses to the same R and Q'r as the block at 1 scaled by 1e-160 (up to
-/// rounding), with no NaN. Before the columns were scaled, `v'v` underflowed, `2 / v'v`
-/// was infinite and R came out NaN (OCP2's factorisation failed on the cut-in scene).
+/// has the model of the block at 1 scaled by 1e-160 (up to rounding), with no NaN and
+/// no underflow to a zero model; a NaN or infinite entry gives a NaN `R_k` (the
+/// subproblem's factorisation then fails), not a model that leaves it out.
 #[test]
-fn compress_of_a_vanishing_block_is_finite_and_scales() {
-    let mut j = vec![[0.0; NXU]; 12];
-    let mut r = vec![0.0; 12];
-    for (i, row) in j.iter_mut().enumerate() {
-        for (c, v) in row.iter_mut().enumerate() {
-            // nonlinear in (i, c): full rank (sin(a i + b c) would be rank 2, and the
-            // reflections of its rounding noise arbitrary)
-            *v = ((i * 5 + 3 * c * c + i * c) as f64 * 0.61).sin();
-        }
-        r[i] = (i as f64 * 0.43).cos();
-    }
-    let (rk1, qtr1, _) = compress(&mut j.clone(), &mut r.clone(), NXU, &mut Vec::new());
-    for scale in [1e-156, 1e-160, 1e-200, 1e-300] {
-        let mut js: Vec<[f64; NXU]> = j.iter().map(|row| row.map(|v| v * scale)).collect();
-        let mut rs: Vec<f64> = r.iter().map(|v| v * scale).collect();
-        let (rk, qtr, perp) = compress(&mut js, &mut rs, NXU, &mut Vec::new());
+fn the_budget_model_of_a_vanishing_block_is_finite_and_scales() {
+    let (j, r) = block(12, 1.0);
+    let (rk1, d1, p1) = block_model(&j, &r, NXU);
+    for scale in [1e-140, 1e-156, 1e-160, 1e-200, 1e-300] {
+        let js: Vec<[f64; NXU]> = j.iter().map(|row| row.map(|v| v * scale)).collect();
+        let rs: Vec<f64> = r.iter().map(|v| v * scale).collect();
+        let (rk, d, perp) = block_model(&js, &rs, NXU);
         assert!(perp.is_finite() && perp >= 0.0, "{scale:e}: perp {perp}");
+        // (perp itself is subnormal or zero below scale ~1e-146)
+        assert!(
+            p1 * scale * scale < 1e-290 || (perp / scale / scale - p1).abs() <= 1e-9 * p1,
+            "{scale:e}: perp {} vs {p1}",
+            perp / scale / scale
+        );
         for i in 0..NXU {
-            assert!(
-                (qtr[i] / scale - qtr1[i]).abs() <= 1e-12,
-                "{scale:e} Q'r[{i}]: {} vs {}",
-                qtr[i] / scale,
-                qtr1[i]
-            );
+            let tol = 1e-9 * rk1[i][i].abs().max(1.0);
+            assert!((d[i] / scale - d1[i]).abs() <= tol, "{scale:e} d[{i}]");
             for c in i..NXU {
                 let (a, b) = (rk[i][c] / scale, rk1[i][c]);
-                assert!((a - b).abs() <= 1e-12, "{scale:e} R[{i}][{c}]: {a} vs {b}");
+                assert!((a - b).abs() <= tol, "{scale:e} R[{i}][{c}]: {a} vs {b}");
             }
         }
+    }
+    for bad in [f64::NAN, f64::INFINITY] {
+        let (mut j, r) = block(12, 1e-160);
+        j[5][2] = bad;
+        assert!(block_model(&j, &r, NXU).0[0][0].is_nan(), "{bad}");
+        let (j, mut r) = block(12, 1.0);
+        r[7] = bad;
+        assert!(block_model(&j, &r, NXU).0[0][0].is_nan(), "{bad}");
     }
 }
 
