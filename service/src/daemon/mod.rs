@@ -10,7 +10,8 @@
 //! [`PlannerStatus`]. The fit thread wakes the daemon when a fit ends (an eventfd in
 //! the WaitSet, [`fit_wake::FitWake`]), which installs its map at once; a state with no
 //! usable map (none yet, or too old)
-//! waits for the fit in flight instead of getting a fallback. A cloud that arrives
+//! waits for the fit in flight instead of getting a fallback (and, if that fit's map
+//! does not serve it either, for the held cloud's, up to half the cycle budget). A cloud that arrives
 //! during a fit is held and fitted next (a newer one supersedes it). With
 //! `cycle.fit_in_background = false` the fit runs inline, before the next state. States and clouds that a newer one replaced before a cycle
 //! took them are counted as superseded; sequence gaps (samples lost in a full buffer)
@@ -498,9 +499,16 @@ impl Daemon {
             // A client delivers its cloud before its state (`PlannerClient::resync`): one
             // that arrived while the states were taken is this state's map.
             receive_ns += self.take_clouds()?.unwrap_or(0);
-            // No usable map: the fit in flight (if any) is worth waiting for.
-            let left = self.budget.saturating_sub(woke.elapsed()).mul_f64(0.5);
-            self.poll_fit(left)?;
+            // No usable map: the fits in flight are worth waiting for, up to half the
+            // budget. One that ends with a map still unusable for this state (an older
+            // cloud's) starts the held cloud, which may be this state's: wait on.
+            let wait = self.budget.mul_f64(0.5);
+            while state.is_some_and(|s| self.planner.needs_map(&s)) {
+                let left = wait.saturating_sub(woke.elapsed());
+                if left.is_zero() || !self.poll_fit(left)? {
+                    break;
+                }
+            }
         }
         let remaining = self.budget.saturating_sub(woke.elapsed()).mul_f64(0.85);
         let report = match state {
