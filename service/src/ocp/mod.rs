@@ -505,10 +505,18 @@ impl OcpProblem {
         offsets: &[f64],
     ) -> f64 {
         let mut acc = 0.0;
-        for &d in offsets {
-            let r = map.risk(DVec2::new(x[0] + d * c, x[1] + d * s));
-            let r = if r.is_finite() { r } else { 0.0 };
-            acc += (x[3] * r).powi(2);
+        // the body points in groups (one map call per group: a sample's points at once)
+        let (mut pts, mut rs) = ([DVec2::ZERO; BODY_GROUP], [0.0; BODY_GROUP]);
+        for group in offsets.chunks(BODY_GROUP) {
+            let m = group.len();
+            for (p, &d) in pts.iter_mut().zip(group) {
+                *p = DVec2::new(x[0] + d * c, x[1] + d * s);
+            }
+            map.risk_many(&pts[..m], &mut rs[..m]);
+            for &r in &rs[..m] {
+                let r = if r.is_finite() { r } else { 0.0 };
+                acc += (x[3] * r).powi(2);
+            }
         }
         acc / offsets.len() as f64
     }
@@ -832,8 +840,19 @@ impl OcpProblem {
         let c = (wt / offsets.len() as f64).sqrt();
         let v = x[3];
         let mut acc = 0.0;
+        let mut pts = [DVec2::ZERO; BODY_GROUP];
+        let mut vg = [(0.0, DVec2::ZERO); BODY_GROUP];
         for (b, &d) in offsets.iter().enumerate() {
-            let (value, grad) = map.value_gradient(DVec2::new(x[0] + d * cs, x[1] + d * sn));
+            // the body points in groups, as in `running_cost_sc`
+            let l = b % BODY_GROUP;
+            if l == 0 {
+                let group = &offsets[b..offsets.len().min(b + BODY_GROUP)];
+                for (p, &d) in pts.iter_mut().zip(group) {
+                    *p = DVec2::new(x[0] + d * cs, x[1] + d * sn);
+                }
+                map.value_gradient_many(&pts[..group.len()], &mut vg[..group.len()]);
+            }
+            let (value, grad) = vg[l];
             let (risk, g) = sanitize(value, grad);
             r[b] = c * v * risk;
             acc += r[b] * r[b];
@@ -925,6 +944,9 @@ struct Sampled<'a> {
     wt: f64,
     t: f64,
 }
+
+/// Body points per [`RiskField::risk_many`] call (two AVX2 groups of the map's).
+const BODY_GROUP: usize = 8;
 
 /// 2 if `map` has moving objects (a second residual per sample and body point), else 1.
 fn residual_kinds(map: &impl RiskField) -> usize {

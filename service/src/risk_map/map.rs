@@ -11,6 +11,8 @@ use super::basis::{BasisDerivatives, BasisValues, KnotVector, MAX_ORDER};
 use super::{RiskEval, RiskField};
 use crate::error::{Error, Result};
 
+mod lanes;
+
 /// `risk(x, y) = sum_i sum_j c_ij B_i^k1(x) B_j^k2(y)` on the area spanned by the knots.
 ///
 /// Coefficients are stored x-index major: `c_ij = coefficients[i * n2 + j]`.
@@ -511,6 +513,23 @@ impl RiskField for RiskMap {
             gy += dx[0][a] * s1;
         }
         (v, DVec2::new(gx, gy))
+    }
+
+    fn risk_many(&self, pts: &[DVec2], out: &mut [f64]) {
+        match &self.power {
+            Some(pf) => pf.values_many(pts, out),
+            None => pts.iter().zip(out).for_each(|(&p, o)| *o = self.risk(p)),
+        }
+    }
+
+    fn value_gradient_many(&self, pts: &[DVec2], out: &mut [(f64, DVec2)]) {
+        match &self.power {
+            Some(pf) => pf.value_gradients_many(pts, out),
+            None => pts
+                .iter()
+                .zip(out)
+                .for_each(|(&p, o)| *o = self.value_gradient(p)),
+        }
     }
 
     fn risk(&self, p: DVec2) -> f64 {

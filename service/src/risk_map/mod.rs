@@ -31,6 +31,21 @@ pub trait RiskField {
         let e = self.eval(p);
         (e.value, e.grad)
     }
+    /// [`RiskField::risk`] at every point of `pts` into `out` (of the same length),
+    /// bit for bit; a field may evaluate several points at once (the body points of
+    /// one J1 sample).
+    fn risk_many(&self, pts: &[DVec2], out: &mut [f64]) {
+        for (o, &p) in out.iter_mut().zip(pts) {
+            *o = self.risk(p);
+        }
+    }
+    /// [`RiskField::value_gradient`] at every point of `pts` into `out` (of the same
+    /// length), bit for bit, as [`RiskField::risk_many`].
+    fn value_gradient_many(&self, pts: &[DVec2], out: &mut [(f64, DVec2)]) {
+        for (o, &p) in out.iter_mut().zip(pts) {
+            *o = self.value_gradient(p);
+        }
+    }
     /// The moving objects of the same cloud, if any (`None`: a static scene, and J1 is
     /// the paper's). See [`moving`].
     fn moving(&self) -> Option<MovingView<'_>> {

@@ -458,6 +458,14 @@ impl<M: RiskField> RiskField for SceneRisk<'_, M> {
         self.map.value_gradient(p)
     }
     #[inline]
+    fn risk_many(&self, pts: &[DVec2], out: &mut [f64]) {
+        self.map.risk_many(pts, out)
+    }
+    #[inline]
+    fn value_gradient_many(&self, pts: &[DVec2], out: &mut [(f64, DVec2)]) {
+        self.map.value_gradient_many(pts, out)
+    }
+    #[inline]
     fn moving(&self) -> Option<MovingView<'_>> {
         self.moving
     }
