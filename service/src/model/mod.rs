@@ -276,6 +276,8 @@ impl CarModel {
     }
 }
 
+mod interval;
+
 /// Largest `|a - phi|` (rad) for which [`sin_cos_near`] uses its polynomials.
 ///
 /// The truncation errors of the polynomials below are at most `|d|^10 / 11!` (sine,

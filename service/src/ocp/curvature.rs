@@ -47,7 +47,7 @@ impl OcpProblem {
         for (k, block) in out.iter_mut().enumerate().take(n) {
             let u = Self::control(w, k);
             let mut x = Self::state(w, k);
-            let mut sx = sens_identity();
+            let (mut sx, mut structured) = (sens_identity(), true);
             for j in 0..s {
                 let sc = x[2].sin_cos();
                 let wt = if k == 0 && j == 0 { 0.5 * hs } else { hs };
@@ -55,7 +55,7 @@ impl OcpProblem {
                 let hsm = self.sample_curvature(map, &x, sc, t, wt, &offsets);
                 add_congruence(block, &hsm, &sx, NXU);
                 self.model
-                    .rk4_step_sens_in_place(&mut x, sc, &mut sx, &u, hs);
+                    .rk4_step_sens_interval(&mut x, sc, &mut sx, &u, hs, &mut structured);
             }
         }
         let xn = Self::state(w, n);

@@ -712,12 +712,12 @@ impl OcpProblem {
             if carried.is_some() {
                 lin.nodes.push(x);
             }
-            let mut sx = sens_identity();
+            let (mut sx, mut structured) = (sens_identity(), true);
             for j in 0..s {
                 let sc = x[2].sin_cos();
                 lin.path[j] = (x, sx, sc);
                 self.model
-                    .rk4_step_sens_in_place(&mut x, sc, &mut sx, &u, hs);
+                    .rk4_step_sens_interval(&mut x, sc, &mut sx, &u, hs, &mut structured);
             }
             let t1 = std::time::Instant::now();
             lin.sens_time += (t1 - t0).as_secs_f64();
