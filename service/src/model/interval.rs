@@ -34,21 +34,18 @@ impl CarModel {
         structured: &mut bool,
     ) {
         if *structured {
-            let (x0, s0) = (*x, *s);
             #[cfg(target_arch = "x86_64")]
-            if avx2() {
+            let done = if avx2() {
                 // SAFETY: the CPU has AVX2.
-                if unsafe { self.interval_step_avx2(x, sc, s, u, h) } {
-                    return;
-                }
-            } else if self.interval_step_kernel(x, sc, s, u, h) {
-                return;
-            }
+                unsafe { self.interval_step_avx2(x, sc, s, u, h) }
+            } else {
+                self.interval_step_kernel(x, sc, s, u, h)
+            };
             #[cfg(not(target_arch = "x86_64"))]
-            if self.interval_step_kernel(x, sc, s, u, h) {
+            let done = self.interval_step_kernel(x, sc, s, u, h);
+            if done {
                 return;
             }
-            (*x, *s) = (x0, s0);
             *structured = false;
         }
         self.rk4_step_sens_in_place(x, sc, s, u, h);
@@ -69,8 +66,8 @@ impl CarModel {
         self.interval_step_kernel(x, sc, s, u, h)
     }
 
-    /// `rk4_step_sens_kernel` on the computed entries; false if a stage's Jacobian
-    /// entries were not all finite (`x` and `s` are then partly updated).
+    /// `rk4_step_sens_kernel` on the computed entries; false (with `x` and `s`
+    /// untouched) if a stage's Jacobian entries were not all finite.
     #[inline(always)]
     fn interval_step_kernel(
         &self,
@@ -81,79 +78,98 @@ impl CarModel {
         h: f64,
     ) -> bool {
         let phi = x[2];
-        let (mut k1, mut k2, mut k3, mut k4) = ([0.0; NX], [0.0; NX], [0.0; NX], [0.0; NX]);
-        let mut d = [[[0.0; NXU]; NX]; 4];
-        // the skipped entries of the stage sensitivities are those of `s`
-        let mut ss = *s;
-        let mut finite = self.interval_stage(x, sc, s, u, &mut k1, &mut d[0]);
-        let x2 = axpy(x, 0.5 * h, &k1);
-        let sc2 = sin_cos_near(sc, phi, x2[2]);
+        // stage derivatives of the computed entries, and the stage sensitivities'
+        // rows 2-4 (the only rows `A` reads) in columns 3..7
+        let mut d = [Stage::default(); 4];
+        let mut ss = [[0.0; W]; 3];
+        for (r, row) in ss.iter_mut().enumerate() {
+            row.copy_from_slice(&s[r + 2][C0..]);
+        }
+        // column 2 of rows 2 and 3 (read by rows 0 and 1): fixed, as in `s`
+        let fixed = [s[2][2], s[3][2]];
+        let mut finite = self.interval_stage(x, sc, &ss, fixed, u, &mut d[0]);
+        let x2 = axpy(x, 0.5 * h, &d[0].k);
         interval_saxpy(s, 0.5 * h, &d[0], &mut ss);
-        finite &= self.interval_stage(&x2, sc2, &ss, u, &mut k2, &mut d[1]);
-        let x3 = axpy(x, 0.5 * h, &k2);
-        let sc3 = sin_cos_near(sc, phi, x3[2]);
+        let sc2 = sin_cos_near(sc, phi, x2[2]);
+        finite &= self.interval_stage(&x2, sc2, &ss, fixed, u, &mut d[1]);
+        let x3 = axpy(x, 0.5 * h, &d[1].k);
         interval_saxpy(s, 0.5 * h, &d[1], &mut ss);
-        finite &= self.interval_stage(&x3, sc3, &ss, u, &mut k3, &mut d[2]);
-        let x4 = axpy(x, h, &k3);
-        let sc4 = sin_cos_near(sc, phi, x4[2]);
+        let sc3 = sin_cos_near(sc, phi, x3[2]);
+        finite &= self.interval_stage(&x3, sc3, &ss, fixed, u, &mut d[2]);
+        let x4 = axpy(x, h, &d[2].k);
         interval_saxpy(s, h, &d[2], &mut ss);
-        finite &= self.interval_stage(&x4, sc4, &ss, u, &mut k4, &mut d[3]);
+        let sc4 = sin_cos_near(sc, phi, x4[2]);
+        finite &= self.interval_stage(&x4, sc4, &ss, fixed, u, &mut d[3]);
+        if !finite {
+            return false;
+        }
         let w = h / 6.0;
         let [d1, d2, d3, d4] = &d;
         for i in 0..NX {
-            x[i] += w * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
-            for c in C0..NXU {
-                s[i][c] += w * (d1[i][c] + 2.0 * d2[i][c] + 2.0 * d3[i][c] + d4[i][c]);
+            x[i] += w * (d1.k[i] + 2.0 * d2.k[i] + 2.0 * d3.k[i] + d4.k[i]);
+            for c in 0..W {
+                let sum = d1.cols[i][c] + 2.0 * d2.cols[i][c] + 2.0 * d3.cols[i][c] + d4.cols[i][c];
+                s[i][C0 + c] += w * sum;
             }
         }
         for i in 0..2 {
-            let c = 2;
-            s[i][c] += w * (d1[i][c] + 2.0 * d2[i][c] + 2.0 * d3[i][c] + d4[i][c]);
+            s[i][2] += w * (d1.col2[i] + 2.0 * d2.col2[i] + 2.0 * d3.col2[i] + d4.col2[i]);
         }
-        finite
+        true
     }
 
-    /// `stage_sens` on the computed entries; whether the Jacobian entries that
-    /// multiply the skipped ones are finite.
+    /// `stage_sens` on the computed entries (`ss`: rows 2-4, columns 3..7 of the stage
+    /// sensitivity; `fixed`: its column 2 in rows 2 and 3); whether the Jacobian entries
+    /// that multiply the skipped ones are finite.
     #[inline(always)]
     fn interval_stage(
         &self,
         xs: &State,
         sc: (f64, f64),
-        ss: &Sens,
+        ss: &[[f64; W]; 3],
+        fixed: [f64; 2],
         u: &Control,
-        k: &mut State,
-        dk: &mut Sens,
+        out: &mut Stage,
     ) -> bool {
         let (f, j) = self.f_jac_sc(xs, sc, u);
-        *k = f;
-        for c in C0..NXU {
-            dk[0][c] = j[0][2] * ss[2][c] + j[0][3] * ss[3][c];
-            dk[1][c] = j[1][2] * ss[2][c] + j[1][3] * ss[3][c];
-            dk[2][c] = j[2][3] * ss[3][c] + j[2][4] * ss[4][c];
+        out.k = f;
+        let dk = &mut out.cols;
+        let [s2, s3, s4] = ss;
+        for c in 0..W {
+            dk[0][c] = j[0][2] * s2[c] + j[0][3] * s3[c];
+            dk[1][c] = j[1][2] * s2[c] + j[1][3] * s3[c];
+            dk[2][c] = j[2][3] * s3[c] + j[2][4] * s4[c];
             dk[3][c] = 0.0;
-            dk[4][c] = j[4][4] * ss[4][c];
+            dk[4][c] = j[4][4] * s4[c];
         }
-        let c = 2;
-        dk[0][c] = j[0][2] * ss[2][c] + j[0][3] * ss[3][c];
-        dk[1][c] = j[1][2] * ss[2][c] + j[1][3] * ss[3][c];
-        dk[3][5] += j[3][5];
-        dk[4][6] += j[4][6];
+        out.col2[0] = j[0][2] * fixed[0] + j[0][3] * fixed[1];
+        out.col2[1] = j[1][2] * fixed[0] + j[1][3] * fixed[1];
+        dk[3][5 - C0] += j[3][5];
+        dk[4][6 - C0] += j[4][6];
         // one sum: NaN or infinite if any term is (or, harmlessly, if it overflows)
         (j[0][2] + j[0][3] + j[1][2] + j[1][3] + j[2][3] + j[2][4] + j[4][4]).is_finite()
     }
 }
 
-/// `saxpy_into` on the computed entries.
+/// Columns computed in every row (3..7).
+const W: usize = NXU - C0;
+
+/// One stage's `k = f` and the computed entries of its sensitivity derivative: all
+/// rows in columns 3..7, rows 0 and 1 in column 2.
+#[derive(Clone, Copy, Default)]
+struct Stage {
+    k: State,
+    cols: [[f64; W]; NX],
+    col2: [f64; 2],
+}
+
+/// `saxpy_into` on the rows 2-4 of the stage sensitivity that the next stage reads.
 #[inline(always)]
-fn interval_saxpy(x: &Sens, a: f64, y: &Sens, o: &mut Sens) {
-    for i in 0..NX {
-        for c in C0..NXU {
-            o[i][c] = x[i][c] + a * y[i][c];
+fn interval_saxpy(s: &Sens, a: f64, d: &Stage, o: &mut [[f64; W]; 3]) {
+    for (r, row) in o.iter_mut().enumerate() {
+        for c in 0..W {
+            row[c] = s[r + 2][C0 + c] + a * d.cols[r + 2][c];
         }
-    }
-    for i in 0..2 {
-        o[i][2] = x[i][2] + a * y[i][2];
     }
 }
 

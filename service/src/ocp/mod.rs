@@ -592,16 +592,14 @@ impl OcpProblem {
         for k in 0..self.intervals {
             w[Self::xi(k)..Self::xi(k) + NX].copy_from_slice(&x);
             let u = Self::control(w, k);
-            for j in 0..s {
-                let wt = if k == 0 && j == 0 { 0.5 * hs } else { hs };
-                let sc = x[2].sin_cos();
-                j1 += wt * self.running_cost_sc(map, &x, sc, &offsets);
-                if moving.is_some() {
-                    let t = k as f64 * h + j as f64 * hs;
-                    j1 += wt * moving_cost(moving, &x, sc, t, &offsets);
-                }
-                x = self.model.rk4_step_sc(&x, sc, &u, hs);
-            }
+            let pass = TrialPass {
+                moving,
+                offsets: &offsets,
+                k,
+                s,
+                h,
+            };
+            self.trial_interval(map, &pass, &u, &mut x, &mut j1);
             if j1 > limit {
                 return None;
             }
@@ -621,6 +619,71 @@ impl OcpProblem {
             defect_l1: 0.0,
             defect_inf: 0.0,
         })
+    }
+
+    /// Interval `k` of a trial: the RK4 substeps from `x` (to its end) with control
+    /// `u`, each substep's J1 terms added to `j1` in order. Compiled for AVX2 where the
+    /// CPU has it (bit-identical, see [`crate::model::avx2`]): one dispatch per
+    /// interval, the risk map's lane kernel inlined.
+    #[inline]
+    fn trial_interval(
+        &self,
+        map: &impl RiskField,
+        pass: &TrialPass<'_>,
+        u: &Control,
+        x: &mut State,
+        j1: &mut f64,
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        if crate::model::avx2() {
+            // SAFETY: the CPU has AVX2.
+            return unsafe { self.trial_interval_avx2(map, pass, u, x, j1) };
+        }
+        self.trial_interval_kernel(map, pass, u, x, j1)
+    }
+
+    /// [`OcpProblem::trial_interval_kernel`] compiled for AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn trial_interval_avx2(
+        &self,
+        map: &impl RiskField,
+        pass: &TrialPass<'_>,
+        u: &Control,
+        x: &mut State,
+        j1: &mut f64,
+    ) {
+        self.trial_interval_kernel(map, pass, u, x, j1)
+    }
+
+    /// The body of [`OcpProblem::trial_interval`].
+    #[inline(always)]
+    fn trial_interval_kernel(
+        &self,
+        map: &impl RiskField,
+        pass: &TrialPass<'_>,
+        u: &Control,
+        x: &mut State,
+        j1: &mut f64,
+    ) {
+        let TrialPass {
+            moving,
+            offsets,
+            k,
+            s,
+            h,
+        } = *pass;
+        let hs = h / s as f64;
+        for j in 0..s {
+            let wt = if k == 0 && j == 0 { 0.5 * hs } else { hs };
+            let sc = x[2].sin_cos();
+            *j1 += wt * self.running_cost_sc(map, x, sc, offsets);
+            if moving.is_some() {
+                let t = k as f64 * h + j as f64 * hs;
+                *j1 += wt * moving_cost(moving, x, sc, t, offsets);
+            }
+            *x = self.model.rk4_step_sc(x, sc, u, hs);
+        }
     }
 
     /// Defects, sensitivities, residuals and their Jacobian at `w` into `lin`
@@ -933,6 +996,16 @@ impl OcpProblem {
         w[Self::xi(n)..Self::xi(n) + NX].copy_from_slice(&x);
         w
     }
+}
+
+/// What [`OcpProblem::trial_interval`] needs of its pass: the moving objects, the body
+/// offsets, the interval's index `k`, substeps `s` and length `h` (s).
+struct TrialPass<'a> {
+    moving: Option<MovingPass<'a>>,
+    offsets: &'a [f64],
+    k: usize,
+    s: usize,
+    h: f64,
 }
 
 /// One J1 sample in [`OcpProblem::residuals_at`]: state, `(sin phi, cos phi)`, the

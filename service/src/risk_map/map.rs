@@ -515,6 +515,7 @@ impl RiskField for RiskMap {
         (v, DVec2::new(gx, gy))
     }
 
+    #[inline]
     fn risk_many(&self, pts: &[DVec2], out: &mut [f64]) {
         match &self.power {
             Some(pf) => pf.values_many(pts, out),
@@ -522,6 +523,7 @@ impl RiskField for RiskMap {
         }
     }
 
+    #[inline]
     fn value_gradient_many(&self, pts: &[DVec2], out: &mut [(f64, DVec2)]) {
         match &self.power {
             Some(pf) => pf.value_gradients_many(pts, out),

@@ -17,12 +17,14 @@ const LANES: usize = 4;
 
 impl PowerForm {
     /// `eval(p, 0)[0]` at every point of `pts` into `out` (of the same length).
+    #[inline]
     pub(super) fn values_many(&self, pts: &[DVec2], out: &mut [f64]) {
         self.many::<0>(pts, &mut |i, e| out[i] = e[0]);
     }
 
     /// `eval(p, 1)`'s value and gradient at every point of `pts` into `out` (of the
     /// same length).
+    #[inline]
     pub(super) fn value_gradients_many(&self, pts: &[DVec2], out: &mut [(f64, DVec2)]) {
         self.many::<1>(pts, &mut |i, e| out[i] = (e[0], DVec2::new(e[1], e[2])));
     }
