@@ -11,6 +11,9 @@
 //! vectors (columns 3-6) and two scalars (rows 0, 1 of column 2). Tested bit for bit
 //! against [`CarModel::rk4_step_sens_in_place`].
 
+// Index loops mirror the general kernel's, entry for entry.
+#![allow(clippy::needless_range_loop)]
+
 use super::{CarModel, Control, NX, NXU, Sens, State, avx2, axpy, sin_cos_near};
 
 /// The first column computed in all rows (columns 3..7); rows 0 and 1 also column 2.

@@ -674,15 +674,43 @@ impl OcpProblem {
             h,
         } = *pass;
         let hs = h / s as f64;
-        for j in 0..s {
-            let wt = if k == 0 && j == 0 { 0.5 * hs } else { hs };
-            let sc = x[2].sin_cos();
-            *j1 += wt * self.running_cost_sc(map, x, sc, offsets);
-            if moving.is_some() {
-                let t = k as f64 * h + j as f64 * hs;
-                *j1 += wt * moving_cost(moving, x, sc, t, offsets);
+        let nb = offsets.len();
+        // the substeps in batches: their states first (the RK4 chain), then the risk at
+        // all their body points in one map call (independent lane groups), then the J1
+        // terms in the order of the one-sample-at-a-time loop
+        let per = (TRIAL_POINTS / nb.max(1)).max(1);
+        let mut states = [([0.0; NX], (0.0, 0.0)); TRIAL_POINTS];
+        let (mut pts, mut rs) = ([DVec2::ZERO; TRIAL_POINTS], [0.0; TRIAL_POINTS]);
+        for j0 in (0..s).step_by(per) {
+            let m = per.min(s - j0);
+            for st in &mut states[..m] {
+                let sc = x[2].sin_cos();
+                *st = (*x, sc);
+                *x = self.model.rk4_step_sc(x, sc, u, hs);
             }
-            *x = self.model.rk4_step_sc(x, sc, u, hs);
+            let batched = m * nb <= TRIAL_POINTS;
+            if batched {
+                for (i, (xj, (sn, cs))) in states[..m].iter().enumerate() {
+                    for (p, &d) in pts[i * nb..(i + 1) * nb].iter_mut().zip(offsets) {
+                        *p = DVec2::new(xj[0] + d * cs, xj[1] + d * sn);
+                    }
+                }
+                map.risk_many(&pts[..m * nb], &mut rs[..m * nb]);
+            }
+            for (i, (xj, sc)) in states[..m].iter().enumerate() {
+                let j = j0 + i;
+                let wt = if k == 0 && j == 0 { 0.5 * hs } else { hs };
+                let cost = if batched {
+                    static_cost(xj, &rs[i * nb..(i + 1) * nb])
+                } else {
+                    self.running_cost_sc(map, xj, *sc, offsets)
+                };
+                *j1 += wt * cost;
+                if moving.is_some() {
+                    let t = k as f64 * h + j as f64 * hs;
+                    *j1 += wt * moving_cost(moving, xj, *sc, t, offsets);
+                }
+            }
         }
     }
 
@@ -1016,6 +1044,22 @@ struct Sampled<'a> {
     sx: &'a Sens,
     wt: f64,
     t: f64,
+}
+
+/// Body points per [`RiskField::risk_many`] call of a trial's interval (its substeps'
+/// body points, as many substeps as fit).
+const TRIAL_POINTS: usize = 32;
+
+/// `sum_b (v risk_b)^2 / n_b` at state `x` from the risk at its body points (a
+/// non-finite risk counts 0): [`OcpProblem::running_cost_sc`]'s sum, in its order.
+#[inline(always)]
+fn static_cost(x: &State, risk: &[f64]) -> f64 {
+    let mut acc = 0.0;
+    for &r in risk {
+        let r = if r.is_finite() { r } else { 0.0 };
+        acc += (x[3] * r).powi(2);
+    }
+    acc / risk.len() as f64
 }
 
 /// Body points per [`RiskField::risk_many`] call (two AVX2 groups of the map's).

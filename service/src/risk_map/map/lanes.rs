@@ -55,8 +55,9 @@ impl PowerForm {
         put: &mut impl FnMut(usize, [f64; 3]),
     ) {
         for (g, chunk) in pts.chunks(LANES).enumerate() {
-            let mut p = [chunk[0]; LANES];
-            p[..chunk.len()].copy_from_slice(chunk);
+            let m = chunk.len();
+            let at = |l: usize| chunk[if l < m { l } else { 0 }];
+            let p = [at(0), at(1), at(2), at(3)];
             // SAFETY: the CPU has AVX2 (this function's precondition).
             let e = unsafe { self.lanes44::<N>(&p) };
             for (l, e) in e.iter().enumerate().take(chunk.len()) {
@@ -81,20 +82,22 @@ impl PowerForm {
         let ((ti, u), (tj, v)) = (x, y);
         // cell offsets (i c1 + j) 16: small integers, exact in f64
         let c1 = _mm256_set1_pd(self.cells[1] as f64);
-        let cell = _mm256_cvttpd_epi32(_mm256_add_pd(_mm256_mul_pd(ti, c1), tj));
+        let cells = _mm256_cvttpd_epi32(_mm256_add_pd(_mm256_mul_pd(ti, c1), tj));
         let mut idx = [0i32; LANES];
         // SAFETY: `idx` holds four i32 (16 bytes, unaligned store).
-        unsafe { _mm_storeu_si128(idx.as_mut_ptr().cast(), cell) };
-        let a: [&[f64]; LANES] = idx.map(|c| {
-            let o = c as usize * 16;
+        unsafe { _mm_storeu_si128(idx.as_mut_ptr().cast(), cells) };
+        let cell = |l: usize| {
+            let o = idx[l] as usize * 16;
             &self.table[o..o + 16]
-        });
+        };
+        let a = [cell(0), cell(1), cell(2), cell(3)];
         let zero = _mm256_setzero_pd();
         let (mut r0, mut r1) = ([zero; 4], [zero; 4]);
         for q in (0..4).rev() {
             // row q of each lane's cell (the coefficients of v^q u^0..3), transposed
             // SAFETY: each cell slice has 16 entries, rows q = 0..4 of 4.
-            let rows = a.map(|s| unsafe { _mm256_loadu_pd(s[4 * q..4 * q + 4].as_ptr()) });
+            let row = |l: usize| unsafe { _mm256_loadu_pd(a[l][4 * q..4 * q + 4].as_ptr()) };
+            let rows = [row(0), row(1), row(2), row(3)];
             let col = transpose4(rows);
             for pr in 0..4 {
                 if N >= 1 {
