@@ -4,6 +4,9 @@
 //!
 //! - `eval_derivs`: `RiskMap::eval` (value, gradient, Hessian) at 1000 random points
 //!   of the area (the time per evaluation is the median / 1000);
+//! - `risk_many_x1000/power`, `value_gradient_many_x1000/power`: the same 1000 points
+//!   in one `RiskField::risk_many` / `value_gradient_many` call (four points per AVX2
+//!   lane group; the numbers of the one-point calls, bit for bit);
 //! - `assemble_42k`: `RiskMapFitter::assemble` (normal matrix `A^T A + lambda I`,
 //!   `A^T z`) of the whole cloud;
 //! - `fit_warm_42k`: one fit (assemble + projected Newton) warm from the converged
@@ -99,6 +102,22 @@ fn bench(c: &mut Criterion) {
             })
         });
     }
+    // the same 1000 points in one call each (the OCP's batched path: four points per
+    // AVX2 lane group, bit-identical to the one-point calls)
+    let mut values = vec![0.0; probes.len()];
+    let mut vgs = vec![(0.0, DVec2::ZERO); probes.len()];
+    g.bench_function("risk_many_x1000/power", |b| {
+        b.iter(|| {
+            map.risk_many(&probes, &mut values);
+            black_box(values[0])
+        })
+    });
+    g.bench_function("value_gradient_many_x1000/power", |b| {
+        b.iter(|| {
+            map.value_gradient_many(&probes, &mut vgs);
+            black_box(vgs[0].0)
+        })
+    });
     g.bench_function("eval_derivs_x1000", |b| {
         b.iter(|| {
             let mut acc = 0.0;
