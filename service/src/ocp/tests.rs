@@ -281,3 +281,55 @@ fn simulate_linearize_below_gives_up_above_the_limit() {
         assert_eq!(b, w, "w untouched, limit {limit}");
     }
 }
+
+/// A risk map seen one point at a time (the trait's default `*_many`): the reference
+/// for the batched evaluations.
+struct PointByPoint<'a>(&'a crate::risk_map::RiskMap);
+
+impl RiskField for PointByPoint<'_> {
+    fn risk(&self, p: DVec2) -> f64 {
+        self.0.risk(p)
+    }
+    fn eval(&self, p: DVec2) -> crate::risk_map::RiskEval {
+        self.0.eval(p)
+    }
+    fn value_gradient(&self, p: DVec2) -> (f64, DVec2) {
+        self.0.value_gradient(p)
+    }
+}
+
+/// The trials' and linearisations' batched risk (several substeps' body points per
+/// map call, four per AVX2 lane group) gives the one-point-at-a-time results bit for
+/// bit, for body-point counts that fill the groups, leave remainders, and exceed a
+/// trial's batch.
+#[test]
+fn batched_risk_evaluations_are_bit_identical_to_one_point_at_a_time() {
+    use crate::risk_map::{KnotVector, RiskMap};
+    let mut p = OcpProblem::from_scenario(&case(1)).unwrap();
+    let a = p.area;
+    let kx = KnotVector::uniform(a.x_min, a.x_max, 1.0, 4).unwrap();
+    let ky = KnotVector::uniform(a.y_min, a.y_max, 1.0, 4).unwrap();
+    let n = kx.num_basis() * ky.num_basis();
+    let c = (0..n)
+        .map(|i| (5.0 * (i as f64 * 0.37).sin()).max(0.0))
+        .collect();
+    let map = RiskMap::new(kx, ky, c).unwrap();
+    assert!(map.has_power_form());
+    let x0 = [26.0, 17.3, 3.1, 18.0, 0.02];
+    for nb in [4, 3, 9, 40] {
+        p.set_body_points(nb).unwrap();
+        let (mut wa, mut wb) = (test_w(&p), test_w(&p));
+        let ea = p.simulate_evaluate(&x0, &mut wa, &map);
+        let eb = p.simulate_evaluate(&x0, &mut wb, &PointByPoint(&map));
+        assert!(ea.j1 > 1e-3, "{nb} body points: J1 {}", ea.j1);
+        assert_eq!(ea.j1.to_bits(), eb.j1.to_bits(), "{nb} body points");
+        assert_eq!(wa, wb);
+        let (mut la, mut lb) = (Linearization::default(), Linearization::default());
+        p.linearize(&wa, &map, &mut la);
+        p.linearize(&wa, &PointByPoint(&map), &mut lb);
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&la.r), bits(&lb.r), "{nb} body points");
+        assert_eq!(la.jr, lb.jr);
+        assert_eq!(la.j1.to_bits(), lb.j1.to_bits());
+    }
+}
