@@ -63,6 +63,7 @@ mod moving;
 mod objective;
 mod reference_line;
 mod trajectory;
+mod trial;
 pub(crate) use curvature::Block as CurvatureBlock;
 pub use objective::{
     DEFAULT_LATERAL_WEIGHT, DriveWeights, J2Objective, J2Term, LateralTerm, Objective,
@@ -505,10 +506,18 @@ impl OcpProblem {
         offsets: &[f64],
     ) -> f64 {
         let mut acc = 0.0;
-        for &d in offsets {
-            let r = map.risk(DVec2::new(x[0] + d * c, x[1] + d * s));
-            let r = if r.is_finite() { r } else { 0.0 };
-            acc += (x[3] * r).powi(2);
+        // the body points in groups (one map call per group: a sample's points at once)
+        let (mut pts, mut rs) = ([DVec2::ZERO; BODY_GROUP], [0.0; BODY_GROUP]);
+        for group in offsets.chunks(BODY_GROUP) {
+            let m = group.len();
+            for (p, &d) in pts.iter_mut().zip(group) {
+                *p = DVec2::new(x[0] + d * c, x[1] + d * s);
+            }
+            map.risk_many(&pts[..m], &mut rs[..m]);
+            for &r in &rs[..m] {
+                let r = if r.is_finite() { r } else { 0.0 };
+                acc += (x[3] * r).powi(2);
+            }
         }
         acc / offsets.len() as f64
     }
@@ -584,16 +593,14 @@ impl OcpProblem {
         for k in 0..self.intervals {
             w[Self::xi(k)..Self::xi(k) + NX].copy_from_slice(&x);
             let u = Self::control(w, k);
-            for j in 0..s {
-                let wt = if k == 0 && j == 0 { 0.5 * hs } else { hs };
-                let sc = x[2].sin_cos();
-                j1 += wt * self.running_cost_sc(map, &x, sc, &offsets);
-                if moving.is_some() {
-                    let t = k as f64 * h + j as f64 * hs;
-                    j1 += wt * moving_cost(moving, &x, sc, t, &offsets);
-                }
-                x = self.model.rk4_step_sc(&x, sc, &u, hs);
-            }
+            let pass = trial::TrialPass {
+                moving,
+                offsets: &offsets,
+                k,
+                s,
+                h,
+            };
+            self.trial_interval(map, &pass, &u, &mut x, &mut j1);
             if j1 > limit {
                 return None;
             }
@@ -704,12 +711,12 @@ impl OcpProblem {
             if carried.is_some() {
                 lin.nodes.push(x);
             }
-            let mut sx = sens_identity();
+            let (mut sx, mut structured) = (sens_identity(), true);
             for j in 0..s {
                 let sc = x[2].sin_cos();
                 lin.path[j] = (x, sx, sc);
                 self.model
-                    .rk4_step_sens_in_place(&mut x, sc, &mut sx, &u, hs);
+                    .rk4_step_sens_interval(&mut x, sc, &mut sx, &u, hs, &mut structured);
             }
             let t1 = std::time::Instant::now();
             lin.sens_time += (t1 - t0).as_secs_f64();
@@ -832,8 +839,19 @@ impl OcpProblem {
         let c = (wt / offsets.len() as f64).sqrt();
         let v = x[3];
         let mut acc = 0.0;
+        let mut pts = [DVec2::ZERO; BODY_GROUP];
+        let mut vg = [(0.0, DVec2::ZERO); BODY_GROUP];
         for (b, &d) in offsets.iter().enumerate() {
-            let (value, grad) = map.value_gradient(DVec2::new(x[0] + d * cs, x[1] + d * sn));
+            // the body points in groups, as in `running_cost_sc`
+            let l = b % BODY_GROUP;
+            if l == 0 {
+                let group = &offsets[b..offsets.len().min(b + BODY_GROUP)];
+                for (p, &d) in pts.iter_mut().zip(group) {
+                    *p = DVec2::new(x[0] + d * cs, x[1] + d * sn);
+                }
+                map.value_gradient_many(&pts[..group.len()], &mut vg[..group.len()]);
+            }
+            let (value, grad) = vg[l];
             let (risk, g) = sanitize(value, grad);
             r[b] = c * v * risk;
             acc += r[b] * r[b];
@@ -925,6 +943,9 @@ struct Sampled<'a> {
     wt: f64,
     t: f64,
 }
+
+/// Body points per [`RiskField::risk_many`] call (two AVX2 groups of the map's).
+const BODY_GROUP: usize = 8;
 
 /// 2 if `map` has moving objects (a second residual per sample and body point), else 1.
 fn residual_kinds(map: &impl RiskField) -> usize {
