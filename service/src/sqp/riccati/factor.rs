@@ -4,6 +4,9 @@
 use super::{Mat5, Mat7};
 use crate::model::{NU, NX, NXU, Sens};
 
+/// `M_uu^-1` and the feedback gain `K` of one stage.
+type StageGain = ([[f64; NU]; NU], [[f64; NX]; NU]);
+
 /// Right-hand sides one sweep of [`Factor::solve_n`] can take.
 const RHS_MAX: usize = 2;
 
@@ -43,13 +46,27 @@ impl Factor {
     ///
     /// Per stage: `L'[A B]` (L unit lower triangular), the upper triangle of
     /// `M = Q_k + (L'[A B])' D (L'[A B])`, the 2x2 inverse of `M_uu` by its determinant,
-    /// the gain and the Schur complement; fixed-size loops (unrolled by the compiler), no
-    /// `[A B]'P` (the solve forms `[A B]'(P c + p)` itself). The recursion is one chain
-    /// of dependent operations (6 divisions per stage), so it runs at the latency of
-    /// that chain: AVX2 code measured the same.
-    #[inline(always)]
+    /// the gain and the Schur complement (see [`stage`]), no `[A B]'P` (the solve forms
+    /// `[A B]'(P c + p)` itself). The stage's loops have constant trip counts (column
+    /// indices as const parameters where the compiler would not unroll otherwise): at
+    /// N = 50 this took the factorisation from 6.4 to 4.7 us (AVX2, 7x7 blocks), so it
+    /// ran at the throughput of its scalar code, not at the latency of its chain.
+    #[cfg(test)]
     pub(super) fn factor(&mut self, dynamics: &[Sens]) -> bool {
+        self.factor_with(dynamics, |_, _| {})
+    }
+
+    /// [`Factor::factor`] with `qm[k]` written by `make_q(k, &mut qm[k])` just before
+    /// stage `k` uses it (stage `N` first): the blocks' arithmetic then overlaps the
+    /// recursion's chain of dependent operations.
+    #[inline(always)]
+    pub(super) fn factor_with(
+        &mut self,
+        dynamics: &[Sens],
+        mut make_q: impl FnMut(usize, &mut Mat7),
+    ) -> bool {
         let n = self.pm.len() - 1;
+        make_q(n, &mut self.qm[n]);
         let mut s = [[0.0; NX]; NX];
         for (i, row) in s.iter_mut().enumerate() {
             row.copy_from_slice(&self.qm[n][i][..NX]);
@@ -58,57 +75,10 @@ impl Factor {
         ldl_psd(&s, &mut l, &mut dg);
         ldlt(&l, &dg, &mut self.pm[n]);
         for k in (0..n).rev() {
-            let d = &dynamics[k];
-            // L'D (5x7), L unit lower triangular: row i = D[i] + sum_{j > i} L[j][i] D[j]
-            let mut ltd = [[0.0; NXU]; NX];
-            let mut sd = [[0.0; NXU]; NX];
-            for i in 0..NX {
-                let mut row = d[i];
-                for j in i + 1..NX {
-                    let c = l[j][i];
-                    for a in 0..NXU {
-                        row[a] += c * d[j][a];
-                    }
-                }
-                for a in 0..NXU {
-                    sd[i][a] = dg[i] * row[a];
-                }
-                ltd[i] = row;
-            }
-            // upper triangle of M = Q + (L'D)' diag(dg) (L'D)
-            let mut m = self.qm[k];
-            for a in 0..NXU {
-                for b in a..NXU {
-                    let mut v = 0.0;
-                    for i in 0..NX {
-                        v += sd[i][a] * ltd[i][b];
-                    }
-                    m[a][b] += v;
-                }
-            }
-            let (u0, u1) = (NX, NX + 1);
-            let (a00, a01, a11) = (m[u0][u0], m[u0][u1], m[u1][u1]);
-            // 2x2 inverse by its determinant: positive definite only
-            let det = a00 * a11 - a01 * a01;
-            if !(a00 > 0.0 && det > 0.0 && det.is_finite() && a00.is_finite()) {
+            make_q(k, &mut self.qm[k]);
+            let Some((inv, gain)) = stage(&l, &dg, &dynamics[k], &self.qm[k], &mut s) else {
                 return false;
-            }
-            let r = 1.0 / det;
-            let inv = [[a11 * r, -a01 * r], [-a01 * r, a00 * r]];
-            // gain K = -M_uu^-1 M_ux (M_ux[r][j] = m[j][u_r] in the upper triangle)
-            let mut gain = [[0.0; NX]; NU];
-            for j in 0..NX {
-                let (x0, x1) = (m[j][u0], m[j][u1]);
-                gain[0][j] = -(inv[0][0] * x0 + inv[0][1] * x1);
-                gain[1][j] = -(inv[1][0] * x0 + inv[1][1] * x1);
-            }
-            for i in 0..NX {
-                for j in i..NX {
-                    let v = m[i][j] + m[i][u0] * gain[0][j] + m[i][u1] * gain[1][j];
-                    s[i][j] = v;
-                    s[j][i] = v;
-                }
-            }
+            };
             ldl_psd(&s, &mut l, &mut dg);
             ldlt(&l, &dg, &mut self.pm[k]);
             self.inv[k] = inv;
@@ -314,6 +284,94 @@ impl Factor {
     }
 }
 
+/// Padded row width of the stage kernel's 5x7 products (two 4-wide vectors).
+const W8: usize = 8;
+
+/// One stage of [`Factor::factor_with`]: from the factors `L`, `dg` of `P_{k+1}`, the
+/// dynamics `D = [A B]` and `Q_k`, the 2x2 `M_uu^-1` and the gain (returned; None if
+/// `M_uu` is not positive definite) and the Schur complement into `s`. `M`'s upper
+/// triangle is formed by columns (`mc[b][a] = M[a][b]`, `a <= b`) from 8-wide padded
+/// rows, so the products run as whole vectors; every entry is the same sum in the same
+/// order as the plain triple loop's.
+#[inline(always)]
+fn stage(l: &Mat5, dg: &[f64; NX], d: &Sens, q: &Mat7, s: &mut Mat5) -> Option<StageGain> {
+    // L'D (5x7), L unit lower triangular: row i = D[i] + sum_{j > i} L[j][i] D[j]
+    let mut ltd = [[0.0; W8]; NX];
+    let mut sd = [[0.0; W8]; NX];
+    for i in 0..NX {
+        let mut row = [0.0; W8];
+        row[..NXU].copy_from_slice(&d[i]);
+        for j in i + 1..NX {
+            let c = l[j][i];
+            for a in 0..NXU {
+                row[a] += c * d[j][a];
+            }
+        }
+        for a in 0..W8 {
+            sd[i][a] = dg[i] * row[a];
+        }
+        ltd[i] = row;
+    }
+    // upper triangle of M = Q + (L'D)' diag(dg) (L'D), column b: a in 0..=b
+    let mut mc = [[0.0; W8]; NXU];
+    m_column::<0, 4>(&sd, &ltd, q, &mut mc[0]);
+    m_column::<1, 4>(&sd, &ltd, q, &mut mc[1]);
+    m_column::<2, 4>(&sd, &ltd, q, &mut mc[2]);
+    m_column::<3, 4>(&sd, &ltd, q, &mut mc[3]);
+    m_column::<4, W8>(&sd, &ltd, q, &mut mc[4]);
+    m_column::<5, W8>(&sd, &ltd, q, &mut mc[5]);
+    m_column::<6, W8>(&sd, &ltd, q, &mut mc[6]);
+    let (u0, u1) = (NX, NX + 1);
+    let (a00, a01, a11) = (mc[u0][u0], mc[u1][u0], mc[u1][u1]);
+    // 2x2 inverse by its determinant: positive definite only
+    let det = a00 * a11 - a01 * a01;
+    if !(a00 > 0.0 && det > 0.0 && det.is_finite() && a00.is_finite()) {
+        return None;
+    }
+    let r = 1.0 / det;
+    let inv = [[a11 * r, -a01 * r], [-a01 * r, a00 * r]];
+    // gain K = -M_uu^-1 M_ux (M_ux[r][j] = M[j][u_r] = mc[u_r][j])
+    let mut gain = [[0.0; NX]; NU];
+    for j in 0..NX {
+        let (x0, x1) = (mc[u0][j], mc[u1][j]);
+        gain[0][j] = -(inv[0][0] * x0 + inv[0][1] * x1);
+        gain[1][j] = -(inv[1][0] * x0 + inv[1][1] * x1);
+    }
+    // Schur complement, column j: S[i][j] = M[i][j] + M[i][u0] K0j + M[i][u1] K1j
+    for j in 0..NX {
+        let mut col = [0.0; W8];
+        let len = if j < 4 { 4 } else { W8 };
+        for i in 0..len {
+            col[i] = mc[j][i] + mc[u0][i] * gain[0][j] + mc[u1][i] * gain[1][j];
+        }
+        for i in 0..=j {
+            s[i][j] = col[i];
+            s[j][i] = col[i];
+        }
+    }
+    Some((inv, gain))
+}
+
+/// Column `B` of `M`'s upper triangle (entries `0..=B`; `LEN >= B + 1` computed).
+#[inline(always)]
+fn m_column<const B: usize, const LEN: usize>(
+    sd: &[[f64; W8]; NX],
+    ltd: &[[f64; W8]; NX],
+    q: &Mat7,
+    out: &mut [f64; W8],
+) {
+    let mut v = [0.0; W8];
+    for i in 0..NX {
+        let c = ltd[i][B];
+        for a in 0..LEN {
+            v[a] += sd[i][a] * c;
+        }
+    }
+    for a in 0..=B {
+        out[a] = q[a][B] + v[a];
+    }
+}
+
 /// One right-hand side of [`Factor::solve_n`]: `(-qs q, cs c)`.
 pub(super) struct Rhs<'a> {
     pub q: &'a [f64],
@@ -331,37 +389,53 @@ fn ldl_psd(s: &Mat5, l: &mut Mat5, d: &mut [f64; NX]) {
     *d = [0.0; NX];
     // w[i][m] = L[i][m] d[m]
     let mut w = [[0.0; NX]; NX];
-    for j in 0..NX {
-        let mut dj = s[j][j];
-        for m in 0..j {
-            dj -= w[j][m] * l[j][m];
+    // one column at a time, the column index a constant: every loop unrolls
+    ldl_column::<0>(s, l, &mut w, d);
+    ldl_column::<1>(s, l, &mut w, d);
+    ldl_column::<2>(s, l, &mut w, d);
+    ldl_column::<3>(s, l, &mut w, d);
+    ldl_column::<4>(s, l, &mut w, d);
+}
+
+/// Column `J` of [`ldl_psd`].
+#[inline(always)]
+fn ldl_column<const J: usize>(s: &Mat5, l: &mut Mat5, w: &mut Mat5, d: &mut [f64; NX]) {
+    let mut dj = s[J][J];
+    for m in 0..J {
+        dj -= w[J][m] * l[J][m];
+    }
+    l[J][J] = 1.0;
+    if !(dj > 1e-13 * s[J][J].abs() && dj.is_finite()) {
+        return;
+    }
+    d[J] = dj;
+    w[J][J] = dj;
+    let r = 1.0 / dj;
+    for i in J + 1..NX {
+        let mut v = s[i][J];
+        for m in 0..J {
+            v -= w[i][m] * l[J][m];
         }
-        l[j][j] = 1.0;
-        if !(dj > 1e-13 * s[j][j].abs() && dj.is_finite()) {
-            continue;
-        }
-        d[j] = dj;
-        w[j][j] = dj;
-        let r = 1.0 / dj;
-        for i in j + 1..NX {
-            let mut v = s[i][j];
-            for m in 0..j {
-                v -= w[i][m] * l[j][m];
-            }
-            w[i][j] = v;
-            l[i][j] = v * r;
-        }
+        w[i][J] = v;
+        l[i][J] = v * r;
     }
 }
 
 /// `p = L diag(d) L'` (symmetric by construction; written in place, no copy).
 #[inline(always)]
 fn ldlt(l: &Mat5, d: &[f64; NX], p: &mut Mat5) {
+    // ld = L diag(d): the products l[i][m] d[m] once, not once per entry
+    let mut ld = [[0.0; NX]; NX];
+    for i in 0..NX {
+        for m in 0..=i {
+            ld[i][m] = l[i][m] * d[m];
+        }
+    }
     for i in 0..NX {
         for j in 0..=i {
             let mut v = 0.0;
             for m in 0..=j {
-                v += l[i][m] * d[m] * l[j][m];
+                v += ld[i][m] * l[j][m];
             }
             p[i][j] = v;
             p[j][i] = v;

@@ -579,11 +579,10 @@ impl RiccatiQp {
         }
     }
 
-    /// The reciprocals `1 / s`, `1 / lam`, the barrier diagonal `lam / s` and the
-    /// modified Hessians `Q_k` of this iteration; returns the largest `lam_i / s_i`.
+    /// The reciprocals `1 / s`, `1 / lam` and the barrier diagonal `lam / s` of this
+    /// iteration; returns the largest `lam_i / s_i`.
     #[inline(always)]
-    fn modify_hessians(&mut self, data: &StageQp) -> f64 {
-        let n = self.n;
+    pub(super) fn barrier_terms(&mut self, data: &StageQp) -> f64 {
         // reciprocals of the slacks and multipliers, the barrier diagonal lam / s
         self.bdiag.fill(0.0);
         for (is, &s) in self.inv_s.iter_mut().zip(&self.s) {
@@ -608,14 +607,25 @@ impl RiccatiQp {
             }
             bdiag[v] += b;
         }
-        let bmax = bmax.iter().fold(0.0f64, |a, &b| a.max(b));
-        // modified Hessians
-        let lg2 = 2.0 * self.lg;
-        // written in place (one pass, no block copies)
-        for k in 0..=n {
-            let (q, h) = (&mut self.fac.qm[k], &data.hess[k]);
+        bmax.iter().fold(0.0f64, |a, &b| a.max(b))
+    }
+
+    /// One Mehrotra predictor-corrector iteration; the step length, or None if the
+    /// factorisation failed.
+    #[inline(always)]
+    pub(super) fn iterate(&mut self, data: &StageQp) -> Option<f64> {
+        let bmax = self.barrier_terms(data);
+        // refinement only pays once barrier terms are large enough for the Schur
+        // complements' cancellation to matter (error ~ eps max(lam/s))
+        self.need_refine = bmax > 1e6 || (data.quad && self.lg / self.sg > 1e6);
+        // the modified Hessians Q_k = H_k + 2 lam_g R_k'R_k + diag(barrier), each
+        // written as the factorisation reaches it
+        let (lg2, n) = (2.0 * self.lg, self.n);
+        let (rtr, bdiag) = (&self.rtr, &self.bdiag);
+        let ok = self.fac.factor_with(&data.dynamics, |k, q| {
+            let h = &data.hess[k];
             if data.quad {
-                let rtr = &self.rtr[k];
+                let rtr = &rtr[k];
                 for a in 0..NXU {
                     for b in 0..NXU {
                         q[a][b] = h[a][b] + lg2 * rtr[a][b];
@@ -625,23 +635,12 @@ impl RiccatiQp {
                 *q = *h;
             }
             let w = if k < n { NXU } else { NX };
-            let bd = &self.bdiag[NXU * k..NXU * k + w];
+            let bd = &bdiag[NXU * k..NXU * k + w];
             for a in 0..w {
                 q[a][a] += bd[a];
             }
-        }
-        bmax
-    }
-
-    /// One Mehrotra predictor-corrector iteration; the step length, or None if the
-    /// factorisation failed.
-    #[inline(always)]
-    pub(super) fn iterate(&mut self, data: &StageQp) -> Option<f64> {
-        let bmax = self.modify_hessians(data);
-        // refinement only pays once barrier terms are large enough for the Schur
-        // complements' cancellation to matter (error ~ eps max(lam/s))
-        self.need_refine = bmax > 1e6 || (data.quad && self.lg / self.sg > 1e6);
-        if !self.fac.factor(&data.dynamics) {
+        });
+        if !ok {
             return None;
         }
         let m = (self.s.len() + usize::from(data.quad)) as f64;
@@ -797,7 +796,7 @@ impl RiccatiQp {
     /// The reduced right-hand side `qlin` of the Newton system (`rd` with the
     /// eliminated slack and multiplier rows).
     #[inline(always)]
-    fn newton_rhs(&mut self, data: &StageQp) {
+    pub(super) fn newton_rhs(&mut self, data: &StageQp) {
         self.qlin.copy_from_slice(&self.rd);
         let qlin = &mut self.qlin[..];
         for (((&v, &sg), (&l, &rp)), (&rc, &is)) in data
@@ -822,7 +821,7 @@ impl RiccatiQp {
     /// large barrier terms, so a factor-and-solve is only accurate to ~ eps
     /// max(lam/s)), then `dsg, dlg, ds, dl`.
     #[inline(always)]
-    fn finish_direction(&mut self, data: &StageQp, refine: bool) {
+    pub(super) fn finish_direction(&mut self, data: &StageQp, refine: bool) {
         // the predictor only sets the centring parameter: refine the corrector only
         let mut r = 0.0;
         if refine {
@@ -890,7 +889,7 @@ impl RiccatiQp {
 
     /// `(dz, dpi) -= beta y2`: from the solve with `K0` to one with `K0 + rho a a'`.
     #[inline(always)]
-    fn sherman_morrison(&mut self) {
+    pub(super) fn sherman_morrison(&mut self) {
         let beta = self.rho * dot(&self.ag, &self.dz) / (1.0 + self.rho * self.ay2);
         for (d, y) in self.dz.iter_mut().zip(&self.y2z) {
             *d -= beta * y;
@@ -904,7 +903,7 @@ impl RiccatiQp {
     /// `1 / max(1, max_i -ds_i / s_i, max_i -dl_i / lam_i)` by the iteration's
     /// reciprocals (no division per row; `LANES` independent maxima).
     #[inline(always)]
-    fn max_step(&self, quad: bool) -> f64 {
+    pub(super) fn max_step(&self, quad: bool) -> f64 {
         let nb = self.s.len();
         let (ds, is, dl, il) = (
             &self.ds[..nb],
