@@ -6,7 +6,7 @@ mod end;
 mod refine;
 
 use super::factor::{Factor, Rhs};
-use super::stage::{StageQp, quad_stage, stage_gradient, step_into};
+use super::stage::{StageQp, Transposed, W8, quad_stage, stage_gradient, step_into, times};
 use super::{
     IpmSettings, LANES, Mat7, REFINE_FRAC, REFINE_TOL, SHIFTED_MU0, SHIFTED_SLACK_MIN, Start, TAU,
     WARM_RESTART_FACTOR, dot, lanes_sum, max_abs,
@@ -114,6 +114,8 @@ pub(crate) struct RiccatiQp {
     best_is_current: bool,
     /// `R_k' R_k` per stage.
     rtr: Vec<Mat7>,
+    /// The data's blocks transposed (per solve).
+    tr: Transposed,
     quad_y: Vec<[f64; NXU]>,
     /// Settings.
     pub settings: IpmSettings,
@@ -200,6 +202,7 @@ impl RiccatiQp {
             best_is_current: false,
             stall: StallWatch::new(settings.stall_test),
             rtr: vec![[[0.0; NXU]; NXU]; n + 1],
+            tr: Transposed::new(data),
             quad_y: vec![[0.0; NXU]; n + 1],
             settings,
             iterations: 0,
@@ -396,6 +399,7 @@ impl RiccatiQp {
         }
         self.gscale = gmax;
         self.bscale = bmax;
+        self.tr.fill(data);
         if !data.quad {
             return;
         }
@@ -490,7 +494,7 @@ impl RiccatiQp {
             if k == n {
                 let rd: &mut [f64; NX] = self.rd[o..].first_chunk_mut().expect("7N + 5");
                 let zk: &[f64; NX] = z[o..].first_chunk().expect("7N + 5");
-                f += stage_gradient(&data.hess[k], &data.grad[k], zk, rd);
+                f += stage_gradient(&self.tr.hess[k], &data.grad[k], zk, rd);
                 for a in 0..NX {
                     rd[a] += pik[a];
                 }
@@ -499,7 +503,7 @@ impl RiccatiQp {
             let rd: &mut [f64; NXU] = self.rd[o..].first_chunk_mut().expect("7N + 5");
             let zk: &[f64; NXU + NX] = z[o..].first_chunk().expect("7N + 5");
             let zs: &[f64; NXU] = zk.first_chunk().expect("7 of 12");
-            f += stage_gradient(&data.hess[k], &data.grad[k], zs, rd);
+            f += stage_gradient(&self.tr.hess[k], &data.grad[k], zs, rd);
             let pin: &[f64; NX] = pi[NX * (k + 1)..].first_chunk().expect("5N + 5");
             let d = &data.dynamics[k];
             // rd_k += E_k' pi: + pi_k on the states, - D_k' pi_{k+1}
@@ -517,12 +521,9 @@ impl RiccatiQp {
             }
             // continuity: x_{k+1} - D_k z_k - c_k
             let re: &mut [f64; NX] = self.re[NX * (k + 1)..].first_chunk_mut().expect("5N + 5");
+            let dz = times(&[0.0; W8], &self.tr.dynamics[k], zs);
             for i in 0..NX {
-                let mut v = 0.0;
-                for a in 0..NXU {
-                    v += d[i][a] * zs[a];
-                }
-                re[i] = zk[NXU + i] - v - data.offset[k][i];
+                re[i] = zk[NXU + i] - dz[i] - data.offset[k][i];
             }
         }
         let rd = &mut self.rd[..];
@@ -546,6 +547,7 @@ impl RiccatiQp {
                 g += if k < n {
                     quad_stage::<NXU>(
                         data,
+                        &self.tr.quad_r[k],
                         k,
                         z,
                         self.lg,
@@ -556,6 +558,7 @@ impl RiccatiQp {
                 } else {
                     quad_stage::<NX>(
                         data,
+                        &self.tr.quad_r[k],
                         k,
                         z,
                         self.lg,

@@ -113,31 +113,103 @@ impl StageQp {
 
 /// One stage of the QP's gradient at `z` (its first `W` entries, the stage's variables):
 /// writes `rd[a] = (H z)[a] + g[a]` and returns the stage's objective
-/// `z'(H z / 2 + g)`. Fixed width, so the loops unroll.
+/// `z'(H z / 2 + g)`; `ht` is `H` transposed ([`Transposed`]). Fixed width, so the loops
+/// unroll.
 #[inline(always)]
 pub(super) fn stage_gradient<const W: usize>(
-    h: &Mat7,
+    ht: &Tr7,
     g: &[f64; NXU],
     z: &[f64; W],
     rd: &mut [f64; W],
 ) -> f64 {
+    let hz = times(&[0.0; W8], ht, z);
     let mut f = 0.0;
     for a in 0..W {
-        let mut hz = 0.0;
-        for b in 0..W {
-            hz += h[a][b] * z[b];
-        }
-        rd[a] = hz + g[a];
-        f += z[a] * (0.5 * hz + g[a]);
+        rd[a] = hz[a] + g[a];
+        f += z[a] * (0.5 * hz[a] + g[a]);
     }
     f
 }
 
-/// The quadratic constraint's terms of stage `k` (width `W`): `y = d_k + R_k z_k` into
-/// `y`, `grad g = 2 R_k' y` into `ag`, `lg grad g` added to `rd`; returns `||y||^2`.
+/// Padded row width of the transposed blocks (two 4-wide vectors).
+pub(super) const W8: usize = 8;
+
+/// A block transposed, rows padded to [`W8`] with zeros: `t[b][a] = m[a][b]`.
+pub(super) type Tr7 = [[f64; W8]; NXU];
+
+/// The data's blocks transposed, once per solve: the products `m z` of the residuals
+/// then run over whole rows of `m'` (vectors over the result's entries) instead of one
+/// dependent sum per entry, each entry the same sum in the same order.
+#[derive(Debug, Clone)]
+pub(super) struct Transposed {
+    /// `H_k'`.
+    pub hess: Vec<Tr7>,
+    /// `[A_k B_k]'`.
+    pub dynamics: Vec<Tr7>,
+    /// `R_k'` (the quadratic constraint; empty without it).
+    pub quad_r: Vec<Tr7>,
+}
+
+impl Transposed {
+    pub fn new(data: &StageQp) -> Self {
+        let z = [[0.0; W8]; NXU];
+        Transposed {
+            hess: vec![z; data.n + 1],
+            dynamics: vec![z; data.n],
+            quad_r: vec![z; data.quad_r.len()],
+        }
+    }
+
+    /// Transposes `data`'s blocks (the workspace's shape fits `data`).
+    #[inline(always)]
+    pub fn fill(&mut self, data: &StageQp) {
+        for (t, m) in self.hess.iter_mut().zip(&data.hess) {
+            transpose(m, t);
+        }
+        for (t, m) in self.dynamics.iter_mut().zip(&data.dynamics) {
+            transpose(m, t);
+        }
+        if data.quad {
+            for (t, m) in self.quad_r.iter_mut().zip(&data.quad_r) {
+                transpose(m, t);
+            }
+        }
+    }
+}
+
+/// `t = m'` (rows padded with zeros).
 #[inline(always)]
+fn transpose<const R: usize>(m: &[[f64; NXU]; R], t: &mut Tr7) {
+    *t = [[0.0; W8]; NXU];
+    for a in 0..R {
+        for b in 0..NXU {
+            t[b][a] = m[a][b];
+        }
+    }
+}
+
+/// `init + m z` from `t = m'` ([`Tr7`]): entry `a` is `init[a] + m[a][0] z[0] + ... +
+/// m[a][W-1] z[W-1]`, summed in that order (as the plain loop over `b`).
+#[inline(always)]
+pub(super) fn times<const W: usize>(init: &[f64; W8], t: &Tr7, z: &[f64; W]) -> [f64; W8] {
+    let mut v = *init;
+    for b in 0..W {
+        let zb = z[b];
+        for a in 0..W8 {
+            v[a] += t[b][a] * zb;
+        }
+    }
+    v
+}
+
+/// The quadratic constraint's terms of stage `k` (width `W`): `y = d_k + R_k z_k` into
+/// `y`, `grad g = 2 R_k' y` into `ag`, `lg grad g` added to `rd`; returns `||y||^2`
+/// (`rt = R_k'`, [`Transposed`]).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
 pub(super) fn quad_stage<const W: usize>(
     data: &StageQp,
+    rt: &Tr7,
     k: usize,
     z: &[f64],
     lg: f64,
@@ -151,12 +223,12 @@ pub(super) fn quad_stage<const W: usize>(
         ag.first_chunk_mut().expect("7N + 5"),
         rd.first_chunk_mut().expect("7N + 5"),
     );
+    let mut d = [0.0; W8];
+    d[..NXU].copy_from_slice(&data.quad_d[k]);
+    let yv = times(&d, rt, zk);
     let mut g = 0.0;
     for a in 0..W {
-        let mut v = data.quad_d[k][a];
-        for b in 0..W {
-            v += r[a][b] * zk[b];
-        }
+        let v = yv[a];
         y[a] = v;
         g += v * v;
     }
