@@ -202,7 +202,7 @@ impl RiccatiQp {
             best_is_current: false,
             stall: StallWatch::new(settings.stall_test),
             rtr: vec![[[0.0; NXU]; NXU]; n + 1],
-            tr: Transposed::new(data),
+            tr: Transposed::of(data),
             quad_y: vec![[0.0; NXU]; n + 1],
             settings,
             iterations: 0,

@@ -151,13 +151,17 @@ pub(super) struct Transposed {
 }
 
 impl Transposed {
-    pub fn new(data: &StageQp) -> Self {
+    /// `data`'s blocks transposed (a workspace of its shape; [`Transposed::fill`] again
+    /// when the data change).
+    pub fn of(data: &StageQp) -> Self {
         let z = [[0.0; W8]; NXU];
-        Transposed {
+        let mut t = Transposed {
             hess: vec![z; data.n + 1],
             dynamics: vec![z; data.n],
             quad_r: vec![z; data.quad_r.len()],
-        }
+        };
+        t.fill(data);
+        t
     }
 
     /// Transposes `data`'s blocks (the workspace's shape fits `data`).
