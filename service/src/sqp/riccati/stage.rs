@@ -148,6 +148,9 @@ pub(super) struct Transposed {
     pub dynamics: Vec<Tr7>,
     /// `R_k'` (the quadratic constraint; empty without it).
     pub quad_r: Vec<Tr7>,
+    /// Whether every `H_k` is symmetric bit for bit (then so is every modified Hessian
+    /// `Q_k`: `R_k'R_k` and the barrier diagonal are).
+    pub hess_symmetric: bool,
 }
 
 impl Transposed {
@@ -159,6 +162,7 @@ impl Transposed {
             hess: vec![z; data.n + 1],
             dynamics: vec![z; data.n],
             quad_r: vec![z; data.quad_r.len()],
+            hess_symmetric: false,
         };
         t.fill(data);
         t
@@ -170,6 +174,9 @@ impl Transposed {
         for (t, m) in self.hess.iter_mut().zip(&data.hess) {
             transpose(m, t);
         }
+        self.hess_symmetric = data.hess.iter().zip(&self.hess).all(|(h, t)| {
+            (0..NXU).all(|a| (0..NXU).all(|b| h[a][b].to_bits() == t[a][b].to_bits()))
+        });
         for (t, m) in self.dynamics.iter_mut().zip(&data.dynamics) {
             transpose(m, t);
         }
@@ -254,6 +261,8 @@ pub(super) fn quad_stage<const W: usize>(
 pub(super) struct KktStage<'a> {
     pub q: &'a Mat7,
     pub d: &'a Sens,
+    /// `d` transposed ([`Transposed`]).
+    pub dt: &'a Tr7,
     pub zk: &'a [f64; NXU + NX],
     pub pik: &'a [f64; NX],
     pub pin: &'a [f64; NX],
@@ -264,9 +273,11 @@ pub(super) struct KktStage<'a> {
 
 impl KktStage<'_> {
     /// `rq = -qlin - (Q z + E'pi + adz ag)` of the stage's variables, `rc = -re - (x_{k+1}
-    /// - D z_k)` of the next node; the quadratic constraint's term only if `QUAD`.
+    /// - D z_k)` of the next node; the quadratic constraint's term only if `QUAD`. `SYM`:
+    /// `Q` is symmetric bit for bit, so `Q z` runs over its rows as columns (whole-row
+    /// vectors, the same sums in the same order).
     #[inline(always)]
-    pub(super) fn residual<const QUAD: bool>(
+    pub(super) fn residual<const QUAD: bool, const SYM: bool>(
         &self,
         adz: f64,
         rq: &mut [f64; NXU],
@@ -279,11 +290,23 @@ impl KktStage<'_> {
                 dtp[a] += d[i][a] * self.pin[i];
             }
         }
-        for a in 0..NXU {
-            let mut v = 0.0;
+        let mut qz = [0.0; NXU];
+        if SYM {
             for b in 0..NXU {
-                v += q[a][b] * zk[b];
+                let zb = zk[b];
+                for a in 0..NXU {
+                    qz[a] += q[b][a] * zb;
+                }
             }
+        } else {
+            for a in 0..NXU {
+                for b in 0..NXU {
+                    qz[a] += q[a][b] * zk[b];
+                }
+            }
+        }
+        for a in 0..NXU {
+            let mut v = qz[a];
             if a < NX {
                 v += self.pik[a];
             }
@@ -293,12 +316,9 @@ impl KktStage<'_> {
             }
             rq[a] = -self.qlin[a] - v;
         }
+        let dz = times(&[0.0; W8], self.dt, zk.first_chunk::<NXU>().expect("7 of 12"));
         for i in 0..NX {
-            let mut f = 0.0;
-            for a in 0..NXU {
-                f += d[i][a] * zk[a];
-            }
-            rc[i] = -self.re[i] - (zk[NXU + i] - f);
+            rc[i] = -self.re[i] - (zk[NXU + i] - dz[i]);
         }
     }
 }

@@ -52,6 +52,7 @@ impl RiccatiQp {
             let stage = KktStage {
                 q,
                 d: &data.dynamics[k],
+                dt: &self.tr.dynamics[k],
                 zk,
                 pik,
                 pin,
@@ -61,10 +62,11 @@ impl RiccatiQp {
             };
             let rq = res_q[o..].first_chunk_mut().expect("7N + 5");
             let rc = res_c[NX * (k + 1)..].first_chunk_mut().expect("5N + 5");
-            if data.quad {
-                stage.residual::<true>(adz, rq, rc);
-            } else {
-                stage.residual::<false>(adz, rq, rc);
+            match (data.quad, self.tr.hess_symmetric) {
+                (true, true) => stage.residual::<true, true>(adz, rq, rc),
+                (true, false) => stage.residual::<true, false>(adz, rq, rc),
+                (false, true) => stage.residual::<false, true>(adz, rq, rc),
+                (false, false) => stage.residual::<false, false>(adz, rq, rc),
             }
         }
         let (mq, mc) = (max_abs(res_q), max_abs(res_c));
