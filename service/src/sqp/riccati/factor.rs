@@ -115,13 +115,13 @@ impl Factor {
                 .expect("c has 5N + 5 entries");
             // t = P_{k+1} (cs c_{k+1}) + p_{k+1}; m = qs q_k + D' t
             let (p1, pm1) = (&self.p[0][k + 1], &self.pm[k + 1]);
-            let mut t = [0.0; NX];
-            for i in 0..NX {
-                let mut v = p1[i];
-                for j in 0..NX {
-                    v += pm1[i][j] * (cs * cn[j]);
+            // P symmetric bit for bit (`ldlt`): its rows as columns, whole vectors
+            let mut t = *p1;
+            for j in 0..NX {
+                let c = cs * cn[j];
+                for i in 0..NX {
+                    t[i] += pm1[j][i] * c;
                 }
-                t[i] = v;
             }
             let mut m = [0.0; NXU];
             for a in 0..NXU {
@@ -211,13 +211,13 @@ impl Factor {
                     .expect("c has 5N + 5 entries");
                 // t = P_{k+1} (cs c_{k+1}) + p_{k+1}; m = qs q_k + D' t
                 let (p1, pm1) = (&self.p[r][k + 1], &self.pm[k + 1]);
-                let mut t = [0.0; NX];
-                for i in 0..NX {
-                    let mut v = p1[i];
-                    for j in 0..NX {
-                        v += pm1[i][j] * (b.cs * cn[j]);
+                // P symmetric bit for bit (`ldlt`): its rows as columns, whole vectors
+                let mut t = *p1;
+                for j in 0..NX {
+                    let c = b.cs * cn[j];
+                    for i in 0..NX {
+                        t[i] += pm1[j][i] * c;
                     }
-                    t[i] = v;
                 }
                 let mut m = [0.0; NXU];
                 for a in 0..NXU {
@@ -447,11 +447,14 @@ fn ldlt(l: &Mat5, d: &[f64; NX], p: &mut Mat5) {
 #[inline(always)]
 fn costate(pk: &[[f64; NX]; NX], pv: &[f64; NX], x: &[f64; NX], pi: &mut [f64]) {
     let pik: &mut [f64; NX] = pi.first_chunk_mut().expect("pi has 5N + 5 entries");
-    for i in 0..NX {
-        let mut v = pv[i];
-        for j in 0..NX {
-            v += pk[i][j] * x[j];
+    // P symmetric bit for bit (`ldlt`): its rows as columns, whole vectors
+    let mut v = *pv;
+    for j in 0..NX {
+        for i in 0..NX {
+            v[i] += pk[j][i] * x[j];
         }
-        pik[i] = -v;
+    }
+    for i in 0..NX {
+        pik[i] = -v[i];
     }
 }
