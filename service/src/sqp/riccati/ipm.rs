@@ -482,7 +482,7 @@ impl RiccatiQp {
     #[inline(always)]
     pub(super) fn residuals(&mut self, data: &StageQp) -> Residuals {
         let n = self.n;
-        let (z, pi) = (&self.z, &self.pi);
+        let (z, pi) = (&self.z[..], &self.pi[..]);
         // the objective, summed in the same order as `StageQp::objective`
         let mut f = 0.0;
         for i in 0..NX {
