@@ -272,10 +272,10 @@ pub(super) struct KktStage<'a> {
 }
 
 impl KktStage<'_> {
-    /// `rq = -qlin - (Q z + E'pi + adz ag)` of the stage's variables, `rc = -re - (x_{k+1}
-    /// - D z_k)` of the next node; the quadratic constraint's term only if `QUAD`. `SYM`:
-    /// `Q` is symmetric bit for bit, so `Q z` runs over its rows as columns (whole-row
-    /// vectors, the same sums in the same order).
+    /// `rq = -qlin - (Q z + E'pi + adz ag)` of the stage's variables, `rc = -re -
+    /// (x_{k+1} - D z_k)` of the next node; the quadratic constraint's term only if
+    /// `QUAD`. `SYM`: `Q` is symmetric bit for bit, so `Q z` runs over its rows as
+    /// columns (whole-row vectors, the same sums in the same order).
     #[inline(always)]
     pub(super) fn residual<const QUAD: bool, const SYM: bool>(
         &self,
@@ -316,7 +316,11 @@ impl KktStage<'_> {
             }
             rq[a] = -self.qlin[a] - v;
         }
-        let dz = times(&[0.0; W8], self.dt, zk.first_chunk::<NXU>().expect("7 of 12"));
+        let dz = times(
+            &[0.0; W8],
+            self.dt,
+            zk.first_chunk::<NXU>().expect("7 of 12"),
+        );
         for i in 0..NX {
             rc[i] = -self.re[i] - (zk[NXU + i] - dz[i]);
         }
