@@ -298,20 +298,11 @@ fn stage(l: &Mat5, dg: &[f64; NX], d: &Sens, q: &Mat7, s: &mut Mat5) -> Option<S
     // L'D (5x7), L unit lower triangular: row i = D[i] + sum_{j > i} L[j][i] D[j]
     let mut ltd = [[0.0; W8]; NX];
     let mut sd = [[0.0; W8]; NX];
-    for i in 0..NX {
-        let mut row = [0.0; W8];
-        row[..NXU].copy_from_slice(&d[i]);
-        for j in i + 1..NX {
-            let c = l[j][i];
-            for a in 0..NXU {
-                row[a] += c * d[j][a];
-            }
-        }
-        for a in 0..W8 {
-            sd[i][a] = dg[i] * row[a];
-        }
-        ltd[i] = row;
-    }
+    ltd_row::<0>(l, dg, d, &mut ltd, &mut sd);
+    ltd_row::<1>(l, dg, d, &mut ltd, &mut sd);
+    ltd_row::<2>(l, dg, d, &mut ltd, &mut sd);
+    ltd_row::<3>(l, dg, d, &mut ltd, &mut sd);
+    ltd_row::<4>(l, dg, d, &mut ltd, &mut sd);
     // upper triangle of M = Q + (L'D)' diag(dg) (L'D), column b: a in 0..=b
     let mut mc = [[0.0; W8]; NXU];
     m_column::<0, 4>(&sd, &ltd, q, &mut mc[0]);
@@ -350,6 +341,29 @@ fn stage(l: &Mat5, dg: &[f64; NX], d: &Sens, q: &Mat7, s: &mut Mat5) -> Option<S
         }
     }
     Some((inv, gain))
+}
+
+/// Row `I` of `L'D` (padded) and of `diag(dg) L'D`.
+#[inline(always)]
+fn ltd_row<const I: usize>(
+    l: &Mat5,
+    dg: &[f64; NX],
+    d: &Sens,
+    ltd: &mut [[f64; W8]; NX],
+    sd: &mut [[f64; W8]; NX],
+) {
+    let mut row = [0.0; W8];
+    row[..NXU].copy_from_slice(&d[I]);
+    for j in I + 1..NX {
+        let c = l[j][I];
+        for a in 0..NXU {
+            row[a] += c * d[j][a];
+        }
+    }
+    for a in 0..W8 {
+        sd[I][a] = dg[I] * row[a];
+    }
+    ltd[I] = row;
 }
 
 /// Column `B` of `M`'s upper triangle (entries `0..=B`; `LEN >= B + 1` computed).
