@@ -438,22 +438,35 @@ fn ldl_column<const J: usize>(s: &Mat5, l: &mut Mat5, w: &mut Mat5, d: &mut [f64
 /// `p = L diag(d) L'` (symmetric by construction; written in place, no copy).
 #[inline(always)]
 fn ldlt(l: &Mat5, d: &[f64; NX], p: &mut Mat5) {
-    // ld = L diag(d): the products l[i][m] d[m] once, not once per entry
-    let mut ld = [[0.0; NX]; NX];
-    for i in 0..NX {
-        for m in 0..=i {
-            ld[i][m] = l[i][m] * d[m];
+    // ldt[m][i] = l[i][m] d[m] (L diag(d) transposed, padded): the products once, and
+    // P's columns as whole vectors
+    let mut ldt = [[0.0; W8]; NX];
+    for m in 0..NX {
+        for i in m..NX {
+            ldt[m][i] = l[i][m] * d[m];
         }
     }
-    for i in 0..NX {
-        for j in 0..=i {
-            let mut v = 0.0;
-            for m in 0..=j {
-                v += ld[i][m] * l[j][m];
-            }
-            p[i][j] = v;
-            p[j][i] = v;
+    ldlt_column::<0>(l, &ldt, p);
+    ldlt_column::<1>(l, &ldt, p);
+    ldlt_column::<2>(l, &ldt, p);
+    ldlt_column::<3>(l, &ldt, p);
+    ldlt_column::<4>(l, &ldt, p);
+}
+
+/// Column `J` of [`ldlt`]: `P[i][J] = sum_{m <= J} (l[i][m] d[m]) l[J][m]`, `i >= J`,
+/// into both triangles.
+#[inline(always)]
+fn ldlt_column<const J: usize>(l: &Mat5, ldt: &[[f64; W8]; NX], p: &mut Mat5) {
+    let mut v = [0.0; W8];
+    for m in 0..=J {
+        let c = l[J][m];
+        for i in 0..W8 {
+            v[i] += ldt[m][i] * c;
         }
+    }
+    for i in J..NX {
+        p[i][J] = v[i];
+        p[J][i] = v[i];
     }
 }
 
