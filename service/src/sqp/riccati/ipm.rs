@@ -585,7 +585,7 @@ impl RiccatiQp {
     /// The reciprocals `1 / s`, `1 / lam` and the barrier diagonal `lam / s` of this
     /// iteration; returns the largest `lam_i / s_i`.
     #[inline(always)]
-    pub(super) fn barrier_terms(&mut self, data: &StageQp) -> f64 {
+    fn barrier_terms(&mut self, data: &StageQp) -> f64 {
         // reciprocals of the slacks and multipliers, the barrier diagonal lam / s
         self.bdiag.fill(0.0);
         for (is, &s) in self.inv_s.iter_mut().zip(&self.s) {
@@ -799,7 +799,7 @@ impl RiccatiQp {
     /// The reduced right-hand side `qlin` of the Newton system (`rd` with the
     /// eliminated slack and multiplier rows).
     #[inline(always)]
-    pub(super) fn newton_rhs(&mut self, data: &StageQp) {
+    fn newton_rhs(&mut self, data: &StageQp) {
         self.qlin.copy_from_slice(&self.rd);
         let qlin = &mut self.qlin[..];
         for (((&v, &sg), (&l, &rp)), (&rc, &is)) in data
@@ -824,7 +824,7 @@ impl RiccatiQp {
     /// large barrier terms, so a factor-and-solve is only accurate to ~ eps
     /// max(lam/s)), then `dsg, dlg, ds, dl`.
     #[inline(always)]
-    pub(super) fn finish_direction(&mut self, data: &StageQp, refine: bool) {
+    fn finish_direction(&mut self, data: &StageQp, refine: bool) {
         // the predictor only sets the centring parameter: refine the corrector only
         let mut r = 0.0;
         if refine {
@@ -892,7 +892,7 @@ impl RiccatiQp {
 
     /// `(dz, dpi) -= beta y2`: from the solve with `K0` to one with `K0 + rho a a'`.
     #[inline(always)]
-    pub(super) fn sherman_morrison(&mut self) {
+    fn sherman_morrison(&mut self) {
         let beta = self.rho * dot(&self.ag, &self.dz) / (1.0 + self.rho * self.ay2);
         for (d, y) in self.dz.iter_mut().zip(&self.y2z) {
             *d -= beta * y;
@@ -906,7 +906,7 @@ impl RiccatiQp {
     /// `1 / max(1, max_i -ds_i / s_i, max_i -dl_i / lam_i)` by the iteration's
     /// reciprocals (no division per row; `LANES` independent maxima).
     #[inline(always)]
-    pub(super) fn max_step(&self, quad: bool) -> f64 {
+    fn max_step(&self, quad: bool) -> f64 {
         let nb = self.s.len();
         let (ds, is, dl, il) = (
             &self.ds[..nb],
