@@ -49,8 +49,9 @@ impl Factor {
     /// the gain and the Schur complement (see [`stage`]), no `[A B]'P` (the solve forms
     /// `[A B]'(P c + p)` itself). The stage's loops have constant trip counts (column
     /// indices as const parameters where the compiler would not unroll otherwise): at
-    /// N = 50 this took the factorisation from 6.4 to 4.7 us (AVX2, 7x7 blocks), so it
-    /// ran at the throughput of its scalar code, not at the latency of its chain.
+    /// N = 50 this took the factorisation from 7.3 to 5.3 us
+    /// (`riccati_kernel_timing_diagnostic`), so it ran at the throughput of its scalar
+    /// code, not at the latency of its chain.
     #[cfg(test)]
     pub(super) fn factor(&mut self, dynamics: &[Sens]) -> bool {
         self.factor_with(dynamics, |_, _| {})
