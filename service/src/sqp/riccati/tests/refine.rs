@@ -118,3 +118,51 @@ fn skipping_refinement_keeps_the_solution_of_full_refinement() {
     eprintln!("refinement steps: {steps_skip} with the skip, {steps_full} without");
     assert!(steps_skip < steps_full, "{steps_skip} vs {steps_full}");
 }
+
+/// The Newton system's residual of a stage by `Q`'s rows as columns (`SYM`, taken when
+/// every `H_k` is symmetric bit for bit) gives the plain loop's bits, with and without
+/// the quadratic constraint's term; the symmetry test takes the fast path on symmetric
+/// Hessians only. Fails if the vectorised sums change an operation's order.
+#[test]
+fn symmetric_kkt_residual_matches_the_plain_loop_bit_for_bit() {
+    use super::super::stage::{KktStage, Transposed};
+    let mut rng = Rng::new(41);
+    let mut d = random_qp(&mut rng, 6, true);
+    let tr = Transposed::of(&d);
+    assert!(tr.hess_symmetric, "random_qp's Hessians are symmetric");
+    let mut v = |len: usize| -> Vec<f64> { (0..len).map(|_| rng.range(-2.0, 2.0)).collect() };
+    for k in 0..6 {
+        let (zk, pik, pin, qlin, ag, re) = (v(NXU + NX), v(NX), v(NX), v(NXU), v(NXU), v(NX));
+        let stage = KktStage {
+            q: &d.hess[k],
+            d: &d.dynamics[k],
+            dt: &tr.dynamics[k],
+            zk: zk[..].try_into().expect("12"),
+            pik: pik[..].try_into().expect("5"),
+            pin: pin[..].try_into().expect("5"),
+            qlin: qlin[..].try_into().expect("7"),
+            ag: ag[..].try_into().expect("7"),
+            re: re[..].try_into().expect("5"),
+        };
+        let run = |quad: bool, sym: bool| {
+            let (mut rq, mut rc) = ([0.0; NXU], [0.0; NX]);
+            match (quad, sym) {
+                (true, true) => stage.residual::<true, true>(0.7, &mut rq, &mut rc),
+                (true, false) => stage.residual::<true, false>(0.7, &mut rq, &mut rc),
+                (false, true) => stage.residual::<false, true>(0.7, &mut rq, &mut rc),
+                (false, false) => stage.residual::<false, false>(0.7, &mut rq, &mut rc),
+            }
+            let bits: Vec<u64> = rq.iter().chain(&rc).map(|x| x.to_bits()).collect();
+            assert!(rq.iter().any(|x| *x != 0.0), "stage {k}: a zero residual");
+            bits
+        };
+        for quad in [false, true] {
+            assert_eq!(run(quad, true), run(quad, false), "stage {k}, quad {quad}");
+        }
+    }
+    d.hess[2][0][1] += 1e-9;
+    assert!(
+        !Transposed::of(&d).hess_symmetric,
+        "an asymmetric H_k took the fast path"
+    );
+}
