@@ -6,7 +6,7 @@ mod end;
 mod refine;
 
 use super::factor::{Factor, Rhs};
-use super::stage::{StageQp, quad_stage, stage_gradient, step_into};
+use super::stage::{StageQp, Transposed, W8, quad_stage, stage_gradient, step_into, times};
 use super::{
     IpmSettings, LANES, Mat7, REFINE_FRAC, REFINE_TOL, SHIFTED_MU0, SHIFTED_SLACK_MIN, Start, TAU,
     WARM_RESTART_FACTOR, dot, lanes_sum, max_abs,
@@ -114,6 +114,8 @@ pub(crate) struct RiccatiQp {
     best_is_current: bool,
     /// `R_k' R_k` per stage.
     rtr: Vec<Mat7>,
+    /// The data's blocks transposed (per solve).
+    tr: Transposed,
     quad_y: Vec<[f64; NXU]>,
     /// Settings.
     pub settings: IpmSettings,
@@ -200,6 +202,7 @@ impl RiccatiQp {
             best_is_current: false,
             stall: StallWatch::new(settings.stall_test),
             rtr: vec![[[0.0; NXU]; NXU]; n + 1],
+            tr: Transposed::of(data),
             quad_y: vec![[0.0; NXU]; n + 1],
             settings,
             iterations: 0,
@@ -396,6 +399,7 @@ impl RiccatiQp {
         }
         self.gscale = gmax;
         self.bscale = bmax;
+        self.tr.fill(data);
         if !data.quad {
             return;
         }
@@ -478,7 +482,7 @@ impl RiccatiQp {
     #[inline(always)]
     pub(super) fn residuals(&mut self, data: &StageQp) -> Residuals {
         let n = self.n;
-        let (z, pi) = (&self.z, &self.pi);
+        let (z, pi) = (&self.z[..], &self.pi[..]);
         // the objective, summed in the same order as `StageQp::objective`
         let mut f = 0.0;
         for i in 0..NX {
@@ -490,7 +494,7 @@ impl RiccatiQp {
             if k == n {
                 let rd: &mut [f64; NX] = self.rd[o..].first_chunk_mut().expect("7N + 5");
                 let zk: &[f64; NX] = z[o..].first_chunk().expect("7N + 5");
-                f += stage_gradient(&data.hess[k], &data.grad[k], zk, rd);
+                f += stage_gradient(&self.tr.hess[k], &data.grad[k], zk, rd);
                 for a in 0..NX {
                     rd[a] += pik[a];
                 }
@@ -499,7 +503,7 @@ impl RiccatiQp {
             let rd: &mut [f64; NXU] = self.rd[o..].first_chunk_mut().expect("7N + 5");
             let zk: &[f64; NXU + NX] = z[o..].first_chunk().expect("7N + 5");
             let zs: &[f64; NXU] = zk.first_chunk().expect("7 of 12");
-            f += stage_gradient(&data.hess[k], &data.grad[k], zs, rd);
+            f += stage_gradient(&self.tr.hess[k], &data.grad[k], zs, rd);
             let pin: &[f64; NX] = pi[NX * (k + 1)..].first_chunk().expect("5N + 5");
             let d = &data.dynamics[k];
             // rd_k += E_k' pi: + pi_k on the states, - D_k' pi_{k+1}
@@ -517,12 +521,9 @@ impl RiccatiQp {
             }
             // continuity: x_{k+1} - D_k z_k - c_k
             let re: &mut [f64; NX] = self.re[NX * (k + 1)..].first_chunk_mut().expect("5N + 5");
+            let dz = times(&[0.0; W8], &self.tr.dynamics[k], zs);
             for i in 0..NX {
-                let mut v = 0.0;
-                for a in 0..NXU {
-                    v += d[i][a] * zs[a];
-                }
-                re[i] = zk[NXU + i] - v - data.offset[k][i];
+                re[i] = zk[NXU + i] - dz[i] - data.offset[k][i];
             }
         }
         let rd = &mut self.rd[..];
@@ -546,6 +547,7 @@ impl RiccatiQp {
                 g += if k < n {
                     quad_stage::<NXU>(
                         data,
+                        &self.tr.quad_r[k],
                         k,
                         z,
                         self.lg,
@@ -556,6 +558,7 @@ impl RiccatiQp {
                 } else {
                     quad_stage::<NX>(
                         data,
+                        &self.tr.quad_r[k],
                         k,
                         z,
                         self.lg,
@@ -579,11 +582,10 @@ impl RiccatiQp {
         }
     }
 
-    /// The reciprocals `1 / s`, `1 / lam`, the barrier diagonal `lam / s` and the
-    /// modified Hessians `Q_k` of this iteration; returns the largest `lam_i / s_i`.
+    /// The reciprocals `1 / s`, `1 / lam` and the barrier diagonal `lam / s` of this
+    /// iteration; returns the largest `lam_i / s_i`.
     #[inline(always)]
-    fn modify_hessians(&mut self, data: &StageQp) -> f64 {
-        let n = self.n;
+    fn barrier_terms(&mut self, data: &StageQp) -> f64 {
         // reciprocals of the slacks and multipliers, the barrier diagonal lam / s
         self.bdiag.fill(0.0);
         for (is, &s) in self.inv_s.iter_mut().zip(&self.s) {
@@ -608,14 +610,25 @@ impl RiccatiQp {
             }
             bdiag[v] += b;
         }
-        let bmax = bmax.iter().fold(0.0f64, |a, &b| a.max(b));
-        // modified Hessians
-        let lg2 = 2.0 * self.lg;
-        // written in place (one pass, no block copies)
-        for k in 0..=n {
-            let (q, h) = (&mut self.fac.qm[k], &data.hess[k]);
+        bmax.iter().fold(0.0f64, |a, &b| a.max(b))
+    }
+
+    /// One Mehrotra predictor-corrector iteration; the step length, or None if the
+    /// factorisation failed.
+    #[inline(always)]
+    pub(super) fn iterate(&mut self, data: &StageQp) -> Option<f64> {
+        let bmax = self.barrier_terms(data);
+        // refinement only pays once barrier terms are large enough for the Schur
+        // complements' cancellation to matter (error ~ eps max(lam/s))
+        self.need_refine = bmax > 1e6 || (data.quad && self.lg / self.sg > 1e6);
+        // the modified Hessians Q_k = H_k + 2 lam_g R_k'R_k + diag(barrier), each
+        // written as the factorisation reaches it
+        let (lg2, n) = (2.0 * self.lg, self.n);
+        let (rtr, bdiag) = (&self.rtr, &self.bdiag);
+        let ok = self.fac.factor_with(&data.dynamics, |k, q| {
+            let h = &data.hess[k];
             if data.quad {
-                let rtr = &self.rtr[k];
+                let rtr = &rtr[k];
                 for a in 0..NXU {
                     for b in 0..NXU {
                         q[a][b] = h[a][b] + lg2 * rtr[a][b];
@@ -625,23 +638,12 @@ impl RiccatiQp {
                 *q = *h;
             }
             let w = if k < n { NXU } else { NX };
-            let bd = &self.bdiag[NXU * k..NXU * k + w];
+            let bd = &bdiag[NXU * k..NXU * k + w];
             for a in 0..w {
                 q[a][a] += bd[a];
             }
-        }
-        bmax
-    }
-
-    /// One Mehrotra predictor-corrector iteration; the step length, or None if the
-    /// factorisation failed.
-    #[inline(always)]
-    pub(super) fn iterate(&mut self, data: &StageQp) -> Option<f64> {
-        let bmax = self.modify_hessians(data);
-        // refinement only pays once barrier terms are large enough for the Schur
-        // complements' cancellation to matter (error ~ eps max(lam/s))
-        self.need_refine = bmax > 1e6 || (data.quad && self.lg / self.sg > 1e6);
-        if !self.fac.factor(&data.dynamics) {
+        });
+        if !ok {
             return None;
         }
         let m = (self.s.len() + usize::from(data.quad)) as f64;
