@@ -230,8 +230,12 @@ pub fn shm_files(prefix: &str) -> Vec<PathBuf> {
 
 /// Paper case 1's objects on a 1 m grid (a valid map, quickly fitted).
 pub fn small_cloud(s: &Scenario) -> Vec<LabeledPoint> {
-    let cloud =
-        generate_points(s, &PointSettings::default().spacing(1.0).inflate(0.9)).expect("points");
+    wire_cloud(s, &PointSettings::default().spacing(1.0).inflate(0.9))
+}
+
+/// A scenario's labelled points as wire points (class ids from the default table).
+pub fn wire_cloud(s: &Scenario, settings: &PointSettings) -> Vec<LabeledPoint> {
+    let cloud = generate_points(s, settings).expect("points");
     cloud
         .points
         .iter()

@@ -3,11 +3,11 @@
 
 use std::time::Duration;
 
-use riskplan_tests::harness::{Harness, MS, WAIT};
+use riskplan_tests::harness::{Harness, MS, WAIT, wire_cloud};
 use riskplan_tests::{ego, info};
-use riskplan_types::cloud::{PointSettings, generate_points};
+use riskplan_types::cloud::PointSettings;
 use riskplan_types::scenario::paper_case;
-use riskplan_types::wire::{LabeledPoint, VehicleState, default_class_id};
+use riskplan_types::wire::VehicleState;
 
 /// A state that no installed map serves (the newest is more than `max_cloud_age` older)
 /// arrives with its own cloud while an older cloud's fit is in flight: the daemon holds
@@ -19,21 +19,13 @@ fn a_state_waits_through_an_older_clouds_fit_for_its_own_cloud() {
     let s = paper_case(1).expect("case");
     // the paper's full cloud: its fit takes milliseconds, so the second cloud and the
     // state come while it runs
-    let g = generate_points(&s, &PointSettings::default().inflate(0.9)).expect("points");
-    let cloud: Vec<LabeledPoint> = g
-        .points
-        .iter()
-        .map(|p| LabeledPoint {
-            x: p.pos.x as f32,
-            y: p.pos.y as f32,
-            class: g.class_name(p).and_then(default_class_id).unwrap_or(0),
-            vx: 0.0,
-            vy: 0.0,
-        })
-        .collect();
+    let cloud = wire_cloud(&s, &PointSettings::default().inflate(0.9));
     let mut h = Harness::new();
     let mut c = h.client();
-    h.start(&mut c, &[]);
+    // A generous budget: the wait is bounded by half of it, and a new daemon's first
+    // fit alone took 95-213 ms (load 1-3) against the default's 200 ms; what is tested
+    // is whom the state waits for, not how long it may.
+    h.start(&mut c, &["--budget-ms", "20000"]);
     for round in 1..=5u64 {
         // 3 s apart: more than the default `max_cloud_age` (2 s)
         let (older, own) = (round * 10_000 * MS, round * 10_000 * MS + 3_000 * MS);
