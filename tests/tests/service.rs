@@ -959,6 +959,8 @@ fn every_state_is_answered_or_counted_as_superseded() {
         c.publish_state(&VehicleState::new(seq, seq * MS, ego(&s)))
             .expect("state");
     }
+    // The answers seen (a slow reader sees only the newest of those that came since
+    // its last read, so the planner's own count of cycles is the number answered).
     let mut answered = std::collections::BTreeSet::new();
     let mut after = 0;
     while !answered.contains(&n) {
@@ -967,14 +969,20 @@ fn every_state_is_answered_or_counted_as_superseded() {
         answered.insert(t.state_sequence);
         after = t.sequence;
     }
+    // the status published after the last answer's cycle
     let st = c
-        .wait_status(WAIT, |st| st.cycles_served >= answered.len() as u64)
+        .wait_status(WAIT, |st| st.cycles_served >= after)
         .expect("status");
     assert_eq!(st.dropped_states, 0);
+    assert!(
+        answered.len() as u64 <= st.cycles_served,
+        "{answered:?} {st:?}"
+    );
     assert_eq!(
-        answered.len() as u64 + st.superseded_states,
+        st.cycles_served + st.superseded_states,
         n,
-        "answered {answered:?}, superseded {}",
+        "answered {} (seen {answered:?}), superseded {}",
+        st.cycles_served,
         st.superseded_states
     );
 }
