@@ -499,9 +499,8 @@ impl Daemon {
             // A client delivers its cloud before its state (`PlannerClient::resync`): one
             // that arrived while the states were taken is this state's map.
             receive_ns += self.take_clouds()?.unwrap_or(0);
-            // No usable map: the fits in flight are worth waiting for, up to half the
-            // budget. One that ends with a map still unusable for this state (an older
-            // cloud's) starts the held cloud, which may be this state's: wait on.
+            // No usable map: wait for the fits in flight (up to half the budget), through
+            // an older cloud's fit to the held cloud's, which may be this state's.
             let wait = self.budget.mul_f64(0.5);
             while state.is_some_and(|s| self.planner.needs_map(&s)) {
                 let left = wait.saturating_sub(woke.elapsed());

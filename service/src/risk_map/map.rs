@@ -13,6 +13,10 @@ use crate::error::{Error, Result};
 
 mod lanes;
 
+/// The 4 x 4 transpose of AVX2 rows (shared with the fit's line blocks).
+#[cfg(target_arch = "x86_64")]
+pub(crate) use lanes::transpose4;
+
 /// `risk(x, y) = sum_i sum_j c_ij B_i^k1(x) B_j^k2(y)` on the area spanned by the knots.
 ///
 /// Coefficients are stored x-index major: `c_ij = coefficients[i * n2 + j]`.
@@ -605,7 +609,7 @@ impl RiskField for RiskMap {
 mod tests {
     use super::*;
 
-    fn pseudo_random(seed: &mut u64) -> f64 {
+    pub(super) fn pseudo_random(seed: &mut u64) -> f64 {
         *seed = seed
             .wrapping_mul(6364136223846793005)
             .wrapping_add(1442695040888963407);

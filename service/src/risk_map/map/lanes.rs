@@ -164,7 +164,7 @@ impl PowerForm {
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 #[inline]
-fn transpose4(r: [std::arch::x86_64::__m256d; 4]) -> [std::arch::x86_64::__m256d; 4] {
+pub(crate) fn transpose4(r: [std::arch::x86_64::__m256d; 4]) -> [std::arch::x86_64::__m256d; 4] {
     use std::arch::x86_64::*;
     let t0 = _mm256_unpacklo_pd(r[0], r[1]);
     let t1 = _mm256_unpackhi_pd(r[0], r[1]);
@@ -192,15 +192,9 @@ fn lanes_of(v: std::arch::x86_64::__m256d) -> [f64; 4] {
 #[cfg(test)]
 mod tests {
     use super::super::RiskMap;
+    use super::super::tests::pseudo_random;
     use crate::risk_map::{KnotVector, RiskField};
     use glam::DVec2;
-
-    fn pseudo_random(seed: &mut u64) -> f64 {
-        *seed = seed
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((*seed >> 11) as f64) / ((1u64 << 53) as f64)
-    }
 
     /// A uniform map of order `k x k`; `signed`: coefficients of both signs, else >= 0
     /// with zero patches (where the clamp at 0 acts).

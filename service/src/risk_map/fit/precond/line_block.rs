@@ -8,6 +8,8 @@
 use super::LINES;
 use crate::risk_map::basis::MAX_ORDER;
 use crate::risk_map::fit::normal_matrix::NormalMatrix;
+#[cfg(target_arch = "x86_64")]
+use crate::risk_map::map::transpose4;
 
 /// Calls the const-generic method `$this.$f::<B>(args)` with `B = $b` (a preconditioner
 /// bandwidth `k2 - 1`, at most `MAX_ORDER - 1`), so that its row loops are unrolled.
@@ -485,22 +487,4 @@ impl NormalMatrix {
             }
         }
     }
-}
-
-/// Transpose of a 4 x 4 block of doubles held as four rows.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-#[inline]
-fn transpose4(r: [std::arch::x86_64::__m256d; 4]) -> [std::arch::x86_64::__m256d; 4] {
-    use std::arch::x86_64::*;
-    let t0 = _mm256_unpacklo_pd(r[0], r[1]);
-    let t1 = _mm256_unpackhi_pd(r[0], r[1]);
-    let t2 = _mm256_unpacklo_pd(r[2], r[3]);
-    let t3 = _mm256_unpackhi_pd(r[2], r[3]);
-    [
-        _mm256_permute2f128_pd(t0, t2, 0x20),
-        _mm256_permute2f128_pd(t1, t3, 0x20),
-        _mm256_permute2f128_pd(t0, t2, 0x31),
-        _mm256_permute2f128_pd(t1, t3, 0x31),
-    ]
 }
