@@ -10,7 +10,6 @@
 //! newest cloud that arrives meanwhile and submits it next.
 
 use std::ops::Deref;
-#[cfg(test)]
 use std::sync::Arc;
 #[cfg(test)]
 use std::sync::atomic::{AtomicI32, Ordering};
@@ -26,7 +25,7 @@ use super::config::{FitPriority, PlannerConfig};
 use super::map_fit::{FitOutcome, MapFitter};
 use super::validate_cloud;
 use crate::risk_map::RiskMap;
-use crate::sys::{self, ThreadPriority};
+use crate::sys::{self, GateClosed, ThreadPriority, YieldGate};
 
 /// Name of the fit thread (as in `/proc/<pid>/task/<tid>/comm`).
 pub const FIT_THREAD_NAME: &str = "riskplan-fit";
@@ -145,6 +144,9 @@ pub struct BackgroundFitter<K> {
     thread_id: Arc<AtomicI32>,
     /// The owner of the points being fitted; dropped once the outcome is taken.
     held: Option<K>,
+    /// The gate the fit steps aside at while the cycle plans (`None`: it never does,
+    /// `cycle.fit_yield_ms = 0`).
+    gate: Option<Arc<YieldGate>>,
 }
 
 impl<K> std::fmt::Debug for BackgroundFitter<K> {
@@ -175,6 +177,12 @@ impl<K: Deref<Target = [LabeledPoint]>> BackgroundFitter<K> {
         let (jobs, job_rx) = mpsc::channel::<Job>();
         let (done_tx, done) = mpsc::channel();
         let mut fitter = MapFitter::new(config);
+        let gate = (config.cycle.fit_yield_ms > 0.0).then(|| {
+            let gate = Arc::new(YieldGate::new());
+            let max = Duration::from_secs_f64(config.cycle.fit_yield_ms * 1e-3);
+            fitter.set_yield_gate(Arc::clone(&gate), max);
+            gate
+        });
         let config = config.clone();
         let priority = config.cycle.fit_priority;
         #[cfg(test)]
@@ -216,7 +224,15 @@ impl<K: Deref<Target = [LabeledPoint]>> BackgroundFitter<K> {
             #[cfg(test)]
             thread_id,
             held: None,
+            gate,
         })
+    }
+
+    /// Closes the fit's yield gate until the guard is dropped: call it around a plan.
+    /// The fit in flight waits at its next checkpoint meanwhile, for at most
+    /// `cycle.fit_yield_ms` per cloud ([`MapFitter::set_yield_gate`]).
+    pub fn yield_to_cycle(&self) -> Option<GateClosed> {
+        self.gate.as_ref().map(YieldGate::close)
     }
 
     /// The fit thread's kernel thread id once it has applied its `fit_priority` (it

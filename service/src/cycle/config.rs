@@ -240,6 +240,13 @@ pub struct CycleConfig {
     pub realtime_priority: u8,
     /// Scheduling of the background fit thread (see [`FitPriority`]).
     pub fit_priority: FitPriority,
+    /// The longest (ms) a background fit steps aside in all, per cloud, while the cycle
+    /// thread plans: it waits at its checkpoints (every thousand points read, each
+    /// solver iteration) while a plan runs, so the plan has both cores' caches and
+    /// memory to itself (beside a fit it took about 1.3x as long on two cores,
+    /// BENCHMARKS.md session 18). Default 50: longer than a cold solve, short beside
+    /// the cloud period. 0 = the fit never waits (the behaviour before session 18).
+    pub fit_yield_ms: f64,
     /// A CPU latency bound (µs) the daemon holds for its life (Linux PM QoS,
     /// `/dev/cpu_dma_latency`, see [`crate::sys::cpu_latency`]): no idle CPU enters
     /// an idle state slower to leave than this; 0 = idle CPUs poll instead of halting,
@@ -255,6 +262,12 @@ pub struct CycleConfig {
     /// up to this long after each input. 0 = off (default); at most [`MAX_SPIN_US`].
     pub spin_us: u32,
 }
+
+/// Default `cycle.fit_yield_ms`.
+pub const DEFAULT_FIT_YIELD_MS: f64 = 50.0;
+
+/// Largest `cycle.fit_yield_ms`: ten seconds.
+pub const MAX_FIT_YIELD_MS: f64 = 10_000.0;
 
 /// Largest `cycle.spin_us` (µs): one second.
 pub const MAX_SPIN_US: u32 = 1_000_000;
@@ -290,6 +303,7 @@ impl Default for CycleConfig {
             fit_in_background: true,
             realtime_priority: 0,
             fit_priority: FitPriority::Low,
+            fit_yield_ms: DEFAULT_FIT_YIELD_MS,
             cpu_latency_us: None,
             spin_us: 0,
         }
@@ -356,6 +370,16 @@ impl PlannerConfig {
         validate::positive("cycle.max_cloud_age_ms", c.max_cloud_age_ms)?;
         validate::positive("cycle.max_speed", c.max_speed)?;
         validate::non_negative("cycle.timer_period_ms", c.timer_period_ms)?;
+        validate::non_negative("cycle.fit_yield_ms", c.fit_yield_ms)?;
+        if c.fit_yield_ms > MAX_FIT_YIELD_MS {
+            return Err(setting(
+                "cycle.fit_yield_ms",
+                format!(
+                    "must be 0 (off) to {MAX_FIT_YIELD_MS} ms, got {}",
+                    c.fit_yield_ms
+                ),
+            ));
+        }
         if c.realtime_priority > 99 {
             return Err(setting(
                 "cycle.realtime_priority",
@@ -541,6 +565,15 @@ mod tests {
             .expect_err("bound above 1 s");
         assert!(err.to_string().contains("cycle.cpu_latency_us"), "{err}");
         assert_eq!(c.cycle.spin_us, 0);
+        assert_eq!(c.cycle.fit_yield_ms, DEFAULT_FIT_YIELD_MS);
+        for bad in ["-1", "nan", "10001", "inf"] {
+            let err = PlannerConfig::from_toml(&format!("[cycle]\nfit_yield_ms = {bad}\n"))
+                .expect_err(bad);
+            assert!(
+                err.to_string().contains("cycle.fit_yield_ms"),
+                "{bad}: {err}"
+            );
+        }
         let c = PlannerConfig::from_toml("[cycle]\nspin_us = 200\n").expect("a spin");
         assert_eq!(c.cycle.spin_us, 200);
         let err =

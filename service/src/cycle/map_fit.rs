@@ -4,7 +4,8 @@
 //! changes. The daemon runs it on a background thread ([`super::background`]); the
 //! in-process [`super::Planner::on_cloud`] runs it inline.
 
-use std::time::Instant;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
 
 use glam::DVec2;
 use riskplan_types::scenario::Area;
@@ -15,6 +16,7 @@ use crate::risk_map::{
     FitResult, FitSettings, FitStatus, MovingRisk, MovingRiskSettings, RiskMap, RiskMapFitter,
     static_points,
 };
+use crate::sys::{YieldGate, YieldTo};
 use crate::{Error, Result};
 
 /// A fitted map, as it leaves the fitter: a whole [`RiskMap`], its evaluation tables
@@ -61,6 +63,8 @@ pub struct MapFitter {
     coeffs: Vec<f64>,
     /// The last fit's cloud was too sparse for the knots (logged on each change only).
     sparse: bool,
+    /// The gate a fit steps aside at, and for how long at most per fit.
+    yield_gate: Option<(Arc<YieldGate>, Duration)>,
 }
 
 impl MapFitter {
@@ -75,7 +79,15 @@ impl MapFitter {
             fitter: None,
             coeffs: Vec::new(),
             sparse: false,
+            yield_gate: None,
         }
+    }
+
+    /// Each later fit waits while `gate` is closed (the daemon's planning cycle), at
+    /// its checkpoints (every [`POINTS_PER_CHECK`] points read, each solver
+    /// iteration), for at most `max_pause` in all per fit, so a fit cannot starve.
+    pub fn set_yield_gate(&mut self, gate: Arc<YieldGate>, max_pause: Duration) {
+        self.yield_gate = Some((gate, max_pause));
     }
 
     /// Fits the map of a cloud already validated for `area`. A new area gets a new
@@ -90,7 +102,11 @@ impl MapFitter {
         spare: Option<Box<RiskMap>>,
     ) -> FitOutcome {
         let start = Instant::now();
-        let (map, fit, moving) = self.fit_inner(area, points, spare);
+        let yield_to = self.yield_gate.as_ref().map(|(gate, max)| YieldTo {
+            gate: Arc::clone(gate),
+            until: start + *max,
+        });
+        let (map, fit, moving) = self.fit_inner(area, points, spare, yield_to);
         if let Some(fit) = &fit {
             self.note_density(fit);
         }
@@ -142,9 +158,10 @@ impl MapFitter {
         area: Area,
         points: &[LabeledPoint],
         spare: Option<Box<RiskMap>>,
+        yield_to: Option<YieldTo>,
     ) -> (Result<FittedMap>, Option<FitResult>, Option<MovingRisk>) {
         let risk = &self.risk;
-        let labelled = points.iter().map(|p| {
+        let labelled = Yielding::new(points.iter(), yield_to.clone()).map(|p| {
             (
                 DVec2::new(p.x as f64, p.y as f64),
                 risk.risk_of(p.class).unwrap_or(0.0),
@@ -160,6 +177,7 @@ impl MapFitter {
             area: &mut self.area,
             fitter: &mut self.fitter,
             coeffs: &mut self.coeffs,
+            yield_to,
         };
         let (map, fit) = fit_static(&self.settings, warm, area, iter, spare);
         (map, fit, moving)
@@ -172,6 +190,47 @@ struct Warm<'a> {
     area: &'a mut Option<Area>,
     fitter: &'a mut Option<RiskMapFitter>,
     coeffs: &'a mut Vec<f64>,
+    yield_to: Option<YieldTo>,
+}
+
+/// How many points a fit reads between two waits at its yield gate (a few µs of
+/// assembly).
+pub const POINTS_PER_CHECK: u32 = 1024;
+
+/// A cloud's points that wait at a yield gate every [`POINTS_PER_CHECK`] of them.
+#[derive(Clone)]
+struct Yielding<I> {
+    inner: I,
+    yield_to: Option<YieldTo>,
+    count: u32,
+}
+
+impl<I> Yielding<I> {
+    fn new(inner: I, yield_to: Option<YieldTo>) -> Self {
+        Self {
+            inner,
+            yield_to,
+            count: 0,
+        }
+    }
+}
+
+impl<I: Iterator> Iterator for Yielding<I> {
+    type Item = I::Item;
+
+    fn next(&mut self) -> Option<I::Item> {
+        self.count = self.count.wrapping_add(1);
+        if self.count % POINTS_PER_CHECK == 0
+            && let Some(y) = &self.yield_to
+        {
+            y.wait();
+        }
+        self.inner.next()
+    }
+
+    fn size_hint(&self) -> (usize, Option<usize>) {
+        self.inner.size_hint()
+    }
 }
 
 /// The paper's fit of the static points, warm from `warm` when the area is unchanged.
@@ -185,6 +244,7 @@ fn fit_static(
     if *warm.area == Some(area)
         && let Some(fitter) = warm.fitter.as_mut()
     {
+        fitter.set_yield(warm.yield_to);
         let result = fitter.fit(iter, warm.coeffs);
         let map = check_fit(&result, warm.coeffs)
             .and_then(|()| refill(spare, fitter, warm.coeffs))
@@ -196,6 +256,7 @@ fn fit_static(
         Err(e) => return (Err(e), None),
     };
     let mut coeffs = vec![0.0; fitter.num_coefficients()];
+    fitter.set_yield(warm.yield_to);
     let result = fitter.fit(iter, &mut coeffs);
     let map = check_fit(&result, &mut coeffs)
         .and_then(|()| fitter.to_map(&coeffs))
@@ -254,6 +315,7 @@ mod tests {
     use std::sync::{Arc, Mutex};
 
     use super::*;
+    use crate::sys::YieldGate;
 
     /// The log lines written while `f` runs.
     fn logged(f: impl FnOnce()) -> String {
@@ -293,6 +355,61 @@ mod tests {
             x += spacing;
         }
         pts
+    }
+
+    /// A fit waits at its yield gate while it is closed, for at most its `max_pause`
+    /// (a closed gate that never opens delays it, does not stop it), resumes when it
+    /// opens, and fits the same coefficients bit for bit as a fit with no gate.
+    #[test]
+    fn a_fit_waits_while_the_gate_is_closed_and_fits_the_same_map() {
+        let config = PlannerConfig::default();
+        let area = Area {
+            x_min: 0.0,
+            x_max: 12.0,
+            y_min: 0.0,
+            y_max: 8.0,
+        };
+        let mut cloud = grid(0.1, 12.0);
+        for (i, p) in cloud.iter_mut().enumerate() {
+            // an obstacle class in a strip, so the map is not all zero
+            if (4.0..6.0).contains(&p.x) && i % 3 != 0 {
+                p.class = 2;
+            }
+        }
+        let fit_coeffs = |fitter: &mut MapFitter| {
+            // a cold fit, then a warm refit (the daemon's usual path)
+            for _ in 0..2 {
+                assert!(fitter.fit(area, &cloud, None).map.is_ok());
+            }
+            fitter.coeffs.clone()
+        };
+        // the same sequence of fits with no gate: cold + warm, then twice warm + warm
+        let mut reference = MapFitter::new(&config);
+        let plain: Vec<Vec<f64>> = (0..3).map(|_| fit_coeffs(&mut reference)).collect();
+        assert!(plain[0].iter().any(|&c| c > 0.0));
+
+        // a gate that stays closed: each checkpoint waits, the fit ends by its pause limit
+        let gate = Arc::new(YieldGate::new());
+        let closed = gate.close();
+        let mut fitter = MapFitter::new(&config);
+        fitter.set_yield_gate(Arc::clone(&gate), Duration::from_millis(20));
+        assert_eq!(fit_coeffs(&mut fitter), plain[0]);
+        assert!(gate.waits() > 0);
+
+        // a gate opened by another thread while the fit waits: it resumes
+        let opener = std::thread::spawn(move || {
+            std::thread::sleep(Duration::from_millis(5));
+            drop(closed);
+        });
+        fitter.set_yield_gate(Arc::clone(&gate), Duration::from_secs(60));
+        assert_eq!(fit_coeffs(&mut fitter), plain[1]);
+        opener.join().expect("the opener");
+        assert!(!gate.is_closed());
+
+        // an open gate is never waited at
+        let waits = gate.waits();
+        assert_eq!(fit_coeffs(&mut fitter), plain[2]);
+        assert_eq!(gate.waits(), waits);
     }
 
     /// Dense clouds are fitted silently; the first of a run of clouds that cover only a

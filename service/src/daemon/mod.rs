@@ -7,13 +7,14 @@
 //! ([`BackgroundFitter`]), then takes the newest state, runs one planning cycle under
 //! the cycle budget on the newest map whose fit has finished, and publishes a
 //! trajectory that echoes the state's and the map's cloud sequence numbers, then a
-//! [`PlannerStatus`]. The fit thread wakes the daemon when a fit ends (an eventfd in
-//! the WaitSet, [`fit_wake::FitWake`]), which installs its map at once; a state with no
-//! usable map (none yet, or too old)
-//! waits for the fit in flight instead of getting a fallback (and, if that fit's map
-//! does not serve it either, for the held cloud's, up to half the cycle budget). A cloud that arrives
-//! during a fit is held and fitted next (a newer one supersedes it). With
-//! `cycle.fit_in_background = false` the fit runs inline, before the next state. States and clouds that a newer one replaced before a cycle
+//! [`PlannerStatus`]. While it plans, the fit in flight steps aside (`cycle.fit_yield_ms`).
+//! The fit thread wakes the daemon when a fit ends (an eventfd in the WaitSet,
+//! [`fit_wake::FitWake`]), which installs its map at once; a state with no usable map
+//! (none yet, or too old) waits for the fit in flight instead of getting a fallback
+//! (and, if that fit's map does not serve it either, for the held cloud's, up to half
+//! the cycle budget). A cloud that arrives during a fit is held and fitted next (a newer
+//! one supersedes it). With `cycle.fit_in_background = false` the fit runs inline,
+//! before the next state. States and clouds that a newer one replaced before a cycle
 //! took them are counted as superseded; sequence gaps (samples lost in a full buffer)
 //! as dropped. SIGINT/SIGTERM make the wait return and the daemon exit cleanly.
 //!
@@ -510,6 +511,7 @@ impl Daemon {
             }
         }
         let remaining = self.budget.saturating_sub(woke.elapsed()).mul_f64(0.85);
+        let fit_waits = self.fitter.as_ref().and_then(|f| f.yield_to_cycle());
         let report = match state {
             Some(s) => {
                 debug!(state = s.sequence, "cycle start");
@@ -521,6 +523,7 @@ impl Daemon {
             },
             None => return Ok(()),
         };
+        drop(fit_waits);
         if let Some((publisher, s)) = taken {
             // Only a state planned on (the new reference) moves the loss count's mark.
             if self.planner.last_planned_state() == Some(&s) {

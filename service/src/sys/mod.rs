@@ -3,6 +3,9 @@
 //! both the cycle (the fit thread's priority) and the daemon (the cycle thread's) use it.
 
 pub mod cpu_latency;
+mod yield_gate;
+
+pub use yield_gate::{GateClosed, YieldGate, YieldTo};
 
 use tracing::info;
 

@@ -33,6 +33,7 @@
 //! `line_search`, `pcg` and `precond`), `work` (the solvers' work vectors, owned by the
 //! fitter and lent to each solve) and `simd` (the one AVX2 / portable dispatch).
 
+use std::cell::Cell;
 use std::time::{Duration, Instant};
 
 use glam::DVec2;
@@ -43,6 +44,7 @@ use serde::{Deserialize, Serialize};
 use super::basis::KnotVector;
 use super::map::RiskMap;
 use crate::error::{Error, Result};
+use crate::sys::YieldTo;
 
 mod fista;
 mod fixed_point;
@@ -159,6 +161,8 @@ pub struct RiskMapFitter {
     assembly: Assembly,
     /// The solvers' work vectors, lent to each solve.
     work: Work,
+    /// Where the solve steps aside for a more urgent thread ([`Self::set_yield`]).
+    yield_to: Option<YieldTo>,
 }
 
 impl RiskMapFitter {
@@ -207,7 +211,15 @@ impl RiskMapFitter {
             assembly_time: 0.0,
             assembly,
             work,
+            yield_to: None,
         })
+    }
+
+    /// The solve waits at `yield_to`'s gate at the start of each iteration while it is
+    /// closed (the daemon's planning cycle), until `yield_to.until` at the latest; the
+    /// time waited does not count against `max_time`. `None`: it never waits.
+    pub fn set_yield(&mut self, yield_to: Option<YieldTo>) {
+        self.yield_to = yield_to;
     }
 
     /// Number of coefficients `n1 * n2`.
@@ -346,6 +358,8 @@ impl RiskMapFitter {
             max_time: Duration::from_secs_f64(self.settings.max_time.min(1e6)),
             max_iterations: self.settings.max_iterations,
             tol: self.settings.kkt_tolerance,
+            yield_to: self.yield_to.as_ref(),
+            paused: Cell::new(Duration::ZERO),
         };
         let p = Problem {
             h: &self.h,

@@ -1,5 +1,6 @@
 //! The assembled problem (9) as the methods see it, their limits and their outcome.
 
+use std::cell::Cell;
 use std::time::{Duration, Instant};
 
 use super::FitStatus;
@@ -7,6 +8,7 @@ use super::normal_matrix::{MAX_SINGLE_STENCIL, NormalMatrix};
 use super::settings::FitSettings;
 use super::vector::{lanes8, max_of, objective, projected_gradient_norm};
 use super::work::Work;
+use crate::sys::YieldTo;
 
 /// The assembled problem (9): H, `A^T z`, `z^T z` and the settings, borrowed from the
 /// fitter while a method runs on the fitter's [`Work`].
@@ -51,20 +53,28 @@ impl Outcome {
 }
 
 /// The stopping limits of one solve.
-pub(crate) struct Limits {
+pub(crate) struct Limits<'a> {
     pub(crate) start: Instant,
     pub(crate) max_time: Duration,
     pub(crate) max_iterations: usize,
     /// Relative KKT tolerance.
     pub(crate) tol: f64,
+    /// Where each iteration first waits while a more urgent thread works.
+    pub(crate) yield_to: Option<&'a YieldTo>,
+    /// Time waited there (not counted against `max_time`).
+    pub(crate) paused: Cell<Duration>,
 }
 
-impl Limits {
-    /// The status to stop with after `it` iterations, if a limit is reached.
+impl Limits<'_> {
+    /// The status to stop with after `it` iterations, if a limit is reached; first
+    /// waits at the yield gate while it is closed.
     pub(crate) fn stop(&self, it: usize) -> Option<FitStatus> {
+        if let Some(y) = self.yield_to {
+            self.paused.set(self.paused.get() + y.wait());
+        }
         if it >= self.max_iterations {
             Some(FitStatus::MaxIterations)
-        } else if self.start.elapsed() > self.max_time {
+        } else if self.start.elapsed().saturating_sub(self.paused.get()) > self.max_time {
             Some(FitStatus::TimeLimit)
         } else {
             None

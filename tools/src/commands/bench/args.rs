@@ -74,6 +74,10 @@ pub struct Args {
     /// (nice 10, the default) or idle (SCHED_IDLE).
     #[arg(long, value_enum, default_value_t = FitPriorityArg::Low)]
     pub fit_priority: FitPriorityArg,
+    /// The longest (ms) the service's background fit steps aside per cloud while a plan
+    /// runs (`[cycle] fit_yield_ms`; 0 = it runs beside the plan).
+    #[arg(long, value_name = "MS", default_value_t = riskplan_service::cycle::DEFAULT_FIT_YIELD_MS)]
+    pub fit_yield_ms: f64,
     /// With `--pin`: the CPU of the service's fit thread, `client` (CPU 0, beside this
     /// mostly waiting process) or `cycle` (CPU 1, beside the cycle thread, which then
     /// preempts it: give the fit a lower priority, e.g. `--fit-priority idle`).
@@ -177,6 +181,8 @@ pub struct BenchOptions {
     pub realtime: u8,
     /// `[cycle] fit_priority` of the service.
     pub fit_priority: FitPriority,
+    /// `[cycle] fit_yield_ms` of the service.
+    pub fit_yield_ms: f64,
     /// With `pin`: the CPU of the service's fit thread.
     pub fit_cpu: FitCpu,
     /// Busy-polling of this process's waits for answers and pongs.
@@ -249,6 +255,7 @@ impl BenchOptions {
             fit_in_background: !args.fit_inline,
             realtime: args.realtime,
             fit_priority: args.fit_priority.into(),
+            fit_yield_ms: args.fit_yield_ms,
             fit_cpu: args.fit_cpu,
             client_spin: Duration::from_micros(args.client_spin),
             service_spin_us: args.service_spin,

@@ -375,6 +375,7 @@ pub(super) fn bench_config(
     c.cycle.fit_in_background = opts.fit_in_background;
     c.cycle.realtime_priority = opts.realtime;
     c.cycle.fit_priority = opts.fit_priority;
+    c.cycle.fit_yield_ms = opts.fit_yield_ms;
     c.cycle.cpu_latency_us = opts.cpu_latency_us;
     c.cycle.spin_us = opts.service_spin_us;
     let largest = opts.points.iter().copied().max().unwrap_or(0);

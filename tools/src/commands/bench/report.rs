@@ -483,11 +483,14 @@ fn settings_line(opts: &BenchOptions, report: &BenchReport) -> String {
         },
         if opts.realtime > 0 {
             format!(
-                "SCHED_FIFO {} (bench and service cycle threads), fit thread {:?}",
-                opts.realtime, opts.fit_priority
+                "SCHED_FIFO {} (bench and service cycle threads), fit thread {:?}, yields {} ms",
+                opts.realtime, opts.fit_priority, opts.fit_yield_ms
             )
         } else {
-            format!("normal, fit thread {:?}", opts.fit_priority)
+            format!(
+                "normal, fit thread {:?}, yields {} ms",
+                opts.fit_priority, opts.fit_yield_ms
+            )
         }
     )
 }

@@ -72,6 +72,7 @@ fn every_cycle_is_answered_with_its_own_sequence_number() {
         fit_in_background: true,
         realtime: 0,
         fit_priority: FitPriority::Low,
+        fit_yield_ms: riskplan_service::cycle::DEFAULT_FIT_YIELD_MS,
         fit_cpu: FitCpu::Client,
         client_spin: Duration::from_micros(50),
         // long enough that back-to-back pings are taken by polling even on a busy
