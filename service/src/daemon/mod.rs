@@ -7,7 +7,7 @@
 //! ([`BackgroundFitter`]), then takes the newest state, runs one planning cycle under
 //! the cycle budget on the newest map whose fit has finished, and publishes a
 //! trajectory that echoes the state's and the map's cloud sequence numbers, then a
-//! [`PlannerStatus`]. While it plans, the fit in flight steps aside (`cycle.fit_yield_ms`).
+//! [`PlannerStatus`]; the fit in flight steps aside meanwhile (`cycle.fit_yield_ms`).
 //! The fit thread wakes the daemon when a fit ends (an eventfd in the WaitSet,
 //! [`fit_wake::FitWake`]), which installs its map at once; a state with no usable map
 //! (none yet, or too old) waits for the fit in flight instead of getting a fallback
@@ -73,7 +73,7 @@ use crate::cycle::background::{BackgroundFitter, CloudOutcome};
 use crate::cycle::{Planner, PlannerConfig};
 use crate::{Error, Result, sys};
 use fit_wake::FitWake;
-use sequences::Sequences;
+use sequences::{Sequences, replaces};
 
 fn ipc(context: &str, e: impl std::fmt::Debug) -> Error {
     Error::Ipc {
@@ -123,16 +123,6 @@ pub fn iceoryx_config(config: &PlannerConfig) -> Result<Option<Config>> {
 
 /// How often (at most) the daemon removes what crashed processes left, after a cycle.
 pub const CLEANUP_PERIOD: Duration = Duration::from_secs(1);
-
-/// True when a sample from `publisher` stamped `timestamp_ns` replaces the candidate
-/// `(candidate_publisher, candidate_timestamp_ns)`: a later sample of the same
-/// publisher always does, another publisher's only if it is not older.
-fn replaces(candidate: Option<(u128, u64)>, publisher: u128, timestamp_ns: u64) -> bool {
-    match candidate {
-        Some((p, t)) => p == publisher || timestamp_ns >= t,
-        None => true,
-    }
-}
 
 /// A cloud as received: the shared-memory sample, read in place.
 type CloudSample = Sample<Ipc, [LabeledPoint], CloudHeader>;
@@ -523,7 +513,6 @@ impl Daemon {
             },
             None => return Ok(()),
         };
-        drop(fit_waits);
         if let Some((publisher, s)) = taken {
             // Only a state planned on (the new reference) moves the loss count's mark.
             if self.planner.last_planned_state() == Some(&s) {
@@ -534,6 +523,8 @@ impl Daemon {
         }
         let served = self.status.cycles_served;
         let result = self.publish(woke, receive_ns, &report);
+        // open only now: the client wakes to its answer while the fit still waits
+        drop(fit_waits);
         if self.status.cycles_served > served {
             if state.is_none() {
                 self.status.timer_cycles += 1;
@@ -984,20 +975,4 @@ fn claim_instance(node: &Node<Ipc>, instance: &str) -> Result<(Publisher<Ipc, u6
         instance: instance.to_string(),
         pid: "unknown: a dead owner's resources could not be removed".to_string(),
     })
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn newest_state_across_publishers() {
-        assert!(replaces(None, 1, 0));
-        assert!(
-            replaces(Some((1, 50)), 1, 10),
-            "same publisher: later sample"
-        );
-        assert!(!replaces(Some((1, 50)), 2, 10), "other publisher: older");
-        assert!(replaces(Some((1, 50)), 2, 50));
-    }
 }

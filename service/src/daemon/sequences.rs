@@ -12,6 +12,16 @@
 //!   arrive and supersede each other, so a superseded cloud can belong to the gap after
 //!   the next accepted one.
 
+/// True when a sample from `publisher` stamped `timestamp_ns` replaces the candidate
+/// `(candidate_publisher, candidate_timestamp_ns)`: a later sample of the same
+/// publisher always does, another publisher's only if it is not older.
+pub(super) fn replaces(candidate: Option<(u128, u64)>, publisher: u128, timestamp_ns: u64) -> bool {
+    match candidate {
+        Some((p, t)) => p == publisher || timestamp_ns >= t,
+        None => true,
+    }
+}
+
 /// Numbers above the mark remembered per publisher (inputs in flight at once: a few).
 const REMEMBERED: usize = 8;
 
@@ -144,6 +154,17 @@ impl Sequences {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn newest_state_across_publishers() {
+        assert!(replaces(None, 1, 0));
+        assert!(
+            replaces(Some((1, 50)), 1, 10),
+            "same publisher: later sample"
+        );
+        assert!(!replaces(Some((1, 50)), 2, 10), "other publisher: older");
+        assert!(replaces(Some((1, 50)), 2, 50));
+    }
 
     #[test]
     fn gaps_are_counted_per_publisher() {
