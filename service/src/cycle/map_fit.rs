@@ -220,7 +220,7 @@ impl<I: Iterator> Iterator for Yielding<I> {
 
     fn next(&mut self) -> Option<I::Item> {
         self.count = self.count.wrapping_add(1);
-        if self.count % POINTS_PER_CHECK == 0
+        if self.count.is_multiple_of(POINTS_PER_CHECK)
             && let Some(y) = &self.yield_to
         {
             y.wait();
