@@ -32,6 +32,7 @@ impl Problem<'_> {
         let mut accepted = false;
         let mut unprojected = false;
         let mut by_product = false;
+        let mut rounded = false;
         for k in 0..40 {
             // The first trial point also sums J(trial) as if H trial = H c + H d_F
             // (valid if it is exact).
@@ -60,6 +61,9 @@ impl Problem<'_> {
                 objective_of_sum(&w.trial, &w.hc, &w.hd, self.rhs, self.zz, &mut w.htrial)
             } else if self.h.sparse_trial_product(w, c, alpha, tiny) {
                 objective(&w.trial, &w.htrial, self.rhs, self.zz)
+            } else if let Some(f32_trial) = self.trial_product32(w, f, decrease) {
+                rounded = true;
+                f32_trial
             } else {
                 self.h.apply(
                     &mut w.products,
@@ -83,10 +87,31 @@ impl Problem<'_> {
             f,
             accepted,
             unprojected,
-            by_product,
+            by_product: by_product && !rounded,
         }
     }
+
+    /// J(trial) with `H trial` by an f32 product (into `w.htrial`), when the CG's
+    /// products are f32 and the trial's directional decrease is large enough that f32
+    /// rounding (~1e-7 J) cannot decide the Armijo test: an f64 product costs ~4x an
+    /// f32 one here. `None` (nothing decided) otherwise or if f32 overflows.
+    #[inline(always)]
+    fn trial_product32(&self, w: &mut Work, f: f64, decrease: f64) -> Option<f64> {
+        if !(self.single_precision() && -decrease > F32_TRIAL_DECREASE * f.abs()) {
+            return None;
+        }
+        self.h.pad32(&mut w.padded32, &w.trial);
+        self.h
+            .product32_padded(&mut w.products, &w.h32, &w.padded32, &mut w.htrial);
+        let ft = objective(&w.trial, &w.htrial, self.rhs, self.zz);
+        ft.is_finite().then_some(ft)
+    }
 }
+
+/// A line-search trial's `H trial` may be an f32 product while its directional
+/// decrease exceeds this fraction of J (far from the solution; see
+/// [`Problem::trial_product32`]).
+const F32_TRIAL_DECREASE: f64 = 1e-3;
 
 impl NormalMatrix {
     /// `H trial` without a product when the trial point `P(c + alpha d)` differs from

@@ -7,15 +7,16 @@
 use super::problem::Problem;
 #[cfg(doc)]
 use super::settings::FitSettings;
-use super::vector::{dot, lanes8};
+use super::vector::{dot, lanes8, max_of};
 use super::work::Work;
 
 impl Problem<'_> {
-    /// Preconditioned CG for H_FF d_F = -g_F (`r0 = g_F . g_F`), from d = 0, to a relative residual of
-    /// `eta` (2-norm) or an absolute one of `floor`. Writes d into `w.dir` (zero off
-    /// the free set) and `H d` into `w.hd`. Returns the iteration count.
+    /// Preconditioned CG for H_FF d_F = -g_F (`r0 = g_F . g_F`), from d = 0, to a
+    /// relative residual of `eta` (2-norm), an absolute one of `floor` (2-norm) or of
+    /// `floor_max` (max norm). Writes d into `w.dir` (zero off the free set) and `H d`
+    /// into `w.hd`. Returns the iteration count.
     #[inline(always)]
-    pub(crate) fn pcg(&self, w: &mut Work, r0: f64, eta: f64, floor: f64) -> usize {
+    pub(crate) fn pcg(&self, w: &mut Work, r0: f64, eta: f64, floor: f64, floor_max: f64) -> usize {
         let n = w.dir.len();
         let single = self.single_precision();
         self.precondition(w);
@@ -38,13 +39,13 @@ impl Problem<'_> {
                 break;
             }
             let alpha = rz / pq;
-            let rr = if k == 0 {
+            let (rr, rmax) = if k == 0 {
                 cg_update::<true>(alpha, w)
             } else {
                 cg_update::<false>(alpha, w)
             };
             k += 1;
-            if rr <= target {
+            if rr <= target || rmax <= floor_max {
                 break;
             }
             self.precondition(w);
@@ -91,11 +92,12 @@ impl Problem<'_> {
 }
 
 /// One CG update: `H d += alpha q`, `d += alpha p` (`=` if `FIRST`: d starts at 0),
-/// `r -= alpha q` on the free set; returns `r . r`.
+/// `r -= alpha q` on the free set; returns `r . r` and `max |r_i|`.
 #[inline(always)]
-fn cg_update<const FIRST: bool>(alpha: f64, w: &mut Work) -> f64 {
+fn cg_update<const FIRST: bool>(alpha: f64, w: &mut Work) -> (f64, f64) {
     let n = w.r.len();
     let mut acc = [0.0; 8];
+    let mut mx = [0.0_f64; 8];
     lanes8!(
         n,
         [q = w.q, p = w.p, m = w.mask],
@@ -110,9 +112,11 @@ fn cg_update<const FIRST: bool>(alpha: f64, w: &mut Work) -> f64 {
             }
             r[l] -= alpha * q[l] * m[l];
             acc[l] += r[l] * r[l];
+            mx[l] = max_of(mx[l], r[l].abs());
         }
     );
-    acc.iter().sum()
+    let rmax = mx.iter().fold(0.0_f64, |a, &x| max_of(a, x));
+    (acc.iter().sum(), rmax)
 }
 
 /// `p = z + beta p` (the CG's search direction update).

@@ -21,6 +21,12 @@ pub(crate) const ROUND_OFF: f64 = 1e-12;
 /// (in gradient units), or below the forcing term [`forcing`] times the start.
 const PCG_TOLERANCE_FRACTION: f64 = 0.3;
 
+/// CG also stops when its residual's max norm is below this fraction of the KKT
+/// tolerance (in gradient units): the KKT residual is a max norm, and the free
+/// gradient after a full step is the residual, so the 2-norm floor above over-solves
+/// (by up to sqrt(n)); 0.5 leaves half the tolerance for the f32 products' rounding.
+const PCG_MAX_NORM_FRACTION: f64 = 0.5;
+
 /// Inexact-Newton forcing term eta(kkt) = kkt^1.5 in [1e-6, 0.1] (relative CG
 /// residual; superlinear convergence of order 1.5, measured best in BENCHMARKS.md).
 fn forcing(kkt: f64) -> f64 {
@@ -183,7 +189,8 @@ impl Problem<'_> {
                 self.refactor(w, st.have_factors);
                 st.have_factors = true;
             }
-            self.pcg(w, r0, eta, floor)
+            let floor_max = PCG_MAX_NORM_FRACTION * lim.tol * scale;
+            self.pcg(w, r0, eta, floor, floor_max)
         } else {
             st.factored = false;
             w.dir.fill(0.0);
