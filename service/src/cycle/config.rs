@@ -105,6 +105,56 @@ impl RiskConfig {
     pub fn id_of(&self, name: &str) -> Option<u32> {
         self.classes.iter().find(|c| c.name == name).map(|c| c.id)
     }
+
+    /// The table as an array indexed by class id, for the per-point look-ups of a
+    /// cloud (the same values as [`Self::risk_of`]).
+    pub fn table(&self) -> RiskTable {
+        let mut dense = Vec::new();
+        for c in &self.classes {
+            let Some(i) = usize::try_from(c.id).ok().filter(|&i| i < RiskTable::DENSE) else {
+                continue;
+            };
+            if dense.len() <= i {
+                dense.resize(i + 1, None);
+            }
+            // The first row of an id wins, as in `risk_of`.
+            dense[i] = dense[i].or(Some(c.risk));
+        }
+        RiskTable {
+            dense,
+            sparse: self
+                .classes
+                .iter()
+                .filter(|c| c.id as usize >= RiskTable::DENSE)
+                .map(|c| (c.id, c.risk))
+                .collect(),
+        }
+    }
+}
+
+/// [`RiskConfig`] indexed by class id: a cloud's 42k points each look their class up
+/// (a linear search of the named rows per point cost ~1 % of a fit).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RiskTable {
+    /// `dense[id]` for ids below [`RiskTable::DENSE`].
+    dense: Vec<Option<f64>>,
+    /// `(id, risk)` of the larger ids, in the table's order.
+    sparse: Vec<(u32, f64)>,
+}
+
+impl RiskTable {
+    /// Ids below this are looked up by index.
+    const DENSE: usize = 256;
+
+    /// Risk value of class `id`, if the table has it ([`RiskConfig::risk_of`]).
+    #[inline]
+    pub fn risk_of(&self, id: u32) -> Option<f64> {
+        match self.dense.get(id as usize) {
+            Some(r) => *r,
+            None if self.sparse.is_empty() => None,
+            None => self.sparse.iter().find(|c| c.0 == id).map(|c| c.1),
+        }
+    }
 }
 
 /// `[map]`: the area and the limits on clouds.
@@ -477,6 +527,43 @@ impl PlannerConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The indexed table answers as the linear search for every id: the default
+    /// classes, a duplicate id (the first row wins), ids past the dense range, unknown
+    /// ids.
+    #[test]
+    fn the_risk_table_answers_as_risk_of() {
+        let mut config = RiskConfig::default();
+        let row = |id: u32, risk: f64| RiskClass {
+            id,
+            name: format!("c{id}"),
+            risk,
+        };
+        let first = config.classes[0].id;
+        config.classes.extend([
+            row(first, 99.0),
+            row(255, 1.5),
+            row(256, 2.5),
+            row(70_000, 3.5),
+            row(70_000, 4.5),
+            row(u32::MAX, 5.5),
+        ]);
+        for c in [
+            RiskConfig::default(),
+            config,
+            RiskConfig { classes: vec![] },
+        ] {
+            let table = c.table();
+            let ids = (0..1000).chain([69_999, 70_000, 70_001, u32::MAX - 1, u32::MAX]);
+            for id in ids {
+                assert_eq!(
+                    table.risk_of(id).map(f64::to_bits),
+                    c.risk_of(id).map(f64::to_bits),
+                    "{id}"
+                );
+            }
+        }
+    }
 
     #[test]
     fn defaults_validate_and_round_trip() {

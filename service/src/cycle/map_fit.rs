@@ -10,7 +10,7 @@ use glam::DVec2;
 use riskplan_types::scenario::Area;
 use riskplan_types::wire::LabeledPoint;
 
-use super::config::{PlannerConfig, RiskConfig};
+use super::config::{PlannerConfig, RiskTable};
 use crate::risk_map::{
     FitResult, FitSettings, FitStatus, MovingRisk, MovingRiskSettings, RiskMap, RiskMapFitter,
     static_points,
@@ -55,7 +55,7 @@ pub struct MapFitter {
     settings: FitSettings,
     moving: MovingRiskSettings,
     /// `class id -> risk` of the configuration.
-    risk: RiskConfig,
+    risk: RiskTable,
     area: Option<Area>,
     fitter: Option<RiskMapFitter>,
     coeffs: Vec<f64>,
@@ -70,7 +70,7 @@ impl MapFitter {
         Self {
             settings: config.fit.clone(),
             moving: config.moving.clone(),
-            risk: config.risk.clone(),
+            risk: config.risk.table(),
             area: None,
             fitter: None,
             coeffs: Vec::new(),

@@ -77,7 +77,7 @@ use riskplan_types::wire::{
 pub use background::{FIT_THREAD_NAME, FIT_THREAD_NICE};
 pub use config::{
     CycleConfig, FitPriority, HorizonConfig, MAX_SPIN_US, MapConfig, PlannerConfig, RiskClass,
-    RiskConfig, ServiceConfig, VehicleConfig,
+    RiskConfig, RiskTable, ServiceConfig, VehicleConfig,
 };
 pub(crate) use map_fit::{FitOutcome, FittedMap, MapFitter};
 pub use motion::CloudMotion;
