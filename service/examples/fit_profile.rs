@@ -84,15 +84,7 @@ fn main() {
     let s = paper_case(1).expect("case 1");
     let header = StreamHeader::from_scenario(&s, 10.0, false, "fit_profile").expect("header");
     let mut config = PlannerConfig::default();
-    config.risk.classes = header
-        .risk_table
-        .iter()
-        .map(|r| RiskClass {
-            id: r.id,
-            name: r.name.clone(),
-            risk: r.risk,
-        })
-        .collect();
+    config.risk.classes = header.risk_table.iter().map(RiskClass::from).collect();
     config.map.max_coefficients = config.map.max_coefficients.max(100_000);
     let mut planner = Planner::new(config).expect("planner");
     let clouds: Vec<_> = (0..cycles.min(64)).map(|k| cloud(&s, &header, k)).collect();

@@ -69,6 +69,17 @@ pub struct RiskClass {
     pub risk: f64,
 }
 
+impl From<&riskplan_types::stream::RiskClass> for RiskClass {
+    /// A stream header's row (the class table a stream was recorded with).
+    fn from(r: &riskplan_types::stream::RiskClass) -> Self {
+        RiskClass {
+            id: r.id,
+            name: r.name.clone(),
+            risk: r.risk,
+        }
+    }
+}
+
 /// `[risk]`: the risk table. The values are a setting, never code.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]

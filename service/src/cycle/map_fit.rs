@@ -342,6 +342,16 @@ mod tests {
         String::from_utf8(bytes).expect("utf-8 log")
     }
 
+    /// The tests' 12 m x 8 m area.
+    fn area() -> Area {
+        Area {
+            x_min: 0.0,
+            x_max: 12.0,
+            y_min: 0.0,
+            y_max: 8.0,
+        }
+    }
+
     /// A grid of `spacing` (m) over x in [0, x_max) of the 12 m x 8 m area, road class.
     fn grid(spacing: f32, x_max: f32) -> Vec<LabeledPoint> {
         let mut pts = Vec::new();
@@ -362,13 +372,7 @@ mod tests {
     /// opens, and fits the same coefficients bit for bit as a fit with no gate.
     #[test]
     fn a_fit_waits_while_the_gate_is_closed_and_fits_the_same_map() {
-        let config = PlannerConfig::default();
-        let area = Area {
-            x_min: 0.0,
-            x_max: 12.0,
-            y_min: 0.0,
-            y_max: 8.0,
-        };
+        let (config, area) = (PlannerConfig::default(), area());
         let mut cloud = grid(0.1, 12.0);
         for (i, p) in cloud.iter_mut().enumerate() {
             // an obstacle class in a strip, so the map is not all zero
@@ -417,13 +421,7 @@ mod tests {
     /// the counts, the next dense cloud one notice; the counts are in every fit's result.
     #[test]
     fn a_sparse_cloud_is_warned_about_once_and_a_dense_one_not() {
-        let config = PlannerConfig::default();
-        let area = Area {
-            x_min: 0.0,
-            x_max: 12.0,
-            y_min: 0.0,
-            y_max: 8.0,
-        };
+        let (config, area) = (PlannerConfig::default(), area());
         let mut fitter = MapFitter::new(&config);
         let dense = grid(0.25, 12.0);
         let (third, coarse) = (grid(0.25, 4.0), grid(2.0, 12.0));

@@ -83,15 +83,7 @@ pub fn service_config(
     budget_ms: Option<f64>,
 ) -> Result<PlannerConfig> {
     let mut c = PlannerConfig::default();
-    c.risk.classes = header
-        .risk_table
-        .iter()
-        .map(|r| RiskClass {
-            id: r.id,
-            name: r.name.clone(),
-            risk: r.risk,
-        })
-        .collect();
+    c.risk.classes = header.risk_table.iter().map(RiskClass::from).collect();
     let v = &scenario.vehicle;
     c.vehicle = VehicleConfig {
         wheelbase: v.wheelbase,
