@@ -465,24 +465,14 @@ impl RiccatiQp {
                 if start == Start::Dual {
                     self.z.iter_mut().for_each(|v| *v = 0.0);
                 }
-                let (push, mu) = (self.settings.warm_push, self.settings.warm_mu);
+                let push = self.settings.warm_push;
                 for i in 0..self.s.len() {
-                    let s = Self::slack(data, &self.z, i).max(push);
-                    self.s[i] = s;
-                    // a row with room far beyond `push` needs no multiplier of `push`
-                    let floor = if mu > 0.0 { push.min(mu / s) } else { push };
-                    self.lam[i] = self.lam[i].max(floor);
+                    self.s[i] = Self::slack(data, &self.z, i).max(push);
+                    self.lam[i] = self.lam[i].max(push);
                 }
                 if data.quad {
+                    self.sg = (-data.quad_value(&self.z)).max(push);
                     self.lg = self.lg.max(push);
-                    // the budget is active at the SQP's iterate (g(0) ~ 0): s_g = push
-                    // would start its complementarity at push lam_g (~1e3 on OCP2)
-                    let floor = if mu > 0.0 {
-                        push.min(SHIFTED_MU0 / self.lg)
-                    } else {
-                        push
-                    };
-                    self.sg = (-data.quad_value(&self.z)).max(floor);
                 }
             }
         }

@@ -60,8 +60,7 @@
 //! per problem shape and owned by the caller (OpEn's cache style); `solve` allocates
 //! nothing. [`Start::Dual`] starts a new subproblem of the same shape from `z = 0`
 //! (the SQP's next step) with the previous multipliers, raised to at least
-//! `IpmSettings::warm_push` (or, with `IpmSettings::warm_mu`, their complementarity to
-//! `warm_mu`: OCP2), and the new data's slacks at `z = 0`, raised to `warm_push`;
+//! `IpmSettings::warm_push`, and the new data's slacks at `z = 0`, raised likewise;
 //! [`Start::Primal`] also keeps the previous `z` (a re-solve of a perturbed QP). The
 //! cold start is `z = 0`, slacks `max(slack, 1)`, multipliers `1 / slack`;
 //! [`Start::Shifted`] is a cold start with ten times smaller slack floor and
@@ -146,11 +145,6 @@ pub(crate) struct IpmSettings {
     /// Warm start: slacks and multipliers are pushed to at least this (relative to
     /// the cold start's 1).
     pub warm_push: f64,
-    /// Warm start, if > 0: a box row's multiplier is floored at `min(warm_push,
-    /// warm_mu / s_i)` (its complementarity, not the multiplier itself), and the
-    /// quadratic constraint's slack at `min(warm_push, SHIFTED_MU0 / lam_g)`; 0: both at
-    /// `warm_push`. See [`WARM_MU_STEERING`].
-    pub warm_mu: f64,
     /// Warm start too close to the boundary: if the first step length of a warm solve
     /// is below this, the solve starts again from the same warm point with the push
     /// raised by [`WARM_RESTART_FACTOR`] (0 = never).
@@ -165,15 +159,6 @@ pub(crate) struct IpmSettings {
     /// as at the iteration limit (see `ipm::end::StallWatch`).
     pub stall_test: bool,
 }
-
-/// `IpmSettings::warm_mu` of OCP2's subproblems (OCP1's keep 0). Warm starts with the
-/// push floors began with a complementarity gap of ~1.6e3, almost all of it the risk
-/// budget's (`s_g = 0.1` against `lam_g ~ 1e4`), and spent their first 3 steps at
-/// lengths 0.25-0.9 reducing it. Latency bench (paper case 1, 300 closed-loop cycles):
-/// interior-point iterations per cycle p50 74 -> 68, p99 200 -> 176, the quality lines
-/// and the collisions unchanged or better. On OCP1 a floor of 1e-3 or 1e-2 cut them
-/// further (p50 66) but put 4 of 281 cycles' J2 more than 5 % above the converged one.
-pub(crate) const WARM_MU_STEERING: f64 = 0.01;
 
 /// The push factor of a warm restart (see `IpmSettings::restart_below`).
 pub(crate) const WARM_RESTART_FACTOR: f64 = 100.0;

@@ -212,7 +212,6 @@ fn settings(tol: f64) -> IpmSettings {
         tol,
         max_iter: 100,
         warm_push: 1e-2,
-        warm_mu: 0.0,
         restart_below: 0.0,
         shifted_max_iter: SHIFTED_MAX_ITER,
         shifted_warm: true,
@@ -489,51 +488,6 @@ fn warm_started_resolve_takes_fewer_iterations() {
         warm_total < cold_total,
         "warm {warm_total} vs cold {cold_total}"
     );
-}
-
-/// OCP2's warm start (`warm_mu`: complementarity floors instead of the push floors) on
-/// re-solves of perturbed QPs whose budget is active: solved, KKT, the cold optimum.
-#[test]
-fn complementarity_floored_warm_start_solves_active_budget_qps() {
-    let mut rng = Rng::new(17);
-    let (mut pushed, mut floored) = (0, 0);
-    for case in 0..8 {
-        let n = 20;
-        let mut d = random_qp(&mut rng, n, true);
-        with_budget(&mut d, 0.3);
-        let mut ipm = RiccatiQp::new(&d, settings(1e-8));
-        assert_eq!(ipm.solve(&d, Start::Cold), SubproblemStatus::Solved);
-        for k in 0..=n {
-            for a in 0..width(n, k) {
-                d.grad[k][a] *= 1.0 + rng.range(-0.05, 0.05);
-            }
-        }
-        let mut fresh = RiccatiQp::new(&d, settings(1e-8));
-        assert_eq!(fresh.solve(&d, Start::Cold), SubproblemStatus::Solved);
-        let f_cold = d.objective(&fresh.z);
-        for mu in [0.0, WARM_MU_STEERING] {
-            let mut w = ipm.clone();
-            w.settings.warm_push = 0.1;
-            w.settings.warm_mu = mu;
-            let st = w.solve(&d, Start::Dual);
-            assert_eq!(st, SubproblemStatus::Solved, "case {case} mu {mu}");
-            check_kkt(&d, &w, 1e-5);
-            // the optimal value (the minimiser need not be unique to 1e-4)
-            let f = d.objective(&w.z);
-            assert!(
-                (f - f_cold).abs() <= 1e-6 * f_cold.abs().max(1.0),
-                "case {case} mu {mu}: f {f} vs cold {f_cold}"
-            );
-            if mu > 0.0 {
-                floored += w.iterations;
-            } else {
-                pushed += w.iterations;
-            }
-        }
-    }
-    eprintln!("warm re-solves: push floors {pushed} iterations, complementarity floors {floored}");
-    // the reason for the floors (125 -> 92 on these seeds)
-    assert!(floored < pushed, "floored {floored} vs pushed {pushed}");
 }
 
 /// Dense LU with partial pivoting: solves `a x = b` in place.

@@ -9,9 +9,7 @@ use super::{
 use crate::model::{NX, NXU};
 use crate::ocp::{OcpProblem, Stage};
 use crate::sqp::SqpSettings;
-use crate::sqp::riccati::{
-    IpmSettings, RiccatiQp, SHIFTED_MAX_ITER, StageQp, Start, WARM_MU_STEERING, WarmState,
-};
+use crate::sqp::riccati::{IpmSettings, RiccatiQp, SHIFTED_MAX_ITER, StageQp, Start, WarmState};
 
 /// The Riccati subproblem of one level: stage data, the interior-point workspace and
 /// how the next solve starts.
@@ -50,11 +48,6 @@ impl RiccatiSubproblem {
                 tol: settings.qp_tol,
                 max_iter: settings.qp_max_iter,
                 warm_push: settings.qp_warm_push,
-                warm_mu: if layout.stage == Stage::Steering {
-                    WARM_MU_STEERING
-                } else {
-                    0.0
-                },
                 // off: see `riccati::WARM_RESTART_BELOW` for what it did
                 restart_below: 0.0,
                 shifted_max_iter: SHIFTED_MAX_ITER,
