@@ -230,9 +230,14 @@ impl<K: Deref<Target = [LabeledPoint]>> BackgroundFitter<K> {
 
     /// Closes the fit's yield gate until the guard is dropped: call it around a plan.
     /// The fit in flight waits at its next checkpoint meanwhile, for at most
-    /// `cycle.fit_yield_ms` per cloud ([`MapFitter::set_yield_gate`]).
+    /// `cycle.fit_yield_ms` per cloud ([`MapFitter::set_yield_gate`]). With no fit in
+    /// flight there is nothing to hold back (a fit is submitted only between plans):
+    /// `None`, and the gate is not touched.
     pub fn yield_to_cycle(&self) -> Option<GateClosed> {
-        self.gate.as_ref().map(YieldGate::close)
+        self.gate
+            .as_ref()
+            .filter(|_| self.is_busy())
+            .map(YieldGate::close)
     }
 
     /// The fit thread's kernel thread id once it has applied its `fit_priority` (it
