@@ -39,7 +39,7 @@ pub const FIT_THREAD_NICE: i32 = 10;
 fn set_fit_priority(priority: FitPriority) -> i32 {
     let os = match priority {
         FitPriority::Normal => ThreadPriority::Normal,
-        FitPriority::Low => ThreadPriority::Nice(FIT_THREAD_NICE),
+        FitPriority::Low => ThreadPriority::Batch(FIT_THREAD_NICE),
         FitPriority::Idle => ThreadPriority::Idle,
     };
     // SAFETY: gettid has no preconditions.

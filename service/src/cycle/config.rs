@@ -340,10 +340,13 @@ pub const MAX_SPIN_US: u32 = 1_000_000;
 pub enum FitPriority {
     /// The process's own priority.
     Normal,
-    /// Nice 10 (default): the fit keeps about a tenth of a core shared with a normal
-    /// thread, so the map stays fresh on a busy machine (and a state that has no usable
-    /// map gets it within its wait), but a waking cycle may wait up to a scheduler slice
-    /// (milliseconds) for the fit to be preempted.
+    /// `SCHED_BATCH` at nice 10 (default): the fit keeps about a tenth of a core shared
+    /// with a normal thread, so the map stays fresh on a busy machine (and a state that
+    /// has no usable map gets it within its wait), and it never preempts the cycle
+    /// thread on waking up. At plain nice 10 (before session 19) the fit woken by a new
+    /// cloud took the cycle thread's CPU for 4-8 ms in 1-2 % of the bench's cycles
+    /// (`service: receive+validate` p99 3.7-5.0 ms, 0.03 ms under `SCHED_BATCH`:
+    /// BENCHMARKS.md session 19).
     #[default]
     Low,
     /// `SCHED_IDLE` (needs no privilege): a waking cycle preempts the fit at once, so the

@@ -536,14 +536,15 @@ fn a_background_fit_gives_the_inline_fit_and_states_meanwhile_use_the_old_map() 
     assert_ne!(a.coefficients(), &before[..], "the new map is installed");
 }
 
-/// The fit thread applies `cycle.fit_priority` before its first fit: nice 10 by
-/// default (`low`), SCHED_IDLE for `idle` (a waking cycle preempts it at once), the
-/// process's own for `normal`; none needs a privilege.
+/// The fit thread applies `cycle.fit_priority` before its first fit: SCHED_BATCH at
+/// nice 10 by default (`low`: it never preempts the cycle on waking), SCHED_IDLE for
+/// `idle` (a waking cycle preempts it at once), the process's own for `normal`; none
+/// needs a privilege.
 #[test]
 fn the_fit_thread_runs_at_its_configured_priority() {
     let cloud = grid_cloud();
     for (priority, policy, nice) in [
-        (None, libc::SCHED_OTHER, Some(10)),
+        (None, libc::SCHED_BATCH, Some(10)),
         (Some(FitPriority::Idle), libc::SCHED_IDLE, None),
         (Some(FitPriority::Normal), libc::SCHED_OTHER, None),
     ] {

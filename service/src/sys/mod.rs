@@ -43,6 +43,10 @@ pub enum ThreadPriority {
     Normal,
     /// This nice value (lowering a priority needs no privilege).
     Nice(i32),
+    /// `SCHED_BATCH` at this nice value (needs no privilege either): the same share of
+    /// a core as [`ThreadPriority::Nice`], but the thread never preempts another on
+    /// waking up (the kernel switches to a batch thread only at a tick or on a free CPU).
+    Batch(i32),
     /// `SCHED_IDLE`: runs only when nothing else wants the CPU.
     Idle,
 }
@@ -57,6 +61,13 @@ pub fn set_thread_priority(priority: ThreadPriority) -> std::io::Result<()> {
             ThreadPriority::Normal => 0,
             ThreadPriority::Nice(nice) => {
                 libc::setpriority(libc::PRIO_PROCESS, tid as libc::id_t, nice)
+            }
+            ThreadPriority::Batch(nice) => {
+                let param = libc::sched_param { sched_priority: 0 };
+                match libc::sched_setscheduler(tid, libc::SCHED_BATCH, &param) {
+                    0 => libc::setpriority(libc::PRIO_PROCESS, tid as libc::id_t, nice),
+                    rc => rc,
+                }
             }
             ThreadPriority::Idle => {
                 let param = libc::sched_param { sched_priority: 0 };

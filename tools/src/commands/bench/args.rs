@@ -71,7 +71,7 @@ pub struct Args {
     #[arg(long, value_name = "PRIO", default_value_t = 0)]
     pub realtime: u8,
     /// Scheduling of the service's fit thread (`[cycle] fit_priority`): normal, low
-    /// (nice 10, the default) or idle (SCHED_IDLE).
+    /// (SCHED_BATCH at nice 10, the default) or idle (SCHED_IDLE).
     #[arg(long, value_enum, default_value_t = FitPriorityArg::Low)]
     pub fit_priority: FitPriorityArg,
     /// The longest (ms) the service's background fit steps aside per cloud while a plan
