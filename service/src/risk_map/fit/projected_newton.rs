@@ -97,8 +97,8 @@ impl Problem<'_> {
                 status = s;
                 break;
             }
-            // epsilon-active set: c_i <= eps and g_i > 0; the free set F is the rest
-            // (where H_ii > 0), as a 0/1 mask.
+            // epsilon-active set: c_i <= eps and g_i >= 0; the free set F is the rest
+            // (where H_ii > 0), as a 0/1 mask (see [`free_set_pass`] for g_i = 0).
             let eps = eps.min(1e-3 * (1.0 + cmax));
             // Round-off level of the coefficients (see [`ROUND_OFF`]).
             let tiny = ROUND_OFF * cmax;
@@ -240,10 +240,15 @@ impl Problem<'_> {
     }
 }
 
-/// The free set of a Newton step: entry i is free unless `c_i <= eps` and `g_i > 0`
+/// The free set of a Newton step: entry i is free unless `c_i <= eps` and `g_i >= 0`
 /// (epsilon-active), and only where `H_ii > 0` (`inv_diag > 0`); written into `mask`
 /// (1.0 / 0.0) with the CG's start residual `r = -g_F`. Returns the free count, the
 /// number of entries whose mask changed and `r . r`.
+///
+/// `g_i = 0` at `c_i = 0` is active (Bertsekas's rule frees it): the zero-risk region's
+/// coefficients, at 0 with their neighbours and data, have exactly that gradient, and
+/// freeing them let the Newton step ring through the region (half up, half projected),
+/// the next step zero them again (BENCHMARKS.md, session 19).
 #[inline(always)]
 fn free_set_pass(
     c: &[f64],
@@ -259,7 +264,7 @@ fn free_set_pass(
         [cv = c, gv = g, d = inv_diag],
         [m = mask, rv = r],
         |l, valid| {
-            let active = cv[l] <= eps && gv[l] > 0.0;
+            let active = cv[l] <= eps && gv[l] >= 0.0;
             let v = if !active && d[l] > 0.0 { 1.0 } else { 0.0 };
             nc[l] += if m[l] != v { 1.0 } else { 0.0 };
             nf[l] += v;

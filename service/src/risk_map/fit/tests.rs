@@ -693,3 +693,56 @@ fn coefficients_without_points_in_their_support_are_counted() {
         assert_eq!(sparse.sparse_coefficients, want, "{order:?}");
     }
 }
+
+/// A warm refit of a jittered cloud with a zero-risk region (a 10-risk disc on zero
+/// risk, 0.25 m grid, 0.5 m cubic knots): it converges, and every line-search trial's
+/// `H trial` is summed from the CG's products (products = CG + the start's + the f64
+/// confirmation). The zero region's coefficients sit at 0 with a zero gradient; were
+/// they free, the Newton step would ring through the region and its projected trial
+/// point need full products (BENCHMARKS.md, session 19).
+#[test]
+fn a_warm_refit_keeps_the_zero_region_at_rest() {
+    let area = Area {
+        x_min: 0.0,
+        x_max: 10.0,
+        y_min: 0.0,
+        y_max: 8.0,
+    };
+    let cloud = |seed: u64| {
+        let mut pts = Vec::new();
+        let mut k = 0u64;
+        for a in 0..40 {
+            for b in 0..32 {
+                let jx = 0.2 * (hash(seed + 2 * k) - 0.5);
+                let jy = 0.2 * (hash(seed + 2 * k + 1) - 0.5);
+                let p = DVec2::new(0.125 + 0.25 * a as f64 + jx, 0.125 + 0.25 * b as f64 + jy);
+                let z = if p.distance(DVec2::new(4.0, 4.0)) < 1.6 {
+                    10.0
+                } else {
+                    0.0
+                };
+                pts.push((p, z));
+                k += 1;
+            }
+        }
+        pts
+    };
+    let s = FitSettings::builder().knot_spacing(0.5).build().unwrap();
+    let mut f = RiskMapFitter::for_area(area, s).unwrap();
+    let mut c = vec![0.0; f.num_coefficients()];
+    assert_eq!(f.fit(cloud(1), &mut c).status, FitStatus::Converged);
+    let zeros = c.iter().filter(|&&v| v == 0.0).count();
+    assert!(zeros > c.len() / 3, "a zero region: {zeros} of {}", c.len());
+    for seed in 2..6 {
+        let res = f.fit(cloud(1000 * seed), &mut c);
+        assert_eq!(res.status, FitStatus::Converged, "seed {seed}");
+        assert!(res.kkt_residual <= f.settings.kkt_tolerance, "seed {seed}");
+        assert!(res.iterations >= 1, "seed {seed}: a refit, not a no-op");
+        assert!(
+            res.products <= res.cg_iterations + 2,
+            "seed {seed}: {} products, {} CG",
+            res.products,
+            res.cg_iterations
+        );
+    }
+}
