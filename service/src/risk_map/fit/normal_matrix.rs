@@ -235,6 +235,70 @@ impl NormalMatrix {
         xy
     }
 
+    /// `y = H x` reading only the upper half of the stencil (the centre and the
+    /// entries after it): H is stored exactly symmetric, so entry `-e` of row
+    /// `(i, j) + e` is entry `e` of row `(i, j)`. Half of H's memory traffic for a
+    /// product whose H is cold (the f64 confirmation after the f32 CG); `ypad` (the
+    /// padded vector's size) is its accumulator. Same numbers as [`Self::apply`] up to
+    /// the summation order.
+    pub(crate) fn apply_upper(
+        &self,
+        count: &mut usize,
+        padded: &mut [f64],
+        ypad: &mut [f64],
+        x: &[f64],
+        y: &mut [f64],
+    ) {
+        *count += 1;
+        self.pad(padded, x);
+        self.product_upper_simd(padded, ypad, y);
+    }
+
+    simd_pair! {
+        /// [`Self::product_upper`], AVX2 + FMA where available.
+        fn product_upper_simd / product_upper_avx2 <>(&self, padded: &[f64], ypad: &mut [f64], y: &mut [f64]) -> ()
+            = product_upper if simd
+    }
+
+    /// Per x-line `i`: `y_i += H_e x_(i + e)` over the upper entries `e` (a gather into
+    /// line i), then `y_(i + e) += H_e x_i` over those after the centre (a scatter into
+    /// the padded accumulator; each entry's loop over j is free of dependences).
+    #[inline(always)]
+    fn product_upper<const FMA: bool>(&self, padded: &[f64], ypad: &mut [f64], y: &mut [f64]) {
+        let (k1, k2) = (self.k1, self.k2);
+        let (n1, n2, ss, sw) = (self.n1, self.n2, self.ss, self.sw);
+        let p2 = n2 + 2 * (k2 - 1);
+        let centre = (k1 - 1) * sw + k2 - 1;
+        ypad.fill(0.0);
+        for i in 0..n1 {
+            let line = &self.dia[i * ss * n2..(i + 1) * ss * n2];
+            let own = (i + k1 - 1) * p2 + k2 - 1;
+            for e in centre..ss {
+                let (a, b) = (e / sw, e % sw);
+                let h = &line[e * n2..(e + 1) * n2];
+                let x = &padded[(i + a) * p2 + b..(i + a) * p2 + b + n2];
+                let yl = &mut ypad[own..own + n2];
+                for ((yv, &hv), &xv) in yl.iter_mut().zip(h).zip(x) {
+                    *yv = madd::<FMA>(hv, xv, *yv);
+                }
+            }
+            let xs = &padded[own..own + n2];
+            for e in centre + 1..ss {
+                let (a, b) = (e / sw, e % sw);
+                let h = &line[e * n2..(e + 1) * n2];
+                let at = (i + a) * p2 + b;
+                let yl = &mut ypad[at..at + n2];
+                for ((yv, &hv), &xv) in yl.iter_mut().zip(h).zip(xs) {
+                    *yv = madd::<FMA>(hv, xv, *yv);
+                }
+            }
+        }
+        for i in 0..n1 {
+            let own = (i + k1 - 1) * p2 + k2 - 1;
+            y[i * n2..(i + 1) * n2].copy_from_slice(&ypad[own..own + n2]);
+        }
+    }
+
     /// Diagonal of H.
     #[cfg(test)]
     pub(crate) fn diag(&self, row: usize) -> f64 {

@@ -82,9 +82,10 @@ impl Problem<'_> {
                 break;
             }
             if kkt <= lim.tol && !st.hc_exact {
-                // H c was summed from f32 products: confirm with an f64 one.
+                // H c was summed from f32 products: confirm with an f64 one (H is cold
+                // after the f32 CG: the upper half's product reads half of it).
                 self.h
-                    .apply(&mut w.products, &mut w.padded, c, None, &mut w.hc);
+                    .apply_upper(&mut w.products, &mut w.padded, &mut w.ypad, c, &mut w.hc);
                 f = objective(c, &w.hc, self.rhs, self.zz);
                 st.hc_exact = true;
                 continue;

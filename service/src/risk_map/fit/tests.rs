@@ -746,3 +746,34 @@ fn a_warm_refit_keeps_the_zero_region_at_rest() {
         );
     }
 }
+
+/// The upper-half product (the f64 confirmation's) equals the full stencil product to
+/// round-off, for several orders (bucketed and per-point assemblies), from a padded
+/// accumulator left dirty by an earlier call.
+#[test]
+fn upper_half_product_equals_the_full_product() {
+    for (seed, order) in [[4, 4], [3, 2], [2, 5], [1, 3], [5, 1]]
+        .into_iter()
+        .enumerate()
+    {
+        let (f, _) = assembled(order, 0.05, 300 + seed as u64);
+        let h = &f.h;
+        let mut w = Work::new(h);
+        let n = h.n1 * h.n2;
+        w.ypad.fill(7.0);
+        for round in 0..2u64 {
+            let x: Vec<f64> = (0..n)
+                .map(|i| hash(round * 7919 + i as u64) - 0.3)
+                .collect();
+            let (mut full, mut upper) = (vec![0.0; n], vec![0.0; n]);
+            let mut count = 0;
+            h.apply(&mut count, &mut w.padded, &x, None, &mut full);
+            h.apply_upper(&mut count, &mut w.padded, &mut w.ypad, &x, &mut upper);
+            assert_eq!(count, 2, "one product each");
+            let scale = full.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+            for (a, b) in full.iter().zip(&upper) {
+                assert!((a - b).abs() <= 1e-13 * scale, "{order:?}: {a} vs {b}");
+            }
+        }
+    }
+}

@@ -16,6 +16,8 @@ pub(crate) const SPARSE_TRIAL_FRACTION: f64 = 0.015;
 pub(crate) struct Work {
     /// Padded vector for the stencil product, (n1 + 2(k1-1)) x (n2 + 2(k2-1)).
     pub(crate) padded: Vec<f64>,
+    /// The accumulator of [`NormalMatrix::apply_upper`] (the padded vector's size).
+    pub(crate) ypad: Vec<f64>,
     pub(crate) hc: Vec<f64>,
     pub(crate) grad: Vec<f64>,
     pub(crate) dir: Vec<f64>,
@@ -80,6 +82,7 @@ impl Work {
         let v = || vec![0.0; n];
         Work {
             padded: vec![0.0; padded_len],
+            ypad: vec![0.0; padded_len],
             hc: v(),
             grad: v(),
             dir: v(),
