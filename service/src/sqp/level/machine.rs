@@ -14,6 +14,8 @@ use crate::risk_map::RiskField;
 use crate::sqp::subproblem::{Linearised, StepModel, SubproblemStatus};
 use crate::sqp::{SolveStatus, SqpSettings};
 
+mod diagnose;
+
 /// The relative margin of [`Level::rejecting_j1`]: far above the rounding of the merit's
 /// few operations (~1e-15), far below any J1 change that matters.
 const REJECT_MARGIN: f64 = 1e-9;
@@ -335,6 +337,7 @@ impl<'s, 'c, M: RiskField> Level<'s, 'c, M> {
             search.alpha *= set.backtrack;
         }
         self.trace(&cur, model, &search, dir);
+        self.trace_full_step(&cur, model, &search, dir);
         search
     }
 

@@ -1,0 +1,92 @@
+//! A trace of OCP2's full step against its models (issue #19): why the line search
+//! shortens a step. Only when `riskplan_service::sqp::level` traces; it re-evaluates
+//! the full step twice (with and without re-simulating the states), so it changes no
+//! iterate and no count (the solve's work figures leave it out).
+//!
+//! Each line: the iterate's J1, the budget, J1 at `w + dw` by the cone's Gauss-Newton
+//! model (`j1_model`), by the risk map at the QP's (linearised) states (`j1_lin`) and
+//! at the re-simulated states the line search tries (`j1_sim`); J2 likewise (`j2_pred`:
+//! the subproblem's quadratic model without the regularisation, which with the
+//! budget's curvature also carries that term); the simulated trial's position / speed
+//! bound excess `pe` (l1-penalised by `rho`), and the merit change against Armijo's
+//! bound. `alpha` is the step length the line search ended with; `wstop` whether the
+//! warm termination test applies (false in the bench's converged references).
+
+use super::{Costs, Level, Point, Search};
+use crate::model::{NX, NXU};
+use crate::ocp::{OcpProblem, Stage};
+use crate::risk_map::RiskField;
+use crate::sqp::subproblem::StepModel;
+
+impl<M: RiskField> Level<'_, '_, M> {
+    /// Traces the full step of the last line search (OCP2 only; see the module docs).
+    pub(super) fn trace_full_step(
+        &self,
+        cur: &Point,
+        model: &StepModel,
+        search: &Search,
+        dir: f64,
+    ) {
+        if self.stage != Stage::Steering || !tracing::enabled!(tracing::Level::TRACE) {
+            return;
+        }
+        let (st, p, map) = (&*self.st, self.call.problem, self.call.map);
+        let dw = st.subproblem.step();
+        let wp: Vec<f64> = st.w.iter().zip(dw).map(|(a, b)| a + b).collect();
+        let lin = p.evaluate(&wp, map);
+        let mut ws = wp.clone();
+        let Some(sim) = p.simulate_evaluate_below(self.call.x0, &mut ws, map, f64::INFINITY) else {
+            return;
+        };
+        let dw2: f64 = dw.iter().map(|v| v * v).sum();
+        let j2_pred = cur.j2 + model.q_dw + 0.5 * model.dw_p_dw - st.regularization * dw2;
+        let costs = Costs {
+            j1: sim.j1,
+            j2: sim.j2,
+            defect_l1: 0.0,
+            defect_inf: 0.0,
+        };
+        let tp = self.point(&costs, &ws);
+        tracing::trace!(
+            "OCP2 full step: it {} wstop {} curv {} alpha {:.3e} step {:.2e} budget {:.6e} j1 {:.6e} j1_model {:.6e} j1_lin {:.6e} j1_sim {:.6e} j2 {:.6e} j2_pred {:.6e} j2_lin {:.6e} j2_sim {:.6e} pe {:.3e} rho {:.3e} rho_r {:.3e} dmerit {:.3e} armijo {:.3e} mu {:.2e}",
+            self.it,
+            self.warm_threshold(cur.j1, cur.j2).is_some(),
+            self.curvature_used,
+            search.alpha,
+            model.step,
+            self.call.budget,
+            cur.j1,
+            self.model_j1(dw),
+            lin.j1,
+            sim.j1,
+            cur.j2,
+            j2_pred,
+            lin.j2,
+            sim.j2,
+            p.position_excess(&ws),
+            st.penalty,
+            st.risk_penalty,
+            tp.merit - cur.merit,
+            self.call.settings.armijo * dir,
+            st.regularization,
+        );
+    }
+
+    /// J1's Gauss-Newton model `||r + J dw||^2` at the iterate's linearisation.
+    fn model_j1(&self, dw: &[f64]) -> f64 {
+        let (lin, p) = (&self.st.lin, self.call.problem);
+        let (n, s, q) = (p.intervals(), p.substeps(), lin.residuals_per_sample());
+        let mut j1 = 0.0;
+        for k in 0..=n {
+            let width = if k < n { NXU } else { NX };
+            let lo = k * s * q;
+            let hi = if k < n { lo + s * q } else { lo + q };
+            let o = OcpProblem::xi(k);
+            for (row, &r) in lin.jr[lo..hi].iter().zip(&lin.r[lo..hi]) {
+                let v = r + (0..width).map(|a| row[a] * dw[o + a]).sum::<f64>();
+                j1 += v * v;
+            }
+        }
+        j1
+    }
+}
