@@ -21,7 +21,11 @@ use riskplan_service::risk_map::RECOMMENDED_INFLATE_PER_EGO_WIDTH;
 use riskplan_types::cloud::{PointSettings, generate_points};
 use riskplan_types::scenario::{Scenario, paper_case};
 use riskplan_types::stream::{Frame, StreamHeader};
-use riskplan_types::wire::{CloudHeader, LabeledPoint, WIRE_VERSION};
+use riskplan_types::wire::LabeledPoint;
+
+#[path = "common/cloud_header.rs"]
+mod cloud_header;
+use cloud_header::cloud_header;
 
 /// The bench's object wobble (m) and frames per episode.
 const WOBBLE: f64 = 0.05;
@@ -93,17 +97,7 @@ fn main() {
     for k in 0..cycles {
         let points = &clouds[k % clouds.len()];
         let a = s.area;
-        let h = CloudHeader {
-            version: WIRE_VERSION,
-            reserved: 0,
-            sequence: 1 + k as u64,
-            timestamp_ns: 1_000_000_000 + k as u64 * 100_000_000,
-            x_min: a.x_min,
-            x_max: a.x_max,
-            y_min: a.y_min,
-            y_max: a.y_max,
-            num_points: points.len() as u64,
-        };
+        let h = cloud_header(&a, k, points.len());
         if thrash {
             for (i, j) in junk.iter_mut().enumerate() {
                 *j = j.wrapping_add(i as u64);

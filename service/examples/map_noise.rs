@@ -13,7 +13,10 @@ use riskplan_service::risk_map::{RECOMMENDED_INFLATE_PER_EGO_WIDTH, RiskField};
 use riskplan_types::cloud::{PointSettings, generate_points};
 use riskplan_types::scenario::paper_case;
 use riskplan_types::stream::{Frame, StreamHeader};
-use riskplan_types::wire::{CloudHeader, WIRE_VERSION};
+
+#[path = "common/cloud_header.rs"]
+mod cloud_header;
+use cloud_header::cloud_header;
 
 fn main() {
     let s = paper_case(1).expect("case 1");
@@ -44,17 +47,7 @@ fn main() {
         let pts = Frame::from_cloud(0.0, None, &c, &header)
             .expect("f")
             .wire_points();
-        let h = CloudHeader {
-            version: WIRE_VERSION,
-            reserved: 0,
-            sequence: 1 + k as u64,
-            timestamp_ns: 1_000_000_000 + k as u64 * 100_000_000,
-            x_min: a.x_min,
-            x_max: a.x_max,
-            y_min: a.y_min,
-            y_max: a.y_max,
-            num_points: pts.len() as u64,
-        };
+        let h = cloud_header(&a, k, pts.len());
         let r = planner.on_cloud(&h, &pts);
         let f = r.fit.expect("fit");
         println!(
