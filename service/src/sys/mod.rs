@@ -41,11 +41,9 @@ pub fn set_realtime(priority: u8) -> Result<()> {
 pub enum ThreadPriority {
     /// The process's own.
     Normal,
-    /// This nice value (lowering a priority needs no privilege).
-    Nice(i32),
-    /// `SCHED_BATCH` at this nice value (needs no privilege either): the same share of
-    /// a core as [`ThreadPriority::Nice`], but the thread never preempts another on
-    /// waking up (the kernel switches to a batch thread only at a tick or on a free CPU).
+    /// `SCHED_BATCH` at this nice value (lowering a priority needs no privilege): the
+    /// nice value's share of a core, but the thread never preempts another on waking
+    /// up (the kernel switches to a batch thread only at a tick or on a free CPU).
     Batch(i32),
     /// `SCHED_IDLE`: runs only when nothing else wants the CPU.
     Idle,
@@ -59,9 +57,6 @@ pub fn set_thread_priority(priority: ThreadPriority) -> std::io::Result<()> {
         let tid = libc::gettid();
         match priority {
             ThreadPriority::Normal => 0,
-            ThreadPriority::Nice(nice) => {
-                libc::setpriority(libc::PRIO_PROCESS, tid as libc::id_t, nice)
-            }
             ThreadPriority::Batch(nice) => {
                 let param = libc::sched_param { sched_priority: 0 };
                 match libc::sched_setscheduler(tid, libc::SCHED_BATCH, &param) {
