@@ -70,6 +70,9 @@ pub(super) struct Level<'s, 'c, M> {
     curvature_off: bool,
     /// Whether the last subproblem was solved with the budget's curvature.
     curvature_used: bool,
+    /// Whether the last line search of this call took the full step (OCP2: only then
+    /// is the next full step linearised, see [`Level::linearise_full_step`]).
+    last_full: bool,
 }
 
 impl<'s, 'c, M: RiskField> Level<'s, 'c, M> {
@@ -84,6 +87,7 @@ impl<'s, 'c, M: RiskField> Level<'s, 'c, M> {
             qp_seconds: 0.0,
             curvature_off: false,
             curvature_used: false,
+            last_full: true,
         }
     }
 
@@ -338,12 +342,14 @@ impl<'s, 'c, M: RiskField> Level<'s, 'c, M> {
         }
         self.trace(&cur, model, &search, dir);
         self.trace_full_step(&cur, model, &search, dir);
+        self.last_full = search.accepted.is_some() && search.alpha == 1.0;
         search
     }
 
     /// Whether the full step is linearised rather than only evaluated: when its
     /// linearisation will likely be used, by the next iteration or (OCP1) by OCP2
-    /// starting from OCP1's solution; not when a warm level is about to stop there.
+    /// starting from OCP1's solution; not when a warm level is about to stop there,
+    /// nor (OCP2) after a shortened step (bit-identical iterates either way).
     fn linearise_full_step(&self, cur: &Point, model: &StepModel) -> bool {
         let pred = model.predicted_decrease();
         let likely_stop = self
@@ -360,7 +366,10 @@ impl<'s, 'c, M: RiskField> Level<'s, 'c, M> {
         });
         match self.stage {
             Stage::Risk => next_iteration || !ocp2_own_start,
-            Stage::Steering => next_iteration,
+            // after a shortened step the next full step is rejected more often than not
+            // (J1's model misses the risk along it, see `diagnose`): evaluate it only,
+            // and linearise the point the line search accepts in the next iteration
+            Stage::Steering => next_iteration && self.last_full,
         }
     }
 

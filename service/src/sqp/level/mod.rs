@@ -59,7 +59,9 @@
 //! Every iterate is a simulation, so the line search evaluates a trial with one fused
 //! pass (`OcpProblem::simulate_evaluate`). The full step (alpha = 1) is linearised
 //! instead when that linearisation will likely be used (the next iteration, or OCP2
-//! starting from OCP1's solution); a linearisation is reused whenever the next one is
+//! starting from OCP1's solution; in OCP2 only after a full step: after a shortened one
+//! the next full step was rejected in most iterations of the latency bench, 55 % of the
+//! plans' OCP2 iterations were shortened); a linearisation is reused whenever the next one is
 //! asked for at the same point within the same solve call (same map).
 
 use super::subproblem::{self, Subproblem};
