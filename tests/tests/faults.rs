@@ -30,7 +30,7 @@ use riskplan_tests::harness::{
 use riskplan_tests::{ego, info};
 use riskplan_types::scenario::paper_case;
 use riskplan_types::services::{create_node, open_or_create_services, qos};
-use riskplan_types::wire::{PlanStatus, VehicleState};
+use riskplan_types::wire::VehicleState;
 
 /// Starts `riskplan-fault-client` in `h`'s namespace; returns its index in `others` and its stdout.
 fn fault_client(
@@ -53,6 +53,11 @@ fn fault_client(
     (h.others.len() - 1, out)
 }
 
+/// For a daemon whose first state comes with (or right after) its first cloud: it waits
+/// up to half the budget for that cloud's fit before it answers `NoCloud`, and a cold
+/// fit beside the other tests' daemons on two cores can take 200 ms (half the default).
+const FIRST_FIT: &[&str] = &["--budget-ms", "5000"];
+
 /// The two tests with the most processes (and a long cold solve) take turns, so that
 /// the two cores are not shared by four planners and clients at once.
 static HEAVY: Mutex<()> = Mutex::new(());
@@ -63,7 +68,7 @@ fn killed_clients_mid_publish_are_cleaned_up_and_a_new_client_is_served() {
     let s = paper_case(1).expect("case");
     let mut h = Harness::new();
     let mut c = h.client();
-    h.start(&mut c, &[]);
+    h.start(&mut c, FIRST_FIT);
 
     // 1: a client streaming clouds (loaned and copied) and states, killed right after
     // a send, i.e. in the middle of its publish loop.
@@ -216,7 +221,7 @@ fn killed_service_mid_cycle_restarts_and_answers_the_state_in_flight() {
     assert!(!c.is_service_running());
 
     // Restart under the same instance name: the dead owner does not block it.
-    let (pid2, st2) = h.start(&mut c, &[]);
+    let (pid2, st2) = h.start(&mut c, FIRST_FIT);
     assert_ne!(pid1, pid2);
     assert_ne!(st1.boot_id, st2.boot_id);
     // The new planner removed the dead one's node and ports.
@@ -328,7 +333,7 @@ fn a_second_service_with_the_same_instance_refuses_and_the_first_keeps_serving()
     let s = paper_case(1).expect("case");
     let mut h = Harness::new();
     let mut c = h.client();
-    let (pid1, st1) = h.start(&mut c, &[]);
+    let (pid1, st1) = h.start(&mut c, FIRST_FIT);
     let mut second = h.service_command(&[]).spawn().expect("second service");
     let err = lines_of(second.stderr.take().expect("stderr"), "second");
     let start = Instant::now();
@@ -368,7 +373,7 @@ fn a_second_service_with_the_same_instance_refuses_and_the_first_keeps_serving()
     );
     // A SIGKILLed owner does not block the next start.
     h.kill();
-    let (pid3, _) = h.start(&mut c, &[]);
+    let (pid3, _) = h.start(&mut c, FIRST_FIT);
     assert_ne!(pid3, pid1);
     let _ = c.wait_answer(u64::MAX, Duration::ZERO); // the restart report
     served(&mut c, &s, 2);
@@ -394,19 +399,12 @@ fn a_client_started_before_the_service_waits_and_is_then_served() {
         Err(ClientError::ServiceNotRunning { .. }) => {}
         other => panic!("expected ServiceNotRunning, got {other:?}"),
     }
-    let pid = h.spawn(&[]);
+    let pid = h.spawn(FIRST_FIT);
     let st = c.wait_for_service(WAIT).expect("the service comes up");
     assert_eq!(st.pid, u64::from(pid));
-    // What was published before the service existed is answered now, on the early
-    // cloud. Under load the first fit can outlast half the cycle budget: the state is
-    // then answered `NoCloud` first and planned again once the map is in use.
-    let t = loop {
-        let t = c.wait_answer(1, WAIT).expect("the early state is answered");
-        if t.cloud_sequence == cloud_seq {
-            break t;
-        }
-        assert_eq!(t.plan_status(), Some(PlanStatus::NoCloud), "{t:?}");
-    };
+    // What was published before the service existed is answered now, on the early cloud.
+    let t = c.wait_answer(1, WAIT).expect("the early state is answered");
+    assert_eq!(t.cloud_sequence, cloud_seq, "{:?}", t.plan_status());
     assert_eq!(t.boot_id, st.boot_id);
     assert!(
         t.plan_status().is_some_and(|p| p.is_planned()),
@@ -429,7 +427,7 @@ fn shared_memory_and_iceoryx_files_are_private_to_the_user() {
     let s = paper_case(1).expect("case");
     let mut h = Harness::new();
     let mut c = h.client();
-    h.start(&mut c, &[]);
+    h.start(&mut c, FIRST_FIT);
     served(&mut c, &s, 1);
     let shm = shm_files(&h.prefix);
     assert!(

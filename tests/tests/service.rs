@@ -1069,3 +1069,32 @@ fn the_inline_fit_plans_each_state_on_the_cloud_before_it() {
         );
     }
 }
+
+#[test]
+fn a_state_is_planned_on_the_cloud_sent_just_before_it_while_an_older_cloud_is_fitted() {
+    let _cpu = CPU.read();
+    let s = paper_case(2).expect("case");
+    // The inline fit keeps the daemon between taking the clouds and taking the states
+    // for a while: what is sent meanwhile is what a wake-up by another event races with.
+    let mut h = Harness::new(&["--fit-inline"]);
+    let mut c = h.client();
+    h.start(&mut c);
+    let big = case_cloud(&s);
+    for k in 1..=6u64 {
+        let ts = k * 100 * MS;
+        let older = c.publish_points(&big, info(&s, ts)).expect("cloud");
+        // The daemon wakes to the older cloud and fits it; then its own cloud and state.
+        std::thread::sleep(Duration::from_millis(3));
+        let own = c
+            .publish_points(&case_cloud_small(&s), info(&s, ts + MS))
+            .expect("cloud");
+        c.publish_state(&VehicleState::new(k, ts + MS, ego(&s)))
+            .expect("state");
+        let t = answer(&mut c, k);
+        assert!(statuses(&t).is_some_and(|st| st.is_planned()));
+        assert_eq!(
+            t.cloud_sequence, own,
+            "state {k} planned on the cloud sent just before it (not {older})"
+        );
+    }
+}

@@ -332,6 +332,11 @@ impl Daemon {
         {
             self.status.clouds_received += 1;
             let publisher = sample.header().publisher_id().value();
+            debug!(
+                publisher,
+                seq = sample.user_header().sequence,
+                "RACE cloud received"
+            );
             let ts = sample.user_header().timestamp_ns;
             if replaces(candidate, publisher, ts) {
                 candidate = Some((publisher, ts));
@@ -486,10 +491,14 @@ impl Daemon {
         let mut receive_ns = self.take_clouds()?.unwrap_or(0);
         let taken = self.take_states()?;
         let state = taken.map(|(_, s)| s);
-        if state.is_some_and(|s| self.planner.needs_map(&s)) {
-            // A client delivers its cloud before its state (`PlannerClient::resync`): one
-            // that arrived while the states were taken is this state's map.
+        if state.is_some() {
+            // A client sends its line and cloud before its state: what it sent while the
+            // clouds and states were taken (a wake-up by another event) is there now and
+            // belongs to this state's cycle.
+            self.take_reference_lines()?;
             receive_ns += self.take_clouds()?.unwrap_or(0);
+        }
+        if state.is_some_and(|s| self.planner.needs_map(&s)) {
             // No usable map: wait for the fits in flight (up to half the budget), through
             // an older cloud's fit to the held cloud's, which may be this state's.
             let wait = self.budget.mul_f64(0.5);

@@ -22,7 +22,10 @@ pub(super) fn replaces(candidate: Option<(u128, u64)>, publisher: u128, timestam
     }
 }
 
-/// Numbers above the mark remembered per publisher (inputs in flight at once: a few).
+/// Runs of numbers above the mark remembered per publisher. A publisher's inputs
+/// arrive in order, so what is superseded while one is fitted is one run of
+/// consecutive numbers, however many: runs break only at a real gap or an accepted
+/// or rejected input.
 const REMEMBERED: usize = 8;
 
 /// What is known of one publisher.
@@ -31,8 +34,9 @@ struct Mark {
     publisher: u128,
     /// The highest sequence number of an input accepted from it.
     highest: Option<u64>,
-    /// Numbers above `highest` of superseded inputs from it (the first `len`).
-    passed: [u64; REMEMBERED],
+    /// Inclusive runs `(first, last)` above `highest` of superseded inputs from it
+    /// (the first `len`), disjoint.
+    passed: [(u64, u64); REMEMBERED],
     len: usize,
     /// Inputs from it rejected since the last accepted one.
     rejected: u64,
@@ -43,34 +47,50 @@ impl Mark {
         Self {
             publisher,
             highest: None,
-            passed: [0; REMEMBERED],
+            passed: [(0, 0); REMEMBERED],
             len: 0,
             rejected: 0,
         }
     }
 
     fn remember(&mut self, seq: u64) {
-        if self.highest.is_some_and(|h| seq <= h) || self.passed[..self.len].contains(&seq) {
+        let runs = &mut self.passed[..self.len];
+        if self.highest.is_some_and(|h| seq <= h)
+            || runs.iter().any(|&(a, b)| (a..=b).contains(&seq))
+        {
+            return;
+        }
+        // Next to a run (the usual case: the number after the last one): extend it.
+        if let Some(r) = runs.iter_mut().find(|r| r.1.checked_add(1) == Some(seq)) {
+            r.1 = seq;
+            return;
+        }
+        if let Some(r) = runs.iter_mut().find(|r| seq.checked_add(1) == Some(r.0)) {
+            r.0 = seq;
             return;
         }
         if self.len < REMEMBERED {
-            self.passed[self.len] = seq;
+            self.passed[self.len] = (seq, seq);
             self.len += 1;
-        } else if let Some(i) = (0..self.len).max_by_key(|&i| self.passed[i])
-            && seq < self.passed[i]
+        } else if let Some(i) = (0..self.len).max_by_key(|&i| self.passed[i].0)
+            && seq < self.passed[i].0
         {
-            // Full: forget the highest number (the least likely to lie in a real gap).
-            self.passed[i] = seq;
+            // Full: forget the highest run (the least likely to lie in a real gap).
+            self.passed[i] = (seq, seq);
         }
     }
 
     /// Accepts `seq`: the numbers between the mark and it that never arrived.
     fn accept(&mut self, seq: u64) -> u64 {
         let lost = self.highest.map_or(0, |high| {
-            let arrived = self.passed[..self.len]
+            let arrived: u64 = self.passed[..self.len]
                 .iter()
-                .filter(|&&p| p > high && p < seq)
-                .count() as u64;
+                .map(|&(a, b)| {
+                    // the numbers of [a, b] inside (high, seq)
+                    let (lo, hi) = (a.max(high.saturating_add(1)), b.min(seq.saturating_sub(1)));
+                    if lo <= hi { hi - lo + 1 } else { 0 }
+                })
+                .sum();
             seq.saturating_sub(high)
                 .saturating_sub(1)
                 .saturating_sub(arrived)
@@ -81,8 +101,9 @@ impl Mark {
         self.highest = Some(high);
         let mut kept = 0;
         for i in 0..self.len {
-            if self.passed[i] > high {
-                self.passed[kept] = self.passed[i];
+            let (a, b) = self.passed[i];
+            if b > high {
+                self.passed[kept] = (a.max(high + 1), b);
                 kept += 1;
             }
         }
@@ -231,12 +252,34 @@ mod tests {
         s.superseded(1, 3);
         assert_eq!(s.accepted(1, 2), 0);
         assert_eq!(s.accepted(1, 4), 0, "3 arrived (superseded), none lost");
-        // More remembered numbers than fit: the highest are forgotten first.
-        for seq in 5..5 + 2 * REMEMBERED as u64 {
+        // Many superseded while one is fitted (a starved fit thread): one run, none
+        // lost, however many.
+        for seq in 6..100 {
             s.superseded(1, seq);
         }
-        let top = 5 + 2 * REMEMBERED as u64;
-        assert_eq!(s.accepted(1, 5 + REMEMBERED as u64), 0);
-        assert_eq!(s.accepted(1, top), REMEMBERED as u64 - 1);
+        assert_eq!(s.accepted(1, 5), 0);
+        assert_eq!(s.accepted(1, 100), 0, "6..=99 arrived");
+        // Runs broken by real gaps: only the gaps count, also split by an accept.
+        for seq in (101..110).chain(112..120).chain(125..130) {
+            s.superseded(1, seq);
+        }
+        assert_eq!(s.accepted(1, 115), 2, "110 and 111 lost");
+        assert_eq!(s.accepted(1, 131), 5 + 1, "120..=124 and 130 lost");
+    }
+
+    #[test]
+    fn more_broken_runs_than_remembered_forget_the_highest_first() {
+        let mut s = Sequences::new();
+        assert_eq!(s.accepted(1, 0), 0);
+        // 2 * REMEMBERED runs of one number each, every other number lost.
+        let runs = 2 * REMEMBERED as u64;
+        for k in 0..runs {
+            s.superseded(1, 2 * k + 1);
+        }
+        // The lowest REMEMBERED runs are kept: only the even numbers between are lost.
+        let kept_top = 2 * (REMEMBERED as u64 - 1) + 1;
+        assert_eq!(s.accepted(1, kept_top + 1), REMEMBERED as u64 - 1);
+        // The forgotten ones are counted lost with the real gaps (an upper bound).
+        assert_eq!(s.accepted(1, 2 * runs), runs - 1);
     }
 }
