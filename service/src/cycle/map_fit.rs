@@ -160,18 +160,23 @@ impl MapFitter {
         spare: Option<Box<RiskMap>>,
         yield_to: Option<YieldTo>,
     ) -> (Result<FittedMap>, Option<FitResult>, Option<MovingRisk>) {
-        let risk = &self.risk;
-        let labelled = Yielding::new(points.iter(), yield_to.clone()).map(|p| {
+        let (risk, settings) = (&self.risk, &self.moving);
+        let label = |p: &LabeledPoint| {
             (
                 DVec2::new(p.x as f64, p.y as f64),
                 risk.risk_of(p.class).unwrap_or(0.0),
                 point_velocity(p),
             )
-        });
+        };
+        let labelled = Yielding::new(points.iter(), yield_to.clone()).map(label);
         // Moving objects leave the static map (their points are free road for the fit);
-        // without velocities this is the identity and allocates nothing.
+        // without velocities this is the identity and allocates nothing. Only moving
+        // points are labelled for them (`from_points` keeps no other).
+        let moving_points = Yielding::new(points.iter(), yield_to.clone())
+            .filter(|p| settings.is_moving(point_velocity(p)))
+            .map(label);
         let moving =
-            Some(MovingRisk::from_points(labelled.clone(), &self.moving)).filter(|m| !m.is_empty());
+            Some(MovingRisk::from_points(moving_points, settings)).filter(|m| !m.is_empty());
         let iter = static_points(labelled, &self.moving);
         let warm = Warm {
             area: &mut self.area,

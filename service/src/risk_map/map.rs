@@ -118,11 +118,71 @@ impl PowerForm {
     /// Recomputes the table for new coefficients (same knots); allocates nothing.
     fn refill(&mut self, c: &[f64]) {
         self.nonneg = c.iter().all(|&v| v >= 0.0);
-        // constant orders let the compiler unroll the loops (the fit's default is 4 x 4)
         match (self.k1, self.k2) {
-            (4, 4) => self.fill(c, 4, 4),
-            (3, 3) => self.fill(c, 3, 3),
+            (4, 4) => self.fill_fast::<4, 4>(c),
+            (3, 3) => self.fill_fast::<3, 3>(c),
             (k1, k2) => self.fill(c, k1, k2),
+        }
+    }
+
+    /// [`Self::fill_rows`] compiled for AVX2 where the CPU has it (a refit's map is
+    /// refilled on the fit's thread: ~0.4 ms scalar for the default 0.5 m knots).
+    #[inline(always)]
+    fn fill_fast<const K1: usize, const K2: usize>(&mut self, c: &[f64]) {
+        #[cfg(target_arch = "x86_64")]
+        if crate::model::avx2() {
+            // SAFETY: the CPU has AVX2.
+            return unsafe { self.fill_rows_avx2::<K1, K2>(c) };
+        }
+        self.fill_rows::<K1, K2>(c)
+    }
+
+    /// [`Self::fill_rows`] compiled for AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn fill_rows_avx2<const K1: usize, const K2: usize>(&mut self, c: &[f64]) {
+        self.fill_rows::<K1, K2>(c)
+    }
+
+    /// [`Self::fill`] for constant orders, each output row of `K2` (then `K1`) numbers
+    /// summed as one vector: the same products added in the same order (no fused
+    /// multiply-add), so the same bits, in a quarter of the instructions.
+    #[inline(always)]
+    fn fill_rows<const K1: usize, const K2: usize>(&mut self, c: &[f64]) {
+        let [c0, c1] = self.cells;
+        let n2 = c1 + K2 - 1;
+        let n1 = c0 + K1 - 1;
+        let line = c1 * K2;
+        for (i, t) in self.ty[..n1 * line].chunks_exact_mut(line).enumerate() {
+            let row = &c[i * n2..(i + 1) * n2];
+            for (j, (t, m)) in t.chunks_exact_mut(K2).zip(&self.my).enumerate() {
+                let mut acc = [0.0; K2];
+                for s in 0..K2 {
+                    let cs = row[j + s];
+                    for q in 0..K2 {
+                        acc[q] += cs * m[s][q];
+                    }
+                }
+                t.copy_from_slice(&acc);
+            }
+        }
+        let kk = K1 * K2;
+        let cells = self.table[..c0 * c1 * kk].chunks_exact_mut(c1 * kk);
+        for (i, (out, m)) in cells.zip(&self.mx).enumerate() {
+            let ty: [&[f64]; K1] =
+                std::array::from_fn(|r| &self.ty[(i + r) * line..(i + r + 1) * line]);
+            for (j, a) in out.chunks_exact_mut(kk).enumerate() {
+                for q in 0..K2 {
+                    let mut acc = [0.0; K1];
+                    for r in 0..K1 {
+                        let t = ty[r][j * K2 + q];
+                        for p in 0..K1 {
+                            acc[p] += m[r][p] * t;
+                        }
+                    }
+                    a[q * K1..(q + 1) * K1].copy_from_slice(&acc);
+                }
+            }
         }
     }
 
@@ -627,6 +687,37 @@ mod tests {
         let n = kx.num_basis() * ky.num_basis();
         let c = (0..n).map(|_| 10.0 * pseudo_random(&mut seed)).collect();
         RiskMap::new(kx, ky, c).unwrap()
+    }
+
+    /// The constant-order refill (vector rows, AVX2 where the CPU has it, and its
+    /// portable twin) gives the generic loop's table bit for bit, on a refit's new
+    /// coefficients (zeros and negative ones among them) too.
+    #[test]
+    fn constant_order_refill_equals_the_generic_fill_bit_for_bit() {
+        fn check<const K: usize>() {
+            let mut map = uniform_map(K, K);
+            let mut seed = 5;
+            let c: Vec<f64> = (0..map.coefficients.len())
+                .map(|i| {
+                    let r = 50.0 * pseudo_random(&mut seed) - 1.0;
+                    if i % 7 == 0 { 0.0 } else { r }
+                })
+                .collect();
+            map.set_coefficients(&c).unwrap();
+            let pf = map.power.as_mut().unwrap();
+            let fast = pf.table.clone();
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            pf.table.fill(f64::NAN);
+            pf.fill(&c, K, K);
+            let generic = pf.table.clone();
+            assert!(generic.iter().all(|v| v.is_finite()));
+            assert_eq!(bits(&fast), bits(&generic), "order {K}");
+            pf.table.fill(f64::NAN);
+            pf.fill_rows::<K, K>(&c);
+            assert_eq!(bits(&pf.table), bits(&generic), "order {K}");
+        }
+        check::<4>();
+        check::<3>();
     }
 
     /// As [`test_map`] with uniform knots in both directions (the power form is used).

@@ -114,16 +114,39 @@ impl SpanPolynomials {
     /// Knot cell (span - (k - 1)) and local coordinate `u` of `x` (in the domain).
     #[inline(always)]
     pub(super) fn locate(&self, kv: &KnotVector, x: f64) -> (usize, f64) {
-        // Equal spans: the guessed cell is nearly always right; its bounds decide (the
-        // cell `cell_of` returns, and the same `u`).
-        if self.scale > 0.0 && x > self.start[0] && x < self.end {
-            let last = self.bounds.len() - 1;
-            let guess = (((x - self.start[0]) * self.scale) as usize).min(last);
-            let [lo, hi, inv, _] = self.bounds[guess];
-            if x >= lo && x < hi {
-                return (guess, (x - lo) * inv);
-            }
+        self.locate_with(self.uniform(), kv, x)
+    }
+
+    /// [`Self::locate`] with its equal-span numbers `fast` taken out once (see
+    /// [`Self::uniform`]): a loop over a cloud keeps them in registers.
+    #[inline(always)]
+    pub(super) fn locate_with(
+        &self,
+        fast: Option<UniformCells<'_>>,
+        kv: &KnotVector,
+        x: f64,
+    ) -> (usize, f64) {
+        match fast.and_then(|f| f.locate(x)) {
+            Some(found) => found,
+            None => self.locate_slow(kv, x),
         }
+    }
+
+    /// The equal-span fast path's numbers (`None` for unequal spans).
+    #[inline(always)]
+    pub(super) fn uniform(&self) -> Option<UniformCells<'_>> {
+        (self.scale > 0.0).then(|| UniformCells {
+            x0: self.start[0],
+            end: self.end,
+            scale: self.scale,
+            bounds: &self.bounds,
+        })
+    }
+
+    /// [`Self::locate`] when the guessed cell is wrong (rare; out of the hot loop).
+    #[cold]
+    #[inline(never)]
+    fn locate_slow(&self, kv: &KnotVector, x: f64) -> (usize, f64) {
         let c = self.cell_of(kv, x);
         (c, (x - self.start[c]) * self.inv_width[c])
     }
@@ -163,6 +186,32 @@ impl SpanPolynomials {
                 out[a] = out[a] * u + cf[p * k + a];
             }
         }
+    }
+}
+
+/// The equal-span cell guess of [`SpanPolynomials::locate`], its numbers copied out.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct UniformCells<'a> {
+    x0: f64,
+    end: f64,
+    scale: f64,
+    bounds: &'a [[f64; 4]],
+}
+
+impl UniformCells<'_> {
+    /// The guessed cell and `u` if the guess holds `x` (nearly always; its bounds
+    /// decide, so it is the cell `cell_of` returns, and the same `u`).
+    #[inline(always)]
+    fn locate(self, x: f64) -> Option<(usize, f64)> {
+        if !(x > self.x0 && x < self.end) {
+            return None;
+        }
+        // Finite and >= 0 here, where `as i64` truncates as `as usize` does (one
+        // conversion; the unsigned one takes two and a select).
+        let last = self.bounds.len() - 1;
+        let guess = (((x - self.x0) * self.scale) as i64 as usize).min(last);
+        let [lo, hi, inv, _] = self.bounds[guess];
+        (x >= lo && x < hi).then_some((guess, (x - lo) * inv))
     }
 }
 
@@ -232,6 +281,10 @@ pub(crate) struct Assembled {
 /// A coefficient with fewer points than this in its support (`k1 x k2` knot cells) is
 /// set by the regularisation rather than the data (see [`sparse_coefficients`]).
 pub(crate) const SPARSE_SUPPORT_POINTS: u32 = 2;
+
+/// Most points the bucketing sizes its buffers for from an iterator's upper bound
+/// alone (more come by push).
+const MAX_PRESIZE: usize = 1 << 20;
 
 /// The knots of the fit, x and y.
 pub(crate) type Knots<'a> = [&'a KnotVector; 2];
@@ -325,33 +378,66 @@ impl Assembly {
             ..
         } = &mut self.buf;
         let (px, py) = (&self.polys.poly_x, &self.polys.poly_y);
-        raw.clear();
-        cell.clear();
+        let at = Locator {
+            knots,
+            polys: [px, py],
+            fast: [px.uniform(), py.uniform()],
+            ncy,
+        };
         // The counting sort's counts (at `c + 1`) in the same pass.
         start.clear();
         start.resize(cells + 1, 0);
         let mut skipped = 0;
+        // `raw` and `cell` keep their length (the largest cloud's, at least the
+        // iterator's bound) and are written by index, their pointers held in
+        // registers; `used` says how many of them this cloud filled. Past that
+        // length (an iterator longer than its bound) they grow by push.
+        let mut points = points.into_iter();
+        let (lower, upper) = points.size_hint();
+        let want = upper.unwrap_or(lower).min(lower.max(MAX_PRESIZE));
+        if raw.len() < want {
+            raw.resize(want, [0.0; 3]);
+            cell.resize(want, 0);
+        }
+        let mut used = 0;
+        {
+            let len = raw.len().min(cell.len());
+            let (raw, cell) = (&mut raw[..len], &mut cell[..len]);
+            while used < cell.len() {
+                let Some((p, z)) = points.next() else { break };
+                let Some((point, c)) = at.bucket(p, z) else {
+                    skipped += 1;
+                    continue;
+                };
+                raw[used] = point;
+                cell[used] = c as u32;
+                start[c + 1] += 1;
+                used += 1;
+            }
+        }
         for (p, z) in points {
-            if !usable(knots, p, z) {
+            let Some((point, c)) = at.bucket(p, z) else {
                 skipped += 1;
                 continue;
-            }
-            let (cx, u) = px.locate(knots[0], p.x);
-            let (cy, v) = py.locate(knots[1], p.y);
-            let c = cx * ncy + cy;
-            raw.push([u, v, z]);
+            };
+            raw.truncate(used);
+            cell.truncate(used);
+            raw.push(point);
             cell.push(c as u32);
             start[c + 1] += 1;
+            used += 1;
         }
-        let used = raw.len();
         for k in 1..=cells {
             start[k] += start[k - 1];
         }
         cursor.clear();
         cursor.extend_from_slice(&start[..cells]);
+        // Zeroed before the scatter writes every slot (the counts sum to `used`): the
+        // zeroing's sequential stores bring the lines into cache for the scatter's
+        // scattered ones (0.8x the bucketing's time of a scatter into cold lines).
         sorted.clear();
         sorted.resize(used, [0.0; 3]);
-        for (p, &c) in raw.iter().zip(cell.iter()) {
+        for (p, &c) in raw[..used].iter().zip(&cell[..used]) {
             let d = &mut cursor[c as usize];
             sorted[*d as usize] = *p;
             *d += 1;
@@ -441,6 +527,27 @@ impl Polys {
     }
 }
 
+/// The knot cell search of the bucketing, its equal-span numbers taken out once.
+struct Locator<'a> {
+    knots: Knots<'a>,
+    polys: [&'a SpanPolynomials; 2],
+    fast: [Option<UniformCells<'a>>; 2],
+    ncy: usize,
+}
+
+impl Locator<'_> {
+    /// `[u, v, z]` and the cell of a usable point (`None`: skipped).
+    #[inline(always)]
+    fn bucket(&self, p: DVec2, z: f64) -> Option<([f64; 3], usize)> {
+        if !usable(self.knots, p, z) {
+            return None;
+        }
+        let (cx, u) = self.polys[0].locate_with(self.fast[0], self.knots[0], p.x);
+        let (cy, v) = self.polys[1].locate_with(self.fast[1], self.knots[1], p.y);
+        Some(([u, v, z], cx * self.ncy + cy))
+    }
+}
+
 /// Where the assembly sums: H, `A^T z` and `z^T z`; and the fused product, if any
 /// (see [`Assembly::run`]).
 struct Sums<'a> {
@@ -525,349 +632,4 @@ const fn pair(k: usize, a: usize, b: usize) -> usize {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::risk_map::fit::{FitSettings, RiskMapFitter};
-
-    fn hash(mut x: u64) -> f64 {
-        x ^= x >> 33;
-        x = x.wrapping_mul(0xff51afd7ed558ccd);
-        x ^= x >> 33;
-        x = x.wrapping_mul(0xc4ceb9fe1a85ec53);
-        x ^= x >> 33;
-        (x >> 11) as f64 / (1u64 << 53) as f64
-    }
-
-    /// Clamped non-uniform knots over `[lo, lo + 3]` (a double interior knot if k >= 2).
-    fn knots(k: usize, lo: f64) -> KnotVector {
-        let mut t = vec![lo; k];
-        let interior: &[f64] = if k >= 2 {
-            &[0.3, 0.9, 0.9, 1.25, 1.7, 2.2, 2.6]
-        } else {
-            &[0.3, 0.9, 1.25, 1.7, 2.2, 2.6]
-        };
-        t.extend(interior.iter().map(|v| lo + v));
-        t.extend(std::iter::repeat_n(lo + 3.0, k));
-        KnotVector::new(t, k).unwrap()
-    }
-
-    #[test]
-    fn span_polynomials_equal_the_basis_recursion() {
-        for k in 1..=MAX_ORDER {
-            for kv in [
-                knots(k, -1.0),
-                KnotVector::uniform(0.0, 5.0, 0.7, k).unwrap(),
-            ] {
-                let poly = SpanPolynomials::new(&kv);
-                let (lo, hi) = kv.domain();
-                for s in 0..400u64 {
-                    let x = match s {
-                        0 => lo,
-                        1 => hi,
-                        2 => lo + 0.9,
-                        _ => lo + (hi - lo) * hash(s + 100 * k as u64),
-                    };
-                    let span = kv.find_span(x);
-                    let mut want = [0.0; MAX_ORDER];
-                    kv.basis(x, span, &mut want);
-                    let (c, u) = poly.locate(&kv, x);
-                    assert_eq!(c + k - 1, span);
-                    let mut got = [0.0; MAX_ORDER];
-                    poly.eval_any(c, u, &mut got);
-                    for a in 0..k {
-                        assert!(
-                            (got[a] - want[a]).abs() <= 1e-13,
-                            "k {k} x {x}: {got:?} vs {want:?}"
-                        );
-                    }
-                }
-            }
-        }
-    }
-
-    /// The DIA assembly (bucketed kernels for orders (2,2), (3,3), (4,4), per point
-    /// otherwise) against a dense sum over the points with the Piegl-Tiller basis, on
-    /// non-uniform knots with a double knot: every entry of H, A^T z and z^T z to
-    /// 1e-12 relative to the largest entry.
-    #[test]
-    fn dia_assembly_equals_the_dense_reference_for_orders_1_to_5() {
-        for k1 in 1..=5 {
-            for k2 in 1..=5 {
-                let (kx, ky) = (knots(k1, -1.0), knots(k2, 2.0));
-                let lambda = 0.03;
-                let s = FitSettings::builder().lambda(lambda).build().unwrap();
-                let mut f = RiskMapFitter::new(kx.clone(), ky.clone(), s).unwrap();
-                let seed = 1000 * (k1 * 8 + k2) as u64;
-                let mut pts: Vec<(DVec2, f64)> = (0..700u64)
-                    .map(|m| {
-                        let p = DVec2::new(
-                            -1.0 + 3.0 * hash(seed + 3 * m),
-                            2.0 + 3.0 * hash(seed + 3 * m + 1),
-                        );
-                        (p, 40.0 * hash(seed + 3 * m + 2) - 5.0)
-                    })
-                    .collect();
-                // Points on knots, corners and edges.
-                for (x, y) in [
-                    (-1.0, 2.0),
-                    (2.0, 5.0),
-                    (-0.1, 2.9),
-                    (2.0, 3.25),
-                    (0.7, 5.0),
-                ] {
-                    pts.push((DVec2::new(x, y), 7.0));
-                }
-                f.assemble(pts.iter().copied());
-                let (n1, n2) = (kx.num_basis(), ky.num_basis());
-                let n = n1 * n2;
-                let mut dense = vec![0.0; n * n];
-                let mut rhs = vec![0.0; n];
-                let mut zz = 0.0;
-                for &(p, z) in &pts {
-                    let (sx, sy) = (kx.find_span(p.x), ky.find_span(p.y));
-                    let (mut bx, mut by) = ([0.0; MAX_ORDER], [0.0; MAX_ORDER]);
-                    kx.basis(p.x, sx, &mut bx);
-                    ky.basis(p.y, sy, &mut by);
-                    let idx = |a: usize, b: usize| (sx + 1 - k1 + a) * n2 + sy + 1 - k2 + b;
-                    for a in 0..k1 {
-                        for b in 0..k2 {
-                            rhs[idx(a, b)] += bx[a] * by[b] * z;
-                            for c in 0..k1 {
-                                for d in 0..k2 {
-                                    dense[idx(a, b) * n + idx(c, d)] +=
-                                        bx[a] * by[b] * bx[c] * by[d];
-                                }
-                            }
-                        }
-                    }
-                    zz += z * z;
-                }
-                for i in 0..n {
-                    dense[i * n + i] += lambda;
-                }
-                let hmax = dense.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
-                let bmax = rhs.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
-                assert!((f.zz - zz).abs() <= 1e-12 * zz);
-                let (sw, ss) = (2 * k2 - 1, (2 * k1 - 1) * (2 * k2 - 1));
-                for r in 0..n {
-                    assert!((f.rhs[r] - rhs[r]).abs() <= 1e-12 * bmax, "{k1} {k2} {r}");
-                    let (i, j) = (r / n2, r % n2);
-                    for e in 0..ss {
-                        let (di, dj) = ((e / sw) as isize - k1 as isize + 1, (e % sw) as isize);
-                        let dj = dj - k2 as isize + 1;
-                        let (i2, j2) = (i as isize + di, j as isize + dj);
-                        let inside = i2 >= 0 && j2 >= 0 && i2 < n1 as isize && j2 < n2 as isize;
-                        let want = if inside {
-                            dense[r * n + (i2 as usize) * n2 + j2 as usize]
-                        } else {
-                            0.0
-                        };
-                        let got = f.h.dia[f.h.dia_index(e, i, j)];
-                        assert!(
-                            (got - want).abs() <= 1e-12 * hmax,
-                            "orders ({k1},{k2}) row {r} entry ({di},{dj}): {got} vs {want}"
-                        );
-                    }
-                }
-                // Off-stencil couplings are zero in the dense sum.
-                for r in 0..n {
-                    for c in 0..n {
-                        let (di, dj) = (
-                            (c / n2) as isize - (r / n2) as isize,
-                            (c % n2) as isize - (r % n2) as isize,
-                        );
-                        if di.unsigned_abs() >= k1 || dj.unsigned_abs() >= k2 {
-                            assert_eq!(dense[r * n + c], 0.0);
-                        }
-                    }
-                }
-            }
-        }
-    }
-
-    /// The lower DIA planes copied from their mirrors (the default) equal the summed
-    /// ones (the reference path) bit for bit, with H, `A^T z` and `z^T z` otherwise
-    /// the same too: both kernels (AVX2 + FMA where the CPU has them, portable),
-    /// orders 2 to 4, uniform 0.5 m knots and non-uniform ones with a double knot, a
-    /// cloud with empty and crowded cells and points on knot lines.
-    #[test]
-    fn mirrored_lower_planes_equal_the_summed_ones_bit_for_bit() {
-        for k in 2..=4 {
-            let layouts = [
-                (knots(k, -1.0), knots(k, 2.0)),
-                (
-                    KnotVector::uniform(-6.0, 5.5, 0.5, k).unwrap(),
-                    KnotVector::uniform(2.0, 9.0, 0.5, k).unwrap(),
-                ),
-            ];
-            for (kx, ky) in layouts {
-                let ((xa, xb), (ya, yb)) = (kx.domain(), ky.domain());
-                let mut pts: Vec<(DVec2, f64)> = (0..2500u64)
-                    .map(|m| {
-                        let (u, v) = (hash(3 * m + 7), hash(3 * m + 8));
-                        let p = DVec2::new(xa + (xb - xa) * u * u, ya + (yb - ya) * v);
-                        (p, 30.0 * hash(3 * m + 9) - 4.0)
-                    })
-                    .collect();
-                for &x in kx.knots() {
-                    pts.push((DVec2::new(x, ya + 0.3 * (yb - ya)), 2.0));
-                }
-                for simd in [false, simd_available()] {
-                    let mut sums = Vec::new();
-                    for sum_lower in [false, true] {
-                        let mut h = NormalMatrix::new(&kx, &ky);
-                        h.dia.fill(f64::NAN);
-                        let mut rhs = vec![f64::NAN; h.n1 * h.n2];
-                        let mut a = Assembly::new([&kx, &ky]);
-                        a.polys.simd = simd;
-                        a.polys.sum_lower = sum_lower;
-                        let done = a.run(
-                            [&kx, &ky],
-                            0.02,
-                            pts.iter().copied(),
-                            &mut h,
-                            &mut rhs,
-                            None,
-                        );
-                        assert_eq!(done.used, pts.len());
-                        sums.push((h.dia, rhs, done.zz));
-                    }
-                    let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-                    assert!(
-                        sums[0].0.iter().all(|v| v.is_finite()),
-                        "every entry written"
-                    );
-                    assert_eq!(
-                        bits(&sums[0].0),
-                        bits(&sums[1].0),
-                        "H, order {k}, simd {simd}"
-                    );
-                    assert_eq!(bits(&sums[0].1), bits(&sums[1].1), "A^T z");
-                    assert_eq!(sums[0].2.to_bits(), sums[1].2.to_bits(), "z^T z");
-                }
-            }
-        }
-    }
-
-    /// The uniform-knot fast path of the cell search is `find_span` exactly: on every
-    /// knot, one ulp either side of it, at the ends, outside and at random.
-    #[test]
-    fn cell_search_equals_find_span() {
-        for (lo, hi, h, k) in [
-            (-30.0, 30.0, 0.5, 4),
-            (-22.0, 22.0, 0.5, 4),
-            (0.1, 7.3, 0.7, 3),
-        ] {
-            let kv = KnotVector::uniform(lo, hi, h, k).unwrap();
-            let poly = SpanPolynomials::new(&kv);
-            assert!(poly.scale > 0.0);
-            let mut xs = vec![lo, hi, lo - 1.0, hi + 1.0, f64::NAN];
-            for &t in kv.knots() {
-                xs.extend([t, t.next_down(), t.next_up()]);
-            }
-            xs.extend((0..2000u64).map(|s| lo + (hi - lo) * hash(s + 17)));
-            for x in xs {
-                let want = kv.find_span(x) + 1 - k;
-                assert_eq!(poly.cell_of(&kv, x), want, "x {x}");
-                // The fast path of `locate`: the same cell and bit for bit the same u.
-                let (c, u) = poly.locate(&kv, x);
-                let u_want = (x - poly.start[want]) * poly.inv_width[want];
-                assert_eq!(c, want, "x {x}");
-                assert_eq!(u.to_bits(), u_want.to_bits(), "x {x}");
-            }
-        }
-    }
-
-    /// A random cloud over uniform 0.5 m cubic knots (the default) with points on knot
-    /// lines, on the edges and corners, several cells empty and some crowded: the
-    /// bucketed kernel (four cells per vector, H written line by line) against the
-    /// per-point reference, every entry of H, A^T z and z^T z to 1e-12 relative to the
-    /// largest; the lower planes are exactly the mirrored upper ones (the solver's
-    /// sparse trial product relies on it).
-    #[test]
-    fn bucketed_kernel_equals_the_per_point_assembly_on_default_knots() {
-        let (kx, ky) = (
-            KnotVector::uniform(-6.0, 5.5, 0.5, 4).unwrap(),
-            KnotVector::uniform(2.0, 9.0, 0.5, 4).unwrap(),
-        );
-        let mut pts: Vec<(DVec2, f64)> = Vec::new();
-        for m in 0..3000u64 {
-            let (u, v) = (hash(3 * m), hash(3 * m + 1));
-            // The cloud thins out towards +x: empty cells there, crowded ones at -x.
-            let p = DVec2::new(-6.0 + 11.5 * u * u, 2.0 + 7.0 * v);
-            pts.push((p, 30.0 * hash(3 * m + 2) - 4.0));
-        }
-        for (a, &x) in kx.knots().iter().enumerate() {
-            for &y in &ky.knots()[..ky.knots().len() - 1] {
-                pts.push((DVec2::new(x, y), a as f64 * 0.1));
-            }
-        }
-        for (x, y) in [
-            (-6.0, 2.0),
-            (5.5, 9.0),
-            (-6.0, 9.0),
-            (5.5, 2.0),
-            (1.3, 9.0),
-            (5.5, 4.4),
-        ] {
-            pts.push((DVec2::new(x, y), 3.0));
-        }
-        let lambda = 0.01;
-        let (mut h, mut h_ref) = (NormalMatrix::new(&kx, &ky), NormalMatrix::new(&kx, &ky));
-        let n = h.n1 * h.n2;
-        let (mut rhs, mut rhs_ref) = (vec![f64::NAN; n], vec![f64::NAN; n]);
-        h.dia.fill(f64::NAN);
-        let mut a = Assembly::new([&kx, &ky]);
-        let done = a.run(
-            [&kx, &ky],
-            lambda,
-            pts.iter().copied(),
-            &mut h,
-            &mut rhs,
-            None,
-        );
-        let (mut zz_ref, mut sums) = (0.0, 0);
-        let mut out = Sums {
-            h: &mut h_ref,
-            rhs: &mut rhs_ref,
-            zz: &mut zz_ref,
-            fused: None,
-        };
-        a.per_point_any([&kx, &ky], lambda, pts.iter().copied(), &mut out);
-        assert_eq!(done.used, pts.len());
-        assert!((done.zz - zz_ref).abs() <= 1e-12 * zz_ref);
-        let hmax = h_ref.dia.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
-        let bmax = rhs_ref.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
-        for (k, (&got, &want)) in h.dia.iter().zip(&h_ref.dia).enumerate() {
-            assert!(
-                (got - want).abs() <= 1e-12 * hmax,
-                "H entry {k}: {got} vs {want}"
-            );
-            sums += usize::from(want != 0.0);
-        }
-        for (got, want) in rhs.iter().zip(&rhs_ref) {
-            assert!((got - want).abs() <= 1e-12 * bmax, "{got} vs {want}");
-        }
-        assert!(sums > n * 30, "a dense stencil: {sums} non-zero entries");
-        // Exact symmetry: entry (di, dj) of row (i, j) is entry (-di, -dj) of row
-        // (i + di, j + dj).
-        let (k1, k2, sw) = (h.k1 as isize, h.k2 as isize, h.sw);
-        for i in 0..h.n1 as isize {
-            for j in 0..h.n2 as isize {
-                for di in 1 - k1..k1 {
-                    for dj in 1 - k2..k2 {
-                        let (i2, j2) = (i + di, j + dj);
-                        if i2 < 0 || j2 < 0 || i2 >= h.n1 as isize || j2 >= h.n2 as isize {
-                            continue;
-                        }
-                        let e = ((di + k1 - 1) as usize) * sw + (dj + k2 - 1) as usize;
-                        let e2 = ((k1 - 1 - di) as usize) * sw + (k2 - 1 - dj) as usize;
-                        let a = h.dia[h.dia_index(e, i as usize, j as usize)];
-                        let b = h.dia[h.dia_index(e2, i2 as usize, j2 as usize)];
-                        assert_eq!(a.to_bits(), b.to_bits(), "({i},{j}) ({di},{dj})");
-                    }
-                }
-            }
-        }
-    }
-}
+mod tests;
