@@ -130,7 +130,17 @@ impl<'s, 'c, M: RiskField> Level<'s, 'c, M> {
                 self.st.far = false;
                 return None;
             }
-            Convergence::Converged { warm_stop } => return Some(Stop::Converged { warm_stop }),
+            Convergence::Converged { warm_stop } => {
+                tracing::trace!(
+                    "{:?} converged at it {} (warm_stop {warm_stop}): j1 {:.9e} pred {:.3e} stat {:.2e}",
+                    self.stage,
+                    self.it,
+                    cur.j1,
+                    model.predicted_decrease(),
+                    model.stationarity,
+                );
+                return Some(Stop::Converged { warm_stop });
+            }
         }
         self.update_penalties(&cur, &model);
         let search = self.line_search(&costs, &model);
@@ -338,6 +348,7 @@ impl<'s, 'c, M: RiskField> Level<'s, 'c, M> {
         }
         self.trace(&cur, model, &search, dir);
         self.trace_full_step(&cur, model, &search, dir);
+        self.trace_risk_step(&cur, model, &search);
         search
     }
 

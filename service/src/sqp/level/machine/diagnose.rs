@@ -1,5 +1,5 @@
 //! A trace of OCP2's full step against its models (issue #19): why the line search
-//! shortens a step. Only when `riskplan_service::sqp::level` traces; it re-evaluates
+//! shortens a step; and of OCP1's step (why the warm OCP1 stops short). Only when `riskplan_service::sqp::level` traces; it re-evaluates
 //! the full step twice (with and without re-simulating the states), so it changes no
 //! iterate and no count (the solve's work figures leave it out).
 //!
@@ -69,6 +69,39 @@ impl<M: RiskField> Level<'_, '_, M> {
             tp.merit - cur.merit,
             self.call.settings.armijo * dir,
             st.regularization,
+        );
+    }
+
+    /// Traces OCP1's step (issue #19: why the warm OCP1 stops short): the predicted
+    /// decrease, with and without the regularisation's `mu ||dw||^2`, the first-order
+    /// decrease `-q'dw`, and J1's gain at the full step by the Gauss-Newton model and
+    /// at the re-simulated trial. Only when `riskplan_service::sqp::level` traces.
+    pub(super) fn trace_risk_step(&self, cur: &Point, model: &StepModel, search: &Search) {
+        if self.stage != Stage::Risk || !tracing::enabled!(tracing::Level::TRACE) {
+            return;
+        }
+        let (st, p, map) = (&*self.st, self.call.problem, self.call.map);
+        let dw = st.subproblem.step();
+        let mut ws: Vec<f64> = st.w.iter().zip(dw).map(|(a, b)| a + b).collect();
+        let Some(sim) = p.simulate_evaluate_below(self.call.x0, &mut ws, map, f64::INFINITY) else {
+            return;
+        };
+        let dw2: f64 = dw.iter().map(|v| v * v).sum();
+        let pred = model.predicted_decrease();
+        tracing::trace!(
+            "OCP1 step: it {} wstop {} j1 {:.9e} eps {:.3e} pred {:.3e} pred_nomu {:.3e} lin_dec {:.3e} gn_gain {:.3e} sim_gain {:.3e} alpha {:.3e} mu {:.2e} stat {:.2e}",
+            self.it,
+            self.warm_threshold(cur.j1, cur.j2).is_some(),
+            cur.j1,
+            p.epsilon_for(cur.j1),
+            pred,
+            pred + st.regularization * dw2,
+            -model.q_dw,
+            cur.j1 - self.model_j1(dw),
+            cur.j1 - sim.j1,
+            search.alpha,
+            st.regularization,
+            model.stationarity,
         );
     }
 
