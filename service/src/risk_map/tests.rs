@@ -34,13 +34,52 @@ fn risk_of(s: &Scenario, class: &str) -> f64 {
     s.risk_values[class]
 }
 
-fn hash(mut x: u64) -> f64 {
+/// A deterministic pseudo-random number in [0, 1) from `x` (the tests' clouds).
+pub(crate) fn hash(mut x: u64) -> f64 {
     x ^= x >> 33;
     x = x.wrapping_mul(0xff51afd7ed558ccd);
     x ^= x >> 33;
     x = x.wrapping_mul(0xc4ceb9fe1a85ec53);
     x ^= x >> 33;
     (x >> 11) as f64 / (1u64 << 53) as f64
+}
+
+/// The fit's normal equations summed densely point by point with the Piegl-Tiller
+/// basis: `(A^T A + lambda I, A^T z, z^T z)` (the reference the assemblies are tested
+/// against).
+pub(crate) fn dense_normal_equations(
+    pts: &[(DVec2, f64)],
+    (kx, ky): (&KnotVector, &KnotVector),
+    lambda: f64,
+) -> (Vec<f64>, Vec<f64>, f64) {
+    use super::basis::MAX_ORDER;
+    let (k1, k2, n2) = (kx.order(), ky.order(), ky.num_basis());
+    let n = kx.num_basis() * n2;
+    let mut dense = vec![0.0; n * n];
+    let mut rhs = vec![0.0; n];
+    let mut zz = 0.0;
+    for &(p, z) in pts {
+        let (sx, sy) = (kx.find_span(p.x), ky.find_span(p.y));
+        let (mut bx, mut by) = ([0.0; MAX_ORDER], [0.0; MAX_ORDER]);
+        kx.basis(p.x, sx, &mut bx);
+        ky.basis(p.y, sy, &mut by);
+        let idx = |a: usize, b: usize| (sx + 1 - k1 + a) * n2 + sy + 1 - k2 + b;
+        for a in 0..k1 {
+            for b in 0..k2 {
+                rhs[idx(a, b)] += bx[a] * by[b] * z;
+                for c in 0..k1 {
+                    for d in 0..k2 {
+                        dense[idx(a, b) * n + idx(c, d)] += bx[a] * by[b] * bx[c] * by[d];
+                    }
+                }
+            }
+        }
+        zz += z * z;
+    }
+    for i in 0..n {
+        dense[i * n + i] += lambda;
+    }
+    (dense, rhs, zz)
 }
 
 /// The labelled cloud of helper B's generator (0.25 m jittered grid).

@@ -13,7 +13,7 @@ use super::simd::simd_available;
 use super::vector::dot;
 use super::work::Work;
 use super::*;
-use crate::risk_map::basis::MAX_ORDER;
+use crate::risk_map::tests::dense_normal_equations;
 
 fn hash(mut x: u64) -> f64 {
     x ^= x >> 33;
@@ -315,30 +315,7 @@ fn dia_product_and_bucketed_assembly_match_direct_sums() {
         let n = f.num_coefficients();
         // Assembly: against the plain per-point sum of A^T A, A^T z, z^T z.
         let (k1, k2) = (order[0], order[1]);
-        let mut dense = vec![0.0; n * n];
-        let mut rhs = vec![0.0; n];
-        let mut zz = 0.0;
-        for &(p, z) in &pts {
-            let (sx, sy) = (f.knots_x.find_span(p.x), f.knots_y.find_span(p.y));
-            let (mut bx, mut by) = ([0.0; MAX_ORDER], [0.0; MAX_ORDER]);
-            f.knots_x.basis(p.x, sx, &mut bx);
-            f.knots_y.basis(p.y, sy, &mut by);
-            let idx = |a: usize, b: usize| (sx + 1 - k1 + a) * f.h.n2 + sy + 1 - k2 + b;
-            for a in 0..k1 {
-                for b in 0..k2 {
-                    rhs[idx(a, b)] += bx[a] * by[b] * z;
-                    for c in 0..k1 {
-                        for d in 0..k2 {
-                            dense[idx(a, b) * n + idx(c, d)] += bx[a] * by[b] * bx[c] * by[d];
-                        }
-                    }
-                }
-            }
-            zz += z * z;
-        }
-        for i in 0..n {
-            dense[i * n + i] += 0.05;
-        }
+        let (dense, rhs, zz) = dense_normal_equations(&pts, (&f.knots_x, &f.knots_y), 0.05);
         assert!((f.zz - zz).abs() <= 1e-9 * zz);
         for r in 0..n {
             assert!((f.rhs[r] - rhs[r]).abs() <= 1e-9 * (1.0 + rhs[r].abs()));

@@ -2,15 +2,7 @@
 
 use super::*;
 use crate::risk_map::fit::{FitSettings, RiskMapFitter};
-
-fn hash(mut x: u64) -> f64 {
-    x ^= x >> 33;
-    x = x.wrapping_mul(0xff51afd7ed558ccd);
-    x ^= x >> 33;
-    x = x.wrapping_mul(0xc4ceb9fe1a85ec53);
-    x ^= x >> 33;
-    (x >> 11) as f64 / (1u64 << 53) as f64
-}
+use crate::risk_map::tests::{dense_normal_equations, hash};
 
 /// Clamped non-uniform knots over `[lo, lo + 3]` (a double interior knot if k >= 2).
 fn knots(k: usize, lo: f64) -> KnotVector {
@@ -94,30 +86,7 @@ fn dia_assembly_equals_the_dense_reference_for_orders_1_to_5() {
             f.assemble(pts.iter().copied());
             let (n1, n2) = (kx.num_basis(), ky.num_basis());
             let n = n1 * n2;
-            let mut dense = vec![0.0; n * n];
-            let mut rhs = vec![0.0; n];
-            let mut zz = 0.0;
-            for &(p, z) in &pts {
-                let (sx, sy) = (kx.find_span(p.x), ky.find_span(p.y));
-                let (mut bx, mut by) = ([0.0; MAX_ORDER], [0.0; MAX_ORDER]);
-                kx.basis(p.x, sx, &mut bx);
-                ky.basis(p.y, sy, &mut by);
-                let idx = |a: usize, b: usize| (sx + 1 - k1 + a) * n2 + sy + 1 - k2 + b;
-                for a in 0..k1 {
-                    for b in 0..k2 {
-                        rhs[idx(a, b)] += bx[a] * by[b] * z;
-                        for c in 0..k1 {
-                            for d in 0..k2 {
-                                dense[idx(a, b) * n + idx(c, d)] += bx[a] * by[b] * bx[c] * by[d];
-                            }
-                        }
-                    }
-                }
-                zz += z * z;
-            }
-            for i in 0..n {
-                dense[i * n + i] += lambda;
-            }
+            let (dense, rhs, zz) = dense_normal_equations(&pts, (&kx, &ky), lambda);
             let hmax = dense.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
             let bmax = rhs.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
             assert!((f.zz - zz).abs() <= 1e-12 * zz);
