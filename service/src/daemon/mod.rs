@@ -482,22 +482,16 @@ impl Daemon {
         Ok(newest)
     }
 
-    /// One wake-up: clouds, then the newest state (or, on the timer, the last state
-    /// again), plan and publish.
+    /// One wake-up: the newest state, then lines and clouds (or, on the timer, the last
+    /// state again), plan and publish.
     fn serve(&mut self, woke: Instant, timer: bool) -> Result<()> {
-        // A client sends its line before its state: the state's cycle plans with it.
-        self.take_reference_lines()?;
         self.poll_fit(Duration::ZERO)?;
-        let mut receive_ns = self.take_clouds()?.unwrap_or(0);
+        // States first: a client sends its line and cloud before its state, so what it
+        // sent for a state taken now is in their queues too, whatever woke the planner.
         let taken = self.take_states()?;
         let state = taken.map(|(_, s)| s);
-        if state.is_some() {
-            // A client sends its line and cloud before its state: what it sent while the
-            // clouds and states were taken (a wake-up by another event) is there now and
-            // belongs to this state's cycle.
-            self.take_reference_lines()?;
-            receive_ns += self.take_clouds()?.unwrap_or(0);
-        }
+        self.take_reference_lines()?;
+        let receive_ns = self.take_clouds()?.unwrap_or(0);
         if state.is_some_and(|s| self.planner.needs_map(&s)) {
             // No usable map: wait for the fits in flight (up to half the budget), through
             // an older cloud's fit to the held cloud's, which may be this state's.
