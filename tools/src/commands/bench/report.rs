@@ -641,6 +641,27 @@ fn collisions(r: &RunResult) -> [usize; 2] {
     ]
 }
 
+/// The share within both bounds by frame of the episode (frame 0, a cold solve on both
+/// sides, left out): where after the jump back to the start the plans fall short.
+fn quality_by_frame(r: &RunResult) -> String {
+    let e = r.episode_frames.max(1);
+    let mut o = String::from("  both by frame of the episode (%):");
+    for f in 1..e {
+        let at = r
+            .quality
+            .iter()
+            .enumerate()
+            .filter(|(i, q)| i % e == f && !q.episode_start);
+        let (n, pass) = at.fold((0usize, 0usize), |(n, p), (_, q)| {
+            (n + 1, p + usize::from(q.passes()))
+        });
+        if n > 0 {
+            o += &format!(" {f}: {:.0}", 100.0 * pass as f64 / n as f64);
+        }
+    }
+    o + "\n"
+}
+
 /// The quality section of the report (empty without reference samples).
 fn quality_lines(r: &RunResult) -> String {
     let (Some(share), Some(j1), Some(j2), Some(cl), Some(cf)) = (
@@ -668,6 +689,7 @@ fn quality_lines(r: &RunResult) -> String {
          \x20 (J1 - J1_ref) / eps_ref: p50 {:.3} p90 {:.3} p99 {:.3} max {:.3}; <= 1 in {:.1} %\n\
          \x20 J2 / J2_ref: p50 {:.4} p90 {:.4} p99 {:.4} max {:.4}; <= {J2_FACTOR} in {:.1} %\n\
          \x20 both: {:.1} % (outside, by the plan's status: {})\n\
+         {}\
          clearance of the plans from the true objects: over IPC min {:.3} m, {cols_full} \
          collisions in {}; in-process min {:.3} m, {cols_inproc} collisions in {}\n",
         j1.p50,
@@ -686,9 +708,68 @@ fn quality_lines(r: &RunResult) -> String {
         } else {
             by_status
         },
+        quality_by_frame(r),
         cf.min,
         r.full.len(),
         cl.min,
         r.quality.len(),
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::commands::bench::args::EchoMode;
+    use crate::commands::bench::ego::EgoMode;
+
+    fn sample(episode_start: bool, j1_excess: f64) -> QualitySample {
+        QualitySample {
+            episode_start,
+            status: 0,
+            status_ref: 0,
+            j1: 1e-3 * (1.0 + j1_excess),
+            j2: 1.0,
+            j1_ref: 1e-3,
+            j2_ref: 1.0,
+            j1_star_ref: 0.0,
+            eps_ref: 1e-3,
+            clearance: 1.0,
+        }
+    }
+
+    /// Episodes of 4 frames: frame 2 always outside, frame 3 in half the episodes.
+    #[test]
+    fn quality_by_frame_counts_each_frame_of_the_episodes() {
+        let quality = (0..8)
+            .map(|i| match i % 4 {
+                0 => sample(true, 0.0),
+                2 => sample(false, 3.0),
+                3 if i < 4 => sample(false, 1.5),
+                _ => sample(false, 0.5),
+            })
+            .collect();
+        let r = RunResult {
+            label: String::new(),
+            intervals: 50,
+            points: 0,
+            echo: EchoMode::Daemon,
+            ego: EgoMode::Closed,
+            episode_frames: 4,
+            full: Vec::new(),
+            raw_ns: Vec::new(),
+            raw_cloud_ns: Vec::new(),
+            raw_block_starts: Vec::new(),
+            raw_busy_ns: Vec::new(),
+            inproc: Vec::new(),
+            quality,
+            deadline_misses: None,
+            wakeups_polled: None,
+            receive_allocations: None,
+            receive_bytes: None,
+        };
+        assert_eq!(
+            quality_by_frame(&r),
+            "  both by frame of the episode (%): 1: 100 2: 0 3: 50\n"
+        );
+    }
 }
