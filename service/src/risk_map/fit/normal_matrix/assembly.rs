@@ -290,9 +290,21 @@ const MAX_PRESIZE: usize = 1 << 20;
 pub(crate) type Knots<'a> = [&'a KnotVector; 2];
 
 /// Whether `p` lies in the area (closed) and `z` is finite.
-fn usable([kx, ky]: Knots<'_>, p: DVec2, z: f64) -> bool {
-    let (xa, xb) = kx.domain();
-    let (ya, yb) = ky.domain();
+fn usable(knots: Knots<'_>, p: DVec2, z: f64) -> bool {
+    usable_in(area_of(knots), p, z)
+}
+
+/// The area `[x_min, x_max, y_min, y_max]` of `knots` (their domains).
+#[inline(always)]
+fn area_of([kx, ky]: Knots<'_>) -> [f64; 4] {
+    let ((xa, xb), (ya, yb)) = (kx.domain(), ky.domain());
+    [xa, xb, ya, yb]
+}
+
+/// [`usable`] with the area taken out once (a loop over a cloud keeps it in
+/// registers instead of reloading the knots' ends per point).
+#[inline(always)]
+fn usable_in([xa, xb, ya, yb]: [f64; 4], p: DVec2, z: f64) -> bool {
     p.x >= xa && p.x <= xb && p.y >= ya && p.y <= yb && z.is_finite()
 }
 
@@ -380,6 +392,7 @@ impl Assembly {
         let (px, py) = (&self.polys.poly_x, &self.polys.poly_y);
         let at = Locator {
             knots,
+            area: area_of(knots),
             polys: [px, py],
             fast: [px.uniform(), py.uniform()],
             ncy,
@@ -530,6 +543,8 @@ impl Polys {
 /// The knot cell search of the bucketing, its equal-span numbers taken out once.
 struct Locator<'a> {
     knots: Knots<'a>,
+    /// [`area_of`] the knots.
+    area: [f64; 4],
     polys: [&'a SpanPolynomials; 2],
     fast: [Option<UniformCells<'a>>; 2],
     ncy: usize,
@@ -539,7 +554,7 @@ impl Locator<'_> {
     /// `[u, v, z]` and the cell of a usable point (`None`: skipped).
     #[inline(always)]
     fn bucket(&self, p: DVec2, z: f64) -> Option<([f64; 3], usize)> {
-        if !usable(self.knots, p, z) {
+        if !usable_in(self.area, p, z) {
             return None;
         }
         let (cx, u) = self.polys[0].locate_with(self.fast[0], self.knots[0], p.x);

@@ -83,11 +83,14 @@ impl Polys {
             buf.colbuf.resize(len, 0.0);
         }
         let sum_lower = self.sum_lower;
+        // z^T z in bucket order (as the one-cell kernel summed it), summed group by
+        // group as the column kernel reads the points.
+        let mut zz = 0.0;
         for cx in 0..ncx {
             let slot = (cx % K1) * ring.rows * ring.stride;
             let col = &mut buf.colbuf[slot..slot + ring.rows * ring.stride];
             let cells = &buf.start[cx * ncy..(cx + 1) * ncy + 1];
-            self.column::<FMA, K1, K2, P1, P2>(cx, cells, &buf.sorted, ring, col);
+            self.column::<FMA, K1, K2, P1, P2>(cx, cells, &buf.sorted, ring, col, &mut zz);
             gather_line::<K1, K2, P1, P2>(cx, ncx, &buf.colbuf, ring, lambda, sum_lower, out);
             fused_line(cx, out);
         }
@@ -95,17 +98,13 @@ impl Polys {
             gather_line::<K1, K2, P1, P2>(i, ncx, &buf.colbuf, ring, lambda, sum_lower, out);
             fused_line(i, out);
         }
-        // z^T z in bucket order (as the one-cell kernel summed it).
-        let mut zz = 0.0;
-        for p in &buf.sorted {
-            let z = p[2];
-            zz = madd::<FMA>(z, z, zz);
-        }
         *out.zz += zz;
     }
 
     /// The sums of column `cx` (cell offsets `cells`, `ncy + 1` of them) into its ring
-    /// slot `col`, [`LANES`] cells at a time.
+    /// slot `col`, [`LANES`] cells at a time; `zz += z^2` over its points in bucket
+    /// order (a group's cells are contiguous in `sorted`: the serial sum runs beside
+    /// the group's sums, on points in cache, instead of one more pass over the cloud).
     #[inline(always)]
     fn column<
         const FMA: bool,
@@ -120,6 +119,7 @@ impl Polys {
         sorted: &[[f64; 3]],
         ring: Ring,
         col: &mut [f64],
+        zz: &mut f64,
     ) {
         let ncy = cells.len() - 1;
         let cf = self.poly_x.cell(cx);
@@ -142,6 +142,10 @@ impl Polys {
                 count[l] = cells[cy0 + l + 1] as usize - at[l];
             }
             let most = count.iter().copied().max().unwrap_or(0);
+            let end = cells[cy0 + LANES.min(ncy - cy0)] as usize;
+            for p in &sorted[cells[cy0] as usize..end] {
+                *zz = madd::<FMA>(p[2], p[2], *zz);
+            }
             let ycf = &self.lanes_y[g * K2 * K2..(g + 1) * K2 * K2];
             let base = PAD + cy0;
             let mut s0 = 0;

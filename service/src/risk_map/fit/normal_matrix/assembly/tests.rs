@@ -390,3 +390,49 @@ fn bucketed_kernel_equals_the_per_point_assembly_on_default_knots() {
         }
     }
 }
+
+/// `z^T z`, summed group by group inside the cell kernel, is the serial sum over the
+/// points in bucket order bit for bit (both kernels, orders 2 to 4, a y cell count
+/// that is no multiple of the lanes, empty and crowded cells, points outside).
+#[test]
+fn z_t_z_is_the_serial_sum_in_bucket_order_bit_for_bit() {
+    for k in 2..=4 {
+        let kx = KnotVector::uniform(-6.0, 5.5, 0.5, k).unwrap();
+        let ky = KnotVector::uniform(2.0, 9.3, 0.5, k).unwrap();
+        let ((xa, xb), (ya, yb)) = (kx.domain(), ky.domain());
+        let pts: Vec<(DVec2, f64)> = (0..3000u64)
+            .map(|m| {
+                let (u, v) = (hash(3 * m + 17), hash(3 * m + 18));
+                let p = DVec2::new(xa - 0.5 + (xb - xa + 1.0) * u * u, ya + (yb - ya) * v);
+                (p, 30.0 * hash(3 * m + 19) - 4.0)
+            })
+            .collect();
+        for simd in [false, simd_available()] {
+            let mut h = NormalMatrix::new(&kx, &ky);
+            let mut rhs = vec![0.0; h.n1 * h.n2];
+            let mut a = Assembly::new([&kx, &ky]);
+            a.polys.simd = simd;
+            let done = a.run(
+                [&kx, &ky],
+                0.02,
+                pts.iter().copied(),
+                &mut h,
+                &mut rhs,
+                None,
+            );
+            assert!(done.skipped > 0 && done.used == a.buf.sorted.len());
+            let serial = a.buf.sorted.iter().fold(0.0, |s: f64, p| {
+                if simd {
+                    p[2].mul_add(p[2], s)
+                } else {
+                    p[2] * p[2] + s
+                }
+            });
+            assert_eq!(
+                done.zz.to_bits(),
+                serial.to_bits(),
+                "order {k}, simd {simd}"
+            );
+        }
+    }
+}
