@@ -111,6 +111,7 @@ impl<'s, 'c, M: RiskField> Level<'s, 'c, M> {
         }
         st.best.clear();
         st.trial.resize(st.w.len(), 0.0);
+        self.trace_risk_point("start");
     }
 
     /// One SQP iteration; `Some` ends the level.
@@ -143,6 +144,7 @@ impl<'s, 'c, M: RiskField> Level<'s, 'c, M> {
                     model.predicted_decrease(),
                     model.stationarity,
                 );
+                self.trace_risk_point("end");
                 return Some(Stop::Converged { warm_stop });
             }
         }

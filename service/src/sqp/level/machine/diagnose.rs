@@ -105,6 +105,31 @@ impl<M: RiskField> Level<'_, '_, M> {
         );
     }
 
+    /// Traces OCP1's iterate (issue #19, session 21: how far the warm start is from the
+    /// optimum, in speed or in path), at the level's start and where it converges:
+    /// `a`, `delta_s` per interval, `v`, `x`, `y` per node.
+    pub(super) fn trace_risk_point(&self, what: &str) {
+        if self.stage != Stage::Risk || !tracing::enabled!(tracing::Level::TRACE) {
+            return;
+        }
+        let (w, n) = (&self.st.w, self.call.problem.intervals());
+        let list = |f: &dyn Fn(usize) -> f64, m: usize| {
+            (0..m)
+                .map(|k| format!("{:.5e}", f(k)))
+                .collect::<Vec<_>>()
+                .join(",")
+        };
+        tracing::trace!(
+            "OCP1 point {what}: it {} a {} d {} v {} x {} y {}",
+            self.it,
+            list(&|k| w[OcpProblem::ui(k)], n),
+            list(&|k| w[OcpProblem::ui(k) + 1], n),
+            list(&|k| w[OcpProblem::xi(k) + 3], n + 1),
+            list(&|k| w[OcpProblem::xi(k)], n + 1),
+            list(&|k| w[OcpProblem::xi(k) + 1], n + 1),
+        );
+    }
+
     /// J1's Gauss-Newton model `||r + J dw||^2` at the iterate's linearisation.
     fn model_j1(&self, dw: &[f64]) -> f64 {
         let (lin, p) = (&self.st.lin, self.call.problem);
