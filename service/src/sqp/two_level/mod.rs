@@ -10,6 +10,7 @@ use crate::model::State;
 use crate::ocp::{OcpProblem, ReferenceLine, Stage, Trajectory};
 use crate::risk_map::RiskField;
 
+mod diagnose;
 mod seeding;
 mod shift;
 mod warm;
@@ -385,7 +386,11 @@ impl TwoLevelSolver {
         ocp1: Ocp1,
         mut work: Work,
     ) -> TwoLevelResult {
+        let start = self.ocp2_start_copy(call);
         let rep2 = self.solve_ocp2(call, &ocp1.report, &mut work);
+        if let Some(w) = start {
+            self.trace_ocp2_path(call, &w, &ocp1.report, rep2.as_ref());
+        }
         self.result(call, &ocp1, rep2, work)
     }
 

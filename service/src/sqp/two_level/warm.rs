@@ -193,6 +193,7 @@ impl TwoLevelSolver {
     ) -> f64 {
         let p = &self.problem;
         // The shifted OCP2 plan, simulated from x0 in place (it is OCP2's start either way).
+        let gap: [f64; NX] = std::array::from_fn(|i| x0[i] - self.steering.w[i]);
         self.steering.w[..NX].copy_from_slice(x0);
         let j_steer = p.simulate_evaluate(x0, &mut self.steering.w, map).j1;
         let tol = self.settings.tol_feas;
@@ -204,6 +205,14 @@ impl TwoLevelSolver {
             }
         };
         let s_steer = score(j_steer, &self.steering.w);
+        if tracing::enabled!(tracing::Level::TRACE) {
+            let r = super::diagnose::part_risk(p, map, &self.steering.w);
+            tracing::trace!(
+                "warm shifted OCP2 risk by part {} (x0 - its node 0: {})",
+                super::diagnose::list(&r),
+                super::diagnose::list(&gap)
+            );
+        }
         // The shifted OCP1 plan: a partial J1 above s_steer loses whatever follows
         self.risk.w[..NX].copy_from_slice(x0);
         let (j_risk, sens, risk) = self.risk.simulate_linearize_below(p, x0, map, s_steer);
