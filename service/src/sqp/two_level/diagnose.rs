@@ -52,15 +52,10 @@ impl TwoLevelSolver {
         let p = &self.problem;
         let end = &self.steering.w;
         let (e0, e1) = (p.evaluate(start, call.map), p.evaluate(end, call.map));
-        let n = p.intervals();
-        let h = p.h();
-        let offsets = p.body_offsets();
         let mut dist = [0.0; PARTS];
         let mut count = [0usize; PARTS];
-        let mut r0 = [0.0; PARTS];
-        let mut r1 = [0.0; PARTS];
         let (mut dmax, mut kmax, mut dv) = (0.0f64, 0, 0.0f64);
-        for k in 0..=n {
+        for k in 0..=p.intervals() {
             let part = (k / 10).min(PARTS - 1);
             let (a, b) = (OcpProblem::state(start, k), OcpProblem::state(end, k));
             let d = (a[0] - b[0]).hypot(a[1] - b[1]);
@@ -70,16 +65,7 @@ impl TwoLevelSolver {
                 (dmax, kmax) = (d, k);
             }
             dv = dv.max((a[3] - b[3]).abs());
-            let t = k as f64 * h;
-            r0[part] += h * p.running_cost_at(call.map, &a, t, &offsets);
-            r1[part] += h * p.running_cost_at(call.map, &b, t, &offsets);
         }
-        let fmt = |v: &[f64]| {
-            v.iter()
-                .map(|x| format!("{x:.2e}"))
-                .collect::<Vec<_>>()
-                .join(",")
-        };
         let mean: Vec<f64> = dist
             .iter()
             .zip(&count)
@@ -96,11 +82,11 @@ impl TwoLevelSolver {
             e0.j2,
             e1.j1,
             e1.j2,
-            fmt(&mean),
+            list(&mean),
             dmax,
             dv,
-            fmt(&r0),
-            fmt(&r1),
+            list(&part_risk(p, call.map, start)),
+            list(&part_risk(p, call.map, end)),
         );
     }
 }

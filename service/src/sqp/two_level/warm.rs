@@ -193,7 +193,12 @@ impl TwoLevelSolver {
     ) -> f64 {
         let p = &self.problem;
         // The shifted OCP2 plan, simulated from x0 in place (it is OCP2's start either way).
-        let gap: [f64; NX] = std::array::from_fn(|i| x0[i] - self.steering.w[i]);
+        let tracing = tracing::enabled!(tracing::Level::TRACE);
+        let gap: [f64; NX] = if tracing {
+            std::array::from_fn(|i| x0[i] - self.steering.w[i])
+        } else {
+            [0.0; NX]
+        };
         self.steering.w[..NX].copy_from_slice(x0);
         let j_steer = p.simulate_evaluate(x0, &mut self.steering.w, map).j1;
         let tol = self.settings.tol_feas;
@@ -205,7 +210,7 @@ impl TwoLevelSolver {
             }
         };
         let s_steer = score(j_steer, &self.steering.w);
-        if tracing::enabled!(tracing::Level::TRACE) {
+        if tracing {
             let r = super::diagnose::part_risk(p, map, &self.steering.w);
             tracing::trace!(
                 "warm shifted OCP2 risk by part {} (x0 - its node 0: {})",
