@@ -699,14 +699,14 @@ impl OcpProblem {
         let mut j1 = 0.0;
         // per interval: integrate with sensitivities through the substeps (kept in
         // `lin.path`), then the residuals at the substep points (two clock reads per
-        // phase and interval, not per substep)
+        // interval, not per substep: one phase's end is the next one's start)
         lin.path.resize(s, ([0.0; NX], sens_identity(), (0.0, 1.0)));
         lin.nodes.clear();
         // simulating: the state carried from the previous interval's end
         let mut carried = x0.copied();
+        let mut t0 = std::time::Instant::now();
         for k in 0..n {
             let u = Self::control(w, k);
-            let t0 = std::time::Instant::now();
             let mut x = carried.unwrap_or_else(|| Self::state(w, k));
             if carried.is_some() {
                 lin.nodes.push(x);
@@ -740,7 +740,9 @@ impl OcpProblem {
                 );
                 ri += q;
             }
-            lin.risk_time += t1.elapsed().as_secs_f64();
+            let t2 = std::time::Instant::now();
+            lin.risk_time += (t2 - t1).as_secs_f64();
+            t0 = t2;
             let xn = if carried.is_some() {
                 carried = Some(x);
                 x
@@ -759,7 +761,6 @@ impl OcpProblem {
         if carried.is_some() {
             lin.nodes.push(xn);
         }
-        let t0 = std::time::Instant::now();
         let at = Sampled {
             x: &xn,
             sc: xn[2].sin_cos(),

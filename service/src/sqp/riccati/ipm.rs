@@ -403,13 +403,12 @@ impl RiccatiQp {
         if !data.quad {
             return;
         }
-        for k in 0..=self.n {
-            let w = self.width(k);
-            let r = &data.quad_r[k];
-            for a in 0..w {
-                for b in 0..w {
-                    self.rtr[k][a][b] = (0..w).map(|i| r[i][a] * r[i][b]).sum();
-                }
+        let n = self.n;
+        for (k, (rtr, r)) in self.rtr.iter_mut().zip(&data.quad_r).enumerate() {
+            if k < n {
+                gram_rows::<NXU>(r, rtr);
+            } else {
+                gram_rows::<NX>(r, rtr);
             }
         }
     }
@@ -628,11 +627,14 @@ impl RiccatiQp {
         let ok = self.fac.factor_with(&data.dynamics, |k, q| {
             let h = &data.hess[k];
             if data.quad {
-                let rtr = &rtr[k];
-                for a in 0..NXU {
-                    for b in 0..NXU {
-                        q[a][b] = h[a][b] + lg2 * rtr[a][b];
-                    }
+                // entry by entry over the flat 49 (whole vectors, not rows of 7)
+                let qf = q.as_flattened_mut();
+                for ((qv, &hv), &rv) in qf
+                    .iter_mut()
+                    .zip(h.as_flattened())
+                    .zip(rtr[k].as_flattened())
+                {
+                    *qv = hv + lg2 * rv;
                 }
             } else {
                 *q = *h;
@@ -939,6 +941,24 @@ impl RiccatiQp {
             r = r.max(-self.dsg / self.sg).max(-self.dlg / self.lg);
         }
         1.0 / r
+    }
+}
+
+/// `R'R` of a budget block's leading `W x W` part (the rest of `out` untouched):
+/// `out[a][b] = sum_i r[i][a] r[i][b]` over `i` in order from -0.0, as
+/// `Iterator::sum` adds (the same operations per entry), a whole row `b = 0..W` at
+/// once so that it vectorises (the scalar sums were 2-3 % of the warm cycle's IPM).
+#[inline(always)]
+pub(super) fn gram_rows<const W: usize>(r: &Mat7, out: &mut Mat7) {
+    for (a, row) in out.iter_mut().enumerate().take(W) {
+        let mut acc = [-0.0f64; W];
+        for ri in r.iter().take(W) {
+            let ria = ri[a];
+            for (s, &rib) in acc.iter_mut().zip(&ri[..W]) {
+                *s += ria * rib;
+            }
+        }
+        row[..W].copy_from_slice(&acc);
     }
 }
 

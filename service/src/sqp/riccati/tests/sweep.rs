@@ -44,3 +44,54 @@ fn two_right_hand_sides_in_one_sweep_match_two_solves_bit_for_bit() {
         }
     }
 }
+
+/// The budget blocks' `R'R` by rows ([`super::super::ipm::gram_rows`]) equals, bit for
+/// bit, the scalar `(0..w).map(|i| r[i][a] * r[i][b]).sum()` it replaced (random
+/// upper-triangular and full blocks with +0, -0, tiny and huge entries, both widths),
+/// and leaves the entries outside the leading block untouched.
+#[test]
+fn budget_gram_rows_match_the_scalar_sums_bit_for_bit() {
+    use super::super::ipm::gram_rows;
+    let mut rng = Rng::new(77);
+    let pick = |rng: &mut Rng| match (rng.unit() * 8.0) as u32 {
+        0 => 0.0,
+        1 => -0.0,
+        2 => rng.range(-1e-160, 1e-160),
+        3 => rng.range(-1e150, 1e150),
+        _ => rng.range(-3.0, 3.0),
+    };
+    for case in 0..400 {
+        let upper = case % 2 == 0;
+        let mut r = [[0.0; NXU]; NXU];
+        for i in 0..NXU {
+            for c in 0..NXU {
+                r[i][c] = if upper && c < i { 0.0 } else { pick(&mut rng) };
+            }
+        }
+        for w in [NX, NXU] {
+            let mut out = [[f64::NAN; NXU]; NXU];
+            if w == NX {
+                gram_rows::<NX>(&r, &mut out);
+            } else {
+                gram_rows::<NXU>(&r, &mut out);
+            }
+            for a in 0..NXU {
+                for b in 0..NXU {
+                    if a < w && b < w {
+                        let want: f64 = (0..w).map(|i| r[i][a] * r[i][b]).sum();
+                        assert_eq!(
+                            out[a][b].to_bits(),
+                            want.to_bits(),
+                            "case {case} w {w} ({a}, {b})"
+                        );
+                    } else {
+                        assert!(
+                            out[a][b].is_nan(),
+                            "entry ({a}, {b}) outside {w}x{w} written"
+                        );
+                    }
+                }
+            }
+        }
+    }
+}
