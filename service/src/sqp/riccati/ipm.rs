@@ -627,14 +627,11 @@ impl RiccatiQp {
         let ok = self.fac.factor_with(&data.dynamics, |k, q| {
             let h = &data.hess[k];
             if data.quad {
-                // entry by entry over the flat 49 (whole vectors, not rows of 7)
-                let qf = q.as_flattened_mut();
-                for ((qv, &hv), &rv) in qf
-                    .iter_mut()
-                    .zip(h.as_flattened())
-                    .zip(rtr[k].as_flattened())
-                {
-                    *qv = hv + lg2 * rv;
+                let rtr = &rtr[k];
+                for a in 0..NXU {
+                    for b in 0..NXU {
+                        q[a][b] = h[a][b] + lg2 * rtr[a][b];
+                    }
                 }
             } else {
                 *q = *h;
