@@ -671,28 +671,6 @@ fn coefficients_without_points_in_their_support_are_counted() {
     }
 }
 
-/// A `cols x rows` grid of 0.25 m from (0.125, 0.125), each point moved by up to
-/// +-0.1 m per axis by `seed`'s jitter (as the bench's clouds), with risk `z(p)`.
-fn jittered_grid(
-    seed: u64,
-    cols: usize,
-    rows: usize,
-    z: impl Fn(DVec2) -> f64,
-) -> Vec<(DVec2, f64)> {
-    let mut pts = Vec::with_capacity(cols * rows);
-    let mut k = 0u64;
-    for a in 0..cols {
-        for b in 0..rows {
-            let jx = 0.2 * (hash(seed + 2 * k) - 0.5);
-            let jy = 0.2 * (hash(seed + 2 * k + 1) - 0.5);
-            let p = DVec2::new(0.125 + 0.25 * a as f64 + jx, 0.125 + 0.25 * b as f64 + jy);
-            pts.push((p, z(p)));
-            k += 1;
-        }
-    }
-    pts
-}
-
 /// A warm refit of a jittered cloud with a zero-risk region (a 10-risk disc on zero
 /// risk, 0.25 m grid, 0.5 m cubic knots): it converges, and every line-search trial's
 /// `H trial` is summed from the CG's products (products = CG + the start's + the f64
@@ -708,13 +686,23 @@ fn a_warm_refit_keeps_the_zero_region_at_rest() {
         y_max: 8.0,
     };
     let cloud = |seed: u64| {
-        jittered_grid(seed, 40, 32, |p| {
-            if p.distance(DVec2::new(4.0, 4.0)) < 1.6 {
-                10.0
-            } else {
-                0.0
+        let mut pts = Vec::new();
+        let mut k = 0u64;
+        for a in 0..40 {
+            for b in 0..32 {
+                let jx = 0.2 * (hash(seed + 2 * k) - 0.5);
+                let jy = 0.2 * (hash(seed + 2 * k + 1) - 0.5);
+                let p = DVec2::new(0.125 + 0.25 * a as f64 + jx, 0.125 + 0.25 * b as f64 + jy);
+                let z = if p.distance(DVec2::new(4.0, 4.0)) < 1.6 {
+                    10.0
+                } else {
+                    0.0
+                };
+                pts.push((p, z));
+                k += 1;
             }
-        })
+        }
+        pts
     };
     let s = FitSettings::builder().knot_spacing(0.5).build().unwrap();
     let mut f = RiskMapFitter::for_area(area, s).unwrap();
