@@ -726,11 +726,24 @@ fn closed_loop_replays_with_moving_objects_are_collision_free() {
             "{name}: the clouds carry the moving object's velocity"
         );
         if name == "moving-follower" {
-            let last = answers.last().expect("answers");
-            let v = last.summary.state(0).expect("node")[3];
+            // #22's progress criterion (`riskplan eval`'s `little_progress`): at least
+            // 0.6 of a constant speed's distance. An emergency stop from 20 m/s covers
+            // 20 m of the 40; the end speed alone (10.4 m/s at main 012b82b) moved by
+            // 1.6 m/s with maps that differ within the fit's tolerance (BENCHMARKS.md,
+            // session 23).
+            let at = |a: &Answer| {
+                let s = a.summary.state(0).expect("node");
+                (DVec2::new(s[0], s[1]), s[3])
+            };
+            let driven: f64 = answers
+                .windows(2)
+                .map(|w| at(&w[0]).0.distance(at(&w[1]).0))
+                .sum();
+            let t = frames.last().expect("frames").time - frames[0].time;
+            let v0 = at(&answers[0]).1;
             assert!(
-                v > 10.0,
-                "{name}: the ego keeps going ({v:.2} m/s at the end)"
+                driven >= 0.6 * v0 * t,
+                "{name}: the ego keeps going ({driven:.1} m in {t:.1} s from {v0:.1} m/s)"
             );
         }
     }
