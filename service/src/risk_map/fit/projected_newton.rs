@@ -24,13 +24,27 @@ const PCG_TOLERANCE_FRACTION: f64 = 0.3;
 /// CG also stops when its residual's max norm is below this fraction of the KKT
 /// tolerance (in gradient units): the KKT residual is a max norm, and the free
 /// gradient after a full step is the residual, so the 2-norm floor above over-solves
-/// (by up to sqrt(n)); 0.5 leaves half the tolerance for the f32 products' rounding.
-const PCG_MAX_NORM_FRACTION: f64 = 0.5;
+/// (by up to sqrt(n)); 0.8 leaves a fifth of the tolerance for the f32 products'
+/// rounding (0.5 ended the bench's refits at 0.34 x the tolerance, a CG iteration
+/// more for the same Newton steps; the f64 confirmation still decides).
+const PCG_MAX_NORM_FRACTION: f64 = 0.8;
+
+/// Below this relative KKT residual a Newton step is solved to the tolerance's floors
+/// (forcing 0): the active set is nearly settled there, and an inexact step ended
+/// 1e-6-1e-4 short of the tolerance, so most refits took one more Newton step (a
+/// free-set pass, refactorisation, line search and 3-4 CG of its own; BENCHMARKS.md,
+/// session 22).
+const FULL_STEP_BELOW: f64 = 2e-2;
 
 /// Inexact-Newton forcing term eta(kkt) = kkt^1.5 in [1e-6, 0.1] (relative CG
-/// residual; superlinear convergence of order 1.5, measured best in BENCHMARKS.md).
+/// residual; superlinear convergence of order 1.5, measured best in BENCHMARKS.md),
+/// 0 below [`FULL_STEP_BELOW`].
 fn forcing(kkt: f64) -> f64 {
-    (kkt * kkt.sqrt()).clamp(1e-6, 0.1)
+    if kkt < FULL_STEP_BELOW {
+        0.0
+    } else {
+        (kkt * kkt.sqrt()).clamp(1e-6, 0.1)
+    }
 }
 
 /// What carries over from one Newton step to the next.

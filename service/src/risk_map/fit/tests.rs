@@ -754,3 +754,62 @@ fn upper_half_product_equals_the_full_product() {
         }
     }
 }
+
+/// Warm refits as the bench's (each cloud a new jitter of a 0.25 m grid, the risk's
+/// edges wobbling 5 cm, 0.5 m cubic knots): each converges within the tolerance, and a
+/// step begun below the full-step threshold is the last one, so the refits take at
+/// most 3 Newton steps each (with an inexact step there, most took 4; BENCHMARKS.md,
+/// session 22).
+#[test]
+fn warm_refits_of_new_jitter_end_with_the_full_step() {
+    let area = Area {
+        x_min: 0.0,
+        x_max: 16.0,
+        y_min: 0.0,
+        y_max: 10.0,
+    };
+    let cloud = |seed: u64| {
+        let centre = DVec2::new(6.0, 5.0) + 0.05 * DVec2::from_angle(seed as f64);
+        let (mut pts, mut k) = (Vec::new(), 0u64);
+        for a in 0..64 {
+            for b in 0..40 {
+                let jx = 0.2 * (hash(seed + 2 * k) - 0.5);
+                let jy = 0.2 * (hash(seed + 2 * k + 1) - 0.5);
+                let p = DVec2::new(0.125 + 0.25 * a as f64 + jx, 0.125 + 0.25 * b as f64 + jy);
+                let d = p - centre;
+                let z = if d.x.abs() < 2.2 && d.y.abs() < 1.1 {
+                    10.0
+                } else if p.x > 11.0 {
+                    1.0 + 0.1 * p.y
+                } else {
+                    0.0
+                };
+                pts.push((p, z));
+                k += 1;
+            }
+        }
+        pts
+    };
+    let s = FitSettings::builder().knot_spacing(0.5).build().unwrap();
+    let mut f = RiskMapFitter::for_area(area, s).unwrap();
+    let mut c = vec![0.0; f.num_coefficients()];
+    assert_eq!(f.fit(cloud(1), &mut c).status, FitStatus::Converged);
+    let mut newton = Vec::new();
+    for seed in 2..10 {
+        let res = f.fit(cloud(1000 * seed), &mut c);
+        assert_eq!(res.status, FitStatus::Converged, "seed {seed}");
+        assert!(res.kkt_residual <= f.settings.kkt_tolerance, "seed {seed}");
+        // The returned residual is the f64 one: recompute it from the coefficients.
+        let (_, kkt) = f.objective_and_kkt(&c);
+        assert!(kkt <= f.settings.kkt_tolerance, "seed {seed}: {kkt:e}");
+        eprintln!(
+            "seed {seed}: newton {} cg {} products {} kkt {:e}",
+            res.iterations, res.cg_iterations, res.products, res.kkt_residual
+        );
+        newton.push(res.iterations);
+    }
+    assert!(
+        newton.iter().all(|&n| n <= 3),
+        "Newton steps per refit {newton:?}"
+    );
+}
