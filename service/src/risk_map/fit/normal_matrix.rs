@@ -276,6 +276,11 @@ impl NormalMatrix {
             for e in centre..ss {
                 let (a, b) = (e / sw, e % sw);
                 let h = &line[e * n2..(e + 1) * n2];
+                // H is cold here (after the f32 CG): the next line's plane meanwhile.
+                let next = h.as_ptr().wrapping_add(ss * n2);
+                for c in (0..n2).step_by(8) {
+                    prefetch(next.wrapping_add(c));
+                }
                 let x = &padded[(i + a) * p2 + b..(i + a) * p2 + b + n2];
                 let yl = &mut ypad[own..own + n2];
                 for ((yv, &hv), &xv) in yl.iter_mut().zip(h).zip(x) {
@@ -499,7 +504,12 @@ impl NormalMatrix {
             for (jb, yb) in yl.chunks_mut(8).enumerate() {
                 let h = &h32[(i * nb + jb) * blk..(i * nb + jb + 1) * blk];
                 let mut acc = [[0.0_f32; 8]; SW];
+                // H streams from beyond L2: the block after next, a row at a time.
+                let ahead = h.as_ptr().wrapping_add(PREFETCH_BLOCKS * blk);
                 for (a, ha) in h.chunks_exact(SW * 8).enumerate() {
+                    for c in 0..SW.div_ceil(2) {
+                        prefetch(ahead.wrapping_add(a * SW * 8 + 16 * c));
+                    }
                     let at = (i + a) * p2 + 8 * jb;
                     let x = &x32[at..at + 8 + SW - 1];
                     for b in 0..SW {
@@ -520,4 +530,20 @@ impl NormalMatrix {
             }
         }
     }
+}
+
+/// Blocks ahead of the f32 product's current one that it prefetches.
+const PREFETCH_BLOCKS: usize = 2;
+
+/// Prefetch the cache line at `at` into L1 (no effect on memory; any address).
+#[inline(always)]
+pub(crate) fn prefetch<T>(at: *const T) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: a prefetch neither reads nor writes memory, whatever the address.
+    unsafe {
+        use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+        _mm_prefetch::<_MM_HINT_T0>(at.cast());
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = at;
 }

@@ -256,6 +256,17 @@ struct Buffers {
     start: Vec<u32>,
     cursor: Vec<u32>,
     sorted: Vec<[f64; 3]>,
+    /// Per knot cell: where its points start in `sorted` and how many there are (the
+    /// cell kernel's input; with [`Self::place_direct`]'s gaps between cells), and
+    /// the direct placement's `[next, end]` slots.
+    first: Vec<u32>,
+    count: Vec<u32>,
+    fill: Vec<[u32; 2]>,
+    /// Points past their cell's room in the direct placement, in input order.
+    overflow: Vec<([f64; 3], u32)>,
+    /// Room for this many points more than the last cloud had, per cell (grown when
+    /// a cloud overflows it).
+    slack: u32,
     /// Running counts of points over the knot cells of the per-point path (as
     /// `start` of the bucketed one), and the support counts' scratch (see
     /// [`sparse_coefficients`]).
@@ -370,8 +381,8 @@ impl Assembly {
         }
     }
 
-    /// Bucket the usable points by knot cell (`[u, v, z]` in `raw`, counting sort into
-    /// `sorted`, offsets in `start`), then run the cell kernel.
+    /// Bucket the usable points by knot cell (see [`Buffers::place_direct`] and
+    /// [`Buffers::place_sorted`]), then run the cell kernel.
     fn bucketed<const K1: usize, const K2: usize, const P1: usize, const P2: usize>(
         &mut self,
         knots: Knots<'_>,
@@ -381,14 +392,6 @@ impl Assembly {
     ) -> (usize, usize) {
         let (ncx, ncy) = (out.h.n1 + 1 - K1, out.h.n2 + 1 - K2);
         let cells = ncx * ncy;
-        let Buffers {
-            raw,
-            cell,
-            start,
-            cursor,
-            sorted,
-            ..
-        } = &mut self.buf;
         let (px, py) = (&self.polys.poly_x, &self.polys.poly_y);
         let at = Locator {
             knots,
@@ -397,63 +400,19 @@ impl Assembly {
             fast: [px.uniform(), py.uniform()],
             ncy,
         };
-        // The counting sort's counts (at `c + 1`) in the same pass.
-        start.clear();
-        start.resize(cells + 1, 0);
-        let mut skipped = 0;
-        // `raw` and `cell` keep their length (the largest cloud's, at least the
-        // iterator's bound) and are written by index, their pointers held in
-        // registers; `used` says how many of them this cloud filled. Past that
-        // length (an iterator longer than its bound) they grow by push.
-        let mut points = points.into_iter();
-        let (lower, upper) = points.size_hint();
-        let want = upper.unwrap_or(lower).min(lower.max(MAX_PRESIZE));
-        if raw.len() < want {
-            raw.resize(want, [0.0; 3]);
-            cell.resize(want, 0);
-        }
-        let mut used = 0;
-        {
-            let len = raw.len().min(cell.len());
-            let (raw, cell) = (&mut raw[..len], &mut cell[..len]);
-            while used < cell.len() {
-                let Some((p, z)) = points.next() else { break };
-                let Some((point, c)) = at.bucket(p, z) else {
-                    skipped += 1;
-                    continue;
-                };
-                raw[used] = point;
-                cell[used] = c as u32;
-                start[c + 1] += 1;
-                used += 1;
-            }
-        }
-        for (p, z) in points {
-            let Some((point, c)) = at.bucket(p, z) else {
-                skipped += 1;
-                continue;
-            };
-            raw.truncate(used);
-            cell.truncate(used);
-            raw.push(point);
-            cell.push(c as u32);
-            start[c + 1] += 1;
-            used += 1;
-        }
-        for k in 1..=cells {
-            start[k] += start[k - 1];
-        }
-        cursor.clear();
-        cursor.extend_from_slice(&start[..cells]);
-        // Zeroed before the scatter writes every slot (the counts sum to `used`): the
-        // zeroing's sequential stores bring the lines into cache for the scatter's
-        // scattered ones (0.8x the bucketing's time of a scatter into cold lines).
-        sorted.clear();
-        sorted.resize(used, [0.0; 3]);
-        for (p, &c) in raw[..used].iter().zip(&cell[..used]) {
-            let d = &mut cursor[c as usize];
-            sorted[*d as usize] = *p;
-            *d += 1;
+        let buf = &mut self.buf;
+        let (used, skipped) = if buf.count.len() == cells {
+            buf.place_direct(&at, points)
+        } else {
+            buf.place_sorted(&at, points, cells)
+        };
+        // The running counts (`start`), for the sparse coefficients.
+        buf.start.clear();
+        buf.start.push(0);
+        let mut total = 0;
+        for &n in &buf.count {
+            total += n;
+            buf.start.push(total);
         }
         self.polys
             .cells_simd::<K1, K2, P1, P2>(&mut self.buf, lambda, out);
@@ -527,6 +486,181 @@ impl Assembly {
         (used, skipped)
     }
 }
+
+impl Buffers {
+    /// Counting sort: the usable points `[u, v, z]` into `raw` in input order, their
+    /// cells into `cell`, then into cell order in `sorted` (`first`, `count`).
+    fn place_sorted(
+        &mut self,
+        at: &Locator<'_>,
+        points: impl IntoIterator<Item = (DVec2, f64)>,
+        cells: usize,
+    ) -> (usize, usize) {
+        let Buffers {
+            raw,
+            cell,
+            start,
+            cursor,
+            sorted,
+            first,
+            count,
+            ..
+        } = self;
+        // The counting sort's counts (at `c + 1`) in the same pass.
+        start.clear();
+        start.resize(cells + 1, 0);
+        let mut skipped = 0;
+        // `raw` and `cell` keep their length (the largest cloud's, at least the
+        // iterator's bound) and are written by index, their pointers held in
+        // registers; `used` says how many of them this cloud filled. Past that
+        // length (an iterator longer than its bound) they grow by push.
+        let mut points = points.into_iter();
+        let (lower, upper) = points.size_hint();
+        let want = upper.unwrap_or(lower).min(lower.max(MAX_PRESIZE));
+        if raw.len() < want {
+            raw.resize(want, [0.0; 3]);
+            cell.resize(want, 0);
+        }
+        let mut used = 0;
+        {
+            let len = raw.len().min(cell.len());
+            let (raw, cell) = (&mut raw[..len], &mut cell[..len]);
+            while used < cell.len() {
+                let Some((p, z)) = points.next() else { break };
+                let Some((point, c)) = at.bucket(p, z) else {
+                    skipped += 1;
+                    continue;
+                };
+                raw[used] = point;
+                cell[used] = c as u32;
+                start[c + 1] += 1;
+                used += 1;
+            }
+        }
+        for (p, z) in points {
+            let Some((point, c)) = at.bucket(p, z) else {
+                skipped += 1;
+                continue;
+            };
+            raw.truncate(used);
+            cell.truncate(used);
+            raw.push(point);
+            cell.push(c as u32);
+            start[c + 1] += 1;
+            used += 1;
+        }
+        count.clear();
+        count.extend_from_slice(&start[1..]);
+        for k in 1..=cells {
+            start[k] += start[k - 1];
+        }
+        first.clear();
+        first.extend_from_slice(&start[..cells]);
+        cursor.clear();
+        cursor.extend_from_slice(&start[..cells]);
+        // Zeroed before the scatter writes every slot (the counts sum to `used`): the
+        // zeroing's sequential stores bring the lines into cache for the scatter's
+        // scattered ones (0.8x the bucketing's time of a scatter into cold lines).
+        sorted.clear();
+        sorted.resize(used, [0.0; 3]);
+        for (p, &c) in raw[..used].iter().zip(&cell[..used]) {
+            let d = &mut cursor[c as usize];
+            sorted[*d as usize] = *p;
+            *d += 1;
+        }
+        (used, skipped)
+    }
+
+    /// The points straight into their cell's room in `sorted`, in one pass: each cell
+    /// has room for the last cloud's count of it (`count`) plus `slack`, so a cloud
+    /// like the last needs no second pass (the counting sort's copy in input order and
+    /// scatter). A cell's points are in input order either way, so the cell kernel
+    /// sums the same numbers in the same order. Points past their cell's room wait in
+    /// `overflow`; if any, the cells are compacted into cell order with them
+    /// (each cell's placed points, then its overflow ones) and `slack` grows.
+    fn place_direct(
+        &mut self,
+        at: &Locator<'_>,
+        points: impl IntoIterator<Item = (DVec2, f64)>,
+    ) -> (usize, usize) {
+        let Buffers {
+            raw,
+            cursor,
+            sorted,
+            first,
+            count,
+            fill,
+            overflow,
+            slack,
+            ..
+        } = self;
+        let cells = count.len();
+        fill.clear();
+        first.clear();
+        let mut room = 0u32;
+        for &n in count.iter() {
+            let end = room.saturating_add(n).saturating_add(*slack);
+            first.push(room);
+            fill.push([room, end]);
+            room = end;
+        }
+        // Zeroed so the placement's scattered stores find their lines in cache (as
+        // the counting sort's scatter); the gaps are never read.
+        sorted.resize(room as usize, [0.0; 3]);
+        sorted.as_flattened_mut().fill(0.0);
+        overflow.clear();
+        let (mut used, mut skipped) = (0, 0);
+        for (p, z) in points {
+            let Some((point, c)) = at.bucket(p, z) else {
+                skipped += 1;
+                continue;
+            };
+            used += 1;
+            let f = &mut fill[c];
+            match sorted.get_mut(f[0] as usize).filter(|_| f[0] < f[1]) {
+                Some(slot) => {
+                    *slot = point;
+                    f[0] += 1;
+                }
+                None => overflow.push((point, c as u32)),
+            }
+        }
+        for ((n, f), &a) in count.iter_mut().zip(fill.iter()).zip(first.iter()) {
+            *n = f[0] - a;
+        }
+        if overflow.is_empty() {
+            return (used, skipped);
+        }
+        // Compact: each cell's placed points, then its overflow points, at its start.
+        *slack = (*slack * 2).clamp(1, MAX_SLACK);
+        for &(_, c) in overflow.iter() {
+            count[c as usize] += 1;
+        }
+        raw.clear();
+        raw.resize(used, [0.0; 3]);
+        cursor.clear();
+        let mut start = 0;
+        for c in 0..cells {
+            let placed = (fill[c][0] - first[c]) as usize;
+            let from = first[c] as usize;
+            raw[start..start + placed].copy_from_slice(&sorted[from..from + placed]);
+            first[c] = start as u32;
+            cursor.push((start + placed) as u32);
+            start += count[c] as usize;
+        }
+        for &(p, c) in overflow.iter() {
+            let d = &mut cursor[c as usize];
+            raw[*d as usize] = p;
+            *d += 1;
+        }
+        std::mem::swap(raw, sorted);
+        (used, skipped)
+    }
+}
+
+/// Most room per cell beyond the last cloud's count of it (see
+/// [`Buffers::place_direct`]).
+const MAX_SLACK: u32 = 4;
 
 impl Polys {
     simd_pair! {

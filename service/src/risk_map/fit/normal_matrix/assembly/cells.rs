@@ -15,6 +15,7 @@
 //! and `z^T z` are bit for bit the same.
 
 use super::{Buffers, Polys, Sums, pair};
+use crate::risk_map::fit::normal_matrix::prefetch;
 use crate::risk_map::fit::simd::madd;
 
 /// Cells summed side by side (one vector lane each).
@@ -89,7 +90,10 @@ impl Polys {
         for cx in 0..ncx {
             let slot = (cx % K1) * ring.rows * ring.stride;
             let col = &mut buf.colbuf[slot..slot + ring.rows * ring.stride];
-            let cells = &buf.start[cx * ncy..(cx + 1) * ncy + 1];
+            let cells = [
+                &buf.first[cx * ncy..(cx + 1) * ncy],
+                &buf.count[cx * ncy..(cx + 1) * ncy],
+            ];
             self.column::<FMA, K1, K2, P1, P2>(cx, cells, &buf.sorted, ring, col, &mut zz);
             gather_line::<K1, K2, P1, P2>(cx, ncx, &buf.colbuf, ring, lambda, sum_lower, out);
             fused_line(cx, out);
@@ -101,10 +105,11 @@ impl Polys {
         *out.zz += zz;
     }
 
-    /// The sums of column `cx` (cell offsets `cells`, `ncy + 1` of them) into its ring
-    /// slot `col`, [`LANES`] cells at a time; `zz += z^2` over its points in bucket
-    /// order (a group's cells are contiguous in `sorted`: the serial sum runs beside
-    /// the group's sums, on points in cache, instead of one more pass over the cloud).
+    /// The sums of column `cx` (its cells' first points in `sorted` and their counts,
+    /// `ncy` each) into its ring slot `col`, [`LANES`] cells at a time; `zz += z^2`
+    /// over its points in bucket order (a group's cells are in order in `sorted`: the
+    /// serial sum runs beside the group's sums, on points in cache, instead of one
+    /// more pass over the cloud).
     #[inline(always)]
     fn column<
         const FMA: bool,
@@ -115,13 +120,14 @@ impl Polys {
     >(
         &self,
         cx: usize,
-        cells: &[u32],
+        [first, counts]: [&[u32]; 2],
         sorted: &[[f64; 3]],
         ring: Ring,
         col: &mut [f64],
         zz: &mut f64,
     ) {
-        let ncy = cells.len() - 1;
+        let ncy = first.len().min(counts.len());
+        let groups = ncy.div_ceil(LANES);
         let cf = self.poly_x.cell(cx);
         let mut xc = [[0.0; K1]; K1];
         for p in 0..K1 {
@@ -133,17 +139,26 @@ impl Polys {
         let mut py = [[[0.0; LANES]; P2]; SLOTS];
         let mut bz = [[[0.0; LANES]; K1]; SLOTS];
         let mut by = [[[0.0; LANES]; K2]; SLOTS];
-        for g in 0..ncy.div_ceil(LANES) {
+        for g in 0..groups {
             let cy0 = g * LANES;
             let mut at = [0usize; LANES];
             let mut count = [0usize; LANES];
             for l in 0..LANES.min(ncy - cy0) {
-                at[l] = cells[cy0 + l] as usize;
-                count[l] = cells[cy0 + l + 1] as usize - at[l];
+                at[l] = first[cy0 + l] as usize;
+                count[l] = counts[cy0 + l] as usize;
             }
             let most = count.iter().copied().max().unwrap_or(0);
-            let end = cells[cy0 + LANES.min(ncy - cy0)] as usize;
-            for p in &sorted[cells[cy0] as usize..end] {
+            // The next group's first points (contiguous unless a cell has room to spare).
+            if let Some(&next) = first.get(cy0 + LANES) {
+                let from = sorted.as_ptr().wrapping_add(next as usize).cast::<u8>();
+                for c in 0..6 {
+                    prefetch(from.wrapping_add(64 * c));
+                }
+            }
+            // The group's cells are in order in `sorted`; between them only the zeros
+            // of unused room, which add exactly 0.
+            let last = LANES.min(ncy - cy0) - 1;
+            for p in &sorted[at[0]..at[last] + count[last]] {
                 *zz = madd::<FMA>(p[2], p[2], *zz);
             }
             let ycf = &self.lanes_y[g * K2 * K2..(g + 1) * K2 * K2];

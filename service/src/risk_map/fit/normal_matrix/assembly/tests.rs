@@ -436,3 +436,85 @@ fn z_t_z_is_the_serial_sum_in_bucket_order_bit_for_bit() {
         }
     }
 }
+
+/// The direct placement (each cell's room from the last cloud's count) against the
+/// counting sort of a fresh assembly, bit for bit (H, `A^T z`, `z^T z`, counts,
+/// sparse coefficients), over a sequence of clouds: jittered grids like the bench's
+/// (the same count per cell, a new jitter each), one with crowded cells (overflow:
+/// compacted), one with fewer points (cells with room to spare: gaps), one with
+/// points outside and non-finite, then the crowded one again (with slack).
+#[test]
+fn direct_placement_equals_the_counting_sort_bit_for_bit() {
+    let (kx, ky) = (
+        KnotVector::uniform(0.0, 6.0, 0.5, 4).unwrap(),
+        KnotVector::uniform(-2.0, 3.0, 0.5, 4).unwrap(),
+    );
+    // A 0.25 m grid, jittered within its sub-cells (4 points per knot cell).
+    let grid = |seed: u64, keep: &dyn Fn(usize) -> bool| -> Vec<(DVec2, f64)> {
+        let mut out = Vec::new();
+        for j in 0..20 {
+            for i in 0..24 {
+                let m = (j * 24 + i) as u64;
+                if !keep(m as usize) {
+                    continue;
+                }
+                let s = 3 * (m + 1000 * seed);
+                let p = DVec2::new(
+                    (i as f64 + 0.5 + 0.5 * (hash(s) - 0.5)) * 0.25,
+                    -2.0 + (j as f64 + 0.5 + 0.5 * (hash(s + 1) - 0.5)) * 0.25,
+                );
+                out.push((p, 10.0 * hash(s + 2)));
+            }
+        }
+        out
+    };
+    let all = |_: usize| true;
+    let mut crowded = grid(3, &all);
+    crowded.extend((0..40).map(|m| (DVec2::new(1.1 + 0.01 * m as f64, 0.3), 1.0 + m as f64)));
+    let sparse = grid(4, &|m| m % 3 != 0);
+    let mut odd = grid(5, &all);
+    odd.insert(17, (DVec2::new(-1.0, 0.0), 1.0));
+    odd.insert(40, (DVec2::new(1.0, 0.0), f64::INFINITY));
+    let clouds = [
+        grid(1, &all),
+        grid(2, &all),
+        crowded.clone(),
+        grid(6, &all),
+        sparse,
+        odd,
+        crowded,
+        grid(7, &all),
+    ];
+    let assemble = |a: &mut Assembly, pts: &[(DVec2, f64)]| {
+        let mut h = NormalMatrix::new(&kx, &ky);
+        let mut rhs = vec![f64::NAN; h.n1 * h.n2];
+        h.dia.fill(f64::NAN);
+        let done = a.run(
+            [&kx, &ky],
+            0.01,
+            pts.iter().copied(),
+            &mut h,
+            &mut rhs,
+            None,
+        );
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        let counts = a.buf.start.clone();
+        (
+            bits(&h.dia),
+            bits(&rhs),
+            done.zz.to_bits(),
+            [done.used, done.skipped, done.sparse],
+            counts,
+        )
+    };
+    let mut reused = Assembly::new([&kx, &ky]);
+    for (n, pts) in clouds.iter().enumerate() {
+        let want = assemble(&mut Assembly::new([&kx, &ky]), pts);
+        let direct = !reused.buf.count.is_empty();
+        let got = assemble(&mut reused, pts);
+        assert!(got == want, "cloud {n} (direct {direct})");
+        assert_eq!(direct, n > 0);
+    }
+    // The jittered grids need no compaction: the crowded cloud grew the slack.
+    assert!(reused.buf.slack >= 1);
+}
