@@ -76,6 +76,10 @@ impl Reference {
             // predicted decrease would stop it where the plan stopped
             settings.warm_tol_j1 = 0.0;
             settings.warm_tol_j2 = 0.0;
+            // and by the plain Gauss-Newton model: the true problem's optimum whatever
+            // the plan's model (from the bench's warm starts it went deeper than the
+            // scaled one in 221 of 281 cycles)
+            settings.warm_ocp1_track_scale = 1.0;
         }
     }
 }
@@ -347,18 +351,21 @@ fn project(bounds: &Bounds, states: &mut [[f64; 5]], controls: &mut [[f64; 2]]) 
 mod tests {
     use super::*;
 
-    /// The bench's reference converges by the cold tests, without cap or budget; the
-    /// uncapped one keeps the cycle's termination tests.
+    /// The bench's reference converges by the cold tests and the plain Gauss-Newton
+    /// model, without cap or budget; the uncapped one keeps the cycle's termination
+    /// tests.
     #[test]
     fn a_converged_reference_ends_by_the_cold_tests_only() {
         let cycle = SqpSettings {
             max_duration: Some(0.4),
+            warm_ocp1_track_scale: 0.7,
             ..SqpSettings::default()
         };
         assert!(cycle.warm_tol_j1 > 0.0 && cycle.warm_tol_j2 > 0.0);
         let mut converged = cycle.clone();
         Reference::Converged.adjust(&mut converged);
         assert_eq!((converged.warm_tol_j1, converged.warm_tol_j2), (0.0, 0.0));
+        assert_eq!(converged.warm_ocp1_track_scale, 1.0);
         let mut uncapped = cycle.clone();
         Reference::Uncapped.adjust(&mut uncapped);
         assert_eq!(uncapped.warm_tol_j1, cycle.warm_tol_j1);

@@ -211,6 +211,7 @@ fn filled_subproblem(
         budget,
         tol_feas: 1e-6,
         curvature: None,
+        track_scale: 1.0,
     });
     sub
 }

@@ -49,6 +49,16 @@ pub struct SqpSettings {
     /// the guarantee J1(steering) <= J1* + eps holds for the J1* returned, whatever its
     /// accuracy. 0 = off (warm solves use the cold tests only).
     pub warm_tol_j1: f64,
+    /// Warm solves only, OCP1: the Gauss-Newton Hessian's along-track part scaled by
+    /// this (the nodes' position along their heading and the heading; the lateral part,
+    /// the speed and the controls not), `D J'J D`; the gradient `2 J'r` stays exact, the
+    /// line search guards. Along a fixed path J1 is nearly linear in the timing (its
+    /// optimum brakes at the acceleration bound), so the curvature `2 J'J` gives a step
+    /// that slides the samples along the path is spurious: the warm OCP1 crawled toward
+    /// the braking corner (full steps gaining ~2x their prediction) and its warm J1 stop
+    /// ended it eps above the optimum. 1 = the plain Gauss-Newton model (cold solves
+    /// always use it). Finite and > 0.
+    pub warm_ocp1_track_scale: f64,
     /// Warm solves only, OCP2: a feasible iterate (budget J1* + eps met) counts as
     /// converged when the predicted J2 decrease of the next step, or of the full step
     /// that led to it, is at most `warm_tol_j2 * max(J2, 1e-6)` (relative to J2, which
@@ -176,6 +186,7 @@ impl Default for SqpSettings {
             tol_feas: 1e-6,
             tol_j1_star: 1e-2,
             warm_tol_j1: 0.25,
+            warm_ocp1_track_scale: 1.0,
             warm_tol_j2: 1e-2,
             warm_max_gap: 1.0,
             tol_step: 1e-8,
@@ -262,6 +273,7 @@ impl SqpSettings {
         pos("tol_feas", self.tol_feas)?;
         pos("tol_step", self.tol_step)?;
         pos("tol_j1_star", self.tol_j1_star)?;
+        pos("warm_ocp1_track_scale", self.warm_ocp1_track_scale)?;
         for (name, v) in [
             ("warm_tol_j1", self.warm_tol_j1),
             ("warm_tol_j2", self.warm_tol_j2),
@@ -394,6 +406,7 @@ crate::builder::setters!(SqpSettingsBuilder, SqpSettings {
     tol_feas: f64,
     tol_j1_star: f64,
     warm_tol_j1: f64,
+    warm_ocp1_track_scale: f64,
     warm_tol_j2: f64,
     warm_max_gap: f64,
     tol_step: f64,

@@ -178,6 +178,17 @@ fn settings_builder_validation_and_toml() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("warm_tol_j2"), "{e}");
+    // warm OCP1's along-track scale: finite and > 0
+    for bad in [0.0, -0.5, f64::NAN, f64::INFINITY] {
+        let e = SqpSettings::builder()
+            .warm_ocp1_track_scale(bad)
+            .build()
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("warm_ocp1_track_scale"), "{e}");
+    }
+    let s: SqpSettings = toml::from_str("warm_ocp1_track_scale = 0.7\n").unwrap();
+    assert!(s.validate().is_ok());
     let s: SqpSettings = toml::from_str("warm_tol_j1 = 0.0\nwarm_tol_j2 = 0.0\n").unwrap();
     assert!(s.validate().is_ok());
     assert_eq!((s.warm_tol_j1, s.warm_tol_j2), (0.0, 0.0));

@@ -205,6 +205,11 @@ impl<'s, 'c, M: RiskField> Level<'s, 'c, M> {
         let mut status = SubproblemStatus::Infeasible;
         let mut seconds = 0.0;
         let within = self.stage == Stage::Steering && cur.excess <= 0.0;
+        let track_scale = if self.stage == Stage::Risk && st.warm {
+            set.warm_ocp1_track_scale
+        } else {
+            1.0
+        };
         for relax in [0.0, 0.5, 1.0] {
             if relax > 0.0 && !(self.stage == Stage::Steering && cur.excess > 0.0) {
                 break;
@@ -230,6 +235,7 @@ impl<'s, 'c, M: RiskField> Level<'s, 'c, M> {
                     budget,
                     tol_feas: set.tol_feas,
                     curvature: with_curvature.then_some(&st.curv[..]),
+                    track_scale,
                 });
                 let tol = if st.far { set.qp_tol_loose } else { set.qp_tol };
                 st.subproblem.set_tolerance(tol);

@@ -159,7 +159,7 @@ impl ClarabelSubproblem {
         for k in 0..=l.n {
             let width = l.width(k);
             let base = OcpProblem::xi(k);
-            let (jtj, jtr) = gauss_newton_block(l, at.lin, k);
+            let (jtj, jtr) = gauss_newton_block(l, at, k);
             for (a, row) in jtj.iter().enumerate().take(width) {
                 for (b, &v) in row.iter().enumerate().take(width).skip(a) {
                     qp.p[pt] = gauss_newton_hessian(v, a, b, at.regularization);

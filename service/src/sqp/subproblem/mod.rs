@@ -47,6 +47,43 @@ pub(crate) struct Linearised<'a> {
     /// ([`OcpProblem::risk_curvature`]), weighted in the Hessian by the last
     /// subproblem's budget multiplier ([`Subproblem::curvature_weight`]).
     pub curvature: Option<&'a [crate::ocp::CurvatureBlock]>,
+    /// OCP1: the scale `s` of the Gauss-Newton Hessian's along-track part, `2 (D J'J D
+    /// + mu I)` ([`scale_along_track`]; 1: the plain model, bit for bit). The gradient
+    /// `2 J'r` is not scaled.
+    pub track_scale: f64,
+}
+
+/// `g <- D g D` for OCP1's block `g = J_k'J_k` (symmetric, first `width` rows and
+/// columns) at heading `phi`: `D = diag(n n' + s t t', s, 1, ...)` on `(x, y)`, the
+/// heading, the rest, with `t = (cos phi, sin phi)`, `n` its normal. `D` is symmetric,
+/// so `D g D` stays PSD. Why: a step that slides the samples along a fixed path moves
+/// the nodes along `t` and turns their heading, two parts of `J dw` that nearly cancel
+/// (in the bench's slow warm tails their squares are ~12x `||J dw||^2`); along that
+/// valley J1 is nearly linear and `2 J'J`'s curvature spurious. Scaling both by `s`
+/// keeps the cancellation; the normal (lateral) part keeps its curvature.
+fn scale_along_track(g: &mut [[f64; NXU]; NXU], width: usize, phi: f64, s: f64) {
+    let (sn, cs) = phi.sin_cos();
+    let p = [
+        [sn * sn + s * cs * cs, (s - 1.0) * sn * cs],
+        [(s - 1.0) * sn * cs, cs * cs + s * sn * sn],
+    ];
+    // rows, then columns (D symmetric)
+    let [g0, g1, g2, ..] = g;
+    for ((x0, x1), x2) in g0
+        .iter_mut()
+        .zip(g1.iter_mut())
+        .zip(g2.iter_mut())
+        .take(width)
+    {
+        (*x0, *x1) = (p[0][0] * *x0 + p[0][1] * *x1, p[1][0] * *x0 + p[1][1] * *x1);
+        *x2 *= s;
+    }
+    for row in g.iter_mut().take(width) {
+        let (c0, c1) = (row[0], row[1]);
+        row[0] = p[0][0] * c0 + p[0][1] * c1;
+        row[1] = p[1][0] * c0 + p[1][1] * c1;
+        row[2] *= s;
+    }
 }
 
 /// The quadratic model of the last step `dw`: what the SQP's tests need from it.
@@ -250,15 +287,27 @@ fn box_rows(p: &OcpProblem) -> Vec<(usize, f64, f64)> {
     out
 }
 
-/// OCP1's block `k`: the upper triangle of `J_k'J_k` and `2 J_k'r_k` ([`budget::gram`]).
+/// OCP1's block `k`: the upper triangle of `J_k'J_k` (of `D_k J_k'J_k D_k` unless
+/// `at.track_scale` is 1: [`scale_along_track`]) and `2 J_k'r_k` ([`budget::gram`]).
 #[inline]
 fn gauss_newton_block(
     layout: &Layout,
-    lin: &Linearization,
+    at: &Linearised<'_>,
     k: usize,
 ) -> ([[f64; NXU]; NXU], [f64; NXU]) {
+    let lin = at.lin;
     let rows = layout.block_rows(k, lin.residuals_per_sample());
-    let g = budget::gram_fast(&lin.jr[rows.clone()], &lin.r[rows], 2.0);
+    let mut g = budget::gram_fast(&lin.jr[rows.clone()], &lin.r[rows], 2.0);
+    if at.track_scale != 1.0 {
+        let width = layout.width(k);
+        for a in 0..width {
+            for b in 0..a {
+                g.jtj[a][b] = g.jtj[b][a];
+            }
+        }
+        let phi = at.w[OcpProblem::xi(k) + 2];
+        scale_along_track(&mut g.jtj, width, phi, at.track_scale);
+    }
     (g.jtj, g.jtr)
 }
 

@@ -91,7 +91,7 @@ impl RiccatiSubproblem {
         let (d, l) = (&mut self.data, &self.layout);
         for k in 0..=l.n {
             let width = l.width(k);
-            let (jtj, jtr) = gauss_newton_block(l, at.lin, k);
+            let (jtj, jtr) = gauss_newton_block(l, at, k);
             let h = &mut d.hess[k];
             for a in 0..width {
                 for b in a..width {

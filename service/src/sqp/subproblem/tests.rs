@@ -157,7 +157,8 @@ fn stage_bits(d: &crate::sqp::riccati::StageQp) -> Vec<u64> {
 /// values as the clarabel backend's arrays converted to the stage form; both give the
 /// same quadratic model of a step, bit for bit (OCP1, OCP2 with a loose and a tight
 /// budget, a rollout and a shifted iterate; the paper's and the drive objective, the
-/// latter also with a reference line: the lateral term's 2x2 blocks).
+/// latter also with a reference line: the lateral term's 2x2 blocks; OCP1 also with
+/// the along-track scale).
 #[test]
 fn both_backends_get_the_same_numbers() {
     use crate::ocp::{DriveWeights, J2Objective};
@@ -197,10 +198,11 @@ fn both_backends_get_the_same_numbers() {
         p.set_v_ref(Some(11.0)).unwrap();
         let mut lin = Linearization::default();
         p.linearize(&w, &map, &mut lin);
-        for (stage, budget) in [
-            (Stage::Risk, 0.0),
-            (Stage::Steering, 2.0 * lin.j1 + 1.0),
-            (Stage::Steering, 0.5 * lin.j1),
+        for (stage, budget, track_scale) in [
+            (Stage::Risk, 0.0, 1.0),
+            (Stage::Risk, 0.0, 0.4),
+            (Stage::Steering, 2.0 * lin.j1 + 1.0, 1.0),
+            (Stage::Steering, 0.5 * lin.j1, 1.0),
         ] {
             let x0 = [0.01, -0.02, 1.5, 9.5, 0.0];
             let at = Linearised {
@@ -212,6 +214,7 @@ fn both_backends_get_the_same_numbers() {
                 budget,
                 tol_feas: 1e-6,
                 curvature: None,
+                track_scale,
             };
             let mut cl = clarabel::ClarabelSubproblem::new(Layout::new(&p, stage), &set);
             let mut ri = riccati::RiccatiSubproblem::new(Layout::new(&p, stage), &set);
@@ -236,7 +239,7 @@ fn both_backends_get_the_same_numbers() {
             checked += 1;
         }
     }
-    assert_eq!(checked, 18);
+    assert_eq!(checked, 24);
 }
 
 /// A shift by a fraction of an interval moves the Riccati workspace's multipliers along
@@ -295,4 +298,122 @@ fn shift_moves_the_multipliers_by_interpolation() {
     assert_eq!(pi[NX * n], n as f64);
     assert_eq!(lam[4 * n], 102.0);
     assert_eq!(lam[4 * n - 4], (n - 1) as f64);
+}
+
+/// The along-track scale (warm OCP1, `SqpSettings::warm_ocp1_track_scale`): each block
+/// of the Hessian is `2 (D G D + mu I)` with `G` the plain block's `J'J` and `D` the
+/// symmetric `diag(n n' + s t t', s, 1, ...)`; it stays positive definite, a step that
+/// moves a node along its heading and turns it gets `s^2` the plain curvature, one across
+/// it (or in the speed, the controls) the plain one; the gradient is the plain one bit
+/// for bit, and a scale of 1 is the plain Hessian bit for bit.
+#[test]
+fn the_along_track_scale_gives_d_jtj_d_and_keeps_the_gradient() {
+    use crate::sqp::tests::{bump_field, case};
+    let p = OcpProblem::from_scenario(&case(1)).unwrap();
+    let map = bump_field(17.0);
+    let set = SqpSettings::default();
+    let w = p.rollout(&[0.1, -0.2, 1.6, 9.0, 0.05], [0.5, -0.2]);
+    let mut lin = Linearization::default();
+    p.linearize(&w, &map, &mut lin);
+    let mu = 1.7e-3;
+    let fill = |s: f64| {
+        let at = Linearised {
+            problem: &p,
+            w: &w,
+            x0: &p.x0,
+            lin: &lin,
+            regularization: mu,
+            budget: 0.0,
+            tol_feas: 1e-6,
+            curvature: None,
+            track_scale: s,
+        };
+        let mut ri = riccati::RiccatiSubproblem::new(Layout::new(&p, Stage::Risk), &set);
+        ri.fill(&at);
+        let qp = ri.stage_qp().unwrap();
+        (qp.hess.clone(), qp.grad.clone())
+    };
+    let (h1, g1) = fill(1.0);
+    let (h1_again, _) = fill(1.0);
+    let bits = |h: &[[[f64; NXU]; NXU]]| {
+        h.iter()
+            .flatten()
+            .flatten()
+            .map(|v| v.to_bits())
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(bits(&h1), bits(&h1_again));
+    let s = 0.4;
+    let (hs, gs) = fill(s);
+    assert_eq!(
+        g1.iter().flatten().map(|v| v.to_bits()).collect::<Vec<_>>(),
+        gs.iter().flatten().map(|v| v.to_bits()).collect::<Vec<_>>(),
+        "the gradient is not scaled"
+    );
+    let quad = |h: &[[f64; NXU]; NXU], x: &[f64; NXU]| -> f64 {
+        (0..NXU)
+            .map(|a| (0..NXU).map(|b| x[a] * h[a][b] * x[b]).sum::<f64>())
+            .sum()
+    };
+    let n = p.intervals();
+    for k in 0..=n {
+        let width = if k < n { NXU } else { NX };
+        let (sn, cs) = w[OcpProblem::xi(k) + 2].sin_cos();
+        // D explicitly, and D G D against the filled block
+        let mut d = [[0.0; NXU]; NXU];
+        for (i, row) in d.iter_mut().enumerate() {
+            row[i] = 1.0;
+        }
+        d[0][0] = sn * sn + s * cs * cs;
+        d[1][1] = cs * cs + s * sn * sn;
+        (d[0][1], d[1][0]) = ((s - 1.0) * sn * cs, (s - 1.0) * sn * cs);
+        d[2][2] = s;
+        let g = |a: usize, b: usize| (h1[k][a][b] - if a == b { 2.0 * mu } else { 0.0 }) / 2.0;
+        let big = (0..width).fold(0.0f64, |m, a| m.max(h1[k][a][a].abs()));
+        let mut hd = [[0.0; NXU]; NXU];
+        for a in 0..width {
+            for b in 0..width {
+                let dgd: f64 = (0..width)
+                    .map(|i| (0..width).map(|j| d[a][i] * g(i, j) * d[j][b]).sum::<f64>())
+                    .sum();
+                let want = 2.0 * dgd + if a == b { 2.0 * mu } else { 0.0 };
+                assert!(
+                    (hs[k][a][b] - want).abs() <= 1e-12 * big.max(1.0),
+                    "block {k} ({a}, {b})"
+                );
+                assert_eq!(hs[k][a][b].to_bits(), hs[k][b][a].to_bits(), "symmetric");
+                hd[a][b] = hs[k][a][b] - if a == b { 2.0 * mu } else { 0.0 };
+            }
+        }
+        // positive definite: a Cholesky of H_k (mu > 0) has positive pivots
+        let mut l = hs[k];
+        for j in 0..width {
+            let piv = l[j][j] - (0..j).map(|c| l[j][c] * l[j][c]).sum::<f64>();
+            assert!(piv > 0.0, "block {k}: pivot {j} = {piv}");
+            l[j][j] = piv.sqrt();
+            for i in j + 1..width {
+                l[i][j] = (l[i][j] - (0..j).map(|c| l[i][c] * l[j][c]).sum::<f64>()) / l[j][j];
+            }
+        }
+        // a step along the heading with a turn: s^2 the plain curvature; across it, or
+        // in the speed and the controls: the plain curvature
+        let g0: [[f64; NXU]; NXU] = std::array::from_fn(|a| {
+            std::array::from_fn(|b| if a < width && b < width { g(a, b) } else { 0.0 })
+        });
+        let along = [0.7 * cs, 0.7 * sn, -0.3, 0.0, 0.0, 0.0, 0.0];
+        let mut across = [-1.1 * sn, 1.1 * cs, 0.0, 0.4, 0.2, 0.0, 0.0];
+        if width == NXU {
+            across[5] = -0.5;
+            across[6] = 0.8;
+        }
+        let tol = 1e-10 * big.max(1.0);
+        assert!(
+            (quad(&hd, &along) / 2.0 - s * s * quad(&g0, &along)).abs() <= tol,
+            "block {k}"
+        );
+        assert!(
+            (quad(&hd, &across) / 2.0 - quad(&g0, &across)).abs() <= tol,
+            "block {k}"
+        );
+    }
 }

@@ -88,6 +88,7 @@ impl<M: RiskField> Level<'_, '_, M> {
         };
         let dw2: f64 = dw.iter().map(|v| v * v).sum();
         let pred = model.predicted_decrease();
+        self.trace_risk_step_parts(dw);
         tracing::trace!(
             "OCP1 step: it {} wstop {} j1 {:.9e} eps {:.3e} pred {:.3e} pred_nomu {:.3e} lin_dec {:.3e} gn_gain {:.3e} sim_gain {:.3e} alpha {:.3e} mu {:.2e} stat {:.2e}",
             self.it,
@@ -102,6 +103,59 @@ impl<M: RiskField> Level<'_, '_, M> {
             search.alpha,
             st.regularization,
             model.stationarity,
+        );
+    }
+
+    /// Traces how OCP1's step `dw` changes the residuals by part of each block's
+    /// variables (session 23: where the Gauss-Newton curvature `||J dw||^2` comes from):
+    /// `||J_k dw_part||^2` summed over the blocks for the position along the heading
+    /// (`track`) and across it (`normal`), the heading, speed, steering, acceleration,
+    /// steering rate, and `total` = `||J dw||^2` (parts that cancel sum to more).
+    fn trace_risk_step_parts(&self, dw: &[f64]) {
+        let (st, p) = (&*self.st, self.call.problem);
+        let (lin, n) = (&st.lin, p.intervals());
+        let per_sample = lin.residuals_per_sample();
+        let mut parts = [0.0f64; 8];
+        for k in 0..=n {
+            let (base, width) = (OcpProblem::xi(k), if k < n { NXU } else { NX });
+            let lo = k * per_sample * p.substeps();
+            let hi = if k < n {
+                lo + per_sample * p.substeps()
+            } else {
+                lo + per_sample
+            };
+            let (sn, cs) = st.w[base + 2].sin_cos();
+            let (tr, nr) = (
+                cs * dw[base] + sn * dw[base + 1],
+                -sn * dw[base] + cs * dw[base + 1],
+            );
+            let mut vecs = [[0.0f64; NXU]; NXU];
+            vecs[0][..2].copy_from_slice(&[tr * cs, tr * sn]);
+            vecs[1][..2].copy_from_slice(&[-nr * sn, nr * cs]);
+            for (j, v) in vecs.iter_mut().enumerate().take(width).skip(2) {
+                v[j] = dw[base + j];
+            }
+            for row in &lin.jr[lo..hi] {
+                let mut tot = 0.0;
+                for (part, v) in parts.iter_mut().zip(&vecs) {
+                    let d: f64 = row[..width].iter().zip(v).map(|(a, b)| a * b).sum();
+                    *part += d * d;
+                    tot += d;
+                }
+                parts[NXU] += tot * tot;
+            }
+        }
+        tracing::trace!(
+            "OCP1 parts: it {} track {:.3e} normal {:.3e} phi {:.3e} v {:.3e} delta {:.3e} a {:.3e} ds {:.3e} total {:.3e}",
+            self.it,
+            parts[0],
+            parts[1],
+            parts[2],
+            parts[3],
+            parts[4],
+            parts[5],
+            parts[6],
+            parts[7]
         );
     }
 
