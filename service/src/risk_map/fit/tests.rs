@@ -24,6 +24,24 @@ fn hash(mut x: u64) -> f64 {
     (x >> 11) as f64 / (1u64 << 53) as f64
 }
 
+/// A 0.25 m grid of `cells[0] x cells[1]` points from (0.125, 0.125), each jittered by
+/// up to +-0.1 m from `seed` (a new cloud of the same scene per seed, as the bench's),
+/// with the risk `z(p)`.
+fn jittered_grid(seed: u64, cells: [usize; 2], z: impl Fn(DVec2) -> f64) -> Vec<(DVec2, f64)> {
+    let mut pts = Vec::with_capacity(cells[0] * cells[1]);
+    let mut k = 0u64;
+    for a in 0..cells[0] {
+        for b in 0..cells[1] {
+            let jx = 0.2 * (hash(seed + 2 * k) - 0.5);
+            let jy = 0.2 * (hash(seed + 2 * k + 1) - 0.5);
+            let p = DVec2::new(0.125 + 0.25 * a as f64 + jx, 0.125 + 0.25 * b as f64 + jy);
+            pts.push((p, z(p)));
+            k += 1;
+        }
+    }
+    pts
+}
+
 /// An assembled fitter over a 6 m x 5 m area with random points and risks.
 fn assembled(order: [usize; 2], lambda: f64, seed: u64) -> (RiskMapFitter, Vec<(DVec2, f64)>) {
     let area = Area {
@@ -686,23 +704,13 @@ fn a_warm_refit_keeps_the_zero_region_at_rest() {
         y_max: 8.0,
     };
     let cloud = |seed: u64| {
-        let mut pts = Vec::new();
-        let mut k = 0u64;
-        for a in 0..40 {
-            for b in 0..32 {
-                let jx = 0.2 * (hash(seed + 2 * k) - 0.5);
-                let jy = 0.2 * (hash(seed + 2 * k + 1) - 0.5);
-                let p = DVec2::new(0.125 + 0.25 * a as f64 + jx, 0.125 + 0.25 * b as f64 + jy);
-                let z = if p.distance(DVec2::new(4.0, 4.0)) < 1.6 {
-                    10.0
-                } else {
-                    0.0
-                };
-                pts.push((p, z));
-                k += 1;
+        jittered_grid(seed, [40, 32], |p| {
+            if p.distance(DVec2::new(4.0, 4.0)) < 1.6 {
+                10.0
+            } else {
+                0.0
             }
-        }
-        pts
+        })
     };
     let s = FitSettings::builder().knot_spacing(0.5).build().unwrap();
     let mut f = RiskMapFitter::for_area(area, s).unwrap();
@@ -770,25 +778,16 @@ fn warm_refits_of_new_jitter_end_with_the_full_step() {
     };
     let cloud = |seed: u64| {
         let centre = DVec2::new(6.0, 5.0) + 0.05 * DVec2::from_angle(seed as f64);
-        let (mut pts, mut k) = (Vec::new(), 0u64);
-        for a in 0..64 {
-            for b in 0..40 {
-                let jx = 0.2 * (hash(seed + 2 * k) - 0.5);
-                let jy = 0.2 * (hash(seed + 2 * k + 1) - 0.5);
-                let p = DVec2::new(0.125 + 0.25 * a as f64 + jx, 0.125 + 0.25 * b as f64 + jy);
-                let d = p - centre;
-                let z = if d.x.abs() < 2.2 && d.y.abs() < 1.1 {
-                    10.0
-                } else if p.x > 11.0 {
-                    1.0 + 0.1 * p.y
-                } else {
-                    0.0
-                };
-                pts.push((p, z));
-                k += 1;
+        jittered_grid(seed, [64, 40], |p| {
+            let d = p - centre;
+            if d.x.abs() < 2.2 && d.y.abs() < 1.1 {
+                10.0
+            } else if p.x > 11.0 {
+                1.0 + 0.1 * p.y
+            } else {
+                0.0
             }
-        }
-        pts
+        })
     };
     let s = FitSettings::builder().knot_spacing(0.5).build().unwrap();
     let mut f = RiskMapFitter::for_area(area, s).unwrap();
