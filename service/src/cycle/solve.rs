@@ -76,6 +76,9 @@ impl Reference {
             // predicted decrease would stop it where the plan stopped
             settings.warm_tol_j1 = 0.0;
             settings.warm_tol_j2 = 0.0;
+            // and by stationarity, not by OCP2's cold J2 test either (a reference at
+            // least as converged as any plan)
+            settings.tol_j2 = 0.0;
             // and by the plain Gauss-Newton model: the true problem's optimum whatever
             // the plan's model (from the bench's warm starts it went deeper than the
             // scaled one in 221 of 281 cycles)
@@ -365,6 +368,8 @@ mod tests {
         let mut converged = cycle.clone();
         Reference::Converged.adjust(&mut converged);
         assert_eq!((converged.warm_tol_j1, converged.warm_tol_j2), (0.0, 0.0));
+        assert_eq!(converged.tol_j2, 0.0);
+        assert!(cycle.tol_j2 > 0.0);
         assert_eq!(converged.warm_ocp1_track_scale, 1.0);
         let mut uncapped = cycle.clone();
         Reference::Uncapped.adjust(&mut uncapped);

@@ -40,6 +40,18 @@ pub struct SqpSettings {
     /// known well enough. This ends the slow linear Gauss-Newton tail on a flat risk
     /// valley (a fraction of 1e-4 of J1 per iteration).
     pub tol_j1_star: f64,
+    /// OCP2 under the drive objective, cold solves: a feasible iterate (budget met)
+    /// whose Gauss-Newton step, from an exact subproblem, predicts a J2 decrease of at
+    /// most `tol_j2 * max(J2, 1e-6)` also counts as converged. Along the risk budget's
+    /// boundary the Gauss-Newton model is stiffer than the problem and OCP2 crawls: the
+    /// latency bench's cold solves at an episode start hit the cap of 60 iterations in
+    /// 16 of 125 episodes (J2 falling by about 1e-4 of itself per iteration, every full
+    /// step taken, the stationarity test out of reach), and so did the CommonRoad
+    /// overtaking scene's first plan. With 1e-3 none of them did (at most 48). Warm
+    /// solves have the looser `warm_tol_j2`; the paper objective never uses it (the
+    /// paper's results stay bit for bit); the bench's converged reference neither.
+    /// 0 = off.
+    pub tol_j2: f64,
     /// Warm solves only ([`crate::sqp::TwoLevelSolver::solve_warm`]), OCP1: a feasible
     /// iterate counts as converged when the Gauss-Newton model predicts a J1 decrease of
     /// at most `warm_tol_j1 * eps` for the next step, or predicted at most that for the
@@ -185,6 +197,7 @@ impl Default for SqpSettings {
             tol_kkt: 1e-3,
             tol_feas: 1e-6,
             tol_j1_star: 1e-2,
+            tol_j2: 1e-3,
             warm_tol_j1: 0.25,
             warm_ocp1_track_scale: 1.0,
             warm_tol_j2: 1e-2,
@@ -275,6 +288,7 @@ impl SqpSettings {
         pos("tol_j1_star", self.tol_j1_star)?;
         pos("warm_ocp1_track_scale", self.warm_ocp1_track_scale)?;
         for (name, v) in [
+            ("tol_j2", self.tol_j2),
             ("warm_tol_j1", self.warm_tol_j1),
             ("warm_tol_j2", self.warm_tol_j2),
         ] {
@@ -405,6 +419,7 @@ crate::builder::setters!(SqpSettingsBuilder, SqpSettings {
     tol_kkt: f64,
     tol_feas: f64,
     tol_j1_star: f64,
+    tol_j2: f64,
     warm_tol_j1: f64,
     warm_ocp1_track_scale: f64,
     warm_tol_j2: f64,

@@ -309,9 +309,23 @@ impl<'s, 'c, M: RiskField> Level<'s, 'c, M> {
             cur,
             model,
             self.call.problem.epsilon_for(cur.j1),
-            self.warm_threshold(cur.j1, cur.j2),
+            (
+                self.j2_threshold(cur.j2),
+                self.warm_threshold(cur.j1, cur.j2),
+            ),
             self.loose,
         )
+    }
+
+    /// OCP2's cold termination threshold on the predicted J2 decrease at J2 = `j2`
+    /// (`SqpSettings::tol_j2`): cold solves under the drive objective only.
+    fn j2_threshold(&self, j2: f64) -> Option<f64> {
+        let set = self.call.settings;
+        let applies = self.stage == Stage::Steering
+            && !self.st.warm
+            && set.tol_j2 > 0.0
+            && matches!(self.call.problem.objective(), J2Objective::Drive(_));
+        applies.then(|| set.tol_j2 * j2.max(1e-6))
     }
 
     /// Raises the penalties to the subproblem's multipliers, and the risk penalty

@@ -408,22 +408,25 @@ enum Convergence {
 impl Convergence {
     /// The termination tests (module docs) at `cur` with the step's model: stationarity
     /// `stat <= tol_kkt gscale`, `step <= tol_step`, (OCP1) the predicted decrease within
-    /// `tol_j1_star eps`, or (warm, exact) within `warm_threshold`.
+    /// `tol_j1_star eps`, (OCP2, exact) within `j2_threshold`, or (warm, exact) within
+    /// `warm_threshold`.
     fn judge(
         set: &SqpSettings,
         stage: Stage,
         cur: &Point,
         model: &subproblem::StepModel,
         eps: f64,
-        warm_threshold: Option<f64>,
+        (j2_threshold, warm_threshold): (Option<f64>, Option<f64>),
         loose: bool,
     ) -> Convergence {
         let pred = model.predicted_decrease();
         let j1_known = stage == Stage::Risk && pred <= set.tol_j1_star * eps;
+        let j2_known = !loose && j2_threshold.is_some_and(|t| pred <= t);
         let warm_known = !loose && warm_threshold.is_some_and(|t| pred <= t);
         let cold_known = model.stationarity <= set.tol_kkt * model.gradient_scale
             || model.step <= set.tol_step
-            || j1_known;
+            || j1_known
+            || j2_known;
         if !(cur.viol <= set.tol_feas && cur.excess <= 0.0 && (cold_known || warm_known)) {
             Convergence::Continue
         } else if loose {

@@ -63,7 +63,7 @@ fn convergence_check_names_the_test_that_ended_the_level() {
     let feasible = point(1.0, 0.0, 1.0);
     let far = model(1.0, 1.0, -1.0, 1.0); // pred 0.5
     let judge = |cur: &Point, m: &StepModel, stage, warm, loose| {
-        Convergence::judge(&set, stage, cur, m, 1e-2, warm, loose)
+        Convergence::judge(&set, stage, cur, m, 1e-2, (None, warm), loose)
     };
     use Convergence::*;
     assert_eq!(
@@ -105,6 +105,15 @@ fn convergence_check_names_the_test_that_ended_the_level() {
         ..feasible
     };
     assert_eq!(judge(&over, &flat, Stage::Steering, None, false), Continue);
+    // OCP2's cold J2 test (`tol_j2`): a prediction within the threshold ends the level
+    // as a cold test (not a warm stop), only from an exact subproblem at a feasible point
+    let j2 = |cur: &Point, m: &StepModel, t: f64, loose| {
+        Convergence::judge(&set, Stage::Steering, cur, m, 1e-2, (Some(t), None), loose)
+    };
+    assert_eq!(j2(&feasible, &far, 1.0, false), done);
+    assert_eq!(j2(&feasible, &far, 0.25, false), Continue);
+    assert_eq!(j2(&feasible, &far, 1.0, true), Continue);
+    assert_eq!(j2(&over, &far, 1.0, false), Continue);
 }
 
 /// The penalty update: rho rises to 1.1 the largest equality multiplier (plus 1e-4),
