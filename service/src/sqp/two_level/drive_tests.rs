@@ -304,3 +304,47 @@ fn drive_ocp2_with_the_budgets_curvature_converges_in_fewer_iterations() {
         without.j2
     );
 }
+
+/// OCP2's cold J2 test (`SqpSettings::tol_j2`): on the three paper cases under the
+/// drive objective it ends OCP2 no later than the stationarity test alone (case 2:
+/// 7 iterations against 9), at a J2 within 0.1 % of the one converged by
+/// stationarity, inside the budget; off, the iterations are the old ones.
+#[test]
+fn the_cold_j2_test_ends_the_crawl_at_a_j2_within_a_tenth_of_a_percent() {
+    let mut fewer = 0;
+    for case in 1..=3 {
+        let s = riskplan_types::scenario::paper_case(case).expect("paper case");
+        let map = crate::sqp::paper_tests::fit_map(&s);
+        let p = OcpProblem::from_scenario(&s).expect("problem");
+        let solve = |tol_j2: f64| {
+            let set = SqpSettings::builder()
+                .objective(Objective::Drive)
+                .tol_j2(tol_j2)
+                .build()
+                .unwrap();
+            TwoLevelSolver::new(&p, set)
+                .unwrap()
+                .solve(&map, p.x0)
+                .result
+        };
+        let (with, without) = (solve(SqpSettings::default().tol_j2), solve(0.0));
+        for r in [&with, &without] {
+            assert_eq!(r.status, [SolveStatus::Converged; 2], "case {case}: {r:?}");
+            assert!(r.j1 <= r.j1_star + r.epsilon, "case {case}: J1 {:e}", r.j1);
+        }
+        assert!(
+            with.iterations[1] <= without.iterations[1],
+            "case {case}: OCP2 {} with the test, {} without",
+            with.iterations[1],
+            without.iterations[1]
+        );
+        fewer += usize::from(with.iterations[1] < without.iterations[1]);
+        assert!(
+            (with.j2 - without.j2).abs() <= 1e-3 * without.j2,
+            "case {case}: J2 {} vs {}",
+            with.j2,
+            without.j2
+        );
+    }
+    assert!(fewer > 0, "the test ended no OCP2 earlier");
+}
