@@ -4,6 +4,7 @@
 use super::*;
 use crate::ocp::Objective;
 use crate::ocp::test_field::BumpField;
+use crate::sqp::SqpSettingsBuilder;
 use crate::sqp::tests::case;
 use glam::DVec2;
 
@@ -260,6 +261,25 @@ fn drive_ocp2_on_paper_case_1_converges() {
     }
 }
 
+/// A cold solve of paper case `case` on its fitted map under the drive objective, with
+/// the settings the builder function makes from the defaults.
+fn drive_paper_case(
+    case: u8,
+) -> impl Fn(&dyn Fn(SqpSettingsBuilder) -> SqpSettingsBuilder) -> SqpResult {
+    let s = riskplan_types::scenario::paper_case(case).expect("paper case");
+    let map = crate::sqp::paper_tests::fit_map(&s);
+    let p = OcpProblem::from_scenario(&s).expect("problem");
+    move |tweak| {
+        let set = tweak(SqpSettings::builder().objective(Objective::Drive))
+            .build()
+            .unwrap();
+        TwoLevelSolver::new(&p, set)
+            .unwrap()
+            .solve(&map, p.x0)
+            .result
+    }
+}
+
 /// The budget's curvature in OCP2's Hessian (`SqpSettings::ocp2_curvature`): on paper
 /// case 1 under the drive objective OCP2 converges within 12 iterations (11; 17 with
 /// the Gauss-Newton model alone, which converges only linearly there), to a J2 within
@@ -267,21 +287,11 @@ fn drive_ocp2_on_paper_case_1_converges() {
 /// old iteration count back (the switch works).
 #[test]
 fn drive_ocp2_with_the_budgets_curvature_converges_in_fewer_iterations() {
-    let s = riskplan_types::scenario::paper_case(1).expect("paper case");
-    let map = crate::sqp::paper_tests::fit_map(&s);
-    let p = OcpProblem::from_scenario(&s).expect("problem");
-    let solve = |curvature: bool| {
-        let set = SqpSettings::builder()
-            .objective(Objective::Drive)
-            .ocp2_curvature(curvature)
-            .build()
-            .unwrap();
-        TwoLevelSolver::new(&p, set)
-            .unwrap()
-            .solve(&map, p.x0)
-            .result
-    };
-    let (with, without) = (solve(true), solve(false));
+    let solve = drive_paper_case(1);
+    let (with, without) = (
+        solve(&|b| b.ocp2_curvature(true)),
+        solve(&|b| b.ocp2_curvature(false)),
+    );
     for r in [&with, &without] {
         assert_eq!(r.status, [SolveStatus::Converged; 2], "{r:?}");
         assert!(r.j1 <= r.j1_star + r.epsilon, "J1 {:e}", r.j1);
@@ -313,21 +323,8 @@ fn drive_ocp2_with_the_budgets_curvature_converges_in_fewer_iterations() {
 fn the_cold_j2_test_ends_the_crawl_at_a_j2_within_a_tenth_of_a_percent() {
     let mut fewer = 0;
     for case in 1..=3 {
-        let s = riskplan_types::scenario::paper_case(case).expect("paper case");
-        let map = crate::sqp::paper_tests::fit_map(&s);
-        let p = OcpProblem::from_scenario(&s).expect("problem");
-        let solve = |tol_j2: f64| {
-            let set = SqpSettings::builder()
-                .objective(Objective::Drive)
-                .tol_j2(tol_j2)
-                .build()
-                .unwrap();
-            TwoLevelSolver::new(&p, set)
-                .unwrap()
-                .solve(&map, p.x0)
-                .result
-        };
-        let (with, without) = (solve(SqpSettings::default().tol_j2), solve(0.0));
+        let solve = drive_paper_case(case);
+        let (with, without) = (solve(&|b| b), solve(&|b| b.tol_j2(0.0)));
         for r in [&with, &without] {
             assert_eq!(r.status, [SolveStatus::Converged; 2], "case {case}: {r:?}");
             assert!(r.j1 <= r.j1_star + r.epsilon, "case {case}: J1 {:e}", r.j1);
